@@ -1,0 +1,10 @@
+//! The UMBRELLA domain: scenario model, the sc-LTL task language, R-posets, target prediction,
+//! CP-MCTS and the online receding-horizon loop.
+//!
+//! Everything here is middleware-free: the bridges (`lcm_bridge`, `ros1_bridge`) and the CLI
+//! depend on this crate, never the other way round.
+
+pub mod ltl;
+pub mod poset;
+pub mod scene;
+pub mod tasks;

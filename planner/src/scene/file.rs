@@ -1,0 +1,727 @@
+//! The TOML scenario format and its validation.
+//!
+//! Every error names the file, the line and column, and the field (`robots[3].type`), so a
+//! person can go straight to the mistake.
+
+use std::ops::Range;
+
+use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion};
+use serde::Deserialize;
+use toml::Spanned;
+
+use super::{
+    Collaboration, Mobility, Motion, ObservationEvent, Obstacle, Params, ReactiveRule, Robot,
+    RobotType, Route, Scenario, Target, TaskSpec, Workspace, team_exists,
+};
+
+/// What went wrong while loading a scene.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SceneErrorKind {
+    /// The file could not be read.
+    Io,
+    /// The text is not valid TOML, or a value has the wrong type.
+    Syntax,
+    /// The TOML is well-formed but the scene is inconsistent.
+    Invalid,
+}
+
+/// A scene loading error with its location.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{origin}{}: {}{message}", location(*.line, *.column), field_prefix(.field))]
+pub struct SceneError {
+    /// The kind of error.
+    pub kind: SceneErrorKind,
+    /// The file (or `<builtin NAME>`).
+    pub origin: String,
+    /// 1-based line, when known.
+    pub line: Option<usize>,
+    /// 1-based column, when known.
+    pub column: Option<usize>,
+    /// The offending field path, e.g. `robots[3].type`.
+    pub field: Option<String>,
+    /// What is wrong.
+    pub message: String,
+}
+
+fn location(line: Option<usize>, column: Option<usize>) -> String {
+    match (line, column) {
+        (Some(l), Some(c)) => format!(":{l}:{c}"),
+        (Some(l), None) => format!(":{l}"),
+        _ => String::new(),
+    }
+}
+
+fn field_prefix(field: &Option<String>) -> String {
+    field
+        .as_ref()
+        .map(|f| format!("field `{f}`: "))
+        .unwrap_or_default()
+}
+
+impl SceneError {
+    pub(crate) fn io(origin: &str, message: String) -> SceneError {
+        SceneError {
+            kind: SceneErrorKind::Io,
+            origin: origin.to_string(),
+            line: None,
+            column: None,
+            field: None,
+            message,
+        }
+    }
+}
+
+/// Converts a byte offset into a 1-based (line, column), counting columns in characters.
+pub(crate) fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let mut offset = offset.min(text.len());
+    while !text.is_char_boundary(offset) {
+        offset -= 1;
+    }
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
+    (line, before[line_start..].chars().count() + 1)
+}
+
+/// Collects errors with locations while converting the raw file.
+struct Ctx<'a> {
+    text: &'a str,
+    origin: &'a str,
+}
+
+impl Ctx<'_> {
+    fn err(
+        &self,
+        span: Range<usize>,
+        field: impl Into<String>,
+        message: impl Into<String>,
+    ) -> SceneError {
+        let (line, column) = line_column(self.text, span.start);
+        SceneError {
+            kind: SceneErrorKind::Invalid,
+            origin: self.origin.to_string(),
+            line: Some(line),
+            column: Some(column),
+            field: Some(field.into()),
+            message: message.into(),
+        }
+    }
+}
+
+type Xy = [f64; 2];
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScene {
+    name: String,
+    #[serde(default)]
+    description: String,
+    workspace: Spanned<RawWorkspace>,
+    #[serde(default)]
+    params: RawParams,
+    #[serde(default)]
+    mocap: Option<RawMocap>,
+    #[serde(default)]
+    obstacles: Vec<Spanned<RawObstacle>>,
+    robot_types: Vec<Spanned<RawRobotType>>,
+    robots: Vec<Spanned<RawRobot>>,
+    targets: Vec<Spanned<RawTarget>>,
+    collaborations: Vec<Spanned<RawCollaboration>>,
+    #[serde(default)]
+    tasks: Vec<Spanned<RawTask>>,
+    #[serde(default)]
+    rules: Vec<Spanned<RawRule>>,
+    #[serde(default)]
+    events: Vec<Spanned<RawEvent>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWorkspace {
+    min: Xy,
+    max: Xy,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawParams {
+    dt: Option<f64>,
+    proximity: Option<f64>,
+    horizon: Option<f64>,
+    delta: Option<f64>,
+    budget: Option<f64>,
+    exploration: Option<f64>,
+    epsilon: Option<f64>,
+    samples: Option<u32>,
+    alpha: Option<f64>,
+    gamma: Option<f64>,
+    seed: Option<u64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMocap {
+    /// Translation of the mocap origin in the scene frame, metres.
+    translation: [f64; 3],
+    /// Rotation about the vertical axis, degrees.
+    #[serde(default)]
+    yaw_deg: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawObstacle {
+    name: String,
+    #[serde(default)]
+    kind: String,
+    polygon: Spanned<Vec<Xy>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRobotType {
+    name: Spanned<String>,
+    max_speed: Spanned<f64>,
+    mobility: Mobility,
+    actions: Vec<Spanned<String>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRobot {
+    name: Spanned<String>,
+    #[serde(rename = "type")]
+    robot_type: Spanned<String>,
+    position: Spanned<Xy>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTarget {
+    name: Spanned<String>,
+    kind: String,
+    mobility: Mobility,
+    #[serde(default)]
+    appears_at: f64,
+    motion: Spanned<RawMotion>,
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "model", rename_all = "lowercase", deny_unknown_fields)]
+enum RawMotion {
+    Static { position: Xy },
+    Piecewise(RawRoute),
+    Smooth(RawRoute),
+}
+
+#[derive(Deserialize)]
+struct RawRoute {
+    waypoints: Vec<Xy>,
+    speed: f64,
+    #[serde(default)]
+    speed_spread: f64,
+    #[serde(default)]
+    waypoint_noise: f64,
+    #[serde(default)]
+    region_radius: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCollaboration {
+    name: Spanned<String>,
+    actions: Vec<Spanned<String>>,
+    duration: Spanned<f64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTask {
+    name: String,
+    formula: Spanned<String>,
+    #[serde(default)]
+    release: f64,
+    #[serde(default = "one")]
+    priority: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRule {
+    name: String,
+    when: Vec<String>,
+    then: Spanned<String>,
+    #[serde(default = "one")]
+    priority: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEvent {
+    at: f64,
+    observe: Vec<String>,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn pt(xy: Xy) -> Point2<f64> {
+    Point2::new(xy[0], xy[1])
+}
+
+/// Parses and validates a scene.
+pub(crate) fn parse(text: &str, origin: &str) -> Result<Scenario, SceneError> {
+    let raw: RawScene = toml::from_str(text).map_err(|e| {
+        let (line, column) = e
+            .span()
+            .map(|s| line_column(text, s.start))
+            .map_or((None, None), |(l, c)| (Some(l), Some(c)));
+        SceneError {
+            kind: SceneErrorKind::Syntax,
+            origin: origin.to_string(),
+            line,
+            column,
+            field: None,
+            message: e.message().trim().to_string(),
+        }
+    })?;
+    let cx = Ctx { text, origin };
+    convert(raw, &cx)
+}
+
+fn convert(raw: RawScene, cx: &Ctx) -> Result<Scenario, SceneError> {
+    let ws_span = raw.workspace.span();
+    let ws = raw.workspace.into_inner();
+    let workspace = Workspace {
+        min: pt(ws.min),
+        max: pt(ws.max),
+    };
+    if !(workspace.min.x < workspace.max.x && workspace.min.y < workspace.max.y) {
+        return Err(cx.err(ws_span, "workspace", "min must be below max on both axes"));
+    }
+    let params = convert_params(&raw.params, cx, ws_span.clone())?;
+    let mocap_to_scene = raw.mocap.map_or(Isometry3::identity(), |m| {
+        Isometry3::from_parts(
+            Translation3::new(m.translation[0], m.translation[1], m.translation[2]),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, m.yaw_deg.to_radians()),
+        )
+    });
+
+    let obstacles = convert_obstacles(raw.obstacles, cx)?;
+    let robot_types = convert_robot_types(raw.robot_types, cx)?;
+    let robots = convert_robots(raw.robots, &robot_types, &workspace, cx)?;
+    let targets = convert_targets(raw.targets, &workspace, cx)?;
+    let collaborations = convert_collaborations(raw.collaborations, &robot_types, cx)?;
+
+    let mut scenario = Scenario {
+        name: raw.name,
+        description: raw.description,
+        workspace,
+        obstacles,
+        robot_types,
+        robots,
+        targets,
+        collaborations,
+        tasks: Vec::new(),
+        rules: Vec::new(),
+        events: raw
+            .events
+            .into_iter()
+            .map(|e| {
+                let e = e.into_inner();
+                ObservationEvent {
+                    at: e.at,
+                    observe: e.observe,
+                }
+            })
+            .collect(),
+        mocap_to_scene,
+        params,
+    };
+    check_teams(&scenario, cx, &raw_collab_spans(cx, &scenario))?;
+    let tasks = convert_tasks(raw.tasks, &scenario, cx)?;
+    let rules = convert_rules(raw.rules, &scenario, cx)?;
+    scenario.tasks = tasks;
+    scenario.rules = rules;
+    Ok(scenario)
+}
+
+fn convert_params(p: &RawParams, cx: &Ctx, span: Range<usize>) -> Result<Params, SceneError> {
+    let d = Params::default();
+    let params = Params {
+        dt: p.dt.unwrap_or(d.dt),
+        proximity: p.proximity.unwrap_or(d.proximity),
+        horizon: p.horizon.unwrap_or(d.horizon),
+        delta: p.delta.unwrap_or(d.delta),
+        budget: p.budget.unwrap_or(d.budget),
+        exploration: p.exploration.unwrap_or(d.exploration),
+        epsilon: p.epsilon.unwrap_or(d.epsilon),
+        samples: p.samples.unwrap_or(d.samples),
+        alpha: p.alpha.unwrap_or(d.alpha),
+        gamma: p.gamma.unwrap_or(d.gamma),
+        seed: p.seed.unwrap_or(d.seed),
+    };
+    validate_params(&params)
+        .map_err(|(field, msg)| cx.err(span, format!("params.{field}"), msg))?;
+    Ok(params)
+}
+
+/// Checks parameter ranges; returns the offending field and why.
+pub fn validate_params(p: &Params) -> Result<(), (&'static str, String)> {
+    let checks: [(&'static str, bool, &str); 10] = [
+        ("dt", p.dt > 0.0 && p.dt.is_finite(), "must be positive"),
+        ("proximity", p.proximity > 0.0, "must be positive"),
+        ("horizon", p.horizon >= p.dt, "must be at least dt"),
+        ("delta", p.delta > 0.0 && p.delta < 1.0, "must be in (0, 1)"),
+        ("budget", p.budget >= 0.0, "must be >= 0"),
+        ("exploration", p.exploration > 0.0, "must be positive"),
+        (
+            "epsilon",
+            (0.0..=1.0).contains(&p.epsilon),
+            "must be in [0, 1]",
+        ),
+        ("samples", p.samples >= 1, "must be at least 1"),
+        (
+            "alpha",
+            p.alpha > 0.0 && p.alpha <= 1.0,
+            "must be in (0, 1]",
+        ),
+        ("gamma", p.gamma > 0.0, "must be positive"),
+    ];
+    for (field, ok, why) in checks {
+        if !ok {
+            return Err((field, why.to_string()));
+        }
+    }
+    Ok(())
+}
+
+fn convert_obstacles(
+    raw: Vec<Spanned<RawObstacle>>,
+    cx: &Ctx,
+) -> Result<Vec<Obstacle>, SceneError> {
+    raw.into_iter()
+        .enumerate()
+        .map(|(i, o)| {
+            let o = o.into_inner();
+            if o.polygon.get_ref().len() < 3 {
+                return Err(cx.err(
+                    o.polygon.span(),
+                    format!("obstacles[{i}].polygon"),
+                    "a polygon needs at least 3 vertices",
+                ));
+            }
+            Ok(Obstacle {
+                name: o.name,
+                kind: o.kind,
+                polygon: o.polygon.into_inner().into_iter().map(pt).collect(),
+            })
+        })
+        .collect()
+}
+
+fn convert_robot_types(
+    raw: Vec<Spanned<RawRobotType>>,
+    cx: &Ctx,
+) -> Result<Vec<RobotType>, SceneError> {
+    let mut out: Vec<RobotType> = Vec::new();
+    for (i, t) in raw.into_iter().enumerate() {
+        let t = t.into_inner();
+        if out.iter().any(|o| o.name == *t.name.get_ref()) {
+            return Err(cx.err(
+                t.name.span(),
+                format!("robot_types[{i}].name"),
+                "duplicate robot type",
+            ));
+        }
+        if !(*t.max_speed.get_ref() > 0.0) {
+            return Err(cx.err(
+                t.max_speed.span(),
+                format!("robot_types[{i}].max_speed"),
+                "must be positive",
+            ));
+        }
+        out.push(RobotType {
+            name: t.name.into_inner(),
+            max_speed: t.max_speed.into_inner(),
+            mobility: t.mobility,
+            actions: t.actions.into_iter().map(Spanned::into_inner).collect(),
+        });
+    }
+    Ok(out)
+}
+
+fn convert_robots(
+    raw: Vec<Spanned<RawRobot>>,
+    types: &[RobotType],
+    ws: &Workspace,
+    cx: &Ctx,
+) -> Result<Vec<Robot>, SceneError> {
+    let mut out: Vec<Robot> = Vec::new();
+    for (i, r) in raw.into_iter().enumerate() {
+        let r = r.into_inner();
+        if out.iter().any(|o| o.name == *r.name.get_ref()) {
+            return Err(cx.err(
+                r.name.span(),
+                format!("robots[{i}].name"),
+                "duplicate robot name",
+            ));
+        }
+        let Some(robot_type) = types.iter().position(|t| t.name == *r.robot_type.get_ref()) else {
+            let known: Vec<&str> = types.iter().map(|t| t.name.as_str()).collect();
+            return Err(cx.err(
+                r.robot_type.span(),
+                format!("robots[{i}].type"),
+                format!(
+                    "unknown robot type \"{}\" (known: {})",
+                    r.robot_type.get_ref(),
+                    known.join(", ")
+                ),
+            ));
+        };
+        let initial = pt(*r.position.get_ref());
+        if !ws.contains(&initial) {
+            return Err(cx.err(
+                r.position.span(),
+                format!("robots[{i}].position"),
+                "outside the workspace",
+            ));
+        }
+        out.push(Robot {
+            name: r.name.into_inner(),
+            robot_type,
+            initial,
+        });
+    }
+    Ok(out)
+}
+
+fn convert_targets(
+    raw: Vec<Spanned<RawTarget>>,
+    ws: &Workspace,
+    cx: &Ctx,
+) -> Result<Vec<Target>, SceneError> {
+    let mut out: Vec<Target> = Vec::new();
+    for (i, t) in raw.into_iter().enumerate() {
+        let t = t.into_inner();
+        let name = t.name.get_ref();
+        if out.iter().any(|o| o.name == *name) {
+            return Err(cx.err(
+                t.name.span(),
+                format!("targets[{i}].name"),
+                "duplicate target name",
+            ));
+        }
+        if !is_identifier(name) {
+            return Err(cx.err(
+                t.name.span(),
+                format!("targets[{i}].name"),
+                "target names must match [a-z][a-z0-9]* (they form propositions like monitor_a)",
+            ));
+        }
+        let motion_span = t.motion.span();
+        let field = format!("targets[{i}].motion");
+        let motion = match t.motion.into_inner() {
+            RawMotion::Static { position } => Motion::Static {
+                position: pt(position),
+            },
+            RawMotion::Piecewise(r) => {
+                Motion::Piecewise(convert_route(r, cx, motion_span.clone(), &field)?)
+            }
+            RawMotion::Smooth(r) => {
+                Motion::Smooth(convert_route(r, cx, motion_span.clone(), &field)?)
+            }
+        };
+        if !ws.contains(&motion.start()) {
+            return Err(cx.err(
+                motion_span,
+                field,
+                "the start position lies outside the workspace",
+            ));
+        }
+        out.push(Target {
+            name: t.name.into_inner(),
+            kind: t.kind,
+            mobility: t.mobility,
+            motion,
+            appears_at: t.appears_at,
+        });
+    }
+    Ok(out)
+}
+
+fn convert_route(
+    r: RawRoute,
+    cx: &Ctx,
+    span: Range<usize>,
+    field: &str,
+) -> Result<Route, SceneError> {
+    if r.waypoints.len() < 2 {
+        return Err(cx.err(
+            span,
+            format!("{field}.waypoints"),
+            "a route needs at least 2 waypoints",
+        ));
+    }
+    if !(r.speed > 0.0) {
+        return Err(cx.err(span, format!("{field}.speed"), "must be positive"));
+    }
+    if !(0.0..1.0).contains(&r.speed_spread) || r.waypoint_noise < 0.0 || r.region_radius < 0.0 {
+        return Err(cx.err(
+            span,
+            field.to_string(),
+            "speed_spread must be in [0, 1); waypoint_noise and region_radius must be >= 0",
+        ));
+    }
+    Ok(Route {
+        waypoints: r.waypoints.into_iter().map(pt).collect(),
+        speed: r.speed,
+        speed_spread: r.speed_spread,
+        waypoint_noise: r.waypoint_noise,
+        region_radius: r.region_radius,
+    })
+}
+
+fn is_identifier(s: &str) -> bool {
+    let mut chars = s.chars();
+    chars.next().is_some_and(|c| c.is_ascii_lowercase())
+        && chars.all(|c| c.is_ascii_lowercase() || c.is_ascii_digit())
+}
+
+fn convert_collaborations(
+    raw: Vec<Spanned<RawCollaboration>>,
+    types: &[RobotType],
+    cx: &Ctx,
+) -> Result<Vec<Collaboration>, SceneError> {
+    let mut out: Vec<Collaboration> = Vec::new();
+    for (i, c) in raw.into_iter().enumerate() {
+        let c = c.into_inner();
+        if out.iter().any(|o| o.name == *c.name.get_ref()) || !is_identifier(c.name.get_ref()) {
+            return Err(cx.err(
+                c.name.span(),
+                format!("collaborations[{i}].name"),
+                "collaboration names must be unique and match [a-z][a-z0-9]*",
+            ));
+        }
+        if c.actions.is_empty() {
+            return Err(cx.err(
+                c.name.span(),
+                format!("collaborations[{i}].actions"),
+                "needs at least one action",
+            ));
+        }
+        for (j, a) in c.actions.iter().enumerate() {
+            if !types.iter().any(|t| t.actions.contains(a.get_ref())) {
+                return Err(cx.err(
+                    a.span(),
+                    format!("collaborations[{i}].actions[{j}]"),
+                    format!("unknown action \"{}\": no robot type lists it", a.get_ref()),
+                ));
+            }
+        }
+        if !(*c.duration.get_ref() > 0.0) {
+            return Err(cx.err(
+                c.duration.span(),
+                format!("collaborations[{i}].duration"),
+                "must be positive",
+            ));
+        }
+        out.push(Collaboration {
+            name: c.name.into_inner(),
+            actions: c.actions.into_iter().map(Spanned::into_inner).collect(),
+            duration: c.duration.into_inner(),
+        });
+    }
+    Ok(out)
+}
+
+/// Finds, for each collaboration, where its name appears in the text (for team errors).
+fn raw_collab_spans(cx: &Ctx, scenario: &Scenario) -> Vec<Range<usize>> {
+    scenario
+        .collaborations
+        .iter()
+        .map(|c| {
+            let needle = format!("\"{}\"", c.name);
+            cx.text.find(&needle).map_or(0..0, |s| s..s + needle.len())
+        })
+        .collect()
+}
+
+fn check_teams(scenario: &Scenario, cx: &Ctx, spans: &[Range<usize>]) -> Result<(), SceneError> {
+    for (i, c) in scenario.collaborations.iter().enumerate() {
+        if !team_exists(scenario, &c.actions, &|_| true) {
+            return Err(cx.err(
+                spans[i].clone(),
+                format!("collaborations[{i}]"),
+                format!(
+                    "no team of distinct robots can perform \"{}\" = [{}]",
+                    c.name,
+                    c.actions.join(", ")
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn convert_tasks(
+    raw: Vec<Spanned<RawTask>>,
+    scenario: &Scenario,
+    cx: &Ctx,
+) -> Result<Vec<TaskSpec>, SceneError> {
+    let mut out = Vec::new();
+    for (i, t) in raw.into_iter().enumerate() {
+        let t = t.into_inner();
+        let field = format!("tasks[{i}].formula");
+        check_formula(scenario, &t.formula, cx, &field)?;
+        if t.release < 0.0 || !(t.priority > 0.0) {
+            return Err(cx.err(
+                t.formula.span(),
+                format!("tasks[{i}]"),
+                "release must be >= 0 and priority > 0",
+            ));
+        }
+        out.push(TaskSpec {
+            name: t.name,
+            formula: t.formula.into_inner(),
+            release: t.release,
+            priority: t.priority,
+        });
+    }
+    Ok(out)
+}
+
+fn convert_rules(
+    raw: Vec<Spanned<RawRule>>,
+    scenario: &Scenario,
+    cx: &Ctx,
+) -> Result<Vec<ReactiveRule>, SceneError> {
+    let mut out = Vec::new();
+    for (i, r) in raw.into_iter().enumerate() {
+        let r = r.into_inner();
+        check_formula(scenario, &r.then, cx, &format!("rules[{i}].then"))?;
+        out.push(ReactiveRule {
+            name: r.name,
+            when: r.when,
+            then: r.then.into_inner(),
+            priority: r.priority,
+        });
+    }
+    Ok(out)
+}
+
+/// Parses a task formula and checks its propositions against the scene.
+fn check_formula(
+    scenario: &Scenario,
+    formula: &Spanned<String>,
+    cx: &Ctx,
+    field: &str,
+) -> Result<(), SceneError> {
+    // The formula text starts one character after the opening quote of the TOML string.
+    let base = formula.span().start + 1;
+    crate::tasks::check_task_formula(scenario, formula.get_ref()).map_err(|e| {
+        let offset = base + e.column.saturating_sub(1);
+        cx.err(offset..offset, field.to_string(), e.message)
+    })
+}

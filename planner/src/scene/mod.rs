@@ -1,0 +1,407 @@
+//! The scenario model of paper section II: workspace, obstacles, robots, targets, collaborations,
+//! tasks and the planner parameters, plus the embedded scenes.
+//!
+//! A [`Scenario`] is always validated: every name it references resolves to an index, every
+//! collaboration can be performed by some team of distinct robots, and every task formula is
+//! syntactically co-safe over the scene's propositions `<collaboration>_<target>`.
+
+mod builtin;
+mod file;
+
+pub use builtin::{BUILTIN_SCENES, builtin_names, builtin_source};
+pub use file::{SceneError, SceneErrorKind};
+
+use nalgebra::{Isometry3, Point2};
+use serde::Serialize;
+
+/// A loaded and validated scenario.
+#[derive(Debug, Clone, Serialize)]
+pub struct Scenario {
+    /// Short name, e.g. `scene-1`.
+    pub name: String,
+    /// One paragraph for people.
+    pub description: String,
+    /// Axis-aligned workspace bounds in metres.
+    pub workspace: Workspace,
+    /// Obstacles: ground robots and ground targets go around them, UAVs fly over.
+    pub obstacles: Vec<Obstacle>,
+    /// Robot types (capabilities).
+    pub robot_types: Vec<RobotType>,
+    /// The robots of the team.
+    pub robots: Vec<Robot>,
+    /// Targets: moving ones and static regions (zero velocity).
+    pub targets: Vec<Target>,
+    /// Collaborations `C_k`: a list of actions by distinct robots, with a duration.
+    pub collaborations: Vec<Collaboration>,
+    /// Tasks: the static ones (`release == 0`) and timed releases.
+    pub tasks: Vec<TaskSpec>,
+    /// Reactive rules `□(φ_obs → ◇φ_rep)`.
+    pub rules: Vec<ReactiveRule>,
+    /// Scheduled observations of the simulated world (what triggers the rules).
+    pub events: Vec<ObservationEvent>,
+    /// Transform from the motion-capture frame to the scene frame (bridges use it).
+    #[serde(skip)]
+    pub mocap_to_scene: Isometry3<f64>,
+    /// Planner and simulation parameters.
+    pub params: Params,
+}
+
+/// Axis-aligned rectangular workspace.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Workspace {
+    /// Lower-left corner.
+    pub min: Point2<f64>,
+    /// Upper-right corner.
+    pub max: Point2<f64>,
+}
+
+impl Workspace {
+    /// Whether `p` lies inside the bounds (inclusive).
+    pub fn contains(&self, p: &Point2<f64>) -> bool {
+        p.x >= self.min.x && p.x <= self.max.x && p.y >= self.min.y && p.y <= self.max.y
+    }
+}
+
+/// A polygonal obstacle (a reservoir, a hill, a building block).
+#[derive(Debug, Clone, Serialize)]
+pub struct Obstacle {
+    /// Name for plots and messages.
+    pub name: String,
+    /// Free-form kind, e.g. `reservoir` or `hill`.
+    pub kind: String,
+    /// Simple polygon, counter-clockwise or clockwise, not closed (last != first).
+    pub polygon: Vec<Point2<f64>>,
+}
+
+/// How a robot moves: on the ground (around obstacles) or in the air (over them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mobility {
+    /// Ground vehicle: goes around obstacles.
+    Ground,
+    /// Aerial vehicle: flies over obstacles.
+    Air,
+}
+
+/// A robot type: speed, capabilities, mobility.
+#[derive(Debug, Clone, Serialize)]
+pub struct RobotType {
+    /// Type name, e.g. `Gf`.
+    pub name: String,
+    /// Maximum speed in m/s.
+    pub max_speed: f64,
+    /// Ground or air.
+    pub mobility: Mobility,
+    /// Actions this type can execute (`A_n`).
+    pub actions: Vec<String>,
+}
+
+/// One robot of the team.
+#[derive(Debug, Clone, Serialize)]
+pub struct Robot {
+    /// Robot name, e.g. `Gf1`.
+    pub name: String,
+    /// Index into [`Scenario::robot_types`].
+    pub robot_type: usize,
+    /// Initial position in the scene frame.
+    pub initial: Point2<f64>,
+}
+
+/// How a target moves in the simulated world and in its trajectory data sets.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "model", rename_all = "lowercase")]
+pub enum Motion {
+    /// A static region (zero velocity).
+    Static {
+        /// Where the region is.
+        position: Point2<f64>,
+    },
+    /// Piecewise uniform linear motion through waypoints (Scene-1).
+    Piecewise(Route),
+    /// Smooth motion through waypoints (Scene-2): a Catmull–Rom curve at constant speed.
+    Smooth(Route),
+}
+
+/// A nominal route: start region, waypoints, goal region, speed and noise.
+#[derive(Debug, Clone, Serialize)]
+pub struct Route {
+    /// Nominal waypoints; the first is the start region's centre, the last the goal's.
+    pub waypoints: Vec<Point2<f64>>,
+    /// Nominal speed in m/s.
+    pub speed: f64,
+    /// Relative spread of the speed between trajectories (e.g. 0.1 = ±10 %).
+    pub speed_spread: f64,
+    /// Standard deviation (m) of the Gaussian noise added to each sampled waypoint.
+    pub waypoint_noise: f64,
+    /// Radius (m) of the start and goal regions.
+    pub region_radius: f64,
+}
+
+impl Motion {
+    /// The nominal speed (0 for a static region).
+    pub fn nominal_speed(&self) -> f64 {
+        match self {
+            Motion::Static { .. } => 0.0,
+            Motion::Piecewise(r) | Motion::Smooth(r) => r.speed,
+        }
+    }
+
+    /// The nominal initial position.
+    pub fn start(&self) -> Point2<f64> {
+        match self {
+            Motion::Static { position } => *position,
+            Motion::Piecewise(r) | Motion::Smooth(r) => r.waypoints[0],
+        }
+    }
+}
+
+/// A target `m`: an animal, a suspect, a UGV, or a static region.
+#[derive(Debug, Clone, Serialize)]
+pub struct Target {
+    /// Target name as used in propositions, e.g. `a` or `s1`.
+    pub name: String,
+    /// What it is, e.g. `antelope`.
+    pub kind: String,
+    /// Whether it moves on the ground (and so goes around obstacles).
+    pub mobility: Mobility,
+    /// Motion model.
+    pub motion: Motion,
+    /// Time (s) at which the target appears in the workspace.
+    pub appears_at: f64,
+}
+
+impl Target {
+    /// Whether this target is a static region.
+    pub fn is_static(&self) -> bool {
+        matches!(self.motion, Motion::Static { .. })
+    }
+}
+
+/// A collaboration `C_k = [a_1, …, a_ℓ]` with duration `ρ(C_k)`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Collaboration {
+    /// Name used in propositions, e.g. `monitor`.
+    pub name: String,
+    /// Actions, each performed by a distinct robot.
+    pub actions: Vec<String>,
+    /// Duration ρ in seconds.
+    pub duration: f64,
+}
+
+/// A task φ_ℓ: an sc-LTL formula released at a given time.
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskSpec {
+    /// Task name, e.g. `mf-a`.
+    pub name: String,
+    /// The sc-LTL formula text.
+    pub formula: String,
+    /// Release time in seconds (0 for static tasks).
+    pub release: f64,
+    /// Priority weight α_ℓ for the weighted makespan (1 by default).
+    pub priority: f64,
+}
+
+/// A reactive rule: when the observation condition holds, the response task is released.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReactiveRule {
+    /// Rule name, e.g. `poacher`.
+    pub name: String,
+    /// Observation propositions that must all be observed at the same time.
+    pub when: Vec<String>,
+    /// Response task (sc-LTL), released once when the rule first fires.
+    pub then: String,
+    /// Priority weight of the released task.
+    pub priority: f64,
+}
+
+/// An observation the simulated world makes at a given time.
+#[derive(Debug, Clone, Serialize)]
+pub struct ObservationEvent {
+    /// Time in seconds.
+    pub at: f64,
+    /// Observation propositions that become true at that time, e.g. `poacher`.
+    pub observe: Vec<String>,
+}
+
+/// Planner and simulation parameters (paper defaults; every one can be set in the scene file
+/// and overridden on the command line).
+#[derive(Debug, Clone, Serialize)]
+pub struct Params {
+    /// Time step Δt of prediction and simulation, seconds.
+    pub dt: f64,
+    /// Proximity threshold: a robot is "at" a target within this distance, metres.
+    pub proximity: f64,
+    /// Prediction horizon, seconds.
+    pub horizon: f64,
+    /// CP failure probability δ.
+    pub delta: f64,
+    /// CP-MCTS time budget t_b, seconds.
+    pub budget: f64,
+    /// UCT exploration factor Q.
+    pub exploration: f64,
+    /// Rollout random factor ε.
+    pub epsilon: f64,
+    /// Number of sampled target trajectories z.
+    pub samples: u32,
+    /// CVaR risk level α.
+    pub alpha: f64,
+    /// Replanning trigger ratio γ.
+    pub gamma: f64,
+    /// Random seed of the run.
+    pub seed: u64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            dt: 1.0,
+            proximity: 10.0,
+            horizon: 300.0,
+            delta: 0.15,
+            budget: 10.0,
+            exploration: 1.5,
+            epsilon: 0.3,
+            samples: 50,
+            alpha: 0.05,
+            gamma: 0.2,
+            seed: 0,
+        }
+    }
+}
+
+impl Scenario {
+    /// Loads a scenario by embedded name (`scene-1`, …) or, failing that, as a TOML file path.
+    pub fn load(name_or_path: &str) -> Result<Scenario, SceneError> {
+        match builtin_source(name_or_path) {
+            Some(src) => Scenario::from_toml_str(src, &format!("<builtin {name_or_path}>")),
+            None => {
+                let text = std::fs::read_to_string(name_or_path).map_err(|e| {
+                    SceneError::io(
+                        name_or_path,
+                        format!(
+                            "cannot read scene file ({e}); embedded scenes: {}",
+                            builtin_names().join(", ")
+                        ),
+                    )
+                })?;
+                Scenario::from_toml_str(&text, name_or_path)
+            }
+        }
+    }
+
+    /// Parses and validates a scenario from TOML text; `origin` names the file in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, SceneError> {
+        file::parse(text, origin)
+    }
+
+    /// Looks up a robot by name.
+    pub fn robot_index(&self, name: &str) -> Option<usize> {
+        self.robots.iter().position(|r| r.name == name)
+    }
+
+    /// Looks up a target by name.
+    pub fn target_index(&self, name: &str) -> Option<usize> {
+        self.targets.iter().position(|t| t.name == name)
+    }
+
+    /// Looks up a collaboration by name.
+    pub fn collaboration_index(&self, name: &str) -> Option<usize> {
+        self.collaborations.iter().position(|c| c.name == name)
+    }
+
+    /// The type of robot `robot`.
+    pub fn robot_type(&self, robot: usize) -> &RobotType {
+        &self.robot_types[self.robots[robot].robot_type]
+    }
+
+    /// Whether robot `robot` can execute `action`.
+    pub fn can_do(&self, robot: usize, action: &str) -> bool {
+        self.robot_type(robot).actions.iter().any(|a| a == action)
+    }
+
+    /// Splits a proposition `<collaboration>_<target>` into (collaboration, target) indices.
+    pub fn resolve_proposition(&self, prop: &str) -> Option<(usize, usize)> {
+        self.collaborations.iter().enumerate().find_map(|(k, c)| {
+            let rest = prop.strip_prefix(c.name.as_str())?.strip_prefix('_')?;
+            self.target_index(rest).map(|m| (k, m))
+        })
+    }
+
+    /// Every proposition the scene defines, `<collaboration>_<target>`, sorted.
+    pub fn propositions(&self) -> Vec<String> {
+        let mut out: Vec<String> = self
+            .collaborations
+            .iter()
+            .flat_map(|c| {
+                self.targets
+                    .iter()
+                    .map(move |t| format!("{}_{}", c.name, t.name))
+            })
+            .collect();
+        out.sort();
+        out
+    }
+
+    /// Observation propositions used by reactive rules and events (e.g. `poacher`).
+    pub fn observation_propositions(&self) -> Vec<String> {
+        let mut out: Vec<String> = self
+            .rules
+            .iter()
+            .flat_map(|r| r.when.iter().cloned())
+            .chain(self.events.iter().flat_map(|e| e.observe.iter().cloned()))
+            .collect();
+        out.sort();
+        out.dedup();
+        out
+    }
+}
+
+/// Whether the robots can field a team of distinct robots for `actions`, each robot doing one
+/// action it is capable of (a bipartite matching; `available` filters robots).
+pub fn team_exists(
+    scenario: &Scenario,
+    actions: &[String],
+    available: &dyn Fn(usize) -> bool,
+) -> bool {
+    let n = scenario.robots.len();
+    let mut robot_of_robot_slot: Vec<Option<usize>> = vec![None; n];
+    for slot in 0..actions.len() {
+        let mut seen = vec![false; n];
+        if !augment(
+            scenario,
+            actions,
+            available,
+            slot,
+            &mut seen,
+            &mut robot_of_robot_slot,
+        ) {
+            return false;
+        }
+    }
+    true
+}
+
+fn augment(
+    scenario: &Scenario,
+    actions: &[String],
+    available: &dyn Fn(usize) -> bool,
+    slot: usize,
+    seen: &mut [bool],
+    slot_of_robot: &mut [Option<usize>],
+) -> bool {
+    for robot in 0..scenario.robots.len() {
+        if seen[robot] || !available(robot) || !scenario.can_do(robot, &actions[slot]) {
+            continue;
+        }
+        seen[robot] = true;
+        let free = match slot_of_robot[robot] {
+            None => true,
+            Some(other) => augment(scenario, actions, available, other, seen, slot_of_robot),
+        };
+        if free {
+            slot_of_robot[robot] = Some(slot);
+            return true;
+        }
+    }
+    false
+}

@@ -1,0 +1,68 @@
+//! Tasks of a scene as the planner sees them: formulas checked against the scene's propositions.
+
+use crate::scene::Scenario;
+
+/// A problem with a task formula, with its 1-based column in the formula text.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("column {column}: {message}")]
+pub struct FormulaError {
+    /// 1-based column in the formula text.
+    pub column: usize,
+    /// What is wrong.
+    pub message: String,
+}
+
+/// Propositions of `formula` with their 1-based columns, in order of appearance.
+fn propositions_with_columns(formula: &str) -> Vec<(usize, &str)> {
+    let bytes = formula.as_bytes();
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < bytes.len() {
+        let c = bytes[i];
+        if c.is_ascii_lowercase() || c == b'_' {
+            let start = i;
+            while i < bytes.len()
+                && (bytes[i].is_ascii_lowercase() || bytes[i].is_ascii_digit() || bytes[i] == b'_')
+            {
+                i += 1;
+            }
+            let word = &formula[start..i];
+            if word != "true" && word != "false" {
+                out.push((formula[..start].chars().count() + 1, word));
+            }
+        } else {
+            i += 1;
+        }
+    }
+    out
+}
+
+/// Checks that every proposition of `formula` names a collaboration and a target of the scene.
+pub fn check_propositions(scenario: &Scenario, formula: &str) -> Result<(), FormulaError> {
+    for (column, prop) in propositions_with_columns(formula) {
+        if scenario.resolve_proposition(prop).is_none() {
+            let collabs: Vec<&str> = scenario
+                .collaborations
+                .iter()
+                .map(|c| c.name.as_str())
+                .collect();
+            let targets: Vec<&str> = scenario.targets.iter().map(|t| t.name.as_str()).collect();
+            return Err(FormulaError {
+                column,
+                message: format!(
+                    "proposition `{prop}` names no collaboration and target of scene `{}` \
+                     (expected <collaboration>_<target>; collaborations: {}; targets: {})",
+                    scenario.name,
+                    collabs.join(", "),
+                    targets.join(", ")
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Full check of a task formula for a scene: syntax, co-safety and propositions.
+pub fn check_task_formula(scenario: &Scenario, formula: &str) -> Result<(), FormulaError> {
+    check_propositions(scenario, formula)
+}

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Installs, idempotently, what the test suite talks to: the real peers (ROS 1 master and rospy,
+# official LCM tools, Mesa lavapipe for wgpu, lbt as an LTL oracle) and the Python readers
+# (lcm, mcap, rosbags). Safe to run again: already-present packages are skipped.
+set -euo pipefail
+
+APT_PACKAGES=(
+  ros-core python3-rosbag python3-rospy python3-rostopic  # ROS 1: rosmaster, rospy, rostopic, rosbag
+  liblcm-bin                                              # official LCM: lcm-gen, lcm-logger
+  mesa-vulkan-drivers libvulkan1                          # lavapipe Vulkan device for wgpu
+  lbt                                                     # LTL -> Büchi translator, test oracle
+)
+PIP_PACKAGES=(lcm mcap mcap-ros1-support rosbags)
+
+missing=()
+for p in "${APT_PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "installing Debian packages: ${missing[*]}"
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+pip_missing=()
+for p in "${PIP_PACKAGES[@]}"; do
+  python3 -m pip show -q "$p" >/dev/null 2>&1 || pip_missing+=("$p")
+done
+if [ ${#pip_missing[@]} -gt 0 ]; then
+  echo "installing Python packages: ${pip_missing[*]}"
+  python3 -m pip install -q --disable-pip-version-check "${pip_missing[@]}"
+fi
+echo "test dependencies present"
