@@ -1,1 +1,75 @@
-//! gpu_rollouts
+//! The batch rollout and CVaR engine of CP-MCTS.
+//!
+//! This crate knows nothing of LTL or trees: it takes a flat [`Problem`] (robots, subtasks with
+//! precedence/exclusion bitsets, feasible groups, predicted target tracks with CP radii,
+//! obstacles, sample offsets) and a batch of partial plans, completes each plan with the
+//! ε-greedy rollout, simulates it against `z` sampled target trajectories and returns its
+//! completed assignment and the CVaR of the sampled average makespan.
+//!
+//! One semantics ([`sim`]), several backends behind [`Backend`]: [`CpuBackend`] is the
+//! reference (rayon over plans) and what CI runs by default.
+
+pub mod geometry;
+pub mod problem;
+pub mod sim;
+
+pub use geometry::ObstacleMap;
+pub use problem::{
+    Assignment, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, ProblemError, RobotState,
+    SubtaskSpec, TargetTrack,
+};
+pub use sim::PlanOutcome;
+
+use rayon::prelude::*;
+
+/// Why a backend could not run a batch.
+#[derive(Debug, thiserror::Error)]
+pub enum BackendError {
+    /// The problem or a plan is malformed.
+    #[error(transparent)]
+    Problem(#[from] ProblemError),
+    /// The device failed (lost, out of memory, …); the caller may fall back to the CPU.
+    #[error("device error: {0}")]
+    Device(String),
+}
+
+/// Something that completes and evaluates batches of partial plans.
+pub trait Backend: Send + Sync {
+    /// Human-readable name, e.g. `cpu (2 threads)` or the GPU adapter's name.
+    fn name(&self) -> String;
+
+    /// Completes and evaluates every plan of the batch against `problem`.
+    ///
+    /// The result has one [`PlanOutcome`] per plan, in order, and depends only on the inputs
+    /// (plans carry their own seeds), so results are reproducible.
+    fn run(
+        &self,
+        problem: &Problem,
+        plans: &[PlanRequest],
+    ) -> Result<Vec<PlanOutcome>, BackendError>;
+}
+
+/// The reference backend: [`sim::simulate_plan`] in parallel over plans with rayon.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CpuBackend;
+
+impl Backend for CpuBackend {
+    fn name(&self) -> String {
+        format!("cpu ({} threads)", rayon::current_num_threads())
+    }
+
+    fn run(
+        &self,
+        problem: &Problem,
+        plans: &[PlanRequest],
+    ) -> Result<Vec<PlanOutcome>, BackendError> {
+        problem.validate()?;
+        for (i, p) in plans.iter().enumerate() {
+            problem.validate_plan(i, p)?;
+        }
+        Ok(plans
+            .par_iter()
+            .map(|p| sim::simulate_plan(problem, p))
+            .collect())
+    }
+}

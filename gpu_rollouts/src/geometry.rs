@@ -1,0 +1,224 @@
+//! Obstacle-aware travel distances for ground robots.
+//!
+//! Shortest paths around polygonal obstacles bend only at convex obstacle vertices, so the map
+//! keeps a visibility graph over those vertices (pushed outward by a small margin so that paths
+//! graze rather than touch the obstacles) with all-pairs shortest distances. The distance from
+//! `p` to `q` is the straight segment when it crosses no obstacle edge, otherwise the best path
+//! `p → u ⇝ w → q` through graph nodes visible from `p` and `q`.
+
+use serde::Serialize;
+
+/// Distance used for "unreachable" inside the visibility graph.
+pub const FAR: f32 = 1.0e9;
+/// Most visibility-graph nodes a map may hold (fixed-size buffers on both backends).
+pub const MAX_NODES: usize = 64;
+
+/// Obstacle edges plus the visibility graph with all-pairs shortest distances.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct ObstacleMap {
+    /// Obstacle edges as `[x0, y0, x1, y1]`.
+    pub edges: Vec<[f32; 4]>,
+    /// Graph nodes: convex obstacle vertices pushed outward by the margin.
+    pub nodes: Vec<[f32; 2]>,
+    /// Row-major `nodes × nodes` shortest distances through the graph (`FAR` if unreachable).
+    pub dist: Vec<f32>,
+}
+
+fn sub(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
+    [a[0] - b[0], a[1] - b[1]]
+}
+
+fn cross(a: [f32; 2], b: [f32; 2]) -> f32 {
+    a[0] * b[1] - a[1] * b[0]
+}
+
+fn norm(a: [f32; 2]) -> f32 {
+    (a[0] * a[0] + a[1] * a[1]).sqrt()
+}
+
+/// Euclidean distance.
+pub fn distance(a: [f32; 2], b: [f32; 2]) -> f32 {
+    norm(sub(a, b))
+}
+
+/// Whether segments `ab` and `cd` cross properly (touching does not count).
+pub fn segments_cross(a: [f32; 2], b: [f32; 2], c: [f32; 2], d: [f32; 2]) -> bool {
+    let d1 = cross(sub(b, a), sub(c, a));
+    let d2 = cross(sub(b, a), sub(d, a));
+    let d3 = cross(sub(d, c), sub(a, c));
+    let d4 = cross(sub(d, c), sub(b, c));
+    d1 * d2 < 0.0 && d3 * d4 < 0.0
+}
+
+impl ObstacleMap {
+    /// Builds the map from simple polygons (any orientation); `margin` pushes graph nodes
+    /// outward from their vertex, in metres.
+    pub fn new(polygons: &[Vec<[f32; 2]>], margin: f32) -> ObstacleMap {
+        let mut edges = Vec::new();
+        let mut nodes = Vec::new();
+        for poly in polygons.iter().filter(|p| p.len() >= 3) {
+            let n = poly.len();
+            let area: f32 = (0..n).map(|i| cross(poly[i], poly[(i + 1) % n])).sum();
+            for i in 0..n {
+                let (prev, v, next) = (poly[(i + n - 1) % n], poly[i], poly[(i + 1) % n]);
+                edges.push([v[0], v[1], next[0], next[1]]);
+                // Only convex vertices can be bends of a shortest path.
+                if cross(sub(v, prev), sub(next, v)) * area <= 0.0 {
+                    continue;
+                }
+                let (a, b) = (sub(prev, v), sub(next, v));
+                let (la, lb) = (norm(a).max(1e-12), norm(b).max(1e-12));
+                let bis = [-(a[0] / la + b[0] / lb), -(a[1] / la + b[1] / lb)];
+                let lbis = norm(bis).max(1e-12);
+                nodes.push([v[0] + margin * bis[0] / lbis, v[1] + margin * bis[1] / lbis]);
+            }
+        }
+        let mut map = ObstacleMap {
+            edges,
+            nodes,
+            dist: Vec::new(),
+        };
+        map.dist = map.all_pairs();
+        map
+    }
+
+    /// Whether the straight segment `ab` crosses no obstacle edge.
+    pub fn visible(&self, a: [f32; 2], b: [f32; 2]) -> bool {
+        !self
+            .edges
+            .iter()
+            .any(|e| segments_cross(a, b, [e[0], e[1]], [e[2], e[3]]))
+    }
+
+    fn all_pairs(&self) -> Vec<f32> {
+        let v = self.nodes.len();
+        let mut d = vec![FAR; v * v];
+        for i in 0..v {
+            d[i * v + i] = 0.0;
+            for j in (i + 1)..v {
+                if self.visible(self.nodes[i], self.nodes[j]) {
+                    let l = distance(self.nodes[i], self.nodes[j]);
+                    d[i * v + j] = l;
+                    d[j * v + i] = l;
+                }
+            }
+        }
+        for k in 0..v {
+            for i in 0..v {
+                for j in 0..v {
+                    let via = d[i * v + k] + d[k * v + j];
+                    if via < d[i * v + j] {
+                        d[i * v + j] = via;
+                    }
+                }
+            }
+        }
+        d
+    }
+
+    /// Precomputes, for a fixed start `p`, the shortest distance from `p` to every graph node.
+    pub fn from_source(&self, p: [f32; 2]) -> SourceDistances {
+        let v = self.nodes.len().min(MAX_NODES);
+        let mut to_node = [FAR; MAX_NODES];
+        for (u, &node) in self.nodes.iter().enumerate().take(v) {
+            if self.visible(p, node) {
+                let first = distance(p, node);
+                for w in 0..v {
+                    let total = first + self.dist[u * v + w];
+                    if total < to_node[w] {
+                        to_node[w] = total;
+                    }
+                }
+            }
+        }
+        SourceDistances { source: p, to_node }
+    }
+
+    /// Ground travel distance from the source of `from` to `q`.
+    ///
+    /// When `q` sees no graph node (it lies inside an obstacle), the last leg is taken straight:
+    /// the robot gets as close as the obstacle lets it, which keeps the distance finite.
+    pub fn distance_from(&self, from: &SourceDistances, q: [f32; 2]) -> f32 {
+        if self.edges.is_empty() || self.visible(from.source, q) {
+            return distance(from.source, q);
+        }
+        let mut best = FAR;
+        let mut fallback = FAR;
+        for (w, &node) in self.nodes.iter().enumerate().take(MAX_NODES) {
+            let total = from.to_node[w] + distance(node, q);
+            if total < fallback {
+                fallback = total;
+            }
+            if total < best && self.visible(node, q) {
+                best = total;
+            }
+        }
+        if best < FAR {
+            best
+        } else if fallback < FAR {
+            fallback
+        } else {
+            distance(from.source, q)
+        }
+    }
+}
+
+/// Distances from one start point to every node of an [`ObstacleMap`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SourceDistances {
+    /// The start point.
+    pub source: [f32; 2],
+    /// Shortest distance from the start to each node (entries past the node count are `FAR`).
+    pub to_node: [f32; MAX_NODES],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(cx: f32, cy: f32, h: f32) -> Vec<[f32; 2]> {
+        vec![
+            [cx - h, cy - h],
+            [cx + h, cy - h],
+            [cx + h, cy + h],
+            [cx - h, cy + h],
+        ]
+    }
+
+    #[test]
+    fn straight_when_nothing_blocks() {
+        let map = ObstacleMap::new(&[square(50.0, 50.0, 10.0)], 0.5);
+        let src = map.from_source([0.0, 0.0]);
+        assert!((map.distance_from(&src, [100.0, 0.0]) - 100.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn goes_around_a_square_never_through() {
+        let map = ObstacleMap::new(&[square(50.0, 0.0, 10.0)], 0.5);
+        let src = map.from_source([0.0, 0.0]);
+        let d = map.distance_from(&src, [100.0, 0.0]);
+        // Through the square would be 100; around it via two corners pushed out diagonally by
+        // the margin (c = 0.5/√2) it is 2·sqrt((40 − c)² + (10 + c)²) + 20 + 2c ≈ 102.66.
+        let c = 0.5 / 2f32.sqrt();
+        let around =
+            2.0 * ((40.0 - c) * (40.0 - c) + (10.0 + c) * (10.0 + c)).sqrt() + 20.0 + 2.0 * c;
+        assert!(d > 100.5, "went through the obstacle: {d}");
+        assert!((d - around).abs() < 0.05, "expected {around}, got {d}");
+    }
+
+    #[test]
+    fn concave_vertices_are_not_nodes() {
+        // An L-shape has one reflex vertex.
+        let l = vec![
+            [0.0, 0.0],
+            [20.0, 0.0],
+            [20.0, 10.0],
+            [10.0, 10.0],
+            [10.0, 20.0],
+            [0.0, 20.0],
+        ];
+        let map = ObstacleMap::new(&[l], 0.5);
+        assert_eq!(map.nodes.len(), 5);
+        assert_eq!(map.edges.len(), 6);
+    }
+}

@@ -1,0 +1,270 @@
+//! The flat, GPU-friendly description of one planning problem and of the plans to roll out.
+//!
+//! Everything is `f32` and index-based so that the CPU reference and the compute shaders read
+//! the same numbers. The planner builds a [`Problem`] once per search (robots, subtasks,
+//! feasible groups, predicted target paths, CP radii, obstacles, sample offsets) and then sends
+//! many [`PlanRequest`]s against it.
+
+use serde::Serialize;
+
+use crate::geometry::ObstacleMap;
+
+/// Most subtasks one problem may hold (precedence and exclusion are 64-bit masks).
+pub const MAX_SUBTASKS: usize = 64;
+/// Most robots one problem may hold (group membership is a 64-bit mask).
+pub const MAX_ROBOTS: usize = 64;
+
+/// A robot's state at the planning time.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RobotState {
+    /// Maximum speed, m/s.
+    pub speed: f32,
+    /// Ground robots travel around obstacles; aerial robots fly straight.
+    pub ground: bool,
+    /// Position when it becomes free.
+    pub position: [f32; 2],
+    /// Time at which it is free to leave (≥ the problem's `t0`).
+    pub free_at: f32,
+}
+
+/// One subtask to be assigned.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SubtaskSpec {
+    /// Index of its target.
+    pub target: u32,
+    /// Duration ρ of its collaboration, s.
+    pub duration: f32,
+    /// Weight in the (weighted) average makespan.
+    pub weight: f32,
+    /// It cannot start before this time (release, exclusion with work in progress).
+    pub earliest_start: f32,
+    /// Bitset of subtasks that must start before this one starts (≼).
+    pub predecessors: u64,
+    /// Bitset of subtasks that must not overlap this one in time (≠).
+    pub exclusive: u64,
+    /// First feasible group of this subtask in [`Problem::groups`].
+    pub group_start: u32,
+    /// Number of feasible groups.
+    pub group_count: u32,
+}
+
+/// A target's predicted motion: `steps` positions and CP radii at `t0 + h·dt`, h = 0..steps.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TargetTrack {
+    /// Predicted positions Ŷ, one per step.
+    pub path: Vec<[f32; 2]>,
+    /// CP radii G, one per step (finite; the planner clamps +∞).
+    pub radius: Vec<f32>,
+    /// Upper bound on the speed of any sampled trajectory of this target, m/s.
+    pub max_speed: f32,
+}
+
+/// One planning problem.
+#[derive(Debug, Clone, Serialize)]
+pub struct Problem {
+    /// Planning time, s.
+    pub t0: f32,
+    /// Step of target tracks, s.
+    pub dt: f32,
+    /// A robot is at a target within this distance, m.
+    pub proximity: f32,
+    /// Robots.
+    pub robots: Vec<RobotState>,
+    /// Subtasks.
+    pub subtasks: Vec<SubtaskSpec>,
+    /// Feasible robot groups, each a bitset of robots, grouped per subtask.
+    pub groups: Vec<u64>,
+    /// Target tracks (all with the same number of steps).
+    pub targets: Vec<TargetTrack>,
+    /// Obstacles for ground travel.
+    pub obstacles: ObstacleMap,
+    /// Sample offsets in units of the CP radius, `samples × targets`, row-major by sample.
+    /// Sample `s` of target `m` at step `h` is `path[h] + radius[h] · offset[s][m]`; offsets lie
+    /// in the unit disc (uniform), and the same offsets serve every plan (common random numbers).
+    pub sample_offsets: Vec<[f32; 2]>,
+    /// Number of samples z.
+    pub samples: u32,
+    /// CVaR risk level α.
+    pub alpha: f32,
+    /// Rollout random factor ε.
+    pub epsilon: f32,
+}
+
+/// One assignment step: subtask `subtask` to the group `group` (an index into `Problem::groups`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+pub struct Assignment {
+    /// Subtask index.
+    pub subtask: u16,
+    /// Group index into [`Problem::groups`].
+    pub group: u32,
+}
+
+/// A partial plan to complete and evaluate.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct PlanRequest {
+    /// Assigned steps in order (each robot executes its subtasks in this order).
+    pub assigned: Vec<Assignment>,
+    /// Seed of this plan's rollout randomness.
+    pub seed: u32,
+}
+
+/// A problem that violates the format's invariants.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProblemError {
+    /// Too many subtasks or robots for the bitsets.
+    #[error("{what}: {count} exceeds the limit of {limit}")]
+    TooLarge {
+        /// What overflowed.
+        what: &'static str,
+        /// How many there are.
+        count: usize,
+        /// The limit.
+        limit: usize,
+    },
+    /// An index or size is inconsistent.
+    #[error("inconsistent problem: {0}")]
+    Inconsistent(String),
+    /// A subtask has no feasible group.
+    #[error("subtask {0} has no feasible robot group")]
+    NoGroup(usize),
+    /// A plan request is malformed.
+    #[error("plan {plan}: {message}")]
+    BadPlan {
+        /// Index of the plan in the batch.
+        plan: usize,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl Problem {
+    /// Number of steps in every target track.
+    pub fn steps(&self) -> usize {
+        self.targets.first().map_or(0, |t| t.path.len())
+    }
+
+    /// Robots of group `g` as indices.
+    pub fn group_members(&self, g: u32) -> impl Iterator<Item = usize> + '_ {
+        let mask = self.groups[g as usize];
+        (0..self.robots.len()).filter(move |n| mask & (1u64 << n) != 0)
+    }
+
+    /// Checks sizes and indices so that backends can index without checks.
+    pub fn validate(&self) -> Result<(), ProblemError> {
+        let too_large = |what, count, limit| ProblemError::TooLarge { what, count, limit };
+        if self.subtasks.len() > MAX_SUBTASKS {
+            return Err(too_large("subtasks", self.subtasks.len(), MAX_SUBTASKS));
+        }
+        if self.robots.len() > MAX_ROBOTS {
+            return Err(too_large("robots", self.robots.len(), MAX_ROBOTS));
+        }
+        let steps = self.steps();
+        if steps == 0 && !self.targets.is_empty() {
+            return Err(ProblemError::Inconsistent("target tracks are empty".into()));
+        }
+        for (m, t) in self.targets.iter().enumerate() {
+            if t.path.len() != steps || t.radius.len() != steps {
+                return Err(ProblemError::Inconsistent(format!(
+                    "target {m}: track length differs"
+                )));
+            }
+            if t.radius.iter().any(|r| !r.is_finite() || *r < 0.0) {
+                return Err(ProblemError::Inconsistent(format!(
+                    "target {m}: radius not finite"
+                )));
+            }
+        }
+        let subtask_mask = if self.subtasks.len() == 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.subtasks.len()) - 1
+        };
+        let robot_mask = if self.robots.len() == 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.robots.len()) - 1
+        };
+        for (j, s) in self.subtasks.iter().enumerate() {
+            if s.target as usize >= self.targets.len() {
+                return Err(ProblemError::Inconsistent(format!(
+                    "subtask {j}: no target {}",
+                    s.target
+                )));
+            }
+            if s.group_count == 0 {
+                return Err(ProblemError::NoGroup(j));
+            }
+            let end = s.group_start as usize + s.group_count as usize;
+            if end > self.groups.len() {
+                return Err(ProblemError::Inconsistent(format!(
+                    "subtask {j}: groups out of range"
+                )));
+            }
+            if (s.predecessors | s.exclusive) & !subtask_mask != 0 || s.predecessors & (1 << j) != 0
+            {
+                return Err(ProblemError::Inconsistent(format!(
+                    "subtask {j}: bad relation mask"
+                )));
+            }
+            if !(s.duration >= 0.0) {
+                return Err(ProblemError::Inconsistent(format!(
+                    "subtask {j}: negative duration"
+                )));
+            }
+        }
+        if self.groups.iter().any(|g| *g == 0 || g & !robot_mask != 0) {
+            return Err(ProblemError::Inconsistent(
+                "a group names no or unknown robots".into(),
+            ));
+        }
+        let v = self.obstacles.nodes.len();
+        if v > crate::geometry::MAX_NODES || self.obstacles.dist.len() != v * v {
+            return Err(ProblemError::Inconsistent(format!(
+                "obstacle graph: {v} nodes (at most {}) with a {v}×{v} distance table",
+                crate::geometry::MAX_NODES
+            )));
+        }
+        if self.samples == 0
+            || self.sample_offsets.len() != self.samples as usize * self.targets.len()
+        {
+            return Err(ProblemError::Inconsistent(
+                "sample offsets must be samples × targets".into(),
+            ));
+        }
+        if !(self.alpha > 0.0 && self.alpha <= 1.0) || !(0.0..=1.0).contains(&self.epsilon) {
+            return Err(ProblemError::Inconsistent(
+                "alpha must be in (0,1], epsilon in [0,1]".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Checks one plan request: valid indices, no repeats, precedence respected in order.
+    pub fn validate_plan(&self, index: usize, plan: &PlanRequest) -> Result<(), ProblemError> {
+        let bad = |message: String| ProblemError::BadPlan {
+            plan: index,
+            message,
+        };
+        let mut assigned = 0u64;
+        for a in &plan.assigned {
+            let j = a.subtask as usize;
+            let Some(s) = self.subtasks.get(j) else {
+                return Err(bad(format!("no subtask {j}")));
+            };
+            if assigned & (1 << j) != 0 {
+                return Err(bad(format!("subtask {j} assigned twice")));
+            }
+            if s.predecessors & !assigned != 0 {
+                return Err(bad(format!("subtask {j} assigned before its predecessors")));
+            }
+            if a.group < s.group_start || a.group >= s.group_start + s.group_count {
+                return Err(bad(format!(
+                    "group {} is not feasible for subtask {j}",
+                    a.group
+                )));
+            }
+            assigned |= 1 << j;
+        }
+        Ok(())
+    }
+}

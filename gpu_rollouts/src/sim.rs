@@ -1,0 +1,418 @@
+//! The reference semantics of rollout, stepwise plan simulation and CVaR.
+//!
+//! Both backends implement exactly this file; the WGSL in `shaders/` mirrors it line by line.
+//!
+//! **Simulation.** Subtasks are executed in assignment order (each robot does its subtasks in
+//! the order they were appended to its local plan). Time is discretised at the problem's `dt`:
+//! a robot that is free at `free` at position `p` reaches target `m` at the first step time
+//! `t_h ≥ free` with `d(p, Y_m(t_h)) ≤ v·(t_h − free) + proximity`, where `d` is the straight
+//! distance for UAVs and the obstacle-aware distance for ground robots; it moves at max speed
+//! toward where the target is, and then stays with the target. Past the end of the track the
+//! target rests at its last position. A subtask starts when every robot of its group has arrived
+//! (collaborators wait, a solo robot never waits for anyone), when its predecessors have
+//! started (≼), not before its earliest start, and outside the intervals of exclusive subtasks
+//! already scheduled (≠). It lasts its duration; its robots are then free at the target's
+//! position at the end time.
+//!
+//! **Samples.** Sample `s` of target `m` is `Ŷ_m(h) + G_m(h)·o[s][m]` with one offset `o` per
+//! sample and target, uniform in the unit disc: each sampled path stays inside the conformal
+//! region at every step, and its deviation grows with the region. All plans share the offsets.
+//!
+//! **Metric.** Per sample, the weighted average over subtasks of `end − t0`; over samples,
+//! CVaR_α by the fractional tail estimator.
+
+use crate::geometry::SourceDistances;
+use crate::problem::{Assignment, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, RobotState};
+
+/// One round of the PCG hash (Jarzynski & Olano 2020): a good 32-bit mixer, cheap in WGSL.
+pub fn pcg_hash(x: u32) -> u32 {
+    let state = x.wrapping_mul(747_796_405).wrapping_add(2_891_336_453);
+    let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277_803_737);
+    (word >> 22) ^ word
+}
+
+/// Counter-based random stream: the `k`-th draw depends only on the seed and `k`.
+#[derive(Debug, Clone, Copy)]
+pub struct Stream {
+    key: u32,
+    counter: u32,
+}
+
+impl Stream {
+    /// A stream for `seed`.
+    pub fn new(seed: u32) -> Stream {
+        Stream {
+            key: pcg_hash(seed),
+            counter: 0,
+        }
+    }
+
+    /// Next 32 random bits.
+    pub fn next_u32(&mut self) -> u32 {
+        let v = pcg_hash(self.key ^ pcg_hash(self.counter));
+        self.counter = self.counter.wrapping_add(1);
+        v
+    }
+
+    /// Uniform in [0, 1) with 24 bits.
+    pub fn next_f32(&mut self) -> f32 {
+        (self.next_u32() >> 8) as f32 * (1.0 / 16_777_216.0)
+    }
+
+    /// Uniform index in `0..n` (`n ≥ 1`).
+    pub fn below(&mut self, n: u32) -> u32 {
+        ((self.next_f32() * n as f32) as u32).min(n - 1)
+    }
+}
+
+/// Execution state while a plan is simulated.
+#[derive(Debug, Clone)]
+pub struct SimState {
+    /// Position of each robot when it is next free.
+    pub position: [[f32; 2]; MAX_ROBOTS],
+    /// Time each robot is next free.
+    pub free_at: [f32; MAX_ROBOTS],
+    /// Start time of each scheduled subtask.
+    pub start: [f32; MAX_SUBTASKS],
+    /// End time of each scheduled subtask.
+    pub end: [f32; MAX_SUBTASKS],
+    /// Bitset of scheduled subtasks.
+    pub scheduled: u64,
+}
+
+impl SimState {
+    /// The state at the planning time.
+    pub fn initial(problem: &Problem) -> SimState {
+        let mut s = SimState {
+            position: [[0.0; 2]; MAX_ROBOTS],
+            free_at: [0.0; MAX_ROBOTS],
+            start: [0.0; MAX_SUBTASKS],
+            end: [0.0; MAX_SUBTASKS],
+            scheduled: 0,
+        };
+        for (n, r) in problem.robots.iter().enumerate() {
+            s.position[n] = r.position;
+            s.free_at[n] = r.free_at.max(problem.t0);
+        }
+        s
+    }
+}
+
+/// Position of target `m` at step `h` (clamped to the track) for sample offset `offset`.
+pub fn target_at(problem: &Problem, m: usize, h: usize, offset: [f32; 2]) -> [f32; 2] {
+    let track = &problem.targets[m];
+    let h = h.min(track.path.len() - 1);
+    let (p, g) = (track.path[h], track.radius[h]);
+    [p[0] + g * offset[0], p[1] + g * offset[1]]
+}
+
+/// The step index nearest to time `t`, clamped to the track.
+fn step_of(problem: &Problem, t: f32) -> usize {
+    let h = ((t - problem.t0) / problem.dt).round();
+    if h <= 0.0 {
+        0
+    } else {
+        (h as usize).min(problem.steps().saturating_sub(1))
+    }
+}
+
+/// Travel distance for robot `r` from `from` to `q` (obstacle-aware for ground robots).
+fn travel(
+    problem: &Problem,
+    r: &RobotState,
+    from: &Option<SourceDistances>,
+    p: [f32; 2],
+    q: [f32; 2],
+) -> f32 {
+    match from {
+        Some(src) if r.ground => problem.obstacles.distance_from(src, q),
+        _ => crate::geometry::distance(p, q),
+    }
+}
+
+/// Earliest time robot `n` (free at `free` at `p`) reaches target `m` under sample `offset`.
+pub fn arrival(
+    problem: &Problem,
+    n: usize,
+    p: [f32; 2],
+    free: f32,
+    m: usize,
+    offset: [f32; 2],
+) -> f32 {
+    let r = &problem.robots[n];
+    let steps = problem.steps();
+    let track = &problem.targets[m];
+    let (t0, dt, prox, v) = (problem.t0, problem.dt, problem.proximity, r.speed);
+    let first = ((free - t0) / dt).ceil().max(0.0) as usize;
+    let src =
+        (r.ground && !problem.obstacles.edges.is_empty()).then(|| problem.obstacles.from_source(p));
+    if first < steps {
+        // Jump ahead: before this step the target cannot be within reach (it moves at most
+        // `max_speed`), so no step is skipped that could have been the answer.
+        let t_first = t0 + first as f32 * dt;
+        let d0 = crate::geometry::distance(p, target_at(problem, m, first, offset));
+        let gap = (d0 - prox - v * (t_first - free)) / (v + track.max_speed);
+        let skip = if gap > dt {
+            (gap / dt).floor() as usize - 1
+        } else {
+            0
+        };
+        for h in (first + skip)..steps {
+            let t = t0 + h as f32 * dt;
+            let q = target_at(problem, m, h, offset);
+            let reach = v * (t - free) + prox;
+            if crate::geometry::distance(p, q) <= reach && travel(problem, r, &src, p, q) <= reach {
+                return t;
+            }
+        }
+    }
+    // Past the track the target rests at its last position.
+    let last = steps.saturating_sub(1);
+    let q = target_at(problem, m, last, offset);
+    let d = travel(problem, r, &src, p, q);
+    let t_last = t0 + last as f32 * dt;
+    (free + ((d - prox).max(0.0)) / v).max(t_last).max(free)
+}
+
+/// Start time of subtask `j` by `group` given arrivals, precedence and exclusion.
+fn start_time(problem: &Problem, state: &SimState, j: usize, latest_arrival: f32) -> f32 {
+    let s = &problem.subtasks[j];
+    let mut start = s.earliest_start.max(latest_arrival);
+    let mut preds = s.predecessors;
+    while preds != 0 {
+        let i = preds.trailing_zeros() as usize;
+        start = start.max(state.start[i]);
+        preds &= preds - 1;
+    }
+    // Push past every overlapping exclusive interval until none overlaps.
+    let exclusive = s.exclusive & state.scheduled;
+    loop {
+        let mut moved = false;
+        let mut rest = exclusive;
+        while rest != 0 {
+            let i = rest.trailing_zeros() as usize;
+            rest &= rest - 1;
+            if start < state.end[i] && start + s.duration > state.start[i] {
+                start = state.end[i];
+                moved = true;
+            }
+        }
+        if !moved {
+            return start;
+        }
+    }
+}
+
+/// Schedules assignment `a` under sample `offset`, updating `state`.
+pub fn apply(
+    problem: &Problem,
+    state: &mut SimState,
+    a: Assignment,
+    offset_of: &dyn Fn(usize) -> [f32; 2],
+) {
+    let j = a.subtask as usize;
+    let m = problem.subtasks[j].target as usize;
+    let offset = offset_of(m);
+    let mut latest = problem.t0;
+    for n in problem.group_members(a.group) {
+        latest = latest.max(arrival(
+            problem,
+            n,
+            state.position[n],
+            state.free_at[n],
+            m,
+            offset,
+        ));
+    }
+    let start = start_time(problem, state, j, latest);
+    let end = start + problem.subtasks[j].duration;
+    let at_end = target_at(problem, m, step_of(problem, end), offset);
+    for n in problem.group_members(a.group) {
+        state.position[n] = at_end;
+        state.free_at[n] = end;
+    }
+    state.start[j] = start;
+    state.end[j] = end;
+    state.scheduled |= 1 << j;
+}
+
+/// Weighted average of `end − t0` over all subtasks of a fully scheduled state.
+pub fn average_makespan(problem: &Problem, state: &SimState) -> f32 {
+    let (mut sum, mut weights) = (0.0f32, 0.0f32);
+    for (j, s) in problem.subtasks.iter().enumerate() {
+        sum += s.weight * (state.end[j] - problem.t0);
+        weights += s.weight;
+    }
+    if weights > 0.0 { sum / weights } else { 0.0 }
+}
+
+/// Schedule of a (partial) plan on the predicted paths (no sample offset).
+pub fn nominal_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState {
+    let mut state = SimState::initial(problem);
+    for &a in assigned {
+        apply(problem, &mut state, a, &|_| [0.0, 0.0]);
+    }
+    state
+}
+
+/// Completes `plan` with the ε-greedy rollout: the next subtask is drawn uniformly among the
+/// ready ones; with probability ε its group is drawn uniformly among the feasible groups,
+/// otherwise the group that can start it earliest on the predicted paths is taken (the first
+/// one on ties).
+pub fn rollout(problem: &Problem, plan: &PlanRequest) -> Vec<Assignment> {
+    let mut rng = Stream::new(plan.seed);
+    let mut state = nominal_schedule(problem, &plan.assigned);
+    let mut out = plan.assigned.clone();
+    let all = if problem.subtasks.len() == 64 {
+        u64::MAX
+    } else {
+        (1u64 << problem.subtasks.len()) - 1
+    };
+    while state.scheduled != all {
+        let mut ready = 0u64;
+        let mut rest = all & !state.scheduled;
+        while rest != 0 {
+            let j = rest.trailing_zeros() as usize;
+            rest &= rest - 1;
+            if problem.subtasks[j].predecessors & !state.scheduled == 0 {
+                ready |= 1 << j;
+            }
+        }
+        let j = nth_set_bit(ready, rng.below(ready.count_ones()));
+        let s = &problem.subtasks[j];
+        let group = if rng.next_f32() < problem.epsilon {
+            s.group_start + rng.below(s.group_count)
+        } else {
+            earliest_group(problem, &state, j)
+        };
+        let a = Assignment {
+            subtask: j as u16,
+            group,
+        };
+        apply(problem, &mut state, a, &|_| [0.0, 0.0]);
+        out.push(a);
+    }
+    out
+}
+
+fn nth_set_bit(mut mask: u64, n: u32) -> usize {
+    for _ in 0..n {
+        mask &= mask - 1;
+    }
+    mask.trailing_zeros() as usize
+}
+
+/// The feasible group of subtask `j` that starts it earliest on the predicted paths.
+pub fn earliest_group(problem: &Problem, state: &SimState, j: usize) -> u32 {
+    let s = &problem.subtasks[j];
+    let m = s.target as usize;
+    let mut arrivals = [f32::NAN; MAX_ROBOTS];
+    let mut best = (f32::INFINITY, s.group_start);
+    for g in s.group_start..s.group_start + s.group_count {
+        let mut latest = problem.t0;
+        for n in problem.group_members(g) {
+            if arrivals[n].is_nan() {
+                arrivals[n] = arrival(
+                    problem,
+                    n,
+                    state.position[n],
+                    state.free_at[n],
+                    m,
+                    [0.0, 0.0],
+                );
+            }
+            latest = latest.max(arrivals[n]);
+        }
+        let start = start_time(problem, state, j, latest);
+        if start < best.0 {
+            best = (start, g);
+        }
+    }
+    best.1
+}
+
+/// CVaR_α of `losses` by the fractional tail estimator: with the losses sorted in decreasing
+/// order and k = α·z, `[Σ_{i≤⌊k⌋} L_i + (k − ⌊k⌋)·L_{⌊k⌋+1}] / k`. Sorts `losses` in place.
+pub fn cvar(losses: &mut [f32], alpha: f32) -> f32 {
+    if losses.is_empty() {
+        return 0.0;
+    }
+    losses.sort_by(|a, b| b.total_cmp(a));
+    let k = (alpha * losses.len() as f32).max(f32::MIN_POSITIVE);
+    let whole = (k.floor() as usize).min(losses.len());
+    let mut sum: f32 = losses[..whole].iter().sum();
+    if whole < losses.len() {
+        sum += (k - whole as f32) * losses[whole];
+    }
+    sum / k
+}
+
+/// The result of simulating one plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanOutcome {
+    /// The completed assignment.
+    pub assignment: Vec<Assignment>,
+    /// CVaR_α of the sampled average makespan (η).
+    pub cvar: f32,
+    /// Mean of the sampled average makespan.
+    pub mean: f32,
+    /// Average makespan on the predicted paths (no offsets).
+    pub nominal: f32,
+}
+
+/// Rollout + z-sample evaluation + CVaR for one plan: the unit of work of every backend.
+pub fn simulate_plan(problem: &Problem, plan: &PlanRequest) -> PlanOutcome {
+    let assignment = rollout(problem, plan);
+    let targets = problem.targets.len();
+    let mut losses = Vec::with_capacity(problem.samples as usize);
+    for s in 0..problem.samples as usize {
+        let mut state = SimState::initial(problem);
+        let offsets = &problem.sample_offsets[s * targets..(s + 1) * targets];
+        for &a in &assignment {
+            apply(problem, &mut state, a, &|m| offsets[m]);
+        }
+        losses.push(average_makespan(problem, &state));
+    }
+    let mean = losses.iter().sum::<f32>() / losses.len().max(1) as f32;
+    let nominal = average_makespan(problem, &nominal_schedule(problem, &assignment));
+    let cvar = cvar(&mut losses, problem.alpha);
+    PlanOutcome {
+        assignment,
+        cvar,
+        mean,
+        nominal,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cvar_matches_the_fractional_tail_formula() {
+        // z = 50, α = 0.05 → k = 2.5: (L1 + L2 + 0.5·L3) / 2.5.
+        let mut losses: Vec<f32> = (1..=50).map(|i| i as f32).collect();
+        let expected = (50.0 + 49.0 + 0.5 * 48.0) / 2.5;
+        assert!((cvar(&mut losses, 0.05) - expected).abs() < 1e-4);
+        // α = 1 is the mean.
+        let mut losses: Vec<f32> = vec![1.0, 2.0, 3.0, 6.0];
+        assert!((cvar(&mut losses, 1.0) - 3.0).abs() < 1e-6);
+        // α = 0.5 over 4 → k = 2: mean of the two largest.
+        let mut losses: Vec<f32> = vec![6.0, 1.0, 3.0, 2.0];
+        assert!((cvar(&mut losses, 0.5) - 4.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn stream_is_deterministic_and_roughly_uniform() {
+        let mut a = Stream::new(7);
+        let mut b = Stream::new(7);
+        let xs: Vec<f32> = (0..10_000).map(|_| a.next_f32()).collect();
+        let ys: Vec<f32> = (0..10_000).map(|_| b.next_f32()).collect();
+        assert_eq!(xs, ys);
+        let mean = xs.iter().sum::<f32>() / xs.len() as f32;
+        assert!((mean - 0.5).abs() < 0.02, "mean {mean}");
+        let mut c = Stream::new(8);
+        assert_ne!(c.next_u32(), Stream::new(7).next_u32());
+        assert!((0..1000).all(|_| c.below(3) < 3));
+    }
+}

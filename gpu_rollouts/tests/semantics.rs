@@ -1,0 +1,241 @@
+//! The simulation semantics the planner relies on, on tiny hand-made problems.
+
+use gpu_rollouts::sim::{self, nominal_schedule};
+use gpu_rollouts::{
+    Assignment, Backend, CpuBackend, ObstacleMap, PlanRequest, Problem, RobotState, SubtaskSpec,
+    TargetTrack,
+};
+
+fn robot(x: f32, y: f32, speed: f32, ground: bool) -> RobotState {
+    RobotState {
+        speed,
+        ground,
+        position: [x, y],
+        free_at: 0.0,
+    }
+}
+
+fn static_target(x: f32, y: f32, steps: usize) -> TargetTrack {
+    TargetTrack {
+        path: vec![[x, y]; steps],
+        radius: vec![0.0; steps],
+        max_speed: 0.0,
+    }
+}
+
+fn subtask(target: u32, duration: f32, groups: (u32, u32)) -> SubtaskSpec {
+    SubtaskSpec {
+        target,
+        duration,
+        weight: 1.0,
+        earliest_start: 0.0,
+        predecessors: 0,
+        exclusive: 0,
+        group_start: groups.0,
+        group_count: groups.1,
+    }
+}
+
+fn problem(
+    robots: Vec<RobotState>,
+    subtasks: Vec<SubtaskSpec>,
+    groups: Vec<u64>,
+    targets: Vec<TargetTrack>,
+) -> Problem {
+    let m = targets.len();
+    Problem {
+        t0: 0.0,
+        dt: 1.0,
+        proximity: 1.0,
+        robots,
+        subtasks,
+        groups,
+        targets,
+        obstacles: ObstacleMap::default(),
+        sample_offsets: vec![[0.0, 0.0]; m],
+        samples: 1,
+        alpha: 1.0,
+        epsilon: 0.0,
+    }
+}
+
+fn a(subtask: u16, group: u32) -> Assignment {
+    Assignment { subtask, group }
+}
+
+#[test]
+fn collaborators_wait_for_each_other_solo_robots_do_not() {
+    // Robot 0 is 10 m from target 0, robot 1 is 50 m away; both speed 1, proximity 1.
+    // Subtask 0 needs both robots (group 0 = {0,1}); subtask 1 is a solo job of robot 2.
+    let p = problem(
+        vec![
+            robot(10.0, 0.0, 1.0, false),
+            robot(50.0, 0.0, 1.0, false),
+            robot(0.0, 20.0, 1.0, false),
+        ],
+        vec![subtask(0, 5.0, (0, 1)), subtask(1, 5.0, (1, 1))],
+        vec![0b011, 0b100],
+        vec![static_target(0.0, 0.0, 200), static_target(0.0, 25.0, 200)],
+    );
+    let s = nominal_schedule(&p, &[a(0, 0), a(1, 1)]);
+    // The near robot arrives at t = 9 but the subtask starts only when the far one arrives (49).
+    assert_eq!(s.start[0], 49.0);
+    assert_eq!(s.end[0], 54.0);
+    // The solo robot starts as soon as it is there (5 m away → t = 4) and waits for nobody.
+    assert_eq!(s.start[1], 4.0);
+}
+
+#[test]
+fn precedence_is_honoured() {
+    // Subtask 1 (close to its robot) must not start before subtask 0 (far away) starts.
+    let mut st = vec![subtask(0, 5.0, (0, 1)), subtask(1, 5.0, (1, 1))];
+    st[1].predecessors = 0b01;
+    let p = problem(
+        vec![robot(30.0, 0.0, 1.0, false), robot(0.0, 3.0, 1.0, false)],
+        st,
+        vec![0b01, 0b10],
+        vec![static_target(0.0, 0.0, 200), static_target(0.0, 0.0, 200)],
+    );
+    let s = nominal_schedule(&p, &[a(0, 0), a(1, 1)]);
+    assert_eq!(s.start[0], 29.0);
+    assert!(s.start[1] >= s.start[0], "{} < {}", s.start[1], s.start[0]);
+    assert_eq!(s.start[1], 29.0);
+}
+
+#[test]
+fn exclusive_subtasks_never_overlap() {
+    let mut st = vec![subtask(0, 10.0, (0, 1)), subtask(0, 10.0, (1, 1))];
+    st[0].exclusive = 0b10;
+    st[1].exclusive = 0b01;
+    let p = problem(
+        vec![robot(5.0, 0.0, 1.0, false), robot(0.0, 6.0, 1.0, false)],
+        st,
+        vec![0b01, 0b10],
+        vec![static_target(0.0, 0.0, 200)],
+    );
+    let s = nominal_schedule(&p, &[a(0, 0), a(1, 1)]);
+    assert_eq!(s.start[0], 4.0);
+    // Robot 1 arrives at t = 5 but must wait until subtask 0 ends at 14.
+    assert_eq!(s.start[1], 14.0);
+    assert!(s.start[1] >= s.end[0]);
+}
+
+#[test]
+fn ground_robots_go_around_obstacles_uavs_fly_over() {
+    // A wall between the robots and the target.
+    let wall = vec![[10.0, -20.0], [12.0, -20.0], [12.0, 20.0], [10.0, 20.0]];
+    let mut p = problem(
+        vec![robot(0.0, 0.0, 1.0, true), robot(0.0, 0.0, 1.0, false)],
+        vec![subtask(0, 1.0, (0, 1)), subtask(0, 1.0, (1, 1))],
+        vec![0b01, 0b10],
+        vec![static_target(22.0, 0.0, 400)],
+    );
+    p.obstacles = ObstacleMap::new(&[wall], 0.5);
+    let ground = sim::arrival(&p, 0, [0.0, 0.0], 0.0, 0, [0.0, 0.0]);
+    let air = sim::arrival(&p, 1, [0.0, 0.0], 0.0, 0, [0.0, 0.0]);
+    assert_eq!(air, 21.0);
+    // Around the wall's end: 2·sqrt(10.5² + 20.5²) + 2 ≈ 48.07, minus proximity 1 → step 48.
+    assert!(ground >= 47.0 && ground <= 49.0, "ground arrival {ground}");
+}
+
+#[test]
+fn robots_intercept_moving_targets() {
+    // Target moves +x at 1 m/s from x = 10; a robot at the origin with speed 2 meets it when
+    // 2t + 1 ≥ 10 + t → t = 9.
+    let path: Vec<[f32; 2]> = (0..100).map(|h| [10.0 + h as f32, 0.0]).collect();
+    let track = TargetTrack {
+        path,
+        radius: vec![0.0; 100],
+        max_speed: 1.0,
+    };
+    let p = problem(
+        vec![robot(0.0, 0.0, 2.0, false)],
+        vec![subtask(0, 1.0, (0, 1))],
+        vec![0b1],
+        vec![track],
+    );
+    assert_eq!(sim::arrival(&p, 0, [0.0, 0.0], 0.0, 0, [0.0, 0.0]), 9.0);
+}
+
+#[test]
+fn rollout_completes_every_plan_in_a_feasible_order_and_is_deterministic() {
+    let mut st: Vec<SubtaskSpec> = (0..4).map(|j| subtask(j % 2, 3.0, (0, 3))).collect();
+    st[2].predecessors = 0b0001;
+    st[3].predecessors = 0b0110;
+    let mut p = problem(
+        vec![
+            robot(0.0, 0.0, 1.0, false),
+            robot(5.0, 5.0, 1.5, false),
+            robot(9.0, 1.0, 1.0, false),
+        ],
+        st,
+        vec![0b001, 0b010, 0b100],
+        vec![static_target(3.0, 3.0, 100), static_target(8.0, 2.0, 100)],
+    );
+    p.epsilon = 0.5;
+    let plans: Vec<PlanRequest> = (0..64)
+        .map(|seed| PlanRequest {
+            assigned: vec![],
+            seed,
+        })
+        .collect();
+    let out = CpuBackend.run(&p, &plans).expect("valid batch");
+    let again = CpuBackend.run(&p, &plans).expect("valid batch");
+    assert_eq!(out, again);
+    for o in &out {
+        let mut done = 0u64;
+        for step in &o.assignment {
+            let s = &p.subtasks[step.subtask as usize];
+            assert_eq!(s.predecessors & !done, 0, "predecessor missing");
+            done |= 1 << step.subtask;
+        }
+        assert_eq!(done, 0b1111);
+        assert!(o.cvar >= o.mean - 1e-4);
+    }
+    let distinct: std::collections::HashSet<_> = out.iter().map(|o| o.assignment.clone()).collect();
+    assert!(distinct.len() > 1, "ε = 0.5 should diversify rollouts");
+}
+
+#[test]
+fn greedy_rollout_picks_the_group_that_starts_earliest() {
+    // Two candidate robots for one subtask: the near one must be chosen with ε = 0.
+    let p = problem(
+        vec![robot(100.0, 0.0, 1.0, false), robot(2.0, 0.0, 1.0, false)],
+        vec![subtask(0, 1.0, (0, 2))],
+        vec![0b01, 0b10],
+        vec![static_target(0.0, 0.0, 200)],
+    );
+    let out = CpuBackend
+        .run(
+            &p,
+            &[PlanRequest {
+                assigned: vec![],
+                seed: 1,
+            }],
+        )
+        .expect("valid");
+    assert_eq!(out[0].assignment, vec![a(0, 1)]);
+}
+
+#[test]
+fn malformed_batches_are_rejected_with_a_reason() {
+    let p = problem(
+        vec![robot(0.0, 0.0, 1.0, false)],
+        vec![subtask(0, 1.0, (0, 1))],
+        vec![0b1],
+        vec![static_target(0.0, 0.0, 10)],
+    );
+    let bad = PlanRequest {
+        assigned: vec![a(0, 0), a(0, 0)],
+        seed: 0,
+    };
+    let err = CpuBackend
+        .run(&p, &[bad])
+        .expect_err("repeat must be rejected");
+    assert!(err.to_string().contains("assigned twice"), "{err}");
+    let wrong_group = PlanRequest {
+        assigned: vec![a(0, 5)],
+        seed: 0,
+    };
+    assert!(CpuBackend.run(&p, &[wrong_group]).is_err());
+}
