@@ -118,16 +118,14 @@ impl ObstacleMap {
 
     /// Precomputes, for a fixed start `p`, the shortest distance from `p` to every graph node.
     pub fn from_source(&self, p: [f32; 2]) -> SourceDistances {
-        let v = self.nodes.len().min(MAX_NODES);
+        let v = self.nodes.len();
         let mut to_node = [FAR; MAX_NODES];
-        for (u, &node) in self.nodes.iter().enumerate().take(v) {
+        for (u, &node) in self.nodes.iter().enumerate().take(MAX_NODES) {
             if self.visible(p, node) {
                 let first = distance(p, node);
-                for w in 0..v {
-                    let total = first + self.dist[u * v + w];
-                    if total < to_node[w] {
-                        to_node[w] = total;
-                    }
+                let row = &self.dist[u * v..u * v + v.min(MAX_NODES)];
+                for (best, via) in to_node.iter_mut().zip(row) {
+                    *best = best.min(first + via);
                 }
             }
         }

@@ -231,7 +231,7 @@ impl Problem {
                 "sample offsets must be samples × targets".into(),
             ));
         }
-        if !(self.alpha > 0.0 && self.alpha <= 1.0) || !(0.0..=1.0).contains(&self.epsilon) {
+        if !(self.alpha > 0.0 && self.alpha <= 1.0 && (0.0..=1.0).contains(&self.epsilon)) {
             return Err(ProblemError::Inconsistent(
                 "alpha must be in (0,1], epsilon in [0,1]".into(),
             ));

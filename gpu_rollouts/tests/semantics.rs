@@ -135,7 +135,7 @@ fn ground_robots_go_around_obstacles_uavs_fly_over() {
     let air = sim::arrival(&p, 1, [0.0, 0.0], 0.0, 0, [0.0, 0.0]);
     assert_eq!(air, 21.0);
     // Around the wall's end: 2·sqrt(10.5² + 20.5²) + 2 ≈ 48.07, minus proximity 1 → step 48.
-    assert!(ground >= 47.0 && ground <= 49.0, "ground arrival {ground}");
+    assert!((47.0..=49.0).contains(&ground), "ground arrival {ground}");
 }
 
 #[test]
