@@ -1,2 +1,362 @@
-//! The `umbrella` command-line interface.
-fn main() {}
+//! The `umbrella` command-line interface: argument parsing, wiring, progress and output.
+//! No planning logic lives here.
+
+mod gantt;
+mod ltl_cmd;
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Parser, Subcommand};
+use gpu_rollouts::{Backend, CpuBackend};
+use indicatif::{ProgressBar, ProgressStyle};
+use planner::online::{OnlinePlanner, RunOptions, RunReport, SimWorld};
+use planner::scene::{Scenario, builtin_names};
+
+#[derive(Parser)]
+#[command(name = "umbrella", version, about = "Online multi-robot task planning for sc-LTL missions over moving targets (UMBRELLA)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Inspect scenes.
+    Scene {
+        #[command(subcommand)]
+        action: SceneCmd,
+    },
+    /// Inspect and check task formulas.
+    Ltl {
+        #[command(subcommand)]
+        action: ltl_cmd::LtlCmd,
+    },
+    /// Plan once at t = 0 and print the plan.
+    Plan(PlanArgs),
+    /// Run the whole online mission in the simulated world (the default command).
+    Run(RunArgs),
+}
+
+#[derive(Subcommand)]
+enum SceneCmd {
+    /// List the embedded scenes.
+    List,
+    /// Show a scene (embedded name or TOML file).
+    Show {
+        /// Scene name or file.
+        scene: String,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Search options shared by `plan` and `run`.
+#[derive(clap::Args, Clone)]
+struct SearchArgs {
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "scene-1")]
+    scene: String,
+    /// Random seed (overrides the scene's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// CP-MCTS time budget per search, seconds (overrides the scene's t_b).
+    #[arg(long)]
+    budget: Option<f64>,
+    /// Iterations per search; the search stops at the budget or here, whichever is first.
+    /// With a cap the plan does not depend on machine speed. 0 = time budget only.
+    #[arg(long, default_value_t = 200)]
+    iterations: usize,
+    /// Rollout random factor ε (overrides the scene's).
+    #[arg(long)]
+    epsilon: Option<f64>,
+    /// Number of sampled target trajectories z (overrides the scene's).
+    #[arg(long)]
+    samples: Option<u32>,
+    /// Disable the ζ filter (simulate every child).
+    #[arg(long)]
+    no_zeta: bool,
+    /// Rollout backend.
+    #[arg(long, default_value = "cpu", value_parser = ["cpu", "auto"])]
+    backend: String,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct PlanArgs {
+    #[command(flatten)]
+    search: SearchArgs,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    #[command(flatten)]
+    search: SearchArgs,
+    /// Robot failure ROBOT@T (repeatable), e.g. --fail Gf2@40.
+    #[arg(long = "fail")]
+    fail: Vec<String>,
+    /// Task priority TASK=W (repeatable): optimise the weighted makespan.
+    #[arg(long = "priority")]
+    priority: Vec<String>,
+    /// Output directory for the Gantt chart and summary.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+    /// Stop the mission after this time, seconds.
+    #[arg(long, default_value_t = 1000.0)]
+    max_time: f64,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        None => run(RunArgs::default_args()),
+        Some(Command::Scene { action }) => scene(action),
+        Some(Command::Ltl { action }) => ltl_cmd::run(action),
+        Some(Command::Plan(args)) => plan(args),
+        Some(Command::Run(args)) => run(args),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {}", format!("{e:#}").replace('\n', " "));
+        std::process::exit(2);
+    }
+}
+
+impl RunArgs {
+    fn default_args() -> RunArgs {
+        match Cli::try_parse_from(["umbrella", "run"]).map(|c| c.command) {
+            Ok(Some(Command::Run(a))) => a,
+            _ => unreachable!("`umbrella run` always parses"),
+        }
+    }
+}
+
+fn load_scene(name: &str) -> Result<Scenario> {
+    Ok(Scenario::load(name)?)
+}
+
+fn scene(action: SceneCmd) -> Result<()> {
+    match action {
+        SceneCmd::List => {
+            for name in builtin_names() {
+                let s = load_scene(name)?;
+                println!("{name:10} {}", s.description.lines().next().unwrap_or(""));
+            }
+        }
+        SceneCmd::Show { scene, json } => {
+            let s = load_scene(&scene)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                print_scene(&s);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn print_scene(s: &Scenario) {
+    println!("{} — {}", s.name, s.description);
+    println!(
+        "workspace [{}, {}] × [{}, {}] m, {} obstacles",
+        s.workspace.min.x,
+        s.workspace.max.x,
+        s.workspace.min.y,
+        s.workspace.max.y,
+        s.obstacles.len()
+    );
+    for t in &s.robot_types {
+        let count = s.robots.iter().filter(|r| s.robot_types[r.robot_type].name == t.name).count();
+        println!("robot type {:4} ×{count}: {:.1} m/s, {:?}, actions [{}]", t.name, t.max_speed, t.mobility, t.actions.join(", "));
+    }
+    for t in &s.targets {
+        println!("target {:3} {:16} speed {:.2} m/s, appears at {} s", t.name, t.kind, t.motion.nominal_speed(), t.appears_at);
+    }
+    for c in &s.collaborations {
+        println!("collaboration {:10} [{}] for {} s", c.name, c.actions.join(", "), c.duration);
+    }
+    for t in &s.tasks {
+        println!("task {:6} at {:5.1} s: {}", t.name, t.release, t.formula);
+    }
+    for r in &s.rules {
+        println!("rule {:6} when {{{}}} then {}", r.name, r.when.join(", "), r.then);
+    }
+}
+
+fn backend(name: &str) -> Box<dyn Backend> {
+    match name {
+        "auto" => {
+            eprintln!("note: no GPU backend in this build; using the CPU backend");
+            Box::new(CpuBackend)
+        }
+        _ => Box::new(CpuBackend),
+    }
+}
+
+fn options(scenario: &mut Scenario, args: &SearchArgs) -> Result<RunOptions> {
+    if let Some(seed) = args.seed {
+        scenario.params.seed = seed;
+    }
+    if let Some(b) = args.budget {
+        scenario.params.budget = b;
+    }
+    if let Some(e) = args.epsilon {
+        scenario.params.epsilon = e;
+    }
+    if let Some(z) = args.samples {
+        scenario.params.samples = z;
+    }
+    planner::scene::validate_params(&scenario.params).map_err(|(field, why)| anyhow!("--{field}: {why}"))?;
+    let mut opts = RunOptions::for_scenario(scenario);
+    opts.mcts.budget = Duration::from_secs_f64(scenario.params.budget);
+    opts.mcts.max_iterations = (args.iterations > 0).then_some(args.iterations);
+    opts.mcts.zeta_filter = !args.no_zeta;
+    Ok(opts)
+}
+
+fn plan(args: PlanArgs) -> Result<()> {
+    let mut scenario = load_scene(&args.search.scene)?;
+    let opts = options(&mut scenario, &args.search)?;
+    let backend = backend(&args.search.backend);
+    let out = planner::plan::initial_plan(&scenario, backend.as_ref(), &opts).map_err(|e| anyhow!(e))?;
+    if args.search.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "initial plan for {}: η = {:.1} s (CVaR_{} of the average makespan), mean {:.1} s",
+            scenario.name, out.eta, scenario.params.alpha, out.mean
+        );
+        println!(
+            "{} nodes, {} simulations, first solution after {:.3} s, last improvement at {:.3} s",
+            out.nodes, out.simulations, out.first_solution_s, out.last_improvement_s
+        );
+        for r in &out.robots {
+            let steps: Vec<String> = r.steps.iter().map(|s| format!("{:.0}s {}@{}", s.time, s.action, s.target)).collect();
+            println!("  {:4} {}", r.robot, if steps.is_empty() { "(idle)".into() } else { steps.join(" → ") });
+        }
+    }
+    Ok(())
+}
+
+fn parse_failures(scenario: &Scenario, specs: &[String]) -> Result<Vec<(usize, f64)>> {
+    specs
+        .iter()
+        .map(|s| {
+            let (robot, at) = s.split_once('@').ok_or_else(|| anyhow!("--fail {s}: expected ROBOT@TIME, e.g. Gf2@40"))?;
+            let n = scenario.robot_index(robot).ok_or_else(|| anyhow!("--fail {s}: no robot named `{robot}`"))?;
+            let t: f64 = at.parse().with_context(|| format!("--fail {s}: bad time `{at}`"))?;
+            Ok((n, t))
+        })
+        .collect()
+}
+
+fn apply_priorities(scenario: &mut Scenario, specs: &[String]) -> Result<bool> {
+    for s in specs {
+        let (task, w) = s.split_once('=').ok_or_else(|| anyhow!("--priority {s}: expected TASK=WEIGHT, e.g. mf-a=0.3"))?;
+        let w: f64 = w.parse().with_context(|| format!("--priority {s}: bad weight"))?;
+        if !(w > 0.0) {
+            bail!("--priority {s}: the weight must be positive");
+        }
+        let mut found = false;
+        for t in scenario.tasks.iter_mut().filter(|t| t.name == task) {
+            t.priority = w;
+            found = true;
+        }
+        for r in scenario.rules.iter_mut().filter(|r| r.name == task) {
+            r.priority = w;
+            found = true;
+        }
+        if !found {
+            bail!("--priority {s}: no task or rule named `{task}`");
+        }
+    }
+    Ok(!specs.is_empty())
+}
+
+fn run(args: RunArgs) -> Result<()> {
+    let mut scenario = load_scene(&args.search.scene)?;
+    let mut opts = options(&mut scenario, &args.search)?;
+    let failures = parse_failures(&scenario, &args.fail)?;
+    opts.weighted = apply_priorities(&mut scenario, &args.priority)?;
+    opts.max_time = args.max_time;
+    let backend = backend(&args.search.backend);
+    let steps = (args.max_time / scenario.params.dt) as usize + planner::online::horizon_steps(&scenario) + 2;
+    let mut world = SimWorld::new(&scenario, scenario.params.seed, steps, failures);
+    let mut planner = OnlinePlanner::new(&scenario, backend.as_ref(), opts).map_err(|e| anyhow!(e))?;
+
+    let bar = if args.search.json { ProgressBar::hidden() } else { ProgressBar::new(0) };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done")
+            .map_err(|e| anyhow!("{e}"))?,
+    );
+    let report = planner
+        .run(&mut world, &mut |p| {
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
+            bar.set_message(format!("{:5.0} s, η* = {:.1} s", p.time, p.eta));
+        })
+        .map_err(|e| anyhow!(e))?;
+    bar.finish_and_clear();
+
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let gantt_path = args.out.join("gantt.svg");
+    gantt::draw(&scenario, &report, &gantt_path)?;
+    let summary = summary_json(&report, &gantt_path);
+    std::fs::write(args.out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    if args.search.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print_report(&report, &gantt_path);
+    }
+    Ok(())
+}
+
+fn summary_json(report: &RunReport, gantt: &std::path::Path) -> serde_json::Value {
+    serde_json::json!({
+        "scene": report.scene,
+        "average_makespan": report.average_makespan,
+        "subtasks_completed": report.subtasks_completed,
+        "subtasks_total": report.subtasks_total,
+        "trace_accepted": report.trace_accepted,
+        "end_time": report.end_time,
+        "replans": report.replans,
+        "completion_times": report.completion_times,
+        "executed": report.executed,
+        "failures": report.failures,
+        "coverage": report.coverage,
+        "gantt": gantt.display().to_string(),
+    })
+}
+
+fn print_report(report: &RunReport, gantt: &std::path::Path) {
+    println!(
+        "{}: {}/{} subtasks done by t = {:.0} s, average makespan {:.1} s, trace {}",
+        report.scene,
+        report.subtasks_completed,
+        report.subtasks_total,
+        report.end_time,
+        report.average_makespan,
+        if report.trace_accepted { "accepted" } else { "REJECTED" }
+    );
+    for r in &report.replans {
+        println!(
+            "  replan at {:5.0} s ({:?}): {} nodes, η new {:.1} s vs current {:.1} s → {}",
+            r.time,
+            r.reason,
+            r.nodes,
+            r.eta_new,
+            r.eta_current,
+            if r.adopted { "adopted" } else { "kept current plan" }
+        );
+    }
+    for (task, t) in &report.completion_times {
+        println!("  task {task:8} done at {t:6.1} s");
+    }
+    for (name, t) in &report.failures {
+        println!("  robot {name} failed at {t:.0} s");
+    }
+    println!("Gantt chart: {}", gantt.display());
+}

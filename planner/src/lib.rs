@@ -4,7 +4,14 @@
 //! Everything here is middleware-free: the bridges (`lcm_bridge`, `ros1_bridge`) and the CLI
 //! depend on this crate, never the other way round.
 
+pub mod batch;
+pub mod geometry;
 pub mod ltl;
+pub mod mcts;
+pub mod mission;
+pub mod online;
+pub mod plan;
 pub mod poset;
+pub mod predict;
 pub mod scene;
 pub mod tasks;

@@ -64,5 +64,17 @@ pub fn check_propositions(scenario: &Scenario, formula: &str) -> Result<(), Form
 
 /// Full check of a task formula for a scene: syntax, co-safety and propositions.
 pub fn check_task_formula(scenario: &Scenario, formula: &str) -> Result<(), FormulaError> {
+    crate::ltl::parse_co_safe(formula).map_err(|e| FormulaError {
+        column: e.column(),
+        message: strip_column_prefix(&e.to_string()),
+    })?;
     check_propositions(scenario, formula)
+}
+
+/// `column N: message` → `message` (the column is carried separately).
+fn strip_column_prefix(text: &str) -> String {
+    match text.split_once(": ") {
+        Some((head, rest)) if head.starts_with("column ") => rest.to_string(),
+        _ => text.to_string(),
+    }
 }

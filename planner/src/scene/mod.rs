@@ -9,7 +9,7 @@ mod builtin;
 mod file;
 
 pub use builtin::{BUILTIN_SCENES, builtin_names, builtin_source};
-pub use file::{SceneError, SceneErrorKind};
+pub use file::{SceneError, SceneErrorKind, validate_params};
 
 use nalgebra::{Isometry3, Point2};
 use serde::Serialize;

@@ -1,0 +1,283 @@
+//! Converts the planner's model (scene, mission, robot states, forecasts) into the flat
+//! [`gpu_rollouts::Problem`] that both rollout backends read.
+
+use nalgebra::Point2;
+use rand::{RngExt, SeedableRng};
+
+use crate::mission::{Mission, SubtaskStatus};
+use crate::predict::Forecast;
+use crate::scene::{Mobility, Scenario};
+use gpu_rollouts::{ObstacleMap, Problem, RobotState, SubtaskSpec, TargetTrack};
+
+/// Why a planning problem cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// A subtask that no group of live robots can perform.
+    #[error("infeasible: subtask `{proposition}` has no feasible robot group ({reason})")]
+    Infeasible {
+        /// Its proposition.
+        proposition: String,
+        /// Why.
+        reason: String,
+    },
+    /// Too large for the rollout format.
+    #[error("{0}")]
+    Format(#[from] gpu_rollouts::ProblemError),
+}
+
+/// What the planner knows of a robot at the planning time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotSnapshot {
+    /// Whether it is alive (failed robots receive nothing).
+    pub alive: bool,
+    /// When it is free for new work (now, or the end of its subtask in progress).
+    pub free_at: f64,
+    /// Where it will be when free.
+    pub free_position: Point2<f64>,
+}
+
+/// A flat problem plus the maps back to the mission.
+#[derive(Debug, Clone)]
+pub struct PlanningProblem {
+    /// The flat problem.
+    pub problem: Problem,
+    /// Problem subtask `j` is mission subtask `subtask_ids[j]`.
+    pub subtask_ids: Vec<usize>,
+    /// Group `g` as `(robot, action)` pairs, one per action of the collaboration.
+    pub groups: Vec<Vec<(usize, String)>>,
+    /// v*_m per target (max observed speed), for ζ.
+    pub vstar: Vec<f32>,
+}
+
+/// Obstacle map of a scene for ground travel (margin: a quarter of the proximity threshold).
+pub fn obstacle_map(scenario: &Scenario) -> ObstacleMap {
+    let polys: Vec<Vec<[f32; 2]>> = scenario
+        .obstacles
+        .iter()
+        .map(|o| o.polygon.iter().map(|p| [p.x as f32, p.y as f32]).collect())
+        .collect();
+    ObstacleMap::new(&polys, (scenario.params.proximity * 0.25) as f32)
+}
+
+/// Every set of distinct robots that can perform `actions` (one robot per action), as
+/// `(robot, action)` lists; `allowed` filters robots. Each set appears once.
+pub fn enumerate_groups(
+    scenario: &Scenario,
+    actions: &[String],
+    allowed: &dyn Fn(usize) -> bool,
+) -> Vec<Vec<(usize, String)>> {
+    let candidates: Vec<usize> = (0..scenario.robots.len())
+        .filter(|&n| allowed(n) && actions.iter().any(|a| scenario.can_do(n, a)))
+        .collect();
+    let mut out = Vec::new();
+    let mut chosen = Vec::new();
+    combinations(&candidates, actions.len(), 0, &mut chosen, &mut |set| {
+        if let Some(slots) = match_slots(scenario, actions, set) {
+            out.push(slots);
+        }
+    });
+    out
+}
+
+fn combinations(items: &[usize], k: usize, from: usize, chosen: &mut Vec<usize>, f: &mut dyn FnMut(&[usize])) {
+    if chosen.len() == k {
+        f(chosen);
+        return;
+    }
+    for i in from..items.len() {
+        if items.len() - i < k - chosen.len() {
+            break;
+        }
+        chosen.push(items[i]);
+        combinations(items, k, i + 1, chosen, f);
+        chosen.pop();
+    }
+}
+
+/// A perfect matching of `robots` to `actions`, if any (small sets: brute force over orders).
+fn match_slots(scenario: &Scenario, actions: &[String], robots: &[usize]) -> Option<Vec<(usize, String)>> {
+    fn go(scenario: &Scenario, actions: &[String], robots: &[usize], used: &mut Vec<bool>, acc: &mut Vec<(usize, String)>) -> bool {
+        let slot = acc.len();
+        if slot == actions.len() {
+            return true;
+        }
+        for (i, &n) in robots.iter().enumerate() {
+            if !used[i] && scenario.can_do(n, &actions[slot]) {
+                used[i] = true;
+                acc.push((n, actions[slot].clone()));
+                if go(scenario, actions, robots, used, acc) {
+                    return true;
+                }
+                acc.pop();
+                used[i] = false;
+            }
+        }
+        false
+    }
+    let mut acc = Vec::new();
+    go(scenario, actions, robots, &mut vec![false; robots.len()], &mut acc).then_some(acc)
+}
+
+/// Draws `samples × targets` offsets uniform in the unit disc from `seed`.
+pub fn sample_offsets(seed: u64, samples: usize, targets: usize) -> Vec<[f32; 2]> {
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x5EED_0FF5_E75E_ED00);
+    (0..samples * targets)
+        .map(|_| {
+            let r = rng.random::<f64>().sqrt();
+            let th = rng.random::<f64>() * std::f64::consts::TAU;
+            [(r * th.cos()) as f32, (r * th.sin()) as f32]
+        })
+        .collect()
+}
+
+/// Options for building a problem.
+#[derive(Debug, Clone)]
+pub struct BuildOptions {
+    /// Planning time.
+    pub t0: f64,
+    /// Seed for the sample offsets (common random numbers of this search).
+    pub seed: u64,
+    /// Whether to use the CP radii (false: evaluate on Ŷ only, the NU baseline).
+    pub use_regions: bool,
+    /// Weigh subtasks by their task's priority (weighted makespan) instead of equally.
+    pub weighted: bool,
+}
+
+/// Builds the flat problem over the mission's pending subtasks.
+pub fn build(
+    scenario: &Scenario,
+    mission: &Mission,
+    robots: &[RobotSnapshot],
+    forecasts: &[Forecast],
+    map: &ObstacleMap,
+    opts: &BuildOptions,
+) -> Result<PlanningProblem, PlanError> {
+    let p = &scenario.params;
+    let pending = mission.pending();
+    let index_of = |id: usize| pending.iter().position(|&x| x == id);
+    let diag = (scenario.workspace.max - scenario.workspace.min).norm();
+    let steps = forecasts.iter().map(|f| f.path.len() + 1).max().unwrap_or(1);
+
+    let vstar: Vec<f32> = forecasts.iter().map(|f| f.max_speed as f32).collect();
+    let targets: Vec<TargetTrack> = forecasts
+        .iter()
+        .map(|f| track(scenario, f, steps, diag, opts.use_regions))
+        .collect();
+
+    let mut groups: Vec<Vec<(usize, String)>> = Vec::new();
+    let mut masks: Vec<u64> = Vec::new();
+    let mut subtasks = Vec::with_capacity(pending.len());
+    for &id in &pending {
+        let st = &mission.subtasks[id];
+        let collab = &scenario.collaborations[st.collaboration];
+        let vm = vstar[st.target] as f64;
+        let allowed = |n: usize| robots[n].alive && scenario.robot_type(n).max_speed > vm;
+        let found = enumerate_groups(scenario, &collab.actions, &allowed);
+        if found.is_empty() {
+            let reason = if enumerate_groups(scenario, &collab.actions, &|n| robots[n].alive).is_empty() {
+                format!("no team of live robots can perform [{}]", collab.actions.join(", "))
+            } else {
+                format!("every capable team has a robot not faster than the target (v* = {vm:.2} m/s)")
+            };
+            return Err(PlanError::Infeasible {
+                proposition: st.proposition.clone(),
+                reason,
+            });
+        }
+        let group_start = groups.len() as u32;
+        for g in &found {
+            masks.push(g.iter().fold(0u64, |m, (n, _)| m | (1u64 << n)));
+        }
+        let group_count = found.len() as u32;
+        groups.extend(found);
+
+        let mut predecessors = 0u64;
+        let mut earliest = mission.tasks[st.task].release.max(scenario.targets[st.target].appears_at).max(opts.t0);
+        for pred in mission.predecessors(id) {
+            if let Some(j) = index_of(pred) {
+                predecessors |= 1 << j;
+            }
+        }
+        let mut exclusive = 0u64;
+        for other in mission.exclusive_with(id) {
+            match (&mission.subtasks[other].status, index_of(other)) {
+                (_, Some(j)) => exclusive |= 1 << j,
+                (SubtaskStatus::InProgress { start, .. }, None) => {
+                    let end = start + scenario.collaborations[mission.subtasks[other].collaboration].duration;
+                    earliest = earliest.max(end);
+                }
+                _ => {}
+            }
+        }
+        let weight = if opts.weighted { mission.tasks[st.task].priority } else { 1.0 };
+        subtasks.push(SubtaskSpec {
+            target: st.target as u32,
+            duration: collab.duration as f32,
+            weight: weight as f32,
+            earliest_start: earliest as f32,
+            predecessors,
+            exclusive,
+            group_start,
+            group_count,
+        });
+    }
+
+    let robot_states = scenario
+        .robots
+        .iter()
+        .enumerate()
+        .map(|(n, _)| RobotState {
+            speed: scenario.robot_type(n).max_speed as f32,
+            ground: scenario.robot_type(n).mobility == Mobility::Ground,
+            position: [robots[n].free_position.x as f32, robots[n].free_position.y as f32],
+            free_at: robots[n].free_at.max(opts.t0) as f32,
+        })
+        .collect();
+
+    let problem = Problem {
+        t0: opts.t0 as f32,
+        dt: p.dt as f32,
+        proximity: p.proximity as f32,
+        robots: robot_states,
+        subtasks,
+        groups: masks,
+        targets,
+        obstacles: map.clone(),
+        sample_offsets: sample_offsets(opts.seed, p.samples as usize, forecasts.len()),
+        samples: p.samples,
+        alpha: p.alpha as f32,
+        epsilon: p.epsilon as f32,
+    };
+    problem.validate()?;
+    Ok(PlanningProblem {
+        problem,
+        subtask_ids: pending,
+        groups,
+        vstar,
+    })
+}
+
+/// The track of target `m`: its current position then the forecast, padded to `steps`.
+fn track(scenario: &Scenario, f: &Forecast, steps: usize, diag: f64, use_regions: bool) -> TargetTrack {
+    let mut path = Vec::with_capacity(steps);
+    let mut radius = Vec::with_capacity(steps);
+    // Step 0 is "now": the caller's forecast path starts one step ahead, so prepend its origin.
+    path.push([f.origin.x as f32, f.origin.y as f32]);
+    radius.push(0.0f32);
+    for (h, p) in f.path.iter().enumerate() {
+        path.push([p.x as f32, p.y as f32]);
+        let g = if use_regions { f.radius.get(h).copied().unwrap_or(0.0) } else { 0.0 };
+        radius.push(if g.is_finite() { g.min(diag) as f32 } else { diag as f32 });
+    }
+    while path.len() < steps {
+        path.push(path[path.len() - 1]);
+        radius.push(radius[radius.len() - 1]);
+    }
+    let dt = scenario.params.dt as f32;
+    let mut max_speed = f.max_speed as f32;
+    for h in 1..path.len() {
+        let dp = gpu_rollouts::geometry::distance(path[h - 1], path[h]);
+        max_speed = max_speed.max((dp + (radius[h] - radius[h - 1]).abs()) / dt);
+    }
+    TargetTrack { path, radius, max_speed }
+}

@@ -1,0 +1,895 @@
+//! The online receding-horizon loop (paper Alg. 2) and the simulated world.
+//!
+//! The loop talks to the outside world only through [`Link`]: it dispatches one [`Command`] per
+//! robot and receives an [`Observation`] per step. The simulated world, the LCM and ROS 1
+//! bridges and replay all implement it.
+//!
+//! Each step: observe; append target positions to their histories; apply robot failures (a
+//! subtask in progress loses its group and is rescheduled); release timed tasks and reactive
+//! rules whose condition was observed; finish subtasks whose duration elapsed and start those
+//! whose whole group is at the target (partial synchronisation), whose predecessors have started
+//! and that overlap no exclusive subtask; update η* (−dt per step, eq. (8) on completions);
+//! replan on new tasks or failures, or when the current plan's re-evaluation η*_t exceeds
+//! (1+γ)η* (adopting the new plan only if it is better); dispatch.
+
+use std::time::Duration;
+
+use nalgebra::Point2;
+
+use crate::batch::{self, BuildOptions, PlanningProblem, RobotSnapshot};
+use crate::mcts::{self, MctsParams, SearchResult};
+use crate::mission::{Mission, SubtaskStatus};
+use crate::predict::{Calibration, ConstantVelocity, Forecast, Predictor, RegionRule, TrajectoryModel, max_observed_speed};
+use crate::scene::{Mobility, Scenario};
+use gpu_rollouts::{Assignment, Backend, ObstacleMap, PlanRequest};
+
+/// What a robot is told to do now.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    /// Nothing to do: hold position.
+    Idle,
+    /// Go to target `target` for subtask `subtask`.
+    GoTo {
+        /// Target index.
+        target: usize,
+        /// Mission subtask index.
+        subtask: usize,
+    },
+    /// At the target: wait for the rest of the group (stay with the target).
+    Wait {
+        /// Target index.
+        target: usize,
+        /// Mission subtask index.
+        subtask: usize,
+    },
+    /// Perform `action` on `target` (stay with the target).
+    Perform {
+        /// Target index.
+        target: usize,
+        /// Mission subtask index.
+        subtask: usize,
+        /// The robot's action in the collaboration.
+        action: String,
+    },
+}
+
+impl Command {
+    /// The target the robot should be at, if any.
+    pub fn target(&self) -> Option<usize> {
+        match self {
+            Command::Idle => None,
+            Command::GoTo { target, .. } | Command::Wait { target, .. } | Command::Perform { target, .. } => Some(*target),
+        }
+    }
+}
+
+/// One step of observations.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Observation {
+    /// Robot positions (None: no fresh data, the robot is held).
+    pub robots: Vec<Option<Point2<f64>>>,
+    /// Target positions (None: no fresh data; the last one is repeated).
+    pub targets: Vec<Option<Point2<f64>>>,
+    /// Observation propositions that hold now (e.g. `poacher`).
+    pub events: Vec<String>,
+    /// Robots that failed at this step.
+    pub failures: Vec<usize>,
+    /// Tasks submitted at run time: (name, formula, priority).
+    pub submissions: Vec<(String, String, f64)>,
+}
+
+/// A link failure.
+#[derive(Debug, thiserror::Error)]
+#[error("link: {0}")]
+pub struct LinkError(pub String);
+
+/// The loop's only window on the world.
+pub trait Link {
+    /// Sends every robot its command for the step starting at `time`.
+    fn dispatch(&mut self, time: f64, commands: &[Command]) -> Result<(), LinkError>;
+    /// Advances to `time` (waits in real time, or simulates) and observes.
+    fn observe(&mut self, time: f64) -> Result<Observation, LinkError>;
+}
+
+/// The simulated world: true target trajectories from the scene's generative model, robots
+/// moving at max speed toward their commanded target (ground robots around obstacles).
+pub struct SimWorld {
+    scenario: Scenario,
+    truth: Vec<Vec<Point2<f64>>>,
+    robots: Vec<Point2<f64>>,
+    alive: Vec<bool>,
+    commands: Vec<Command>,
+    failures: Vec<(usize, f64)>,
+    map: ObstacleMap,
+    last_time: f64,
+}
+
+impl SimWorld {
+    /// A world for `scenario` with target motion drawn from `seed`, over `steps` steps, and
+    /// scheduled robot failures `(robot, time)`.
+    pub fn new(scenario: &Scenario, seed: u64, steps: usize, failures: Vec<(usize, f64)>) -> SimWorld {
+        SimWorld {
+            truth: crate::predict::world_trajectories(scenario, seed, steps),
+            robots: scenario.robots.iter().map(|r| r.initial).collect(),
+            alive: vec![true; scenario.robots.len()],
+            commands: vec![Command::Idle; scenario.robots.len()],
+            failures,
+            map: batch::obstacle_map(scenario),
+            scenario: scenario.clone(),
+            last_time: 0.0,
+        }
+    }
+
+    /// The true trajectories (for the oracle predictor and reports).
+    pub fn truth(&self) -> &[Vec<Point2<f64>>] {
+        &self.truth
+    }
+
+    fn target_at(&self, m: usize, time: f64) -> Point2<f64> {
+        let k = (time / self.scenario.params.dt).round().max(0.0) as usize;
+        let tr = &self.truth[m];
+        tr[k.min(tr.len() - 1)]
+    }
+
+    fn step_robot(&mut self, n: usize, goal: Point2<f64>, dt: f64) {
+        let p = self.robots[n];
+        let speed = self.scenario.robot_type(n).max_speed;
+        let ground = self.scenario.robot_type(n).mobility == Mobility::Ground;
+        let (pf, gf) = ([p.x as f32, p.y as f32], [goal.x as f32, goal.y as f32]);
+        let waypoint = if ground && !self.map.visible(pf, gf) {
+            let from_goal = self.map.from_source(gf);
+            self.map
+                .nodes
+                .iter()
+                .enumerate()
+                .filter(|(_, node)| self.map.visible(pf, **node) && gpu_rollouts::geometry::distance(pf, **node) > 1e-3)
+                .min_by(|a, b| {
+                    let da = gpu_rollouts::geometry::distance(pf, *a.1) + from_goal.to_node[a.0];
+                    let db = gpu_rollouts::geometry::distance(pf, *b.1) + from_goal.to_node[b.0];
+                    da.total_cmp(&db)
+                })
+                .map_or(goal, |(_, n)| Point2::new(n[0] as f64, n[1] as f64))
+        } else {
+            goal
+        };
+        let d = waypoint - p;
+        let step = speed * dt;
+        self.robots[n] = if d.norm() <= step { waypoint } else { p + d * (step / d.norm()) };
+    }
+}
+
+impl Link for SimWorld {
+    fn dispatch(&mut self, _time: f64, commands: &[Command]) -> Result<(), LinkError> {
+        self.commands = commands.to_vec();
+        Ok(())
+    }
+
+    fn observe(&mut self, time: f64) -> Result<Observation, LinkError> {
+        let dt = time - self.last_time;
+        self.last_time = time;
+        let mut failures = Vec::new();
+        for &(n, at) in &self.failures {
+            if self.alive[n] && at <= time {
+                self.alive[n] = false;
+                failures.push(n);
+            }
+        }
+        if dt > 0.0 {
+            for n in 0..self.robots.len() {
+                if !self.alive[n] {
+                    continue;
+                }
+                if let Some(m) = self.commands[n].target() {
+                    let goal = self.target_at(m, time);
+                    self.step_robot(n, goal, dt);
+                }
+            }
+        }
+        let events = self
+            .scenario
+            .events
+            .iter()
+            .filter(|e| (e.at - time).abs() < 0.5 * self.scenario.params.dt)
+            .flat_map(|e| e.observe.iter().cloned())
+            .collect();
+        Ok(Observation {
+            robots: (0..self.robots.len()).map(|n| self.alive[n].then_some(self.robots[n])).collect(),
+            targets: (0..self.truth.len()).map(|m| Some(self.target_at(m, time))).collect(),
+            events,
+            failures,
+            submissions: Vec::new(),
+        })
+    }
+}
+
+/// Why a replanning happened.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReplanReason {
+    /// The initial plan at t = 0.
+    Initial,
+    /// New tasks were released.
+    NewTask,
+    /// A robot failed.
+    RobotFailure,
+    /// η*_t exceeded (1+γ)η*.
+    Degradation,
+    /// Periodic replanning (the P10 baseline).
+    Periodic,
+}
+
+/// One replanning event.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ReplanEvent {
+    /// Mission time, s.
+    pub time: f64,
+    /// Why.
+    pub reason: ReplanReason,
+    /// Whether the new plan was adopted.
+    pub adopted: bool,
+    /// Tree nodes explored.
+    pub nodes: usize,
+    /// η of the new plan.
+    pub eta_new: f64,
+    /// η*_t of the current plan before replanning (∞ when there was none).
+    pub eta_current: f64,
+    /// Pending subtasks at that time.
+    pub pending: usize,
+    /// Search wall time, s.
+    pub search_s: f64,
+}
+
+/// Options of an online run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Search parameters (budget, iterations, Q, seed…).
+    pub mcts: MctsParams,
+    /// Stop after this mission time, s.
+    pub max_time: f64,
+    /// Region rule for conformal radii.
+    pub region_rule: RegionRule,
+    /// Calibration trajectories per target.
+    pub calibration_size: usize,
+    /// Use CP regions in Eval (false: the NU baseline).
+    pub use_regions: bool,
+    /// Optimise the weighted makespan with task priorities.
+    pub weighted: bool,
+    /// Replan every this many seconds instead of event-triggered (P10 baseline), if set.
+    pub periodic: Option<f64>,
+}
+
+impl RunOptions {
+    /// Paper defaults for `scenario`.
+    pub fn for_scenario(scenario: &Scenario) -> RunOptions {
+        let p = &scenario.params;
+        RunOptions {
+            mcts: MctsParams {
+                budget: Duration::from_secs_f64(p.budget),
+                max_iterations: None,
+                exploration: p.exploration,
+                zeta_filter: true,
+                extra_rollouts: 0,
+                seed: p.seed,
+            },
+            max_time: 1000.0,
+            region_rule: RegionRule::Normalized,
+            calibration_size: 1000,
+            use_regions: true,
+            weighted: false,
+            periodic: None,
+        }
+    }
+}
+
+/// An executed subtask for the trace and the Gantt chart.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ExecutedSubtask {
+    /// Proposition.
+    pub proposition: String,
+    /// Task name.
+    pub task: String,
+    /// Start, s.
+    pub start: f64,
+    /// End, s.
+    pub end: f64,
+    /// Robot names.
+    pub robots: Vec<String>,
+}
+
+/// What a run produced.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunReport {
+    /// Scene name.
+    pub scene: String,
+    /// Mean over subtasks of their completion time from mission start (weighted by priority
+    /// when the run optimised the weighted makespan).
+    pub average_makespan: f64,
+    /// Subtasks done.
+    pub subtasks_completed: usize,
+    /// Subtasks released.
+    pub subtasks_total: usize,
+    /// Whether every task formula accepts the executed trace.
+    pub trace_accepted: bool,
+    /// Replanning events.
+    pub replans: Vec<ReplanEvent>,
+    /// Completion time per task name.
+    pub completion_times: std::collections::BTreeMap<String, f64>,
+    /// Executed subtasks.
+    pub executed: Vec<ExecutedSubtask>,
+    /// Mission time at the end, s.
+    pub end_time: f64,
+    /// Robots that failed, with the time.
+    pub failures: Vec<(String, f64)>,
+    /// Realised coverage of the CP regions per target (fraction of checked steps inside).
+    pub coverage: Vec<(String, f64)>,
+    /// Robot positions per step (for plots).
+    #[serde(skip)]
+    pub robot_tracks: Vec<Vec<Point2<f64>>>,
+    /// Target positions per step (for plots).
+    #[serde(skip)]
+    pub target_tracks: Vec<Vec<Point2<f64>>>,
+}
+
+/// Builds the predictor's calibration for every target of a scene (normalised or union-bound
+/// regions, on trajectories drawn from the scene's model with seeds disjoint from the world's).
+pub fn calibrate_scene(
+    scenario: &Scenario,
+    predictor: &dyn Predictor,
+    rule: RegionRule,
+    size: usize,
+    horizon: usize,
+) -> Result<Vec<Calibration>, crate::predict::PredictError> {
+    let p = &scenario.params;
+    let steps = horizon * 2 + 1;
+    let grid: Vec<usize> = (0..horizon).step_by(((10.0 / p.dt).round() as usize).max(1)).collect();
+    (0..scenario.targets.len())
+        .map(|m| {
+            let model = TrajectoryModel::new(scenario, m, p.dt, steps);
+            let cal = model.sample_many(0xCA11_0000 + m as u64, size);
+            let sigma = model.sample_many(0x516_0000 + m as u64, (size / 2).max(10));
+            Calibration::fit(predictor, m, &cal, &sigma, rule, p.delta, &grid, horizon)
+        })
+        .collect()
+}
+
+/// The online planner state.
+pub struct OnlinePlanner<'a> {
+    scenario: &'a Scenario,
+    backend: &'a dyn Backend,
+    predictor: Box<dyn Predictor + 'a>,
+    calibration: Vec<Calibration>,
+    opts: RunOptions,
+    map: ObstacleMap,
+    /// The mission.
+    pub mission: Mission,
+    /// Current plan: ordered (mission subtask, robots with actions).
+    plan: Vec<(usize, Vec<(usize, String)>)>,
+    eta_star: f64,
+    histories: Vec<Vec<Point2<f64>>>,
+    robot_pos: Vec<Point2<f64>>,
+    alive: Vec<bool>,
+    released_tasks: Vec<bool>,
+    fired_rules: Vec<bool>,
+    observed: std::collections::BTreeSet<String>,
+    replans: Vec<ReplanEvent>,
+    failures: Vec<(String, f64)>,
+    coverage: Vec<(usize, usize)>,
+    pending_checks: Vec<(usize, usize, Point2<f64>, f64)>,
+    robot_tracks: Vec<Vec<Point2<f64>>>,
+    last_periodic: f64,
+    search_counter: u64,
+}
+
+/// Per-step progress for displays.
+#[derive(Debug, Clone)]
+pub struct Progress {
+    /// Mission time.
+    pub time: f64,
+    /// Subtasks done.
+    pub done: usize,
+    /// Subtasks released.
+    pub total: usize,
+    /// Current η*.
+    pub eta: f64,
+}
+
+impl<'a> OnlinePlanner<'a> {
+    /// A planner with the constant-velocity predictor and conformal calibration.
+    pub fn new(scenario: &'a Scenario, backend: &'a dyn Backend, opts: RunOptions) -> Result<Self, String> {
+        let predictor: Box<dyn Predictor> = Box::new(ConstantVelocity::default());
+        OnlinePlanner::with_predictor(scenario, backend, predictor, opts)
+    }
+
+    /// A planner with a given predictor.
+    pub fn with_predictor(
+        scenario: &'a Scenario,
+        backend: &'a dyn Backend,
+        predictor: Box<dyn Predictor + 'a>,
+        opts: RunOptions,
+    ) -> Result<Self, String> {
+        let horizon = horizon_steps(scenario);
+        let calibration = calibrate_scene(scenario, predictor.as_ref(), opts.region_rule, opts.calibration_size, horizon)
+            .map_err(|e| format!("calibration failed: {e}"))?;
+        let n = scenario.robots.len();
+        Ok(OnlinePlanner {
+            scenario,
+            backend,
+            predictor,
+            calibration,
+            map: batch::obstacle_map(scenario),
+            mission: Mission::default(),
+            plan: Vec::new(),
+            eta_star: f64::INFINITY,
+            histories: vec![Vec::new(); scenario.targets.len()],
+            robot_pos: scenario.robots.iter().map(|r| r.initial).collect(),
+            alive: vec![true; n],
+            released_tasks: vec![false; scenario.tasks.len()],
+            fired_rules: vec![false; scenario.rules.len()],
+            observed: Default::default(),
+            replans: Vec::new(),
+            failures: Vec::new(),
+            coverage: vec![(0, 0); scenario.targets.len()],
+            pending_checks: Vec::new(),
+            robot_tracks: vec![Vec::new(); n],
+            last_periodic: 0.0,
+            search_counter: 0,
+            opts,
+        })
+    }
+
+    /// Forecasts of every target at step `k` from the histories.
+    fn forecasts(&self, k: usize) -> Vec<Forecast> {
+        let horizon = horizon_steps(self.scenario);
+        let dt = self.scenario.params.dt;
+        (0..self.scenario.targets.len())
+            .map(|m| {
+                let hist = &self.histories[m];
+                let origin = hist.last().copied().unwrap_or_else(|| self.scenario.targets[m].motion.start());
+                let path = self
+                    .predictor
+                    .predict(m, hist, horizon)
+                    .unwrap_or_else(|_| vec![origin; horizon]);
+                let radius = if self.scenario.targets[m].is_static() {
+                    vec![0.0; horizon]
+                } else {
+                    self.calibration[m].radii_at(k).to_vec()
+                };
+                Forecast {
+                    origin,
+                    path,
+                    radius,
+                    max_speed: max_observed_speed(hist, dt),
+                }
+            })
+            .collect()
+    }
+
+    fn snapshots(&self, t: f64, forecasts: &[Forecast]) -> Vec<RobotSnapshot> {
+        let dt = self.scenario.params.dt;
+        let mut snaps: Vec<RobotSnapshot> = (0..self.scenario.robots.len())
+            .map(|n| RobotSnapshot {
+                alive: self.alive[n],
+                free_at: t,
+                free_position: self.robot_pos[n],
+            })
+            .collect();
+        for s in &self.mission.subtasks {
+            if let SubtaskStatus::InProgress { start, robots } = &s.status {
+                let end = start + self.scenario.collaborations[s.collaboration].duration;
+                let h = ((end - t) / dt).round().max(1.0) as usize;
+                let f = &forecasts[s.target];
+                let pos = f.path.get(h - 1).or(f.path.last()).copied().unwrap_or(f.origin);
+                for &n in robots {
+                    snaps[n].free_at = end;
+                    snaps[n].free_position = pos;
+                }
+            }
+        }
+        snaps
+    }
+
+    fn build(&mut self, t: f64, forecasts: &[Forecast]) -> Result<PlanningProblem, String> {
+        self.search_counter += 1;
+        let snaps = self.snapshots(t, forecasts);
+        let opts = BuildOptions {
+            t0: t,
+            seed: self.opts.mcts.seed ^ self.search_counter.wrapping_mul(0x9E37_79B9),
+            use_regions: self.opts.use_regions,
+            weighted: self.opts.weighted,
+        };
+        batch::build(self.scenario, &self.mission, &snaps, forecasts, &self.map, &opts).map_err(|e| e.to_string())
+    }
+
+    /// The current plan as assignments of `pp`, if every step is still feasible.
+    fn current_assignments(&self, pp: &PlanningProblem) -> Option<Vec<Assignment>> {
+        let mut out = Vec::new();
+        for (id, group) in &self.plan {
+            let Some(j) = pp.subtask_ids.iter().position(|x| x == id) else {
+                continue; // started or done since
+            };
+            let s = &pp.problem.subtasks[j];
+            let mask = group.iter().fold(0u64, |m, (n, _)| m | (1 << n));
+            let g = (s.group_start..s.group_start + s.group_count).find(|&g| pp.problem.groups[g as usize] == mask)?;
+            out.push(Assignment { subtask: j as u16, group: g });
+        }
+        (out.len() == pp.subtask_ids.len()).then_some(out)
+    }
+
+    fn evaluate(&self, pp: &PlanningProblem, assigned: Vec<Assignment>) -> Result<f64, String> {
+        let out = self
+            .backend
+            .run(&pp.problem, &[PlanRequest { assigned, seed: 0 }])
+            .map_err(|e| e.to_string())?;
+        Ok(out[0].cvar as f64)
+    }
+
+    fn adopt(&mut self, pp: &PlanningProblem, result: &SearchResult) {
+        self.plan = result
+            .best
+            .iter()
+            .map(|a| (pp.subtask_ids[a.subtask as usize], pp.groups[a.group as usize].clone()))
+            .collect();
+        self.eta_star = result.eta as f64;
+    }
+
+    fn replan(&mut self, t: f64, k: usize, reason: ReplanReason, force: bool) -> Result<(), String> {
+        if self.mission.pending().is_empty() {
+            self.plan.clear();
+            return Ok(());
+        }
+        let forecasts = self.forecasts(k);
+        let pp = self.build(t, &forecasts)?;
+        let current = self.current_assignments(&pp);
+        let eta_current = match &current {
+            Some(a) => self.evaluate(&pp, a.clone())?,
+            None => f64::INFINITY,
+        };
+        let mut params = self.opts.mcts.clone();
+        params.seed ^= self.search_counter;
+        let started = std::time::Instant::now();
+        let result = mcts::search(&pp.problem, &pp.vstar, self.backend, &params).map_err(|e| e.to_string())?;
+        let adopted = force || current.is_none() || (result.eta as f64) < eta_current;
+        if adopted {
+            self.adopt(&pp, &result);
+        } else {
+            self.eta_star = eta_current;
+        }
+        self.replans.push(ReplanEvent {
+            time: t,
+            reason,
+            adopted,
+            nodes: result.nodes,
+            eta_new: result.eta as f64,
+            eta_current,
+            pending: pp.subtask_ids.len(),
+            search_s: started.elapsed().as_secs_f64(),
+        });
+        Ok(())
+    }
+
+    /// Runs the whole mission against `link`, calling `progress` once per step.
+    pub fn run(&mut self, link: &mut dyn Link, progress: &mut dyn FnMut(&Progress)) -> Result<RunReport, String> {
+        let dt = self.scenario.params.dt;
+        let mut k = 0usize;
+        loop {
+            let t = k as f64 * dt;
+            let obs = link.observe(t).map_err(|e| e.to_string())?;
+            self.ingest(t, &obs);
+            let mut trigger: Option<ReplanReason> = if k == 0 { Some(ReplanReason::Initial) } else { None };
+            if self.apply_failures(t, &obs) {
+                trigger = Some(ReplanReason::RobotFailure);
+            }
+            if self.release(t, &obs)? && k > 0 {
+                trigger = Some(ReplanReason::NewTask);
+            }
+            let completed = self.advance_execution(t);
+            self.update_eta(completed, dt, k);
+            match trigger {
+                Some(reason) => self.replan(t, k, reason, true)?,
+                None => self.maybe_replan(t, k)?,
+            }
+            self.start_ready(t);
+            let commands = self.commands(t);
+            link.dispatch(t, &commands).map_err(|e| e.to_string())?;
+            progress(&Progress {
+                time: t,
+                done: self.mission.subtasks.iter().filter(|s| matches!(s.status, SubtaskStatus::Done { .. })).count(),
+                total: self.mission.subtasks.len(),
+                eta: self.eta_star,
+            });
+            let releases_left = self.released_tasks.iter().any(|r| !r)
+                || self.scenario.events.iter().any(|e| e.at > t);
+            if (self.mission.complete() && !releases_left) || t >= self.opts.max_time {
+                return Ok(self.report(t));
+            }
+            k += 1;
+        }
+    }
+
+    /// Observes t = 0, releases the static tasks and runs one search: the initial plan.
+    pub fn initial_search(&mut self, link: &mut dyn Link) -> Result<(PlanningProblem, SearchResult), String> {
+        let obs = link.observe(0.0).map_err(|e| e.to_string())?;
+        self.ingest(0.0, &obs);
+        self.release(0.0, &obs)?;
+        let forecasts = self.forecasts(0);
+        let pp = self.build(0.0, &forecasts)?;
+        let result = mcts::search(&pp.problem, &pp.vstar, self.backend, &self.opts.mcts).map_err(|e| e.to_string())?;
+        Ok((pp, result))
+    }
+
+    fn ingest(&mut self, t: f64, obs: &Observation) {
+        let dt = self.scenario.params.dt;
+        for (m, p) in obs.targets.iter().enumerate().take(self.histories.len()) {
+            let p = p.or_else(|| self.histories[m].last().copied()).unwrap_or_else(|| self.scenario.targets[m].motion.start());
+            self.histories[m].push(p);
+        }
+        for (n, p) in obs.robots.iter().enumerate().take(self.robot_pos.len()) {
+            if let Some(p) = p {
+                self.robot_pos[n] = *p;
+            }
+            self.robot_tracks[n].push(self.robot_pos[n]);
+        }
+        self.observed.extend(obs.events.iter().cloned());
+        // Online coverage monitoring: was each target inside the region predicted for now?
+        let k = (t / dt).round() as usize;
+        let mut still = Vec::new();
+        for &(m, due, centre, radius) in &self.pending_checks {
+            if due == k {
+                let inside = (self.histories[m][k.min(self.histories[m].len() - 1)] - centre).norm() <= radius;
+                self.coverage[m].0 += usize::from(inside);
+                self.coverage[m].1 += 1;
+            } else if due > k {
+                still.push((m, due, centre, radius));
+            }
+        }
+        self.pending_checks = still;
+        if k % ((10.0 / dt).round() as usize).max(1) == 0 {
+            let horizon = horizon_steps(self.scenario).min((30.0 / dt).round() as usize);
+            for (m, f) in self.forecasts(k).iter().enumerate() {
+                if self.scenario.targets[m].is_static() {
+                    continue;
+                }
+                for h in (1..=horizon).step_by(((5.0 / dt).round() as usize).max(1)) {
+                    self.pending_checks.push((m, k + h, f.path[h - 1], f.radius[h - 1]));
+                }
+            }
+        }
+    }
+
+    fn apply_failures(&mut self, t: f64, obs: &Observation) -> bool {
+        let mut any = false;
+        for &n in &obs.failures {
+            if n >= self.alive.len() || !self.alive[n] {
+                continue;
+            }
+            self.alive[n] = false;
+            any = true;
+            self.failures.push((self.scenario.robots[n].name.clone(), t));
+            for s in &mut self.mission.subtasks {
+                if let SubtaskStatus::InProgress { robots, .. } = &s.status
+                    && robots.contains(&n)
+                {
+                    s.status = SubtaskStatus::Pending;
+                }
+            }
+        }
+        any
+    }
+
+    fn release(&mut self, t: f64, obs: &Observation) -> Result<bool, String> {
+        let mut any = false;
+        for (i, task) in self.scenario.tasks.iter().enumerate() {
+            if !self.released_tasks[i] && task.release <= t + 1e-9 {
+                self.released_tasks[i] = true;
+                self.mission
+                    .release(self.scenario, &task.name, &task.formula, t, task.priority)
+                    .map_err(|e| e.to_string())?;
+                any = true;
+            }
+        }
+        for (i, rule) in self.scenario.rules.iter().enumerate() {
+            if !self.fired_rules[i] && rule.when.iter().all(|w| self.observed.contains(w)) {
+                self.fired_rules[i] = true;
+                self.mission
+                    .release(self.scenario, &rule.name, &rule.then, t, rule.priority)
+                    .map_err(|e| e.to_string())?;
+                any = true;
+            }
+        }
+        for (name, formula, priority) in &obs.submissions {
+            // A rejected submission loses nothing already accepted; the link reports errors.
+            if self.mission.release(self.scenario, name, formula, t, *priority).is_ok() {
+                any = true;
+            }
+        }
+        Ok(any)
+    }
+
+    /// Finishes subtasks whose duration elapsed; returns how many finished now.
+    fn advance_execution(&mut self, t: f64) -> usize {
+        let mut completed = 0;
+        for s in &mut self.mission.subtasks {
+            if let SubtaskStatus::InProgress { start, robots } = &s.status {
+                let end = start + self.scenario.collaborations[s.collaboration].duration;
+                if end <= t + 1e-9 {
+                    s.status = SubtaskStatus::Done {
+                        start: *start,
+                        end,
+                        robots: robots.clone(),
+                    };
+                    completed += 1;
+                }
+            }
+        }
+        if completed > 0 {
+            self.plan.retain(|(id, _)| self.mission.subtasks[*id].status == SubtaskStatus::Pending);
+        }
+        completed
+    }
+
+    /// η* −= dt each step; on completions, eq. (8) with Ω_ι already including Ω_c:
+    /// η ← η·r/(r − c), r the subtasks remaining before.
+    fn update_eta(&mut self, completed: usize, dt: f64, k: usize) {
+        if k == 0 || !self.eta_star.is_finite() {
+            return;
+        }
+        self.eta_star = (self.eta_star - dt).max(0.0);
+        let remaining_after = self.mission.subtasks.iter().filter(|s| !matches!(s.status, SubtaskStatus::Done { .. })).count();
+        if completed > 0 && remaining_after > 0 {
+            let before = remaining_after + completed;
+            self.eta_star *= before as f64 / remaining_after as f64;
+        }
+    }
+
+    fn maybe_replan(&mut self, t: f64, k: usize) -> Result<(), String> {
+        if self.mission.pending().is_empty() {
+            return Ok(());
+        }
+        if let Some(period) = self.opts.periodic {
+            if t - self.last_periodic >= period - 1e-9 {
+                self.last_periodic = t;
+                return self.replan(t, k, ReplanReason::Periodic, false);
+            }
+            return Ok(());
+        }
+        let forecasts = self.forecasts(k);
+        let pp = self.build(t, &forecasts)?;
+        let Some(current) = self.current_assignments(&pp) else {
+            return self.replan(t, k, ReplanReason::RobotFailure, true);
+        };
+        let eta_t = self.evaluate(&pp, current)?;
+        if eta_t > (1.0 + self.scenario.params.gamma) * self.eta_star {
+            self.replan(t, k, ReplanReason::Degradation, false)?;
+        }
+        Ok(())
+    }
+
+    /// The first not-yet-started subtask of robot `n`'s local plan.
+    fn current_of(&self, n: usize) -> Option<(usize, String)> {
+        self.plan
+            .iter()
+            .find(|(_, g)| g.iter().any(|(r, _)| *r == n))
+            .map(|(id, g)| (*id, g.iter().find(|(r, _)| *r == n).map(|(_, a)| a.clone()).unwrap_or_default()))
+    }
+
+    fn in_progress_of(&self, n: usize) -> Option<usize> {
+        self.mission.subtasks.iter().position(|s| matches!(&s.status, SubtaskStatus::InProgress { robots, .. } if robots.contains(&n)))
+    }
+
+    fn start_ready(&mut self, t: f64) {
+        let prox = self.scenario.params.proximity;
+        let mut started = Vec::new();
+        for (id, group) in &self.plan {
+            let s = &self.mission.subtasks[*id];
+            let target_pos = *self.histories[s.target].last().unwrap_or(&self.scenario.targets[s.target].motion.start());
+            let all_here = group.iter().all(|(n, _)| {
+                self.alive[*n]
+                    && self.in_progress_of(*n).is_none()
+                    && self.current_of(*n).map(|c| c.0) == Some(*id)
+                    && (self.robot_pos[*n] - target_pos).norm() <= prox + 1e-9
+            });
+            let preds_started = self.mission.predecessors(*id).all(|p| self.mission.subtasks[p].status != SubtaskStatus::Pending);
+            let exclusive_free = self
+                .mission
+                .exclusive_with(*id)
+                .all(|o| !matches!(self.mission.subtasks[o].status, SubtaskStatus::InProgress { .. }))
+                && !started.iter().any(|(o, _)| self.mission.exclusive_with(*id).any(|e| e == *o));
+            let appeared = self.scenario.targets[s.target].appears_at <= t;
+            if all_here && preds_started && exclusive_free && appeared {
+                started.push((*id, group.iter().map(|(n, _)| *n).collect::<Vec<_>>()));
+            }
+        }
+        for (id, robots) in started {
+            self.mission.subtasks[id].status = SubtaskStatus::InProgress { start: t, robots };
+            self.plan.retain(|(p, _)| *p != id);
+        }
+    }
+
+    fn commands(&self, _t: f64) -> Vec<Command> {
+        let prox = self.scenario.params.proximity;
+        (0..self.scenario.robots.len())
+            .map(|n| {
+                if !self.alive[n] {
+                    return Command::Idle;
+                }
+                if let Some(id) = self.in_progress_of(n) {
+                    let s = &self.mission.subtasks[id];
+                    let collab = &self.scenario.collaborations[s.collaboration];
+                    let action = collab.actions.iter().find(|a| self.scenario.can_do(n, a)).cloned().unwrap_or_default();
+                    return Command::Perform { target: s.target, subtask: id, action };
+                }
+                match self.current_of(n) {
+                    None => Command::Idle,
+                    Some((id, _)) => {
+                        let m = self.mission.subtasks[id].target;
+                        let at = self.histories[m].last().is_some_and(|p| (self.robot_pos[n] - p).norm() <= prox);
+                        if at {
+                            Command::Wait { target: m, subtask: id }
+                        } else {
+                            Command::GoTo { target: m, subtask: id }
+                        }
+                    }
+                }
+            })
+            .collect()
+    }
+
+    fn report(&self, t: f64) -> RunReport {
+        let names = |robots: &[usize]| robots.iter().map(|&n| self.scenario.robots[n].name.clone()).collect();
+        let mut executed = Vec::new();
+        for s in &self.mission.subtasks {
+            if let SubtaskStatus::Done { start, end, robots } = &s.status {
+                executed.push(ExecutedSubtask {
+                    proposition: s.proposition.clone(),
+                    task: self.mission.tasks[s.task].name.clone(),
+                    start: *start,
+                    end: *end,
+                    robots: names(robots),
+                });
+            }
+        }
+        let (mut sum, mut weights) = (0.0, 0.0);
+        for s in &self.mission.subtasks {
+            if let SubtaskStatus::Done { end, .. } = s.status {
+                let w = if self.opts.weighted { self.mission.tasks[s.task].priority } else { 1.0 };
+                sum += w * end;
+                weights += w;
+            }
+        }
+        let completion_times = (0..self.mission.tasks.len())
+            .filter_map(|k| self.mission.task_completion(k).map(|c| (self.mission.tasks[k].name.clone(), c)))
+            .collect();
+        let trace: Vec<crate::poset::TraceEntry> = executed
+            .iter()
+            .map(|e| crate::poset::TraceEntry::new([e.proposition.clone()], e.start, e.end))
+            .collect();
+        let formulas: Vec<crate::ltl::CoSafe> = self.mission.tasks.iter().map(|t| t.formula.clone()).collect();
+        let trace_accepted = self.mission.complete() && crate::poset::check_trace(&formulas, &trace).unwrap_or(false);
+        RunReport {
+            scene: self.scenario.name.clone(),
+            average_makespan: if weights > 0.0 { sum / weights } else { 0.0 },
+            subtasks_completed: executed.len(),
+            subtasks_total: self.mission.subtasks.len(),
+            trace_accepted,
+            replans: self.replans.clone(),
+            completion_times,
+            executed,
+            end_time: t,
+            failures: self.failures.clone(),
+            coverage: self
+                .coverage
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| c.1 > 0)
+                .map(|(m, c)| (self.scenario.targets[m].name.clone(), c.0 as f64 / c.1 as f64))
+                .collect(),
+            robot_tracks: self.robot_tracks.clone(),
+            target_tracks: self.histories.clone(),
+        }
+    }
+}
+
+/// Prediction horizon of a scene in steps.
+pub fn horizon_steps(scenario: &Scenario) -> usize {
+    ((scenario.params.horizon / scenario.params.dt).round() as usize).max(1)
+}

@@ -1,0 +1,176 @@
+//! Target prediction (paper section III-A): trajectory generators, predictors behind one
+//! [`Predictor`] trait, and conformal prediction regions that turn a point forecast into a
+//! [`Forecast`] `{Ŷ, G, v*}` with a joint coverage guarantee over the horizon.
+
+pub mod conformal;
+pub mod trajectory;
+
+pub use conformal::{Calibration, RegionRule};
+pub use trajectory::{Trajectory, TrajectoryModel, world_trajectories};
+
+use nalgebra::Point2;
+
+/// Why a prediction could not be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PredictError {
+    /// No observation yet.
+    #[error("target {target}: empty history")]
+    EmptyHistory {
+        /// Target index.
+        target: usize,
+    },
+    /// An observation is NaN or infinite.
+    #[error("target {target}: observation {index} is not finite ({x}, {y})")]
+    NotFinite {
+        /// Target index.
+        target: usize,
+        /// Index of the bad observation in the history.
+        index: usize,
+        /// Its x.
+        x: f64,
+        /// Its y.
+        y: f64,
+    },
+    /// The history is longer than the predictor was built for.
+    #[error("target {target}: history of {len} steps exceeds the supported {max}")]
+    TooLong {
+        /// Target index.
+        target: usize,
+        /// History length.
+        len: usize,
+        /// Supported maximum.
+        max: usize,
+    },
+    /// Other predictor-specific failure (weights, shapes, …).
+    #[error("{0}")]
+    Model(String),
+}
+
+/// Checks a history for emptiness and non-finite values.
+pub fn check_history(target: usize, history: &[Point2<f64>]) -> Result<(), PredictError> {
+    if history.is_empty() {
+        return Err(PredictError::EmptyHistory { target });
+    }
+    if let Some((index, p)) = history.iter().enumerate().find(|(_, p)| !(p.x.is_finite() && p.y.is_finite())) {
+        return Err(PredictError::NotFinite {
+            target,
+            index,
+            x: p.x,
+            y: p.y,
+        });
+    }
+    Ok(())
+}
+
+/// A trajectory predictor Υ_m: from the history `Y_0:t` of target `m` (one position per step,
+/// oldest first) to the next `horizon` positions `Ŷ_{t+1..t+H}`.
+pub trait Predictor: Send + Sync {
+    /// Short name (`cv`, `lstm`, `gru`, `oracle`).
+    fn name(&self) -> &str;
+
+    /// Predicts the next `horizon` positions of target `target`.
+    fn predict(&self, target: usize, history: &[Point2<f64>], horizon: usize) -> Result<Vec<Point2<f64>>, PredictError>;
+}
+
+/// Constant velocity: the mean velocity over the last few steps, extrapolated.
+#[derive(Debug, Clone, Copy)]
+pub struct ConstantVelocity {
+    /// Number of past steps averaged for the velocity.
+    pub window: usize,
+}
+
+impl Default for ConstantVelocity {
+    fn default() -> Self {
+        ConstantVelocity { window: 3 }
+    }
+}
+
+impl Predictor for ConstantVelocity {
+    fn name(&self) -> &str {
+        "cv"
+    }
+
+    fn predict(&self, target: usize, history: &[Point2<f64>], horizon: usize) -> Result<Vec<Point2<f64>>, PredictError> {
+        check_history(target, history)?;
+        let last = history[history.len() - 1];
+        let back = self.window.min(history.len() - 1);
+        let v = if back == 0 {
+            nalgebra::Vector2::zeros()
+        } else {
+            (last - history[history.len() - 1 - back]) / back as f64
+        };
+        Ok((1..=horizon).map(|h| last + v * h as f64).collect())
+    }
+}
+
+/// The clairvoyant predictor: returns the true future (for the CS baseline and tests).
+#[derive(Debug, Clone)]
+pub struct Oracle {
+    truth: Vec<Trajectory>,
+}
+
+impl Oracle {
+    /// An oracle over the true trajectories of every target.
+    pub fn new(truth: Vec<Trajectory>) -> Oracle {
+        Oracle { truth }
+    }
+}
+
+impl Predictor for Oracle {
+    fn name(&self) -> &str {
+        "oracle"
+    }
+
+    fn predict(&self, target: usize, history: &[Point2<f64>], horizon: usize) -> Result<Vec<Point2<f64>>, PredictError> {
+        check_history(target, history)?;
+        let truth = self
+            .truth
+            .get(target)
+            .ok_or_else(|| PredictError::Model(format!("oracle has no trajectory for target {target}")))?;
+        let now = history.len() - 1;
+        let last = *truth.last().unwrap_or(&history[now]);
+        Ok((1..=horizon).map(|h| truth.get(now + h).copied().unwrap_or(last)).collect())
+    }
+}
+
+/// What the planner knows of one target's future: predicted positions Ŷ, conformal radii G
+/// (both at steps `t+1..t+H`) and the maximum observed speed v*.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Forecast {
+    /// The last observed position (the prediction's origin, step `t`).
+    pub origin: Point2<f64>,
+    /// Predicted positions, one per future step.
+    pub path: Vec<Point2<f64>>,
+    /// Conformal radii, one per future step (may be +∞ when calibration is too small).
+    pub radius: Vec<f64>,
+    /// Maximum historical speed v*_m(t), m/s.
+    pub max_speed: f64,
+}
+
+/// Maximum speed seen along a history sampled at `dt`.
+pub fn max_observed_speed(history: &[Point2<f64>], dt: f64) -> f64 {
+    history
+        .windows(2)
+        .map(|w| (w[1] - w[0]).norm() / dt)
+        .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn constant_velocity_extrapolates() {
+        let h: Vec<Point2<f64>> = (0..5).map(|k| Point2::new(k as f64, 2.0 * k as f64)).collect();
+        let p = ConstantVelocity::default().predict(0, &h, 3).expect("valid history");
+        assert_eq!(p, vec![Point2::new(5.0, 10.0), Point2::new(6.0, 12.0), Point2::new(7.0, 14.0)]);
+    }
+
+    #[test]
+    fn bad_histories_are_errors() {
+        let cv = ConstantVelocity::default();
+        assert_eq!(cv.predict(2, &[], 3), Err(PredictError::EmptyHistory { target: 2 }));
+        let err = cv.predict(1, &[Point2::new(0.0, 0.0), Point2::new(f64::NAN, 1.0)], 3).unwrap_err();
+        assert!(err.to_string().contains("observation 1 is not finite"), "{err}");
+    }
+}

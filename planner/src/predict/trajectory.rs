@@ -1,0 +1,195 @@
+//! Target trajectory generators: the generative model behind data sets and the simulated world.
+//!
+//! A trajectory is the target's position at `k·dt`, `k = 0..steps`, from mission time 0. Before
+//! `appears_at` the target waits at its start. Each trajectory draws its start and goal
+//! uniformly in discs of `region_radius` around the first and last nominal waypoints, perturbs
+//! the inner waypoints with Gaussian noise of `waypoint_noise` (redrawn, up to a few times, when
+//! a ground target's waypoint or leg would enter an obstacle; the nominal waypoint is kept
+//! otherwise), and draws its speed uniformly in `speed·(1 ± speed_spread)`. Piecewise motion
+//! goes straight between waypoints at constant speed (Scene-1); smooth motion follows a
+//! centripetal-free uniform Catmull–Rom curve through them at constant speed (Scene-2). After
+//! the goal the target rests there.
+
+use nalgebra::{Point2, Vector2};
+use rand::{RngExt, SeedableRng};
+use rand_distr::{Distribution, Normal};
+
+use crate::geometry::segment_hits_polygon;
+use crate::scene::{Mobility, Motion, Route, Scenario, Target};
+
+/// One trajectory: positions at `k·dt`.
+pub type Trajectory = Vec<Point2<f64>>;
+
+/// The random generator used for trajectories (portable and reproducible).
+pub type TrajectoryRng = rand::rngs::Xoshiro256PlusPlus;
+
+/// A generator of trajectories for one target of a scene.
+#[derive(Debug, Clone)]
+pub struct TrajectoryModel {
+    target: Target,
+    obstacles: Vec<Vec<Point2<f64>>>,
+    dt: f64,
+    steps: usize,
+}
+
+impl TrajectoryModel {
+    /// The model of target `m` of `scenario`, sampled at `dt` for `steps` steps.
+    pub fn new(scenario: &Scenario, m: usize, dt: f64, steps: usize) -> TrajectoryModel {
+        let target = scenario.targets[m].clone();
+        let obstacles = if target.mobility == Mobility::Ground {
+            scenario.obstacles.iter().map(|o| o.polygon.clone()).collect()
+        } else {
+            Vec::new()
+        };
+        TrajectoryModel {
+            target,
+            obstacles,
+            dt,
+            steps,
+        }
+    }
+
+    /// Number of steps of each trajectory.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// Draws one trajectory.
+    pub fn sample(&self, rng: &mut TrajectoryRng) -> Trajectory {
+        match &self.target.motion {
+            Motion::Static { position } => vec![*position; self.steps],
+            Motion::Piecewise(route) => {
+                let pts = self.perturbed_waypoints(route, rng);
+                let speed = draw_speed(route, rng);
+                self.walk(&polyline_arclength(&pts), speed)
+            }
+            Motion::Smooth(route) => {
+                let pts = self.perturbed_waypoints(route, rng);
+                let speed = draw_speed(route, rng);
+                self.walk(&polyline_arclength(&catmull_rom(&pts, 16)), speed)
+            }
+        }
+    }
+
+    /// Draws `count` trajectories from `seed` (trajectory `i` uses its own derived stream, so
+    /// a data set's first trajectories do not depend on its size).
+    pub fn sample_many(&self, seed: u64, count: usize) -> Vec<Trajectory> {
+        (0..count)
+            .map(|i| {
+                let mut rng = TrajectoryRng::seed_from_u64(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                self.sample(&mut rng)
+            })
+            .collect()
+    }
+
+    fn blocked(&self, a: &Point2<f64>, b: &Point2<f64>) -> bool {
+        self.obstacles.iter().any(|o| segment_hits_polygon(a, b, o))
+    }
+
+    fn perturbed_waypoints(&self, route: &Route, rng: &mut TrajectoryRng) -> Vec<Point2<f64>> {
+        let noise = Normal::new(0.0, route.waypoint_noise.max(1e-12)).ok();
+        let last = route.waypoints.len() - 1;
+        let mut out: Vec<Point2<f64>> = Vec::with_capacity(route.waypoints.len());
+        for (i, w) in route.waypoints.iter().enumerate() {
+            let mut chosen = *w;
+            for _ in 0..8 {
+                let candidate = if i == 0 || i == last {
+                    w + disc(rng, route.region_radius)
+                } else {
+                    match &noise {
+                        Some(n) if route.waypoint_noise > 0.0 => w + Vector2::new(n.sample(rng), n.sample(rng)),
+                        _ => *w,
+                    }
+                };
+                let ok = out.last().is_none_or(|prev| !self.blocked(prev, &candidate));
+                if ok {
+                    chosen = candidate;
+                    break;
+                }
+            }
+            out.push(chosen);
+        }
+        out
+    }
+
+    fn walk(&self, curve: &(Vec<Point2<f64>>, Vec<f64>), speed: f64) -> Trajectory {
+        let (pts, cum) = curve;
+        let total = *cum.last().unwrap_or(&0.0);
+        let mut seg = 0;
+        (0..self.steps)
+            .map(|k| {
+                let t = k as f64 * self.dt - self.target.appears_at;
+                let s = (t.max(0.0) * speed).min(total);
+                while seg + 1 < cum.len() - 1 && cum[seg + 1] < s {
+                    seg += 1;
+                }
+                if pts.len() == 1 {
+                    return pts[0];
+                }
+                let len = cum[seg + 1] - cum[seg];
+                let f = if len > 0.0 { ((s - cum[seg]) / len).clamp(0.0, 1.0) } else { 0.0 };
+                pts[seg] + (pts[seg + 1] - pts[seg]) * f
+            })
+            .collect()
+    }
+}
+
+fn draw_speed(route: &Route, rng: &mut TrajectoryRng) -> f64 {
+    let u: f64 = rng.random::<f64>() * 2.0 - 1.0;
+    route.speed * (1.0 + route.speed_spread * u)
+}
+
+fn disc(rng: &mut TrajectoryRng, radius: f64) -> Vector2<f64> {
+    let r = radius * rng.random::<f64>().sqrt();
+    let th = rng.random::<f64>() * std::f64::consts::TAU;
+    Vector2::new(r * th.cos(), r * th.sin())
+}
+
+/// Points and cumulative arc length of a polyline.
+fn polyline_arclength(pts: &[Point2<f64>]) -> (Vec<Point2<f64>>, Vec<f64>) {
+    let mut cum = Vec::with_capacity(pts.len());
+    let mut acc = 0.0;
+    for (i, p) in pts.iter().enumerate() {
+        if i > 0 {
+            acc += (p - pts[i - 1]).norm();
+        }
+        cum.push(acc);
+    }
+    (pts.to_vec(), cum)
+}
+
+/// Uniform Catmull–Rom curve through `pts` with `per_segment` samples per segment.
+fn catmull_rom(pts: &[Point2<f64>], per_segment: usize) -> Vec<Point2<f64>> {
+    let n = pts.len();
+    if n < 3 {
+        return pts.to_vec();
+    }
+    let at = |i: isize| pts[i.clamp(0, n as isize - 1) as usize].coords;
+    let mut out = Vec::with_capacity((n - 1) * per_segment + 1);
+    for i in 0..n - 1 {
+        let (p0, p1, p2, p3) = (at(i as isize - 1), at(i as isize), at(i as isize + 1), at(i as isize + 2));
+        for k in 0..per_segment {
+            let t = k as f64 / per_segment as f64;
+            let (t2, t3) = (t * t, t * t * t);
+            let v = 0.5
+                * (2.0 * p1
+                    + (p2 - p0) * t
+                    + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * t2
+                    + (3.0 * p1 - p0 - 3.0 * p2 + p3) * t3);
+            out.push(Point2::from(v));
+        }
+    }
+    out.push(pts[n - 1]);
+    out
+}
+
+/// True trajectories of every target of a scene for one simulated run.
+pub fn world_trajectories(scenario: &Scenario, seed: u64, steps: usize) -> Vec<Trajectory> {
+    (0..scenario.targets.len())
+        .map(|m| {
+            let model = TrajectoryModel::new(scenario, m, scenario.params.dt, steps);
+            let mut rng = TrajectoryRng::seed_from_u64(seed.wrapping_mul(31).wrapping_add(m as u64 * 1_000_003));
+            model.sample(&mut rng)
+        })
+        .collect()
+}
