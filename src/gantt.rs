@@ -28,7 +28,10 @@ pub fn draw(scenario: &Scenario, report: &RunReport, path: &Path) -> Result<()> 
     let t_max = report.end_time.max(1.0) * 1.02;
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            format!("{}: average makespan {:.1} s", report.scene, report.average_makespan),
+            format!(
+                "{}: average makespan {:.1} s",
+                report.scene, report.average_makespan
+            ),
             ("sans-serif", 18),
         )
         .margin(10)
@@ -51,14 +54,22 @@ pub fn draw(scenario: &Scenario, report: &RunReport, path: &Path) -> Result<()> 
         .x_desc("time [s]")
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
-    let row = |name: &str| robots.iter().position(|r| *r == name).map(|i| (robots.len() - 1 - i) as f64);
+    let row = |name: &str| {
+        robots
+            .iter()
+            .position(|r| *r == name)
+            .map(|i| (robots.len() - 1 - i) as f64)
+    };
     let tasks: Vec<&String> = report.completion_times.keys().collect();
     for e in &report.executed {
         let colour = PALETTE[tasks.iter().position(|t| **t == e.task).unwrap_or(0) % PALETTE.len()];
         for r in &e.robots {
             if let Some(y) = row(r) {
                 chart
-                    .draw_series(std::iter::once(Rectangle::new([(e.start, y + 0.15), (e.end, y + 0.85)], colour.filled())))
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(e.start, y + 0.15), (e.end, y + 0.85)],
+                        colour.filled(),
+                    )))
                     .map_err(|e| anyhow!("{e}"))?;
                 chart
                     .draw_series(std::iter::once(Text::new(
@@ -73,7 +84,10 @@ pub fn draw(scenario: &Scenario, report: &RunReport, path: &Path) -> Result<()> 
     for (name, t) in &report.failures {
         if let Some(y) = row(name) {
             chart
-                .draw_series(std::iter::once(Rectangle::new([(*t, y + 0.1), (t_max, y + 0.9)], RGBColor(190, 190, 190).filled())))
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(*t, y + 0.1), (t_max, y + 0.9)],
+                    RGBColor(190, 190, 190).filled(),
+                )))
                 .map_err(|e| anyhow!("{e}"))?;
         }
     }
@@ -85,7 +99,10 @@ pub fn draw(scenario: &Scenario, report: &RunReport, path: &Path) -> Result<()> 
             ReplanReason::Initial | ReplanReason::Periodic => RGBColor(0, 0, 200),
         };
         chart
-            .draw_series(LineSeries::new(vec![(r.time, 0.0), (r.time, robots.len() as f64)], colour.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                vec![(r.time, 0.0), (r.time, robots.len() as f64)],
+                colour.stroke_width(2),
+            ))
             .map_err(|e| anyhow!("{e}"))?;
     }
     root.present().map_err(|e| anyhow!("{e}"))?;

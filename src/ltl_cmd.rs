@@ -47,8 +47,17 @@ fn parse(formula: &str, scene: &Option<String>) -> Result<ltl::CoSafe> {
 
 pub fn run(cmd: LtlCmd) -> Result<()> {
     match cmd {
-        LtlCmd::Show { formula, scene, json } => show(&formula, &scene, json),
-        LtlCmd::Check { formula, word, words_file, scene } => {
+        LtlCmd::Show {
+            formula,
+            scene,
+            json,
+        } => show(&formula, &scene, json),
+        LtlCmd::Check {
+            formula,
+            word,
+            words_file,
+            scene,
+        } => {
             let f = parse(&formula, &scene)?;
             let dfa = f.automaton().map_err(|e| anyhow!("{e}"))?;
             let words: Vec<String> = match (word, words_file) {
@@ -67,7 +76,14 @@ pub fn run(cmd: LtlCmd) -> Result<()> {
                 .map(|(i, w)| Word::parse(w).map_err(|e| anyhow!("word on line {}: {e}", i + 1)))
                 .collect::<Result<_>>()?;
             for w in &parsed {
-                println!("{}", if dfa.accepts_word(w) { "accept" } else { "reject" });
+                println!(
+                    "{}",
+                    if dfa.accepts_word(w) {
+                        "accept"
+                    } else {
+                        "reject"
+                    }
+                );
             }
             Ok(())
         }
@@ -108,7 +124,11 @@ fn show(formula: &str, scene: &Option<String>, json: bool) -> Result<()> {
     }
     println!("formula: {}", f.formula());
     println!("NNF:     {}", f.nnf());
-    println!("automaton: {} states, initial {}", dfa.states().len(), dfa.initial());
+    println!(
+        "automaton: {} states, initial {}",
+        dfa.states().len(),
+        dfa.initial()
+    );
     for (i, s) in dfa.states().iter().enumerate() {
         println!("  state {i} [{}] {}", kind(s.kind()), s.residual());
     }
@@ -120,10 +140,18 @@ fn show(formula: &str, scene: &Option<String>, json: bool) -> Result<()> {
         println!("  subtask {} {}", s.id, s.label());
     }
     for (a, b) in &poset.precedence {
-        println!("  precedence {} ≼ {}", poset.subtasks[*a].label(), poset.subtasks[*b].label());
+        println!(
+            "  precedence {} ≼ {}",
+            poset.subtasks[*a].label(),
+            poset.subtasks[*b].label()
+        );
     }
     for (a, b) in &poset.exclusion {
-        println!("  exclusion {} ≠ {}", poset.subtasks[*a].label(), poset.subtasks[*b].label());
+        println!(
+            "  exclusion {} ≠ {}",
+            poset.subtasks[*a].label(),
+            poset.subtasks[*b].label()
+        );
     }
     Ok(())
 }

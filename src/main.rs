@@ -15,7 +15,11 @@ use planner::online::{OnlinePlanner, RunOptions, RunReport, SimWorld};
 use planner::scene::{Scenario, builtin_names};
 
 #[derive(Parser)]
-#[command(name = "umbrella", version, about = "Online multi-robot task planning for sc-LTL missions over moving targets (UMBRELLA)")]
+#[command(
+    name = "umbrella",
+    version,
+    about = "Online multi-robot task planning for sc-LTL missions over moving targets (UMBRELLA)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
@@ -169,20 +173,46 @@ fn print_scene(s: &Scenario) {
         s.obstacles.len()
     );
     for t in &s.robot_types {
-        let count = s.robots.iter().filter(|r| s.robot_types[r.robot_type].name == t.name).count();
-        println!("robot type {:4} ×{count}: {:.1} m/s, {:?}, actions [{}]", t.name, t.max_speed, t.mobility, t.actions.join(", "));
+        let count = s
+            .robots
+            .iter()
+            .filter(|r| s.robot_types[r.robot_type].name == t.name)
+            .count();
+        println!(
+            "robot type {:4} ×{count}: {:.1} m/s, {:?}, actions [{}]",
+            t.name,
+            t.max_speed,
+            t.mobility,
+            t.actions.join(", ")
+        );
     }
     for t in &s.targets {
-        println!("target {:3} {:16} speed {:.2} m/s, appears at {} s", t.name, t.kind, t.motion.nominal_speed(), t.appears_at);
+        println!(
+            "target {:3} {:16} speed {:.2} m/s, appears at {} s",
+            t.name,
+            t.kind,
+            t.motion.nominal_speed(),
+            t.appears_at
+        );
     }
     for c in &s.collaborations {
-        println!("collaboration {:10} [{}] for {} s", c.name, c.actions.join(", "), c.duration);
+        println!(
+            "collaboration {:10} [{}] for {} s",
+            c.name,
+            c.actions.join(", "),
+            c.duration
+        );
     }
     for t in &s.tasks {
         println!("task {:6} at {:5.1} s: {}", t.name, t.release, t.formula);
     }
     for r in &s.rules {
-        println!("rule {:6} when {{{}}} then {}", r.name, r.when.join(", "), r.then);
+        println!(
+            "rule {:6} when {{{}}} then {}",
+            r.name,
+            r.when.join(", "),
+            r.then
+        );
     }
 }
 
@@ -209,7 +239,8 @@ fn options(scenario: &mut Scenario, args: &SearchArgs) -> Result<RunOptions> {
     if let Some(z) = args.samples {
         scenario.params.samples = z;
     }
-    planner::scene::validate_params(&scenario.params).map_err(|(field, why)| anyhow!("--{field}: {why}"))?;
+    planner::scene::validate_params(&scenario.params)
+        .map_err(|(field, why)| anyhow!("--{field}: {why}"))?;
     let mut opts = RunOptions::for_scenario(scenario);
     opts.mcts.budget = Duration::from_secs_f64(scenario.params.budget);
     opts.mcts.max_iterations = (args.iterations > 0).then_some(args.iterations);
@@ -221,7 +252,8 @@ fn plan(args: PlanArgs) -> Result<()> {
     let mut scenario = load_scene(&args.search.scene)?;
     let opts = options(&mut scenario, &args.search)?;
     let backend = backend(&args.search.backend);
-    let out = planner::plan::initial_plan(&scenario, backend.as_ref(), &opts).map_err(|e| anyhow!(e))?;
+    let out =
+        planner::plan::initial_plan(&scenario, backend.as_ref(), &opts).map_err(|e| anyhow!(e))?;
     if args.search.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
@@ -234,8 +266,20 @@ fn plan(args: PlanArgs) -> Result<()> {
             out.nodes, out.simulations, out.first_solution_s, out.last_improvement_s
         );
         for r in &out.robots {
-            let steps: Vec<String> = r.steps.iter().map(|s| format!("{:.0}s {}@{}", s.time, s.action, s.target)).collect();
-            println!("  {:4} {}", r.robot, if steps.is_empty() { "(idle)".into() } else { steps.join(" → ") });
+            let steps: Vec<String> = r
+                .steps
+                .iter()
+                .map(|s| format!("{:.0}s {}@{}", s.time, s.action, s.target))
+                .collect();
+            println!(
+                "  {:4} {}",
+                r.robot,
+                if steps.is_empty() {
+                    "(idle)".into()
+                } else {
+                    steps.join(" → ")
+                }
+            );
         }
     }
     Ok(())
@@ -245,9 +289,15 @@ fn parse_failures(scenario: &Scenario, specs: &[String]) -> Result<Vec<(usize, f
     specs
         .iter()
         .map(|s| {
-            let (robot, at) = s.split_once('@').ok_or_else(|| anyhow!("--fail {s}: expected ROBOT@TIME, e.g. Gf2@40"))?;
-            let n = scenario.robot_index(robot).ok_or_else(|| anyhow!("--fail {s}: no robot named `{robot}`"))?;
-            let t: f64 = at.parse().with_context(|| format!("--fail {s}: bad time `{at}`"))?;
+            let (robot, at) = s
+                .split_once('@')
+                .ok_or_else(|| anyhow!("--fail {s}: expected ROBOT@TIME, e.g. Gf2@40"))?;
+            let n = scenario
+                .robot_index(robot)
+                .ok_or_else(|| anyhow!("--fail {s}: no robot named `{robot}`"))?;
+            let t: f64 = at
+                .parse()
+                .with_context(|| format!("--fail {s}: bad time `{at}`"))?;
             Ok((n, t))
         })
         .collect()
@@ -255,8 +305,12 @@ fn parse_failures(scenario: &Scenario, specs: &[String]) -> Result<Vec<(usize, f
 
 fn apply_priorities(scenario: &mut Scenario, specs: &[String]) -> Result<bool> {
     for s in specs {
-        let (task, w) = s.split_once('=').ok_or_else(|| anyhow!("--priority {s}: expected TASK=WEIGHT, e.g. mf-a=0.3"))?;
-        let w: f64 = w.parse().with_context(|| format!("--priority {s}: bad weight"))?;
+        let (task, w) = s
+            .split_once('=')
+            .ok_or_else(|| anyhow!("--priority {s}: expected TASK=WEIGHT, e.g. mf-a=0.3"))?;
+        let w: f64 = w
+            .parse()
+            .with_context(|| format!("--priority {s}: bad weight"))?;
         if !(w > 0.0) {
             bail!("--priority {s}: the weight must be positive");
         }
@@ -283,11 +337,18 @@ fn run(args: RunArgs) -> Result<()> {
     opts.weighted = apply_priorities(&mut scenario, &args.priority)?;
     opts.max_time = args.max_time;
     let backend = backend(&args.search.backend);
-    let steps = (args.max_time / scenario.params.dt) as usize + planner::online::horizon_steps(&scenario) + 2;
+    let steps = (args.max_time / scenario.params.dt) as usize
+        + planner::online::horizon_steps(&scenario)
+        + 2;
     let mut world = SimWorld::new(&scenario, scenario.params.seed, steps, failures);
-    let mut planner = OnlinePlanner::new(&scenario, backend.as_ref(), opts).map_err(|e| anyhow!(e))?;
+    let mut planner =
+        OnlinePlanner::new(&scenario, backend.as_ref(), opts).map_err(|e| anyhow!(e))?;
 
-    let bar = if args.search.json { ProgressBar::hidden() } else { ProgressBar::new(0) };
+    let bar = if args.search.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
     bar.set_style(
         ProgressStyle::with_template("{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done")
             .map_err(|e| anyhow!("{e}"))?,
@@ -301,11 +362,15 @@ fn run(args: RunArgs) -> Result<()> {
         .map_err(|e| anyhow!(e))?;
     bar.finish_and_clear();
 
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let gantt_path = args.out.join("gantt.svg");
     gantt::draw(&scenario, &report, &gantt_path)?;
     let summary = summary_json(&report, &gantt_path);
-    std::fs::write(args.out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    std::fs::write(
+        args.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
     if args.search.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
@@ -339,7 +404,11 @@ fn print_report(report: &RunReport, gantt: &std::path::Path) {
         report.subtasks_total,
         report.end_time,
         report.average_makespan,
-        if report.trace_accepted { "accepted" } else { "REJECTED" }
+        if report.trace_accepted {
+            "accepted"
+        } else {
+            "REJECTED"
+        }
     );
     for r in &report.replans {
         println!(
@@ -349,7 +418,11 @@ fn print_report(report: &RunReport, gantt: &std::path::Path) {
             r.nodes,
             r.eta_new,
             r.eta_current,
-            if r.adopted { "adopted" } else { "kept current plan" }
+            if r.adopted {
+                "adopted"
+            } else {
+                "kept current plan"
+            }
         );
     }
     for (task, t) in &report.completion_times {

@@ -79,7 +79,13 @@ pub fn enumerate_groups(
     out
 }
 
-fn combinations(items: &[usize], k: usize, from: usize, chosen: &mut Vec<usize>, f: &mut dyn FnMut(&[usize])) {
+fn combinations(
+    items: &[usize],
+    k: usize,
+    from: usize,
+    chosen: &mut Vec<usize>,
+    f: &mut dyn FnMut(&[usize]),
+) {
     if chosen.len() == k {
         f(chosen);
         return;
@@ -95,8 +101,18 @@ fn combinations(items: &[usize], k: usize, from: usize, chosen: &mut Vec<usize>,
 }
 
 /// A perfect matching of `robots` to `actions`, if any (small sets: brute force over orders).
-fn match_slots(scenario: &Scenario, actions: &[String], robots: &[usize]) -> Option<Vec<(usize, String)>> {
-    fn go(scenario: &Scenario, actions: &[String], robots: &[usize], used: &mut Vec<bool>, acc: &mut Vec<(usize, String)>) -> bool {
+fn match_slots(
+    scenario: &Scenario,
+    actions: &[String],
+    robots: &[usize],
+) -> Option<Vec<(usize, String)>> {
+    fn go(
+        scenario: &Scenario,
+        actions: &[String],
+        robots: &[usize],
+        used: &mut Vec<bool>,
+        acc: &mut Vec<(usize, String)>,
+    ) -> bool {
         let slot = acc.len();
         if slot == actions.len() {
             return true;
@@ -115,7 +131,14 @@ fn match_slots(scenario: &Scenario, actions: &[String], robots: &[usize]) -> Opt
         false
     }
     let mut acc = Vec::new();
-    go(scenario, actions, robots, &mut vec![false; robots.len()], &mut acc).then_some(acc)
+    go(
+        scenario,
+        actions,
+        robots,
+        &mut vec![false; robots.len()],
+        &mut acc,
+    )
+    .then_some(acc)
 }
 
 /// Draws `samples × targets` offsets uniform in the unit disc from `seed`.
@@ -156,7 +179,11 @@ pub fn build(
     let pending = mission.pending();
     let index_of = |id: usize| pending.iter().position(|&x| x == id);
     let diag = (scenario.workspace.max - scenario.workspace.min).norm();
-    let steps = forecasts.iter().map(|f| f.path.len() + 1).max().unwrap_or(1);
+    let steps = forecasts
+        .iter()
+        .map(|f| f.path.len() + 1)
+        .max()
+        .unwrap_or(1);
 
     let vstar: Vec<f32> = forecasts.iter().map(|f| f.max_speed as f32).collect();
     let targets: Vec<TargetTrack> = forecasts
@@ -174,10 +201,17 @@ pub fn build(
         let allowed = |n: usize| robots[n].alive && scenario.robot_type(n).max_speed > vm;
         let found = enumerate_groups(scenario, &collab.actions, &allowed);
         if found.is_empty() {
-            let reason = if enumerate_groups(scenario, &collab.actions, &|n| robots[n].alive).is_empty() {
-                format!("no team of live robots can perform [{}]", collab.actions.join(", "))
+            let reason = if enumerate_groups(scenario, &collab.actions, &|n| robots[n].alive)
+                .is_empty()
+            {
+                format!(
+                    "no team of live robots can perform [{}]",
+                    collab.actions.join(", ")
+                )
             } else {
-                format!("every capable team has a robot not faster than the target (v* = {vm:.2} m/s)")
+                format!(
+                    "every capable team has a robot not faster than the target (v* = {vm:.2} m/s)"
+                )
             };
             return Err(PlanError::Infeasible {
                 proposition: st.proposition.clone(),
@@ -192,7 +226,10 @@ pub fn build(
         groups.extend(found);
 
         let mut predecessors = 0u64;
-        let mut earliest = mission.tasks[st.task].release.max(scenario.targets[st.target].appears_at).max(opts.t0);
+        let mut earliest = mission.tasks[st.task]
+            .release
+            .max(scenario.targets[st.target].appears_at)
+            .max(opts.t0);
         for pred in mission.predecessors(id) {
             if let Some(j) = index_of(pred) {
                 predecessors |= 1 << j;
@@ -203,13 +240,18 @@ pub fn build(
             match (&mission.subtasks[other].status, index_of(other)) {
                 (_, Some(j)) => exclusive |= 1 << j,
                 (SubtaskStatus::InProgress { start, .. }, None) => {
-                    let end = start + scenario.collaborations[mission.subtasks[other].collaboration].duration;
+                    let end = start
+                        + scenario.collaborations[mission.subtasks[other].collaboration].duration;
                     earliest = earliest.max(end);
                 }
                 _ => {}
             }
         }
-        let weight = if opts.weighted { mission.tasks[st.task].priority } else { 1.0 };
+        let weight = if opts.weighted {
+            mission.tasks[st.task].priority
+        } else {
+            1.0
+        };
         subtasks.push(SubtaskSpec {
             target: st.target as u32,
             duration: collab.duration as f32,
@@ -229,7 +271,10 @@ pub fn build(
         .map(|(n, _)| RobotState {
             speed: scenario.robot_type(n).max_speed as f32,
             ground: scenario.robot_type(n).mobility == Mobility::Ground,
-            position: [robots[n].free_position.x as f32, robots[n].free_position.y as f32],
+            position: [
+                robots[n].free_position.x as f32,
+                robots[n].free_position.y as f32,
+            ],
             free_at: robots[n].free_at.max(opts.t0) as f32,
         })
         .collect();
@@ -258,7 +303,13 @@ pub fn build(
 }
 
 /// The track of target `m`: its current position then the forecast, padded to `steps`.
-fn track(scenario: &Scenario, f: &Forecast, steps: usize, diag: f64, use_regions: bool) -> TargetTrack {
+fn track(
+    scenario: &Scenario,
+    f: &Forecast,
+    steps: usize,
+    diag: f64,
+    use_regions: bool,
+) -> TargetTrack {
     let mut path = Vec::with_capacity(steps);
     let mut radius = Vec::with_capacity(steps);
     // Step 0 is "now": the caller's forecast path starts one step ahead, so prepend its origin.
@@ -266,8 +317,16 @@ fn track(scenario: &Scenario, f: &Forecast, steps: usize, diag: f64, use_regions
     radius.push(0.0f32);
     for (h, p) in f.path.iter().enumerate() {
         path.push([p.x as f32, p.y as f32]);
-        let g = if use_regions { f.radius.get(h).copied().unwrap_or(0.0) } else { 0.0 };
-        radius.push(if g.is_finite() { g.min(diag) as f32 } else { diag as f32 });
+        let g = if use_regions {
+            f.radius.get(h).copied().unwrap_or(0.0)
+        } else {
+            0.0
+        };
+        radius.push(if g.is_finite() {
+            g.min(diag) as f32
+        } else {
+            diag as f32
+        });
     }
     while path.len() < steps {
         path.push(path[path.len() - 1]);
@@ -279,5 +338,9 @@ fn track(scenario: &Scenario, f: &Forecast, steps: usize, diag: f64, use_regions
         let dp = gpu_rollouts::geometry::distance(path[h - 1], path[h]);
         max_speed = max_speed.max((dp + (radius[h] - radius[h - 1]).abs()) / dt);
     }
-    TargetTrack { path, radius, max_speed }
+    TargetTrack {
+        path,
+        radius,
+        max_speed,
+    }
 }

@@ -38,10 +38,23 @@ mod tests {
 
     #[test]
     fn inside_outside_and_crossing() {
-        let sq = [Point2::new(0.0, 0.0), Point2::new(2.0, 0.0), Point2::new(2.0, 2.0), Point2::new(0.0, 2.0)];
+        let sq = [
+            Point2::new(0.0, 0.0),
+            Point2::new(2.0, 0.0),
+            Point2::new(2.0, 2.0),
+            Point2::new(0.0, 2.0),
+        ];
         assert!(point_in_polygon(&Point2::new(1.0, 1.0), &sq));
         assert!(!point_in_polygon(&Point2::new(3.0, 1.0), &sq));
-        assert!(segment_hits_polygon(&Point2::new(-1.0, 1.0), &Point2::new(3.0, 1.0), &sq));
-        assert!(!segment_hits_polygon(&Point2::new(-1.0, 3.0), &Point2::new(3.0, 3.0), &sq));
+        assert!(segment_hits_polygon(
+            &Point2::new(-1.0, 1.0),
+            &Point2::new(3.0, 1.0),
+            &sq
+        ));
+        assert!(!segment_hits_polygon(
+            &Point2::new(-1.0, 3.0),
+            &Point2::new(3.0, 3.0),
+            &sq
+        ));
     }
 }

@@ -75,7 +75,9 @@ pub enum SearchError {
     #[error(transparent)]
     Backend(#[from] BackendError),
     /// No complete plan exists (every child had ζ = ∞).
-    #[error("no feasible plan: every expansion was excluded by the CP metric (robots not faster than targets)")]
+    #[error(
+        "no feasible plan: every expansion was excluded by the CP metric (robots not faster than targets)"
+    )]
     NoPlan,
 }
 
@@ -121,7 +123,9 @@ pub fn uct(mean_value: f64, visits: u32, parent_visits: u32, exploration: f64) -
 /// Ready subtasks of a partial schedule: unassigned, with every predecessor assigned.
 pub fn ready_subtasks(problem: &Problem, scheduled: u64) -> Vec<usize> {
     (0..problem.subtasks.len())
-        .filter(|&j| scheduled & (1 << j) == 0 && problem.subtasks[j].predecessors & !scheduled == 0)
+        .filter(|&j| {
+            scheduled & (1 << j) == 0 && problem.subtasks[j].predecessors & !scheduled == 0
+        })
         .collect()
 }
 
@@ -171,7 +175,8 @@ pub fn zeta(problem: &Problem, vstar: &[f32], assigned: &[Assignment], state: &S
             return f32::INFINITY;
         }
         let track = &problem.targets[m];
-        let h = (((state.end[j] - problem.t0) / problem.dt).round().max(0.0) as usize).min(track.radius.len() - 1);
+        let h = (((state.end[j] - problem.t0) / problem.dt).round().max(0.0) as usize)
+            .min(track.radius.len() - 1);
         sum += track.radius[h] / margin;
     }
     sum / assigned.len() as f32
@@ -209,7 +214,11 @@ impl Tree {
                 .filter(|&c| !self.nodes[c].dead)
                 .map(|c| {
                     let ch = &self.nodes[c];
-                    let mean = if ch.visits > 0 { ch.value / ch.visits as f64 } else { 0.0 };
+                    let mean = if ch.visits > 0 {
+                        ch.value / ch.visits as f64
+                    } else {
+                        0.0
+                    };
                     (c, uct(mean, ch.visits, node.visits, exploration))
                 })
                 .fold(None, |acc: Option<(usize, f64)>, x| match acc {
@@ -271,7 +280,8 @@ pub fn search(
 
     loop {
         let out_of_budget = start.elapsed() >= params.budget && best.is_some();
-        let out_of_iterations = params.max_iterations.is_some_and(|m| iterations >= m) && best.is_some();
+        let out_of_iterations =
+            params.max_iterations.is_some_and(|m| iterations >= m) && best.is_some();
         if out_of_budget || out_of_iterations {
             break;
         }
@@ -288,7 +298,10 @@ pub fn search(
             let s = &problem.subtasks[j];
             let mut best_child: Option<(Assignment, f32)> = None;
             for g in s.group_start..s.group_start + s.group_count {
-                let a = Assignment { subtask: j as u16, group: g };
+                let a = Assignment {
+                    subtask: j as u16,
+                    group: g,
+                };
                 let mut state = parent_state.clone();
                 gpu_rollouts::sim::apply(problem, &mut state, a, &|_| [0.0, 0.0]);
                 let mut child_assigned = assigned.clone();
@@ -325,8 +338,13 @@ pub fn search(
             plan.push(*a);
             for _ in 0..per_child {
                 seed_counter += 1;
-                let seed = gpu_rollouts::sim::pcg_hash((params.seed as u32) ^ gpu_rollouts::sim::pcg_hash(seed_counter as u32));
-                requests.push(PlanRequest { assigned: plan.clone(), seed });
+                let seed = gpu_rollouts::sim::pcg_hash(
+                    (params.seed as u32) ^ gpu_rollouts::sim::pcg_hash(seed_counter as u32),
+                );
+                requests.push(PlanRequest {
+                    assigned: plan.clone(),
+                    seed,
+                });
             }
         }
         let outcomes = backend.run(problem, &requests)?;
@@ -383,6 +401,115 @@ pub fn search(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use gpu_rollouts::{CpuBackend, ObstacleMap, RobotState, SubtaskSpec, TargetTrack};
+
+    /// Two robots (speeds 1 and 3) and two subtasks on a target moving at 2 m/s; subtask 1
+    /// must follow subtask 0.
+    fn tiny() -> Problem {
+        let steps = 300;
+        let path: Vec<[f32; 2]> = (0..steps).map(|h| [20.0 + 2.0 * h as f32, 0.0]).collect();
+        let spec = |preds: u64| SubtaskSpec {
+            target: 0,
+            duration: 2.0,
+            weight: 1.0,
+            earliest_start: 0.0,
+            predecessors: preds,
+            exclusive: 0,
+            group_start: 0,
+            group_count: 2,
+        };
+        Problem {
+            t0: 0.0,
+            dt: 1.0,
+            proximity: 1.0,
+            robots: vec![
+                RobotState {
+                    speed: 1.0,
+                    ground: false,
+                    position: [0.0, 0.0],
+                    free_at: 0.0,
+                },
+                RobotState {
+                    speed: 3.0,
+                    ground: false,
+                    position: [0.0, 0.0],
+                    free_at: 0.0,
+                },
+            ],
+            subtasks: vec![spec(0), spec(0b01)],
+            groups: vec![0b01, 0b10],
+            targets: vec![TargetTrack {
+                path,
+                radius: vec![1.0; steps],
+                max_speed: 3.0,
+            }],
+            obstacles: ObstacleMap::default(),
+            sample_offsets: vec![[0.5, 0.0], [-0.5, 0.0]],
+            samples: 2,
+            alpha: 0.5,
+            epsilon: 0.0,
+        }
+    }
+
+    #[test]
+    fn expansion_offers_only_ready_subtasks() {
+        let p = tiny();
+        assert_eq!(ready_subtasks(&p, 0), vec![0]);
+        assert_eq!(ready_subtasks(&p, 0b01), vec![1]);
+        assert!(ready_subtasks(&p, 0b11).is_empty());
+    }
+
+    #[test]
+    fn zeta_is_infinite_for_robots_not_faster_than_the_target() {
+        let p = tiny();
+        let vstar = [2.0f32];
+        let slow = [Assignment {
+            subtask: 0,
+            group: 0,
+        }];
+        let fast = [Assignment {
+            subtask: 0,
+            group: 1,
+        }];
+        assert_eq!(
+            zeta(&p, &vstar, &slow, &nominal_schedule(&p, &slow)),
+            f32::INFINITY
+        );
+        let z = zeta(&p, &vstar, &fast, &nominal_schedule(&p, &fast));
+        assert!(z.is_finite() && z > 0.0, "{z}");
+    }
+
+    #[test]
+    fn children_with_infinite_zeta_are_never_simulated() {
+        let p = tiny();
+        let params = MctsParams {
+            budget: Duration::from_secs(5),
+            max_iterations: Some(50),
+            ..MctsParams::default()
+        };
+        let r = search(&p, &[2.0], &CpuBackend, &params).expect("a plan with the fast robot");
+        // The slow robot (group 0) can never appear: its children have ζ = ∞.
+        assert!(r.best.iter().all(|a| a.group == 1), "{:?}", r.best);
+        assert!(r.eta.is_finite());
+        // When every group is too slow, there is no plan at all.
+        let err = search(&p, &[5.0], &CpuBackend, &params).expect_err("no robot is fast enough");
+        assert!(err.to_string().contains("no feasible plan"), "{err}");
+    }
+
+    #[test]
+    fn search_is_deterministic_for_a_seed() {
+        let p = tiny();
+        let params = MctsParams {
+            max_iterations: Some(20),
+            budget: Duration::from_secs(5),
+            ..MctsParams::default()
+        };
+        let a = search(&p, &[0.5], &CpuBackend, &params).expect("plan");
+        let b = search(&p, &[0.5], &CpuBackend, &params).expect("plan");
+        assert_eq!(a.best, b.best);
+        assert_eq!(a.eta, b.eta);
+        assert_eq!(a.nodes, b.nodes);
+    }
 
     #[test]
     fn uct_prefers_unvisited_then_balances_value_and_exploration() {

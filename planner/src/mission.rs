@@ -112,9 +112,11 @@ impl Mission {
                     st.props.join(", ")
                 )));
             };
-            let (collaboration, target) = scenario
-                .resolve_proposition(prop)
-                .ok_or_else(|| err(format!("proposition `{prop}` names no collaboration and target")))?;
+            let (collaboration, target) = scenario.resolve_proposition(prop).ok_or_else(|| {
+                err(format!(
+                    "proposition `{prop}` names no collaboration and target"
+                ))
+            })?;
             added.push(MissionSubtask {
                 proposition: prop.clone(),
                 task,
@@ -124,8 +126,10 @@ impl Mission {
             });
         }
         self.subtasks.extend(added);
-        self.precedence.extend(poset.precedence.iter().map(|&(a, b)| (a + base, b + base)));
-        self.exclusion.extend(poset.exclusion.iter().map(|&(a, b)| (a + base, b + base)));
+        self.precedence
+            .extend(poset.precedence.iter().map(|&(a, b)| (a + base, b + base)));
+        self.exclusion
+            .extend(poset.exclusion.iter().map(|&(a, b)| (a + base, b + base)));
         self.tasks.push(MissionTask {
             name: name.to_string(),
             formula: cosafe,
@@ -141,7 +145,8 @@ impl Mission {
     pub fn pending(&self) -> Vec<usize> {
         (0..self.subtasks.len())
             .filter(|&i| {
-                self.subtasks[i].status == SubtaskStatus::Pending && !self.tasks[self.subtasks[i].task].cancelled
+                self.subtasks[i].status == SubtaskStatus::Pending
+                    && !self.tasks[self.subtasks[i].task].cancelled
             })
             .collect()
     }
@@ -155,14 +160,23 @@ impl Mission {
 
     /// Predecessors of subtask `j`.
     pub fn predecessors(&self, j: usize) -> impl Iterator<Item = usize> + '_ {
-        self.precedence.iter().filter(move |p| p.1 == j).map(|p| p.0)
+        self.precedence
+            .iter()
+            .filter(move |p| p.1 == j)
+            .map(|p| p.0)
     }
 
     /// Subtasks mutually exclusive with `j`.
     pub fn exclusive_with(&self, j: usize) -> impl Iterator<Item = usize> + '_ {
-        self.exclusion
-            .iter()
-            .filter_map(move |&(a, b)| if a == j { Some(b) } else if b == j { Some(a) } else { None })
+        self.exclusion.iter().filter_map(move |&(a, b)| {
+            if a == j {
+                Some(b)
+            } else if b == j {
+                Some(a)
+            } else {
+                None
+            }
+        })
     }
 
     /// Completion time of task `k`: the end of its last subtask, if all are done.
@@ -170,7 +184,9 @@ impl Mission {
         let mut last: Option<f64> = None;
         for s in self.subtasks.iter().filter(|s| s.task == k) {
             match s.status {
-                SubtaskStatus::Done { end, .. } => last = Some(last.map_or(end, |l: f64| l.max(end))),
+                SubtaskStatus::Done { end, .. } => {
+                    last = Some(last.map_or(end, |l: f64| l.max(end)))
+                }
                 _ => return None,
             }
         }

@@ -19,7 +19,10 @@ use nalgebra::Point2;
 use crate::batch::{self, BuildOptions, PlanningProblem, RobotSnapshot};
 use crate::mcts::{self, MctsParams, SearchResult};
 use crate::mission::{Mission, SubtaskStatus};
-use crate::predict::{Calibration, ConstantVelocity, Forecast, Predictor, RegionRule, TrajectoryModel, max_observed_speed};
+use crate::predict::{
+    Calibration, ConstantVelocity, Forecast, Predictor, RegionRule, TrajectoryModel,
+    max_observed_speed,
+};
 use crate::scene::{Mobility, Scenario};
 use gpu_rollouts::{Assignment, Backend, ObstacleMap, PlanRequest};
 
@@ -58,7 +61,9 @@ impl Command {
     pub fn target(&self) -> Option<usize> {
         match self {
             Command::Idle => None,
-            Command::GoTo { target, .. } | Command::Wait { target, .. } | Command::Perform { target, .. } => Some(*target),
+            Command::GoTo { target, .. }
+            | Command::Wait { target, .. }
+            | Command::Perform { target, .. } => Some(*target),
         }
     }
 }
@@ -107,7 +112,12 @@ pub struct SimWorld {
 impl SimWorld {
     /// A world for `scenario` with target motion drawn from `seed`, over `steps` steps, and
     /// scheduled robot failures `(robot, time)`.
-    pub fn new(scenario: &Scenario, seed: u64, steps: usize, failures: Vec<(usize, f64)>) -> SimWorld {
+    pub fn new(
+        scenario: &Scenario,
+        seed: u64,
+        steps: usize,
+        failures: Vec<(usize, f64)>,
+    ) -> SimWorld {
         SimWorld {
             truth: crate::predict::world_trajectories(scenario, seed, steps),
             robots: scenario.robots.iter().map(|r| r.initial).collect(),
@@ -142,7 +152,10 @@ impl SimWorld {
                 .nodes
                 .iter()
                 .enumerate()
-                .filter(|(_, node)| self.map.visible(pf, **node) && gpu_rollouts::geometry::distance(pf, **node) > 1e-3)
+                .filter(|(_, node)| {
+                    self.map.visible(pf, **node)
+                        && gpu_rollouts::geometry::distance(pf, **node) > 1e-3
+                })
                 .min_by(|a, b| {
                     let da = gpu_rollouts::geometry::distance(pf, *a.1) + from_goal.to_node[a.0];
                     let db = gpu_rollouts::geometry::distance(pf, *b.1) + from_goal.to_node[b.0];
@@ -154,7 +167,11 @@ impl SimWorld {
         };
         let d = waypoint - p;
         let step = speed * dt;
-        self.robots[n] = if d.norm() <= step { waypoint } else { p + d * (step / d.norm()) };
+        self.robots[n] = if d.norm() <= step {
+            waypoint
+        } else {
+            p + d * (step / d.norm())
+        };
     }
 }
 
@@ -193,8 +210,12 @@ impl Link for SimWorld {
             .flat_map(|e| e.observe.iter().cloned())
             .collect();
         Ok(Observation {
-            robots: (0..self.robots.len()).map(|n| self.alive[n].then_some(self.robots[n])).collect(),
-            targets: (0..self.truth.len()).map(|m| Some(self.target_at(m, time))).collect(),
+            robots: (0..self.robots.len())
+                .map(|n| self.alive[n].then_some(self.robots[n]))
+                .collect(),
+            targets: (0..self.truth.len())
+                .map(|m| Some(self.target_at(m, time)))
+                .collect(),
             events,
             failures,
             submissions: Vec::new(),
@@ -341,7 +362,9 @@ pub fn calibrate_scene(
 ) -> Result<Vec<Calibration>, crate::predict::PredictError> {
     let p = &scenario.params;
     let steps = horizon * 2 + 1;
-    let grid: Vec<usize> = (0..horizon).step_by(((10.0 / p.dt).round() as usize).max(1)).collect();
+    let grid: Vec<usize> = (0..horizon)
+        .step_by(((10.0 / p.dt).round() as usize).max(1))
+        .collect();
     (0..scenario.targets.len())
         .map(|m| {
             let model = TrajectoryModel::new(scenario, m, p.dt, steps);
@@ -395,7 +418,11 @@ pub struct Progress {
 
 impl<'a> OnlinePlanner<'a> {
     /// A planner with the constant-velocity predictor and conformal calibration.
-    pub fn new(scenario: &'a Scenario, backend: &'a dyn Backend, opts: RunOptions) -> Result<Self, String> {
+    pub fn new(
+        scenario: &'a Scenario,
+        backend: &'a dyn Backend,
+        opts: RunOptions,
+    ) -> Result<Self, String> {
         let predictor: Box<dyn Predictor> = Box::new(ConstantVelocity::default());
         OnlinePlanner::with_predictor(scenario, backend, predictor, opts)
     }
@@ -408,8 +435,14 @@ impl<'a> OnlinePlanner<'a> {
         opts: RunOptions,
     ) -> Result<Self, String> {
         let horizon = horizon_steps(scenario);
-        let calibration = calibrate_scene(scenario, predictor.as_ref(), opts.region_rule, opts.calibration_size, horizon)
-            .map_err(|e| format!("calibration failed: {e}"))?;
+        let calibration = calibrate_scene(
+            scenario,
+            predictor.as_ref(),
+            opts.region_rule,
+            opts.calibration_size,
+            horizon,
+        )
+        .map_err(|e| format!("calibration failed: {e}"))?;
         let n = scenario.robots.len();
         Ok(OnlinePlanner {
             scenario,
@@ -444,7 +477,10 @@ impl<'a> OnlinePlanner<'a> {
         (0..self.scenario.targets.len())
             .map(|m| {
                 let hist = &self.histories[m];
-                let origin = hist.last().copied().unwrap_or_else(|| self.scenario.targets[m].motion.start());
+                let origin = hist
+                    .last()
+                    .copied()
+                    .unwrap_or_else(|| self.scenario.targets[m].motion.start());
                 let path = self
                     .predictor
                     .predict(m, hist, horizon)
@@ -454,11 +490,19 @@ impl<'a> OnlinePlanner<'a> {
                 } else {
                     self.calibration[m].radii_at(k).to_vec()
                 };
+                // v*: the fastest speed seen so far, and never below the slowest speed the
+                // scene's motion model allows (the velocity known at t = 0, V_0 in the paper).
+                let prior = match &self.scenario.targets[m].motion {
+                    crate::scene::Motion::Static { .. } => 0.0,
+                    crate::scene::Motion::Piecewise(r) | crate::scene::Motion::Smooth(r) => {
+                        r.speed * (1.0 - r.speed_spread)
+                    }
+                };
                 Forecast {
                     origin,
                     path,
                     radius,
-                    max_speed: max_observed_speed(hist, dt),
+                    max_speed: max_observed_speed(hist, dt).max(prior),
                 }
             })
             .collect()
@@ -478,7 +522,12 @@ impl<'a> OnlinePlanner<'a> {
                 let end = start + self.scenario.collaborations[s.collaboration].duration;
                 let h = ((end - t) / dt).round().max(1.0) as usize;
                 let f = &forecasts[s.target];
-                let pos = f.path.get(h - 1).or(f.path.last()).copied().unwrap_or(f.origin);
+                let pos = f
+                    .path
+                    .get(h - 1)
+                    .or(f.path.last())
+                    .copied()
+                    .unwrap_or(f.origin);
                 for &n in robots {
                     snaps[n].free_at = end;
                     snaps[n].free_position = pos;
@@ -497,7 +546,15 @@ impl<'a> OnlinePlanner<'a> {
             use_regions: self.opts.use_regions,
             weighted: self.opts.weighted,
         };
-        batch::build(self.scenario, &self.mission, &snaps, forecasts, &self.map, &opts).map_err(|e| e.to_string())
+        batch::build(
+            self.scenario,
+            &self.mission,
+            &snaps,
+            forecasts,
+            &self.map,
+            &opts,
+        )
+        .map_err(|e| e.to_string())
     }
 
     /// The current plan as assignments of `pp`, if every step is still feasible.
@@ -509,8 +566,12 @@ impl<'a> OnlinePlanner<'a> {
             };
             let s = &pp.problem.subtasks[j];
             let mask = group.iter().fold(0u64, |m, (n, _)| m | (1 << n));
-            let g = (s.group_start..s.group_start + s.group_count).find(|&g| pp.problem.groups[g as usize] == mask)?;
-            out.push(Assignment { subtask: j as u16, group: g });
+            let g = (s.group_start..s.group_start + s.group_count)
+                .find(|&g| pp.problem.groups[g as usize] == mask)?;
+            out.push(Assignment {
+                subtask: j as u16,
+                group: g,
+            });
         }
         (out.len() == pp.subtask_ids.len()).then_some(out)
     }
@@ -527,12 +588,23 @@ impl<'a> OnlinePlanner<'a> {
         self.plan = result
             .best
             .iter()
-            .map(|a| (pp.subtask_ids[a.subtask as usize], pp.groups[a.group as usize].clone()))
+            .map(|a| {
+                (
+                    pp.subtask_ids[a.subtask as usize],
+                    pp.groups[a.group as usize].clone(),
+                )
+            })
             .collect();
         self.eta_star = result.eta as f64;
     }
 
-    fn replan(&mut self, t: f64, k: usize, reason: ReplanReason, force: bool) -> Result<(), String> {
+    fn replan(
+        &mut self,
+        t: f64,
+        k: usize,
+        reason: ReplanReason,
+        force: bool,
+    ) -> Result<(), String> {
         if self.mission.pending().is_empty() {
             self.plan.clear();
             return Ok(());
@@ -547,7 +619,8 @@ impl<'a> OnlinePlanner<'a> {
         let mut params = self.opts.mcts.clone();
         params.seed ^= self.search_counter;
         let started = std::time::Instant::now();
-        let result = mcts::search(&pp.problem, &pp.vstar, self.backend, &params).map_err(|e| e.to_string())?;
+        let result = mcts::search(&pp.problem, &pp.vstar, self.backend, &params)
+            .map_err(|e| e.to_string())?;
         let adopted = force || current.is_none() || (result.eta as f64) < eta_current;
         if adopted {
             self.adopt(&pp, &result);
@@ -568,14 +641,22 @@ impl<'a> OnlinePlanner<'a> {
     }
 
     /// Runs the whole mission against `link`, calling `progress` once per step.
-    pub fn run(&mut self, link: &mut dyn Link, progress: &mut dyn FnMut(&Progress)) -> Result<RunReport, String> {
+    pub fn run(
+        &mut self,
+        link: &mut dyn Link,
+        progress: &mut dyn FnMut(&Progress),
+    ) -> Result<RunReport, String> {
         let dt = self.scenario.params.dt;
         let mut k = 0usize;
         loop {
             let t = k as f64 * dt;
             let obs = link.observe(t).map_err(|e| e.to_string())?;
             self.ingest(t, &obs);
-            let mut trigger: Option<ReplanReason> = if k == 0 { Some(ReplanReason::Initial) } else { None };
+            let mut trigger: Option<ReplanReason> = if k == 0 {
+                Some(ReplanReason::Initial)
+            } else {
+                None
+            };
             if self.apply_failures(t, &obs) {
                 trigger = Some(ReplanReason::RobotFailure);
             }
@@ -593,7 +674,12 @@ impl<'a> OnlinePlanner<'a> {
             link.dispatch(t, &commands).map_err(|e| e.to_string())?;
             progress(&Progress {
                 time: t,
-                done: self.mission.subtasks.iter().filter(|s| matches!(s.status, SubtaskStatus::Done { .. })).count(),
+                done: self
+                    .mission
+                    .subtasks
+                    .iter()
+                    .filter(|s| matches!(s.status, SubtaskStatus::Done { .. }))
+                    .count(),
                 total: self.mission.subtasks.len(),
                 eta: self.eta_star,
             });
@@ -607,20 +693,31 @@ impl<'a> OnlinePlanner<'a> {
     }
 
     /// Observes t = 0, releases the static tasks and runs one search: the initial plan.
-    pub fn initial_search(&mut self, link: &mut dyn Link) -> Result<(PlanningProblem, SearchResult), String> {
+    pub fn initial_search(
+        &mut self,
+        link: &mut dyn Link,
+    ) -> Result<(PlanningProblem, SearchResult), String> {
+        let pp = self.initial_problem(link)?;
+        let result = mcts::search(&pp.problem, &pp.vstar, self.backend, &self.opts.mcts)
+            .map_err(|e| e.to_string())?;
+        Ok((pp, result))
+    }
+
+    /// Observes t = 0, releases the static tasks and builds the flat problem of the first search.
+    pub fn initial_problem(&mut self, link: &mut dyn Link) -> Result<PlanningProblem, String> {
         let obs = link.observe(0.0).map_err(|e| e.to_string())?;
         self.ingest(0.0, &obs);
         self.release(0.0, &obs)?;
         let forecasts = self.forecasts(0);
-        let pp = self.build(0.0, &forecasts)?;
-        let result = mcts::search(&pp.problem, &pp.vstar, self.backend, &self.opts.mcts).map_err(|e| e.to_string())?;
-        Ok((pp, result))
+        self.build(0.0, &forecasts)
     }
 
     fn ingest(&mut self, t: f64, obs: &Observation) {
         let dt = self.scenario.params.dt;
         for (m, p) in obs.targets.iter().enumerate().take(self.histories.len()) {
-            let p = p.or_else(|| self.histories[m].last().copied()).unwrap_or_else(|| self.scenario.targets[m].motion.start());
+            let p = p
+                .or_else(|| self.histories[m].last().copied())
+                .unwrap_or_else(|| self.scenario.targets[m].motion.start());
             self.histories[m].push(p);
         }
         for (n, p) in obs.robots.iter().enumerate().take(self.robot_pos.len()) {
@@ -635,7 +732,9 @@ impl<'a> OnlinePlanner<'a> {
         let mut still = Vec::new();
         for &(m, due, centre, radius) in &self.pending_checks {
             if due == k {
-                let inside = (self.histories[m][k.min(self.histories[m].len() - 1)] - centre).norm() <= radius;
+                let inside = (self.histories[m][k.min(self.histories[m].len() - 1)] - centre)
+                    .norm()
+                    <= radius;
                 self.coverage[m].0 += usize::from(inside);
                 self.coverage[m].1 += 1;
             } else if due > k {
@@ -643,14 +742,15 @@ impl<'a> OnlinePlanner<'a> {
             }
         }
         self.pending_checks = still;
-        if k % ((10.0 / dt).round() as usize).max(1) == 0 {
+        if k.is_multiple_of(((10.0 / dt).round() as usize).max(1)) {
             let horizon = horizon_steps(self.scenario).min((30.0 / dt).round() as usize);
             for (m, f) in self.forecasts(k).iter().enumerate() {
                 if self.scenario.targets[m].is_static() {
                     continue;
                 }
                 for h in (1..=horizon).step_by(((5.0 / dt).round() as usize).max(1)) {
-                    self.pending_checks.push((m, k + h, f.path[h - 1], f.radius[h - 1]));
+                    self.pending_checks
+                        .push((m, k + h, f.path[h - 1], f.radius[h - 1]));
                 }
             }
         }
@@ -664,7 +764,8 @@ impl<'a> OnlinePlanner<'a> {
             }
             self.alive[n] = false;
             any = true;
-            self.failures.push((self.scenario.robots[n].name.clone(), t));
+            self.failures
+                .push((self.scenario.robots[n].name.clone(), t));
             for s in &mut self.mission.subtasks {
                 if let SubtaskStatus::InProgress { robots, .. } = &s.status
                     && robots.contains(&n)
@@ -698,7 +799,11 @@ impl<'a> OnlinePlanner<'a> {
         }
         for (name, formula, priority) in &obs.submissions {
             // A rejected submission loses nothing already accepted; the link reports errors.
-            if self.mission.release(self.scenario, name, formula, t, *priority).is_ok() {
+            if self
+                .mission
+                .release(self.scenario, name, formula, t, *priority)
+                .is_ok()
+            {
                 any = true;
             }
         }
@@ -722,7 +827,8 @@ impl<'a> OnlinePlanner<'a> {
             }
         }
         if completed > 0 {
-            self.plan.retain(|(id, _)| self.mission.subtasks[*id].status == SubtaskStatus::Pending);
+            self.plan
+                .retain(|(id, _)| self.mission.subtasks[*id].status == SubtaskStatus::Pending);
         }
         completed
     }
@@ -734,7 +840,12 @@ impl<'a> OnlinePlanner<'a> {
             return;
         }
         self.eta_star = (self.eta_star - dt).max(0.0);
-        let remaining_after = self.mission.subtasks.iter().filter(|s| !matches!(s.status, SubtaskStatus::Done { .. })).count();
+        let remaining_after = self
+            .mission
+            .subtasks
+            .iter()
+            .filter(|s| !matches!(s.status, SubtaskStatus::Done { .. }))
+            .count();
         if completed > 0 && remaining_after > 0 {
             let before = remaining_after + completed;
             self.eta_star *= before as f64 / remaining_after as f64;
@@ -769,7 +880,15 @@ impl<'a> OnlinePlanner<'a> {
         self.plan
             .iter()
             .find(|(_, g)| g.iter().any(|(r, _)| *r == n))
-            .map(|(id, g)| (*id, g.iter().find(|(r, _)| *r == n).map(|(_, a)| a.clone()).unwrap_or_default()))
+            .map(|(id, g)| {
+                (
+                    *id,
+                    g.iter()
+                        .find(|(r, _)| *r == n)
+                        .map(|(_, a)| a.clone())
+                        .unwrap_or_default(),
+                )
+            })
     }
 
     fn in_progress_of(&self, n: usize) -> Option<usize> {
@@ -781,19 +900,27 @@ impl<'a> OnlinePlanner<'a> {
         let mut started = Vec::new();
         for (id, group) in &self.plan {
             let s = &self.mission.subtasks[*id];
-            let target_pos = *self.histories[s.target].last().unwrap_or(&self.scenario.targets[s.target].motion.start());
+            let target_pos = *self.histories[s.target]
+                .last()
+                .unwrap_or(&self.scenario.targets[s.target].motion.start());
             let all_here = group.iter().all(|(n, _)| {
                 self.alive[*n]
                     && self.in_progress_of(*n).is_none()
                     && self.current_of(*n).map(|c| c.0) == Some(*id)
                     && (self.robot_pos[*n] - target_pos).norm() <= prox + 1e-9
             });
-            let preds_started = self.mission.predecessors(*id).all(|p| self.mission.subtasks[p].status != SubtaskStatus::Pending);
-            let exclusive_free = self
+            let preds_started = self
                 .mission
-                .exclusive_with(*id)
-                .all(|o| !matches!(self.mission.subtasks[o].status, SubtaskStatus::InProgress { .. }))
-                && !started.iter().any(|(o, _)| self.mission.exclusive_with(*id).any(|e| e == *o));
+                .predecessors(*id)
+                .all(|p| self.mission.subtasks[p].status != SubtaskStatus::Pending);
+            let exclusive_free = self.mission.exclusive_with(*id).all(|o| {
+                !matches!(
+                    self.mission.subtasks[o].status,
+                    SubtaskStatus::InProgress { .. }
+                )
+            }) && !started
+                .iter()
+                .any(|(o, _)| self.mission.exclusive_with(*id).any(|e| e == *o));
             let appeared = self.scenario.targets[s.target].appears_at <= t;
             if all_here && preds_started && exclusive_free && appeared {
                 started.push((*id, group.iter().map(|(n, _)| *n).collect::<Vec<_>>()));
@@ -815,18 +942,35 @@ impl<'a> OnlinePlanner<'a> {
                 if let Some(id) = self.in_progress_of(n) {
                     let s = &self.mission.subtasks[id];
                     let collab = &self.scenario.collaborations[s.collaboration];
-                    let action = collab.actions.iter().find(|a| self.scenario.can_do(n, a)).cloned().unwrap_or_default();
-                    return Command::Perform { target: s.target, subtask: id, action };
+                    let action = collab
+                        .actions
+                        .iter()
+                        .find(|a| self.scenario.can_do(n, a))
+                        .cloned()
+                        .unwrap_or_default();
+                    return Command::Perform {
+                        target: s.target,
+                        subtask: id,
+                        action,
+                    };
                 }
                 match self.current_of(n) {
                     None => Command::Idle,
                     Some((id, _)) => {
                         let m = self.mission.subtasks[id].target;
-                        let at = self.histories[m].last().is_some_and(|p| (self.robot_pos[n] - p).norm() <= prox);
+                        let at = self.histories[m]
+                            .last()
+                            .is_some_and(|p| (self.robot_pos[n] - p).norm() <= prox);
                         if at {
-                            Command::Wait { target: m, subtask: id }
+                            Command::Wait {
+                                target: m,
+                                subtask: id,
+                            }
                         } else {
-                            Command::GoTo { target: m, subtask: id }
+                            Command::GoTo {
+                                target: m,
+                                subtask: id,
+                            }
                         }
                     }
                 }
@@ -835,7 +979,12 @@ impl<'a> OnlinePlanner<'a> {
     }
 
     fn report(&self, t: f64) -> RunReport {
-        let names = |robots: &[usize]| robots.iter().map(|&n| self.scenario.robots[n].name.clone()).collect();
+        let names = |robots: &[usize]| {
+            robots
+                .iter()
+                .map(|&n| self.scenario.robots[n].name.clone())
+                .collect()
+        };
         let mut executed = Vec::new();
         for s in &self.mission.subtasks {
             if let SubtaskStatus::Done { start, end, robots } = &s.status {
@@ -851,20 +1000,34 @@ impl<'a> OnlinePlanner<'a> {
         let (mut sum, mut weights) = (0.0, 0.0);
         for s in &self.mission.subtasks {
             if let SubtaskStatus::Done { end, .. } = s.status {
-                let w = if self.opts.weighted { self.mission.tasks[s.task].priority } else { 1.0 };
+                let w = if self.opts.weighted {
+                    self.mission.tasks[s.task].priority
+                } else {
+                    1.0
+                };
                 sum += w * end;
                 weights += w;
             }
         }
         let completion_times = (0..self.mission.tasks.len())
-            .filter_map(|k| self.mission.task_completion(k).map(|c| (self.mission.tasks[k].name.clone(), c)))
+            .filter_map(|k| {
+                self.mission
+                    .task_completion(k)
+                    .map(|c| (self.mission.tasks[k].name.clone(), c))
+            })
             .collect();
         let trace: Vec<crate::poset::TraceEntry> = executed
             .iter()
             .map(|e| crate::poset::TraceEntry::new([e.proposition.clone()], e.start, e.end))
             .collect();
-        let formulas: Vec<crate::ltl::CoSafe> = self.mission.tasks.iter().map(|t| t.formula.clone()).collect();
-        let trace_accepted = self.mission.complete() && crate::poset::check_trace(&formulas, &trace).unwrap_or(false);
+        let formulas: Vec<crate::ltl::CoSafe> = self
+            .mission
+            .tasks
+            .iter()
+            .map(|t| t.formula.clone())
+            .collect();
+        let trace_accepted = self.mission.complete()
+            && crate::poset::check_trace(&formulas, &trace).unwrap_or(false);
         RunReport {
             scene: self.scenario.name.clone(),
             average_makespan: if weights > 0.0 { sum / weights } else { 0.0 },
@@ -881,7 +1044,12 @@ impl<'a> OnlinePlanner<'a> {
                 .iter()
                 .enumerate()
                 .filter(|(_, c)| c.1 > 0)
-                .map(|(m, c)| (self.scenario.targets[m].name.clone(), c.0 as f64 / c.1 as f64))
+                .map(|(m, c)| {
+                    (
+                        self.scenario.targets[m].name.clone(),
+                        c.0 as f64 / c.1 as f64,
+                    )
+                })
                 .collect(),
             robot_tracks: self.robot_tracks.clone(),
             target_tracks: self.histories.clone(),

@@ -1,8 +1,8 @@
 //! Plans as the paper writes them (eq. (2)): per-robot timed sequences `(t, action, target)`,
 //! and the one-shot initial plan of `umbrella plan`.
 
-use gpu_rollouts::sim::nominal_schedule;
 use gpu_rollouts::Backend;
+use gpu_rollouts::sim::nominal_schedule;
 use serde::Serialize;
 
 use crate::batch::PlanningProblem;
@@ -62,12 +62,20 @@ pub struct InitialPlan {
 }
 
 /// Per-robot timed sequences of a search result, on the predicted paths.
-pub fn robot_plans(scenario: &Scenario, pp: &PlanningProblem, result: &SearchResult, mission: &crate::mission::Mission) -> Vec<RobotPlan> {
+pub fn robot_plans(
+    scenario: &Scenario,
+    pp: &PlanningProblem,
+    result: &SearchResult,
+    mission: &crate::mission::Mission,
+) -> Vec<RobotPlan> {
     let state = nominal_schedule(&pp.problem, &result.best);
     let mut plans: Vec<RobotPlan> = scenario
         .robots
         .iter()
-        .map(|r| RobotPlan { robot: r.name.clone(), steps: Vec::new() })
+        .map(|r| RobotPlan {
+            robot: r.name.clone(),
+            steps: Vec::new(),
+        })
         .collect();
     for a in &result.best {
         let j = a.subtask as usize;
@@ -92,17 +100,29 @@ pub fn respects_poset(pp: &PlanningProblem, result: &SearchResult) -> bool {
     let p = &pp.problem;
     (0..p.subtasks.len()).all(|j| {
         let s = &p.subtasks[j];
-        let preds_ok = (0..p.subtasks.len()).all(|i| s.predecessors & (1 << i) == 0 || state.start[i] <= state.start[j]);
+        let preds_ok = (0..p.subtasks.len())
+            .all(|i| s.predecessors & (1 << i) == 0 || state.start[i] <= state.start[j]);
         let excl_ok = (0..p.subtasks.len()).all(|i| {
-            s.exclusive & (1 << i) == 0 || state.end[i] <= state.start[j] || state.end[j] <= state.start[i]
+            s.exclusive & (1 << i) == 0
+                || state.end[i] <= state.start[j]
+                || state.end[j] <= state.start[i]
         });
         preds_ok && excl_ok
     })
 }
 
 /// Plans once at t = 0 in the simulated world of `scenario`.
-pub fn initial_plan(scenario: &Scenario, backend: &dyn Backend, opts: &RunOptions) -> Result<InitialPlan, String> {
-    let mut world = SimWorld::new(scenario, scenario.params.seed, crate::online::horizon_steps(scenario) + 1, Vec::new());
+pub fn initial_plan(
+    scenario: &Scenario,
+    backend: &dyn Backend,
+    opts: &RunOptions,
+) -> Result<InitialPlan, String> {
+    let mut world = SimWorld::new(
+        scenario,
+        scenario.params.seed,
+        crate::online::horizon_steps(scenario) + 1,
+        Vec::new(),
+    );
     let mut planner = OnlinePlanner::new(scenario, backend, opts.clone())?;
     let (pp, result) = planner.initial_search(&mut world)?;
     Ok(InitialPlan {

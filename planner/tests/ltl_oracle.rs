@@ -151,7 +151,10 @@ impl Lasso {
             FormulaKind::True => all,
             FormulaKind::False => 0,
             FormulaKind::Prop(name) => {
-                let bit = NAMES.iter().position(|n| n == name).expect("generated name");
+                let bit = NAMES
+                    .iter()
+                    .position(|n| n == name)
+                    .expect("generated name");
                 (0..self.letters.len())
                     .filter(|&i| self.letters[i] & (1 << bit) != 0)
                     .fold(0, |acc, i| acc | 1 << i)
@@ -322,7 +325,10 @@ struct Lcg(u64);
 
 impl Lcg {
     fn byte(&mut self) -> u8 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (self.0 >> 56) as u8
     }
 }
@@ -410,7 +416,10 @@ fn parse_lbtt(text: &str) -> Gba {
         if fields[1] == 1 {
             gba.initial.push(id);
         }
-        gba.accepting[id] = fields[2..fields.len() - 1].iter().map(|&s| s as usize).collect();
+        gba.accepting[id] = fields[2..fields.len() - 1]
+            .iter()
+            .map(|&s| s as usize)
+            .collect();
         for line in lines.by_ref() {
             if line == "-1" {
                 break;
@@ -459,7 +468,9 @@ impl Gba {
         let mut candidates: Vec<usize> = from.to_vec();
         let reachable = self.reach(from, letters);
         candidates.extend((0..self.edges.len()).filter(|&s| reachable[s]));
-        let forward: Vec<Vec<bool>> = (0..self.edges.len()).map(|s| self.reach(&[s], letters)).collect();
+        let forward: Vec<Vec<bool>> = (0..self.edges.len())
+            .map(|s| self.reach(&[s], letters))
+            .collect();
         candidates.iter().any(|&s| {
             if !forward[s][s] {
                 return false;
@@ -544,7 +555,10 @@ fn automaton_matches_lbt() {
         for w in words {
             let states = w.iter().fold(gba.initial.clone(), |s, &l| gba.read(&s, l));
             let good = !gba.nonempty_from(&states, letters);
-            let letters: Vec<_> = w.iter().map(|&l| planner::ltl::Letter::from_bits(l.into())).collect();
+            let letters: Vec<_> = w
+                .iter()
+                .map(|&l| planner::ltl::Letter::from_bits(l.into()))
+                .collect();
             assert_eq!(dfa.accepts(&letters), good, "`{f}` on {w:?}\n{dfa}");
         }
     }

@@ -94,7 +94,7 @@ pub enum FormulaKind {
 pub struct Formula {
     /// What the node is.
     pub kind: FormulaKind,
-    /// The source text of the whole node (operands included, enclosing parentheses excluded).
+    /// The source text of the whole node, operands and enclosing parentheses included.
     pub span: Span,
     /// The source text of the node's operator token; equal to `span` for leaves.
     pub op_span: Span,

@@ -228,9 +228,12 @@ impl Parser<'_> {
             ));
         }
         self.pos += 1;
-        let inner = self.iff()?;
+        let mut inner = self.iff()?;
         match self.peek_token() {
-            Some(token) if token.tok == Tok::RParen => self.pos += 1,
+            Some(token) if token.tok == Tok::RParen => {
+                inner.formula.span = open.to(token.span);
+                self.pos += 1;
+            }
             _ => {
                 return Err(LtlError::syntax(
                     self.next_column(),

@@ -49,11 +49,21 @@ pub fn conformal_quantile(scores: &mut [f64], level: f64) -> f64 {
     if rank == 0 {
         return 0.0;
     }
-    if rank > k { f64::INFINITY } else { scores[rank - 1] }
+    if rank > k {
+        f64::INFINITY
+    } else {
+        scores[rank - 1]
+    }
 }
 
 /// Scores `R_h`, h = 1..H, of one trajectory for a prediction at step `t`.
-fn scores(predictor: &dyn Predictor, target: usize, y: &Trajectory, t: usize, horizon: usize) -> Result<Vec<f64>, PredictError> {
+fn scores(
+    predictor: &dyn Predictor,
+    target: usize,
+    y: &Trajectory,
+    t: usize,
+    horizon: usize,
+) -> Result<Vec<f64>, PredictError> {
     let t = t.min(y.len() - 1);
     let pred = predictor.predict(target, &y[..=t], horizon)?;
     let last = y[y.len() - 1];
@@ -98,7 +108,12 @@ impl Calibration {
                     let sigma = fit_sigma(predictor, target, sigma_split, t, horizon)?;
                     let mut joint: Vec<f64> = all
                         .iter()
-                        .map(|s| s.iter().zip(&sigma).map(|(r, sg)| r / sg).fold(0.0, f64::max))
+                        .map(|s| {
+                            s.iter()
+                                .zip(&sigma)
+                                .map(|(r, sg)| r / sg)
+                                .fold(0.0, f64::max)
+                        })
                         .collect();
                     let q = conformal_quantile(&mut joint, 1.0 - delta);
                     sigma.iter().map(|s| q * s).collect()
@@ -123,18 +138,32 @@ impl Calibration {
 }
 
 /// σ_h: mean score per horizon step on a separate split, floored so ratios stay finite.
-fn fit_sigma(predictor: &dyn Predictor, target: usize, split: &[Trajectory], t: usize, horizon: usize) -> Result<Vec<f64>, PredictError> {
+fn fit_sigma(
+    predictor: &dyn Predictor,
+    target: usize,
+    split: &[Trajectory],
+    t: usize,
+    horizon: usize,
+) -> Result<Vec<f64>, PredictError> {
     if split.is_empty() {
-        return Err(PredictError::Model("normalised regions need a non-empty sigma split".into()));
+        return Err(PredictError::Model(
+            "normalised regions need a non-empty sigma split".into(),
+        ));
     }
     let mut sum = vec![0.0; horizon];
     for y in split {
-        for (acc, r) in sum.iter_mut().zip(scores(predictor, target, y, t, horizon)?) {
+        for (acc, r) in sum
+            .iter_mut()
+            .zip(scores(predictor, target, y, t, horizon)?)
+        {
             *acc += r;
         }
     }
     let floor = 1e-3;
-    Ok(sum.into_iter().map(|s| (s / split.len() as f64).max(floor)).collect())
+    Ok(sum
+        .into_iter()
+        .map(|s| (s / split.len() as f64).max(floor))
+        .collect())
 }
 
 #[cfg(test)]

@@ -51,7 +51,11 @@ pub fn check_history(target: usize, history: &[Point2<f64>]) -> Result<(), Predi
     if history.is_empty() {
         return Err(PredictError::EmptyHistory { target });
     }
-    if let Some((index, p)) = history.iter().enumerate().find(|(_, p)| !(p.x.is_finite() && p.y.is_finite())) {
+    if let Some((index, p)) = history
+        .iter()
+        .enumerate()
+        .find(|(_, p)| !(p.x.is_finite() && p.y.is_finite()))
+    {
         return Err(PredictError::NotFinite {
             target,
             index,
@@ -69,7 +73,12 @@ pub trait Predictor: Send + Sync {
     fn name(&self) -> &str;
 
     /// Predicts the next `horizon` positions of target `target`.
-    fn predict(&self, target: usize, history: &[Point2<f64>], horizon: usize) -> Result<Vec<Point2<f64>>, PredictError>;
+    fn predict(
+        &self,
+        target: usize,
+        history: &[Point2<f64>],
+        horizon: usize,
+    ) -> Result<Vec<Point2<f64>>, PredictError>;
 }
 
 /// Constant velocity: the mean velocity over the last few steps, extrapolated.
@@ -90,7 +99,12 @@ impl Predictor for ConstantVelocity {
         "cv"
     }
 
-    fn predict(&self, target: usize, history: &[Point2<f64>], horizon: usize) -> Result<Vec<Point2<f64>>, PredictError> {
+    fn predict(
+        &self,
+        target: usize,
+        history: &[Point2<f64>],
+        horizon: usize,
+    ) -> Result<Vec<Point2<f64>>, PredictError> {
         check_history(target, history)?;
         let last = history[history.len() - 1];
         let back = self.window.min(history.len() - 1);
@@ -121,15 +135,21 @@ impl Predictor for Oracle {
         "oracle"
     }
 
-    fn predict(&self, target: usize, history: &[Point2<f64>], horizon: usize) -> Result<Vec<Point2<f64>>, PredictError> {
+    fn predict(
+        &self,
+        target: usize,
+        history: &[Point2<f64>],
+        horizon: usize,
+    ) -> Result<Vec<Point2<f64>>, PredictError> {
         check_history(target, history)?;
-        let truth = self
-            .truth
-            .get(target)
-            .ok_or_else(|| PredictError::Model(format!("oracle has no trajectory for target {target}")))?;
+        let truth = self.truth.get(target).ok_or_else(|| {
+            PredictError::Model(format!("oracle has no trajectory for target {target}"))
+        })?;
         let now = history.len() - 1;
         let last = *truth.last().unwrap_or(&history[now]);
-        Ok((1..=horizon).map(|h| truth.get(now + h).copied().unwrap_or(last)).collect())
+        Ok((1..=horizon)
+            .map(|h| truth.get(now + h).copied().unwrap_or(last))
+            .collect())
     }
 }
 
@@ -161,16 +181,35 @@ mod tests {
 
     #[test]
     fn constant_velocity_extrapolates() {
-        let h: Vec<Point2<f64>> = (0..5).map(|k| Point2::new(k as f64, 2.0 * k as f64)).collect();
-        let p = ConstantVelocity::default().predict(0, &h, 3).expect("valid history");
-        assert_eq!(p, vec![Point2::new(5.0, 10.0), Point2::new(6.0, 12.0), Point2::new(7.0, 14.0)]);
+        let h: Vec<Point2<f64>> = (0..5)
+            .map(|k| Point2::new(k as f64, 2.0 * k as f64))
+            .collect();
+        let p = ConstantVelocity::default()
+            .predict(0, &h, 3)
+            .expect("valid history");
+        assert_eq!(
+            p,
+            vec![
+                Point2::new(5.0, 10.0),
+                Point2::new(6.0, 12.0),
+                Point2::new(7.0, 14.0)
+            ]
+        );
     }
 
     #[test]
     fn bad_histories_are_errors() {
         let cv = ConstantVelocity::default();
-        assert_eq!(cv.predict(2, &[], 3), Err(PredictError::EmptyHistory { target: 2 }));
-        let err = cv.predict(1, &[Point2::new(0.0, 0.0), Point2::new(f64::NAN, 1.0)], 3).unwrap_err();
-        assert!(err.to_string().contains("observation 1 is not finite"), "{err}");
+        assert_eq!(
+            cv.predict(2, &[], 3),
+            Err(PredictError::EmptyHistory { target: 2 })
+        );
+        let err = cv
+            .predict(1, &[Point2::new(0.0, 0.0), Point2::new(f64::NAN, 1.0)], 3)
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("observation 1 is not finite"),
+            "{err}"
+        );
     }
 }

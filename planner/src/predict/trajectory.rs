@@ -37,7 +37,11 @@ impl TrajectoryModel {
     pub fn new(scenario: &Scenario, m: usize, dt: f64, steps: usize) -> TrajectoryModel {
         let target = scenario.targets[m].clone();
         let obstacles = if target.mobility == Mobility::Ground {
-            scenario.obstacles.iter().map(|o| o.polygon.clone()).collect()
+            scenario
+                .obstacles
+                .iter()
+                .map(|o| o.polygon.clone())
+                .collect()
         } else {
             Vec::new()
         };
@@ -76,7 +80,9 @@ impl TrajectoryModel {
     pub fn sample_many(&self, seed: u64, count: usize) -> Vec<Trajectory> {
         (0..count)
             .map(|i| {
-                let mut rng = TrajectoryRng::seed_from_u64(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                let mut rng = TrajectoryRng::seed_from_u64(
+                    seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                );
                 self.sample(&mut rng)
             })
             .collect()
@@ -97,11 +103,15 @@ impl TrajectoryModel {
                     w + disc(rng, route.region_radius)
                 } else {
                     match &noise {
-                        Some(n) if route.waypoint_noise > 0.0 => w + Vector2::new(n.sample(rng), n.sample(rng)),
+                        Some(n) if route.waypoint_noise > 0.0 => {
+                            w + Vector2::new(n.sample(rng), n.sample(rng))
+                        }
                         _ => *w,
                     }
                 };
-                let ok = out.last().is_none_or(|prev| !self.blocked(prev, &candidate));
+                let ok = out
+                    .last()
+                    .is_none_or(|prev| !self.blocked(prev, &candidate));
                 if ok {
                     chosen = candidate;
                     break;
@@ -127,7 +137,11 @@ impl TrajectoryModel {
                     return pts[0];
                 }
                 let len = cum[seg + 1] - cum[seg];
-                let f = if len > 0.0 { ((s - cum[seg]) / len).clamp(0.0, 1.0) } else { 0.0 };
+                let f = if len > 0.0 {
+                    ((s - cum[seg]) / len).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
                 pts[seg] + (pts[seg + 1] - pts[seg]) * f
             })
             .collect()
@@ -167,7 +181,12 @@ fn catmull_rom(pts: &[Point2<f64>], per_segment: usize) -> Vec<Point2<f64>> {
     let at = |i: isize| pts[i.clamp(0, n as isize - 1) as usize].coords;
     let mut out = Vec::with_capacity((n - 1) * per_segment + 1);
     for i in 0..n - 1 {
-        let (p0, p1, p2, p3) = (at(i as isize - 1), at(i as isize), at(i as isize + 1), at(i as isize + 2));
+        let (p0, p1, p2, p3) = (
+            at(i as isize - 1),
+            at(i as isize),
+            at(i as isize + 1),
+            at(i as isize + 2),
+        );
         for k in 0..per_segment {
             let t = k as f64 / per_segment as f64;
             let (t2, t3) = (t * t, t * t * t);
@@ -188,7 +207,9 @@ pub fn world_trajectories(scenario: &Scenario, seed: u64, steps: usize) -> Vec<T
     (0..scenario.targets.len())
         .map(|m| {
             let model = TrajectoryModel::new(scenario, m, scenario.params.dt, steps);
-            let mut rng = TrajectoryRng::seed_from_u64(seed.wrapping_mul(31).wrapping_add(m as u64 * 1_000_003));
+            let mut rng = TrajectoryRng::seed_from_u64(
+                seed.wrapping_mul(31).wrapping_add(m as u64 * 1_000_003),
+            );
             model.sample(&mut rng)
         })
         .collect()
