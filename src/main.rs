@@ -79,6 +79,18 @@ struct SearchArgs {
     /// Number of sampled target trajectories z (overrides the scene's).
     #[arg(long)]
     samples: Option<u32>,
+    /// CP failure probability δ (overrides the scene's).
+    #[arg(long)]
+    delta: Option<f64>,
+    /// UCT exploration factor Q (overrides the scene's).
+    #[arg(long)]
+    exploration: Option<f64>,
+    /// CVaR risk level α (overrides the scene's).
+    #[arg(long)]
+    alpha: Option<f64>,
+    /// Replanning trigger ratio γ (overrides the scene's).
+    #[arg(long)]
+    gamma: Option<f64>,
     /// Disable the ζ filter (simulate every child).
     #[arg(long)]
     no_zeta: bool,
@@ -238,6 +250,17 @@ fn options(scenario: &mut Scenario, args: &SearchArgs) -> Result<RunOptions> {
     }
     if let Some(z) = args.samples {
         scenario.params.samples = z;
+    }
+    let p = &mut scenario.params;
+    for (value, slot) in [
+        (args.delta, &mut p.delta),
+        (args.exploration, &mut p.exploration),
+        (args.alpha, &mut p.alpha),
+        (args.gamma, &mut p.gamma),
+    ] {
+        if let Some(v) = value {
+            *slot = v;
+        }
     }
     planner::scene::validate_params(&scenario.params)
         .map_err(|(field, why)| anyhow!("--{field}: {why}"))?;

@@ -17,19 +17,30 @@ fn joint_coverage(scene: &str, rule: RegionRule, delta: f64) -> Vec<(String, f64
         let model = TrajectoryModel::new(&s, m, s.params.dt, 200);
         let cal = model.sample_many(1_000 + m as u64, 500);
         let sigma = model.sample_many(2_000 + m as u64, 200);
-        let c = Calibration::fit(&cv, m, &cal, &sigma, rule, delta, &[t], horizon).expect("calibrates");
+        let c =
+            Calibration::fit(&cv, m, &cal, &sigma, rule, delta, &[t], horizon).expect("calibrates");
         let radii = c.radii_at(t);
-        assert!(radii.iter().all(|r| r.is_finite()), "{scene}/{}: finite radii", target.name);
+        assert!(
+            radii.iter().all(|r| r.is_finite()),
+            "{scene}/{}: finite radii",
+            target.name
+        );
         let test = model.sample_many(9_000_000 + m as u64, 300);
         let inside = test
             .iter()
             .filter(|y| {
                 let pred = cv.predict(m, &y[..=t], horizon).expect("prediction");
-                pred.iter().enumerate().all(|(h, p)| (y[t + 1 + h] - p).norm() <= radii[h])
+                pred.iter()
+                    .enumerate()
+                    .all(|(h, p)| (y[t + 1 + h] - p).norm() <= radii[h])
             })
             .count();
         let mean_radius = radii.iter().sum::<f64>() / radii.len() as f64;
-        out.push((target.name.clone(), inside as f64 / test.len() as f64, mean_radius));
+        out.push((
+            target.name.clone(),
+            inside as f64 / test.len() as f64,
+            mean_radius,
+        ));
     }
     out
 }
@@ -55,5 +66,8 @@ fn normalized_regions_are_tighter_than_union_bound_ones() {
     let union = joint_coverage("scene-1", RegionRule::UnionBound, 0.15);
     let normalized = joint_coverage("scene-1", RegionRule::Normalized, 0.15);
     let total = |v: &[(String, f64, f64)]| v.iter().map(|x| x.2).sum::<f64>();
-    assert!(total(&normalized) < total(&union), "normalized {normalized:?} vs union {union:?}");
+    assert!(
+        total(&normalized) < total(&union),
+        "normalized {normalized:?} vs union {union:?}"
+    );
 }
