@@ -6,6 +6,7 @@ set -euo pipefail
 
 APT_PACKAGES=(
   ros-core python3-rosbag python3-rospy python3-rostopic  # ROS 1: rosmaster, rospy, rostopic, rosbag
+  python3-genpy python3-genmsg python3-geometry-msgs python3-nav-msgs ros-geometry-msgs ros-nav-msgs ros-std-msgs
   liblcm-bin                                              # official LCM: lcm-gen, lcm-logger
   mesa-vulkan-drivers libvulkan1                          # lavapipe Vulkan device for wgpu
   lbt                                                     # LTL -> Büchi translator, test oracle
@@ -31,4 +32,6 @@ if [ ${#pip_missing[@]} -gt 0 ]; then
   echo "installing Python packages: ${pip_missing[*]}"
   python3 -m pip install -q --disable-pip-version-check "${pip_missing[@]}"
 fi
+# ROS 1 message modules for /usr/bin/python3 and rosbags (the ros1_bridge md5/bag oracles).
+bash "$(dirname "$0")/../ros1_bridge/scripts/install-test-peers.sh"
 echo "test dependencies present"

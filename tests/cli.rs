@@ -47,7 +47,10 @@ fn assert_bad_input(args: &[&str], needle: &str) {
     );
 }
 
-fn poset(formula: &str) -> (Vec<String>, Vec<(String, String)>, Vec<(String, String)>) {
+/// Subtask labels, precedence pairs and exclusion pairs (by label).
+type PosetView = (Vec<String>, Vec<(String, String)>, Vec<(String, String)>);
+
+fn poset(formula: &str) -> PosetView {
     let v = json(&["ltl", "show", formula, "--json", "--scene", "scene-1"]);
     let p = &v["poset"];
     let names: Vec<String> = p["subtasks"]

@@ -185,7 +185,7 @@ impl Lasso {
 
 /// Whether `v` is a power of a shorter word (then a shorter lasso denotes the same word).
 fn is_power(v: &[u8]) -> bool {
-    (1..v.len()).any(|p| v.len() % p == 0 && (p..v.len()).all(|i| v[i] == v[i - p]))
+    (1..v.len()).any(|p| v.len().is_multiple_of(p) && (p..v.len()).all(|i| v[i] == v[i - p]))
 }
 
 /// Every continuation `u·v^ω` with `1 ≤ |v|`, `|u| + |v| ≤ k` over `letters` symbols, in a

@@ -233,6 +233,20 @@ fn deep_nesting_is_an_error_not_a_crash() {
         let e = parse(&src).expect_err("too deep");
         assert!(e.to_string().contains("deep"), "{e}");
     }
+    // The tallest accepted tree goes through every later (recursive) pass.
+    let tallest = format!("{}a", "X ".repeat(MAX_DEPTH - 1));
+    let task = parse_co_safe(&tallest).unwrap();
+    assert_eq!(task.to_string(), tallest);
+    let dfa = task.automaton().unwrap();
+    assert_eq!(dfa.states().len(), MAX_DEPTH + 2);
+    let mixed = format!(
+        "{}a{}",
+        "!G !(b U ".repeat(MAX_DEPTH / 4 - 1),
+        ")".repeat(MAX_DEPTH / 4 - 1)
+    );
+    let task = parse_co_safe(&mixed).unwrap();
+    assert!(task.nnf().to_string().starts_with("F (b U F (b U"));
+    assert!(task.automaton().is_ok());
 }
 
 #[test]
@@ -303,7 +317,7 @@ fn non_co_safe_formulas_say_why_and_where() {
     );
 
     let e = err("!(a U b)");
-    assert_eq!(e.column(), 4);
+    assert_eq!(e.column(), 5);
     assert!(e.to_string().contains("'R'"), "{e}");
 
     let e = err("F a -> b");

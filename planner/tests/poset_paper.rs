@@ -130,9 +130,18 @@ fn arrest_and_rescue_are_unrelated() {
     assert_sound_and_minimal("F arrest_s3 & F rescue_e", &p);
 }
 
+/// Formula, subtask labels, precedence, exclusion.
+type Expected = (
+    &'static str,
+    &'static [&'static str],
+    &'static [Pair],
+    &'static [Pair],
+);
+type Pair = (usize, usize);
+
 #[test]
 fn general_formulas() {
-    let cases: [(&str, &[&str], &[(usize, usize)], &[(usize, usize)]); 9] = [
+    let cases: [Expected; 9] = [
         ("!b U a", &["a"], &[], &[]),
         ("F (a & X F b)", &["a", "b"], &[(0, 1)], &[(0, 1)]),
         ("F a & F b & F c", &["a", "b", "c"], &[], &[]),
@@ -194,6 +203,28 @@ fn guarantees_alone_and_refusals() {
     }
     let e = RPoset::for_formula(&task("F false"), 0).unwrap_err();
     assert!(matches!(e, PosetError::Unsatisfiable { .. }), "{e}");
+    // Nine independent goals fit in eight subtasks by doing two of them together ...
+    let nine = (0..9)
+        .map(|i| format!("F p{i}"))
+        .collect::<Vec<_>>()
+        .join(" & ");
+    let p = poset(&nine);
+    assert_eq!(p.len(), 8);
+    assert_eq!(p.subtasks.iter().map(|s| s.props.len()).sum::<usize>(), 9);
+    // ... nine goals in strict sequence do not.
+    let chain = (0..9).rev().fold(String::from("true"), |rest, i| {
+        format!("F (p{i} & X {rest})")
+    });
+    let e = RPoset::for_formula(&task(&chain), 0).unwrap_err();
+    assert!(
+        matches!(e, PosetError::TooManySubtasks { limit: 8, .. }),
+        "{e}"
+    );
+    let eight = (0..8)
+        .map(|i| format!("F p{i}"))
+        .collect::<Vec<_>>()
+        .join(" & ");
+    assert_eq!(poset(&eight).len(), 8);
 }
 
 #[test]
@@ -217,9 +248,9 @@ fn team_poset_concatenates_tasks() {
 
     let clash =
         RPoset::team(&[task("F film_a"), task("F (monitor_a & !film_a & F film_a)")]).unwrap();
-    assert_eq!(clash.guarantee, Guarantee::None);
+    assert_eq!(clash.guarantee, Guarantee::NotGuaranteed);
     let alone = RPoset::team(&[task("F a"), task("b U c")]).unwrap();
-    assert_eq!(alone.guarantee, Guarantee::None);
+    assert_eq!(alone.guarantee, Guarantee::NotGuaranteed);
     assert!(RPoset::team(&[]).unwrap().is_empty());
     let e = RPoset::team(&[task("F a"), task("X b")]).unwrap_err();
     assert!(

@@ -27,6 +27,8 @@ pub const MAX_PROPOSITIONS: usize = 64;
 pub const MAX_CARE_PROPOSITIONS: usize = 16;
 /// Most states of one automaton.
 pub const MAX_STATES: usize = 4096;
+/// Most (state, letter) progressions computed while building one automaton.
+pub const MAX_TRANSITIONS: usize = 1 << 20;
 
 /// Why an automaton could not be built.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
@@ -56,6 +58,15 @@ pub enum AutomatonError {
     #[error("the automaton would have more than {limit} states")]
     TooManyStates {
         /// [`MAX_STATES`].
+        limit: usize,
+    },
+    /// Too many transitions to compute.
+    #[error(
+        "the automaton would need more than {limit} transitions (too many propositions read \
+         together; split the task into conjuncts)"
+    )]
+    TooManyTransitions {
+        /// [`MAX_TRANSITIONS`].
         limit: usize,
     },
     /// A residual formula grew too large.
@@ -154,6 +165,7 @@ struct Graph {
     index: HashMap<Dnf, usize>,
     care: Vec<Vec<usize>>,
     targets: Vec<Vec<usize>>,
+    transitions: usize,
 }
 
 impl Graph {
@@ -182,6 +194,12 @@ impl Graph {
                 residual: self.arena.dnf_formula(&dnf, props).to_string(),
                 count: care.len(),
                 limit: MAX_CARE_PROPOSITIONS,
+            });
+        }
+        self.transitions += 1 << care.len();
+        if self.transitions > MAX_TRANSITIONS {
+            return Err(AutomatonError::TooManyTransitions {
+                limit: MAX_TRANSITIONS,
             });
         }
         let mut targets = Vec::with_capacity(1 << care.len());
@@ -254,6 +272,7 @@ impl Dfa {
             index: HashMap::new(),
             care: Vec::new(),
             targets: Vec::new(),
+            transitions: 0,
         };
         let root = graph.arena.intern(formula.nnf(), &props)?;
         let root = graph.arena.dnf_of(root)?;

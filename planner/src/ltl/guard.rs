@@ -188,3 +188,40 @@ impl fmt::Display for Guard {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn holds_exactly(on: &[bool], cubes: &[Cube]) -> bool {
+        (0..on.len() as u32).all(|m| cubes.iter().any(|&c| covers(c, m)) == on[m as usize])
+    }
+
+    #[test]
+    fn every_function_of_three_variables_is_labelled_exactly() {
+        for k in 0..=3usize {
+            for function in 0u32..(1 << (1 << k)) {
+                let on: Vec<bool> = (0..1 << k).map(|m| function & (1 << m) != 0).collect();
+                assert!(
+                    holds_exactly(&on, &prime_cover(k, &on)),
+                    "k={k} f={function:b}"
+                );
+                assert!(
+                    holds_exactly(&on, &shannon(k, &on, 0, 0)),
+                    "k={k} f={function:b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn labels_are_small_and_readable() {
+        let names = ["a", "b"];
+        // Everything but a & !b.
+        let on = [true, false, true, true];
+        assert_eq!(Guard::from_on_set(&names, &on).to_string(), "!a | b");
+        assert_eq!(Guard::from_on_set(&names, &[true; 4]).to_string(), "true");
+        assert_eq!(Guard::from_on_set(&names, &[false; 4]).to_string(), "false");
+        assert_eq!(Guard::from_on_set(&[], &[true]).to_string(), "true");
+    }
+}

@@ -48,7 +48,7 @@ pub use ast::{BinaryOp, Formula, FormulaKind, Span, UnaryOp};
 pub use cosafe::{CoSafe, MAX_NNF_NODES};
 pub use dfa::{
     AutomatonError, Dfa, DfaState, Edge, MAX_CARE_PROPOSITIONS, MAX_PROPOSITIONS, MAX_STATES,
-    StateKind,
+    MAX_TRANSITIONS, StateKind,
 };
 pub use error::LtlError;
 pub use guard::{Guard, Literal};

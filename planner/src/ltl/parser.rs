@@ -1,14 +1,15 @@
-//! Precedence-climbing parser for the infix LTL syntax.
+//! Operator-precedence (shunting-yard) parser for the infix LTL syntax.
 //!
 //! Binding, tightest first: prefix `! X F G` (also `<>`, `[]`), then `U`/`R` (right-associative),
-//! `&`, `|`, `->` (right-associative), `<->` (left-associative). Chains are folded iteratively
-//! and nesting is bounded, so no input can exhaust the stack.
+//! `&`, `|`, `->` (right-associative), `<->` (left-associative). The parser keeps explicit
+//! operand and operator stacks instead of recursing, and bounds the tree height, so no input
+//! can exhaust the call stack here or in the recursive passes that follow.
 
 use super::ast::{BinaryOp, Formula, FormulaKind, Span, UnaryOp};
 use super::error::LtlError;
 use super::lexer::{Tok, Token, end_span, lex};
 
-/// The deepest formula tree (and parenthesis nesting) accepted.
+/// The tallest formula tree (and deepest parenthesis nesting) accepted.
 pub(crate) const MAX_DEPTH: usize = 200;
 
 /// A parsed subformula and the height of its tree.
@@ -17,34 +18,12 @@ struct Parsed {
     depth: usize,
 }
 
-struct Parser<'a> {
-    src: &'a str,
-    tokens: Vec<Token>,
-    pos: usize,
-    parens: usize,
-}
-
-/// Parses `src` into a formula.
-pub(crate) fn parse(src: &str) -> Result<Formula, LtlError> {
-    let mut parser = Parser {
-        src,
-        tokens: lex(src)?,
-        pos: 0,
-        parens: 0,
-    };
-    let parsed = parser.iff()?;
-    if let Some(token) = parser.peek_token() {
-        let message = if token.tok == Tok::RParen {
-            "unmatched ')'".to_owned()
-        } else {
-            format!(
-                "unexpected {} after a complete formula (missing operator?)",
-                parser.describe(token)
-            )
-        };
-        return Err(LtlError::syntax(token.span.column, message));
-    }
-    Ok(parsed.formula)
+/// An operator waiting for its operands.
+#[derive(Debug, Clone, Copy)]
+enum Pending {
+    Unary(UnaryOp, Span),
+    Binary(BinaryOp, Span),
+    Paren(Span),
 }
 
 fn binary_op(tok: &Tok) -> Option<BinaryOp> {
@@ -69,205 +48,238 @@ fn unary_op(tok: &Tok) -> Option<UnaryOp> {
     }
 }
 
+/// Binding power of infix operators (prefix operators bind tighter than all of them).
+fn binding(op: BinaryOp) -> u8 {
+    match op {
+        BinaryOp::Iff => 1,
+        BinaryOp::Implies => 2,
+        BinaryOp::Or => 3,
+        BinaryOp::And => 4,
+        BinaryOp::Until | BinaryOp::Release => 5,
+    }
+}
+
+struct Parser<'a> {
+    src: &'a str,
+    tokens: Vec<Token>,
+    operands: Vec<Parsed>,
+    pending: Vec<Pending>,
+    open_parens: usize,
+}
+
+/// Parses `src` into a formula.
+pub(crate) fn parse(src: &str) -> Result<Formula, LtlError> {
+    let mut parser = Parser {
+        src,
+        tokens: lex(src)?,
+        operands: Vec::new(),
+        pending: Vec::new(),
+        open_parens: 0,
+    };
+    parser.run()
+}
+
 impl Parser<'_> {
-    fn peek_token(&self) -> Option<&Token> {
-        self.tokens.get(self.pos)
+    fn run(&mut self) -> Result<Formula, LtlError> {
+        let tokens = std::mem::take(&mut self.tokens);
+        let mut expect_operand = true;
+        for (index, token) in tokens.iter().enumerate() {
+            let previous = index.checked_sub(1).and_then(|i| tokens.get(i));
+            expect_operand = if expect_operand {
+                self.operand_position(token, previous)?
+            } else {
+                self.operator_position(token)?
+            };
+        }
+        if expect_operand {
+            let previous = tokens.last();
+            return Err(self.expected_formula(None, previous));
+        }
+        while let Some(top) = self.pending.pop() {
+            if let Pending::Paren(open) = top {
+                return Err(self.unclosed(open, None));
+            }
+            self.reduce(top)?;
+        }
+        match (self.operands.pop(), self.operands.is_empty()) {
+            (Some(parsed), true) => Ok(parsed.formula),
+            _ => Err(LtlError::syntax(
+                1,
+                "internal parser error: unbalanced operands",
+            )),
+        }
     }
 
-    fn text(&self, span: Span) -> &str {
-        self.src.get(span.start..span.end).unwrap_or("")
+    /// Where a formula must start; returns whether an operand is still expected.
+    fn operand_position(
+        &mut self,
+        token: &Token,
+        previous: Option<&Token>,
+    ) -> Result<bool, LtlError> {
+        let kind = match &token.tok {
+            Tok::True => FormulaKind::True,
+            Tok::False => FormulaKind::False,
+            Tok::Prop(name) => FormulaKind::Prop(name.clone()),
+            Tok::LParen => {
+                self.open_parens += 1;
+                if self.open_parens > MAX_DEPTH {
+                    return Err(LtlError::syntax(
+                        token.span.column,
+                        format!("parentheses nested more than {MAX_DEPTH} deep"),
+                    ));
+                }
+                self.pending.push(Pending::Paren(token.span));
+                return Ok(true);
+            }
+            tok => match unary_op(tok) {
+                Some(op) => {
+                    self.pending.push(Pending::Unary(op, token.span));
+                    return Ok(true);
+                }
+                None => return Err(self.expected_formula(Some(token), previous)),
+            },
+        };
+        self.operands.push(Parsed {
+            formula: Formula::new(kind, token.span, token.span),
+            depth: 1,
+        });
+        Ok(false)
     }
 
-    fn describe(&self, token: &Token) -> String {
-        format!("'{}'", self.text(token.span))
+    /// After a complete operand; returns whether an operand is expected next.
+    fn operator_position(&mut self, token: &Token) -> Result<bool, LtlError> {
+        if token.tok == Tok::RParen {
+            self.close_paren(token.span)?;
+            return Ok(false);
+        }
+        let Some(op) = binary_op(&token.tok) else {
+            return Err(self.missing_operator(token));
+        };
+        let (power, right) = (binding(op), op.is_right_associative());
+        while let Some(&top) = self.pending.last() {
+            let reduce = match top {
+                Pending::Paren(_) => false,
+                Pending::Unary(..) => true,
+                Pending::Binary(other, _) => {
+                    binding(other) > power || (binding(other) == power && !right)
+                }
+            };
+            if !reduce {
+                break;
+            }
+            self.pending.pop();
+            self.reduce(top)?;
+        }
+        self.pending.push(Pending::Binary(op, token.span));
+        Ok(true)
     }
 
-    fn describe_next(&self) -> String {
-        match self.peek_token() {
-            Some(token) => self.describe(token),
+    fn close_paren(&mut self, close: Span) -> Result<(), LtlError> {
+        loop {
+            match self.pending.pop() {
+                Some(Pending::Paren(open)) => {
+                    self.open_parens -= 1;
+                    if let Some(inner) = self.operands.last_mut() {
+                        inner.formula.span = open.to(close);
+                    }
+                    return Ok(());
+                }
+                Some(top) => self.reduce(top)?,
+                None => return Err(LtlError::syntax(close.column, "unmatched ')'")),
+            }
+        }
+    }
+
+    /// Applies a pending operator to the operands on top of the stack.
+    fn reduce(&mut self, op: Pending) -> Result<(), LtlError> {
+        let internal = || LtlError::syntax(1, "internal parser error: missing operand");
+        let combined = match op {
+            Pending::Unary(op, op_span) => {
+                let operand = self.operands.pop().ok_or_else(internal)?;
+                let span = op_span.to(operand.formula.span);
+                let kind = FormulaKind::Unary(op, Box::new(operand.formula));
+                node(kind, span, op_span, operand.depth + 1)?
+            }
+            Pending::Binary(op, op_span) => {
+                let rhs = self.operands.pop().ok_or_else(internal)?;
+                let lhs = self.operands.pop().ok_or_else(internal)?;
+                let span = lhs.formula.span.to(rhs.formula.span);
+                let depth = 1 + lhs.depth.max(rhs.depth);
+                let kind = FormulaKind::Binary(op, Box::new(lhs.formula), Box::new(rhs.formula));
+                node(kind, span, op_span, depth)?
+            }
+            Pending::Paren(open) => return Err(self.unclosed(open, None)),
+        };
+        self.operands.push(combined);
+        Ok(())
+    }
+
+    fn describe(&self, token: Option<&Token>) -> String {
+        match token {
+            Some(token) => format!(
+                "'{}'",
+                self.src.get(token.span.start..token.span.end).unwrap_or("")
+            ),
             None => "end of input".to_owned(),
         }
     }
 
-    fn next_column(&self) -> usize {
-        match self.peek_token() {
-            Some(token) => token.span.column,
-            None => end_span(self.src).column,
-        }
+    fn column(&self, token: Option<&Token>) -> usize {
+        token.map_or_else(|| end_span(self.src).column, |t| t.span.column)
     }
 
-    /// Consumes the next token if it is one of the binary operators in `ops`.
-    fn eat_binary(&mut self, ops: &[BinaryOp]) -> Option<(BinaryOp, Span)> {
-        let token = self.peek_token()?;
-        let op = binary_op(&token.tok).filter(|op| ops.contains(op))?;
-        let span = token.span;
-        self.pos += 1;
-        Some((op, span))
-    }
-
-    fn combine(
-        &self,
-        op: BinaryOp,
-        op_span: Span,
-        lhs: Parsed,
-        rhs: Parsed,
-    ) -> Result<Parsed, LtlError> {
-        let depth = 1 + lhs.depth.max(rhs.depth);
-        check_depth(depth, op_span)?;
-        let span = lhs.formula.span.to(rhs.formula.span);
-        let kind = FormulaKind::Binary(op, Box::new(lhs.formula), Box::new(rhs.formula));
-        Ok(Parsed {
-            formula: Formula::new(kind, span, op_span),
-            depth,
-        })
-    }
-
-    /// `a op b op c` grouped to the left.
-    fn left_chain(
-        &mut self,
-        ops: &[BinaryOp],
-        operand: fn(&mut Self) -> Result<Parsed, LtlError>,
-    ) -> Result<Parsed, LtlError> {
-        let mut lhs = operand(self)?;
-        while let Some((op, op_span)) = self.eat_binary(ops) {
-            let rhs = operand(self)?;
-            lhs = self.combine(op, op_span, lhs, rhs)?;
-        }
-        Ok(lhs)
-    }
-
-    /// `a op b op c` grouped to the right, folded without recursion.
-    fn right_chain(
-        &mut self,
-        ops: &[BinaryOp],
-        operand: fn(&mut Self) -> Result<Parsed, LtlError>,
-    ) -> Result<Parsed, LtlError> {
-        let first = operand(self)?;
-        let mut rest = Vec::new();
-        while let Some(op) = self.eat_binary(ops) {
-            rest.push((op, operand(self)?));
-        }
-        let Some((mut last_op, mut acc)) = rest.pop() else {
-            return Ok(first);
-        };
-        while let Some((op, lhs)) = rest.pop() {
-            acc = self.combine(last_op.0, last_op.1, lhs, acc)?;
-            last_op = op;
-        }
-        self.combine(last_op.0, last_op.1, first, acc)
-    }
-
-    fn iff(&mut self) -> Result<Parsed, LtlError> {
-        self.left_chain(&[BinaryOp::Iff], Self::implies)
-    }
-
-    fn implies(&mut self) -> Result<Parsed, LtlError> {
-        self.right_chain(&[BinaryOp::Implies], Self::or)
-    }
-
-    fn or(&mut self) -> Result<Parsed, LtlError> {
-        self.left_chain(&[BinaryOp::Or], Self::and)
-    }
-
-    fn and(&mut self) -> Result<Parsed, LtlError> {
-        self.left_chain(&[BinaryOp::And], Self::until)
-    }
-
-    fn until(&mut self) -> Result<Parsed, LtlError> {
-        self.right_chain(&[BinaryOp::Until, BinaryOp::Release], Self::unary)
-    }
-
-    /// Prefix operators, collected then folded innermost-first.
-    fn unary(&mut self) -> Result<Parsed, LtlError> {
-        let mut prefixes = Vec::new();
-        while let Some(token) = self.peek_token() {
-            let Some(op) = unary_op(&token.tok) else {
-                break;
-            };
-            prefixes.push((op, token.span));
-            self.pos += 1;
-        }
-        let mut acc = self.atom()?;
-        while let Some((op, op_span)) = prefixes.pop() {
-            let depth = acc.depth + 1;
-            check_depth(depth, op_span)?;
-            let span = op_span.to(acc.formula.span);
-            let kind = FormulaKind::Unary(op, Box::new(acc.formula));
-            acc = Parsed {
-                formula: Formula::new(kind, span, op_span),
-                depth,
-            };
-        }
-        Ok(acc)
-    }
-
-    fn atom(&mut self) -> Result<Parsed, LtlError> {
-        let Some(token) = self.peek_token().cloned() else {
-            return Err(self.expected_formula());
-        };
-        let kind = match token.tok {
-            Tok::True => FormulaKind::True,
-            Tok::False => FormulaKind::False,
-            Tok::Prop(name) => FormulaKind::Prop(name),
-            Tok::LParen => return self.parenthesized(token.span),
-            _ => return Err(self.expected_formula()),
-        };
-        self.pos += 1;
-        Ok(Parsed {
-            formula: Formula::new(kind, token.span, token.span),
-            depth: 1,
-        })
-    }
-
-    fn parenthesized(&mut self, open: Span) -> Result<Parsed, LtlError> {
-        self.parens += 1;
-        if self.parens > MAX_DEPTH {
-            return Err(LtlError::syntax(
-                open.column,
-                format!("parentheses nested more than {MAX_DEPTH} deep"),
-            ));
-        }
-        self.pos += 1;
-        let mut inner = self.iff()?;
-        match self.peek_token() {
-            Some(token) if token.tok == Tok::RParen => {
-                inner.formula.span = open.to(token.span);
-                self.pos += 1;
-            }
-            _ => {
-                return Err(LtlError::syntax(
-                    self.next_column(),
-                    format!(
-                        "expected ')' to close the '(' at column {}, found {}",
-                        open.column,
-                        self.describe_next()
-                    ),
-                ));
-            }
-        }
-        self.parens -= 1;
-        Ok(inner)
-    }
-
-    /// "expected a formula after '&', found ')'" at the column of what was found.
-    fn expected_formula(&self) -> LtlError {
-        let after = match self.pos.checked_sub(1).and_then(|i| self.tokens.get(i)) {
-            Some(previous) => format!(" after {}", self.describe(previous)),
+    /// "expected a formula after '&', found ')'", at the column of what was found.
+    fn expected_formula(&self, found: Option<&Token>, previous: Option<&Token>) -> LtlError {
+        let after = match previous {
+            Some(previous) => format!(" after {}", self.describe(Some(previous))),
             None => String::new(),
         };
         LtlError::syntax(
-            self.next_column(),
-            format!("expected a formula{after}, found {}", self.describe_next()),
+            self.column(found),
+            format!("expected a formula{after}, found {}", self.describe(found)),
         )
+    }
+
+    fn unclosed(&self, open: Span, found: Option<&Token>) -> LtlError {
+        LtlError::syntax(
+            self.column(found),
+            format!(
+                "expected ')' to close the '(' at column {}, found {}",
+                open.column,
+                self.describe(found)
+            ),
+        )
+    }
+
+    /// A token that cannot follow a complete operand.
+    fn missing_operator(&self, token: &Token) -> LtlError {
+        let open = self.pending.iter().rev().find_map(|p| match p {
+            Pending::Paren(open) => Some(*open),
+            _ => None,
+        });
+        match open {
+            Some(open) => self.unclosed(open, Some(token)),
+            None => LtlError::syntax(
+                token.span.column,
+                format!(
+                    "unexpected {} after a complete formula (missing operator?)",
+                    self.describe(Some(token))
+                ),
+            ),
+        }
     }
 }
 
-fn check_depth(depth: usize, op_span: Span) -> Result<(), LtlError> {
+/// A new node, refused when the tree would be taller than [`MAX_DEPTH`].
+fn node(kind: FormulaKind, span: Span, op_span: Span, depth: usize) -> Result<Parsed, LtlError> {
     if depth > MAX_DEPTH {
         return Err(LtlError::syntax(
             op_span.column,
             format!("formula nested more than {MAX_DEPTH} levels deep"),
         ));
     }
-    Ok(())
+    Ok(Parsed {
+        formula: Formula::new(kind, span, op_span),
+        depth,
+    })
 }

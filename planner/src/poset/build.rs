@@ -22,6 +22,7 @@ pub(crate) struct Chosen {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Refusal {
     Unsatisfiable,
+    TooManySubtasks,
     NoGuarantee,
 }
 
@@ -39,6 +40,9 @@ pub(crate) fn choose(dfa: &Dfa) -> Result<Chosen, Refusal> {
         return Err(Refusal::Unsatisfiable);
     }
     let paths = accepting_paths(dfa, MAX_SUBTASKS, MAX_PATHS);
+    if paths.is_empty() {
+        return Err(Refusal::TooManySubtasks);
+    }
     for (mode, guarantee) in [
         (Mode::Interleaved, Guarantee::Interleaved),
         (Mode::Alone, Guarantee::Alone),

@@ -10,8 +10,9 @@
 //!
 //! As in the authors' group, a poset comes from one accepting path of the task's automaton:
 //! each non-empty letter of the path is one subtask. The paths are tried simplest first — fewest
-//! subtasks that need several propositions at once, then fewest subtasks, fewest propositions,
-//! shortest — so `F a & F b` gives the two subtasks `a`, `b` rather than one joint `{a, b}`.
+//! propositions that must hold *together* (beyond the first of each subtask), then fewest
+//! subtasks, fewest propositions, shortest, then by proposition order — so `F a & F b` gives
+//! the two subtasks `a`, `b` rather than one joint `{a, b}`.
 //! `F (a & b)` can only be done jointly and gives one subtask with `props = [a, b]`.
 //!
 //! Instead of guessing the relations from swapped words, they are *verified*: starting from
@@ -65,6 +66,18 @@ pub enum PosetError {
         /// The task formula.
         formula: String,
     },
+    /// Every accepting path needs more than [`MAX_SUBTASKS`] subtasks.
+    #[error(
+        "task {task} (`{formula}`) needs more than {limit} subtasks; split it into several tasks"
+    )]
+    TooManySubtasks {
+        /// Index of the task.
+        task: usize,
+        /// The task formula.
+        formula: String,
+        /// [`MAX_SUBTASKS`].
+        limit: usize,
+    },
     /// No accepting path with at most [`MAX_SUBTASKS`] subtasks has relations under which every
     /// schedule satisfies the task (typically `X` without an enclosing `F`).
     #[error(
@@ -105,7 +118,7 @@ pub enum Guarantee {
     Alone,
     /// A team poset without either guarantee (some task is only `Alone`, or one task's
     /// subtask makes true a proposition another task negates).
-    None,
+    NotGuaranteed,
 }
 
 /// One unit of progress: make `props` true together, for task `task`.
@@ -181,6 +194,11 @@ impl RPoset {
                 task,
                 formula: describe(),
             },
+            build::Refusal::TooManySubtasks => PosetError::TooManySubtasks {
+                task,
+                formula: describe(),
+                limit: MAX_SUBTASKS,
+            },
             build::Refusal::NoGuarantee => PosetError::NoGuaranteedPoset {
                 task,
                 formula: describe(),
@@ -228,7 +246,7 @@ impl RPoset {
     /// renumbered in task order, no relations across tasks). Its guarantee is the single task's
     /// for one task; for several it is [`Guarantee::Interleaved`] when every task has it and no
     /// subtask makes true a proposition that another task's formula negates, else
-    /// [`Guarantee::None`].
+    /// [`Guarantee::NotGuaranteed`].
     pub fn team(tasks: &[CoSafe]) -> Result<Self, PosetError> {
         let mut team = RPoset {
             subtasks: Vec::new(),
@@ -249,7 +267,7 @@ impl RPoset {
             {
                 Guarantee::Interleaved
             }
-            _ => Guarantee::None,
+            _ => Guarantee::NotGuaranteed,
         };
         Ok(team)
     }

@@ -4,7 +4,7 @@
 //! state twice. On each edge only its *minimal* letters are tried: those with the fewest
 //! propositions (and, when that is the empty letter, also the smallest non-empty ones, since an
 //! empty letter cannot be executed as a subtask). Paths come out ordered by
-//! (subtasks with more than one proposition, subtasks, propositions, letters), then by
+//! (propositions beyond the first in each subtask, subtasks, propositions, letters), then by
 //! proposition index, so `F a & F b` yields `{a}{b}` before `{b}{a}` and both before `{a,b}`.
 
 use std::cmp::Reverse;
@@ -20,16 +20,26 @@ const MAX_EXPANSIONS: usize = 20_000;
 /// Lexicographic cost of a (partial) path; extending a path never lowers it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
 struct Cost {
-    joint_subtasks: usize,
+    joint_extra: usize,
     subtasks: usize,
     propositions: usize,
     letters: usize,
 }
 
 impl Cost {
+    /// Componentwise sum (lexicographic order is preserved by adding).
+    fn plus(self, other: Cost) -> Cost {
+        Cost {
+            joint_extra: self.joint_extra + other.joint_extra,
+            subtasks: self.subtasks + other.subtasks,
+            propositions: self.propositions + other.propositions,
+            letters: self.letters + other.letters,
+        }
+    }
+
     fn add(self, letter: Letter) -> Cost {
         Cost {
-            joint_subtasks: self.joint_subtasks + usize::from(letter.len() > 1),
+            joint_extra: self.joint_extra + letter.len().saturating_sub(1),
             subtasks: self.subtasks + usize::from(!letter.is_empty()),
             propositions: self.propositions + letter.len(),
             letters: self.letters + 1,
@@ -39,8 +49,10 @@ impl Cost {
 
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
 struct Partial {
-    cost: Cost,
+    /// `cost` plus the cheapest completion from the last state (the A* priority).
+    priority: Cost,
     letters: Vec<Letter>,
+    cost: Cost,
     states: Vec<usize>,
 }
 
@@ -77,15 +89,56 @@ fn smallest(pool: &[Letter]) -> Vec<Letter> {
         .collect()
 }
 
-/// Up to `limit` accepting paths with at most `max_subtasks` non-empty letters, simplest first.
+/// The cheapest cost from each state to the accepting sink over the tried letters (`None`
+/// where unreachable): the exact, hence consistent, A* heuristic. Bellman–Ford on the small
+/// automaton graph.
+fn cost_to_accept(dfa: &Dfa) -> Vec<Option<Cost>> {
+    let n = dfa.states().len();
+    let mut best: Vec<Option<Cost>> = (0..n)
+        .map(|s| dfa.is_accepting(s).then(Cost::default))
+        .collect();
+    let edges: Vec<(usize, usize, Cost)> = (0..n)
+        .flat_map(|from| successors(dfa, from).into_iter().map(move |to| (from, to)))
+        .filter(|&(from, to)| from != to)
+        .filter_map(|(from, to)| {
+            let cheapest = edge_letters(dfa, from, to)
+                .into_iter()
+                .map(|l| Cost::default().add(l))
+                .min()?;
+            Some((from, to, cheapest))
+        })
+        .collect();
+    for _ in 0..n {
+        let mut changed = false;
+        for &(from, to, cost) in &edges {
+            let Some(rest) = best[to] else { continue };
+            let through = cost.plus(rest);
+            if best[from].is_none_or(|current| through < current) {
+                best[from] = Some(through);
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    best
+}
+
+/// Up to `limit` accepting paths with at most `max_subtasks` non-empty letters, simplest first
+/// (A* over partial paths; ties broken by the letter sequence, which walks depth-first).
 pub(crate) fn accepting_paths(dfa: &Dfa, max_subtasks: usize, limit: usize) -> Vec<Vec<Letter>> {
+    let remaining = cost_to_accept(dfa);
     let mut found = Vec::new();
     let mut heap = BinaryHeap::new();
-    heap.push(Reverse(Partial {
-        cost: Cost::default(),
-        letters: Vec::new(),
-        states: vec![dfa.initial()],
-    }));
+    if let Some(Some(estimate)) = remaining.get(dfa.initial()) {
+        heap.push(Reverse(Partial {
+            priority: *estimate,
+            cost: Cost::default(),
+            letters: Vec::new(),
+            states: vec![dfa.initial()],
+        }));
+    }
     let mut expansions = 0;
     while let Some(Reverse(partial)) = heap.pop() {
         let Some(&here) = partial.states.last() else {
@@ -103,15 +156,19 @@ pub(crate) fn accepting_paths(dfa: &Dfa, max_subtasks: usize, limit: usize) -> V
             break;
         }
         for next in successors(dfa, here) {
+            let Some(Some(rest)) = remaining.get(next) else {
+                continue;
+            };
             if partial.states.contains(&next) {
                 continue;
             }
             for letter in edge_letters(dfa, here, next) {
                 let cost = partial.cost.add(letter);
-                if cost.subtasks > max_subtasks {
+                if cost.subtasks + rest.subtasks > max_subtasks {
                     continue;
                 }
                 let mut extended = partial.clone();
+                extended.priority = cost.plus(*rest);
                 extended.cost = cost;
                 extended.letters.push(letter);
                 extended.states.push(next);

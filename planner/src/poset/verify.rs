@@ -165,3 +165,27 @@ fn push_moves(
         });
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequence_orders_and_separates_every_pair() {
+        let r = Relations::sequence(3);
+        assert_eq!(r.preds, [0b000, 0b001, 0b011]);
+        assert_eq!(r.excl, [0b110, 0b101, 0b011]);
+        assert!(r.conflict(0b011));
+        assert!(!r.conflict(0b100));
+    }
+
+    #[test]
+    fn closure_adds_implied_precedence() {
+        let mut r = Relations {
+            preds: vec![0, 0b001, 0b010],
+            excl: vec![0; 3],
+        };
+        r.close_precedence();
+        assert_eq!(r.preds, [0, 0b001, 0b011]);
+    }
+}
