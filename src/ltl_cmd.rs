@@ -38,11 +38,13 @@ pub enum LtlCmd {
 }
 
 fn parse(formula: &str, scene: &Option<String>) -> Result<ltl::CoSafe> {
-    if let Some(name) = scene {
-        let s = Scenario::load(name)?;
-        planner::tasks::check_task_formula(&s, formula).map_err(|e| anyhow!("formula {e}"))?;
+    match scene {
+        Some(name) => {
+            let s = Scenario::load(name)?;
+            planner::tasks::check_task_formula(&s, formula).map_err(|e| anyhow!("formula {e}"))
+        }
+        None => ltl::parse_co_safe(formula).map_err(|e| anyhow!("formula {e}")),
     }
-    ltl::parse_co_safe(formula).map_err(|e| anyhow!("formula {e}"))
 }
 
 pub fn run(cmd: LtlCmd) -> Result<()> {

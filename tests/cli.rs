@@ -213,6 +213,20 @@ fn bad_scenes_name_file_line_column_and_field() {
         &["scene", "show", p.to_str().expect("path")],
         "no team of distinct robots",
     );
+    // The error points at the collaboration's own name, not at an earlier mention of it.
+    let o = umbrella(&["scene", "show", p.to_str().expect("path")]);
+    let line_of_collab = planner::scene::builtin_source("lab")
+        .expect("lab")
+        .lines()
+        .position(|l| l == "name = \"intercept\"")
+        .expect("intercept collaboration")
+        + 1;
+    assert!(
+        stderr(&o).contains(&format!(":{line_of_collab}:"))
+            && stderr(&o).contains("collaborations[2]"),
+        "{}",
+        stderr(&o)
+    );
 
     let p = scene_with("formula = \"F scout_s1\"", "formula = \"F scout_s9\"");
     assert_bad_input(

@@ -291,7 +291,7 @@ pub fn search(
         iterations += 1;
 
         // Expansion.
-        let assigned = tree.path(leaf);
+        let mut assigned = tree.path(leaf);
         let parent_state = nominal_schedule(problem, &assigned);
         let mut kept: Vec<(Assignment, f32)> = Vec::new();
         for j in ready_subtasks(problem, parent_state.scheduled) {
@@ -304,9 +304,10 @@ pub fn search(
                 };
                 let mut state = parent_state.clone();
                 gpu_rollouts::sim::apply(problem, &mut state, a, &|_| [0.0, 0.0]);
-                let mut child_assigned = assigned.clone();
-                child_assigned.push(a);
-                let z = zeta(problem, vstar, &child_assigned, &state);
+                // The child's assignment is the parent's plus `a`: extend in place, no copy.
+                assigned.push(a);
+                let z = zeta(problem, vstar, &assigned, &state);
+                assigned.pop();
                 if !z.is_finite() {
                     continue; // Remark 1: never simulated
                 }

@@ -98,8 +98,8 @@ impl Mission {
             task: name.to_string(),
             message,
         };
-        crate::tasks::check_task_formula(scenario, formula).map_err(|e| err(e.to_string()))?;
-        let cosafe = crate::ltl::parse_co_safe(formula).map_err(|e| err(e.to_string()))?;
+        let cosafe =
+            crate::tasks::check_task_formula(scenario, formula).map_err(|e| err(e.to_string()))?;
         let task = self.tasks.len();
         let poset = RPoset::for_formula(&cosafe, task).map_err(|e| err(e.to_string()))?;
         let base = self.subtasks.len();

@@ -616,14 +616,27 @@ impl<'a> OnlinePlanner<'a> {
             Some(a) => self.evaluate(&pp, a.clone())?,
             None => f64::INFINITY,
         };
+        self.search_and_adopt(t, reason, force || current.is_none(), &pp, eta_current)
+    }
+
+    /// Searches on `pp` and adopts the result when `force`d or better than `eta_current`, the
+    /// current plan's η*_t on the same problem.
+    fn search_and_adopt(
+        &mut self,
+        t: f64,
+        reason: ReplanReason,
+        force: bool,
+        pp: &PlanningProblem,
+        eta_current: f64,
+    ) -> Result<(), String> {
         let mut params = self.opts.mcts.clone();
         params.seed ^= self.search_counter;
         let started = std::time::Instant::now();
         let result = mcts::search(&pp.problem, &pp.vstar, self.backend, &params)
             .map_err(|e| e.to_string())?;
-        let adopted = force || current.is_none() || (result.eta as f64) < eta_current;
+        let adopted = force || (result.eta as f64) < eta_current;
         if adopted {
-            self.adopt(&pp, &result);
+            self.adopt(pp, &result);
         } else {
             self.eta_star = eta_current;
         }
@@ -866,11 +879,12 @@ impl<'a> OnlinePlanner<'a> {
         let forecasts = self.forecasts(k);
         let pp = self.build(t, &forecasts)?;
         let Some(current) = self.current_assignments(&pp) else {
-            return self.replan(t, k, ReplanReason::RobotFailure, true);
+            return self.search_and_adopt(t, ReplanReason::RobotFailure, true, &pp, f64::INFINITY);
         };
         let eta_t = self.evaluate(&pp, current)?;
         if eta_t > (1.0 + self.scenario.params.gamma) * self.eta_star {
-            self.replan(t, k, ReplanReason::Degradation, false)?;
+            // Search on the problem just evaluated: same forecasts, same samples as η*_t.
+            self.search_and_adopt(t, ReplanReason::Degradation, false, &pp, eta_t)?;
         }
         Ok(())
     }

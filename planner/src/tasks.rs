@@ -1,5 +1,6 @@
 //! Tasks of a scene as the planner sees them: formulas checked against the scene's propositions.
 
+use crate::ltl::{CoSafe, Formula};
 use crate::scene::Scenario;
 
 /// A problem with a task formula, with its 1-based column in the formula text.
@@ -12,34 +13,9 @@ pub struct FormulaError {
     pub message: String,
 }
 
-/// Propositions of `formula` with their 1-based columns, in order of appearance.
-fn propositions_with_columns(formula: &str) -> Vec<(usize, &str)> {
-    let bytes = formula.as_bytes();
-    let mut out = Vec::new();
-    let mut i = 0;
-    while i < bytes.len() {
-        let c = bytes[i];
-        if c.is_ascii_lowercase() || c == b'_' {
-            let start = i;
-            while i < bytes.len()
-                && (bytes[i].is_ascii_lowercase() || bytes[i].is_ascii_digit() || bytes[i] == b'_')
-            {
-                i += 1;
-            }
-            let word = &formula[start..i];
-            if word != "true" && word != "false" {
-                out.push((formula[..start].chars().count() + 1, word));
-            }
-        } else {
-            i += 1;
-        }
-    }
-    out
-}
-
 /// Checks that every proposition of `formula` names a collaboration and a target of the scene.
-pub fn check_propositions(scenario: &Scenario, formula: &str) -> Result<(), FormulaError> {
-    for (column, prop) in propositions_with_columns(formula) {
+pub fn check_propositions(scenario: &Scenario, formula: &Formula) -> Result<(), FormulaError> {
+    for (prop, span) in formula.proposition_occurrences() {
         if scenario.resolve_proposition(prop).is_none() {
             let collabs: Vec<&str> = scenario
                 .collaborations
@@ -48,7 +24,7 @@ pub fn check_propositions(scenario: &Scenario, formula: &str) -> Result<(), Form
                 .collect();
             let targets: Vec<&str> = scenario.targets.iter().map(|t| t.name.as_str()).collect();
             return Err(FormulaError {
-                column,
+                column: span.column,
                 message: format!(
                     "proposition `{prop}` names no collaboration and target of scene `{}` \
                      (expected <collaboration>_<target>; collaborations: {}; targets: {})",
@@ -62,13 +38,15 @@ pub fn check_propositions(scenario: &Scenario, formula: &str) -> Result<(), Form
     Ok(())
 }
 
-/// Full check of a task formula for a scene: syntax, co-safety and propositions.
-pub fn check_task_formula(scenario: &Scenario, formula: &str) -> Result<(), FormulaError> {
-    crate::ltl::parse_co_safe(formula).map_err(|e| FormulaError {
+/// Full check of a task formula for a scene: syntax, co-safety and propositions. Returns the
+/// parsed formula.
+pub fn check_task_formula(scenario: &Scenario, formula: &str) -> Result<CoSafe, FormulaError> {
+    let parsed = crate::ltl::parse_co_safe(formula).map_err(|e| FormulaError {
         column: e.column(),
         message: strip_column_prefix(&e.to_string()),
     })?;
-    check_propositions(scenario, formula)
+    check_propositions(scenario, parsed.formula())?;
+    Ok(parsed)
 }
 
 /// `column N: message` → `message` (the column is carried separately).

@@ -215,6 +215,25 @@ impl Formula {
         found.into_iter().map(str::to_owned).collect()
     }
 
+    /// Every occurrence of a proposition with its span, in source order.
+    pub fn proposition_occurrences(&self) -> Vec<(&str, Span)> {
+        let mut out = Vec::new();
+        self.collect_occurrences(&mut out);
+        out
+    }
+
+    fn collect_occurrences<'a>(&'a self, out: &mut Vec<(&'a str, Span)>) {
+        match &self.kind {
+            FormulaKind::True | FormulaKind::False => {}
+            FormulaKind::Prop(name) => out.push((name, self.span)),
+            FormulaKind::Unary(_, operand) => operand.collect_occurrences(out),
+            FormulaKind::Binary(_, lhs, rhs) => {
+                lhs.collect_occurrences(out);
+                rhs.collect_occurrences(out);
+            }
+        }
+    }
+
     fn collect_propositions<'a>(&'a self, found: &mut BTreeSet<&'a str>) {
         match &self.kind {
             FormulaKind::True | FormulaKind::False => {}

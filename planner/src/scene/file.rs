@@ -312,6 +312,11 @@ fn convert(raw: RawScene, cx: &Ctx) -> Result<Scenario, SceneError> {
     let robot_types = convert_robot_types(raw.robot_types, cx)?;
     let robots = convert_robots(raw.robots, &robot_types, &workspace, cx)?;
     let targets = convert_targets(raw.targets, &workspace, cx)?;
+    let collab_spans: Vec<Range<usize>> = raw
+        .collaborations
+        .iter()
+        .map(|c| c.get_ref().name.span())
+        .collect();
     let collaborations = convert_collaborations(raw.collaborations, &robot_types, cx)?;
 
     let mut scenario = Scenario {
@@ -339,7 +344,7 @@ fn convert(raw: RawScene, cx: &Ctx) -> Result<Scenario, SceneError> {
         mocap_to_scene,
         params,
     };
-    check_teams(&scenario, cx, &raw_collab_spans(cx, &scenario))?;
+    check_teams(&scenario, cx, &collab_spans)?;
     let tasks = convert_tasks(raw.tasks, &scenario, cx)?;
     let rules = convert_rules(raw.rules, &scenario, cx)?;
     scenario.tasks = tasks;
@@ -636,18 +641,6 @@ fn convert_collaborations(
     Ok(out)
 }
 
-/// Finds, for each collaboration, where its name appears in the text (for team errors).
-fn raw_collab_spans(cx: &Ctx, scenario: &Scenario) -> Vec<Range<usize>> {
-    scenario
-        .collaborations
-        .iter()
-        .map(|c| {
-            let needle = format!("\"{}\"", c.name);
-            cx.text.find(&needle).map_or(0..0, |s| s..s + needle.len())
-        })
-        .collect()
-}
-
 fn check_teams(scenario: &Scenario, cx: &Ctx, spans: &[Range<usize>]) -> Result<(), SceneError> {
     for (i, c) in scenario.collaborations.iter().enumerate() {
         if !team_exists(scenario, &c.actions, &|_| true) {
@@ -720,8 +713,10 @@ fn check_formula(
 ) -> Result<(), SceneError> {
     // The formula text starts one character after the opening quote of the TOML string.
     let base = formula.span().start + 1;
-    crate::tasks::check_task_formula(scenario, formula.get_ref()).map_err(|e| {
-        let offset = base + e.column.saturating_sub(1);
-        cx.err(offset..offset, field.to_string(), e.message)
-    })
+    crate::tasks::check_task_formula(scenario, formula.get_ref())
+        .map(|_| ())
+        .map_err(|e| {
+            let offset = base + e.column.saturating_sub(1);
+            cx.err(offset..offset, field.to_string(), e.message)
+        })
 }
