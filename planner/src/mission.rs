@@ -26,6 +26,8 @@ pub enum SubtaskStatus {
         start: f64,
         /// Robots executing it.
         robots: Vec<usize>,
+        /// The action of each robot in `robots`, in the same order (from the group's matching).
+        actions: Vec<String>,
     },
     /// Finished.
     Done {

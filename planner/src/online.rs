@@ -518,7 +518,7 @@ impl<'a> OnlinePlanner<'a> {
             })
             .collect();
         for s in &self.mission.subtasks {
-            if let SubtaskStatus::InProgress { start, robots } = &s.status {
+            if let SubtaskStatus::InProgress { start, robots, .. } = &s.status {
                 let end = start + self.scenario.collaborations[s.collaboration].duration;
                 let h = ((end - t) / dt).round().max(1.0) as usize;
                 let f = &forecasts[s.target];
@@ -827,7 +827,7 @@ impl<'a> OnlinePlanner<'a> {
     fn advance_execution(&mut self, t: f64) -> usize {
         let mut completed = 0;
         for s in &mut self.mission.subtasks {
-            if let SubtaskStatus::InProgress { start, robots } = &s.status {
+            if let SubtaskStatus::InProgress { start, robots, .. } = &s.status {
                 let end = start + self.scenario.collaborations[s.collaboration].duration;
                 if end <= t + 1e-9 {
                     s.status = SubtaskStatus::Done {
@@ -937,11 +937,16 @@ impl<'a> OnlinePlanner<'a> {
                 .any(|(o, _)| self.mission.exclusive_with(*id).any(|e| e == *o));
             let appeared = self.scenario.targets[s.target].appears_at <= t;
             if all_here && preds_started && exclusive_free && appeared {
-                started.push((*id, group.iter().map(|(n, _)| *n).collect::<Vec<_>>()));
+                started.push((*id, group.clone()));
             }
         }
-        for (id, robots) in started {
-            self.mission.subtasks[id].status = SubtaskStatus::InProgress { start: t, robots };
+        for (id, group) in started {
+            let (robots, actions) = group.into_iter().unzip();
+            self.mission.subtasks[id].status = SubtaskStatus::InProgress {
+                start: t,
+                robots,
+                actions,
+            };
             self.plan.retain(|(p, _)| *p != id);
         }
     }
@@ -955,13 +960,16 @@ impl<'a> OnlinePlanner<'a> {
                 }
                 if let Some(id) = self.in_progress_of(n) {
                     let s = &self.mission.subtasks[id];
-                    let collab = &self.scenario.collaborations[s.collaboration];
-                    let action = collab
-                        .actions
-                        .iter()
-                        .find(|a| self.scenario.can_do(n, a))
-                        .cloned()
-                        .unwrap_or_default();
+                    let action = match &s.status {
+                        SubtaskStatus::InProgress {
+                            robots, actions, ..
+                        } => robots
+                            .iter()
+                            .position(|&r| r == n)
+                            .map(|i| actions[i].clone())
+                            .unwrap_or_default(),
+                        _ => String::new(),
+                    };
                     return Command::Perform {
                         target: s.target,
                         subtask: id,
