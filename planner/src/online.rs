@@ -88,12 +88,82 @@ pub struct Observation {
 #[error("link: {0}")]
 pub struct LinkError(pub String);
 
+/// Something the loop decided or saw, reported to the link (bridges publish it, recorders
+/// write it, replay compares it).
+#[derive(Debug, Clone, Copy)]
+pub enum RunEvent<'e> {
+    /// A task was released (timed, by a rule, or submitted at run time).
+    Released {
+        /// Mission time.
+        time: f64,
+        /// Task name.
+        task: &'e str,
+        /// Formula text.
+        formula: &'e str,
+    },
+    /// A task submitted at run time was rejected.
+    Rejected {
+        /// Mission time.
+        time: f64,
+        /// Task name.
+        task: &'e str,
+        /// Why (e.g. the parse error with its column).
+        error: &'e str,
+    },
+    /// Forecasts used by a search.
+    Forecasts {
+        /// Mission time.
+        time: f64,
+        /// One per target.
+        forecasts: &'e [Forecast],
+    },
+    /// A replanning happened; `plan` is the plan in force afterwards, in execution order:
+    /// (mission subtask, robots with their actions).
+    Replanned {
+        /// The event.
+        event: &'e ReplanEvent,
+        /// The plan in force.
+        plan: &'e [(usize, Vec<(usize, String)>)],
+    },
+    /// A subtask started.
+    Started {
+        /// Mission time.
+        time: f64,
+        /// Mission subtask index.
+        subtask: usize,
+        /// Its proposition.
+        proposition: &'e str,
+        /// Its robots.
+        robots: &'e [usize],
+    },
+    /// A subtask finished.
+    Completed {
+        /// Mission time.
+        time: f64,
+        /// Mission subtask index.
+        subtask: usize,
+        /// Its proposition.
+        proposition: &'e str,
+        /// Its robots.
+        robots: &'e [usize],
+    },
+    /// A robot failed.
+    Failed {
+        /// Mission time.
+        time: f64,
+        /// Robot index.
+        robot: usize,
+    },
+}
+
 /// The loop's only window on the world.
 pub trait Link {
     /// Sends every robot its command for the step starting at `time`.
     fn dispatch(&mut self, time: f64, commands: &[Command]) -> Result<(), LinkError>;
     /// Advances to `time` (waits in real time, or simulates) and observes.
     fn observe(&mut self, time: f64) -> Result<Observation, LinkError>;
+    /// Hears what the loop decided; the default ignores it.
+    fn report(&mut self, _event: &RunEvent<'_>) {}
 }
 
 /// The simulated world: true target trajectories from the scene's generative model, robots
@@ -604,6 +674,7 @@ impl<'a> OnlinePlanner<'a> {
         k: usize,
         reason: ReplanReason,
         force: bool,
+        link: &mut dyn Link,
     ) -> Result<(), String> {
         if self.mission.pending().is_empty() {
             self.plan.clear();
@@ -616,19 +687,31 @@ impl<'a> OnlinePlanner<'a> {
             Some(a) => self.evaluate(&pp, a.clone())?,
             None => f64::INFINITY,
         };
-        self.search_and_adopt(t, reason, force || current.is_none(), &pp, eta_current)
+        self.search_and_adopt(
+            t,
+            reason,
+            force || current.is_none(),
+            &pp,
+            &forecasts,
+            eta_current,
+            link,
+        )
     }
 
     /// Searches on `pp` and adopts the result when `force`d or better than `eta_current`, the
     /// current plan's η*_t on the same problem.
+    #[allow(clippy::too_many_arguments)]
     fn search_and_adopt(
         &mut self,
         t: f64,
         reason: ReplanReason,
         force: bool,
         pp: &PlanningProblem,
+        forecasts: &[Forecast],
         eta_current: f64,
+        link: &mut dyn Link,
     ) -> Result<(), String> {
+        link.report(&RunEvent::Forecasts { time: t, forecasts });
         let mut params = self.opts.mcts.clone();
         params.seed ^= self.search_counter;
         let started = std::time::Instant::now();
@@ -650,6 +733,12 @@ impl<'a> OnlinePlanner<'a> {
             pending: pp.subtask_ids.len(),
             search_s: started.elapsed().as_secs_f64(),
         });
+        if let Some(event) = self.replans.last() {
+            link.report(&RunEvent::Replanned {
+                event,
+                plan: &self.plan,
+            });
+        }
         Ok(())
     }
 
@@ -670,19 +759,19 @@ impl<'a> OnlinePlanner<'a> {
             } else {
                 None
             };
-            if self.apply_failures(t, &obs) {
+            if self.apply_failures(t, &obs, link) {
                 trigger = Some(ReplanReason::RobotFailure);
             }
-            if self.release(t, &obs)? && k > 0 {
+            if self.release(t, &obs, link)? && k > 0 {
                 trigger = Some(ReplanReason::NewTask);
             }
-            let completed = self.advance_execution(t);
+            let completed = self.advance_execution(t, link);
             self.update_eta(completed, dt, k);
             match trigger {
-                Some(reason) => self.replan(t, k, reason, true)?,
-                None => self.maybe_replan(t, k)?,
+                Some(reason) => self.replan(t, k, reason, true, link)?,
+                None => self.maybe_replan(t, k, link)?,
             }
-            self.start_ready(t);
+            self.start_ready(t, link);
             let commands = self.commands(t);
             link.dispatch(t, &commands).map_err(|e| e.to_string())?;
             progress(&Progress {
@@ -720,7 +809,7 @@ impl<'a> OnlinePlanner<'a> {
     pub fn initial_problem(&mut self, link: &mut dyn Link) -> Result<PlanningProblem, String> {
         let obs = link.observe(0.0).map_err(|e| e.to_string())?;
         self.ingest(0.0, &obs);
-        self.release(0.0, &obs)?;
+        self.release(0.0, &obs, link)?;
         let forecasts = self.forecasts(0);
         self.build(0.0, &forecasts)
     }
@@ -769,7 +858,7 @@ impl<'a> OnlinePlanner<'a> {
         }
     }
 
-    fn apply_failures(&mut self, t: f64, obs: &Observation) -> bool {
+    fn apply_failures(&mut self, t: f64, obs: &Observation, link: &mut dyn Link) -> bool {
         let mut any = false;
         for &n in &obs.failures {
             if n >= self.alive.len() || !self.alive[n] {
@@ -777,6 +866,7 @@ impl<'a> OnlinePlanner<'a> {
             }
             self.alive[n] = false;
             any = true;
+            link.report(&RunEvent::Failed { time: t, robot: n });
             self.failures
                 .push((self.scenario.robots[n].name.clone(), t));
             for s in &mut self.mission.subtasks {
@@ -790,7 +880,7 @@ impl<'a> OnlinePlanner<'a> {
         any
     }
 
-    fn release(&mut self, t: f64, obs: &Observation) -> Result<bool, String> {
+    fn release(&mut self, t: f64, obs: &Observation, link: &mut dyn Link) -> Result<bool, String> {
         let mut any = false;
         for (i, task) in self.scenario.tasks.iter().enumerate() {
             if !self.released_tasks[i] && task.release <= t + 1e-9 {
@@ -798,6 +888,11 @@ impl<'a> OnlinePlanner<'a> {
                 self.mission
                     .release(self.scenario, &task.name, &task.formula, t, task.priority)
                     .map_err(|e| e.to_string())?;
+                link.report(&RunEvent::Released {
+                    time: t,
+                    task: &task.name,
+                    formula: &task.formula,
+                });
                 any = true;
             }
         }
@@ -807,33 +902,56 @@ impl<'a> OnlinePlanner<'a> {
                 self.mission
                     .release(self.scenario, &rule.name, &rule.then, t, rule.priority)
                     .map_err(|e| e.to_string())?;
+                link.report(&RunEvent::Released {
+                    time: t,
+                    task: &rule.name,
+                    formula: &rule.then,
+                });
                 any = true;
             }
         }
         for (name, formula, priority) in &obs.submissions {
-            // A rejected submission loses nothing already accepted; the link reports errors.
-            if self
+            // A rejected submission loses nothing already accepted; the link hears why.
+            match self
                 .mission
                 .release(self.scenario, name, formula, t, *priority)
-                .is_ok()
             {
-                any = true;
+                Ok(_) => {
+                    link.report(&RunEvent::Released {
+                        time: t,
+                        task: name,
+                        formula,
+                    });
+                    any = true;
+                }
+                Err(e) => link.report(&RunEvent::Rejected {
+                    time: t,
+                    task: name,
+                    error: &e.to_string(),
+                }),
             }
         }
         Ok(any)
     }
 
     /// Finishes subtasks whose duration elapsed; returns how many finished now.
-    fn advance_execution(&mut self, t: f64) -> usize {
+    fn advance_execution(&mut self, t: f64, link: &mut dyn Link) -> usize {
         let mut completed = 0;
-        for s in &mut self.mission.subtasks {
+        for (i, s) in self.mission.subtasks.iter_mut().enumerate() {
             if let SubtaskStatus::InProgress { start, robots, .. } = &s.status {
                 let end = start + self.scenario.collaborations[s.collaboration].duration;
                 if end <= t + 1e-9 {
+                    let robots = robots.clone();
+                    link.report(&RunEvent::Completed {
+                        time: end,
+                        subtask: i,
+                        proposition: &s.proposition,
+                        robots: &robots,
+                    });
                     s.status = SubtaskStatus::Done {
                         start: *start,
                         end,
-                        robots: robots.clone(),
+                        robots,
                     };
                     completed += 1;
                 }
@@ -865,26 +983,42 @@ impl<'a> OnlinePlanner<'a> {
         }
     }
 
-    fn maybe_replan(&mut self, t: f64, k: usize) -> Result<(), String> {
+    fn maybe_replan(&mut self, t: f64, k: usize, link: &mut dyn Link) -> Result<(), String> {
         if self.mission.pending().is_empty() {
             return Ok(());
         }
         if let Some(period) = self.opts.periodic {
             if t - self.last_periodic >= period - 1e-9 {
                 self.last_periodic = t;
-                return self.replan(t, k, ReplanReason::Periodic, false);
+                return self.replan(t, k, ReplanReason::Periodic, false, link);
             }
             return Ok(());
         }
         let forecasts = self.forecasts(k);
         let pp = self.build(t, &forecasts)?;
         let Some(current) = self.current_assignments(&pp) else {
-            return self.search_and_adopt(t, ReplanReason::RobotFailure, true, &pp, f64::INFINITY);
+            return self.search_and_adopt(
+                t,
+                ReplanReason::RobotFailure,
+                true,
+                &pp,
+                &forecasts,
+                f64::INFINITY,
+                link,
+            );
         };
         let eta_t = self.evaluate(&pp, current)?;
         if eta_t > (1.0 + self.scenario.params.gamma) * self.eta_star {
             // Search on the problem just evaluated: same forecasts, same samples as η*_t.
-            self.search_and_adopt(t, ReplanReason::Degradation, false, &pp, eta_t)?;
+            self.search_and_adopt(
+                t,
+                ReplanReason::Degradation,
+                false,
+                &pp,
+                &forecasts,
+                eta_t,
+                link,
+            )?;
         }
         Ok(())
     }
@@ -909,7 +1043,7 @@ impl<'a> OnlinePlanner<'a> {
         self.mission.subtasks.iter().position(|s| matches!(&s.status, SubtaskStatus::InProgress { robots, .. } if robots.contains(&n)))
     }
 
-    fn start_ready(&mut self, t: f64) {
+    fn start_ready(&mut self, t: f64, link: &mut dyn Link) {
         let prox = self.scenario.params.proximity;
         let mut started = Vec::new();
         for (id, group) in &self.plan {
@@ -941,7 +1075,13 @@ impl<'a> OnlinePlanner<'a> {
             }
         }
         for (id, group) in started {
-            let (robots, actions) = group.into_iter().unzip();
+            let (robots, actions): (Vec<usize>, Vec<String>) = group.into_iter().unzip();
+            link.report(&RunEvent::Started {
+                time: t,
+                subtask: id,
+                proposition: &self.mission.subtasks[id].proposition,
+                robots: &robots,
+            });
             self.mission.subtasks[id].status = SubtaskStatus::InProgress {
                 start: t,
                 robots,
