@@ -10,8 +10,9 @@ APT_PACKAGES=(
   liblcm-bin                                              # official LCM: lcm-gen, lcm-logger
   mesa-vulkan-drivers libvulkan1                          # lavapipe Vulkan device for wgpu
   lbt                                                     # LTL -> Büchi translator, test oracle
+  cmake libclang-dev                                      # build HiGHS for the MILP baseline (--features milp)
 )
-PIP_PACKAGES=(lcm mcap mcap-ros1-support rosbags)
+PIP_PACKAGES=(lcm mcap mcap-ros1-support rosbags jsonschema)
 
 missing=()
 for p in "${APT_PACKAGES[@]}"; do

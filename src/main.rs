@@ -1,8 +1,14 @@
 //! The `umbrella` command-line interface: argument parsing, wiring, progress and output.
 //! No planning logic lives here.
 
+mod bench_cmd;
+mod bridge_cmd;
+mod experiment_cmd;
 mod gantt;
 mod ltl_cmd;
+mod predict_cmd;
+mod replay_cmd;
+mod report_cmd;
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -11,7 +17,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
 use gpu_rollouts::{Backend, CpuBackend};
 use indicatif::{ProgressBar, ProgressStyle};
-use planner::online::{OnlinePlanner, RunOptions, RunReport, SimWorld};
+use planner::online::{RunOptions, RunReport, SimWorld};
 use planner::scene::{Scenario, builtin_names};
 
 #[derive(Parser)]
@@ -41,6 +47,32 @@ enum Command {
     Plan(PlanArgs),
     /// Run the whole online mission in the simulated world (the default command).
     Run(RunArgs),
+    /// Re-run the online loop from a recording's observations and check it takes the
+    /// recorded decisions (CPU backend, recorded seed and options).
+    Replay(replay_cmd::ReplayArgs),
+    /// Regenerate the plots and summary of a run directory from its run.mcap.
+    Report(report_cmd::ReportArgs),
+    /// Compare CP-MCTS with the baselines (Table I).
+    Compare(experiment_cmd::CompareArgs),
+    /// Scalability study: solution times vs robots, tasks and targets (Table II).
+    Scale(experiment_cmd::ScaleArgs),
+    /// Convergence of the t = 0 search for several ε, with and without ζ (Fig. 3).
+    Convergence(experiment_cmd::ConvergenceArgs),
+    /// Run the online loop live against a robot bus (mocap in, robot actions out).
+    Bridge {
+        #[command(subcommand)]
+        bus: bridge_cmd::BridgeCmd,
+    },
+    /// Train, evaluate and plot the target predictors and their conformal regions.
+    Predict {
+        #[command(subcommand)]
+        action: predict_cmd::PredictCmd,
+    },
+    /// Benchmarks: rollout throughput per backend, search quality with leaf batching.
+    Bench {
+        #[command(subcommand)]
+        action: bench_cmd::BenchCmd,
+    },
 }
 
 #[derive(Subcommand)]
@@ -95,8 +127,11 @@ struct SearchArgs {
     #[arg(long)]
     no_zeta: bool,
     /// Rollout backend.
-    #[arg(long, default_value = "cpu", value_parser = ["cpu", "auto"])]
+    #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu", "auto"])]
     backend: String,
+    /// Target predictor (default: lstm when weights are shipped for the scene, else cv).
+    #[arg(long, value_parser = ["lstm", "gru", "cv"])]
+    predictor: Option<String>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -134,6 +169,14 @@ fn main() {
         Some(Command::Ltl { action }) => ltl_cmd::run(action),
         Some(Command::Plan(args)) => plan(args),
         Some(Command::Run(args)) => run(args),
+        Some(Command::Replay(args)) => replay_cmd::run(args),
+        Some(Command::Report(args)) => report_cmd::run(args),
+        Some(Command::Compare(args)) => experiment_cmd::compare(args),
+        Some(Command::Scale(args)) => experiment_cmd::scale(args),
+        Some(Command::Convergence(args)) => experiment_cmd::convergence(args),
+        Some(Command::Bridge { bus }) => bridge_cmd::run(bus),
+        Some(Command::Predict { action }) => predict_cmd::run(action),
+        Some(Command::Bench { action }) => bench_cmd::run(action),
     };
     if let Err(e) = result {
         eprintln!("error: {}", format!("{e:#}").replace('\n', " "));
@@ -229,12 +272,18 @@ fn print_scene(s: &Scenario) {
 }
 
 fn backend(name: &str) -> Box<dyn Backend> {
-    match name {
-        "auto" => {
-            eprintln!("note: no GPU backend in this build; using the CPU backend");
+    // `cpu|gpu|auto`, overridden by UMBRELLA_BACKEND; a missing GPU falls back to the CPU.
+    match gpu_rollouts::select_backend(name) {
+        Ok(selected) => {
+            if let Some(note) = selected.note {
+                eprintln!("{note}");
+            }
+            selected.backend
+        }
+        Err(e) => {
+            eprintln!("warning: {e}; using the CPU backend");
             Box::new(CpuBackend)
         }
-        _ => Box::new(CpuBackend),
     }
 }
 
@@ -275,8 +324,12 @@ fn plan(args: PlanArgs) -> Result<()> {
     let mut scenario = load_scene(&args.search.scene)?;
     let opts = options(&mut scenario, &args.search)?;
     let backend = backend(&args.search.backend);
-    let out =
-        planner::plan::initial_plan(&scenario, backend.as_ref(), &opts).map_err(|e| anyhow!(e))?;
+    let (out, predictor_note) = predict_cmd::initial_plan(
+        &scenario,
+        backend.as_ref(),
+        &opts,
+        args.search.predictor.as_deref(),
+    )?;
     if args.search.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
@@ -305,6 +358,7 @@ fn plan(args: PlanArgs) -> Result<()> {
             );
         }
     }
+    predict_cmd::say(&predictor_note, args.search.json);
     Ok(())
 }
 
@@ -363,9 +417,14 @@ fn run(args: RunArgs) -> Result<()> {
     let steps = (args.max_time / scenario.params.dt) as usize
         + planner::online::horizon_steps(&scenario)
         + 2;
-    let mut world = SimWorld::new(&scenario, scenario.params.seed, steps, failures);
-    let mut planner =
-        OnlinePlanner::new(&scenario, backend.as_ref(), opts).map_err(|e| anyhow!(e))?;
+    let world = SimWorld::new(&scenario, scenario.params.seed, steps, failures);
+    let metadata = replay_cmd::run_metadata(&args.search.scene, &scenario, &opts)?;
+    let (mut planner, predictor_note) = predict_cmd::online_planner_noted(
+        &scenario,
+        backend.as_ref(),
+        opts,
+        args.search.predictor.as_deref(),
+    )?;
 
     let bar = if args.search.json {
         ProgressBar::hidden()
@@ -376,29 +435,43 @@ fn run(args: RunArgs) -> Result<()> {
         ProgressStyle::with_template("{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done")
             .map_err(|e| anyhow!("{e}"))?,
     );
-    let report = planner
-        .run(&mut world, &mut |p| {
-            bar.set_length(p.total as u64);
-            bar.set_position(p.done as u64);
-            bar.set_message(format!("{:5.0} s, η* = {:.1} s", p.time, p.eta));
-        })
-        .map_err(|e| anyhow!(e))?;
-    bar.finish_and_clear();
-
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let gantt_path = args.out.join("gantt.svg");
-    gantt::draw(&scenario, &report, &gantt_path)?;
-    let summary = summary_json(&report, &gantt_path);
-    std::fs::write(
-        args.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
+    let mut link = planner::record::RecordingLink::create(
+        world,
+        &args.out.join("run.mcap"),
+        &scenario,
+        &metadata,
     )?;
+    let result = planner.run(&mut link, &mut |p| {
+        bar.set_length(p.total as u64);
+        bar.set_position(p.done as u64);
+        bar.set_message(format!("{:5.0} s, η* = {:.1} s", p.time, p.eta));
+    });
+    bar.finish_and_clear();
+    let report = match result {
+        Ok(report) => report,
+        Err(e) => {
+            // Keep what was recorded: the file is valid up to the failure.
+            let _ = link.finish(None);
+            return Err(anyhow!(e));
+        }
+    };
+    let (_, stats) = link.finish(Some(&report))?;
+    let (summary, gantt_path) = report_cmd::write_outputs(&scenario, &report, &args.out, &stats)?;
     if args.search.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print_report(&report, &gantt_path);
+        println!(
+            "Recording: {} ({} messages; open in Foxglove, replay with `umbrella replay`); \
+             trajectories: {}",
+            stats.path,
+            stats.total,
+            args.out.join("trajectories.svg").display()
+        );
     }
+    predict_cmd::say(&predictor_note, args.search.json);
     Ok(())
 }
 

@@ -7,11 +7,14 @@
 //! completed assignment and the CVaR of the sampled average makespan.
 //!
 //! One semantics ([`sim`]), several backends behind [`Backend`]: [`CpuBackend`] is the
-//! reference (rayon over plans) and what CI runs by default.
+//! reference (rayon over plans) and what CI runs by default; [`WgpuBackend`] runs the same
+//! semantics as wgpu compute shaders (`shaders/rollouts.wgsl`), and [`select_backend`] picks
+//! one from `cpu|gpu|auto` (environment override `UMBRELLA_BACKEND`).
 
 pub mod geometry;
 pub mod problem;
 pub mod sim;
+pub mod wgpu_backend;
 
 pub use geometry::ObstacleMap;
 pub use problem::{
@@ -19,6 +22,10 @@ pub use problem::{
     SubtaskSpec, TargetTrack,
 };
 pub use sim::PlanOutcome;
+pub use wgpu_backend::{
+    ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Selected, WgpuBackend, WgpuOptions,
+    select_backend,
+};
 
 use rayon::prelude::*;
 
@@ -37,6 +44,12 @@ pub enum BackendError {
 pub trait Backend: Send + Sync {
     /// Human-readable name, e.g. `cpu (2 threads)` or the GPU adapter's name.
     fn name(&self) -> String;
+
+    /// How many tree leaves a search should expand per batch to keep this backend busy
+    /// (1: no leaf batching, the classic sequential search).
+    fn preferred_leaf_batch(&self) -> usize {
+        1
+    }
 
     /// Completes and evaluates every plan of the batch against `problem`.
     ///

@@ -157,7 +157,7 @@ pub fn arrival(
         } else {
             0
         };
-        for h in (first + skip)..steps {
+        for h in first.saturating_add(skip)..steps {
             let t = t0 + h as f32 * dt;
             let q = target_at(problem, m, h, offset);
             let reach = v * (t - free) + prox;

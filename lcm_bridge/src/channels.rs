@@ -18,6 +18,10 @@ pub const TASK_REQUEST: &str = "UMBRELLA_TASK_REQUEST";
 pub const TASK_REPLY: &str = "UMBRELLA_TASK_REPLY";
 /// `umbrella.task_release_t`, when a task enters the system.
 pub const TASK_RELEASE: &str = "UMBRELLA_TASK_RELEASE";
+/// `umbrella.body_pose_t` channels start with this (`UMBRELLA_BODY_POSE`, `UMBRELLA_BODY_POSE_<name>`).
+pub const BODY_POSE_PREFIX: &str = "UMBRELLA_BODY_POSE";
+/// `umbrella.run_info_t`: how the bridge was started (for replay from a log).
+pub const RUN_INFO: &str = "UMBRELLA_RUN_INFO";
 
 /// `UMBRELLA_DISPATCH_<robot>`; `None` if longer than 63 bytes.
 pub fn dispatch(robot: &str) -> Option<String> {

@@ -11,13 +11,19 @@
 //! - [`log`]: read and write lcm-logger event logs.
 //! - [`channels`]: the protocol's channel names.
 //! - [`fuzzing`]: never-panic entry points for property tests and `cargo fuzz`.
+//! - [`link`]: [`LcmLink`], the planner's `Link` over LCM (mocap in, dispatches out, the task
+//!   API, planner status), with a wall or mocap clock; [`mapping`]: which mocap body is which
+//!   robot or target; [`replay`]: the same link fed by a log, for offline runs.
 
 pub mod channels;
 pub mod codec;
 pub mod fragments;
 pub mod fuzzing;
+pub mod link;
 pub mod log;
+pub mod mapping;
 pub mod packet;
+pub mod replay;
 pub mod transport;
 pub mod url;
 
@@ -45,7 +51,10 @@ pub mod types {
 }
 
 pub use codec::{DecodeError, EncodeError, LcmMessage};
+pub use link::{BridgeError, Clock, LcmLink, LinkConfig};
 pub use log::{LogError, LogEvent, LogReader, LogWriter, Resync};
+pub use mapping::BodyMap;
+pub use replay::{LogLink, replay_log};
 pub use transport::{ChannelFilter, Lcm, LcmError, Message, Stats, Subscription};
 pub use url::{DEFAULT_URL, ProviderUrl, UdpmConfig};
 

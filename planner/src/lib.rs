@@ -4,7 +4,9 @@
 //! Everything here is middleware-free: the bridges (`lcm_bridge`, `ros1_bridge`) and the CLI
 //! depend on this crate, never the other way round.
 
+pub mod baselines;
 pub mod batch;
+pub mod experiments;
 pub mod geometry;
 pub mod ltl;
 pub mod mcts;
@@ -13,5 +15,7 @@ pub mod online;
 pub mod plan;
 pub mod poset;
 pub mod predict;
+pub mod record;
+pub mod report;
 pub mod scene;
 pub mod tasks;

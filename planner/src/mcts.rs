@@ -11,7 +11,7 @@
 use std::time::{Duration, Instant};
 
 use gpu_rollouts::sim::{SimState, nominal_schedule};
-use gpu_rollouts::{Assignment, Backend, BackendError, PlanRequest, Problem};
+use gpu_rollouts::{Assignment, Backend, BackendError, PlanOutcome, PlanRequest, Problem};
 
 /// Search parameters.
 #[derive(Debug, Clone)]
@@ -74,6 +74,9 @@ pub enum SearchError {
     /// The backend failed.
     #[error(transparent)]
     Backend(#[from] BackendError),
+    /// The search method is not available in this build.
+    #[error("{0}")]
+    Unavailable(String),
     /// No complete plan exists (every child had ζ = ∞).
     #[error(
         "no feasible plan: every expansion was excluded by the CP metric (robots not faster than targets)"
@@ -184,6 +187,8 @@ pub fn zeta(problem: &Problem, vstar: &[f32], assigned: &[Assignment], state: &S
 
 struct Tree {
     nodes: Vec<Node>,
+    /// Simulations pending below each node (leaf batching), indexed like `nodes`.
+    in_flight: Vec<u32>,
 }
 
 impl Tree {
@@ -232,6 +237,57 @@ impl Tree {
         }
     }
 
+    /// Selection for leaf batching (WU-UCT): the exploration term counts pending
+    /// simulations as visits, and a leaf already selected this round (unexpanded, in flight)
+    /// is not selected again. `None` when nothing selectable is left this round.
+    fn select_in_flight(&self, exploration: f64) -> Option<usize> {
+        let mut n = 0;
+        loop {
+            let node = &self.nodes[n];
+            if node.dead {
+                return None;
+            }
+            if !node.expanded {
+                return (self.in_flight[n] == 0).then_some(n);
+            }
+            let parent_visits = node.visits + self.in_flight[n];
+            let best = node
+                .children
+                .iter()
+                .copied()
+                .filter(|&c| {
+                    let ch = &self.nodes[c];
+                    !ch.dead && (ch.expanded || self.in_flight[c] == 0)
+                })
+                .map(|c| {
+                    let ch = &self.nodes[c];
+                    let mean = if ch.visits > 0 {
+                        ch.value / ch.visits as f64
+                    } else {
+                        0.0
+                    };
+                    let visits = ch.visits + self.in_flight[c];
+                    (c, uct(mean, visits, parent_visits, exploration))
+                })
+                .fold(None, |acc: Option<(usize, f64)>, x| match acc {
+                    Some(a) if a.1 >= x.1 => Some(a),
+                    _ => Some(x),
+                });
+            n = best?.0;
+        }
+    }
+
+    /// Adds `delta` pending simulations to `n` and its ancestors.
+    fn mark_in_flight(&mut self, mut n: usize, delta: i32) {
+        loop {
+            self.in_flight[n] = self.in_flight[n].saturating_add_signed(delta);
+            match self.nodes[n].parent {
+                Some(p) => n = p,
+                None => return,
+            }
+        }
+    }
+
     fn backpropagate(&mut self, mut n: usize, xi: f64) {
         loop {
             self.nodes[n].visits += 1;
@@ -261,38 +317,111 @@ impl Tree {
 }
 
 /// Runs CP-MCTS on `problem` with v*_m per target in `vstar`.
+///
+/// Leaves are batched as the backend prefers ([`Backend::preferred_leaf_batch`]): the CPU
+/// backend runs the classic one-leaf-per-iteration search, a GPU backend several leaves per
+/// batch (see [`search_with_leaf_batch`]).
 pub fn search(
     problem: &Problem,
     vstar: &[f32],
     backend: &dyn Backend,
     params: &MctsParams,
 ) -> Result<SearchResult, SearchError> {
-    let start = Instant::now();
-    let total = problem.subtasks.len();
-    let mut tree = Tree {
-        nodes: vec![Node::new(None, None)],
-    };
-    let mut best: Option<(Vec<Assignment>, f32, f32)> = None;
-    let (mut first_solution, mut last_improvement) = (Duration::ZERO, Duration::ZERO);
-    let mut history = Vec::new();
-    let (mut iterations, mut simulations) = (0usize, 0usize);
-    let mut seed_counter: u64 = 0;
+    search_with_leaf_batch(
+        problem,
+        vstar,
+        backend,
+        params,
+        backend.preferred_leaf_batch(),
+    )
+}
 
-    loop {
-        let out_of_budget = start.elapsed() >= params.budget && best.is_some();
-        let out_of_iterations =
-            params.max_iterations.is_some_and(|m| iterations >= m) && best.is_some();
-        if out_of_budget || out_of_iterations {
-            break;
+/// Runs CP-MCTS expanding up to `leaf_batch` leaves per backend batch.
+///
+/// With `leaf_batch ≤ 1` this is Alg. 1 as written: select one leaf, expand it, simulate its
+/// kept children in one batch, backpropagate. With more, each round selects up to
+/// `leaf_batch` distinct leaves before any result comes back, steering later selections away
+/// from earlier ones with in-flight counts (WU-UCT: a path's pending simulations count as
+/// visits in the exploration term, not in the mean), then simulates every kept child of every
+/// selected leaf in one backend batch — deep enough batches to fill a GPU. Iterations count
+/// leaves, so `max_iterations` bounds the expansions either way.
+pub fn search_with_leaf_batch(
+    problem: &Problem,
+    vstar: &[f32],
+    backend: &dyn Backend,
+    params: &MctsParams,
+    leaf_batch: usize,
+) -> Result<SearchResult, SearchError> {
+    let mut s = Search::new(problem, vstar, backend, params);
+    if leaf_batch <= 1 {
+        s.run_sequential()?;
+    } else {
+        s.run_batched(leaf_batch)?;
+    }
+    s.finish()
+}
+
+/// The state of one search.
+struct Search<'a> {
+    problem: &'a Problem,
+    vstar: &'a [f32],
+    backend: &'a dyn Backend,
+    params: &'a MctsParams,
+    start: Instant,
+    total: usize,
+    tree: Tree,
+    best: Option<(Vec<Assignment>, f32, f32)>,
+    first_solution: Duration,
+    last_improvement: Duration,
+    history: Vec<(Duration, f32)>,
+    iterations: usize,
+    simulations: usize,
+    seed_counter: u64,
+}
+
+impl<'a> Search<'a> {
+    fn new(
+        problem: &'a Problem,
+        vstar: &'a [f32],
+        backend: &'a dyn Backend,
+        params: &'a MctsParams,
+    ) -> Search<'a> {
+        Search {
+            problem,
+            vstar,
+            backend,
+            params,
+            start: Instant::now(),
+            total: problem.subtasks.len(),
+            tree: Tree {
+                nodes: vec![Node::new(None, None)],
+                in_flight: vec![0],
+            },
+            best: None,
+            first_solution: Duration::ZERO,
+            last_improvement: Duration::ZERO,
+            history: Vec::new(),
+            iterations: 0,
+            simulations: 0,
+            seed_counter: 0,
         }
-        let Some(leaf) = tree.select(params.exploration) else {
-            break; // the whole tree is exhausted
-        };
-        iterations += 1;
+    }
 
-        // Expansion.
-        let mut assigned = tree.path(leaf);
-        let parent_state = nominal_schedule(problem, &assigned);
+    fn stop(&self) -> bool {
+        let out_of_budget = self.start.elapsed() >= self.params.budget && self.best.is_some();
+        let out_of_iterations = self
+            .params
+            .max_iterations
+            .is_some_and(|m| self.iterations >= m)
+            && self.best.is_some();
+        out_of_budget || out_of_iterations
+    }
+
+    /// Expansion of `leaf` (whose assignment is `assigned`): per ready subtask the kept
+    /// children `(edge, ζ)`; marks the leaf expanded, and dead when nothing is kept.
+    fn expand(&mut self, leaf: usize, assigned: &mut Vec<Assignment>) -> Vec<(Assignment, f32)> {
+        let problem = self.problem;
+        let parent_state = nominal_schedule(problem, assigned);
         let mut kept: Vec<(Assignment, f32)> = Vec::new();
         for j in ready_subtasks(problem, parent_state.scheduled) {
             let s = &problem.subtasks[j];
@@ -306,12 +435,12 @@ pub fn search(
                 gpu_rollouts::sim::apply(problem, &mut state, a, &|_| [0.0, 0.0]);
                 // The child's assignment is the parent's plus `a`: extend in place, no copy.
                 assigned.push(a);
-                let z = zeta(problem, vstar, &assigned, &state);
+                let z = zeta(problem, self.vstar, assigned, &state);
                 assigned.pop();
                 if !z.is_finite() {
                     continue; // Remark 1: never simulated
                 }
-                if params.zeta_filter {
+                if self.params.zeta_filter {
                     if best_child.is_none_or(|b| z < b.1) {
                         best_child = Some((a, z));
                     }
@@ -321,82 +450,197 @@ pub fn search(
             }
             kept.extend(best_child);
         }
-        tree.nodes[leaf].expanded = true;
+        self.tree.nodes[leaf].expanded = true;
         if kept.is_empty() {
-            tree.nodes[leaf].dead = true;
-            tree.propagate_dead(leaf);
-            if tree.nodes[0].dead {
-                break;
-            }
-            continue;
+            self.tree.nodes[leaf].dead = true;
+            self.tree.propagate_dead(leaf);
         }
+        kept
+    }
 
-        // Simulation: every kept child (and its extra rollouts) in one backend batch.
-        let per_child = 1 + params.extra_rollouts;
-        let mut requests = Vec::with_capacity(kept.len() * per_child);
-        for (a, _) in &kept {
-            let mut plan = assigned.clone();
+    /// Appends the requests simulating each kept child (and its extra rollouts).
+    fn requests(
+        &mut self,
+        assigned: &[Assignment],
+        kept: &[(Assignment, f32)],
+        out: &mut Vec<PlanRequest>,
+    ) {
+        let per_child = 1 + self.params.extra_rollouts;
+        for (a, _) in kept {
+            let mut plan = assigned.to_vec();
             plan.push(*a);
             for _ in 0..per_child {
-                seed_counter += 1;
+                self.seed_counter += 1;
                 let seed = gpu_rollouts::sim::pcg_hash(
-                    (params.seed as u32) ^ gpu_rollouts::sim::pcg_hash(seed_counter as u32),
+                    (self.params.seed as u32)
+                        ^ gpu_rollouts::sim::pcg_hash(self.seed_counter as u32),
                 );
-                requests.push(PlanRequest {
+                out.push(PlanRequest {
                     assigned: plan.clone(),
                     seed,
                 });
             }
         }
-        let outcomes = backend.run(problem, &requests)?;
-        simulations += outcomes.len();
+    }
+
+    /// Adds the kept children of `leaf` with their outcomes and records improvements of η*;
+    /// returns the new child nodes.
+    fn add_children(
+        &mut self,
+        leaf: usize,
+        depth: usize,
+        kept: &[(Assignment, f32)],
+        outcomes: &[PlanOutcome],
+    ) -> Vec<usize> {
+        let per_child = 1 + self.params.extra_rollouts;
         let mut child_nodes = Vec::with_capacity(kept.len());
         for (i, (a, _)) in kept.iter().enumerate() {
-            let id = tree.nodes.len();
+            let id = self.tree.nodes.len();
             let mut node = Node::new(Some(leaf), Some(*a));
             // A complete assignment has nothing below it: its value is known, never reselect it.
-            node.complete = assigned.len() + 1 == total;
+            node.complete = depth + 1 == self.total;
             node.dead = node.complete;
-            tree.nodes.push(node);
+            self.tree.nodes.push(node);
+            self.tree.in_flight.push(0);
             child_nodes.push(id);
             let mut child_best = f32::INFINITY;
             for o in &outcomes[i * per_child..(i + 1) * per_child] {
                 child_best = child_best.min(o.cvar);
-                if best.as_ref().is_none_or(|b| o.cvar < b.1) {
-                    let now = start.elapsed();
-                    if best.is_none() {
-                        first_solution = now;
+                if self.best.as_ref().is_none_or(|b| o.cvar < b.1) {
+                    let now = self.start.elapsed();
+                    if self.best.is_none() {
+                        self.first_solution = now;
                     }
-                    last_improvement = now;
-                    history.push((now, o.cvar));
-                    best = Some((o.assignment.clone(), o.cvar, o.mean));
+                    self.last_improvement = now;
+                    self.history.push((now, o.cvar));
+                    self.best = Some((o.assignment.clone(), o.cvar, o.mean));
                 }
             }
-            tree.nodes[id].eta = child_best;
+            self.tree.nodes[id].eta = child_best;
         }
-        tree.nodes[leaf].children = child_nodes.clone();
-        tree.propagate_dead(leaf);
-        let eta_star = best.as_ref().map_or(f32::INFINITY, |b| b.1);
+        self.tree.nodes[leaf].children = child_nodes.clone();
+        self.tree.propagate_dead(leaf);
+        child_nodes
+    }
+
+    fn backpropagate(&mut self, child_nodes: &[usize], outcomes: &[PlanOutcome]) {
+        let per_child = 1 + self.params.extra_rollouts;
+        let eta_star = self.best.as_ref().map_or(f32::INFINITY, |b| b.1);
         for (k, &id) in child_nodes.iter().enumerate() {
             for o in &outcomes[k * per_child..(k + 1) * per_child] {
-                tree.backpropagate(id, 2.0 - (o.cvar / eta_star) as f64);
+                self.tree
+                    .backpropagate(id, 2.0 - (o.cvar / eta_star) as f64);
             }
         }
     }
 
-    let (best, eta, mean) = best.ok_or(SearchError::NoPlan)?;
-    Ok(SearchResult {
-        best,
-        eta,
-        mean,
-        nodes: tree.nodes.len(),
-        iterations,
-        simulations,
-        first_solution,
-        last_improvement,
-        elapsed: start.elapsed(),
-        history,
-    })
+    /// Alg. 1: one leaf per iteration.
+    fn run_sequential(&mut self) -> Result<(), SearchError> {
+        loop {
+            if self.stop() {
+                break;
+            }
+            let Some(leaf) = self.tree.select(self.params.exploration) else {
+                break; // the whole tree is exhausted
+            };
+            self.iterations += 1;
+            let mut assigned = self.tree.path(leaf);
+            let kept = self.expand(leaf, &mut assigned);
+            if kept.is_empty() {
+                if self.tree.nodes[0].dead {
+                    break;
+                }
+                continue;
+            }
+            // Simulation: every kept child (and its extra rollouts) in one backend batch.
+            let mut requests = Vec::with_capacity(kept.len() * (1 + self.params.extra_rollouts));
+            self.requests(&assigned, &kept, &mut requests);
+            let outcomes = self.backend.run(self.problem, &requests)?;
+            self.simulations += outcomes.len();
+            let children = self.add_children(leaf, assigned.len(), &kept, &outcomes);
+            self.backpropagate(&children, &outcomes);
+        }
+        Ok(())
+    }
+
+    /// Leaf batching with in-flight counts: up to `leaf_batch` leaves per backend batch.
+    fn run_batched(&mut self, leaf_batch: usize) -> Result<(), SearchError> {
+        loop {
+            if self.stop() {
+                break;
+            }
+            let room = self
+                .params
+                .max_iterations
+                .filter(|_| self.best.is_some())
+                .map_or(leaf_batch, |m| {
+                    m.saturating_sub(self.iterations).clamp(1, leaf_batch)
+                });
+            // Selection: distinct leaves, each path marked in flight.
+            let mut leaves = Vec::new();
+            while leaves.len() < room {
+                let Some(leaf) = self.tree.select_in_flight(self.params.exploration) else {
+                    break;
+                };
+                self.tree.mark_in_flight(leaf, 1);
+                leaves.push(leaf);
+            }
+            if leaves.is_empty() {
+                break; // exhausted (nothing can be in flight between rounds)
+            }
+            self.iterations += leaves.len();
+            // Expansion of each leaf, then one batch for all of their children.
+            let mut expanded = Vec::with_capacity(leaves.len());
+            let mut requests = Vec::new();
+            for &leaf in &leaves {
+                let mut assigned = self.tree.path(leaf);
+                let kept = self.expand(leaf, &mut assigned);
+                let first = requests.len();
+                self.requests(&assigned, &kept, &mut requests);
+                expanded.push((leaf, assigned.len(), kept, first..requests.len()));
+            }
+            let outcomes = if requests.is_empty() {
+                Vec::new()
+            } else {
+                self.backend.run(self.problem, &requests)?
+            };
+            self.simulations += outcomes.len();
+            for &leaf in &leaves {
+                self.tree.mark_in_flight(leaf, -1);
+            }
+            // Record every child (η* over the whole batch), then backpropagate against it.
+            let mut children = Vec::with_capacity(expanded.len());
+            for (leaf, depth, kept, range) in &expanded {
+                if !kept.is_empty() {
+                    let ids = self.add_children(*leaf, *depth, kept, &outcomes[range.clone()]);
+                    children.push((ids, range.clone()));
+                }
+            }
+            for (ids, range) in &children {
+                self.backpropagate(ids, &outcomes[range.clone()]);
+            }
+            if self.tree.nodes[0].dead {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    fn finish(self) -> Result<SearchResult, SearchError> {
+        let (best, eta, mean) = self.best.ok_or(SearchError::NoPlan)?;
+        Ok(SearchResult {
+            best,
+            eta,
+            mean,
+            nodes: self.tree.nodes.len(),
+            iterations: self.iterations,
+            simulations: self.simulations,
+            first_solution: self.first_solution,
+            last_improvement: self.last_improvement,
+            elapsed: self.start.elapsed(),
+            history: self.history,
+        })
+    }
 }
 
 #[cfg(test)]
@@ -510,6 +754,124 @@ mod tests {
         assert_eq!(a.best, b.best);
         assert_eq!(a.eta, b.eta);
         assert_eq!(a.nodes, b.nodes);
+    }
+
+    /// Records the size of every batch it runs (on the CPU backend).
+    struct Counting(std::sync::Mutex<Vec<usize>>);
+
+    impl Backend for Counting {
+        fn name(&self) -> String {
+            "counting".into()
+        }
+        fn preferred_leaf_batch(&self) -> usize {
+            8
+        }
+        fn run(
+            &self,
+            problem: &Problem,
+            plans: &[PlanRequest],
+        ) -> Result<Vec<PlanOutcome>, BackendError> {
+            self.0.lock().expect("lock").push(plans.len());
+            CpuBackend.run(problem, plans)
+        }
+    }
+
+    /// Four independent subtasks on two targets, three robots with one group each.
+    fn wide() -> Problem {
+        let steps = 200;
+        let track = |x: f32| TargetTrack {
+            path: (0..steps).map(|h| [x + 0.5 * h as f32, 10.0]).collect(),
+            radius: vec![1.0; steps],
+            max_speed: 1.0,
+        };
+        let spec = |target: u32| SubtaskSpec {
+            target,
+            duration: 3.0,
+            weight: 1.0,
+            earliest_start: 0.0,
+            predecessors: 0,
+            exclusive: 0,
+            group_start: 0,
+            group_count: 3,
+        };
+        let robot = |x: f32| RobotState {
+            speed: 4.0,
+            ground: false,
+            position: [x, 0.0],
+            free_at: 0.0,
+        };
+        Problem {
+            t0: 0.0,
+            dt: 1.0,
+            proximity: 1.0,
+            robots: vec![robot(0.0), robot(40.0), robot(80.0)],
+            subtasks: vec![spec(0), spec(1), spec(0), spec(1)],
+            groups: vec![0b001, 0b010, 0b100],
+            targets: vec![track(10.0), track(70.0)],
+            obstacles: ObstacleMap::default(),
+            sample_offsets: vec![[0.3, 0.0], [-0.3, 0.2], [0.0, -0.5], [0.1, 0.1]],
+            samples: 2,
+            alpha: 0.5,
+            epsilon: 0.1,
+        }
+    }
+
+    #[test]
+    fn the_default_search_on_the_cpu_is_the_sequential_one() {
+        let p = wide();
+        let params = MctsParams {
+            max_iterations: Some(30),
+            ..MctsParams::default()
+        };
+        assert_eq!(CpuBackend.preferred_leaf_batch(), 1);
+        let a = search(&p, &[1.0, 1.0], &CpuBackend, &params).expect("plan");
+        let b = search_with_leaf_batch(&p, &[1.0, 1.0], &CpuBackend, &params, 1).expect("plan");
+        assert_eq!((a.best, a.eta, a.nodes), (b.best, b.eta, b.nodes));
+    }
+
+    #[test]
+    fn leaf_batching_fills_batches_with_distinct_leaves() {
+        let p = wide();
+        let params = MctsParams {
+            max_iterations: Some(40),
+            ..MctsParams::default()
+        };
+        let seq = Counting(Default::default());
+        let r1 = search_with_leaf_batch(&p, &[1.0, 1.0], &seq, &params, 1).expect("plan");
+        let batched = Counting(Default::default());
+        // `search` takes the backend's preference (8 leaves).
+        let r8 = search(&p, &[1.0, 1.0], &batched, &params).expect("plan");
+        let seq_sizes = seq.0.into_inner().expect("lock");
+        let sizes = batched.0.into_inner().expect("lock");
+        // The first round can only take the root; later rounds take several leaves at once.
+        assert_eq!(sizes[0], seq_sizes[0]);
+        let widest = sizes.iter().max().copied().unwrap_or(0);
+        assert!(
+            widest > *seq_sizes.iter().max().expect("ran"),
+            "{sizes:?} vs {seq_sizes:?}"
+        );
+        assert!(sizes.len() < seq_sizes.len(), "fewer, larger batches");
+        // Same number of expansions, no leaf expanded twice: one node per simulated child.
+        assert_eq!(r8.iterations, 40);
+        assert_eq!(r1.iterations, 40);
+        assert_eq!(r8.nodes, 1 + r8.simulations);
+        assert!(r8.eta.is_finite() && r8.best.len() == 4);
+    }
+
+    #[test]
+    fn batched_search_is_deterministic_and_honours_zeta() {
+        let p = tiny();
+        let params = MctsParams {
+            max_iterations: Some(30),
+            ..MctsParams::default()
+        };
+        let a = search_with_leaf_batch(&p, &[2.0], &CpuBackend, &params, 4).expect("plan");
+        let b = search_with_leaf_batch(&p, &[2.0], &CpuBackend, &params, 4).expect("plan");
+        assert_eq!((&a.best, a.eta, a.nodes), (&b.best, b.eta, b.nodes));
+        assert!(a.best.iter().all(|x| x.group == 1), "{:?}", a.best);
+        let err = search_with_leaf_batch(&p, &[5.0], &CpuBackend, &params, 4)
+            .expect_err("no robot is fast enough");
+        assert!(err.to_string().contains("no feasible plan"), "{err}");
     }
 
     #[test]

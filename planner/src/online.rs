@@ -17,12 +17,9 @@ use std::time::Duration;
 use nalgebra::Point2;
 
 use crate::batch::{self, BuildOptions, PlanningProblem, RobotSnapshot};
-use crate::mcts::{self, MctsParams, SearchResult};
+use crate::mcts::{MctsParams, SearchResult};
 use crate::mission::{Mission, SubtaskStatus};
-use crate::predict::{
-    Calibration, ConstantVelocity, Forecast, Predictor, RegionRule, TrajectoryModel,
-    max_observed_speed,
-};
+use crate::predict::{Calibration, Forecast, Predictor, RegionRule, max_observed_speed};
 use crate::scene::{Mobility, Scenario};
 use gpu_rollouts::{Assignment, Backend, ObstacleMap, PlanRequest};
 
@@ -81,6 +78,9 @@ pub struct Observation {
     pub failures: Vec<usize>,
     /// Tasks submitted at run time: (name, formula, priority).
     pub submissions: Vec<(String, String, f64)>,
+    /// Names of released tasks cancelled now: their pending subtasks are dropped from the plan
+    /// (subtasks in progress finish), and the mission no longer waits for them.
+    pub cancellations: Vec<String>,
 }
 
 /// A link failure.
@@ -289,6 +289,7 @@ impl Link for SimWorld {
             events,
             failures,
             submissions: Vec::new(),
+            cancellations: Vec::new(),
         })
     }
 }
@@ -347,6 +348,8 @@ pub struct RunOptions {
     pub weighted: bool,
     /// Replan every this many seconds instead of event-triggered (P10 baseline), if set.
     pub periodic: Option<f64>,
+    /// The assignment search (CP-MCTS, or a baseline's).
+    pub search: crate::baselines::SearchMethod,
 }
 
 impl RunOptions {
@@ -368,6 +371,7 @@ impl RunOptions {
             use_regions: true,
             weighted: false,
             periodic: None,
+            search: crate::baselines::SearchMethod::CpMcts,
         }
     }
 }
@@ -422,7 +426,8 @@ pub struct RunReport {
 }
 
 /// Builds the predictor's calibration for every target of a scene (normalised or union-bound
-/// regions, on trajectories drawn from the scene's model with seeds disjoint from the world's).
+/// regions at the scene's δ on `size` trajectories of D_cal, σ fitted on D_tra, on the
+/// [`crate::predict::Layout`] grid of prediction times; static targets get zero radii).
 pub fn calibrate_scene(
     scenario: &Scenario,
     predictor: &dyn Predictor,
@@ -430,17 +435,33 @@ pub fn calibrate_scene(
     size: usize,
     horizon: usize,
 ) -> Result<Vec<Calibration>, crate::predict::PredictError> {
-    let p = &scenario.params;
-    let steps = horizon * 2 + 1;
-    let grid: Vec<usize> = (0..horizon)
-        .step_by(((10.0 / p.dt).round() as usize).max(1))
-        .collect();
+    let layout = crate::predict::Layout::for_scenario(scenario);
+    if horizon != layout.horizon {
+        return Err(crate::predict::PredictError::Model(format!(
+            "calibration horizon {horizon} differs from the scene's {}",
+            layout.horizon
+        )));
+    }
     (0..scenario.targets.len())
         .map(|m| {
-            let model = TrajectoryModel::new(scenario, m, p.dt, steps);
-            let cal = model.sample_many(0xCA11_0000 + m as u64, size);
-            let sigma = model.sample_many(0x516_0000 + m as u64, (size / 2).max(10));
-            Calibration::fit(predictor, m, &cal, &sigma, rule, p.delta, &grid, horizon)
+            if scenario.targets[m].is_static() {
+                return Ok(Calibration {
+                    rule,
+                    delta: scenario.params.delta,
+                    horizon,
+                    times: layout.times.clone(),
+                    radii: vec![vec![0.0; horizon]; layout.times.len()],
+                });
+            }
+            crate::predict::eval::score_table(
+                scenario,
+                predictor,
+                m,
+                size,
+                crate::predict::dataset::DEFAULT_DATA_SEED,
+                &layout.times,
+            )
+            .map(|t| t.calibration(rule, scenario.params.delta))
         })
         .collect()
 }
@@ -487,17 +508,40 @@ pub struct Progress {
 }
 
 impl<'a> OnlinePlanner<'a> {
-    /// A planner with the constant-velocity predictor and conformal calibration.
+    /// A planner with the scene's default predictor: the shipped LSTM with its stored radii
+    /// when weights for the scene are shipped (and the stored calibration matches the rule,
+    /// δ and calibration size), else constant velocity calibrated at start-up.
     pub fn new(
         scenario: &'a Scenario,
         backend: &'a dyn Backend,
         opts: RunOptions,
     ) -> Result<Self, String> {
-        let predictor: Box<dyn Predictor> = Box::new(ConstantVelocity::default());
-        OnlinePlanner::with_predictor(scenario, backend, predictor, opts)
+        let selected = crate::predict::shipped::select(scenario, None, None)
+            .map_err(|e| format!("predictor: {e}"))?;
+        OnlinePlanner::with_selected(scenario, backend, selected, opts)
     }
 
-    /// A planner with a given predictor.
+    /// A planner with a chosen predictor (see [`crate::predict::shipped::select`]): its stored
+    /// calibration when it matches `opts`, else one computed now.
+    pub fn with_selected(
+        scenario: &'a Scenario,
+        backend: &'a dyn Backend,
+        selected: crate::predict::shipped::Selected,
+        opts: RunOptions,
+    ) -> Result<Self, String> {
+        match selected.calibration_for(
+            opts.region_rule,
+            scenario.params.delta,
+            opts.calibration_size,
+        ) {
+            Some(cal) => {
+                OnlinePlanner::with_calibration(scenario, backend, selected.predictor, cal, opts)
+            }
+            None => OnlinePlanner::with_predictor(scenario, backend, selected.predictor, opts),
+        }
+    }
+
+    /// A planner with a given predictor, calibrated now.
     pub fn with_predictor(
         scenario: &'a Scenario,
         backend: &'a dyn Backend,
@@ -513,6 +557,28 @@ impl<'a> OnlinePlanner<'a> {
             horizon,
         )
         .map_err(|e| format!("calibration failed: {e}"))?;
+        OnlinePlanner::with_calibration(scenario, backend, predictor, calibration, opts)
+    }
+
+    /// A planner with a given predictor and a precomputed calibration (one per target).
+    pub fn with_calibration(
+        scenario: &'a Scenario,
+        backend: &'a dyn Backend,
+        predictor: Box<dyn Predictor + 'a>,
+        calibration: Vec<Calibration>,
+        opts: RunOptions,
+    ) -> Result<Self, String> {
+        let horizon = horizon_steps(scenario);
+        if calibration.len() != scenario.targets.len()
+            || calibration
+                .iter()
+                .any(|c| c.horizon != horizon || c.radii.iter().any(|r| r.len() != horizon))
+        {
+            return Err(format!(
+                "calibration: expected {} targets with {horizon}-step radii",
+                scenario.targets.len()
+            ));
+        }
         let n = scenario.robots.len();
         Ok(OnlinePlanner {
             scenario,
@@ -715,8 +781,14 @@ impl<'a> OnlinePlanner<'a> {
         let mut params = self.opts.mcts.clone();
         params.seed ^= self.search_counter;
         let started = std::time::Instant::now();
-        let result = mcts::search(&pp.problem, &pp.vstar, self.backend, &params)
-            .map_err(|e| e.to_string())?;
+        let result = crate::baselines::search(
+            self.opts.search,
+            &pp.problem,
+            &pp.vstar,
+            self.backend,
+            &params,
+        )
+        .map_err(|e| e.to_string())?;
         let adopted = force || (result.eta as f64) < eta_current;
         if adopted {
             self.adopt(pp, &result);
@@ -800,8 +872,14 @@ impl<'a> OnlinePlanner<'a> {
         link: &mut dyn Link,
     ) -> Result<(PlanningProblem, SearchResult), String> {
         let pp = self.initial_problem(link)?;
-        let result = mcts::search(&pp.problem, &pp.vstar, self.backend, &self.opts.mcts)
-            .map_err(|e| e.to_string())?;
+        let result = crate::baselines::search(
+            self.opts.search,
+            &pp.problem,
+            &pp.vstar,
+            self.backend,
+            &self.opts.mcts,
+        )
+        .map_err(|e| e.to_string())?;
         Ok((pp, result))
     }
 
@@ -930,6 +1008,14 @@ impl<'a> OnlinePlanner<'a> {
                     error: &e.to_string(),
                 }),
             }
+        }
+        if !obs.cancellations.is_empty() {
+            for task in &mut self.mission.tasks {
+                task.cancelled |= obs.cancellations.contains(&task.name);
+            }
+            let mission = &self.mission;
+            self.plan
+                .retain(|(id, _)| !mission.tasks[mission.subtasks[*id].task].cancelled);
         }
         Ok(any)
     }
@@ -1186,6 +1272,7 @@ impl<'a> OnlinePlanner<'a> {
             .mission
             .tasks
             .iter()
+            .filter(|t| !t.cancelled)
             .map(|t| t.formula.clone())
             .collect();
         let trace_accepted = self.mission.complete()

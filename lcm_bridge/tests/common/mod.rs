@@ -32,8 +32,15 @@ pub fn missing<T>(what: &str) -> Option<T> {
     None
 }
 
+/// The lcm_bridge crate's directory (this module is also used by the workspace root's tests,
+/// through `#[path]`).
 pub fn manifest_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    let m = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    if m.join("lcm").is_dir() {
+        m
+    } else {
+        m.join("lcm_bridge")
+    }
 }
 
 pub fn lcm_files() -> Vec<PathBuf> {

@@ -4,14 +4,22 @@
 //! horizon step `h` is `R_h = ‖Y_{t+h} − Ŷ_{t+h|t}‖`. Two region rules give a *joint* guarantee
 //! `P(∀h: ‖Y_{t+h} − Ŷ_{t+h|t}‖ ≤ G_h) ≥ 1 − δ`:
 //!
-//! - [`RegionRule::UnionBound`] (the paper's): per step, `G_h` is the `⌈(K+1)(1−δ/|H|)⌉`-th
-//!   smallest of the K scores, +∞ when that rank exceeds K;
+//! - [`RegionRule::UnionBound`] (the paper's): the horizon is cut into blocks of `block` steps
+//!   (`block = 1`: the paper's per-step rule); per block `j` the score is `max_{h∈j} R_h` and its
+//!   radius the `⌈(K+1)(1−δ/|J|)⌉`-th smallest of the K scores (+∞ when that rank exceeds K),
+//!   with |J| the number of blocks. Every step of a block gets the block's radius. Blocks keep
+//!   δ̄ = δ/|J| large enough for K = 1000 at a 300-step horizon (per step, δ̄ would be 5·10⁻⁴
+//!   and every radius infinite).
 //! - [`RegionRule::Normalized`] (Cleaveland, Lee, Pappas, Lindemann 2024): one score per
-//!   trajectory, `max_h R_h/σ_h`, with `σ_h` fitted on a separate split; `G_h = q·σ_h` with `q`
+//!   trajectory, `max_h R_h/σ_h`, with `σ_h` (a per-step score quantile) fitted on a separate
+//!   split; `G_h = q·σ_h` with `q`
 //!   the `⌈(K+1)(1−δ)⌉`-th smallest score. Much tighter over long horizons.
 //!
 //! Radii are calibrated on a grid of prediction times (history lengths vary online); a
-//! prediction at step `t` uses the latest grid time not after `t`.
+//! prediction at step `t` uses the latest grid time not after `t`. [`ScoreTable`] keeps the
+//! sorted scores so that radii at any δ can be drawn later (adaptive conformal inference).
+
+use nalgebra::Point2;
 
 use super::{PredictError, Predictor, Trajectory};
 
@@ -19,10 +27,31 @@ use super::{PredictError, Predictor, Trajectory};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RegionRule {
-    /// Per-step quantiles with δ/|H| (the paper's rule).
+    /// Per-block quantiles with δ/|J| (the paper's rule).
     UnionBound,
     /// One normalised score per trajectory (tighter).
     Normalized,
+}
+
+impl RegionRule {
+    /// `union-bound` or `normalized`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            RegionRule::UnionBound => "union-bound",
+            RegionRule::Normalized => "normalized",
+        }
+    }
+}
+
+/// Where and how far ahead regions are calibrated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationSpec {
+    /// Grid of prediction steps `t`, increasing.
+    pub times: Vec<usize>,
+    /// Horizon |H| in steps.
+    pub horizon: usize,
+    /// Steps per union-bound block (1 = per step).
+    pub block: usize,
 }
 
 /// Calibrated radii of one target for every grid prediction time.
@@ -44,40 +73,172 @@ pub struct Calibration {
 /// Sorts `scores` in place.
 pub fn conformal_quantile(scores: &mut [f64], level: f64) -> f64 {
     scores.sort_by(f64::total_cmp);
-    let k = scores.len();
-    let rank = ((k as f64 + 1.0) * level).ceil() as usize;
-    if rank == 0 {
+    sorted_quantile(scores, level)
+}
+
+/// [`conformal_quantile`] of scores already sorted increasingly.
+pub fn sorted_quantile(sorted: &[f64], level: f64) -> f64 {
+    let k = sorted.len();
+    let rank = ((k as f64 + 1.0) * level).ceil();
+    if rank <= 0.0 {
         return 0.0;
     }
-    if rank > k {
+    if rank > k as f64 {
         f64::INFINITY
     } else {
-        scores[rank - 1]
+        sorted[rank as usize - 1]
     }
 }
 
-/// Scores `R_h`, h = 1..H, of one trajectory for a prediction at step `t`.
-fn scores(
+/// Scores `R_h`, h = 1..H, of every trajectory for a prediction at step `t` (one batched call
+/// to the predictor). A trajectory shorter than `t + H + 1` is held at its last position.
+pub fn score_rows(
     predictor: &dyn Predictor,
     target: usize,
-    y: &Trajectory,
+    trajectories: &[Trajectory],
     t: usize,
     horizon: usize,
-) -> Result<Vec<f64>, PredictError> {
-    let t = t.min(y.len() - 1);
-    let pred = predictor.predict(target, &y[..=t], horizon)?;
-    let last = y[y.len() - 1];
-    Ok(pred
+) -> Result<Vec<Vec<f64>>, PredictError> {
+    let histories: Vec<&[Point2<f64>]> = trajectories
         .iter()
-        .enumerate()
-        .map(|(i, p)| (y.get(t + 1 + i).copied().unwrap_or(last) - p).norm())
+        .map(|y| &y[..=t.min(y.len() - 1)])
+        .collect();
+    let preds = predictor.predict_batch(target, &histories, horizon)?;
+    Ok(trajectories
+        .iter()
+        .zip(&preds)
+        .map(|(y, pred)| {
+            let t = t.min(y.len() - 1);
+            let last = y[y.len() - 1];
+            pred.iter()
+                .enumerate()
+                .map(|(i, p)| (y.get(t + 1 + i).copied().unwrap_or(last) - p).norm())
+                .collect()
+        })
         .collect())
+}
+
+/// Sorted calibration scores of one target at every grid time, for both rules: radii at any
+/// δ without predicting again.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScoreTable {
+    /// The grid and horizon.
+    pub spec: CalibrationSpec,
+    /// `blocks[k][j]`: sorted block-max scores of block `j` at `times[k]`.
+    blocks: Vec<Vec<Vec<f64>>>,
+    /// `sigma[k][h-1]`: σ_h at `times[k]`.
+    sigma: Vec<Vec<f64>>,
+    /// `joint[k]`: sorted normalised joint scores at `times[k]`.
+    joint: Vec<Vec<f64>>,
+}
+
+impl ScoreTable {
+    /// Scores `cal` (D_cal) for target `target` of `predictor`; σ_h is fitted on
+    /// `sigma_split`, a split disjoint from `cal`.
+    pub fn fit(
+        predictor: &dyn Predictor,
+        target: usize,
+        cal: &[Trajectory],
+        sigma_split: &[Trajectory],
+        spec: &CalibrationSpec,
+    ) -> Result<ScoreTable, PredictError> {
+        if cal.is_empty() || cal.iter().any(|y| y.is_empty()) {
+            return Err(PredictError::Model("calibration set is empty".into()));
+        }
+        if sigma_split.is_empty() || sigma_split.iter().any(|y| y.is_empty()) {
+            return Err(PredictError::Model(
+                "normalised regions need a non-empty sigma split".into(),
+            ));
+        }
+        if spec.horizon == 0 || spec.block == 0 || spec.times.is_empty() {
+            return Err(PredictError::Model(
+                "calibration needs a horizon, a block size and prediction times".into(),
+            ));
+        }
+        let (h, b) = (spec.horizon, spec.block);
+        let n_blocks = h.div_ceil(b);
+        let mut table = ScoreTable {
+            spec: spec.clone(),
+            blocks: Vec::new(),
+            sigma: Vec::new(),
+            joint: Vec::new(),
+        };
+        for &t in &spec.times {
+            let rows = score_rows(predictor, target, cal, t, h)?;
+            let mut blocks: Vec<Vec<f64>> = (0..n_blocks)
+                .map(|j| {
+                    rows.iter()
+                        .map(|r| {
+                            r[j * b..((j + 1) * b).min(h)]
+                                .iter()
+                                .fold(0.0f64, |a, &x| a.max(x))
+                        })
+                        .collect()
+                })
+                .collect();
+            for col in &mut blocks {
+                col.sort_by(f64::total_cmp);
+            }
+            let sigma = fit_sigma(&score_rows(predictor, target, sigma_split, t, h)?, h);
+            let mut joint: Vec<f64> = rows
+                .iter()
+                .map(|r| r.iter().zip(&sigma).map(|(x, s)| x / s).fold(0.0, f64::max))
+                .collect();
+            joint.sort_by(f64::total_cmp);
+            table.blocks.push(blocks);
+            table.sigma.push(sigma);
+            table.joint.push(joint);
+        }
+        Ok(table)
+    }
+
+    /// Number of calibration trajectories K.
+    pub fn size(&self) -> usize {
+        self.joint.first().map_or(0, Vec::len)
+    }
+
+    /// Index of the grid time used for a prediction at step `t`.
+    pub fn time_index(&self, t: usize) -> usize {
+        self.spec.times.iter().rposition(|&g| g <= t).unwrap_or(0)
+    }
+
+    /// Radii (one per horizon step) at grid time index `k` for failure probability `delta`
+    /// (δ ≤ 0 gives +∞ everywhere, δ ≥ 1 zero).
+    pub fn radii(&self, k: usize, rule: RegionRule, delta: f64) -> Vec<f64> {
+        let (h, b) = (self.spec.horizon, self.spec.block);
+        match rule {
+            RegionRule::UnionBound => {
+                let level = 1.0 - delta / self.blocks[k].len() as f64;
+                let per_block: Vec<f64> = self.blocks[k]
+                    .iter()
+                    .map(|col| sorted_quantile(col, level))
+                    .collect();
+                (0..h).map(|i| per_block[i / b]).collect()
+            }
+            RegionRule::Normalized => {
+                let q = sorted_quantile(&self.joint[k], 1.0 - delta);
+                self.sigma[k].iter().map(|s| q * s).collect()
+            }
+        }
+    }
+
+    /// The calibration of `rule` at `delta` over the whole grid.
+    pub fn calibration(&self, rule: RegionRule, delta: f64) -> Calibration {
+        Calibration {
+            rule,
+            delta,
+            horizon: self.spec.horizon,
+            times: self.spec.times.clone(),
+            radii: (0..self.spec.times.len())
+                .map(|k| self.radii(k, rule, delta))
+                .collect(),
+        }
+    }
 }
 
 impl Calibration {
     /// Calibrates target `target` of `predictor` on `cal` (D_cal); the normalised rule fits
     /// `σ_h` on `sigma_split`, a split disjoint from `cal`.
-    #[allow(clippy::too_many_arguments)]
     pub fn fit(
         predictor: &dyn Predictor,
         target: usize,
@@ -85,49 +246,9 @@ impl Calibration {
         sigma_split: &[Trajectory],
         rule: RegionRule,
         delta: f64,
-        times: &[usize],
-        horizon: usize,
+        spec: &CalibrationSpec,
     ) -> Result<Calibration, PredictError> {
-        if cal.is_empty() || cal.iter().any(|y| y.is_empty()) {
-            return Err(PredictError::Model("calibration set is empty".into()));
-        }
-        let mut radii = Vec::with_capacity(times.len());
-        for &t in times {
-            let all: Vec<Vec<f64>> = cal
-                .iter()
-                .map(|y| scores(predictor, target, y, t, horizon))
-                .collect::<Result<_, _>>()?;
-            let row = match rule {
-                RegionRule::UnionBound => (0..horizon)
-                    .map(|h| {
-                        let mut col: Vec<f64> = all.iter().map(|s| s[h]).collect();
-                        conformal_quantile(&mut col, 1.0 - delta / horizon as f64)
-                    })
-                    .collect(),
-                RegionRule::Normalized => {
-                    let sigma = fit_sigma(predictor, target, sigma_split, t, horizon)?;
-                    let mut joint: Vec<f64> = all
-                        .iter()
-                        .map(|s| {
-                            s.iter()
-                                .zip(&sigma)
-                                .map(|(r, sg)| r / sg)
-                                .fold(0.0, f64::max)
-                        })
-                        .collect();
-                    let q = conformal_quantile(&mut joint, 1.0 - delta);
-                    sigma.iter().map(|s| q * s).collect()
-                }
-            };
-            radii.push(row);
-        }
-        Ok(Calibration {
-            rule,
-            delta,
-            horizon,
-            times: times.to_vec(),
-            radii,
-        })
+        Ok(ScoreTable::fit(predictor, target, cal, sigma_split, spec)?.calibration(rule, delta))
     }
 
     /// Radii for a prediction made at step `t` (the latest grid time not after `t`).
@@ -137,38 +258,28 @@ impl Calibration {
     }
 }
 
-/// σ_h: mean score per horizon step on a separate split, floored so ratios stay finite.
-fn fit_sigma(
-    predictor: &dyn Predictor,
-    target: usize,
-    split: &[Trajectory],
-    t: usize,
-    horizon: usize,
-) -> Result<Vec<f64>, PredictError> {
-    if split.is_empty() {
-        return Err(PredictError::Model(
-            "normalised regions need a non-empty sigma split".into(),
-        ));
-    }
-    let mut sum = vec![0.0; horizon];
-    for y in split {
-        for (acc, r) in sum
-            .iter_mut()
-            .zip(scores(predictor, target, y, t, horizon)?)
-        {
-            *acc += r;
-        }
-    }
-    let floor = 1e-3;
-    Ok(sum
-        .into_iter()
-        .map(|s| (s / split.len() as f64).max(floor))
-        .collect())
+/// Level of the per-step quantile used as σ_h.
+const SIGMA_LEVEL: f64 = 0.9;
+
+/// σ_h: the [`SIGMA_LEVEL`] quantile of the scores per horizon step on a separate split (the
+/// shape of a typical bad error over the horizon), floored at 1 % of its largest value (and
+/// 10⁻³ m) so that near-exact early steps do not dominate the joint score.
+fn fit_sigma(rows: &[Vec<f64>], horizon: usize) -> Vec<f64> {
+    let sigma: Vec<f64> = (0..horizon)
+        .map(|h| {
+            let mut col: Vec<f64> = rows.iter().map(|r| r[h]).collect();
+            col.sort_by(f64::total_cmp);
+            col[((col.len() as f64 * SIGMA_LEVEL) as usize).min(col.len() - 1)]
+        })
+        .collect();
+    let floor = (0.01 * sigma.iter().fold(0.0f64, |a, &b| a.max(b))).max(1e-3);
+    sigma.into_iter().map(|s| s.max(floor)).collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::predict::ConstantVelocity;
 
     #[test]
     fn quantile_rank_rule() {
@@ -178,5 +289,40 @@ mod tests {
         // Rank 10 > K → infinite.
         let mut s: Vec<f64> = (1..=9).map(f64::from).collect();
         assert_eq!(conformal_quantile(&mut s, 0.95), f64::INFINITY);
+        assert_eq!(sorted_quantile(&s, 0.0), 0.0);
+    }
+
+    #[test]
+    fn union_bound_blocks_share_the_block_max_quantile() {
+        // Straight lines at speed i/10 (i = 1..=19): CV is exact, so scores are zero; then
+        // perturb the truth after step 2 so errors grow with the horizon.
+        let trajs: Vec<Trajectory> = (1..=19)
+            .map(|i| {
+                (0..12)
+                    .map(|k| {
+                        let bump = if k > 2 {
+                            (k - 2) as f64 * i as f64 * 0.01
+                        } else {
+                            0.0
+                        };
+                        Point2::new(k as f64, bump)
+                    })
+                    .collect()
+            })
+            .collect();
+        let spec = CalibrationSpec {
+            times: vec![2],
+            horizon: 6,
+            block: 3,
+        };
+        let table =
+            ScoreTable::fit(&ConstantVelocity::default(), 0, &trajs, &trajs, &spec).expect("fits");
+        let r = table.radii(0, RegionRule::UnionBound, 0.2);
+        // Two blocks → level 0.9 → rank ⌈20·0.9⌉ = 18 of 19: the 18th smallest block max.
+        assert_eq!(r[0], r[2]);
+        assert_eq!(r[3], r[5]);
+        assert!((r[2] - 0.03 * 18.0).abs() < 1e-9, "{r:?}");
+        assert!((r[5] - 0.06 * 18.0).abs() < 1e-9, "{r:?}");
+        assert!(table.radii(0, RegionRule::Normalized, 0.0)[0].is_infinite());
     }
 }

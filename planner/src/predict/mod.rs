@@ -2,10 +2,18 @@
 //! [`Predictor`] trait, and conformal prediction regions that turn a point forecast into a
 //! [`Forecast`] `{Ŷ, G, v*}` with a joint coverage guarantee over the horizon.
 
+pub mod adaptive;
 pub mod conformal;
+pub mod dataset;
+pub mod eval;
+pub mod rnn;
+pub mod shipped;
 pub mod trajectory;
 
-pub use conformal::{Calibration, RegionRule};
+pub use adaptive::AdaptiveRegions;
+pub use conformal::{Calibration, CalibrationSpec, RegionRule, ScoreTable};
+pub use dataset::{DataSet, Layout, Split};
+pub use rnn::{RnnConfig, RnnKind, RnnPredictor, TrainOptions, TrainProgress};
 pub use trajectory::{Trajectory, TrajectoryModel, world_trajectories};
 
 use nalgebra::Point2;
@@ -41,9 +49,38 @@ pub enum PredictError {
         /// Supported maximum.
         max: usize,
     },
-    /// Other predictor-specific failure (weights, shapes, …).
+    /// Other predictor-specific failure (horizon, targets, …).
     #[error("{0}")]
     Model(String),
+    /// A weights file is missing, unreadable or does not fit the model.
+    #[error("weights {path}: {why}")]
+    Weights {
+        /// The file (or embedded copy) concerned.
+        path: String,
+        /// What is wrong.
+        why: String,
+    },
+    /// A data-set file is malformed.
+    #[error("{origin}:{line}: {why}")]
+    Data {
+        /// The file.
+        origin: String,
+        /// 1-based line (0: the whole file).
+        line: usize,
+        /// What is wrong.
+        why: String,
+    },
+    /// A file could not be read or written.
+    #[error("{path}: {why}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The operating system's reason.
+        why: String,
+    },
+    /// Training was interrupted before it finished (nothing was written).
+    #[error("training interrupted")]
+    Interrupted,
 }
 
 /// Checks a history for emptiness and non-finite values.
@@ -79,6 +116,20 @@ pub trait Predictor: Send + Sync {
         history: &[Point2<f64>],
         horizon: usize,
     ) -> Result<Vec<Point2<f64>>, PredictError>;
+
+    /// Predicts from many histories of target `target` at once (batched models override this;
+    /// calibration and evaluation call it with thousands of histories).
+    fn predict_batch(
+        &self,
+        target: usize,
+        histories: &[&[Point2<f64>]],
+        horizon: usize,
+    ) -> Result<Vec<Vec<Point2<f64>>>, PredictError> {
+        histories
+            .iter()
+            .map(|h| self.predict(target, h, horizon))
+            .collect()
+    }
 }
 
 /// Constant velocity: the mean velocity over the last few steps, extrapolated.

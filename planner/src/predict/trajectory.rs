@@ -30,6 +30,7 @@ pub struct TrajectoryModel {
     obstacles: Vec<Vec<Point2<f64>>>,
     dt: f64,
     steps: usize,
+    speed_factor: f64,
 }
 
 impl TrajectoryModel {
@@ -50,7 +51,20 @@ impl TrajectoryModel {
             obstacles,
             dt,
             steps,
+            speed_factor: 1.0,
         }
+    }
+
+    /// The same model with every drawn speed multiplied by `factor` (a shifted distribution,
+    /// e.g. faster targets, for distribution-shift experiments).
+    pub fn with_speed_factor(mut self, factor: f64) -> TrajectoryModel {
+        self.speed_factor = factor;
+        self
+    }
+
+    /// The time step, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
     }
 
     /// Number of steps of each trajectory.
@@ -64,12 +78,12 @@ impl TrajectoryModel {
             Motion::Static { position } => vec![*position; self.steps],
             Motion::Piecewise(route) => {
                 let pts = self.perturbed_waypoints(route, rng);
-                let speed = draw_speed(route, rng);
+                let speed = draw_speed(route, rng) * self.speed_factor;
                 self.walk(&polyline_arclength(&pts), speed)
             }
             Motion::Smooth(route) => {
                 let pts = self.perturbed_waypoints(route, rng);
-                let speed = draw_speed(route, rng);
+                let speed = draw_speed(route, rng) * self.speed_factor;
                 self.walk(&polyline_arclength(&catmull_rom(&pts, 16)), speed)
             }
         }

@@ -1,0 +1,1327 @@
+//! The planner's [`Link`] over LCM: mocap in, dispatches out, and the task API.
+//!
+//! [`LcmLink`] reads
+//! - `OPTITRACK_FRAMES` (`optitrack.optitrack_frame_t`, Drake's OptiTrack driver) and
+//!   `UMBRELLA_BODY_POSE*` (`umbrella.body_pose_t`): poses of the bodies of the [`BodyMap`],
+//!   moved into the scene frame by the scene's `mocap_to_scene`; velocities are estimated from
+//!   successive poses and used to bring each pose to the loop's step time;
+//! - `UMBRELLA_TASK_REQUEST` (`umbrella.task_request_t`): submit, cancel, query;
+//! - `UMBRELLA_ROBOT_STATUS_*` (`umbrella.robot_status_t`): `STATE_FAILURE` fails the robot.
+//!
+//! and publishes
+//! - `UMBRELLA_DISPATCH_<robot>` (`umbrella.dispatch_t`) whenever a robot's step changes, and
+//!   again every `dispatch_period` seconds; a robot whose body is stale is sent `KIND_HOLD`;
+//! - `UMBRELLA_TASK_REPLY` (`umbrella.task_reply_t`): the answer to every request, and for
+//!   tasks submitted over the bus every change of status (accepted or rejected with the parse
+//!   error, running, done, failed);
+//! - `UMBRELLA_TASK_RELEASE` (`umbrella.task_release_t`) for every task entering the mission;
+//! - `UMBRELLA_PLAN` (`umbrella.plan_summary_t`) after every replanning;
+//! - `UMBRELLA_PLANNER_STATUS` (`umbrella.planner_status_t`): loop rate, backend, plan, and the
+//!   staleness of every body; every `status_period` seconds with the wall clock, after every
+//!   loop step with the mocap clock;
+//! - `UMBRELLA_RUN_INFO` (`umbrella.run_info_t`), when set ([`LcmLink::set_run_info`]): at the
+//!   first step and every [`RUN_INFO_PERIOD`] seconds, so that a log can be replayed alone.
+//!
+//! # Time base ([`Clock`])
+//!
+//! - [`Clock::Wall`]: mission time is wall time since the first `observe`; the loop steps at
+//!   the scene's dt in real time. For live use.
+//! - [`Clock::Mocap`]: mission time is the mocap messages' `utime` minus the first one's; the
+//!   step at time t waits until a mocap message at or after t − dt/2 arrives. A simulator that
+//!   publishes a frame, waits for the `planner_status_t` stamped with that frame's `utime` and
+//!   then moves runs the loop in lock-step, as fast as both sides go. For tests and replay.
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use nalgebra::{Point2, Point3, Vector3};
+use planner::mission::Mission;
+use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
+use planner::scene::Scenario;
+
+use crate::channels;
+use crate::mapping::{BodyMap, Role};
+use crate::types::optitrack::OptitrackFrame;
+use crate::types::umbrella::{
+    BodyPose, Dispatch, PlanStep, PlanSummary, PlannerStatus, RobotStatus, RunInfo, TaskRelease,
+    TaskReply, TaskRequest,
+};
+use crate::{Lcm, LcmError};
+
+pub use crate::channels::BODY_POSE_PREFIX;
+
+/// Seconds between two `run_info_t` messages.
+pub const RUN_INFO_PERIOD: f64 = 5.0;
+
+/// The loop's time base.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Clock {
+    /// Real time: the loop steps at the scene's dt of wall-clock time.
+    Wall,
+    /// Mocap time: the loop steps when mocap messages with later `utime`s arrive.
+    Mocap,
+}
+
+impl std::str::FromStr for Clock {
+    type Err = BridgeError;
+    fn from_str(s: &str) -> Result<Clock, BridgeError> {
+        match s {
+            "wall" => Ok(Clock::Wall),
+            "mocap" => Ok(Clock::Mocap),
+            _ => Err(BridgeError::Config(format!(
+                "clock `{s}`: expected `wall` or `mocap`"
+            ))),
+        }
+    }
+}
+
+/// Settings of an [`LcmLink`].
+#[derive(Debug, Clone)]
+pub struct LinkConfig {
+    /// Time base.
+    pub clock: Clock,
+    /// A body with no pose for this long (s) is stale: reported, and its robot held.
+    pub stale_after: f64,
+    /// Each robot's dispatch is re-sent at least this often (s), changed or not.
+    pub dispatch_period: f64,
+    /// `planner_status_t` period (s) with the wall clock (the mocap clock sends one per step).
+    pub status_period: f64,
+    /// Mocap clock: fail when no mocap message arrives for this long (wall time).
+    pub idle_timeout: Duration,
+    /// The rollout backend in use, as reported in `planner_status_t`.
+    pub backend: String,
+}
+
+impl Default for LinkConfig {
+    fn default() -> LinkConfig {
+        LinkConfig {
+            clock: Clock::Wall,
+            stale_after: 1.0,
+            dispatch_period: 1.0,
+            status_period: 1.0,
+            idle_timeout: Duration::from_secs(30),
+            backend: "cpu".into(),
+        }
+    }
+}
+
+impl LinkConfig {
+    /// Checks the settings, naming the bad one.
+    pub fn validate(&self) -> Result<(), BridgeError> {
+        for (name, v) in [
+            ("stale_after", self.stale_after),
+            ("dispatch_period", self.dispatch_period),
+            ("status_period", self.status_period),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(BridgeError::Config(format!(
+                    "{name} must be a positive number of seconds, not {v}"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What can go wrong in the bridge.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    /// The LCM transport failed.
+    #[error(transparent)]
+    Lcm(#[from] LcmError),
+    /// The body map is wrong.
+    #[error(transparent)]
+    Map(#[from] crate::mapping::MapError),
+    /// A log could not be read.
+    #[error(transparent)]
+    Log(#[from] crate::LogError),
+    /// A bad setting.
+    #[error("{0}")]
+    Config(String),
+    /// The planner failed.
+    #[error("planner: {0}")]
+    Planner(String),
+}
+
+/// One message from a [`Bus`].
+#[derive(Debug, Clone)]
+pub struct BusMessage {
+    /// Channel.
+    pub channel: String,
+    /// Encoded message.
+    pub data: Vec<u8>,
+}
+
+/// Where an [`LcmLink`] reads and publishes: a live [`Lcm`], or a log for replay.
+pub trait Bus {
+    /// The next input message, waiting at most `wait`; `None` when none came in time or the
+    /// source has ended.
+    fn recv(&mut self, wait: Duration) -> Result<Option<BusMessage>, BridgeError>;
+    /// Publishes `data` on `channel`.
+    fn publish(&mut self, channel: &str, data: &[u8]) -> Result<(), BridgeError>;
+    /// Whether no message will ever come again (a log at its end).
+    fn ended(&self) -> bool {
+        false
+    }
+}
+
+/// Subscribes `lcm` to the channels an [`LcmLink`] reads.
+pub fn subscribe_inputs(lcm: &mut Lcm) -> Result<(), LcmError> {
+    lcm.subscribe_exact(channels::OPTITRACK_FRAMES);
+    lcm.subscribe_exact(channels::TASK_REQUEST);
+    lcm.subscribe(&format!("{BODY_POSE_PREFIX}.*"))?;
+    lcm.subscribe(&format!("{}.*", channels::ROBOT_STATUS_PREFIX))?;
+    Ok(())
+}
+
+/// Whether an [`LcmLink`] reads `channel`.
+pub fn is_input(channel: &str) -> bool {
+    channel == channels::OPTITRACK_FRAMES
+        || channel == channels::TASK_REQUEST
+        || channel.starts_with(BODY_POSE_PREFIX)
+        || channel.starts_with(channels::ROBOT_STATUS_PREFIX)
+}
+
+impl Bus for Lcm {
+    fn recv(&mut self, wait: Duration) -> Result<Option<BusMessage>, BridgeError> {
+        Ok(self.recv_timeout(wait)?.map(|m| BusMessage {
+            channel: m.channel,
+            data: m.data,
+        }))
+    }
+    fn publish(&mut self, channel: &str, data: &[u8]) -> Result<(), BridgeError> {
+        Ok(Lcm::publish(self, channel, data)?)
+    }
+}
+
+/// A task's state in the task API.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TaskState {
+    /// Submitted, not yet seen by the planner.
+    Queued,
+    /// In the mission, nothing started.
+    Accepted,
+    /// Not accepted (bad formula, bad request).
+    Rejected,
+    /// A subtask has started.
+    Running,
+    /// Every subtask is done.
+    Done,
+    /// Cancelled, or unfinished when the run ended.
+    Failed,
+}
+
+impl TaskState {
+    fn code(self) -> i8 {
+        match self {
+            TaskState::Queued | TaskState::Accepted => TaskReply::STATUS_ACCEPTED,
+            TaskState::Rejected => TaskReply::STATUS_REJECTED,
+            TaskState::Running => TaskReply::STATUS_RUNNING,
+            TaskState::Done => TaskReply::STATUS_DONE,
+            TaskState::Failed => TaskReply::STATUS_FAILED,
+        }
+    }
+}
+
+/// A task known to the task API: every task of the mission (scene tasks, rules, submissions)
+/// and every rejected submission.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TaskEntry {
+    /// Task id (the bus's handle).
+    pub id: i64,
+    /// Name in the mission (`lcm-<id>` for submissions).
+    pub name: String,
+    /// Formula text.
+    pub formula: String,
+    /// State.
+    pub state: TaskState,
+    /// Detail: the parse error of a rejected task, why a task failed.
+    pub message: String,
+    /// The submitting request, for tasks submitted over the bus.
+    pub request_id: Option<i64>,
+    /// Priority (`task_request_t.priority`; the scene's weight, rounded, for scene tasks).
+    pub priority: i32,
+    #[serde(skip)]
+    subtasks: Vec<usize>,
+    #[serde(skip)]
+    done: Vec<usize>,
+}
+
+/// Counters of an [`LcmLink`].
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct LinkStats {
+    /// Mocap frames (`optitrack_frame_t`) used.
+    pub frames: u64,
+    /// `body_pose_t` messages used.
+    pub poses: u64,
+    /// Rigid bodies seen that the map does not know.
+    pub unmapped_bodies: u64,
+    /// Messages on input channels that did not decode.
+    pub decode_errors: u64,
+    /// Task requests handled.
+    pub requests: u64,
+    /// Dispatches published.
+    pub dispatches: u64,
+    /// Status messages published.
+    pub statuses: u64,
+    /// Loop steps.
+    pub steps: u64,
+}
+
+#[derive(Debug, Clone, Default)]
+struct BodyState {
+    pos: Option<Point3<f64>>,
+    vel: Vector3<f64>,
+    seen: f64,
+    stale: bool,
+}
+
+enum Input {
+    Frame(OptitrackFrame),
+    Pose(BodyPose),
+    Request(TaskRequest),
+    Status(RobotStatus),
+}
+
+impl Input {
+    fn mocap_utime(&self) -> Option<i64> {
+        match self {
+            Input::Frame(f) => Some(f.utime),
+            Input::Pose(p) => Some(p.utime),
+            _ => None,
+        }
+    }
+}
+
+enum Reply {
+    Now(TaskReply),
+    Query { request_id: i64, task_id: i64 },
+}
+
+#[derive(Clone, PartialEq)]
+struct StepKey {
+    kind: i8,
+    target: String,
+    action: String,
+    subtask: i32,
+}
+
+#[derive(Default, Clone)]
+struct RobotOut {
+    last: Option<StepKey>,
+    seq: i32,
+    last_pub: f64,
+}
+
+/// A callback for notices (stale bodies, unknown robots, the end of a log).
+pub type Notifier = Box<dyn FnMut(&str) + Send>;
+
+/// The planner's link over an LCM [`Bus`]. See the module docs.
+pub struct LcmLink<B: Bus = Lcm> {
+    scenario: Scenario,
+    map: BodyMap,
+    cfg: LinkConfig,
+    bus: B,
+    bodies: Vec<BodyState>,
+    origin_utime: Option<i64>,
+    origin_wall: Option<Instant>,
+    latest_mocap: f64,
+    lookahead: Option<Input>,
+    ended: bool,
+    now: f64,
+    submissions: Vec<(String, String, f64)>,
+    cancellations: Vec<String>,
+    failures: Vec<usize>,
+    failed: Vec<bool>,
+    replies: Vec<Reply>,
+    tasks: Vec<TaskEntry>,
+    next_id: i64,
+    shadow: Mission,
+    groups: HashMap<usize, Vec<usize>>,
+    plan_id: i64,
+    eta: f64,
+    out: Vec<RobotOut>,
+    last_status: f64,
+    last_step_wall: Option<Instant>,
+    loop_rate: f64,
+    stats: LinkStats,
+    notifier: Option<Notifier>,
+    run_info: Option<RunInfo>,
+    last_run_info: f64,
+}
+
+fn now_utime() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as i64)
+}
+
+impl LcmLink<Lcm> {
+    /// Opens `url` (`""`: `$LCM_DEFAULT_URL` or the default), subscribes to the inputs and
+    /// builds the link.
+    pub fn connect(
+        url: &str,
+        scenario: &Scenario,
+        map: BodyMap,
+        cfg: LinkConfig,
+    ) -> Result<Self, BridgeError> {
+        let mut lcm = Lcm::new(url)?;
+        subscribe_inputs(&mut lcm)?;
+        LcmLink::with_bus(lcm, scenario, map, cfg)
+    }
+}
+
+impl<B: Bus> LcmLink<B> {
+    /// A link over `bus` (already subscribed to the inputs).
+    pub fn with_bus(
+        bus: B,
+        scenario: &Scenario,
+        map: BodyMap,
+        cfg: LinkConfig,
+    ) -> Result<Self, BridgeError> {
+        cfg.validate()?;
+        for r in &scenario.robots {
+            if channels::dispatch(&r.name).is_none() {
+                return Err(BridgeError::Config(format!(
+                    "robot `{}`: name too long for an LCM channel (63 bytes with `{}`)",
+                    r.name,
+                    channels::DISPATCH_PREFIX
+                )));
+            }
+        }
+        let n = scenario.robots.len();
+        Ok(LcmLink {
+            bodies: vec![BodyState::default(); map.bodies.len()],
+            scenario: scenario.clone(),
+            map,
+            cfg,
+            bus,
+            origin_utime: None,
+            origin_wall: None,
+            latest_mocap: f64::NEG_INFINITY,
+            lookahead: None,
+            ended: false,
+            now: 0.0,
+            submissions: Vec::new(),
+            cancellations: Vec::new(),
+            failures: Vec::new(),
+            failed: vec![false; n],
+            replies: Vec::new(),
+            tasks: Vec::new(),
+            next_id: 1,
+            shadow: Mission::default(),
+            groups: HashMap::new(),
+            plan_id: 0,
+            eta: f64::INFINITY,
+            out: vec![RobotOut::default(); n],
+            last_status: f64::NEG_INFINITY,
+            last_step_wall: None,
+            loop_rate: 0.0,
+            stats: LinkStats::default(),
+            notifier: None,
+            run_info: None,
+            last_run_info: f64::NEG_INFINITY,
+        })
+    }
+
+    /// Publishes `info` (its `utime` set on sending) at the first step and every
+    /// [`RUN_INFO_PERIOD`] seconds.
+    pub fn set_run_info(&mut self, info: RunInfo) {
+        self.run_info = Some(info);
+    }
+
+    /// Sets where notices go (default: nowhere).
+    pub fn set_notifier(&mut self, notifier: Notifier) {
+        self.notifier = Some(notifier);
+    }
+
+    /// The tasks known to the task API.
+    pub fn tasks(&self) -> &[TaskEntry] {
+        &self.tasks
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> &LinkStats {
+        &self.stats
+    }
+
+    /// The bus.
+    pub fn bus(&self) -> &B {
+        &self.bus
+    }
+
+    /// The scene.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// The body map.
+    pub fn map(&self) -> &BodyMap {
+        &self.map
+    }
+
+    /// The estimated scene-frame position and velocity of body `b` (map index), if seen.
+    pub fn body_state(&self, b: usize) -> Option<(Point3<f64>, Vector3<f64>)> {
+        let s = self.bodies.get(b)?;
+        s.pos.map(|p| (p, s.vel))
+    }
+
+    /// Ends the run: tasks not finished fail, and a last status goes out.
+    pub fn finish(&mut self, report: &RunReport) -> Result<(), BridgeError> {
+        for i in 0..self.tasks.len() {
+            if matches!(
+                self.tasks[i].state,
+                TaskState::Queued | TaskState::Accepted | TaskState::Running
+            ) {
+                self.set_state(
+                    i,
+                    TaskState::Failed,
+                    format!(
+                        "unfinished when the run ended at t = {:.1} s",
+                        report.end_time
+                    ),
+                );
+            }
+        }
+        self.flush_replies()?;
+        self.publish_status()
+    }
+
+    fn notify(&mut self, msg: &str) {
+        if let Some(n) = &mut self.notifier {
+            n(msg);
+        }
+    }
+
+    fn mission_time(&self, utime: i64) -> f64 {
+        match self.cfg.clock {
+            Clock::Mocap => (utime - self.origin_utime.unwrap_or(utime)) as f64 * 1e-6,
+            Clock::Wall => self.origin_wall.map_or(0.0, |o| o.elapsed().as_secs_f64()),
+        }
+    }
+
+    fn stamp(&self) -> i64 {
+        match self.cfg.clock {
+            Clock::Mocap => self.origin_utime.unwrap_or(0) + (self.now * 1e6).round() as i64,
+            Clock::Wall => now_utime(),
+        }
+    }
+
+    fn parse(&mut self, m: &BusMessage) -> Option<Input> {
+        let r = if m.channel == channels::OPTITRACK_FRAMES {
+            OptitrackFrame::decode(&m.data).map(Input::Frame)
+        } else if m.channel == channels::TASK_REQUEST {
+            TaskRequest::decode(&m.data).map(Input::Request)
+        } else if m.channel.starts_with(BODY_POSE_PREFIX) {
+            BodyPose::decode(&m.data).map(Input::Pose)
+        } else if m.channel.starts_with(channels::ROBOT_STATUS_PREFIX) {
+            RobotStatus::decode(&m.data).map(Input::Status)
+        } else {
+            return None;
+        };
+        match r {
+            Ok(i) => Some(i),
+            Err(e) => {
+                self.stats.decode_errors += 1;
+                let msg = format!("dropped a message on {}: {e}", m.channel);
+                self.notify(&msg);
+                None
+            }
+        }
+    }
+
+    fn next_input(&mut self, wait: Duration) -> Result<Option<Input>, BridgeError> {
+        if let Some(i) = self.lookahead.take() {
+            return Ok(Some(i));
+        }
+        let end = Instant::now() + wait;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match self.bus.recv(left)? {
+                None => return Ok(None),
+                Some(m) => {
+                    if let Some(i) = self.parse(&m) {
+                        return Ok(Some(i));
+                    }
+                    if left.is_zero() {
+                        return Ok(None);
+                    }
+                }
+            }
+        }
+    }
+
+    fn handle(&mut self, input: Input) {
+        if let Some(u) = input.mocap_utime() {
+            if self.origin_utime.is_none() {
+                self.origin_utime = Some(u);
+            }
+            let t = self.mission_time(u);
+            if self.cfg.clock == Clock::Mocap {
+                self.latest_mocap = self.latest_mocap.max(t);
+            }
+        }
+        match input {
+            Input::Frame(f) => {
+                self.stats.frames += 1;
+                let t = self.mission_time(f.utime);
+                for rb in &f.rigid_bodies {
+                    if rb.params & 1 == 0 {
+                        continue; // NatNet: tracking not valid
+                    }
+                    match self.map.by_id(rb.id) {
+                        Some(b) => {
+                            let p =
+                                Point3::new(rb.xyz[0] as f64, rb.xyz[1] as f64, rb.xyz[2] as f64);
+                            self.update_body(b, t, p);
+                        }
+                        None => self.stats.unmapped_bodies += 1,
+                    }
+                }
+            }
+            Input::Pose(p) => {
+                self.stats.poses += 1;
+                if !p.valid {
+                    return;
+                }
+                let t = self.mission_time(p.utime);
+                match self.map.by_name_or_id(&p.name, p.id) {
+                    Some(b) => {
+                        let q = Point3::new(p.position[0], p.position[1], p.position[2]);
+                        self.update_body(b, t, q);
+                    }
+                    None => self.stats.unmapped_bodies += 1,
+                }
+            }
+            Input::Request(r) => self.request(r),
+            Input::Status(s) => {
+                if s.state == RobotStatus::STATE_FAILURE {
+                    match self.scenario.robot_index(&s.robot) {
+                        Some(n) if !self.failed[n] => {
+                            self.failed[n] = true;
+                            self.failures.push(n);
+                        }
+                        Some(_) => {}
+                        None => {
+                            let msg = format!("robot_status_t for unknown robot `{}`", s.robot);
+                            self.notify(&msg);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn update_body(&mut self, b: usize, t: f64, mocap: Point3<f64>) {
+        if !(mocap.x.is_finite() && mocap.y.is_finite() && mocap.z.is_finite()) {
+            return;
+        }
+        let p = self.scenario.mocap_to_scene * mocap;
+        let stale_after = self.cfg.stale_after;
+        let s = &mut self.bodies[b];
+        if let Some(prev) = s.pos {
+            let dt = t - s.seen;
+            if dt < -1e-9 {
+                return; // out of order
+            }
+            if dt > 1e-6 && dt <= stale_after {
+                s.vel = (p - prev) / dt;
+            } else if dt > stale_after {
+                s.vel = Vector3::zeros();
+            }
+        }
+        s.pos = Some(p);
+        s.seen = t;
+    }
+
+    fn fresh(&self, b: usize) -> bool {
+        let s = &self.bodies[b];
+        s.pos.is_some() && self.now - s.seen <= self.cfg.stale_after + 1e-9
+    }
+
+    /// Body `b`'s position brought to the current step time with its velocity.
+    fn position_now(&self, b: usize) -> Option<Point3<f64>> {
+        let s = &self.bodies[b];
+        let p = s.pos?;
+        let ahead = (self.now - s.seen).clamp(0.0, self.cfg.stale_after);
+        Some(p + s.vel * ahead)
+    }
+
+    fn role_position(&self, role: Role) -> Option<Point3<f64>> {
+        self.map.of(role).and_then(|b| self.position_now(b))
+    }
+
+    fn request(&mut self, r: TaskRequest) {
+        self.stats.requests += 1;
+        let reply = |task_id: i64, status: i8, message: String| TaskReply {
+            utime: 0,
+            request_id: r.request_id,
+            task_id,
+            status,
+            message,
+        };
+        match r.op {
+            TaskRequest::OP_SUBMIT => {
+                if r.formula.trim().is_empty() {
+                    self.replies.push(Reply::Now(reply(
+                        -1,
+                        TaskReply::STATUS_REJECTED,
+                        "empty formula".into(),
+                    )));
+                    return;
+                }
+                if r.task_id > 0 && self.tasks.iter().any(|t| t.id == r.task_id) {
+                    self.replies.push(Reply::Now(reply(
+                        -1,
+                        TaskReply::STATUS_REJECTED,
+                        format!("task id {} is already in use", r.task_id),
+                    )));
+                    return;
+                }
+                let id = if r.task_id > 0 {
+                    r.task_id
+                } else {
+                    self.next_id
+                };
+                self.next_id = self.next_id.max(id + 1);
+                let name = format!("lcm-{id}");
+                let weight = if r.priority > 0 {
+                    r.priority as f64
+                } else {
+                    1.0
+                };
+                self.submissions
+                    .push((name.clone(), r.formula.clone(), weight));
+                self.tasks.push(TaskEntry {
+                    id,
+                    name,
+                    formula: r.formula,
+                    state: TaskState::Queued,
+                    message: String::new(),
+                    request_id: Some(r.request_id),
+                    priority: r.priority,
+                    subtasks: Vec::new(),
+                    done: Vec::new(),
+                });
+            }
+            TaskRequest::OP_CANCEL => {
+                let Some(i) = self.tasks.iter().position(|t| t.id == r.task_id) else {
+                    self.replies.push(Reply::Now(reply(
+                        -1,
+                        TaskReply::STATUS_REJECTED,
+                        format!("no task with id {}", r.task_id),
+                    )));
+                    return;
+                };
+                let t = &self.tasks[i];
+                match t.state {
+                    TaskState::Queued | TaskState::Accepted | TaskState::Running => {
+                        self.cancellations.push(t.name.clone());
+                        let msg = format!("cancelled by request {}", r.request_id);
+                        self.set_state(i, TaskState::Failed, msg.clone());
+                        if self.tasks[i].request_id != Some(r.request_id) {
+                            self.replies.push(Reply::Now(reply(
+                                r.task_id,
+                                TaskReply::STATUS_FAILED,
+                                msg,
+                            )));
+                        }
+                    }
+                    s => {
+                        let msg =
+                            format!("not cancelled: the task is already {s:?}").to_lowercase();
+                        self.replies
+                            .push(Reply::Now(reply(r.task_id, s.code(), msg)));
+                    }
+                }
+            }
+            TaskRequest::OP_QUERY => self.replies.push(Reply::Query {
+                request_id: r.request_id,
+                task_id: r.task_id,
+            }),
+            op => self.replies.push(Reply::Now(reply(
+                -1,
+                TaskReply::STATUS_REJECTED,
+                format!("unknown op {op} (expected OP_SUBMIT, OP_CANCEL or OP_QUERY)"),
+            ))),
+        }
+    }
+
+    /// Changes task `i`'s state; tasks submitted over the bus hear about it.
+    fn set_state(&mut self, i: usize, state: TaskState, message: String) {
+        let t = &mut self.tasks[i];
+        if t.state == state {
+            return;
+        }
+        t.state = state;
+        t.message = message;
+        if let Some(request_id) = t.request_id {
+            self.replies.push(Reply::Now(TaskReply {
+                utime: 0,
+                request_id,
+                task_id: t.id,
+                status: state.code(),
+                message: t.message.clone(),
+            }));
+        }
+    }
+
+    fn flush_replies(&mut self) -> Result<(), BridgeError> {
+        let utime = self.stamp();
+        for r in std::mem::take(&mut self.replies) {
+            let mut reply = match r {
+                Reply::Now(r) => r,
+                Reply::Query {
+                    request_id,
+                    task_id,
+                } => match self.tasks.iter().find(|t| t.id == task_id) {
+                    Some(t) => TaskReply {
+                        utime: 0,
+                        request_id,
+                        task_id,
+                        status: t.state.code(),
+                        message: if t.message.is_empty() {
+                            format!("{:?}", t.state).to_lowercase()
+                        } else {
+                            t.message.clone()
+                        },
+                    },
+                    None => TaskReply {
+                        utime: 0,
+                        request_id,
+                        task_id: -1,
+                        status: TaskReply::STATUS_REJECTED,
+                        message: format!("no task with id {task_id}"),
+                    },
+                },
+            };
+            reply.utime = utime;
+            self.bus.publish(channels::TASK_REPLY, &reply.encode())?;
+        }
+        Ok(())
+    }
+
+    fn task_of_subtask(&self, subtask: usize) -> Option<usize> {
+        self.tasks
+            .iter()
+            .position(|t| t.subtasks.contains(&subtask))
+    }
+
+    fn wait_mocap(&mut self, t: f64) -> Result<(), BridgeError> {
+        let tolerance = 0.5 * self.scenario.params.dt;
+        let mut idle_since = Instant::now();
+        loop {
+            if self.latest_mocap >= t - tolerance - 1e-9 {
+                // Take the rest of this instant's mocap messages; stop at anything else.
+                while let Some(i) = self.next_input(Duration::ZERO)? {
+                    let same = i
+                        .mocap_utime()
+                        .is_some_and(|u| self.mission_time(u) <= self.latest_mocap + 1e-6);
+                    if same {
+                        self.handle(i);
+                    } else {
+                        self.lookahead = Some(i);
+                        break;
+                    }
+                }
+                return Ok(());
+            }
+            if self.ended {
+                return Ok(());
+            }
+            match self.next_input(Duration::from_millis(50))? {
+                Some(i) => {
+                    if i.mocap_utime().is_some() {
+                        idle_since = Instant::now();
+                    }
+                    self.handle(i);
+                }
+                None if self.bus.ended() => {
+                    self.ended = true;
+                    let msg = format!(
+                        "input ended at t = {:.1} s; bodies go stale",
+                        self.latest_mocap.max(0.0)
+                    );
+                    self.notify(&msg);
+                }
+                None if idle_since.elapsed() > self.cfg.idle_timeout => {
+                    return Err(BridgeError::Config(format!(
+                        "mocap clock: no mocap message ({} or {BODY_POSE_PREFIX}*) for {:.0} s \
+                         while waiting for t = {t:.2} s",
+                        channels::OPTITRACK_FRAMES,
+                        self.cfg.idle_timeout.as_secs_f64()
+                    )));
+                }
+                None => {}
+            }
+        }
+    }
+
+    fn wait_wall(&mut self, t: f64) -> Result<(), BridgeError> {
+        let origin = *self.origin_wall.get_or_insert_with(Instant::now);
+        let deadline = origin + Duration::from_secs_f64(t.max(0.0));
+        let mut drained = 0;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.next_input(left)? {
+                Some(i) => {
+                    self.handle(i);
+                    if left.is_zero() {
+                        drained += 1;
+                        if drained > 10_000 {
+                            return Ok(());
+                        }
+                    }
+                }
+                None if left.is_zero() || self.bus.ended() => return Ok(()),
+                None => {}
+            }
+        }
+    }
+
+    fn observation(&mut self) -> Observation {
+        let mut notices = Vec::new();
+        for b in 0..self.bodies.len() {
+            let fresh = self.fresh(b);
+            let s = &mut self.bodies[b];
+            if !fresh && !s.stale {
+                s.stale = true;
+                let body = &self.map.bodies[b];
+                notices.push(match (s.pos, body.role) {
+                    (None, Role::Robot(_)) => format!(
+                        "body {} ({}): no pose yet; holding the robot",
+                        body.describe(),
+                        body.label
+                    ),
+                    (None, Role::Target(_)) => {
+                        format!("body {} ({}): no pose yet", body.describe(), body.label)
+                    }
+                    (Some(_), _) => format!(
+                        "body {} ({}): stale, no pose for {:.1} s{}",
+                        body.describe(),
+                        body.label,
+                        self.now - s.seen,
+                        if matches!(body.role, Role::Robot(_)) {
+                            "; holding the robot"
+                        } else {
+                            ""
+                        }
+                    ),
+                });
+            } else if fresh && s.stale {
+                s.stale = false;
+                let body = &self.map.bodies[b];
+                notices.push(format!(
+                    "body {} ({}): tracked",
+                    body.describe(),
+                    body.label
+                ));
+            }
+        }
+        for n in notices {
+            self.notify(&n);
+        }
+        let pos2 = |p: Point3<f64>| Point2::new(p.x, p.y);
+        let robots = (0..self.scenario.robots.len())
+            .map(|n| {
+                self.map
+                    .of(Role::Robot(n))
+                    .filter(|&b| self.fresh(b))
+                    .and_then(|b| self.position_now(b))
+                    .map(pos2)
+            })
+            .collect();
+        let targets = (0..self.scenario.targets.len())
+            .map(|m| {
+                self.map
+                    .of(Role::Target(m))
+                    .filter(|&b| self.fresh(b))
+                    .and_then(|b| self.position_now(b))
+                    .map(pos2)
+            })
+            .collect();
+        Observation {
+            robots,
+            targets,
+            events: Vec::new(),
+            failures: std::mem::take(&mut self.failures),
+            submissions: std::mem::take(&mut self.submissions),
+            cancellations: std::mem::take(&mut self.cancellations),
+        }
+    }
+
+    fn dispatch_for(&self, n: usize, command: &Command) -> Dispatch {
+        let robot = &self.scenario.robots[n];
+        let here = self
+            .role_position(Role::Robot(n))
+            .unwrap_or_else(|| Point3::new(robot.initial.x, robot.initial.y, 0.0));
+        let held = self.map.of(Role::Robot(n)).is_some_and(|b| !self.fresh(b));
+        let target_pos = |m: usize| {
+            self.role_position(Role::Target(m)).unwrap_or_else(|| {
+                let p = self.scenario.targets[m].motion.start();
+                Point3::new(p.x, p.y, 0.0)
+            })
+        };
+        let group = |s: usize| -> Vec<String> {
+            self.groups
+                .get(&s)
+                .map(|g| {
+                    g.iter()
+                        .map(|&r| self.scenario.robots[r].name.clone())
+                        .collect()
+                })
+                .unwrap_or_else(|| vec![robot.name.clone()])
+        };
+        let (kind, target, action, subtask, goal) = if held {
+            (Dispatch::KIND_HOLD, None, String::new(), None, here)
+        } else {
+            match command {
+                Command::Idle => (Dispatch::KIND_IDLE, None, String::new(), None, here),
+                Command::GoTo { target, subtask } => (
+                    Dispatch::KIND_GO_TO,
+                    Some(*target),
+                    String::new(),
+                    Some(*subtask),
+                    target_pos(*target),
+                ),
+                Command::Wait { target, subtask } => (
+                    Dispatch::KIND_WAIT_FOR_GROUP,
+                    Some(*target),
+                    String::new(),
+                    Some(*subtask),
+                    target_pos(*target),
+                ),
+                Command::Perform {
+                    target,
+                    subtask,
+                    action,
+                } => (
+                    Dispatch::KIND_PERFORM,
+                    Some(*target),
+                    action.clone(),
+                    Some(*subtask),
+                    target_pos(*target),
+                ),
+            }
+        };
+        let group = subtask.map(group).unwrap_or_default();
+        Dispatch {
+            utime: self.stamp(),
+            robot: robot.name.clone(),
+            plan_id: self.plan_id,
+            seq: 0,
+            kind,
+            target: target
+                .map(|m| self.scenario.targets[m].name.clone())
+                .unwrap_or_default(),
+            action,
+            goal: [goal.x, goal.y, goal.z],
+            num_group: group.len() as i32,
+            group,
+            subtask_id: subtask.map_or(-1, |s| s as i32),
+        }
+    }
+
+    fn publish_status(&mut self) -> Result<(), BridgeError> {
+        let body_names: Vec<String> = self.map.bodies.iter().map(|b| b.label.clone()).collect();
+        let staleness_s: Vec<f64> = self
+            .bodies
+            .iter()
+            .map(|s| {
+                if s.pos.is_some() {
+                    (self.now - s.seen).max(0.0)
+                } else {
+                    -1.0
+                }
+            })
+            .collect();
+        let stale = (0..self.bodies.len()).map(|b| !self.fresh(b)).collect();
+        let status = PlannerStatus {
+            utime: self.stamp(),
+            loop_rate_hz: self.loop_rate,
+            backend: self.cfg.backend.clone(),
+            plan_id: self.plan_id,
+            eta: self.eta,
+            num_bodies: body_names.len() as i32,
+            body_names,
+            staleness_s,
+            stale,
+        };
+        self.bus
+            .publish(channels::PLANNER_STATUS, &status.encode())?;
+        self.stats.statuses += 1;
+        self.last_status = self.now;
+        Ok(())
+    }
+
+    fn dispatch_all(&mut self, time: f64, commands: &[Command]) -> Result<(), BridgeError> {
+        self.now = time;
+        for (n, c) in commands.iter().enumerate().take(self.scenario.robots.len()) {
+            let mut d = self.dispatch_for(n, c);
+            let key = StepKey {
+                kind: d.kind,
+                target: d.target.clone(),
+                action: d.action.clone(),
+                subtask: d.subtask_id,
+            };
+            let out = &mut self.out[n];
+            let changed = out.last.as_ref() != Some(&key);
+            if changed {
+                if out.last.is_some() {
+                    out.seq += 1;
+                }
+                out.last = Some(key);
+            } else if time - out.last_pub < self.cfg.dispatch_period - 1e-9 {
+                continue;
+            }
+            out.last_pub = time;
+            d.seq = out.seq;
+            let channel = channels::dispatch(&d.robot).unwrap_or_default();
+            self.bus.publish(&channel, &d.encode())?;
+            self.stats.dispatches += 1;
+        }
+        self.flush_replies()?;
+        if let Some(info) = &mut self.run_info
+            && time - self.last_run_info >= RUN_INFO_PERIOD - 1e-9
+        {
+            info.utime = match self.cfg.clock {
+                Clock::Mocap => self.origin_utime.unwrap_or(0) + (time * 1e6).round() as i64,
+                Clock::Wall => now_utime(),
+            };
+            let data = info.encode();
+            self.bus.publish(channels::RUN_INFO, &data)?;
+            self.last_run_info = time;
+        }
+        let wall = Instant::now();
+        if let Some(prev) = self.last_step_wall {
+            let dt = wall.duration_since(prev).as_secs_f64().max(1e-9);
+            self.loop_rate = if self.loop_rate > 0.0 {
+                0.8 * self.loop_rate + 0.2 / dt
+            } else {
+                1.0 / dt
+            };
+        }
+        self.last_step_wall = Some(wall);
+        self.stats.steps += 1;
+        let due = match self.cfg.clock {
+            Clock::Mocap => true,
+            Clock::Wall => time - self.last_status >= self.cfg.status_period - 1e-9,
+        };
+        if due {
+            self.publish_status()?;
+        }
+        Ok(())
+    }
+
+    fn on_event(&mut self, event: &RunEvent<'_>) -> Result<(), BridgeError> {
+        match *event {
+            RunEvent::Released {
+                time,
+                task,
+                formula,
+            } => {
+                // A submission (possibly cancelled in the same step) or a task seen first now.
+                let i = match self.tasks.iter().position(|t| {
+                    t.name == task
+                        && t.request_id.is_some()
+                        && t.subtasks.is_empty()
+                        && matches!(t.state, TaskState::Queued | TaskState::Failed)
+                }) {
+                    Some(i) => i,
+                    None => {
+                        let id = self.next_id;
+                        self.next_id += 1;
+                        let priority = self.scene_priority(task);
+                        self.tasks.push(TaskEntry {
+                            id,
+                            name: task.to_string(),
+                            formula: formula.to_string(),
+                            state: TaskState::Queued,
+                            message: String::new(),
+                            request_id: None,
+                            priority,
+                            subtasks: Vec::new(),
+                            done: Vec::new(),
+                        });
+                        self.tasks.len() - 1
+                    }
+                };
+                match self
+                    .shadow
+                    .release(&self.scenario, task, formula, time, 1.0)
+                {
+                    Ok(k) => {
+                        self.tasks[i].subtasks = (0..self.shadow.subtasks.len())
+                            .filter(|&s| self.shadow.subtasks[s].task == k)
+                            .collect();
+                    }
+                    Err(e) => {
+                        let msg = format!("task `{task}`: cannot follow its subtasks: {e}");
+                        self.notify(&msg);
+                    }
+                }
+                if self.tasks[i].state == TaskState::Queued {
+                    self.set_state(i, TaskState::Accepted, "accepted".into());
+                }
+                let priority = self.tasks[i].priority;
+                let release = TaskRelease {
+                    utime: self.stamp(),
+                    task_id: self.tasks[i].id,
+                    name: task.to_string(),
+                    formula: formula.to_string(),
+                    release_time: time,
+                    priority,
+                    reactive: self.scenario.rules.iter().any(|r| r.name == task),
+                };
+                self.bus
+                    .publish(channels::TASK_RELEASE, &release.encode())?;
+            }
+            RunEvent::Rejected { task, error, .. } => {
+                if let Some(i) = self
+                    .tasks
+                    .iter()
+                    .position(|t| t.name == task && t.state == TaskState::Queued)
+                {
+                    self.set_state(i, TaskState::Rejected, error.to_string());
+                }
+            }
+            RunEvent::Replanned { event, plan } => {
+                if event.adopted {
+                    self.plan_id += 1;
+                    self.eta = event.eta_new;
+                } else {
+                    self.eta = event.eta_current;
+                }
+                for (s, g) in plan {
+                    self.groups.insert(*s, g.iter().map(|(r, _)| *r).collect());
+                }
+                self.publish_plan(plan, event.search_s)?;
+            }
+            RunEvent::Started {
+                subtask, robots, ..
+            } => {
+                self.groups.insert(subtask, robots.to_vec());
+                if let Some(i) = self.task_of_subtask(subtask)
+                    && self.tasks[i].state == TaskState::Accepted
+                {
+                    self.set_state(i, TaskState::Running, "running".into());
+                }
+            }
+            RunEvent::Completed { subtask, .. } => {
+                if let Some(i) = self.task_of_subtask(subtask) {
+                    let t = &mut self.tasks[i];
+                    if !t.done.contains(&subtask) {
+                        t.done.push(subtask);
+                    }
+                    if t.done.len() == t.subtasks.len()
+                        && matches!(t.state, TaskState::Accepted | TaskState::Running)
+                    {
+                        self.set_state(i, TaskState::Done, "done".into());
+                    }
+                }
+            }
+            RunEvent::Failed { robot, time } => {
+                let msg = format!(
+                    "robot {} failed at t = {time:.1} s",
+                    self.scenario.robots[robot].name
+                );
+                self.notify(&msg);
+            }
+            RunEvent::Forecasts { .. } => {}
+        }
+        Ok(())
+    }
+
+    fn scene_priority(&self, task: &str) -> i32 {
+        let p = self
+            .scenario
+            .tasks
+            .iter()
+            .find(|t| t.name == task)
+            .map(|t| t.priority)
+            .or_else(|| {
+                self.scenario
+                    .rules
+                    .iter()
+                    .find(|r| r.name == task)
+                    .map(|r| r.priority)
+            })
+            .unwrap_or(1.0);
+        p.round() as i32
+    }
+
+    fn publish_plan(
+        &mut self,
+        plan: &[(usize, Vec<(usize, String)>)],
+        search_time: f64,
+    ) -> Result<(), BridgeError> {
+        let robots: Vec<String> = self
+            .scenario
+            .robots
+            .iter()
+            .map(|r| r.name.clone())
+            .collect();
+        let mut steps = Vec::new();
+        let mut per = Vec::new();
+        for n in 0..robots.len() {
+            let before = steps.len();
+            for (s, g) in plan {
+                if let Some((_, action)) = g.iter().find(|(r, _)| *r == n) {
+                    let target = self
+                        .shadow
+                        .subtasks
+                        .get(*s)
+                        .map(|st| self.scenario.targets[st.target].name.clone())
+                        .unwrap_or_default();
+                    steps.push(PlanStep {
+                        subtask_id: *s as i32,
+                        kind: Dispatch::KIND_PERFORM,
+                        target,
+                        action: action.clone(),
+                        start: -1.0,
+                        end: -1.0,
+                    });
+                }
+            }
+            per.push((steps.len() - before) as i32);
+        }
+        let summary = PlanSummary {
+            utime: self.stamp(),
+            plan_id: self.plan_id,
+            eta: self.eta,
+            search_time,
+            num_robots: robots.len() as i32,
+            robots,
+            steps_per_robot: per,
+            num_steps: steps.len() as i32,
+            steps,
+        };
+        self.bus.publish(channels::PLAN, &summary.encode())?;
+        Ok(())
+    }
+}
+
+impl<B: Bus> Link for LcmLink<B> {
+    fn dispatch(&mut self, time: f64, commands: &[Command]) -> Result<(), LinkError> {
+        self.dispatch_all(time, commands)
+            .map_err(|e| LinkError(e.to_string()))
+    }
+
+    fn observe(&mut self, time: f64) -> Result<Observation, LinkError> {
+        match self.cfg.clock {
+            Clock::Mocap => self.wait_mocap(time),
+            Clock::Wall => self.wait_wall(time),
+        }
+        .map_err(|e| LinkError(e.to_string()))?;
+        self.now = time;
+        Ok(self.observation())
+    }
+
+    fn report(&mut self, event: &RunEvent<'_>) {
+        if let Err(e) = self.on_event(event) {
+            let msg = format!("cannot publish: {e}");
+            self.notify(&msg);
+        }
+    }
+}

@@ -1,0 +1,537 @@
+//! The paper's experiments: the comparison of Table I (`compare`), the scalability study of
+//! Table II (`scale`) and the convergence curves of Fig. 3 (`convergence`).
+//!
+//! Every run is reproducible from a seed: sample `i` draws its true target trajectories from
+//! `seed + 1 + i`, the same for every method, so methods are compared on identical worlds.
+
+use std::time::Duration;
+
+use nalgebra::Point2;
+use rayon::prelude::*;
+
+use crate::baselines::Method;
+use crate::online::{OnlinePlanner, RunOptions, SimWorld, horizon_steps};
+use crate::predict::{Oracle, PredictError, Predictor, check_history};
+use crate::scene::Scenario;
+use gpu_rollouts::sim::{average_makespan, nominal_schedule};
+use gpu_rollouts::{Backend, Problem, TargetTrack};
+
+/// Where the comparison plans.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// Plan once at t = 0, execute the plan open-loop against each sampled world.
+    T0,
+    /// Run the whole online loop in each sampled world.
+    Online,
+}
+
+/// The NTP predictor: targets stay where they were last seen.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Frozen;
+
+impl Predictor for Frozen {
+    fn name(&self) -> &str {
+        "frozen"
+    }
+
+    fn predict(
+        &self,
+        target: usize,
+        history: &[Point2<f64>],
+        horizon: usize,
+    ) -> Result<Vec<Point2<f64>>, PredictError> {
+        check_history(target, history)?;
+        Ok(vec![history[history.len() - 1]; horizon])
+    }
+}
+
+/// Mean and unbiased sample variance (n − 1 in the denominator; 0 for fewer than 2 values).
+pub fn mean_variance(xs: &[f64]) -> (f64, f64) {
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let var = if xs.len() < 2 {
+        0.0
+    } else {
+        xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    };
+    (mean, var)
+}
+
+/// One method's row of Table I.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MethodStats {
+    /// Method name.
+    pub name: String,
+    /// Mean of the average makespan over the samples, s.
+    pub mean: f64,
+    /// Variance of the average makespan over the samples, s².
+    pub variance: f64,
+    /// Time to the first solution of the t = 0 search, s.
+    pub first_solution_s: f64,
+    /// Time of the last improvement of the t = 0 search, s.
+    pub convergence_s: f64,
+    /// Samples that completed every subtask.
+    pub completed: usize,
+    /// Samples run.
+    pub samples: usize,
+}
+
+/// Options of a comparison.
+#[derive(Debug, Clone)]
+pub struct CompareOptions {
+    /// Methods to run, in order.
+    pub methods: Vec<Method>,
+    /// Number of sampled worlds.
+    pub samples: usize,
+    /// t = 0 or online.
+    pub mode: Mode,
+    /// Base seed.
+    pub seed: u64,
+    /// Search options for every method (budget, iterations…).
+    pub run: RunOptions,
+}
+
+/// How a method predicts: a shipped predictor (with its stored calibration) or a plain one.
+pub enum PredictorSetup {
+    /// A shipped/selected predictor.
+    Selected(crate::predict::shipped::Selected),
+    /// A predictor calibrated at start-up.
+    Plain(Box<dyn Predictor>),
+}
+
+/// Run options and predictor of `method` in a world with true trajectories `truth`.
+pub fn configure(
+    method: Method,
+    scenario: &Scenario,
+    base: &RunOptions,
+    truth: &[Vec<Point2<f64>>],
+) -> Result<(RunOptions, PredictorSetup), String> {
+    use crate::predict::shipped::{PredictorChoice, select};
+    let mut opts = base.clone();
+    opts.search = method.search();
+    opts.use_regions = method.uses_regions();
+    if method == Method::OursP10 {
+        opts.periodic = Some(10.0);
+    }
+    let setup = match method {
+        Method::Ntp | Method::Milp | Method::Bnb => PredictorSetup::Plain(Box::new(Frozen)),
+        Method::Cs => PredictorSetup::Plain(Box::new(Oracle::new(truth.to_vec()))),
+        Method::OursG => PredictorSetup::Selected(
+            select(
+                scenario,
+                Some(PredictorChoice::Rnn(crate::predict::rnn::RnnKind::Gru)),
+                None,
+            )
+            .map_err(|e| format!("Ours-G: {e}"))?,
+        ),
+        Method::Ours | Method::Nu | Method::OursP10 => PredictorSetup::Selected(
+            select(scenario, None, None).map_err(|e| format!("{}: {e}", method.name()))?,
+        ),
+    };
+    Ok((opts, setup))
+}
+
+/// An online planner for a configured method.
+pub fn planner<'a>(
+    scenario: &'a Scenario,
+    backend: &'a dyn Backend,
+    setup: PredictorSetup,
+    opts: RunOptions,
+) -> Result<OnlinePlanner<'a>, String> {
+    match setup {
+        PredictorSetup::Selected(s) => OnlinePlanner::with_selected(scenario, backend, s, opts),
+        PredictorSetup::Plain(p) => OnlinePlanner::with_predictor(scenario, backend, p, opts),
+    }
+}
+
+/// The average makespan of executing `assignment` open-loop in the world `truth`.
+pub fn execute_open_loop(
+    problem: &Problem,
+    truth: &[Vec<Point2<f64>>],
+    dt: f64,
+    assignment: &[gpu_rollouts::Assignment],
+) -> f64 {
+    let mut world = problem.clone();
+    let steps = truth.iter().map(Vec::len).max().unwrap_or(1);
+    let k0 = (problem.t0 as f64 / dt).round() as usize;
+    world.targets = truth
+        .iter()
+        .map(|tr| {
+            let path: Vec<[f32; 2]> = (k0..steps.max(k0 + 1))
+                .map(|k| {
+                    let p = tr[k.min(tr.len() - 1)];
+                    [p.x as f32, p.y as f32]
+                })
+                .collect();
+            let max_speed = path
+                .windows(2)
+                .map(|w| gpu_rollouts::geometry::distance(w[0], w[1]) / dt as f32)
+                .fold(0.0, f32::max);
+            TargetTrack {
+                radius: vec![0.0; path.len()],
+                path,
+                max_speed,
+            }
+        })
+        .collect();
+    world.samples = 1;
+    world.sample_offsets = vec![[0.0, 0.0]; world.targets.len()];
+    average_makespan(&world, &nominal_schedule(&world, assignment)) as f64
+}
+
+/// Runs the comparison; `tick` is called once per finished sample (for progress bars).
+pub fn compare(
+    scenario: &Scenario,
+    backend: &dyn Backend,
+    opts: &CompareOptions,
+    tick: &(dyn Fn() + Sync),
+) -> Result<Vec<MethodStats>, String> {
+    let steps = (opts.run.max_time / scenario.params.dt) as usize + horizon_steps(scenario) + 2;
+    let truths: Vec<Vec<Vec<Point2<f64>>>> = (0..opts.samples)
+        .map(|i| crate::predict::world_trajectories(scenario, opts.seed + 1 + i as u64, steps))
+        .collect();
+    let mut rows = Vec::new();
+    for &method in &opts.methods {
+        if opts.mode == Mode::T0 && method.online_only() {
+            continue;
+        }
+        // The t = 0 plan (also gives the solution times in online mode).
+        let planning_world = crate::predict::world_trajectories(scenario, opts.seed, steps);
+        let (run_opts, setup) = configure(method, scenario, &opts.run, &planning_world)?;
+        let mut link = SimWorld::new(scenario, opts.seed, steps, Vec::new());
+        let (pp, result) =
+            planner(scenario, backend, setup, run_opts)?.initial_search(&mut link)?;
+        let values: Vec<Option<f64>> = match opts.mode {
+            Mode::T0 => truths
+                .par_iter()
+                .map(|truth| {
+                    let v = execute_open_loop(&pp.problem, truth, scenario.params.dt, &result.best);
+                    tick();
+                    Some(v)
+                })
+                .collect(),
+            Mode::Online => (0..opts.samples)
+                .into_par_iter()
+                .map(|i| {
+                    let seed = opts.seed + 1 + i as u64;
+                    let out = online_sample(scenario, backend, method, &opts.run, seed, steps);
+                    tick();
+                    out
+                })
+                .collect::<Result<Vec<_>, String>>()?,
+        };
+        let done: Vec<f64> = values.iter().flatten().copied().collect();
+        let (mean, variance) = mean_variance(&done);
+        rows.push(MethodStats {
+            name: method.name().to_string(),
+            mean,
+            variance,
+            first_solution_s: result.first_solution.as_secs_f64(),
+            convergence_s: result.last_improvement.as_secs_f64(),
+            completed: done.len(),
+            samples: values.len(),
+        });
+    }
+    Ok(rows)
+}
+
+/// One online run of `method` in world `seed`: its average makespan if every subtask completed.
+fn online_sample(
+    scenario: &Scenario,
+    backend: &dyn Backend,
+    method: Method,
+    base: &RunOptions,
+    seed: u64,
+    steps: usize,
+) -> Result<Option<f64>, String> {
+    let mut world = SimWorld::new(scenario, seed, steps, Vec::new());
+    let (opts, setup) = configure(method, scenario, base, world.truth())?;
+    let report = planner(scenario, backend, setup, opts)?.run(&mut world, &mut |_| {})?;
+    Ok(
+        (report.subtasks_completed == report.subtasks_total && report.trace_accepted)
+            .then_some(report.average_makespan),
+    )
+}
+
+/// Search settings for experiment runs.
+pub fn search_options(scenario: &Scenario, budget: f64, iterations: Option<usize>) -> RunOptions {
+    let mut opts = RunOptions::for_scenario(scenario);
+    opts.mcts.budget = Duration::from_secs_f64(budget);
+    opts.mcts.max_iterations = iterations;
+    opts
+}
+
+/// Time of the last improvement of η* by more than `threshold` (relative) in a search history;
+/// the search is deemed converged from then on. Zero when the first solution was never beaten.
+pub fn convergence_time(history: &[(Duration, f32)], threshold: f32) -> Duration {
+    let mut last = Duration::ZERO;
+    let mut best = f32::INFINITY;
+    for &(t, eta) in history {
+        if best.is_infinite() || eta < best * (1.0 - threshold) {
+            last = t;
+        }
+        best = best.min(eta);
+    }
+    last
+}
+
+/// A scene-1-like scenario with `per_type` robots of each type, `tasks` tasks and `targets`
+/// moving targets (Table II). Tasks are one monitor-and-film task per moving target and patrol
+/// tasks over generated static regions for the rest, all released at t = 0.
+pub fn scaled_scenario(
+    base: &Scenario,
+    per_type: usize,
+    tasks: usize,
+    targets: usize,
+    seed: u64,
+) -> Result<Scenario, String> {
+    let mut s = base.clone();
+    s.name = format!("{}-x{per_type}-F{tasks}-M{targets}", base.name);
+    s.rules.clear();
+    s.events.clear();
+    // Robots: `per_type` of each type, in rows at the positions of the base robots of that type.
+    let mut robots = Vec::new();
+    for (ti, ty) in base.robot_types.iter().enumerate() {
+        let anchors: Vec<Point2<f64>> = base
+            .robots
+            .iter()
+            .filter(|r| r.robot_type == ti)
+            .map(|r| r.initial)
+            .collect();
+        let anchor = anchors
+            .first()
+            .copied()
+            .ok_or_else(|| format!("no robot of type {} to copy", ty.name))?;
+        for k in 0..per_type {
+            let offset = nalgebra::Vector2::new((k % 4) as f64 * 12.0, (k / 4) as f64 * 12.0);
+            let p = anchor + offset;
+            robots.push(crate::scene::Robot {
+                name: format!("{}{}", ty.name, k + 1),
+                robot_type: ti,
+                initial: p,
+            });
+        }
+    }
+    s.robots = robots;
+    // Moving targets: the base animals, cycled and shifted.
+    let animals: Vec<crate::scene::Target> = base
+        .targets
+        .iter()
+        .filter(|t| !t.is_static())
+        .cloned()
+        .collect();
+    if animals.is_empty() || targets == 0 {
+        return Err("the base scene needs moving targets".into());
+    }
+    let mut new_targets = Vec::new();
+    for k in 0..targets {
+        let mut t = animals[k % animals.len()].clone();
+        let round = k / animals.len();
+        if round > 0 {
+            t.name = format!("{}{}", t.name, round + 1);
+            let shift = nalgebra::Vector2::new(23.0 * round as f64, -31.0 * round as f64);
+            if let crate::scene::Motion::Piecewise(r) | crate::scene::Motion::Smooth(r) =
+                &mut t.motion
+            {
+                for w in &mut r.waypoints {
+                    *w = clamp_into(&s, *w + shift);
+                }
+            }
+        }
+        t.appears_at = 0.0;
+        new_targets.push(t);
+    }
+    // Static regions for patrol tasks, placed by a seeded generator outside obstacles.
+    let patrols = tasks.saturating_sub(targets);
+    let mut state = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+    let mut next = || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for k in 0..patrols {
+        let p = loop {
+            let size = s.workspace.max - s.workspace.min;
+            let (w, h) = (size.x, size.y);
+            let p = s.workspace.min
+                + nalgebra::Vector2::new(0.05 * w + 0.9 * w * next(), 0.05 * h + 0.9 * h * next());
+            if !s
+                .obstacles
+                .iter()
+                .any(|o| crate::geometry::point_in_polygon(&p, &o.polygon))
+            {
+                break p;
+            }
+        };
+        new_targets.push(crate::scene::Target {
+            name: format!("s{}", k + 1),
+            kind: "region".into(),
+            mobility: crate::scene::Mobility::Ground,
+            motion: crate::scene::Motion::Static { position: p },
+            appears_at: 0.0,
+        });
+    }
+    s.tasks = new_targets
+        .iter()
+        .take(targets.min(tasks))
+        .map(|t| crate::scene::TaskSpec {
+            name: format!("mf-{}", t.name),
+            formula: format!("F (monitor_{0} & !film_{0} & F film_{0})", t.name),
+            release: 0.0,
+            priority: 1.0,
+        })
+        .chain((0..patrols).map(|k| crate::scene::TaskSpec {
+            name: format!("p-s{}", k + 1),
+            formula: format!("F patrol_s{}", k + 1),
+            release: 0.0,
+            priority: 1.0,
+        }))
+        .collect();
+    s.targets = new_targets;
+    Ok(s)
+}
+
+fn clamp_into(s: &Scenario, p: Point2<f64>) -> Point2<f64> {
+    Point2::new(
+        p.x.clamp(s.workspace.min.x, s.workspace.max.x),
+        p.y.clamp(s.workspace.min.y, s.workspace.max.y),
+    )
+}
+
+/// One row of Table II.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ScaleRow {
+    /// Robots per type (Gf, Gs, U).
+    pub per_type: usize,
+    /// Tasks F.
+    pub tasks: usize,
+    /// Moving targets M.
+    pub targets: usize,
+    /// Subtasks in the poset.
+    pub subtasks: usize,
+    /// Time to the first solution, s.
+    pub first_solution_s: f64,
+    /// Time of the last improvement of η* by more than 0.5 %, s.
+    pub convergence_s: f64,
+    /// Final η*, s.
+    pub eta: f64,
+    /// Tree nodes explored.
+    pub nodes: usize,
+}
+
+/// Plans once at t = 0 on a scaled scene and reports the solution times.
+pub fn scale_point(
+    base: &Scenario,
+    backend: &dyn Backend,
+    per_type: usize,
+    tasks: usize,
+    targets: usize,
+    run: &RunOptions,
+) -> Result<ScaleRow, String> {
+    let scenario = scaled_scenario(base, per_type, tasks, targets, run.mcts.seed)?;
+    let mut link = SimWorld::new(
+        &scenario,
+        scenario.params.seed,
+        horizon_steps(&scenario) + 1,
+        Vec::new(),
+    );
+    let mut planner = OnlinePlanner::with_predictor(
+        &scenario,
+        backend,
+        Box::new(crate::predict::ConstantVelocity::default()),
+        run.clone(),
+    )?;
+    let (pp, result) = planner.initial_search(&mut link)?;
+    Ok(ScaleRow {
+        per_type,
+        tasks,
+        targets,
+        subtasks: pp.subtask_ids.len(),
+        first_solution_s: result.first_solution.as_secs_f64(),
+        convergence_s: convergence_time(&result.history, 0.005).as_secs_f64(),
+        eta: result.eta as f64,
+        nodes: result.nodes,
+    })
+}
+
+/// One curve of Fig. 3: η* over search time for a random factor ε and ζ filtering on or off.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ConvergenceCurve {
+    /// Random factor ε.
+    pub epsilon: f64,
+    /// Whether children were filtered by ζ.
+    pub zeta: bool,
+    /// (time s, η*) at every improvement.
+    pub points: Vec<(f64, f64)>,
+    /// Tree nodes explored within the budget.
+    pub nodes: usize,
+    /// Convergence time (last improvement by more than 0.5 %), s.
+    pub convergence_s: f64,
+}
+
+/// Runs the t = 0 search for every (ε, ζ) pair.
+pub fn convergence(
+    scenario: &Scenario,
+    backend: &dyn Backend,
+    run: &RunOptions,
+    epsilons: &[f64],
+) -> Result<Vec<ConvergenceCurve>, String> {
+    let mut curves = Vec::new();
+    for &zeta in &[true, false] {
+        for &epsilon in epsilons {
+            let mut s = scenario.clone();
+            s.params.epsilon = epsilon;
+            let mut opts = run.clone();
+            opts.mcts.zeta_filter = zeta;
+            let mut link = SimWorld::new(&s, s.params.seed, horizon_steps(&s) + 1, Vec::new());
+            let mut planner = OnlinePlanner::with_predictor(
+                &s,
+                backend,
+                Box::new(crate::predict::ConstantVelocity::default()),
+                opts,
+            )?;
+            let (_, result) = planner.initial_search(&mut link)?;
+            curves.push(ConvergenceCurve {
+                epsilon,
+                zeta,
+                points: result
+                    .history
+                    .iter()
+                    .map(|(t, e)| (t.as_secs_f64(), *e as f64))
+                    .collect(),
+                nodes: result.nodes,
+                convergence_s: convergence_time(&result.history, 0.005).as_secs_f64(),
+            });
+        }
+    }
+    Ok(curves)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_and_variance_of_known_samples() {
+        let (m, v) = mean_variance(&[2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0]);
+        assert!((m - 5.0).abs() < 1e-12);
+        // Σ(x − 5)² = 32, n − 1 = 7.
+        assert!((v - 32.0 / 7.0).abs() < 1e-12);
+        assert_eq!(mean_variance(&[3.0]), (3.0, 0.0));
+        assert!(mean_variance(&[]).0.is_nan());
+    }
+
+    #[test]
+    fn convergence_ignores_improvements_below_the_threshold() {
+        let s = Duration::from_secs;
+        let h = [(s(1), 100.0), (s(2), 90.0), (s(3), 89.9), (s(4), 89.8)];
+        assert_eq!(convergence_time(&h, 0.005), s(2));
+        assert_eq!(convergence_time(&h, 0.0), s(4));
+        assert_eq!(convergence_time(&[], 0.005), Duration::ZERO);
+    }
+}

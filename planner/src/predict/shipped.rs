@@ -1,0 +1,175 @@
+//! Trained weights shipped for the embedded scenes and the choice of a scene's predictor.
+//!
+//! `planner/weights/<scene>/<kind>.safetensors` (kind `lstm` or `gru`) holds one network per
+//! moving target and the normalised radii calibrated at the scene's δ on its D_cal (K = 1000),
+//! so that `umbrella run` neither trains nor recalibrates on start-up. The files are compiled
+//! into the library; `umbrella predict train --scene NAME` regenerates them (rebuild to embed).
+
+use std::path::{Path, PathBuf};
+
+use super::rnn::RnnPredictor;
+use super::{Calibration, ConstantVelocity, PredictError, Predictor, RegionRule, RnnKind};
+use crate::scene::Scenario;
+
+/// Where the weights live, relative to the repository root.
+pub const WEIGHTS_DIR: &str = "planner/weights";
+
+macro_rules! shipped {
+    ($($scene:literal),* $(,)?) => {
+        &[$(
+            ($scene, RnnKind::Lstm, include_bytes!(concat!("../../weights/", $scene, "/lstm.safetensors")) as &[u8]),
+            ($scene, RnnKind::Gru, include_bytes!(concat!("../../weights/", $scene, "/gru.safetensors")) as &[u8]),
+        )*]
+    };
+}
+
+/// `(scene, kind, safetensors bytes)` of every shipped model.
+pub const SHIPPED: &[(&str, RnnKind, &[u8])] = shipped!("scene-1", "scene-2", "city", "lab");
+
+/// The path of a weights file under `dir`.
+pub fn weights_path(dir: &Path, scene: &str, kind: RnnKind) -> PathBuf {
+    dir.join(scene).join(format!("{}.safetensors", kind.name()))
+}
+
+/// The shipped model of `kind` for `scenario`: `None` when nothing is shipped under its name,
+/// an error when the shipped weights do not fit it (a modified scene with the same name).
+pub fn shipped_predictor(
+    scenario: &Scenario,
+    kind: RnnKind,
+) -> Option<Result<RnnPredictor, PredictError>> {
+    SHIPPED
+        .iter()
+        .find(|(s, k, _)| *s == scenario.name && *k == kind)
+        .map(|(s, k, bytes)| {
+            let origin = format!("{WEIGHTS_DIR}/{s}/{}.safetensors (embedded)", k.name());
+            RnnPredictor::from_safetensors(bytes, &origin, scenario)
+        })
+}
+
+/// Which predictor to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PredictorChoice {
+    /// Constant velocity.
+    Cv,
+    /// A recurrent network.
+    Rnn(RnnKind),
+}
+
+impl std::str::FromStr for PredictorChoice {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "cv" => Ok(PredictorChoice::Cv),
+            "lstm" => Ok(PredictorChoice::Rnn(RnnKind::Lstm)),
+            "gru" => Ok(PredictorChoice::Rnn(RnnKind::Gru)),
+            other => Err(format!(
+                "unknown predictor `{other}` (expected lstm, gru or cv)"
+            )),
+        }
+    }
+}
+
+/// A predictor chosen for a scene, with where it came from and its stored calibration.
+pub struct Selected {
+    /// The predictor.
+    pub predictor: Box<dyn Predictor>,
+    /// One line saying which predictor and why, for the user.
+    pub description: String,
+    stored: Option<super::rnn::ShippedCalibration>,
+}
+
+impl std::fmt::Debug for Selected {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Selected")
+            .field("description", &self.description)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Selected {
+    /// The stored calibration if it was made for `rule`, `delta` and `size` (else the caller
+    /// must calibrate).
+    pub fn calibration_for(
+        &self,
+        rule: RegionRule,
+        delta: f64,
+        size: usize,
+    ) -> Option<Vec<Calibration>> {
+        self.stored
+            .as_ref()
+            .filter(|c| c.rule == rule && c.delta == delta && c.size == size)
+            .map(|c| c.targets.clone())
+    }
+}
+
+/// Chooses the predictor of `scenario`: `choice` (default: `lstm` when shipped weights fit the
+/// scene, else `cv`), loading weights from `weights_dir` when given, else the shipped copies.
+pub fn select(
+    scenario: &Scenario,
+    choice: Option<PredictorChoice>,
+    weights_dir: Option<&Path>,
+) -> Result<Selected, PredictError> {
+    let cv = |why: &str| Selected {
+        predictor: Box::new(ConstantVelocity::default()),
+        description: format!("predictor: cv (constant velocity{why})"),
+        stored: None,
+    };
+    let kind = match choice {
+        Some(PredictorChoice::Cv) => return Ok(cv("")),
+        Some(PredictorChoice::Rnn(k)) => k,
+        None => RnnKind::Lstm,
+    };
+    let (loaded, source) = match weights_dir {
+        Some(dir) => {
+            let path = weights_path(dir, &scenario.name, kind);
+            (
+                Some(RnnPredictor::load(&path, scenario)),
+                path.display().to_string(),
+            )
+        }
+        None => (
+            shipped_predictor(scenario, kind),
+            "shipped weights".to_string(),
+        ),
+    };
+    let model = match (loaded, choice) {
+        (Some(Ok(m)), _) => m,
+        (Some(Err(e)), Some(_)) => return Err(e),
+        (Some(Err(_)), None) => {
+            return Ok(cv(&format!(
+                "; the shipped {} weights do not fit this scene",
+                kind.name()
+            )));
+        }
+        (None, Some(_)) => {
+            return Err(PredictError::Weights {
+                path: weights_path(Path::new(WEIGHTS_DIR), &scenario.name, kind)
+                    .display()
+                    .to_string(),
+                why: format!(
+                    "no {} weights are shipped for scene `{}` (train them with `umbrella \
+                     predict train --scene {}` and pass --weights DIR)",
+                    kind.name(),
+                    scenario.name,
+                    scenario.name
+                ),
+            });
+        }
+        (None, None) => return Ok(cv(&format!("; no weights shipped for `{}`", scenario.name))),
+    };
+    let stored = model.shipped_calibration().cloned();
+    Ok(Selected {
+        description: format!(
+            "predictor: {} ({source}{})",
+            kind.name(),
+            if stored.is_some() {
+                ", calibrated radii loaded"
+            } else {
+                ""
+            }
+        ),
+        predictor: Box::new(model),
+        stored,
+    })
+}

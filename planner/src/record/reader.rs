@@ -1,0 +1,366 @@
+//! Reading recordings back: one streaming pass over the file (no index needed, so files cut
+//! short by a crash read up to their last complete chunk with [`read_lenient`]).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::path::{Path, PathBuf};
+
+use mcap::records::Record;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use nalgebra::Point2;
+use serde_json::Value;
+
+use super::encode::decode_observation;
+use super::{METADATA_NAME, RecordError, meta, topics};
+use crate::online::{ExecutedSubtask, Observation, ReplanEvent, ReplanReason, RunReport};
+use crate::scene::Scenario;
+
+/// Largest record the reader accepts (a corrupt length field must not allocate gigabytes).
+const RECORD_LIMIT: usize = 256 * 1024 * 1024;
+
+/// A recording read back.
+#[derive(Debug, Clone, Default)]
+pub struct Recording {
+    /// The file.
+    pub path: PathBuf,
+    /// The `umbrella.run` metadata (empty when the file has none).
+    pub metadata: BTreeMap<String, String>,
+    /// Messages per topic, every topic of the file listed.
+    pub counts: BTreeMap<String, u64>,
+    /// Observations in step order, with their times.
+    pub observations: Vec<(f64, Observation)>,
+    /// `umbrella.Dispatch` records in order.
+    pub dispatches: Vec<Value>,
+    /// `umbrella.Event` records in order.
+    pub events: Vec<Value>,
+    /// `umbrella.Forecast` records in order.
+    pub forecasts: Vec<Value>,
+    /// `umbrella.Plan` records in order.
+    pub plans: Vec<Value>,
+    /// The final `umbrella.RunReport` record, if the run finished.
+    pub report: Option<Value>,
+    /// Robot positions per robot, per step (from `/robots`).
+    pub robot_tracks: Vec<Vec<Point2<f64>>>,
+    /// Target positions per target, per step (from `/targets`).
+    pub target_tracks: Vec<Vec<Point2<f64>>>,
+}
+
+/// Reads a whole recording; a truncated or corrupt file is an error naming the file, the byte
+/// offset and how much was read.
+pub fn read(path: &Path) -> Result<Recording, RecordError> {
+    let (rec, err) = read_lenient(path)?;
+    match err {
+        Some(e) => Err(e),
+        None if rec.metadata.is_empty() => Err(RecordError::Content {
+            path: path.display().to_string(),
+            why: format!(
+                "valid MCAP, but no `{METADATA_NAME}` metadata: not an UMBRELLA recording"
+            ),
+        }),
+        None => Ok(rec),
+    }
+}
+
+/// Reads as much of a recording as is readable: everything before the first damaged or
+/// missing record, with the error that stopped the reading (if any). Only a file that cannot
+/// be opened is an outright error.
+pub fn read_lenient(path: &Path) -> Result<(Recording, Option<RecordError>), RecordError> {
+    let name = path.display().to_string();
+    let file = File::open(path).map_err(|source| RecordError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    let mut rec = Recording {
+        path: path.to_path_buf(),
+        ..Recording::default()
+    };
+    let err = stream(BufReader::new(file), &name, &mut rec).err();
+    Ok((rec, err))
+}
+
+fn stream(mut source: impl Read, name: &str, rec: &mut Recording) -> Result<(), RecordError> {
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT),
+    );
+    let mut channels: BTreeMap<u16, String> = BTreeMap::new();
+    let mut offset: u64 = 0;
+    let mut messages: u64 = 0;
+    let corrupt = |why: String, offset: u64, messages: u64| RecordError::Corrupt {
+        path: name.to_string(),
+        why: format!("{why} (near byte {offset}, after {messages} messages)"),
+    };
+    while let Some(event) = reader.next_event() {
+        let event = event.map_err(|e| {
+            let why = match e {
+                mcap::McapError::UnexpectedEof => {
+                    "truncated MCAP file: it ends inside a record (was the run interrupted?)"
+                        .to_string()
+                }
+                mcap::McapError::BadMagic => "not an MCAP file (bad magic bytes)".to_string(),
+                mcap::McapError::UnsupportedCompression(c) => format!(
+                    "compressed with `{c}`, which this build does not read (recordings are \
+                     written uncompressed; decompress with `mcap convert --compression none`)"
+                ),
+                other => format!("corrupt or truncated MCAP file: {other}"),
+            };
+            corrupt(why, offset, messages)
+        })?;
+        match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let buf = reader.insert(need);
+                let n = loop {
+                    match source.read(buf) {
+                        Ok(n) => break n,
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        Err(source) => {
+                            return Err(RecordError::Io {
+                                path: name.to_string(),
+                                source,
+                            });
+                        }
+                    }
+                };
+                offset += n as u64;
+                reader.notify_read(n);
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                let record = mcap::parse_record(opcode, data).map_err(|e| {
+                    corrupt(
+                        format!("corrupt MCAP record (opcode {opcode:#04x}): {e}"),
+                        offset,
+                        messages,
+                    )
+                })?;
+                match record {
+                    Record::Channel(c) => {
+                        rec.counts.entry(c.topic.clone()).or_insert(0);
+                        channels.insert(c.id, c.topic);
+                    }
+                    Record::Metadata(m) if m.name == METADATA_NAME => rec.metadata = m.metadata,
+                    Record::Message { header, data } => {
+                        let topic = channels.get(&header.channel_id).ok_or_else(|| {
+                            corrupt(
+                                format!(
+                                    "message on channel {} that was never declared",
+                                    header.channel_id
+                                ),
+                                offset,
+                                messages,
+                            )
+                        })?;
+                        messages += 1;
+                        *rec.counts.entry(topic.clone()).or_insert(0) += 1;
+                        let topic = topic.clone();
+                        take_message(rec, &topic, &data).map_err(|why| RecordError::Content {
+                            path: name.to_string(),
+                            why: format!("message {messages} on {topic}: {why}"),
+                        })?;
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn poses(v: &Value) -> Result<Vec<Point2<f64>>, String> {
+    v["poses"]
+        .as_array()
+        .ok_or("no `poses` array")?
+        .iter()
+        .map(|p| {
+            let pos = &p["position"];
+            match (pos["x"].as_f64(), pos["y"].as_f64()) {
+                (Some(x), Some(y)) => Ok(Point2::new(x, y)),
+                _ => Err(format!("bad pose {p}")),
+            }
+        })
+        .collect()
+}
+
+fn append_tracks(tracks: &mut Vec<Vec<Point2<f64>>>, points: Vec<Point2<f64>>) {
+    if tracks.len() < points.len() {
+        tracks.resize(points.len(), Vec::new());
+    }
+    for (track, p) in tracks.iter_mut().zip(points) {
+        track.push(p);
+    }
+}
+
+fn take_message(rec: &mut Recording, topic: &str, data: &[u8]) -> Result<(), String> {
+    let known = topics::ALL.iter().any(|(t, _)| *t == topic);
+    if !known {
+        return Ok(()); // someone else's channel: counted, not interpreted
+    }
+    let v: Value = serde_json::from_slice(data).map_err(|e| format!("not JSON: {e}"))?;
+    match topic {
+        topics::OBSERVATION => rec.observations.push(decode_observation(&v)?),
+        topics::DISPATCH => rec.dispatches.push(v),
+        topics::EVENT => rec.events.push(v),
+        topics::FORECAST => rec.forecasts.push(v),
+        topics::PLAN => rec.plans.push(v),
+        topics::REPORT => rec.report = Some(v),
+        topics::ROBOTS => append_tracks(&mut rec.robot_tracks, poses(&v)?),
+        topics::TARGETS => append_tracks(&mut rec.target_tracks, poses(&v)?),
+        _ => {}
+    }
+    Ok(())
+}
+
+fn content(rec: &Recording, why: String) -> RecordError {
+    RecordError::Content {
+        path: rec.path.display().to_string(),
+        why,
+    }
+}
+
+impl Recording {
+    /// A metadata value.
+    pub fn meta(&self, key: &str) -> Result<&str, RecordError> {
+        self.metadata.get(key).map(String::as_str).ok_or_else(|| {
+            content(
+                self,
+                format!("the `{METADATA_NAME}` metadata has no `{key}`"),
+            )
+        })
+    }
+
+    /// The recorded scene, parsed from the scene text the recording carries.
+    pub fn scenario(&self) -> Result<Scenario, RecordError> {
+        let text = self.meta(meta::SCENE_TOML)?;
+        let origin = format!("{} (recorded scene)", self.path.display());
+        Scenario::from_toml_str(text, &origin).map_err(|e| content(self, e.to_string()))
+    }
+
+    /// The run's final report with its tracks; an error when the run did not finish.
+    pub fn run_report(&self) -> Result<RunReport, RecordError> {
+        let v = self.report.as_ref().ok_or_else(|| {
+            content(
+                self,
+                "no final run report: the run did not finish (interrupted?)".into(),
+            )
+        })?;
+        decode_report(v, self.robot_tracks.clone(), self.target_tracks.clone())
+            .map_err(|why| content(self, format!("bad run report: {why}")))
+    }
+}
+
+fn num_or_inf(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::INFINITY)
+}
+
+fn text(v: &Value, key: &str) -> Result<String, String> {
+    v[key]
+        .as_str()
+        .map(String::from)
+        .ok_or_else(|| format!("`{key}` is not a string"))
+}
+
+fn number(v: &Value, key: &str) -> Result<f64, String> {
+    v[key]
+        .as_f64()
+        .ok_or_else(|| format!("`{key}` is not a number"))
+}
+
+fn count(v: &Value, key: &str) -> Result<usize, String> {
+    v[key]
+        .as_u64()
+        .map(|n| n as usize)
+        .ok_or_else(|| format!("`{key}` is not a count"))
+}
+
+fn list<'v>(v: &'v Value, key: &str) -> Result<&'v Vec<Value>, String> {
+    v[key]
+        .as_array()
+        .ok_or_else(|| format!("`{key}` is not an array"))
+}
+
+fn pairs(v: &Value, key: &str) -> Result<Vec<(String, f64)>, String> {
+    list(v, key)?
+        .iter()
+        .map(|p| match (p[0].as_str(), p[1].as_f64()) {
+            (Some(s), Some(x)) => Ok((s.to_string(), x)),
+            _ => Err(format!("`{key}` holds a bad pair {p}")),
+        })
+        .collect()
+}
+
+/// Parses a replan reason as `ReplanReason` serialises it.
+pub(crate) fn parse_reason(s: &str) -> Option<ReplanReason> {
+    Some(match s {
+        "initial" => ReplanReason::Initial,
+        "new-task" => ReplanReason::NewTask,
+        "robot-failure" => ReplanReason::RobotFailure,
+        "degradation" => ReplanReason::Degradation,
+        "periodic" => ReplanReason::Periodic,
+        _ => return None,
+    })
+}
+
+fn decode_report(
+    v: &Value,
+    robot_tracks: Vec<Vec<Point2<f64>>>,
+    target_tracks: Vec<Vec<Point2<f64>>>,
+) -> Result<RunReport, String> {
+    let replans = list(v, "replans")?
+        .iter()
+        .map(|r| {
+            let reason = text(r, "reason")?;
+            Ok(ReplanEvent {
+                time: number(r, "time")?,
+                reason: parse_reason(&reason)
+                    .ok_or_else(|| format!("unknown replan reason `{reason}`"))?,
+                adopted: r["adopted"].as_bool().ok_or("`adopted` is not a bool")?,
+                nodes: count(r, "nodes")?,
+                eta_new: num_or_inf(&r["eta_new"]),
+                eta_current: num_or_inf(&r["eta_current"]),
+                pending: count(r, "pending")?,
+                search_s: number(r, "search_s")?,
+            })
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    let executed = list(v, "executed")?
+        .iter()
+        .map(|e| {
+            Ok(ExecutedSubtask {
+                proposition: text(e, "proposition")?,
+                task: text(e, "task")?,
+                start: number(e, "start")?,
+                end: number(e, "end")?,
+                robots: list(e, "robots")?
+                    .iter()
+                    .map(|r| r.as_str().map(String::from).ok_or("bad robot name"))
+                    .collect::<Result<_, _>>()?,
+            })
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    let completion_times = v["completion_times"]
+        .as_object()
+        .ok_or("`completion_times` is not an object")?
+        .iter()
+        .map(|(k, t)| {
+            t.as_f64()
+                .map(|t| (k.clone(), t))
+                .ok_or_else(|| format!("completion time of {k} is not a number"))
+        })
+        .collect::<Result<_, String>>()?;
+    Ok(RunReport {
+        scene: text(v, "scene")?,
+        average_makespan: number(v, "average_makespan")?,
+        subtasks_completed: count(v, "subtasks_completed")?,
+        subtasks_total: count(v, "subtasks_total")?,
+        trace_accepted: v["trace_accepted"]
+            .as_bool()
+            .ok_or("`trace_accepted` is not a bool")?,
+        replans,
+        completion_times,
+        executed,
+        end_time: number(v, "end_time")?,
+        failures: pairs(v, "failures")?,
+        coverage: pairs(v, "coverage")?,
+        robot_tracks,
+        target_tracks,
+    })
+}

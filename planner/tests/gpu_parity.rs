@@ -1,0 +1,155 @@
+//! The wgpu backend against the CPU backend on the real problems of every embedded scene.
+//!
+//! Each scene's problem at t = 0 (built by the online planner from a simulated world) is run
+//! with randomized partial plans and seeds, and with ε and α varied; completed assignments must
+//! be identical and CVaR / mean / nominal makespans within 1e-4 relative (bit-identical on
+//! lavapipe, which the test reports). A whole CP-MCTS search (leaf-batched) must also give the
+//! same plan on both backends.
+//!
+//! Needs a GPU adapter (Mesa lavapipe is enough): fails when `CI` is set, else prints
+//! "skipped: …".
+
+use std::time::Duration;
+
+use gpu_rollouts::sim::Stream;
+use gpu_rollouts::{Assignment, Backend, CpuBackend, PlanRequest, Problem, WgpuBackend};
+use planner::batch::PlanningProblem;
+use planner::mcts::{MctsParams, search_with_leaf_batch};
+use planner::online::{OnlinePlanner, RunOptions, SimWorld, horizon_steps};
+use planner::scene::{Scenario, builtin_names};
+
+const TOLERANCE: f32 = 1e-4;
+
+fn gpu() -> Option<WgpuBackend> {
+    match WgpuBackend::new() {
+        Ok(g) => Some(g),
+        Err(e) => {
+            if std::env::var_os("CI").is_some() {
+                panic!("CI needs a GPU adapter for the parity suite (mesa-vulkan-drivers): {e}");
+            }
+            eprintln!("skipped: {e}");
+            None
+        }
+    }
+}
+
+fn initial_problem(name: &str, seed: u64) -> PlanningProblem {
+    let scenario = Scenario::load(name).expect("embedded scene");
+    let mut world = SimWorld::new(&scenario, seed, horizon_steps(&scenario) + 1, Vec::new());
+    let mut opts = RunOptions::for_scenario(&scenario);
+    opts.calibration_size = 200;
+    let mut planner = OnlinePlanner::new(&scenario, &CpuBackend, opts).expect("planner");
+    planner
+        .initial_problem(&mut world)
+        .expect("problem at t = 0")
+}
+
+/// Partial plans in precedence order with random groups, and random seeds.
+fn random_plans(problem: &Problem, seed: u32, count: usize) -> Vec<PlanRequest> {
+    let mut r = Stream::new(seed);
+    let n = problem.subtasks.len();
+    (0..count)
+        .map(|_| {
+            let len = r.below(n as u32 + 1) as usize;
+            let mut assigned = Vec::new();
+            let mut done = 0u64;
+            while assigned.len() < len {
+                let ready: Vec<usize> = (0..n)
+                    .filter(|&j| {
+                        done & (1 << j) == 0 && problem.subtasks[j].predecessors & !done == 0
+                    })
+                    .collect();
+                let j = ready[r.below(ready.len() as u32) as usize];
+                let s = &problem.subtasks[j];
+                assigned.push(Assignment {
+                    subtask: j as u16,
+                    group: s.group_start + r.below(s.group_count),
+                });
+                done |= 1 << j;
+            }
+            PlanRequest {
+                assigned,
+                seed: r.next_u32(),
+            }
+        })
+        .collect()
+}
+
+fn close(a: f32, b: f32) -> bool {
+    (a - b).abs() <= TOLERANCE * a.abs().max(b.abs()).max(1.0)
+}
+
+#[test]
+fn every_scene_gives_identical_assignments_on_gpu_and_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let (mut total, mut exact) = (0usize, 0usize);
+    for (k, name) in builtin_names().into_iter().enumerate() {
+        let pp = initial_problem(name, 7 + k as u64);
+        assert!(!pp.problem.subtasks.is_empty(), "{name}: nothing to plan");
+        for (variant, (epsilon, alpha)) in
+            [(None, None), (Some(0.0), Some(0.1)), (Some(1.0), Some(1.0))]
+                .into_iter()
+                .enumerate()
+        {
+            let mut problem = pp.problem.clone();
+            if let Some(e) = epsilon {
+                problem.epsilon = e;
+            }
+            if let Some(a) = alpha {
+                problem.alpha = a;
+            }
+            let plans = random_plans(&problem, 1000 * k as u32 + variant as u32, 48);
+            let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
+            let g = gpu.run(&problem, &plans).expect("gpu");
+            for (i, (c, g)) in cpu.iter().zip(&g).enumerate() {
+                let at = format!("{name} variant {variant} plan {i}");
+                assert_eq!(c.assignment, g.assignment, "{at}: assignments differ");
+                assert!(close(c.cvar, g.cvar), "{at}: cvar {} vs {}", c.cvar, g.cvar);
+                assert!(close(c.mean, g.mean), "{at}: mean {} vs {}", c.mean, g.mean);
+                assert!(
+                    close(c.nominal, g.nominal),
+                    "{at}: nominal {} vs {}",
+                    c.nominal,
+                    g.nominal
+                );
+                total += 1;
+                exact += usize::from(c == g);
+            }
+        }
+    }
+    eprintln!(
+        "{exact}/{total} outcomes bit-identical on {}",
+        gpu.adapter_name()
+    );
+    assert_eq!(gpu.failure(), None, "the device must not have failed");
+    assert_eq!(
+        gpu.take_stats().cpu_plans,
+        0,
+        "every batch ran on the device"
+    );
+}
+
+#[test]
+fn a_leaf_batched_search_finds_the_same_plan_on_both_backends() {
+    let Some(gpu) = gpu() else { return };
+    let pp = initial_problem("scene-1", 1);
+    let params = MctsParams {
+        budget: Duration::from_secs(600),
+        max_iterations: Some(48),
+        seed: 3,
+        ..MctsParams::default()
+    };
+    let on_cpu = search_with_leaf_batch(&pp.problem, &pp.vstar, &CpuBackend, &params, 16)
+        .expect("cpu search");
+    let on_gpu =
+        search_with_leaf_batch(&pp.problem, &pp.vstar, &gpu, &params, 16).expect("gpu search");
+    assert_eq!(on_cpu.best, on_gpu.best);
+    assert_eq!(on_cpu.nodes, on_gpu.nodes);
+    assert_eq!(on_cpu.simulations, on_gpu.simulations);
+    assert!(
+        close(on_cpu.eta, on_gpu.eta),
+        "{} vs {}",
+        on_cpu.eta,
+        on_gpu.eta
+    );
+}

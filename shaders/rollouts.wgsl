@@ -1,0 +1,734 @@
+// CP-MCTS rollouts, sampled evaluation and CVaR on the GPU.
+//
+// A line-by-line port of `gpu_rollouts/src/sim.rs` (read its module docs for the semantics);
+// every function here names the Rust function it mirrors, and evaluates the same f32
+// operations in the same order, so that on an IEEE-exact device (Mesa lavapipe) the completed
+// assignments are identical to the CPU backend's and the makespans agree to the last bit.
+//
+// Two entry points share one bind group:
+// * `rollout`:  one invocation per plan. Replays the plan's prefix on the predicted paths,
+//               completes it with the ε-greedy rollout (counter-based PCG stream per plan,
+//               greedy "earliest start" group choice) and writes the completed assignment and
+//               its nominal average makespan.
+// * `evaluate`: one workgroup per plan, lanes over the z samples. Each lane simulates the
+//               completed plan against its sampled target trajectories; the average makespans
+//               go to workgroup memory, are ranked by counting, and lane 0 sums the CVaR tail
+//               and the mean in the same order as the CPU.
+//
+// 64-bit masks (subtasks, robots) are `vec2<u32>` (low word, high word).
+//
+// Buffers (all words are u32; f32 values are stored as their bits):
+// * `prob`: the problem, in segments whose word offsets are in `P` (see `wgpu_backend.rs`,
+//           `FlatProblem`): robots (x, y, speed, free_at, ground) · subtasks (target,
+//           duration, weight, earliest, pred.lo, pred.hi, excl.lo, excl.hi, group_start,
+//           group_count) · groups (lo, hi) · tracks (x, y, radius per target and step) ·
+//           max_speed per target · obstacle edges (x0, y0, x1, y1) · nodes (x, y) ·
+//           all-pairs node distances · sample offsets (x, y per sample and target).
+// * `plans`: per plan `in_stride` words: seed, prefix length, packed prefix assignments.
+// * `outs`:  per plan `out_stride` words: cvar, mean, nominal, packed completed assignment.
+// A packed assignment is `subtask | group << 6`.
+
+struct Params {
+    t0: f32,
+    dt: f32,
+    proximity: f32,
+    alpha: f32,
+    epsilon: f32,
+    n_robots: u32,
+    n_subtasks: u32,
+    n_targets: u32,
+    steps: u32,
+    n_nodes: u32,
+    n_edges: u32,
+    samples: u32,
+    off_robots: u32,
+    off_subtasks: u32,
+    off_groups: u32,
+    off_tracks: u32,
+    off_max_speed: u32,
+    off_edges: u32,
+    off_nodes: u32,
+    off_dist: u32,
+    off_offsets: u32,
+    n_plans: u32,
+    in_stride: u32,
+    out_stride: u32,
+    /// Always 0; see `xmul`.
+    zero: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> P: Params;
+@group(0) @binding(1) var<storage, read> prob: array<u32>;
+@group(0) @binding(2) var<storage, read> plans: array<u32>;
+@group(0) @binding(3) var<storage, read_write> outs: array<u32>;
+/// Losses per plan and sample, then the same sorted (only the single-lane kernels use it).
+@group(0) @binding(4) var<storage, read_write> scratch: array<f32>;
+
+const MAX_ROBOTS: u32 = 64u;
+const MAX_SUBTASKS: u32 = 64u;
+const MAX_NODES: u32 = 64u;
+/// Most samples z the evaluate kernel holds in workgroup memory.
+const MAX_SAMPLES: u32 = 1024u;
+const LANES: u32 = 64u;
+const FAR: f32 = 1.0e9;
+const F32_MAX: f32 = 0x1.fffffep+127f;
+
+fn pf(i: u32) -> f32 {
+    return bitcast<f32>(prob[i]);
+}
+
+/// `a * b`, rounded on its own. WGSL lets compilers fuse `a * b + c` into one FMA (one
+/// rounding instead of two), which the CPU reference never does; whether they do can depend on
+/// the surrounding code after inlining. Passing the product through an integer XOR with a
+/// uniform the compiler cannot see (always 0) keeps the product a separate rounding, so every
+/// product that feeds a sum or a difference goes through here.
+fn xmul(a: f32, b: f32) -> f32 {
+    return bitcast<f32>(bitcast<u32>(a * b) ^ P.zero);
+}
+
+// ---- masks -------------------------------------------------------------------------------
+
+fn bit(j: u32) -> vec2<u32> {
+    if j < 32u {
+        return vec2<u32>(1u << j, 0u);
+    }
+    return vec2<u32>(0u, 1u << (j - 32u));
+}
+
+fn has(mask: vec2<u32>, j: u32) -> bool {
+    let b = bit(j);
+    return ((mask.x & b.x) | (mask.y & b.y)) != 0u;
+}
+
+fn is_zero(mask: vec2<u32>) -> bool {
+    return (mask.x | mask.y) == 0u;
+}
+
+/// Index of the lowest set bit (`trailing_zeros`); the mask must not be zero.
+fn lowest(mask: vec2<u32>) -> u32 {
+    if mask.x != 0u {
+        return firstTrailingBit(mask.x);
+    }
+    return 32u + firstTrailingBit(mask.y);
+}
+
+/// `mask & (mask - 1)`: clears the lowest set bit.
+fn clear_lowest(mask: vec2<u32>) -> vec2<u32> {
+    if mask.x != 0u {
+        return vec2<u32>(mask.x & (mask.x - 1u), mask.y);
+    }
+    return vec2<u32>(0u, mask.y & (mask.y - 1u));
+}
+
+fn full_mask(n: u32) -> vec2<u32> {
+    if n >= 64u {
+        return vec2<u32>(0xffffffffu, 0xffffffffu);
+    }
+    if n >= 32u {
+        if n == 32u {
+            return vec2<u32>(0xffffffffu, 0u);
+        }
+        return vec2<u32>(0xffffffffu, (1u << (n - 32u)) - 1u);
+    }
+    return vec2<u32>((1u << n) - 1u, 0u);
+}
+
+// ---- problem accessors -------------------------------------------------------------------
+
+struct Robot {
+    position: vec2<f32>,
+    speed: f32,
+    free_at: f32,
+    ground: bool,
+}
+
+fn robot(n: u32) -> Robot {
+    let b = P.off_robots + n * 5u;
+    return Robot(vec2<f32>(pf(b), pf(b + 1u)), pf(b + 2u), pf(b + 3u), prob[b + 4u] != 0u);
+}
+
+struct Subtask {
+    target_index: u32,
+    duration: f32,
+    weight: f32,
+    earliest_start: f32,
+    predecessors: vec2<u32>,
+    exclusive: vec2<u32>,
+    group_start: u32,
+    group_count: u32,
+}
+
+fn subtask(j: u32) -> Subtask {
+    let b = P.off_subtasks + j * 10u;
+    return Subtask(
+        prob[b],
+        pf(b + 1u),
+        pf(b + 2u),
+        pf(b + 3u),
+        vec2<u32>(prob[b + 4u], prob[b + 5u]),
+        vec2<u32>(prob[b + 6u], prob[b + 7u]),
+        prob[b + 8u],
+        prob[b + 9u],
+    );
+}
+
+fn group(g: u32) -> vec2<u32> {
+    let b = P.off_groups + g * 2u;
+    return vec2<u32>(prob[b], prob[b + 1u]);
+}
+
+fn node(u: u32) -> vec2<f32> {
+    let b = P.off_nodes + u * 2u;
+    return vec2<f32>(pf(b), pf(b + 1u));
+}
+
+fn sample_offset(s: u32, m: u32) -> vec2<f32> {
+    let b = P.off_offsets + (s * P.n_targets + m) * 2u;
+    return vec2<f32>(pf(b), pf(b + 1u));
+}
+
+// ---- geometry.rs -------------------------------------------------------------------------
+
+fn cross2(a: vec2<f32>, b: vec2<f32>) -> f32 {
+    return xmul(a.x, b.y) - xmul(a.y, b.x);
+}
+
+/// `geometry::distance`.
+fn distance2(a: vec2<f32>, b: vec2<f32>) -> f32 {
+    let d = vec2<f32>(a.x - b.x, a.y - b.y);
+    return sqrt(xmul(d.x, d.x) + xmul(d.y, d.y));
+}
+
+/// `geometry::segments_cross`.
+fn segments_cross(a: vec2<f32>, b: vec2<f32>, c: vec2<f32>, d: vec2<f32>) -> bool {
+    let d1 = cross2(b - a, c - a);
+    let d2 = cross2(b - a, d - a);
+    let d3 = cross2(d - c, a - c);
+    let d4 = cross2(d - c, b - c);
+    return d1 * d2 < 0.0 && d3 * d4 < 0.0;
+}
+
+/// `ObstacleMap::visible`.
+fn visible(a: vec2<f32>, b: vec2<f32>) -> bool {
+    var clear = true;
+    for (var e = 0u; clear && e < P.n_edges; e++) {
+        let o = P.off_edges + e * 4u;
+        clear = !segments_cross(a, b, vec2<f32>(pf(o), pf(o + 1u)), vec2<f32>(pf(o + 2u), pf(o + 3u)));
+    }
+    return clear;
+}
+
+// `SourceDistances` of the arrival being computed.
+var<private> src_point: vec2<f32>;
+var<private> src_to_node: array<f32, MAX_NODES>;
+
+/// `ObstacleMap::from_source`.
+fn from_source(p: vec2<f32>) {
+    let v = P.n_nodes;
+    src_point = p;
+    for (var w = 0u; w < MAX_NODES; w++) {
+        src_to_node[w] = FAR;
+    }
+    for (var u = 0u; u < v; u++) {
+        let nu = node(u);
+        if visible(p, nu) {
+            let first = distance2(p, nu);
+            let row = P.off_dist + u * v;
+            for (var w = 0u; w < v; w++) {
+                src_to_node[w] = min(src_to_node[w], first + pf(row + w));
+            }
+        }
+    }
+}
+
+/// `ObstacleMap::distance_from`.
+fn distance_from(q: vec2<f32>) -> f32 {
+    if P.n_edges == 0u {
+        return distance2(src_point, q);
+    }
+    if visible(src_point, q) {
+        return distance2(src_point, q);
+    }
+    var best = FAR;
+    var fallback = FAR;
+    for (var w = 0u; w < P.n_nodes; w++) {
+        let nw = node(w);
+        let total = src_to_node[w] + distance2(nw, q);
+        if total < fallback {
+            fallback = total;
+        }
+        if total < best {
+            if visible(nw, q) {
+                best = total;
+            }
+        }
+    }
+    if best < FAR {
+        return best;
+    } else if fallback < FAR {
+        return fallback;
+    }
+    return distance2(src_point, q);
+}
+
+// ---- sim.rs ------------------------------------------------------------------------------
+
+/// `pcg_hash`.
+fn pcg_hash(x: u32) -> u32 {
+    let state = x * 747796405u + 2891336453u;
+    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (word >> 22u) ^ word;
+}
+
+// `Stream` of the plan being rolled out.
+var<private> rng_key: u32;
+var<private> rng_counter: u32;
+
+fn rng_next_u32() -> u32 {
+    let v = pcg_hash(rng_key ^ pcg_hash(rng_counter));
+    rng_counter = rng_counter + 1u;
+    return v;
+}
+
+fn rng_next_f32() -> f32 {
+    return f32(rng_next_u32() >> 8u) * (1.0 / 16777216.0);
+}
+
+fn rng_below(n: u32) -> u32 {
+    return min(u32(rng_next_f32() * f32(n)), n - 1u);
+}
+
+// `SimState` of this invocation.
+var<private> st_position: array<vec2<f32>, MAX_ROBOTS>;
+var<private> st_free_at: array<f32, MAX_ROBOTS>;
+var<private> st_start: array<f32, MAX_SUBTASKS>;
+var<private> st_end: array<f32, MAX_SUBTASKS>;
+var<private> st_scheduled: vec2<u32>;
+
+/// `SimState::initial`.
+fn initial_state() {
+    for (var n = 0u; n < P.n_robots; n++) {
+        let r = robot(n);
+        st_position[n] = r.position;
+        st_free_at[n] = max(r.free_at, P.t0);
+    }
+    for (var j = 0u; j < MAX_SUBTASKS; j++) {
+        st_start[j] = 0.0;
+        st_end[j] = 0.0;
+    }
+    st_scheduled = vec2<u32>(0u, 0u);
+}
+
+/// Rust's `f32::round` (half away from zero; WGSL's `round` is half to even).
+fn round_away(x: f32) -> f32 {
+    let t = trunc(x);
+    if abs(x - t) >= 0.5 {
+        return t + sign(x);
+    }
+    return t;
+}
+
+/// `target_at`.
+fn target_at(m: u32, h: u32, offset: vec2<f32>) -> vec2<f32> {
+    let hh = min(h, P.steps - 1u);
+    let b = P.off_tracks + (m * P.steps + hh) * 3u;
+    let g = pf(b + 2u);
+    return vec2<f32>(pf(b) + xmul(g, offset.x), pf(b + 1u) + xmul(g, offset.y));
+}
+
+/// `step_of`.
+fn step_of(t: f32) -> u32 {
+    let h = round_away((t - P.t0) / P.dt);
+    if h <= 0.0 {
+        return 0u;
+    }
+    return min(u32(h), max(P.steps, 1u) - 1u);
+}
+
+/// `travel`: obstacle-aware for ground robots when a source was prepared.
+fn travel(with_source: bool, p: vec2<f32>, q: vec2<f32>) -> f32 {
+    if with_source {
+        return distance_from(q);
+    }
+    return distance2(p, q);
+}
+
+/// `arrival`.
+fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
+    let r = robot(n);
+    let steps = P.steps;
+    let t0 = P.t0;
+    let dt = P.dt;
+    let prox = P.proximity;
+    let v = r.speed;
+    let first = u32(max(ceil((free - t0) / dt), 0.0));
+    let with_source = r.ground && P.n_edges != 0u;
+    if with_source {
+        from_source(p);
+    }
+    if first < steps {
+        let t_first = t0 + xmul(f32(first), dt);
+        let d0 = distance2(p, target_at(m, first, offset));
+        let gap = (d0 - prox - xmul(v, t_first - free)) / (v + pf(P.off_max_speed + m));
+        var skip = 0u;
+        if gap > dt {
+            skip = u32(floor(gap / dt)) - 1u;
+        }
+        // `first.saturating_add(skip)`.
+        var h0 = steps;
+        if skip < steps - first {
+            h0 = first + skip;
+        }
+        var met = false;
+        var when = 0.0;
+        for (var h = h0; !met && h < steps; h++) {
+            let t = t0 + xmul(f32(h), dt);
+            let q = target_at(m, h, offset);
+            let reach = xmul(v, t - free) + prox;
+            if distance2(p, q) <= reach {
+                if travel(with_source, p, q) <= reach {
+                    met = true;
+                    when = t;
+                }
+            }
+        }
+        if met {
+            return when;
+        }
+    }
+    var last = 0u;
+    if steps > 0u {
+        last = steps - 1u;
+    }
+    let q = target_at(m, last, offset);
+    let d = travel(with_source, p, q);
+    let t_last = t0 + xmul(f32(last), dt);
+    return max(max(free + max(d - prox, 0.0) / v, t_last), free);
+}
+
+/// `start_time`.
+fn start_time(j: u32, latest_arrival: f32) -> f32 {
+    let s = subtask(j);
+    var start = max(s.earliest_start, latest_arrival);
+    var preds = s.predecessors;
+    while !is_zero(preds) {
+        let i = lowest(preds);
+        start = max(start, st_start[i]);
+        preds = clear_lowest(preds);
+    }
+    let exclusive = s.exclusive & st_scheduled;
+    // Every move goes to a later end of an exclusive subtask, so at most 65 passes.
+    var moved = true;
+    for (var sweep = 0u; moved && sweep < MAX_SUBTASKS + 2u; sweep++) {
+        moved = false;
+        var rest = exclusive;
+        while !is_zero(rest) {
+            let i = lowest(rest);
+            rest = clear_lowest(rest);
+            if start < st_end[i] && start + s.duration > st_start[i] {
+                start = st_end[i];
+                moved = true;
+            }
+        }
+    }
+    return start;
+}
+
+/// `apply`: `use_sample` selects the offsets of sample `sample`, otherwise the predicted paths.
+fn apply(j: u32, g: u32, use_sample: bool, sample: u32) {
+    let s = subtask(j);
+    let m = s.target_index;
+    var offset = vec2<f32>(0.0, 0.0);
+    if use_sample {
+        offset = sample_offset(sample, m);
+    }
+    let members = group(g);
+    var latest = P.t0;
+    var rest = members;
+    while !is_zero(rest) {
+        let n = lowest(rest);
+        rest = clear_lowest(rest);
+        latest = max(latest, arrival(n, st_position[n], st_free_at[n], m, offset));
+    }
+    let start = start_time(j, latest);
+    let end = start + s.duration;
+    let at_end = target_at(m, step_of(end), offset);
+    rest = members;
+    while !is_zero(rest) {
+        let n = lowest(rest);
+        rest = clear_lowest(rest);
+        st_position[n] = at_end;
+        st_free_at[n] = end;
+    }
+    st_start[j] = start;
+    st_end[j] = end;
+    st_scheduled = st_scheduled | bit(j);
+}
+
+/// `average_makespan`.
+fn average_makespan() -> f32 {
+    var sum = 0.0;
+    var weights = 0.0;
+    for (var j = 0u; j < P.n_subtasks; j++) {
+        let w = pf(P.off_subtasks + j * 10u + 2u);
+        sum = sum + xmul(w, st_end[j] - P.t0);
+        weights = weights + w;
+    }
+    if weights > 0.0 {
+        return sum / weights;
+    }
+    return 0.0;
+}
+
+// Arrival cache of `earliest_group`.
+var<private> arrivals: array<f32, MAX_ROBOTS>;
+
+/// `earliest_group`.
+fn earliest_group(j: u32) -> u32 {
+    let s = subtask(j);
+    let m = s.target_index;
+    var known = vec2<u32>(0u, 0u);
+    var best_start = 0.0;
+    var best_group = s.group_start;
+    var found = false;
+    for (var g = s.group_start; g < s.group_start + s.group_count; g++) {
+        var latest = P.t0;
+        var rest = group(g);
+        while !is_zero(rest) {
+            let n = lowest(rest);
+            rest = clear_lowest(rest);
+            if !has(known, n) {
+                arrivals[n] = arrival(n, st_position[n], st_free_at[n], m, vec2<f32>(0.0, 0.0));
+                known = known | bit(n);
+            }
+            latest = max(latest, arrivals[n]);
+        }
+        let start = start_time(j, latest);
+        // `start < best.0` with best.0 starting at +∞ (a finite start beats +∞).
+        if (found && start < best_start) || (!found && start <= F32_MAX) {
+            best_start = start;
+            best_group = g;
+            found = true;
+        }
+    }
+    return best_group;
+}
+
+fn nth_set_bit(mask_in: vec2<u32>, n: u32) -> u32 {
+    var mask = mask_in;
+    for (var i = 0u; i < n; i++) {
+        mask = clear_lowest(mask);
+    }
+    return lowest(mask);
+}
+
+fn pack(j: u32, g: u32) -> u32 {
+    return j | (g << 6u);
+}
+
+/// `rollout` + the nominal average makespan of the completed plan (the rollout's final state
+/// is the nominal schedule of the completed assignment).
+@compute @workgroup_size(64)
+fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
+    rollout_plan(gid.x);
+}
+
+/// `rollout` with one invocation per workgroup, for software adapters: Mesa's llvmpipe
+/// (22.3, LLVM 15) was seen to corrupt the results of the wide kernels on maps with many
+/// obstacles when several invocations share its 8-wide SIMD rows (single invocations, and
+/// the same code one per workgroup, are bit-identical to the CPU).
+@compute @workgroup_size(1)
+fn rollout_single(@builtin(workgroup_id) wid: vec3<u32>) {
+    rollout_plan(wid.x);
+}
+
+fn rollout_plan(plan: u32) {
+    if plan >= P.n_plans {
+        return;
+    }
+    let ib = plan * P.in_stride;
+    let ob = plan * P.out_stride;
+    rng_key = pcg_hash(plans[ib]);
+    rng_counter = 0u;
+    initial_state();
+    let prefix = plans[ib + 1u];
+    for (var k = 0u; k < prefix; k++) {
+        let a = plans[ib + 2u + k];
+        apply(a & 63u, a >> 6u, false, 0u);
+        outs[ob + 3u + k] = a;
+    }
+    let all = full_mask(P.n_subtasks);
+    var count = prefix;
+    var stuck = false;
+    while !stuck && any(st_scheduled != all) {
+        var ready = vec2<u32>(0u, 0u);
+        var rest = all & ~st_scheduled;
+        while !is_zero(rest) {
+            let j = lowest(rest);
+            rest = clear_lowest(rest);
+            if is_zero(subtask(j).predecessors & ~st_scheduled) {
+                ready = ready | bit(j);
+            }
+        }
+        if is_zero(ready) {
+            stuck = true; // a precedence cycle (the host rejects those): never spin
+        } else {
+            let j = nth_set_bit(ready, rng_below(countOneBits(ready.x) + countOneBits(ready.y)));
+            let s = subtask(j);
+            var g = 0u;
+            if rng_next_f32() < P.epsilon {
+                g = s.group_start + rng_below(s.group_count);
+            } else {
+                g = earliest_group(j);
+            }
+            apply(j, g, false, 0u);
+            outs[ob + 3u + count] = pack(j, g);
+            count = count + 1u;
+        }
+    }
+    outs[ob + 2u] = bitcast<u32>(average_makespan());
+}
+
+var<workgroup> losses: array<f32, MAX_SAMPLES>;
+var<workgroup> sorted: array<f32, MAX_SAMPLES>;
+
+/// The z-sample evaluation of `simulate_plan` and `cvar`, one workgroup per plan.
+@compute @workgroup_size(64)
+fn evaluate(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) lane: u32,
+) {
+    let plan = wid.x;
+    if plan >= P.n_plans {
+        return;
+    }
+    let ob = plan * P.out_stride;
+    let z = P.samples;
+    for (var s = lane; s < z; s += LANES) {
+        losses[s] = sample_loss(ob, s);
+    }
+    workgroupBarrier();
+    // Rank by counting: larger losses first, ties by sample index (any order of equal values
+    // gives the same sums).
+    for (var s = lane; s < z; s += LANES) {
+        let l = losses[s];
+        var rank = 0u;
+        for (var i = 0u; i < z; i++) {
+            let o = losses[i];
+            if o > l || (o == l && i < s) {
+                rank = rank + 1u;
+            }
+        }
+        sorted[rank] = l;
+    }
+    workgroupBarrier();
+    if lane == 0u {
+        var total = 0.0;
+        for (var i = 0u; i < z; i++) {
+            total = total + losses[i];
+        }
+        let mean = total / f32(max(z, 1u));
+        let k = max(P.alpha * f32(z), 0x1p-126f);
+        let whole = min(u32(floor(k)), z);
+        var sum = 0.0;
+        for (var i = 0u; i < whole; i++) {
+            sum = sum + sorted[i];
+        }
+        if whole < z {
+            sum = sum + xmul(k - f32(whole), sorted[whole]);
+        }
+        outs[ob] = bitcast<u32>(sum / k);
+        outs[ob + 1u] = bitcast<u32>(mean);
+    }
+}
+
+/// The sampled average makespan of the completed plan whose result record starts at `ob`.
+fn sample_loss(ob: u32, s: u32) -> f32 {
+    initial_state();
+    for (var k = 0u; k < P.n_subtasks; k++) {
+        let a = outs[ob + 3u + k];
+        apply(a & 63u, a >> 6u, true, s);
+    }
+    return average_makespan();
+}
+
+/// `evaluate` for software adapters, first half: one invocation per workgroup, one workgroup
+/// per (sample, plan); each writes its loss to `scratch`.
+@compute @workgroup_size(1)
+fn evaluate_single(@builtin(workgroup_id) wid: vec3<u32>) {
+    let s = wid.x;
+    let plan = wid.y;
+    if plan >= P.n_plans || s >= P.samples {
+        return;
+    }
+    scratch[plan * P.samples + s] = sample_loss(plan * P.out_stride, s);
+}
+
+/// `evaluate` for software adapters, second half: per plan, ranks the losses by counting,
+/// writes them sorted after the losses, and sums the CVaR tail and the mean as `evaluate` does.
+@compute @workgroup_size(1)
+fn reduce_single(@builtin(workgroup_id) wid: vec3<u32>) {
+    let plan = wid.x;
+    if plan >= P.n_plans {
+        return;
+    }
+    let z = P.samples;
+    let base = plan * z;
+    let sorted_base = P.n_plans * z + base;
+    for (var s = 0u; s < z; s++) {
+        let l = scratch[base + s];
+        var rank = 0u;
+        for (var i = 0u; i < z; i++) {
+            let o = scratch[base + i];
+            if o > l || (o == l && i < s) {
+                rank = rank + 1u;
+            }
+        }
+        scratch[sorted_base + rank] = l;
+    }
+    var total = 0.0;
+    for (var i = 0u; i < z; i++) {
+        total = total + scratch[base + i];
+    }
+    let mean = total / f32(max(z, 1u));
+    let k = max(P.alpha * f32(z), 0x1p-126f);
+    let whole = min(u32(floor(k)), z);
+    var sum = 0.0;
+    for (var i = 0u; i < whole; i++) {
+        sum = sum + scratch[sorted_base + i];
+    }
+    if whole < z {
+        sum = sum + xmul(k - f32(whole), scratch[sorted_base + whole]);
+    }
+    let ob = plan * P.out_stride;
+    outs[ob] = bitcast<u32>(sum / k);
+    outs[ob + 1u] = bitcast<u32>(mean);
+}
+
+/// Test probe (not used by the backend's batches): per query `robot, x, y, free, target,
+/// sample (0xffffffff: none)` in `plans`, writes `arrival(..)` and the obstacle-aware distance
+/// from (x, y) to the target's first step position (`ObstacleMap::distance_from`) to `outs`.
+@compute @workgroup_size(64)
+fn probe(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if i >= P.n_plans {
+        return;
+    }
+    let b = i * P.in_stride;
+    let n = plans[b];
+    let p = vec2<f32>(bitcast<f32>(plans[b + 1u]), bitcast<f32>(plans[b + 2u]));
+    let free = bitcast<f32>(plans[b + 3u]);
+    let m = plans[b + 4u];
+    let s = plans[b + 5u];
+    var offset = vec2<f32>(0.0, 0.0);
+    if s != 0xffffffffu {
+        offset = sample_offset(s, m);
+    }
+    let o = i * P.out_stride;
+    outs[o] = bitcast<u32>(arrival(n, p, free, m, offset));
+    from_source(p);
+    outs[o + 1u] = bitcast<u32>(distance_from(target_at(m, 0u, offset)));
+}

@@ -1,0 +1,333 @@
+//! `umbrella bridge …`: the online loop live against a robot bus.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use lcm_bridge::types::umbrella::RunInfo;
+use lcm_bridge::{BodyMap, Clock, LcmLink, LinkConfig};
+
+use crate::SearchArgs;
+
+/// The buses the planner can sit on.
+#[derive(Subcommand)]
+pub enum BridgeCmd {
+    /// LCM: mocap frames in (Drake's optitrack_frame_t or umbrella.body_pose_t), per-robot
+    /// dispatches out, the task API (submit/cancel/query) and planner status on the bus.
+    Lcm(LcmArgs),
+}
+
+/// `umbrella bridge lcm`.
+#[derive(clap::Args)]
+pub struct LcmArgs {
+    #[command(flatten)]
+    search: SearchArgs,
+    /// LCM URL, e.g. udpm://239.255.76.67:7667?ttl=0 (default: $LCM_DEFAULT_URL, else that).
+    #[arg(long, default_value = "")]
+    url: String,
+    /// Body map (TOML: [[body]] id/name → robot/target). Default: robots are bodies 1..N in
+    /// scene order, then the moving targets; each body is also named after its robot/target.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Time base: `wall` steps the loop at the scene's dt in real time; `mocap` steps it by
+    /// the mocap messages' utime (a simulator can then run faster than real time, lock-stepped
+    /// on the planner_status_t sent after every step).
+    #[arg(long, default_value = "wall", value_parser = ["wall", "mocap"])]
+    clock: String,
+    /// Seconds without a pose before a body is stale (reported; its robot is held).
+    #[arg(long, default_value_t = 1.0)]
+    stale_after: f64,
+    /// Re-send every robot's dispatch at least this often, seconds.
+    #[arg(long, default_value_t = 1.0)]
+    dispatch_period: f64,
+    /// planner_status_t period with the wall clock, seconds (mocap clock: every step).
+    #[arg(long, default_value_t = 1.0)]
+    status_period: f64,
+    /// Mocap clock: give up when no mocap message arrives for this many seconds.
+    #[arg(long, default_value_t = 30.0)]
+    idle_timeout: f64,
+    /// Stop the mission after this mission time, seconds.
+    #[arg(long, default_value_t = 1000.0)]
+    max_time: f64,
+    /// Output directory for the Gantt chart and summary.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+}
+
+/// Runs a `bridge` subcommand.
+pub fn run(cmd: BridgeCmd) -> Result<()> {
+    match cmd {
+        BridgeCmd::Lcm(args) => lcm(args),
+    }
+}
+
+fn link_config(args: &LcmArgs, backend: String) -> Result<LinkConfig> {
+    if !(args.max_time > 0.0) {
+        bail!("--max-time must be positive");
+    }
+    if !(args.idle_timeout > 0.0 && args.idle_timeout.is_finite()) {
+        bail!("--idle-timeout must be a positive number of seconds");
+    }
+    let cfg = LinkConfig {
+        clock: args.clock.parse::<Clock>()?,
+        stale_after: args.stale_after,
+        dispatch_period: args.dispatch_period,
+        status_period: args.status_period,
+        idle_timeout: Duration::from_secs_f64(args.idle_timeout),
+        backend,
+    };
+    // "stale_after must be …" → "--stale-after must be …"
+    cfg.validate()
+        .map_err(|e| anyhow!("--{}", e.to_string().replace('_', "-")))?;
+    Ok(cfg)
+}
+
+fn lcm(args: LcmArgs) -> Result<()> {
+    let mut scenario = crate::load_scene(&args.search.scene)?;
+    let mut opts = crate::options(&mut scenario, &args.search)?;
+    opts.max_time = args.max_time;
+    let (map, map_toml) = match &args.map {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read the map file {}", p.display()))?;
+            let map = BodyMap::from_toml_str(&text, &p.display().to_string(), &scenario)?;
+            (map, text)
+        }
+        None => (BodyMap::default_for(&scenario), String::new()),
+    };
+    let scene_toml = match planner::scene::builtin_source(&args.search.scene) {
+        Some(text) => text.to_string(),
+        None => std::fs::read_to_string(&args.search.scene)
+            .with_context(|| format!("cannot re-read the scene file {}", args.search.scene))?,
+    };
+    let run_info = RunInfo {
+        utime: 0,
+        scene: scenario.name.clone(),
+        scene_toml,
+        map_toml,
+        argv: serde_json::to_string(&std::env::args().skip(1).collect::<Vec<_>>())?,
+    };
+    let backend = crate::backend(&args.search.backend);
+    let cfg = link_config(&args, backend.name())?;
+    let clock = cfg.clock;
+    let mut link = LcmLink::connect(&args.url, &scenario, map, cfg)
+        .with_context(|| format!("cannot open LCM URL `{}`", args.url))?;
+    link.set_run_info(run_info);
+    let mut planner = crate::predict_cmd::online_planner(
+        &scenario,
+        backend.as_ref(),
+        opts,
+        args.search.predictor.as_deref(),
+    )?;
+
+    let bar = if args.search.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done")
+            .map_err(|e| anyhow!("{e}"))?,
+    );
+    // Notices go above the bar on a terminal, else (and with --json) to stderr.
+    let say = {
+        let bar = bar.clone();
+        move |m: String| {
+            if bar.is_hidden() {
+                eprintln!("{m}");
+            } else {
+                bar.println(m);
+            }
+        }
+    };
+    let notices = say.clone();
+    link.set_notifier(Box::new(move |m| notices(format!("note: {m}"))));
+    say(format!(
+        "bridge lcm: scene {}, {:?} clock, {} mapped bodies: {}",
+        scenario.name,
+        clock,
+        link.map().bodies.len(),
+        link.map()
+            .bodies
+            .iter()
+            .map(|b| format!("{} → {}", b.describe(), b.label))
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+    let report = planner
+        .run(&mut link, &mut |p| {
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
+            bar.set_message(format!("{:5.1} s, η* = {:.1} s", p.time, p.eta));
+        })
+        .map_err(|e| anyhow!(e))?;
+    link.finish(&report)?;
+    bar.finish_and_clear();
+
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let gantt_path = args.out.join("gantt.svg");
+    crate::gantt::draw(&scenario, &report, &gantt_path)?;
+    let mut summary = crate::summary_json(&report, &gantt_path);
+    summary["tasks"] = serde_json::to_value(link.tasks())?;
+    summary["link"] = serde_json::to_value(link.stats())?;
+    std::fs::write(
+        args.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
+    if args.search.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        crate::print_report(&report, &gantt_path);
+        for t in link.tasks() {
+            println!(
+                "  task id {:3} {:10} {:?}{}",
+                t.id,
+                t.name,
+                t.state,
+                if t.message.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}", t.message)
+                }
+            );
+        }
+    }
+    Ok(())
+}
+
+/// `umbrella replay FILE.lcmlog`: rebuilds the bridge from the log's `umbrella.run_info_t` (scene,
+/// body map, arguments), runs the online loop offline on the log's mocap frames and task
+/// requests (mocap clock, CPU backend), writes the summary and Gantt chart to `out`, and fails
+/// when a mocap-clock run's dispatches differ from the logged ones.
+pub fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
+    let info = lcm_bridge::replay::read_run_info(file)?.ok_or_else(|| {
+        anyhow!(
+            "{}: no {} message; replay needs a log recorded while `umbrella bridge lcm` ran",
+            file.display(),
+            lcm_bridge::channels::RUN_INFO
+        )
+    })?;
+    let argv: Vec<String> = serde_json::from_str(&info.argv).with_context(|| {
+        format!(
+            "{}: the recorded arguments are not a JSON list of strings",
+            file.display()
+        )
+    })?;
+    let cli =
+        crate::Cli::try_parse_from(std::iter::once("umbrella".to_string()).chain(argv.clone()))
+            .map_err(|e| {
+                anyhow!(
+                    "{}: cannot rebuild the bridge from its recorded arguments {argv:?}: {}",
+                    file.display(),
+                    e.to_string().lines().next().unwrap_or("")
+                )
+            })?;
+    let Some(crate::Command::Bridge {
+        bus: BridgeCmd::Lcm(args),
+    }) = cli.command
+    else {
+        bail!(
+            "{}: the log was not made by `umbrella bridge lcm` (arguments {argv:?})",
+            file.display()
+        );
+    };
+    let origin = format!(
+        "{} (scene `{}` recorded in the log)",
+        file.display(),
+        info.scene
+    );
+    let mut scenario = planner::scene::Scenario::from_toml_str(&info.scene_toml, &origin)?;
+    let mut opts = crate::options(&mut scenario, &args.search)?;
+    let duration = lcm_bridge::replay::log_duration(file)?;
+    opts.max_time = args.max_time.min(duration);
+    let map = if info.map_toml.is_empty() {
+        BodyMap::default_for(&scenario)
+    } else {
+        BodyMap::from_toml_str(&info.map_toml, &origin, &scenario)?
+    };
+    let live_clock = args.clock.parse::<Clock>()?;
+    if live_clock == Clock::Wall {
+        eprintln!(
+            "note: the run used the wall clock; the replay steps on the frames' utime, so its \
+             decisions may differ"
+        );
+    }
+    if opts.mcts.max_iterations.is_none() {
+        eprintln!(
+            "note: the run had no iteration cap (--iterations 0): its searches stopped on wall \
+             time, so the replay may take other decisions"
+        );
+    }
+    if args.search.backend != "cpu" {
+        eprintln!(
+            "note: the run used --backend {}; the replay runs on the CPU backend",
+            args.search.backend
+        );
+    }
+    let backend = gpu_rollouts::CpuBackend;
+    let cfg = link_config(&args, gpu_rollouts::Backend::name(&backend))?;
+    let mut planner = crate::predict_cmd::online_planner(
+        &scenario,
+        &backend,
+        opts,
+        args.search.predictor.as_deref(),
+    )?;
+    let bar = if json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} replay t = {msg} [{bar:30}] {pos}/{len} subtasks")
+            .map_err(|e| anyhow!("{e}"))?,
+    );
+    let (report, check) =
+        lcm_bridge::replay_log(file, &scenario, map, cfg, &mut planner, &mut |p| {
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
+            bar.set_message(format!("{:5.1} s", p.time));
+        })?;
+    bar.finish_and_clear();
+
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let gantt_path = out.join("gantt.svg");
+    crate::gantt::draw(&scenario, &report, &gantt_path)?;
+    let mut summary = crate::summary_json(&report, &gantt_path);
+    summary["replay_of"] = serde_json::json!(file.display().to_string());
+    summary["replay_check"] = serde_json::to_value(&check)?;
+    summary["identical"] = serde_json::json!(check.identical());
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        crate::print_report(&report, &gantt_path);
+        println!(
+            "replay of {}: {} logged dispatches; per robot (logged/replayed steps): {}",
+            file.display(),
+            check.logged_dispatches,
+            check
+                .robots
+                .iter()
+                .map(|(r, a, b, same)| format!(
+                    "{r} {a}/{b}{}",
+                    if *same { "" } else { " DIFFERS" }
+                ))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    if live_clock == Clock::Mocap && !check.identical() {
+        bail!(
+            "replay of {} diverged from the logged dispatches ({} logged)",
+            file.display(),
+            check.logged_dispatches
+        );
+    }
+    Ok(())
+}

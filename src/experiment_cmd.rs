@@ -1,0 +1,312 @@
+//! `umbrella compare`, `umbrella scale` and `umbrella convergence`: the paper's experiments.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, anyhow, bail};
+use clap::Args;
+use gpu_rollouts::CpuBackend;
+use indicatif::{ProgressBar, ProgressStyle};
+use planner::baselines::Method;
+use planner::experiments::{self, CompareOptions, Mode};
+use planner::scene::Scenario;
+use plotters::prelude::*;
+
+/// Options of `umbrella compare`.
+#[derive(Args)]
+pub struct CompareArgs {
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "scene-1")]
+    scene: String,
+    /// Number of sampled worlds.
+    #[arg(long, default_value_t = 500)]
+    samples: usize,
+    /// Methods (comma-separated): Ours, NU, NTP, MILP, BnB, Ours-G, Ours-P10, CS.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "Ours,NU,NTP,MILP,BnB,Ours-G,Ours-P10,CS"
+    )]
+    methods: Vec<String>,
+    /// Search budget per planning call, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    budget: f64,
+    /// Iterations per search (0 = time budget only).
+    #[arg(long, default_value_t = 200)]
+    iterations: usize,
+    /// Plan once at t = 0 (`t0`) or run the online loop (`online`).
+    #[arg(long, default_value = "t0", value_parser = ["t0", "online"])]
+    mode: String,
+    /// Base seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Options of `umbrella scale`.
+#[derive(Args)]
+pub struct ScaleArgs {
+    /// Base scene.
+    #[arg(long, default_value = "scene-1")]
+    scene: String,
+    /// Search budget per configuration, seconds (convergence is measured within it).
+    #[arg(long, default_value_t = 30.0)]
+    budget: f64,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+    /// Only these robots-per-type counts (comma-separated); default 4,8,12.
+    #[arg(long, value_delimiter = ',')]
+    robots: Option<Vec<usize>>,
+}
+
+/// Options of `umbrella convergence`.
+#[derive(Args)]
+pub struct ConvergenceArgs {
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "scene-1")]
+    scene: String,
+    /// Search budget per curve, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    budget: f64,
+    /// Output directory for convergence.svg and convergence.csv.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+}
+
+fn bar(len: u64, hidden: bool) -> Result<ProgressBar> {
+    let bar = if hidden {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{msg:10} [{bar:30}] {pos}/{len} ({eta})")
+            .map_err(|e| anyhow!("{e}"))?,
+    );
+    Ok(bar)
+}
+
+/// Runs `umbrella compare`.
+pub fn compare(args: CompareArgs) -> Result<()> {
+    let scenario = Scenario::load(&args.scene)?;
+    let methods = args
+        .methods
+        .iter()
+        .map(|m| Method::parse(m).ok_or_else(|| anyhow!("--methods: unknown method `{m}` (known: Ours, NU, NTP, MILP, BnB, Ours-G, Ours-P10, CS)")))
+        .collect::<Result<Vec<_>>>()?;
+    if args.samples == 0 {
+        bail!("--samples must be at least 1");
+    }
+    let mode = if args.mode == "online" {
+        Mode::Online
+    } else {
+        Mode::T0
+    };
+    let opts = CompareOptions {
+        methods: methods.clone(),
+        samples: args.samples,
+        mode,
+        seed: args.seed,
+        run: experiments::search_options(
+            &scenario,
+            args.budget,
+            (args.iterations > 0).then_some(args.iterations),
+        ),
+    };
+    let runs = methods
+        .iter()
+        .filter(|m| mode == Mode::Online || !m.online_only())
+        .count();
+    let progress = bar((runs * args.samples) as u64, args.json)?;
+    progress.set_message(args.mode.clone());
+    let rows = experiments::compare(&scenario, &CpuBackend, &opts, &|| progress.inc(1))
+        .map_err(|e| anyhow!(e))?;
+    progress.finish_and_clear();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "scene": scenario.name, "mode": args.mode, "samples": args.samples, "methods": rows })
+            )?
+        );
+        return Ok(());
+    }
+    println!(
+        "{} ({} mode, {} samples): average makespan per method",
+        scenario.name, args.mode, args.samples
+    );
+    println!(
+        "{:10} {:>9} {:>10} {:>10} {:>10} {:>9}",
+        "method", "mean [s]", "var [s²]", "first [s]", "conv. [s]", "complete"
+    );
+    for r in &rows {
+        println!(
+            "{:10} {:9.2} {:10.2} {:10.3} {:10.3} {:>4}/{:<4}",
+            r.name, r.mean, r.variance, r.first_solution_s, r.convergence_s, r.completed, r.samples
+        );
+    }
+    Ok(())
+}
+
+/// Runs `umbrella scale`.
+pub fn scale(args: ScaleArgs) -> Result<()> {
+    let base = Scenario::load(&args.scene)?;
+    let run = experiments::search_options(&base, args.budget, None);
+    let robots = args.robots.unwrap_or_else(|| vec![4, 8, 12]);
+    let mut points: Vec<(usize, usize, usize)> = Vec::new();
+    for &k in &robots {
+        for f in [8, 12, 16] {
+            points.push((k, f, 3));
+        }
+        for m in [6, 9] {
+            points.push((k, 16, m));
+        }
+    }
+    let progress = bar(points.len() as u64, args.json)?;
+    progress.set_message("scale");
+    let mut rows = Vec::new();
+    for (k, f, m) in points {
+        rows.push(
+            experiments::scale_point(&base, &CpuBackend, k, f, m, &run).map_err(|e| anyhow!(e))?,
+        );
+        progress.inc(1);
+    }
+    progress.finish_and_clear();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "budget_s": args.budget, "rows": rows })
+            )?
+        );
+        return Ok(());
+    }
+    println!(
+        "Table II: time to first solution, convergence (last improvement of η* by > 0.5 % within {} s)",
+        args.budget
+    );
+    println!(
+        "{:>14} {:>3} {:>3} {:>9} {:>10} {:>10} {:>8} {:>8}",
+        "(Gf,Gs,U)", "F", "M", "subtasks", "first [s]", "conv. [s]", "η* [s]", "nodes"
+    );
+    for r in &rows {
+        println!(
+            "{:>14} {:3} {:3} {:9} {:10.3} {:10.3} {:8.1} {:8}",
+            format!("({0},{0},{0})", r.per_type),
+            r.tasks,
+            r.targets,
+            r.subtasks,
+            r.first_solution_s,
+            r.convergence_s,
+            r.eta,
+            r.nodes
+        );
+    }
+    Ok(())
+}
+
+/// Runs `umbrella convergence`.
+pub fn convergence(args: ConvergenceArgs) -> Result<()> {
+    let scenario = Scenario::load(&args.scene)?;
+    let run = experiments::search_options(&scenario, args.budget, None);
+    let curves = experiments::convergence(&scenario, &CpuBackend, &run, &[0.0, 0.3, 0.6, 1.0])
+        .map_err(|e| anyhow!(e))?;
+    std::fs::create_dir_all(&args.out)?;
+    let mut csv = String::from("epsilon,zeta,time_s,eta\n");
+    for c in &curves {
+        for (t, e) in &c.points {
+            csv.push_str(&format!("{},{},{t:.6},{e:.4}\n", c.epsilon, c.zeta));
+        }
+    }
+    std::fs::write(args.out.join("convergence.csv"), csv)?;
+    let svg = args.out.join("convergence.svg");
+    draw(&curves, args.budget, &svg)?;
+    for c in &curves {
+        let last = c.points.last().map_or(f64::NAN, |p| p.1);
+        println!(
+            "ε = {:.1}, ζ filter {:3}: η* = {last:.1} s, {} nodes, converged at {:.2} s",
+            c.epsilon,
+            if c.zeta { "on" } else { "off" },
+            c.nodes,
+            c.convergence_s
+        );
+    }
+    println!(
+        "wrote {} and {}",
+        svg.display(),
+        args.out.join("convergence.csv").display()
+    );
+    Ok(())
+}
+
+fn draw(
+    curves: &[experiments::ConvergenceCurve],
+    budget: f64,
+    path: &std::path::Path,
+) -> Result<()> {
+    let root = SVGBackend::new(path, (900, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let (lo, hi) = curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| p.1))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), e| {
+            (a.min(e), b.max(e))
+        });
+    let (lo, hi) = if lo.is_finite() {
+        (lo * 0.95, hi * 1.05)
+    } else {
+        (0.0, 1.0)
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "CP-MCTS convergence at t = 0 (η* over search time)",
+            ("sans-serif", 18),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..budget.max(1e-3), lo..hi)
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("search time [s]")
+        .y_desc("η* [s]")
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    for (i, c) in curves.iter().enumerate() {
+        let colour = Palette99::pick(i).to_rgba();
+        let mut pts: Vec<(f64, f64)> = Vec::new();
+        for w in c.points.windows(2) {
+            pts.push(w[0]);
+            pts.push((w[1].0, w[0].1));
+        }
+        if let Some(&last) = c.points.last() {
+            pts.push(last);
+            pts.push((budget, last.1));
+        }
+        let style = if c.zeta {
+            colour.stroke_width(2)
+        } else {
+            colour.stroke_width(1)
+        };
+        chart
+            .draw_series(LineSeries::new(pts, style))
+            .map_err(|e| anyhow!("{e}"))?
+            .label(format!(
+                "ε = {:.1}, ζ {}",
+                c.epsilon,
+                if c.zeta { "on" } else { "off" }
+            ))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+    }
+    chart
+        .configure_series_labels()
+        .border_style(BLACK)
+        .background_style(WHITE)
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    root.present().map_err(|e| anyhow!("{e}"))?;
+    Ok(())
+}

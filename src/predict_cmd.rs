@@ -1,0 +1,667 @@
+//! `umbrella predict train|eval|plot|data|shift`, and the predictor choice of `plan`/`run`.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::Subcommand;
+use gpu_rollouts::Backend;
+use indicatif::{ProgressBar, ProgressStyle};
+use planner::online::{OnlinePlanner, RunOptions, SimWorld};
+use planner::plan::InitialPlan;
+use planner::predict::dataset::{DATASET_SIZE, DEFAULT_DATA_SEED};
+use planner::predict::eval::{
+    EvalOptions, evaluate_scene, score_table, shift_experiment, shift_times,
+};
+use planner::predict::shipped::{PredictorChoice, Selected, WEIGHTS_DIR, select, weights_path};
+use planner::predict::{
+    DataSet, Layout, Predictor, RegionRule, RnnKind, Split, TrainOptions, rnn::ShippedCalibration,
+};
+use planner::scene::{Scenario, builtin_names};
+use plotters::prelude::*;
+
+#[derive(Subcommand)]
+pub enum PredictCmd {
+    /// Train LSTM and GRU predictors for every moving target of a scene on D_tra, calibrate
+    /// normalised radii at the scene's δ on D_cal, and write `<out>/<scene>/<kind>.safetensors`.
+    Train {
+        /// Scene name or TOML file (`all`: every embedded scene).
+        #[arg(long, default_value = "scene-1")]
+        scene: String,
+        /// Which networks.
+        #[arg(long, default_value = "both", value_parser = ["lstm", "gru", "both"])]
+        kind: String,
+        /// Output directory.
+        #[arg(long, default_value = WEIGHTS_DIR)]
+        out: PathBuf,
+        /// Training seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Epochs (overrides the shipped setting).
+        #[arg(long)]
+        epochs: Option<usize>,
+        /// Hidden units (overrides the shipped setting).
+        #[arg(long)]
+        hidden: Option<usize>,
+        /// D_tra trajectories used (at most 1000).
+        #[arg(long)]
+        trajectories: Option<usize>,
+    },
+    /// Evaluate a predictor on fresh test trajectories: ADE, FDE, mean radius and joint
+    /// coverage of both region rules, per target.
+    Eval {
+        #[command(flatten)]
+        model: ModelArgs,
+        /// Failure probability δ.
+        #[arg(long, default_value_t = 0.15)]
+        delta: f64,
+        /// Seed of the fresh test trajectories.
+        #[arg(long, default_value_t = 1)]
+        test_seed: u64,
+        /// Test trajectories per target.
+        #[arg(long, default_value_t = 500)]
+        test_count: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Draw predicted and true trajectories with their regions (SVG).
+    Plot {
+        #[command(flatten)]
+        model: ModelArgs,
+        /// Prediction time, s.
+        #[arg(long, default_value_t = 30.0)]
+        time: f64,
+        /// Test trajectories per target.
+        #[arg(long, default_value_t = 3)]
+        count: usize,
+        /// Seed of the test trajectories.
+        #[arg(long, default_value_t = 1)]
+        test_seed: u64,
+        /// Output SVG (default out/predict-<scene>.svg).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Write D_tra and D_cal of every moving target as CSV (format in planner::predict::dataset).
+    Data {
+        /// Scene name or TOML file.
+        #[arg(long, default_value = "scene-1")]
+        scene: String,
+        /// Output directory.
+        #[arg(long, default_value = "out/datasets")]
+        out: PathBuf,
+        /// Base seed.
+        #[arg(long, default_value_t = DEFAULT_DATA_SEED)]
+        seed: u64,
+        /// Trajectories per set (D_tra and D_cal have 1000; a prefix of fewer is the same).
+        #[arg(long, default_value_t = DATASET_SIZE)]
+        count: usize,
+    },
+    /// Distribution shift: realised coverage of fixed vs adaptive (ACI) regions on targets
+    /// faster than in training.
+    Shift {
+        #[command(flatten)]
+        model: ModelArgs,
+        /// Failure probability δ.
+        #[arg(long, default_value_t = 0.15)]
+        delta: f64,
+        /// ACI step size γ.
+        #[arg(long, default_value_t = 0.05)]
+        gamma: f64,
+        /// Speed multiplier of the test targets.
+        #[arg(long, default_value_t = 1.1)]
+        speed_factor: f64,
+        /// Test trajectories per target.
+        #[arg(long, default_value_t = 600)]
+        count: usize,
+        /// Region rule.
+        #[arg(long, default_value = "normalized", value_parser = ["normalized", "union-bound"])]
+        rule: String,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Scene and predictor options.
+#[derive(clap::Args)]
+pub struct ModelArgs {
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "scene-1")]
+    scene: String,
+    /// Predictor.
+    #[arg(long, default_value = "lstm", value_parser = ["lstm", "gru", "cv"])]
+    predictor: String,
+    /// Load weights from this directory (`<dir>/<scene>/<kind>.safetensors`) instead of the
+    /// shipped ones.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+}
+
+fn choice(name: &str) -> Result<PredictorChoice> {
+    name.parse().map_err(|e: String| anyhow!(e))
+}
+
+impl ModelArgs {
+    fn load(&self) -> Result<(Scenario, Selected)> {
+        let scenario = Scenario::load(&self.scene)?;
+        let sel = select(
+            &scenario,
+            Some(choice(&self.predictor)?),
+            self.weights.as_deref(),
+        )?;
+        Ok((scenario, sel))
+    }
+}
+
+pub fn run(cmd: PredictCmd) -> Result<()> {
+    match cmd {
+        PredictCmd::Train {
+            scene,
+            kind,
+            out,
+            seed,
+            epochs,
+            hidden,
+            trajectories,
+        } => {
+            let scenes: Vec<String> = if scene == "all" {
+                builtin_names().into_iter().map(String::from).collect()
+            } else {
+                vec![scene]
+            };
+            let kinds = match kind.as_str() {
+                "lstm" => vec![RnnKind::Lstm],
+                "gru" => vec![RnnKind::Gru],
+                _ => vec![RnnKind::Lstm, RnnKind::Gru],
+            };
+            for name in &scenes {
+                let scenario = Scenario::load(name)?;
+                for &k in &kinds {
+                    let mut opts = TrainOptions::shipped(k);
+                    opts.seed = seed;
+                    if let Some(e) = epochs {
+                        opts.epochs = e;
+                    }
+                    if let Some(h) = hidden {
+                        opts.hidden = h;
+                    }
+                    if let Some(n) = trajectories {
+                        opts.trajectories = n;
+                    }
+                    train(&scenario, &opts, &out)?;
+                }
+            }
+            Ok(())
+        }
+        PredictCmd::Eval {
+            model,
+            delta,
+            test_seed,
+            test_count,
+            json,
+        } => {
+            if !(delta > 0.0 && delta < 1.0) {
+                bail!("--delta {delta}: must be in (0, 1)");
+            }
+            if test_count == 0 {
+                bail!("--test-count: must be at least 1");
+            }
+            let (scenario, sel) = model.load()?;
+            eprintln!("{}", sel.description);
+            let opts = EvalOptions {
+                delta,
+                test_seed,
+                test_count,
+                ..EvalOptions::default()
+            };
+            let bar = spinner(json);
+            let rows = evaluate_scene(&scenario, sel.predictor.as_ref(), &opts, &mut |name| {
+                bar.set_message(format!("calibrating and testing target {name}"));
+            })?;
+            bar.finish_and_clear();
+            if json {
+                let v = serde_json::json!({
+                    "scene": scenario.name,
+                    "predictor": sel.predictor.name(),
+                    "delta": delta,
+                    "test_seed": test_seed,
+                    "test_count": test_count,
+                    "calibration_size": DATASET_SIZE,
+                    "targets": rows,
+                });
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                println!(
+                    "{} / {}: δ = {delta}, {test_count} test trajectories per target (seed \
+                     {test_seed}), K = {DATASET_SIZE}, prediction every 10 s over the first horizon",
+                    scenario.name,
+                    sel.predictor.name()
+                );
+                println!(
+                    "target      ADE [m]   FDE [m]  cov(union) cov(norm)  radius(union) radius(norm)"
+                );
+                for r in &rows {
+                    println!(
+                        "{:8} {:9.2} {:9.2} {:10.3} {:9.3} {:14} {:12.2}",
+                        r.name,
+                        r.ade,
+                        r.fde,
+                        r.coverage,
+                        r.coverage_normalized,
+                        fmt_radius(r.mean_radius),
+                        r.mean_radius_normalized
+                    );
+                }
+            }
+            Ok(())
+        }
+        PredictCmd::Plot {
+            model,
+            time,
+            count,
+            test_seed,
+            out,
+        } => {
+            let (scenario, sel) = model.load()?;
+            let layout = Layout::for_scenario(&scenario);
+            if !(time >= 0.0) || (time / layout.dt).round() as usize >= layout.max_history {
+                bail!(
+                    "--time {time}: must be in [0, {}] s",
+                    (layout.max_history - 1) as f64 * layout.dt
+                );
+            }
+            eprintln!("{}", sel.description);
+            let out =
+                out.unwrap_or_else(|| PathBuf::from(format!("out/predict-{}.svg", scenario.name)));
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create {}", dir.display()))?;
+            }
+            plot(
+                &scenario,
+                sel.predictor.as_ref(),
+                time,
+                count,
+                test_seed,
+                &out,
+            )?;
+            println!("plot: {}", out.display());
+            Ok(())
+        }
+        PredictCmd::Data {
+            scene,
+            out,
+            seed,
+            count,
+        } => {
+            let scenario = Scenario::load(&scene)?;
+            let dir = out.join(&scenario.name);
+            std::fs::create_dir_all(&dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+            for m in 0..scenario.targets.len() {
+                if scenario.targets[m].is_static() {
+                    continue;
+                }
+                for split in [Split::Train, Split::Calibration] {
+                    let d = DataSet::generate(&scenario, m, split, count, seed);
+                    let path = dir.join(format!("{}-{}.csv", d.target, split.tag()));
+                    d.write(&path)?;
+                    println!("{}: {} trajectories", path.display(), d.trajectories.len());
+                }
+            }
+            Ok(())
+        }
+        PredictCmd::Shift {
+            model,
+            delta,
+            gamma,
+            speed_factor,
+            count,
+            rule,
+            json,
+        } => {
+            let valid =
+                delta > 0.0 && delta < 1.0 && gamma > 0.0 && speed_factor > 0.0 && count > 0;
+            if !valid {
+                bail!("need 0 < --delta < 1, --gamma > 0, --speed-factor > 0, --count ≥ 1");
+            }
+            let rule = if rule == "union-bound" {
+                RegionRule::UnionBound
+            } else {
+                RegionRule::Normalized
+            };
+            let (scenario, sel) = model.load()?;
+            eprintln!("{}", sel.description);
+            let layout = Layout::for_scenario(&scenario);
+            let times = shift_times(&layout);
+            let mut rows = Vec::new();
+            for m in (0..scenario.targets.len()).filter(|&m| !scenario.targets[m].is_static()) {
+                let r = shift_experiment(
+                    &scenario,
+                    sel.predictor.as_ref(),
+                    m,
+                    rule,
+                    delta,
+                    gamma,
+                    speed_factor,
+                    count,
+                    1,
+                    &times,
+                )?;
+                rows.push(serde_json::json!({
+                    "name": scenario.targets[m].name,
+                    "fixed": r.fixed,
+                    "adaptive": r.adaptive,
+                    "final_delta": r.final_delta,
+                }));
+                if !json {
+                    println!(
+                        "{:6} fixed {:.3}  adaptive {:.3}  (target {:.3}, final δ_t {:.3})",
+                        scenario.targets[m].name,
+                        r.fixed,
+                        r.adaptive,
+                        1.0 - delta,
+                        r.final_delta
+                    );
+                }
+            }
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&serde_json::json!({
+                        "scene": scenario.name, "predictor": sel.predictor.name(),
+                        "rule": rule.name(), "delta": delta, "gamma": gamma,
+                        "speed_factor": speed_factor, "targets": rows,
+                    }))?
+                );
+            }
+            Ok(())
+        }
+    }
+}
+
+fn fmt_radius(r: f64) -> String {
+    if r.is_finite() {
+        format!("{r:.2}")
+    } else {
+        "∞".into()
+    }
+}
+
+fn spinner(hidden: bool) -> ProgressBar {
+    let bar = if hidden {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new_spinner()
+    };
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    bar
+}
+
+fn train(scenario: &Scenario, opts: &TrainOptions, out: &Path) -> Result<()> {
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix} [{bar:30}] {pos}/{len} steps, {msg} ({elapsed}, eta {eta})",
+        )
+        .map_err(|e| anyhow!("{e}"))?,
+    );
+    // Ctrl-C ends the process; weights are written atomically at the end, so an interrupted
+    // run leaves the previous files intact.
+    let stop = AtomicBool::new(false);
+    let started = std::time::Instant::now();
+    let mut model = planner::predict::rnn::train_scene(scenario, opts, &stop, &mut |p| {
+        bar.set_length(p.steps as u64);
+        bar.set_position(p.step as u64);
+        bar.set_prefix(format!(
+            "{} {} target {} ({}/{})",
+            scenario.name,
+            opts.kind.name(),
+            p.target,
+            p.target_index + 1,
+            p.targets
+        ));
+        bar.set_message(format!(
+            "epoch {}/{}, loss {:.4}",
+            p.epoch, p.epochs, p.loss
+        ));
+    })?;
+    bar.finish_and_clear();
+    let trained = started.elapsed().as_secs_f64();
+    // Calibrate normalised radii at the scene's δ on D_cal for the online loop.
+    let layout = Layout::for_scenario(scenario);
+    let delta = scenario.params.delta;
+    let mut targets = Vec::new();
+    for m in 0..scenario.targets.len() {
+        if scenario.targets[m].is_static() {
+            targets.push(planner::predict::Calibration {
+                rule: RegionRule::Normalized,
+                delta,
+                horizon: layout.horizon,
+                times: layout.times.clone(),
+                radii: vec![vec![0.0; layout.horizon]; layout.times.len()],
+            });
+            continue;
+        }
+        let table = score_table(
+            scenario,
+            &model,
+            m,
+            DATASET_SIZE,
+            opts.data_seed,
+            &layout.times,
+        )?;
+        targets.push(table.calibration(RegionRule::Normalized, delta));
+    }
+    model.set_calibration(ShippedCalibration {
+        rule: RegionRule::Normalized,
+        delta,
+        size: DATASET_SIZE,
+        targets,
+    });
+    let path = weights_path(out, &scenario.name, opts.kind);
+    model.save(&path, &scenario.name)?;
+    println!(
+        "{} {}: trained in {trained:.1} s, calibrated in {:.1} s → {}",
+        scenario.name,
+        opts.kind.name(),
+        started.elapsed().as_secs_f64() - trained,
+        path.display()
+    );
+    Ok(())
+}
+
+/// Says which predictor a successful `plan`/`run` used: on stdout after the text output, on
+/// stderr with `--json` (stdout is the JSON document then).
+pub fn say(note: &str, json: bool) {
+    if json {
+        eprintln!("{note}");
+    } else {
+        println!("{note}");
+    }
+}
+
+/// The online planner of `plan`/`run` with the chosen predictor (default: the shipped LSTM
+/// when the scene has one, else constant velocity).
+pub fn online_planner<'a>(
+    scenario: &'a Scenario,
+    backend: &'a dyn Backend,
+    opts: RunOptions,
+    predictor: Option<&str>,
+) -> Result<OnlinePlanner<'a>> {
+    Ok(online_planner_noted(scenario, backend, opts, predictor)?.0)
+}
+
+/// [`online_planner`] and a line saying which predictor it uses (for [`say`]).
+pub fn online_planner_noted<'a>(
+    scenario: &'a Scenario,
+    backend: &'a dyn Backend,
+    opts: RunOptions,
+    predictor: Option<&str>,
+) -> Result<(OnlinePlanner<'a>, String)> {
+    let choice = predictor.map(choice).transpose()?;
+    let sel = select(scenario, choice, None)?;
+    let note = sel.description.clone();
+    let planner =
+        OnlinePlanner::with_selected(scenario, backend, sel, opts).map_err(|e| anyhow!(e))?;
+    Ok((planner, note))
+}
+
+/// `planner::plan::initial_plan` with the chosen predictor, and a line saying which.
+pub fn initial_plan(
+    scenario: &Scenario,
+    backend: &dyn Backend,
+    opts: &RunOptions,
+    predictor: Option<&str>,
+) -> Result<(InitialPlan, String)> {
+    let mut world = SimWorld::new(
+        scenario,
+        scenario.params.seed,
+        planner::online::horizon_steps(scenario) + 1,
+        Vec::new(),
+    );
+    let (mut planner, note) = online_planner_noted(scenario, backend, opts.clone(), predictor)?;
+    let (pp, result) = planner.initial_search(&mut world).map_err(|e| anyhow!(e))?;
+    let plan = InitialPlan {
+        scene: scenario.name.clone(),
+        eta: result.eta as f64,
+        mean: result.mean as f64,
+        nodes: result.nodes,
+        iterations: result.iterations,
+        simulations: result.simulations,
+        first_solution_s: result.first_solution.as_secs_f64(),
+        last_improvement_s: result.last_improvement.as_secs_f64(),
+        search_s: result.elapsed.as_secs_f64(),
+        respects_poset: planner::plan::respects_poset(&pp, &result),
+        robots: planner::plan::robot_plans(scenario, &pp, &result, &planner.mission),
+    };
+    Ok((plan, note))
+}
+
+const COLORS: [RGBColor; 4] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+];
+
+fn plot(
+    scenario: &Scenario,
+    predictor: &dyn Predictor,
+    time: f64,
+    count: usize,
+    test_seed: u64,
+    out: &Path,
+) -> Result<()> {
+    let layout = Layout::for_scenario(scenario);
+    let t = (time / layout.dt).round() as usize;
+    let w = &scenario.workspace;
+    let root = SVGBackend::new(out, (900, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!(
+                "{}: {} predictions at t = {time} s with normalised regions (δ = {})",
+                scenario.name,
+                predictor.name(),
+                scenario.params.delta
+            ),
+            ("sans-serif", 16),
+        )
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(40)
+        .build_cartesian_2d(w.min.x..w.max.x, w.min.y..w.max.y)
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("x [m]")
+        .y_desc("y [m]")
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    for o in &scenario.obstacles {
+        let pts: Vec<(f64, f64)> = o.polygon.iter().map(|p| (p.x, p.y)).collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                pts,
+                RGBColor(200, 200, 200).filled(),
+            )))
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    let block = layout.block;
+    for (c, m) in (0..scenario.targets.len())
+        .filter(|&m| !scenario.targets[m].is_static())
+        .enumerate()
+    {
+        let color = COLORS[c % COLORS.len()];
+        let table = score_table(
+            scenario,
+            predictor,
+            m,
+            DATASET_SIZE,
+            DEFAULT_DATA_SEED,
+            &[t],
+        )?;
+        let radii = table.radii(0, RegionRule::Normalized, scenario.params.delta);
+        let test = DataSet::generate(scenario, m, Split::Test(test_seed), count, 0);
+        for (i, y) in test.trajectories.iter().enumerate() {
+            let hist = &y[..=t.min(y.len() - 1)];
+            let pred = predictor.predict(m, hist, layout.horizon)?;
+            let future: Vec<(f64, f64)> = y[t..(t + layout.horizon + 1).min(y.len())]
+                .iter()
+                .map(|p| (p.x, p.y))
+                .collect();
+            let past: Vec<(f64, f64)> = hist.iter().map(|p| (p.x, p.y)).collect();
+            for (h, p) in pred.iter().enumerate().skip(block - 1).step_by(block) {
+                let r = radii[h];
+                if r.is_finite() {
+                    let ring: Vec<(f64, f64)> = (0..=24)
+                        .map(|k| {
+                            let a = k as f64 / 24.0 * std::f64::consts::TAU;
+                            (p.x + r * a.cos(), p.y + r * a.sin())
+                        })
+                        .collect();
+                    chart
+                        .draw_series(std::iter::once(Polygon::new(
+                            ring,
+                            color.mix(0.06).filled(),
+                        )))
+                        .map_err(|e| anyhow!("{e}"))?;
+                }
+            }
+            let origin = hist[hist.len() - 1];
+            let pred_line: Vec<(f64, f64)> = std::iter::once((origin.x, origin.y))
+                .chain(pred.iter().map(|p| (p.x, p.y)))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(past, BLACK.mix(0.6).stroke_width(1)))
+                .map_err(|e| anyhow!("{e}"))?;
+            let truth = chart
+                .draw_series(LineSeries::new(future, color.stroke_width(2)))
+                .map_err(|e| anyhow!("{e}"))?;
+            if i == 0 {
+                let name = scenario.targets[m].name.clone();
+                truth
+                    .label(format!("{name}: truth (solid), prediction (dashed)"))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            }
+            chart
+                .draw_series(DashedLineSeries::new(
+                    pred_line,
+                    6,
+                    4,
+                    color.stroke_width(2),
+                ))
+                .map_err(|e| anyhow!("{e}"))?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    root.present().map_err(|e| anyhow!("{e}"))?;
+    Ok(())
+}

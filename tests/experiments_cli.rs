@@ -1,0 +1,147 @@
+//! `umbrella compare|scale|convergence` end to end, on small budgets.
+
+use std::process::Command;
+
+use serde_json::Value;
+
+fn umbrella(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .args(args)
+        .output()
+        .expect("umbrella runs")
+}
+
+fn json(args: &[&str]) -> Value {
+    let o = umbrella(args);
+    assert!(
+        o.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("JSON")
+}
+
+#[test]
+fn compare_t0_reports_every_requested_method() {
+    let v = json(&[
+        "compare",
+        "--scene",
+        "lab",
+        "--samples",
+        "6",
+        "--methods",
+        "Ours,NU,NTP,BnB",
+        "--iterations",
+        "20",
+        "--json",
+    ]);
+    let methods = v["methods"].as_array().expect("methods");
+    let names: Vec<&str> = methods
+        .iter()
+        .map(|m| m["name"].as_str().expect("name"))
+        .collect();
+    assert_eq!(names, vec!["Ours", "NU", "NTP", "BnB"]);
+    for m in methods {
+        for key in ["mean", "variance", "first_solution_s", "convergence_s"] {
+            assert!(m[key].as_f64().is_some_and(f64::is_finite), "{key} in {m}");
+        }
+        assert_eq!(m["completed"], 6);
+        assert!(m["mean"].as_f64().expect("mean") > 0.0);
+    }
+    // Same seed, same table.
+    let again = json(&[
+        "compare",
+        "--scene",
+        "lab",
+        "--samples",
+        "6",
+        "--methods",
+        "Ours,NU,NTP,BnB",
+        "--iterations",
+        "20",
+        "--json",
+    ]);
+    for (a, b) in methods
+        .iter()
+        .zip(again["methods"].as_array().expect("methods"))
+    {
+        assert_eq!(a["mean"], b["mean"]);
+        assert_eq!(a["variance"], b["variance"]);
+    }
+}
+
+#[test]
+fn compare_online_runs_the_loop_per_sample() {
+    let v = json(&[
+        "compare",
+        "--scene",
+        "lab",
+        "--samples",
+        "2",
+        "--methods",
+        "Ours,Ours-P10,CS",
+        "--mode",
+        "online",
+        "--iterations",
+        "10",
+        "--json",
+    ]);
+    let methods = v["methods"].as_array().expect("methods");
+    assert_eq!(methods.len(), 3);
+    for m in methods {
+        assert_eq!(m["completed"], 2, "{m}");
+    }
+}
+
+#[test]
+fn unknown_methods_are_rejected() {
+    let o = umbrella(&["compare", "--methods", "Ours,Magic"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown method `Magic`"));
+}
+
+#[test]
+fn convergence_writes_svg_and_csv() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let o = umbrella(&[
+        "convergence",
+        "--scene",
+        "lab",
+        "--budget",
+        "0.2",
+        "--out",
+        dir.path().to_str().expect("path"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(dir.path().join("convergence.csv")).expect("csv");
+    assert!(csv.starts_with("epsilon,zeta,time_s,eta\n"));
+    for eps in ["0,", "0.3,", "0.6,", "1,"] {
+        assert!(
+            csv.lines().any(|l| l.starts_with(eps)),
+            "curve for ε = {eps} missing"
+        );
+    }
+    assert!(
+        std::fs::read_to_string(dir.path().join("convergence.svg"))
+            .expect("svg")
+            .contains("<svg")
+    );
+}
+
+#[test]
+fn scale_runs_a_scaled_scene() {
+    let v = json(&["scale", "--robots", "4", "--budget", "0.3", "--json"]);
+    let rows = v["rows"].as_array().expect("rows");
+    assert_eq!(
+        rows.len(),
+        5,
+        "F ∈ {{8, 12, 16}} with M = 3, and M ∈ {{6, 9}} with F = 16"
+    );
+    for r in rows {
+        assert!(
+            r["first_solution_s"].as_f64().expect("first")
+                <= r["convergence_s"].as_f64().expect("conv") + 1e-9
+        );
+        assert!(r["subtasks"].as_u64().expect("subtasks") >= r["tasks"].as_u64().expect("tasks"));
+    }
+}

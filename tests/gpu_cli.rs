@@ -1,0 +1,204 @@
+//! The `umbrella` binary with the wgpu backend: an online run on scene-1, the rollout
+//! benchmark's JSON, the environment override and the CPU fallback without an adapter.
+//!
+//! Needs a GPU adapter (Mesa lavapipe is enough) for the first two tests: they fail when `CI`
+//! is set and print "skipped: …" otherwise.
+
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn umbrella(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_umbrella"));
+    c.args(args).env_remove("UMBRELLA_BACKEND");
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("the umbrella binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Whether a GPU adapter exists; panics in CI when it does not.
+fn have_gpu() -> bool {
+    match gpu_adapter() {
+        Ok(()) => true,
+        Err(e) => {
+            if std::env::var_os("CI").is_some() {
+                panic!("CI needs a GPU adapter (mesa-vulkan-drivers) for the GPU CLI tests: {e}");
+            }
+            eprintln!("skipped: {e}");
+            false
+        }
+    }
+}
+
+/// Asks the binary itself: the rollout benchmark with `--backend gpu` fails without an adapter.
+fn gpu_adapter() -> Result<(), String> {
+    let o = umbrella(
+        &[
+            "bench",
+            "rollouts",
+            "--backend",
+            "gpu",
+            "--batch",
+            "1",
+            "--z",
+            "1",
+            "--repeat",
+            "1",
+            "--json",
+        ],
+        &[],
+    );
+    if o.status.success() {
+        Ok(())
+    } else {
+        Err(stderr(&o).trim().to_string())
+    }
+}
+
+#[test]
+fn an_online_run_on_the_gpu_completes_with_the_trace_accepted() {
+    if !have_gpu() {
+        return;
+    }
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().to_str().expect("utf-8 path");
+    let o = umbrella(
+        &[
+            "run",
+            "--backend",
+            "gpu",
+            "--scene",
+            "scene-1",
+            "--json",
+            "--out",
+            out,
+        ],
+        &[],
+    );
+    assert!(o.status.success(), "run failed: {}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("rollouts on the GPU"),
+        "the GPU backend was not used: {err}"
+    );
+    assert!(
+        !err.contains("continuing on the CPU"),
+        "the GPU failed: {err}"
+    );
+    let summary: Value = serde_json::from_slice(&o.stdout).expect("JSON summary");
+    assert_eq!(summary["trace_accepted"], true, "{summary}");
+    assert_eq!(summary["subtasks_completed"], summary["subtasks_total"]);
+    assert!(summary["subtasks_total"].as_u64().unwrap_or(0) > 0);
+}
+
+#[test]
+fn the_rollout_benchmark_reports_its_json_keys_on_both_backends() {
+    if !have_gpu() {
+        return;
+    }
+    for backend in ["cpu", "gpu"] {
+        let o = umbrella(
+            &[
+                "bench",
+                "rollouts",
+                "--scene",
+                "scene-1",
+                "--backend",
+                backend,
+                "--batch",
+                "64,128",
+                "--z",
+                "50",
+                "--repeat",
+                "1",
+                "--json",
+            ],
+            &[],
+        );
+        assert!(o.status.success(), "{backend}: {}", stderr(&o));
+        let rows: Vec<Value> = String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+            .collect();
+        assert_eq!(rows.len(), 2, "one row per batch size");
+        for (row, batch) in rows.iter().zip([64, 128]) {
+            for key in [
+                "backend",
+                "adapter",
+                "batch",
+                "z",
+                "simulations_per_second",
+                "gpu_ms",
+                "wall_ms",
+            ] {
+                assert!(row.get(key).is_some(), "{backend}: no `{key}` in {row}");
+            }
+            assert_eq!(row["backend"], backend);
+            assert_eq!(row["batch"], batch);
+            assert_eq!(row["z"], 50);
+            assert!(row["simulations_per_second"].as_f64().unwrap_or(0.0) > 0.0);
+            assert!(row["wall_ms"].as_f64().unwrap_or(0.0) > 0.0);
+            if backend == "cpu" {
+                assert!(row["gpu_ms"].is_null(), "the CPU has no kernel time: {row}");
+            }
+        }
+    }
+}
+
+#[test]
+fn without_an_adapter_gpu_falls_back_to_the_cpu_with_a_message() {
+    // No Direct3D 12 exists on Linux: with WGPU_BACKEND=dx12 wgpu sees no adapter at all.
+    if cfg!(windows) {
+        eprintln!("skipped: Windows has DX12");
+        return;
+    }
+    let o = umbrella(
+        &["plan", "--backend", "gpu", "--iterations", "5", "--json"],
+        &[("WGPU_BACKEND", "dx12")],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("no GPU adapter") && err.contains("falling back to the CPU backend"),
+        "{err}"
+    );
+    let plan: Value = serde_json::from_slice(&o.stdout).expect("plan JSON");
+    assert!(plan["eta"].as_f64().is_some_and(f64::is_finite), "{plan}");
+    // The benchmark refuses instead: it must not measure the CPU under the GPU's name.
+    let o = umbrella(
+        &["bench", "rollouts", "--backend", "gpu", "--batch", "1"],
+        &[("WGPU_BACKEND", "dx12")],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("no GPU adapter"), "{}", stderr(&o));
+}
+
+#[test]
+fn the_environment_overrides_the_flag_and_bad_values_are_named() {
+    let o = umbrella(
+        &["plan", "--backend", "gpu", "--iterations", "5", "--json"],
+        &[("UMBRELLA_BACKEND", "cpu")],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("UMBRELLA_BACKEND=cpu overrides --backend gpu"),
+        "{err}"
+    );
+    assert!(!err.contains("rollouts on the GPU"), "{err}");
+    let o = umbrella(
+        &["plan", "--iterations", "5", "--json"],
+        &[("UMBRELLA_BACKEND", "tpu")],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("UMBRELLA_BACKEND: unknown backend `tpu`"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -1,0 +1,258 @@
+//! End-to-end tests of run recording: `umbrella run` writes `run.mcap`, plots and a summary;
+//! Python's official `mcap` reader decodes every channel and agrees with the summary;
+//! `umbrella replay` reproduces the run (and exits non-zero on a tampered copy);
+//! `umbrella report` regenerates the outputs; damaged input gives a clear error.
+//!
+//! The Python peer (`mcap`, from scripts/install-test-deps.sh) is required under `CI`; without
+//! it the Python checks print "skipped: …" elsewhere.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn umbrella(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .args(args)
+        .output()
+        .expect("the umbrella binary runs")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+fn ok(args: &[&str]) -> Output {
+    let o = umbrella(args);
+    assert!(
+        o.status.success(),
+        "{args:?} failed: {}{}",
+        text(&o.stdout),
+        text(&o.stderr)
+    );
+    o
+}
+
+/// A scene-1 run into `dir` (iteration cap 40: fast and machine-independent).
+fn recorded_run(dir: &Path, extra: &[&str]) -> Value {
+    let out = dir.to_str().unwrap();
+    let mut args = vec![
+        "run",
+        "--iterations",
+        "40",
+        "--predictor",
+        "cv",
+        "--json",
+        "--out",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    let o = ok(&args);
+    serde_json::from_slice(&o.stdout).expect("summary JSON on stdout")
+}
+
+fn python_mcap() -> Option<PathBuf> {
+    let found = Command::new("python3")
+        .args(["-c", "import mcap.reader, mcap.writer"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if found {
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py"))
+    } else if std::env::var_os("CI").is_some() {
+        panic!("Python `mcap` is missing (scripts/install-test-deps.sh installs it)");
+    } else {
+        eprintln!("skipped: Python `mcap` not installed (run scripts/install-test-deps.sh)");
+        None
+    }
+}
+
+fn python(script: &Path, args: &[&Path]) -> Output {
+    Command::new("python3")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("python3 runs")
+}
+
+#[test]
+fn run_records_every_channel_and_python_mcap_agrees_with_the_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let summary = recorded_run(dir.path(), &["--fail", "Gf2@40"]);
+    for f in [
+        "run.mcap",
+        "gantt.svg",
+        "gantt.png",
+        "trajectories.svg",
+        "trajectories.png",
+        "summary.json",
+    ] {
+        let p = dir.path().join(f);
+        assert!(p.metadata().is_ok_and(|m| m.len() > 100), "{f} written");
+    }
+    let on_disk: Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
+    assert_eq!(on_disk, summary, "stdout and summary.json agree");
+    let messages = summary["recording"]["messages"].as_object().unwrap();
+    assert_eq!(messages.len(), 12, "every channel listed: {messages:?}");
+    assert_eq!(summary["recording"]["messages"]["/umbrella/report"], 1);
+    assert_eq!(summary["failures"][0][0], "Gf2");
+
+    let Some(py) = python_mcap() else { return };
+    let o = python(
+        &py.join("check_mcap.py"),
+        &[
+            &dir.path().join("run.mcap"),
+            &dir.path().join("summary.json"),
+        ],
+    );
+    assert!(
+        o.status.success(),
+        "Python check failed: {}{}",
+        text(&o.stdout),
+        text(&o.stderr)
+    );
+    assert!(text(&o.stdout).starts_with("ok: "), "{}", text(&o.stdout));
+}
+
+#[test]
+fn replay_reproduces_a_recorded_run_and_fails_on_a_tampered_copy() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let summary = recorded_run(&run_dir, &["--fail", "U4@70"]);
+    let file = run_dir.join("run.mcap");
+    let replay_dir = dir.path().join("replay");
+    let o = ok(&[
+        "replay",
+        file.to_str().unwrap(),
+        "--out",
+        replay_dir.to_str().unwrap(),
+        "--json",
+    ]);
+    let outcome: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(outcome["divergence_count"], 0, "{outcome:#}");
+    assert_eq!(
+        outcome["replans"].as_u64().unwrap() as usize,
+        summary["replans"].as_array().unwrap().len()
+    );
+    assert_eq!(
+        outcome["steps"],
+        summary["recording"]["messages"]["/umbrella/observation"]
+    );
+    // The replay leaves its own recording and the same plan outcome.
+    let replayed: Value =
+        serde_json::from_slice(&std::fs::read(replay_dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(replayed["average_makespan"], summary["average_makespan"]);
+    assert_eq!(replayed["executed"], summary["executed"]);
+    assert!(replay_dir.join("run.mcap").exists());
+
+    let Some(py) = python_mcap() else { return };
+    let tampered = dir.path().join("tampered.mcap");
+    let o = python(&py.join("tamper_mcap.py"), &[&file, &tampered]);
+    assert!(o.status.success(), "tamper: {}", text(&o.stderr));
+    let o = umbrella(&[
+        "replay",
+        tampered.to_str().unwrap(),
+        "--out",
+        dir.path().join("replay2").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "a divergence exits non-zero");
+    let (out, err) = (text(&o.stdout), text(&o.stderr));
+    assert!(
+        out.contains("1 DIFFERENCES") && out.contains("event differs in nodes"),
+        "{out}"
+    );
+    assert!(err.contains("diverged"), "{err}");
+}
+
+#[test]
+fn report_regenerates_plots_and_summary_from_the_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    recorded_run(dir.path(), &[]);
+    let original = std::fs::read(dir.path().join("summary.json")).unwrap();
+    for f in [
+        "gantt.svg",
+        "gantt.png",
+        "trajectories.svg",
+        "trajectories.png",
+        "summary.json",
+    ] {
+        std::fs::remove_file(dir.path().join(f)).unwrap();
+    }
+    ok(&["report", dir.path().to_str().unwrap()]);
+    let again = std::fs::read(dir.path().join("summary.json")).unwrap();
+    let (a, b): (Value, Value) = (
+        serde_json::from_slice(&original).unwrap(),
+        serde_json::from_slice(&again).unwrap(),
+    );
+    assert_eq!(a, b, "the regenerated summary equals the run's");
+    for f in [
+        "gantt.svg",
+        "gantt.png",
+        "trajectories.svg",
+        "trajectories.png",
+    ] {
+        assert!(dir.path().join(f).exists(), "{f} regenerated");
+    }
+}
+
+/// Exit code 2, one line on stderr containing every needle, no panic.
+fn assert_clear_error(args: &[&str], needles: &[&str]) {
+    let o = umbrella(args);
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
+    }
+}
+
+#[test]
+fn damaged_or_foreign_input_gives_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    recorded_run(dir.path(), &[]);
+    let bytes = std::fs::read(dir.path().join("run.mcap")).unwrap();
+
+    let cut_dir = dir.path().join("cut");
+    std::fs::create_dir_all(&cut_dir).unwrap();
+    let cut = cut_dir.join("run.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let cut_s = cut.to_str().unwrap();
+    let out = dir.path().join("o").to_str().unwrap().to_string();
+    assert_clear_error(&["replay", cut_s, "--out", &out], &[cut_s, "truncated"]);
+    assert_clear_error(
+        &["report", cut_dir.to_str().unwrap()],
+        &[cut_s, "truncated"],
+    );
+
+    let junk = dir.path().join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap at all").unwrap();
+    let junk_s = junk.to_str().unwrap();
+    assert_clear_error(
+        &["replay", junk_s, "--out", &out],
+        &[junk_s, "not an MCAP file"],
+    );
+    assert_clear_error(&["report", junk_s], &[junk_s, "not an MCAP file"]);
+
+    let mut flipped = bytes.clone();
+    let mid = flipped.len() / 2;
+    for b in &mut flipped[mid..mid + 64] {
+        *b ^= 0xA5;
+    }
+    let bad = dir.path().join("flipped.mcap");
+    std::fs::write(&bad, &flipped).unwrap();
+    let bad_s = bad.to_str().unwrap();
+    assert_clear_error(&["report", bad_s], &[bad_s]);
+
+    for other in ["run.txt", "run.csv", "run"] {
+        let p = dir.path().join(other);
+        std::fs::write(&p, b"x").unwrap();
+        assert_clear_error(
+            &["replay", p.to_str().unwrap()],
+            &["unsupported recording format"],
+        );
+    }
+    assert_clear_error(
+        &["report", dir.path().join("nowhere").to_str().unwrap()],
+        &["nowhere"],
+    );
+}
