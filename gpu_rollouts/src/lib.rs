@@ -14,6 +14,7 @@
 pub mod geometry;
 pub mod problem;
 pub mod sim;
+pub mod testgen;
 pub mod wgpu_backend;
 
 pub use geometry::ObstacleMap;
@@ -23,8 +24,8 @@ pub use problem::{
 };
 pub use sim::PlanOutcome;
 pub use wgpu_backend::{
-    ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Selected, WgpuBackend, WgpuOptions,
-    select_backend,
+    ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Kernels, Selected, WgpuBackend,
+    WgpuOptions, select_backend,
 };
 
 use rayon::prelude::*;

@@ -76,6 +76,24 @@ pub struct WgpuOptions {
     pub max_chunk: Option<usize>,
     /// How long one chunk may take before the device counts as hung.
     pub timeout: Duration,
+    /// Which kernel set to run.
+    pub kernels: Kernels,
+    /// Check the kernels against the CPU reference at start-up (a few small random batches)
+    /// and fall back (wide → single-lane → CPU) on a mismatch. See [`WgpuBackend::self_check`].
+    pub self_check: bool,
+}
+
+/// The kernel sets of `shaders/rollouts.wgsl`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Kernels {
+    /// Single-lane kernels on software adapters (lavapipe), wide ones elsewhere;
+    /// `UMBRELLA_GPU_WIDE=1` forces the wide ones everywhere.
+    #[default]
+    Auto,
+    /// One workgroup per plan with lanes over the samples.
+    Wide,
+    /// One invocation per workgroup (what software rasterisers run correctly).
+    SingleLane,
 }
 
 impl Default for WgpuOptions {
@@ -85,6 +103,8 @@ impl Default for WgpuOptions {
             ring: 3,
             max_chunk: None,
             timeout: Duration::from_secs(120),
+            kernels: Kernels::Auto,
+            self_check: true,
         }
     }
 }
@@ -114,6 +134,7 @@ pub struct WgpuBackend {
     failure: Arc<Mutex<Option<String>>>,
     stats: Mutex<GpuStats>,
     warned: Mutex<bool>,
+    self_check: String,
 }
 
 impl std::fmt::Debug for WgpuBackend {
@@ -230,17 +251,52 @@ impl WgpuBackend {
         }
         // Software adapters (llvmpipe) run one invocation per workgroup (see `rollout_single`
         // in the WGSL); `UMBRELLA_GPU_WIDE=1` forces the wide kernels there too.
-        let single = info.device_type == wgpu::DeviceType::Cpu
-            && std::env::var_os("UMBRELLA_GPU_WIDE").is_none();
-        let gpu = Gpu::new(device, queue, timestamps, single, options);
+        let single = match options.kernels {
+            Kernels::Auto => {
+                info.device_type == wgpu::DeviceType::Cpu
+                    && std::env::var_os("UMBRELLA_GPU_WIDE").is_none()
+            }
+            Kernels::Wide => false,
+            Kernels::SingleLane => true,
+        };
+        let check = options.self_check;
+        let mut gpu = Gpu::new(device, queue, timestamps, single, options);
+        let (usable, self_check) = if check {
+            checked_kernels(&mut gpu, &failure)
+        } else {
+            (true, "not run".to_string())
+        };
+        if !usable {
+            eprintln!("warning: GPU `{name}`: {self_check}");
+            let mut f = failure.lock().unwrap_or_else(|e| e.into_inner());
+            f.get_or_insert(self_check.clone());
+        } else if self_check.contains("failed") {
+            eprintln!("note: GPU `{name}`: {self_check}");
+        }
         Ok(WgpuBackend {
             adapter: name,
             adapter_info: info,
-            gpu: Mutex::new(Some(gpu)),
+            gpu: Mutex::new(usable.then_some(gpu)),
             failure,
             stats: Mutex::new(GpuStats::default()),
             warned: Mutex::new(false),
+            self_check,
         })
+    }
+
+    /// The kernel set in use: `wide`, `single-lane`, or `none` once the device was given up
+    /// (batches then run on the CPU).
+    pub fn kernels(&self) -> &'static str {
+        match self.lock_gpu().as_ref() {
+            Some(g) if g.single_lane => "single-lane",
+            Some(_) => "wide",
+            None => "none",
+        }
+    }
+
+    /// What the start-up self-check found: which kernels passed, or why they were replaced.
+    pub fn self_check(&self) -> &str {
+        &self.self_check
     }
 
     /// The adapter's name and graphics API, e.g. `llvmpipe (LLVM 19.1.7, 256 bits) (Vulkan)`.
@@ -352,6 +408,77 @@ impl WgpuBackend {
             *warned = true;
         }
     }
+}
+
+/// Problems in the start-up self-check (odd seeds use a cluttered obstacle map).
+const SELF_CHECK_PROBLEMS: u32 = 4;
+
+/// Runs the self-check and falls back from wide to single-lane kernels when it fails; returns
+/// whether the device is usable and what happened.
+fn checked_kernels(gpu: &mut Gpu, failure: &Mutex<Option<String>>) -> (bool, String) {
+    let first = if gpu.single_lane {
+        "single-lane"
+    } else {
+        "wide"
+    };
+    match self_check_kernels(gpu, failure) {
+        Ok(n) => (
+            true,
+            format!("{first} kernels passed the start-up self-check ({n} plans)"),
+        ),
+        Err(why) if !gpu.single_lane && failure_of(failure).is_none() => {
+            gpu.single_lane = true;
+            match self_check_kernels(gpu, failure) {
+                Ok(n) => (
+                    true,
+                    format!(
+                        "wide kernels failed the start-up self-check ({why}); the single-lane \
+                         kernels passed ({n} plans) and are used"
+                    ),
+                ),
+                Err(why2) => (
+                    false,
+                    format!(
+                        "the start-up self-check failed for the wide kernels ({why}) and the \
+                         single-lane ones ({why2}); batches run on the CPU backend"
+                    ),
+                ),
+            }
+        }
+        Err(why) => (
+            false,
+            format!(
+                "{first} kernels failed the start-up self-check ({why}); batches run on the \
+                 CPU backend"
+            ),
+        ),
+    }
+}
+
+fn failure_of(failure: &Mutex<Option<String>>) -> Option<String> {
+    failure.lock().unwrap_or_else(|e| e.into_inner()).clone()
+}
+
+/// The kernels against the CPU reference on [`SELF_CHECK_PROBLEMS`] small random batches;
+/// returns the plans checked or the first difference.
+fn self_check_kernels(gpu: &mut Gpu, failure: &Mutex<Option<String>>) -> Result<usize, String> {
+    let mut plans_checked = 0;
+    for seed in 0..SELF_CHECK_PROBLEMS {
+        let mut problem = crate::testgen::random_problem(0x5e1f_0000 + seed, 16);
+        if seed % 2 == 1 {
+            problem.obstacles = crate::testgen::cluttered_map(seed);
+        }
+        let plans = crate::testgen::random_plans(&problem, seed, 16);
+        let want = CpuBackend
+            .run(&problem, &plans)
+            .map_err(|e| e.to_string())?;
+        let (got, _, _) = gpu.run(&problem, &plans, failure)?;
+        if let Some(d) = crate::testgen::first_difference(&want, &got, 1e-4) {
+            return Err(format!("problem {seed}: {d}"));
+        }
+        plans_checked += plans.len();
+    }
+    Ok(plans_checked)
 }
 
 /// Why the GPU cannot take this problem (it then runs on the CPU).

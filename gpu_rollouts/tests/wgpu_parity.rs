@@ -9,10 +9,10 @@
 
 use std::sync::OnceLock;
 
-use gpu_rollouts::sim::Stream;
+use gpu_rollouts::testgen::{Rng, cluttered_map, random_plans, random_problem};
 use gpu_rollouts::{
-    ArrivalQuery, Assignment, Backend, CpuBackend, ObstacleMap, PlanOutcome, PlanRequest, Problem,
-    RobotState, SubtaskSpec, TargetTrack, WgpuBackend, WgpuOptions,
+    ArrivalQuery, Assignment, Backend, CpuBackend, PlanOutcome, PlanRequest, WgpuBackend,
+    WgpuOptions,
 };
 
 /// Relative tolerance on CVaR and makespans.
@@ -47,180 +47,6 @@ fn gpu_with(options: WgpuOptions) -> Option<WgpuBackend> {
             None
         }
     }
-}
-
-struct Rng(Stream);
-
-impl Rng {
-    fn f(&mut self) -> f32 {
-        self.0.next_f32()
-    }
-    fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.f()
-    }
-    fn below(&mut self, n: u32) -> u32 {
-        self.0.below(n)
-    }
-}
-
-fn square(cx: f32, cy: f32, h: f32) -> Vec<[f32; 2]> {
-    vec![
-        [cx - h, cy - h],
-        [cx + h, cy - h],
-        [cx + h, cy + h],
-        [cx - h, cy + h],
-    ]
-}
-
-/// A random problem: moving targets with growing radii, ground robots and UAVs, a random
-/// precedence DAG, exclusions, several groups per subtask, obstacles and z samples.
-fn random_problem(seed: u32, samples: u32) -> Problem {
-    let mut r = Rng(Stream::new(seed));
-    let n_robots = 1 + r.below(8) as usize;
-    let n_targets = 1 + r.below(4) as usize;
-    let n_subtasks = 1 + r.below(12) as usize;
-    let steps = 80 + r.below(200) as usize;
-    let dt = [0.5f32, 1.0, 2.0][r.below(3) as usize];
-    let robots: Vec<RobotState> = (0..n_robots)
-        .map(|_| RobotState {
-            speed: r.range(1.0, 6.0),
-            ground: r.f() < 0.5,
-            position: [r.range(0.0, 200.0), r.range(0.0, 200.0)],
-            free_at: if r.f() < 0.3 { r.range(0.0, 20.0) } else { 0.0 },
-        })
-        .collect();
-    let targets: Vec<TargetTrack> = (0..n_targets)
-        .map(|_| {
-            let speed = if r.f() < 0.3 { 0.0 } else { r.range(0.2, 2.0) };
-            let heading = r.range(0.0, std::f32::consts::TAU);
-            let mut p = [r.range(0.0, 200.0), r.range(0.0, 200.0)];
-            let mut path = Vec::with_capacity(steps);
-            let mut radius = Vec::with_capacity(steps);
-            for h in 0..steps {
-                path.push(p);
-                radius.push(if speed > 0.0 {
-                    0.5 + 0.05 * h as f32
-                } else {
-                    0.0
-                });
-                let turn = heading + 0.3 * (h as f32 * 0.05).sin();
-                p = [
-                    p[0] + speed * dt * turn.cos(),
-                    p[1] + speed * dt * turn.sin(),
-                ];
-            }
-            TargetTrack {
-                path,
-                radius,
-                max_speed: speed * 1.5,
-            }
-        })
-        .collect();
-    let mut groups = Vec::new();
-    let mut subtasks = Vec::new();
-    for j in 0..n_subtasks {
-        let count = 1 + r.below(4);
-        let start = groups.len() as u32;
-        for _ in 0..count {
-            let mut mask = 0u64;
-            let size = 1 + r.below(2.min(n_robots as u32));
-            for _ in 0..size {
-                mask |= 1 << r.below(n_robots as u32);
-            }
-            groups.push(mask);
-        }
-        let mut predecessors = 0u64;
-        for i in 0..j {
-            if r.f() < 0.2 {
-                predecessors |= 1 << i;
-            }
-        }
-        subtasks.push(SubtaskSpec {
-            target: r.below(n_targets as u32),
-            duration: r.range(1.0, 15.0),
-            weight: r.range(0.5, 2.0),
-            earliest_start: if r.f() < 0.2 { r.range(0.0, 30.0) } else { 0.0 },
-            predecessors,
-            exclusive: 0,
-            group_start: start,
-            group_count: count,
-        });
-    }
-    for i in 0..n_subtasks {
-        for j in (i + 1)..n_subtasks {
-            if r.f() < 0.15 {
-                subtasks[i].exclusive |= 1 << j;
-                subtasks[j].exclusive |= 1 << i;
-            }
-        }
-    }
-    let polygons: Vec<Vec<[f32; 2]>> = (0..r.below(4))
-        .map(|_| {
-            square(
-                r.range(30.0, 170.0),
-                r.range(30.0, 170.0),
-                r.range(3.0, 20.0),
-            )
-        })
-        .collect();
-    let sample_offsets = (0..samples as usize * n_targets)
-        .map(|_| {
-            loop {
-                let o = [r.range(-1.0, 1.0), r.range(-1.0, 1.0)];
-                if o[0] * o[0] + o[1] * o[1] <= 1.0 {
-                    break o;
-                }
-            }
-        })
-        .collect();
-    Problem {
-        t0: if r.f() < 0.5 {
-            0.0
-        } else {
-            r.range(0.0, 100.0)
-        },
-        dt,
-        proximity: r.range(0.5, 3.0),
-        robots,
-        subtasks,
-        groups,
-        targets,
-        obstacles: ObstacleMap::new(&polygons, 0.5),
-        sample_offsets,
-        samples,
-        alpha: [0.05f32, 0.1, 0.25, 1.0][r.below(4) as usize],
-        epsilon: [0.0f32, 0.1, 0.3, 1.0][r.below(4) as usize],
-    }
-}
-
-/// Random plans: prefixes in a valid (precedence-respecting) order, random groups and seeds.
-fn random_plans(problem: &Problem, seed: u32, count: usize) -> Vec<PlanRequest> {
-    let mut r = Rng(Stream::new(seed ^ 0x9e37_79b9));
-    (0..count)
-        .map(|i| {
-            let len = r.below(problem.subtasks.len() as u32 + 1) as usize;
-            let mut assigned = Vec::new();
-            let mut done = 0u64;
-            while assigned.len() < len {
-                let ready: Vec<usize> = (0..problem.subtasks.len())
-                    .filter(|&j| {
-                        done & (1 << j) == 0 && problem.subtasks[j].predecessors & !done == 0
-                    })
-                    .collect();
-                let j = ready[r.below(ready.len() as u32) as usize];
-                let s = &problem.subtasks[j];
-                assigned.push(Assignment {
-                    subtask: j as u16,
-                    group: s.group_start + r.below(s.group_count),
-                });
-                done |= 1 << j;
-            }
-            PlanRequest {
-                assigned,
-                seed: seed.wrapping_mul(7919).wrapping_add(i as u32),
-            }
-        })
-        .collect()
 }
 
 fn close(a: f32, b: f32) -> bool {
@@ -392,25 +218,6 @@ fn too_many_samples_for_the_kernel_run_on_the_cpu() {
     assert_eq!(gpu.take_stats().cpu_plans, 3);
 }
 
-/// A map like the scenes': several convex and non-convex polygons, 15–40 graph nodes.
-fn cluttered_map(seed: u32) -> ObstacleMap {
-    let mut r = Rng(Stream::new(seed ^ 0x51ed));
-    let polygons: Vec<Vec<[f32; 2]>> = (0..3 + r.below(5))
-        .map(|_| {
-            let (cx, cy) = (r.range(20.0, 180.0), r.range(20.0, 180.0));
-            let n = 3 + r.below(5);
-            (0..n)
-                .map(|i| {
-                    let a = i as f32 / n as f32 * std::f32::consts::TAU;
-                    let rad = r.range(4.0, 18.0);
-                    [cx + rad * a.cos(), cy + rad * a.sin()]
-                })
-                .collect()
-        })
-        .collect();
-    ObstacleMap::new(&polygons, 0.5)
-}
-
 #[test]
 fn single_arrivals_and_ground_distances_match_bit_for_bit() {
     let Some(gpu) = gpu() else { return };
@@ -419,7 +226,7 @@ fn single_arrivals_and_ground_distances_match_bit_for_bit() {
     for seed in 0..30u32 {
         let mut problem = random_problem(100 + seed, 8);
         problem.obstacles = cluttered_map(seed);
-        let mut r = Rng(Stream::new(seed));
+        let mut r = Rng::new(seed);
         let queries: Vec<ArrivalQuery> = (0..200)
             .map(|_| ArrivalQuery {
                 robot: r.below(problem.robots.len() as u32),
@@ -459,4 +266,49 @@ fn single_arrivals_and_ground_distances_match_bit_for_bit() {
         mismatches.len(),
         mismatches[..mismatches.len().min(10)].join("\n")
     );
+}
+
+#[test]
+fn the_start_up_self_check_guards_the_kernel_choice() {
+    // Default: the kernels chosen for the adapter pass the check against the CPU reference.
+    let Some(gpu) = gpu() else { return };
+    assert!(gpu.self_check().contains("passed"), "{}", gpu.self_check());
+    assert_ne!(gpu.kernels(), "none");
+    // Forced onto the wide kernels, the backend either keeps them (they passed) or replaces
+    // them after a mismatch; either way what it then computes matches the CPU reference.
+    let Some(wide) = gpu_with(WgpuOptions {
+        kernels: gpu_rollouts::Kernels::Wide,
+        ..WgpuOptions::default()
+    }) else {
+        return;
+    };
+    let note = wide.self_check().to_string();
+    match wide.kernels() {
+        "wide" => assert!(note.starts_with("wide kernels passed"), "{note}"),
+        "single-lane" => assert!(note.contains("wide kernels failed"), "{note}"),
+        other => assert!(note.contains("run on the CPU"), "{other}: {note}"),
+    }
+    eprintln!(
+        "{}: forced wide → {} ({note})",
+        wide.adapter_name(),
+        wide.kernels()
+    );
+    for seed in 0..6u32 {
+        let mut problem = random_problem(500 + seed, 32);
+        problem.obstacles = cluttered_map(seed);
+        let plans = random_plans(&problem, seed, 24);
+        let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
+        let g = wide.run(&problem, &plans).expect("gpu");
+        assert_parity(&format!("forced wide, problem {seed}"), &cpu, &g);
+    }
+    // Without the check, the requested kernels are kept as they are.
+    let Some(unchecked) = gpu_with(WgpuOptions {
+        kernels: gpu_rollouts::Kernels::SingleLane,
+        self_check: false,
+        ..WgpuOptions::default()
+    }) else {
+        return;
+    };
+    assert_eq!(unchecked.kernels(), "single-lane");
+    assert_eq!(unchecked.self_check(), "not run");
 }

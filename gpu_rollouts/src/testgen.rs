@@ -1,0 +1,236 @@
+//! Deterministic random problems and plans for parity checks: the wgpu parity tests and the
+//! [`WgpuBackend`](crate::WgpuBackend) start-up self-check draw from here, so both exercise
+//! the same shapes (moving targets with growing radii, ground robots and UAVs, precedence
+//! DAGs, exclusions, several groups per subtask, cluttered obstacle maps).
+
+use crate::sim::{PlanOutcome, Stream};
+use crate::{Assignment, ObstacleMap, PlanRequest, Problem, RobotState, SubtaskSpec, TargetTrack};
+
+/// Uniform draws from the counter-based stream of [`crate::sim`].
+pub struct Rng(pub Stream);
+
+impl Rng {
+    /// A stream from `seed`.
+    pub fn new(seed: u32) -> Rng {
+        Rng(Stream::new(seed))
+    }
+    /// Uniform in [0, 1).
+    pub fn f(&mut self) -> f32 {
+        self.0.next_f32()
+    }
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.f()
+    }
+    /// Uniform integer in 0..n.
+    pub fn below(&mut self, n: u32) -> u32 {
+        self.0.below(n)
+    }
+}
+
+fn square(cx: f32, cy: f32, h: f32) -> Vec<[f32; 2]> {
+    vec![
+        [cx - h, cy - h],
+        [cx + h, cy - h],
+        [cx + h, cy + h],
+        [cx - h, cy + h],
+    ]
+}
+
+/// A random problem: moving targets with growing radii, ground robots and UAVs, a random
+/// precedence DAG, exclusions, several groups per subtask, obstacles and z samples.
+pub fn random_problem(seed: u32, samples: u32) -> Problem {
+    let mut r = Rng(Stream::new(seed));
+    let n_robots = 1 + r.below(8) as usize;
+    let n_targets = 1 + r.below(4) as usize;
+    let n_subtasks = 1 + r.below(12) as usize;
+    let steps = 80 + r.below(200) as usize;
+    let dt = [0.5f32, 1.0, 2.0][r.below(3) as usize];
+    let robots: Vec<RobotState> = (0..n_robots)
+        .map(|_| RobotState {
+            speed: r.range(1.0, 6.0),
+            ground: r.f() < 0.5,
+            position: [r.range(0.0, 200.0), r.range(0.0, 200.0)],
+            free_at: if r.f() < 0.3 { r.range(0.0, 20.0) } else { 0.0 },
+        })
+        .collect();
+    let targets: Vec<TargetTrack> = (0..n_targets)
+        .map(|_| {
+            let speed = if r.f() < 0.3 { 0.0 } else { r.range(0.2, 2.0) };
+            let heading = r.range(0.0, std::f32::consts::TAU);
+            let mut p = [r.range(0.0, 200.0), r.range(0.0, 200.0)];
+            let mut path = Vec::with_capacity(steps);
+            let mut radius = Vec::with_capacity(steps);
+            for h in 0..steps {
+                path.push(p);
+                radius.push(if speed > 0.0 {
+                    0.5 + 0.05 * h as f32
+                } else {
+                    0.0
+                });
+                let turn = heading + 0.3 * (h as f32 * 0.05).sin();
+                p = [
+                    p[0] + speed * dt * turn.cos(),
+                    p[1] + speed * dt * turn.sin(),
+                ];
+            }
+            TargetTrack {
+                path,
+                radius,
+                max_speed: speed * 1.5,
+            }
+        })
+        .collect();
+    let mut groups = Vec::new();
+    let mut subtasks = Vec::new();
+    for j in 0..n_subtasks {
+        let count = 1 + r.below(4);
+        let start = groups.len() as u32;
+        for _ in 0..count {
+            let mut mask = 0u64;
+            let size = 1 + r.below(2.min(n_robots as u32));
+            for _ in 0..size {
+                mask |= 1 << r.below(n_robots as u32);
+            }
+            groups.push(mask);
+        }
+        let mut predecessors = 0u64;
+        for i in 0..j {
+            if r.f() < 0.2 {
+                predecessors |= 1 << i;
+            }
+        }
+        subtasks.push(SubtaskSpec {
+            target: r.below(n_targets as u32),
+            duration: r.range(1.0, 15.0),
+            weight: r.range(0.5, 2.0),
+            earliest_start: if r.f() < 0.2 { r.range(0.0, 30.0) } else { 0.0 },
+            predecessors,
+            exclusive: 0,
+            group_start: start,
+            group_count: count,
+        });
+    }
+    for i in 0..n_subtasks {
+        for j in (i + 1)..n_subtasks {
+            if r.f() < 0.15 {
+                subtasks[i].exclusive |= 1 << j;
+                subtasks[j].exclusive |= 1 << i;
+            }
+        }
+    }
+    let polygons: Vec<Vec<[f32; 2]>> = (0..r.below(4))
+        .map(|_| {
+            square(
+                r.range(30.0, 170.0),
+                r.range(30.0, 170.0),
+                r.range(3.0, 20.0),
+            )
+        })
+        .collect();
+    let sample_offsets = (0..samples as usize * n_targets)
+        .map(|_| {
+            loop {
+                let o = [r.range(-1.0, 1.0), r.range(-1.0, 1.0)];
+                if o[0] * o[0] + o[1] * o[1] <= 1.0 {
+                    break o;
+                }
+            }
+        })
+        .collect();
+    Problem {
+        t0: if r.f() < 0.5 {
+            0.0
+        } else {
+            r.range(0.0, 100.0)
+        },
+        dt,
+        proximity: r.range(0.5, 3.0),
+        robots,
+        subtasks,
+        groups,
+        targets,
+        obstacles: ObstacleMap::new(&polygons, 0.5),
+        sample_offsets,
+        samples,
+        alpha: [0.05f32, 0.1, 0.25, 1.0][r.below(4) as usize],
+        epsilon: [0.0f32, 0.1, 0.3, 1.0][r.below(4) as usize],
+    }
+}
+
+/// Random plans: prefixes in a valid (precedence-respecting) order, random groups and seeds.
+pub fn random_plans(problem: &Problem, seed: u32, count: usize) -> Vec<PlanRequest> {
+    let mut r = Rng(Stream::new(seed ^ 0x9e37_79b9));
+    (0..count)
+        .map(|i| {
+            let len = r.below(problem.subtasks.len() as u32 + 1) as usize;
+            let mut assigned = Vec::new();
+            let mut done = 0u64;
+            while assigned.len() < len {
+                let ready: Vec<usize> = (0..problem.subtasks.len())
+                    .filter(|&j| {
+                        done & (1 << j) == 0 && problem.subtasks[j].predecessors & !done == 0
+                    })
+                    .collect();
+                let j = ready[r.below(ready.len() as u32) as usize];
+                let s = &problem.subtasks[j];
+                assigned.push(Assignment {
+                    subtask: j as u16,
+                    group: s.group_start + r.below(s.group_count),
+                });
+                done |= 1 << j;
+            }
+            PlanRequest {
+                assigned,
+                seed: seed.wrapping_mul(7919).wrapping_add(i as u32),
+            }
+        })
+        .collect()
+}
+
+/// A map like the scenes': several convex and non-convex polygons, 15–40 graph nodes.
+pub fn cluttered_map(seed: u32) -> ObstacleMap {
+    let mut r = Rng(Stream::new(seed ^ 0x51ed));
+    let polygons: Vec<Vec<[f32; 2]>> = (0..3 + r.below(5))
+        .map(|_| {
+            let (cx, cy) = (r.range(20.0, 180.0), r.range(20.0, 180.0));
+            let n = 3 + r.below(5);
+            (0..n)
+                .map(|i| {
+                    let a = i as f32 / n as f32 * std::f32::consts::TAU;
+                    let rad = r.range(4.0, 18.0);
+                    [cx + rad * a.cos(), cy + rad * a.sin()]
+                })
+                .collect()
+        })
+        .collect();
+    ObstacleMap::new(&polygons, 0.5)
+}
+
+/// The first difference between reference outcomes `want` and `got`: a different completed
+/// assignment, or a CVaR / mean / nominal makespan off by more than `tolerance` relative.
+pub fn first_difference(
+    want: &[PlanOutcome],
+    got: &[PlanOutcome],
+    tolerance: f32,
+) -> Option<String> {
+    if want.len() != got.len() {
+        return Some(format!("{} outcomes instead of {}", got.len(), want.len()));
+    }
+    let close = |a: f32, b: f32| (a - b).abs() <= tolerance * a.abs().max(b.abs()).max(1.0);
+    for (i, (c, g)) in want.iter().zip(got).enumerate() {
+        if c.assignment != g.assignment {
+            return Some(format!("plan {i}: completed assignments differ"));
+        }
+        for (name, x, y) in [
+            ("cvar", c.cvar, g.cvar),
+            ("mean", c.mean, g.mean),
+            ("nominal", c.nominal, g.nominal),
+        ] {
+            if !close(x, y) {
+                return Some(format!("plan {i}: {name} {y} instead of {x}"));
+            }
+        }
+    }
+    None
+}
