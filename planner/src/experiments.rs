@@ -183,13 +183,17 @@ pub fn execute_open_loop(
     average_makespan(&world, &nominal_schedule(&world, assignment)) as f64
 }
 
-/// Runs the comparison; `tick` is called once per finished sample (for progress bars).
+/// Runs the comparison; `tick` is called once per finished sample (for progress bars). Once
+/// `stop` is set, samples not yet started are skipped (rows then report fewer `samples`) and
+/// methods not yet started are left out.
 pub fn compare(
     scenario: &Scenario,
     backend: &dyn Backend,
     opts: &CompareOptions,
+    stop: &std::sync::atomic::AtomicBool,
     tick: &(dyn Fn() + Sync),
 ) -> Result<Vec<MethodStats>, String> {
+    use std::sync::atomic::Ordering;
     let steps = (opts.run.max_time / scenario.params.dt) as usize + horizon_steps(scenario) + 2;
     let truths: Vec<Vec<Vec<Point2<f64>>>> = (0..opts.samples)
         .map(|i| crate::predict::world_trajectories(scenario, opts.seed + 1 + i as u64, steps))
@@ -199,31 +203,42 @@ pub fn compare(
         if opts.mode == Mode::T0 && method.online_only() {
             continue;
         }
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
         // The t = 0 plan (also gives the solution times in online mode).
         let planning_world = crate::predict::world_trajectories(scenario, opts.seed, steps);
         let (run_opts, setup) = configure(method, scenario, &opts.run, &planning_world)?;
         let mut link = SimWorld::new(scenario, opts.seed, steps, Vec::new());
         let (pp, result) =
             planner(scenario, backend, setup, run_opts)?.initial_search(&mut link)?;
-        let values: Vec<Option<f64>> = match opts.mode {
+        // Per sample: None when skipped after `stop`, Some(None) when incomplete.
+        let values: Vec<Option<Option<f64>>> = match opts.mode {
             Mode::T0 => truths
                 .par_iter()
                 .map(|truth| {
+                    if stop.load(Ordering::Relaxed) {
+                        return None;
+                    }
                     let v = execute_open_loop(&pp.problem, truth, scenario.params.dt, &result.best);
                     tick();
-                    Some(v)
+                    Some(Some(v))
                 })
                 .collect(),
             Mode::Online => (0..opts.samples)
                 .into_par_iter()
                 .map(|i| {
+                    if stop.load(Ordering::Relaxed) {
+                        return Ok(None);
+                    }
                     let seed = opts.seed + 1 + i as u64;
                     let out = online_sample(scenario, backend, method, &opts.run, seed, steps);
                     tick();
-                    out
+                    out.map(Some)
                 })
                 .collect::<Result<Vec<_>, String>>()?,
         };
+        let values: Vec<Option<f64>> = values.into_iter().flatten().collect();
         let done: Vec<f64> = values.iter().flatten().copied().collect();
         let (mean, variance) = mean_variance(&done);
         rows.push(MethodStats {

@@ -19,3 +19,4 @@ pub mod record;
 pub mod report;
 pub mod scene;
 pub mod tasks;
+pub mod tracking;

@@ -188,8 +188,25 @@ impl SimWorld {
         steps: usize,
         failures: Vec<(usize, f64)>,
     ) -> SimWorld {
+        SimWorld::with_speed_factor(scenario, seed, steps, failures, 1.0)
+    }
+
+    /// [`SimWorld::new`] with the targets moving `speed_factor` times as fast as the scene's
+    /// model says (distribution shift: predictors and regions still assume the model).
+    pub fn with_speed_factor(
+        scenario: &Scenario,
+        seed: u64,
+        steps: usize,
+        failures: Vec<(usize, f64)>,
+        speed_factor: f64,
+    ) -> SimWorld {
         SimWorld {
-            truth: crate::predict::world_trajectories(scenario, seed, steps),
+            truth: crate::predict::trajectory::world_trajectories_with(
+                scenario,
+                seed,
+                steps,
+                speed_factor,
+            ),
             robots: scenario.robots.iter().map(|r| r.initial).collect(),
             alive: vec![true; scenario.robots.len()],
             commands: vec![Command::Idle; scenario.robots.len()],
@@ -350,6 +367,10 @@ pub struct RunOptions {
     pub periodic: Option<f64>,
     /// The assignment search (CP-MCTS, or a baseline's).
     pub search: crate::baselines::SearchMethod,
+    /// Adaptive conformal inference with this step γ (see [`crate::predict::adaptive`]): each
+    /// moving target's failure level follows its realised joint coverage during the run. None:
+    /// fixed regions at the scene's δ.
+    pub adaptive: Option<f64>,
 }
 
 impl RunOptions {
@@ -372,6 +393,7 @@ impl RunOptions {
             weighted: false,
             periodic: None,
             search: crate::baselines::SearchMethod::CpMcts,
+            adaptive: None,
         }
     }
 }
@@ -417,6 +439,14 @@ pub struct RunReport {
     pub failures: Vec<(String, f64)>,
     /// Realised coverage of the CP regions per target (fraction of checked steps inside).
     pub coverage: Vec<(String, f64)>,
+    /// Realised *joint* coverage per target: the fraction of checked predictions whose every
+    /// checked step stayed inside the region.
+    #[serde(default)]
+    pub joint_coverage: Vec<(String, f64)>,
+    /// With adaptive regions ([`RunOptions::adaptive`]): each moving target's final working
+    /// failure level δ_t.
+    #[serde(default)]
+    pub adaptive_delta: Vec<(String, f64)>,
     /// Robot positions per step (for plots).
     #[serde(skip)]
     pub robot_tracks: Vec<Vec<Point2<f64>>>,
@@ -488,10 +518,31 @@ pub struct OnlinePlanner<'a> {
     replans: Vec<ReplanEvent>,
     failures: Vec<(String, f64)>,
     coverage: Vec<(usize, usize)>,
-    pending_checks: Vec<(usize, usize, Point2<f64>, f64)>,
+    joint_coverage: Vec<(usize, usize)>,
+    pending_checks: Vec<PendingPrediction>,
+    /// Per target: adaptive regions when [`RunOptions::adaptive`] is set (None: static target
+    /// or fixed regions).
+    adaptive: Vec<Option<crate::predict::AdaptiveRegions>>,
     robot_tracks: Vec<Vec<Point2<f64>>>,
     last_periodic: f64,
     search_counter: u64,
+}
+
+/// Online coverage monitoring: a prediction is checked every this many seconds…
+const COVERAGE_PERIOD: f64 = 5.0;
+/// …over its first this many seconds…
+const COVERAGE_HORIZON: f64 = 30.0;
+/// …at steps this many seconds apart.
+const COVERAGE_SPACING: f64 = 5.0;
+
+/// A prediction whose region is checked against the truth as it arrives.
+#[derive(Debug, Clone)]
+struct PendingPrediction {
+    target: usize,
+    /// (step, predicted centre, radius), by increasing step.
+    checks: Vec<(usize, Point2<f64>, f64)>,
+    /// Every step checked so far stayed inside.
+    inside: bool,
 }
 
 /// Per-step progress for displays.
@@ -580,6 +631,41 @@ impl<'a> OnlinePlanner<'a> {
             ));
         }
         let n = scenario.robots.len();
+        let adaptive = match opts.adaptive {
+            None => Vec::new(),
+            Some(gamma) => {
+                if !(gamma > 0.0 && gamma < 1.0) {
+                    return Err(format!(
+                        "adaptive regions: the step γ must lie in (0, 1), got {gamma}"
+                    ));
+                }
+                let layout = crate::predict::Layout::for_scenario(scenario);
+                (0..scenario.targets.len())
+                    .map(|m| {
+                        if scenario.targets[m].is_static() {
+                            return Ok(None);
+                        }
+                        crate::predict::eval::score_table(
+                            scenario,
+                            predictor.as_ref(),
+                            m,
+                            opts.calibration_size,
+                            crate::predict::dataset::DEFAULT_DATA_SEED,
+                            &layout.times,
+                        )
+                        .map(|table| {
+                            Some(crate::predict::AdaptiveRegions::new(
+                                table,
+                                opts.region_rule,
+                                scenario.params.delta,
+                                gamma,
+                            ))
+                        })
+                        .map_err(|e| format!("adaptive regions: calibration failed: {e}"))
+                    })
+                    .collect::<Result<Vec<_>, String>>()?
+            }
+        };
         Ok(OnlinePlanner {
             scenario,
             backend,
@@ -598,7 +684,9 @@ impl<'a> OnlinePlanner<'a> {
             replans: Vec::new(),
             failures: Vec::new(),
             coverage: vec![(0, 0); scenario.targets.len()],
+            joint_coverage: vec![(0, 0); scenario.targets.len()],
             pending_checks: Vec::new(),
+            adaptive,
             robot_tracks: vec![Vec::new(); n],
             last_periodic: 0.0,
             search_counter: 0,
@@ -623,6 +711,8 @@ impl<'a> OnlinePlanner<'a> {
                     .unwrap_or_else(|_| vec![origin; horizon]);
                 let radius = if self.scenario.targets[m].is_static() {
                     vec![0.0; horizon]
+                } else if let Some(Some(aci)) = self.adaptive.get(m) {
+                    aci.planning_radii_at(k)
                 } else {
                     self.calibration[m].radii_at(k).to_vec()
                 };
@@ -908,30 +998,48 @@ impl<'a> OnlinePlanner<'a> {
         }
         self.observed.extend(obs.events.iter().cloned());
         // Online coverage monitoring: was each target inside the region predicted for now?
+        // A prediction is resolved once its last checked step has arrived; adaptive regions
+        // then learn whether it held jointly.
         let k = (t / dt).round() as usize;
         let mut still = Vec::new();
-        for &(m, due, centre, radius) in &self.pending_checks {
-            if due == k {
-                let inside = (self.histories[m][k.min(self.histories[m].len() - 1)] - centre)
-                    .norm()
-                    <= radius;
-                self.coverage[m].0 += usize::from(inside);
-                self.coverage[m].1 += 1;
-            } else if due > k {
-                still.push((m, due, centre, radius));
+        for mut p in std::mem::take(&mut self.pending_checks) {
+            let m = p.target;
+            for &(due, centre, radius) in &p.checks {
+                if due == k {
+                    let truth = self.histories[m][k.min(self.histories[m].len() - 1)];
+                    let inside = (truth - centre).norm() <= radius;
+                    self.coverage[m].0 += usize::from(inside);
+                    self.coverage[m].1 += 1;
+                    p.inside &= inside;
+                }
+            }
+            if p.checks.last().is_some_and(|c| c.0 > k) {
+                still.push(p);
+                continue;
+            }
+            self.joint_coverage[m].0 += usize::from(p.inside);
+            self.joint_coverage[m].1 += 1;
+            if let Some(Some(aci)) = self.adaptive.get_mut(m) {
+                aci.update(p.inside);
             }
         }
         self.pending_checks = still;
-        if k.is_multiple_of(((10.0 / dt).round() as usize).max(1)) {
-            let horizon = horizon_steps(self.scenario).min((30.0 / dt).round() as usize);
+        if k.is_multiple_of(((COVERAGE_PERIOD / dt).round() as usize).max(1)) {
+            let horizon =
+                horizon_steps(self.scenario).min((COVERAGE_HORIZON / dt).round() as usize);
             for (m, f) in self.forecasts(k).iter().enumerate() {
                 if self.scenario.targets[m].is_static() {
                     continue;
                 }
-                for h in (1..=horizon).step_by(((5.0 / dt).round() as usize).max(1)) {
-                    self.pending_checks
-                        .push((m, k + h, f.path[h - 1], f.radius[h - 1]));
-                }
+                let checks = (1..=horizon)
+                    .step_by(((COVERAGE_SPACING / dt).round() as usize).max(1))
+                    .map(|h| (k + h, f.path[h - 1], f.radius[h - 1]))
+                    .collect();
+                self.pending_checks.push(PendingPrediction {
+                    target: m,
+                    checks,
+                    inside: true,
+                });
             }
         }
     }
@@ -1288,21 +1396,37 @@ impl<'a> OnlinePlanner<'a> {
             executed,
             end_time: t,
             failures: self.failures.clone(),
-            coverage: self
-                .coverage
+            coverage: self.fractions(&self.coverage),
+            joint_coverage: self.fractions(&self.joint_coverage),
+            adaptive_delta: self
+                .adaptive
                 .iter()
                 .enumerate()
-                .filter(|(_, c)| c.1 > 0)
-                .map(|(m, c)| {
-                    (
-                        self.scenario.targets[m].name.clone(),
-                        c.0 as f64 / c.1 as f64,
-                    )
+                .filter_map(|(m, a)| {
+                    a.as_ref()
+                        .map(|a| (self.scenario.targets[m].name.clone(), a.delta_now()))
                 })
                 .collect(),
             robot_tracks: self.robot_tracks.clone(),
             target_tracks: self.histories.clone(),
         }
+    }
+}
+
+impl OnlinePlanner<'_> {
+    /// (target name, hits / checks) for every target with at least one check.
+    fn fractions(&self, counts: &[(usize, usize)]) -> Vec<(String, f64)> {
+        counts
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.1 > 0)
+            .map(|(m, c)| {
+                (
+                    self.scenario.targets[m].name.clone(),
+                    c.0 as f64 / c.1 as f64,
+                )
+            })
+            .collect()
     }
 }
 

@@ -463,3 +463,293 @@ pub mod umbrella_msgs {
     /// md5sum of service `umbrella_msgs/ListTasks`.
     pub const LIST_TASKS_SRV_MD5: &str = g::UMBRELLA_MSGS_LISTTASKS_MD5;
 }
+
+/// More `std_msgs` types (used by the live node).
+pub mod std_msgs_extra {
+    use super::*;
+
+    ros_struct! {
+        /// `std_msgs/String`.
+        #[derive(Default)]
+        pub struct StringMsg {
+            /// The text.
+            pub data: String,
+        }
+    }
+    ros_message!(
+        StringMsg,
+        "std_msgs/String",
+        g::STD_MSGS_STRING_MD5,
+        g::STD_MSGS_STRING_DEFINITION
+    );
+
+    ros_struct! {
+        /// `std_msgs/ColorRGBA`: components in [0, 1].
+        #[derive(Default, Copy)]
+        pub struct ColorRGBA {
+            /// Red.
+            pub r: f32,
+            /// Green.
+            pub g: f32,
+            /// Blue.
+            pub b: f32,
+            /// Alpha.
+            pub a: f32,
+        }
+    }
+    ros_message!(
+        ColorRGBA,
+        "std_msgs/ColorRGBA",
+        g::STD_MSGS_COLORRGBA_MD5,
+        g::STD_MSGS_COLORRGBA_DEFINITION
+    );
+}
+
+/// `visualization_msgs` types (rviz markers).
+pub mod visualization_msgs {
+    use super::geometry_msgs::{Point, Pose, Vector3};
+    use super::std_msgs::Header;
+    use super::std_msgs_extra::ColorRGBA;
+    use super::*;
+    use crate::wire::RosDuration;
+
+    ros_struct! {
+        /// `visualization_msgs/Marker`: one rviz shape.
+        #[derive(Default)]
+        pub struct Marker {
+            /// Frame and time.
+            pub header: Header,
+            /// Namespace (with `id`, the marker's identity).
+            pub ns: String,
+            /// Id within the namespace.
+            pub id: i32,
+            /// Shape (`Marker::SPHERE`, …).
+            pub type_: i32,
+            /// `Marker::ADD`, `DELETE`, `DELETEALL`.
+            pub action: i32,
+            /// Pose.
+            pub pose: Pose,
+            /// Size, metres.
+            pub scale: Vector3,
+            /// Colour.
+            pub color: ColorRGBA,
+            /// Lifetime (zero: forever).
+            pub lifetime: RosDuration,
+            /// Re-transform every frame.
+            pub frame_locked: bool,
+            /// Points of line and list shapes.
+            pub points: Vec<Point>,
+            /// Per-point colours (empty or one per point).
+            pub colors: Vec<ColorRGBA>,
+            /// Text of text markers.
+            pub text: String,
+            /// Mesh URL of mesh markers.
+            pub mesh_resource: String,
+            /// Use the mesh's own materials.
+            pub mesh_use_embedded_materials: bool,
+        }
+    }
+    ros_message!(
+        Marker,
+        "visualization_msgs/Marker",
+        g::VISUALIZATION_MSGS_MARKER_MD5,
+        g::VISUALIZATION_MSGS_MARKER_DEFINITION
+    );
+
+    impl Marker {
+        /// Shape: arrow.
+        pub const ARROW: i32 = 0;
+        /// Shape: cube.
+        pub const CUBE: i32 = 1;
+        /// Shape: sphere.
+        pub const SPHERE: i32 = 2;
+        /// Shape: cylinder.
+        pub const CYLINDER: i32 = 3;
+        /// Shape: line strip through `points`.
+        pub const LINE_STRIP: i32 = 4;
+        /// Shape: text facing the viewer.
+        pub const TEXT_VIEW_FACING: i32 = 9;
+        /// Action: add or modify.
+        pub const ADD: i32 = 0;
+        /// Action: delete this marker.
+        pub const DELETE: i32 = 2;
+        /// Action: delete every marker.
+        pub const DELETEALL: i32 = 3;
+    }
+
+    ros_struct! {
+        /// `visualization_msgs/MarkerArray`.
+        #[derive(Default)]
+        pub struct MarkerArray {
+            /// The markers.
+            pub markers: Vec<Marker>,
+        }
+    }
+    ros_message!(
+        MarkerArray,
+        "visualization_msgs/MarkerArray",
+        g::VISUALIZATION_MSGS_MARKERARRAY_MD5,
+        g::VISUALIZATION_MSGS_MARKERARRAY_DEFINITION
+    );
+}
+
+/// `diagnostic_msgs` types (`/diagnostics`).
+pub mod diagnostic_msgs {
+    use super::std_msgs::Header;
+    use super::*;
+
+    ros_struct! {
+        /// `diagnostic_msgs/KeyValue`.
+        #[derive(Default)]
+        pub struct KeyValue {
+            /// Label.
+            pub key: String,
+            /// Value.
+            pub value: String,
+        }
+    }
+    ros_message!(
+        KeyValue,
+        "diagnostic_msgs/KeyValue",
+        g::DIAGNOSTIC_MSGS_KEYVALUE_MD5,
+        g::DIAGNOSTIC_MSGS_KEYVALUE_DEFINITION
+    );
+
+    ros_struct! {
+        /// `diagnostic_msgs/DiagnosticStatus`: one component's state.
+        #[derive(Default)]
+        pub struct DiagnosticStatus {
+            /// `OK`, `WARN`, `ERROR` or `STALE`.
+            pub level: u8,
+            /// Component.
+            pub name: String,
+            /// Summary.
+            pub message: String,
+            /// Hardware id.
+            pub hardware_id: String,
+            /// Values.
+            pub values: Vec<KeyValue>,
+        }
+    }
+    ros_message!(
+        DiagnosticStatus,
+        "diagnostic_msgs/DiagnosticStatus",
+        g::DIAGNOSTIC_MSGS_DIAGNOSTICSTATUS_MD5,
+        g::DIAGNOSTIC_MSGS_DIAGNOSTICSTATUS_DEFINITION
+    );
+
+    impl DiagnosticStatus {
+        /// Level: fine.
+        pub const OK: u8 = 0;
+        /// Level: warning.
+        pub const WARN: u8 = 1;
+        /// Level: error.
+        pub const ERROR: u8 = 2;
+        /// Level: no data.
+        pub const STALE: u8 = 3;
+    }
+
+    ros_struct! {
+        /// `diagnostic_msgs/DiagnosticArray`.
+        #[derive(Default)]
+        pub struct DiagnosticArray {
+            /// Time.
+            pub header: Header,
+            /// Components.
+            pub status: Vec<DiagnosticStatus>,
+        }
+    }
+    ros_message!(
+        DiagnosticArray,
+        "diagnostic_msgs/DiagnosticArray",
+        g::DIAGNOSTIC_MSGS_DIAGNOSTICARRAY_MD5,
+        g::DIAGNOSTIC_MSGS_DIAGNOSTICARRAY_DEFINITION
+    );
+}
+
+/// Requests and responses of the `umbrella_msgs` services (wire codec only: services are
+/// typed by the service md5sum, [`umbrella_msgs::SUBMIT_TASK_SRV_MD5`] and friends).
+pub mod umbrella_srvs {
+    use super::*;
+
+    ros_struct! {
+        /// `umbrella_msgs/SubmitTask` request.
+        #[derive(Default)]
+        pub struct SubmitTaskRequest {
+            /// Co-safe LTL formula.
+            pub formula: String,
+            /// Larger is more urgent.
+            pub priority: i32,
+        }
+    }
+    ros_struct! {
+        /// `umbrella_msgs/SubmitTask` response.
+        #[derive(Default)]
+        pub struct SubmitTaskResponse {
+            /// Whether the task was accepted.
+            pub accepted: bool,
+            /// Its id, when accepted.
+            pub task_id: u32,
+            /// The parse or validation error otherwise.
+            pub error: String,
+        }
+    }
+    ros_struct! {
+        /// `umbrella_msgs/CancelTask` request.
+        #[derive(Default)]
+        pub struct CancelTaskRequest {
+            /// Task to cancel.
+            pub task_id: u32,
+        }
+    }
+    ros_struct! {
+        /// `umbrella_msgs/CancelTask` response.
+        #[derive(Default)]
+        pub struct CancelTaskResponse {
+            /// Whether it was cancelled.
+            pub cancelled: bool,
+            /// Why not.
+            pub error: String,
+        }
+    }
+    /// `umbrella_msgs/ListTasks` request (empty).
+    #[derive(Debug, Clone, Default, PartialEq)]
+    pub struct ListTasksRequest;
+
+    impl RosWire for ListTasksRequest {
+        const MIN_WIRE_SIZE: usize = 0;
+        fn encode(&self, _out: &mut Vec<u8>) {}
+        fn decode(_r: &mut WireReader<'_>) -> Result<Self, RosDecodeError> {
+            Ok(Self)
+        }
+    }
+    ros_struct! {
+        /// `umbrella_msgs/ListTasks` response: parallel arrays.
+        #[derive(Default)]
+        pub struct ListTasksResponse {
+            /// Ids.
+            pub task_ids: Vec<u32>,
+            /// Formulas.
+            pub formulas: Vec<String>,
+            /// Priorities.
+            pub priorities: Vec<i32>,
+            /// States.
+            pub states: Vec<String>,
+        }
+    }
+
+    /// Decodes a whole request or response of type `T` (trailing bytes are an error).
+    pub fn decode_all<T: RosWire>(bytes: &[u8], what: &'static str) -> Result<T, RosDecodeError> {
+        let mut r = WireReader::new(bytes, what);
+        let v = T::decode(&mut r)?;
+        r.finish()?;
+        Ok(v)
+    }
+
+    /// Encodes a request or response.
+    pub fn encode<T: RosWire>(v: &T) -> Vec<u8> {
+        let mut out = Vec::new();
+        v.encode(&mut out);
+        out
+    }
+}

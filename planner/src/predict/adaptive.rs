@@ -48,6 +48,25 @@ impl AdaptiveRegions {
             .radii(self.table.time_index(t), self.rule, self.delta_t)
     }
 
+    /// Radii for planning at step `t`. Above the smallest level whose radii are finite (the
+    /// floor, [`ScoreTable::min_finite_delta`]) these are [`Self::radii_at`]. Below it ACI
+    /// itself would use infinite regions, which a planner cannot (every subtask on the target
+    /// would look unreachable), so the widest finite radii are inflated by
+    /// `exp((floor − δ_t)/δ)`: the radius keeps growing as δ_t falls, δ_t stays bounded once
+    /// the regions cover the shifted motion, and ACI's long-run miss-rate bound holds.
+    pub fn planning_radii_at(&self, t: usize) -> Vec<f64> {
+        let k = self.table.time_index(t);
+        let floor = self.table.min_finite_delta(k, self.rule);
+        let radii = self.table.radii(k, self.rule, self.delta_t.max(floor));
+        let inflation = ((floor - self.delta_t).max(0.0) / self.target_delta).exp();
+        radii.into_iter().map(|r| r * inflation).collect()
+    }
+
+    /// Checks fed back so far.
+    pub fn checks(&self) -> usize {
+        self.checks
+    }
+
     /// Feeds back whether the truth stayed inside the region of one prediction.
     pub fn update(&mut self, covered: bool) {
         let err = if covered { 0.0 } else { 1.0 };
@@ -99,5 +118,52 @@ mod tests {
         assert!(aci.delta_now() > 0.2);
         assert!(aci.radii_at(3)[0] <= r0);
         assert!((aci.realized_coverage() - 10.0 / 11.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn planning_radii_stay_finite_and_grow_when_the_level_runs_out() {
+        let trajs: Vec<Vec<Point2<f64>>> = (1..=20)
+            .map(|i| {
+                (0..8)
+                    .map(|k| Point2::new(k as f64, (k * k * i) as f64 * 0.02))
+                    .collect()
+            })
+            .collect();
+        let spec = CalibrationSpec {
+            times: vec![3],
+            horizon: 4,
+            block: 2,
+        };
+        for rule in [RegionRule::Normalized, RegionRule::UnionBound] {
+            let table = ScoreTable::fit(&ConstantVelocity::default(), 0, &trajs, &trajs, &spec)
+                .expect("fits");
+            let widest = table.radii(0, rule, table.min_finite_delta(0, rule));
+            assert!(widest.iter().all(|r| r.is_finite()), "{rule:?}: {widest:?}");
+            // Just below the edge the radii are infinite.
+            let beyond = table.radii(0, rule, table.min_finite_delta(0, rule) * 0.98);
+            assert!(
+                beyond.iter().any(|r| r.is_infinite()),
+                "{rule:?}: {beyond:?}"
+            );
+            let mut aci = AdaptiveRegions::new(table, rule, 0.15, 0.2);
+            for _ in 0..20 {
+                aci.update(false);
+            }
+            assert!(aci.delta_now() < 0.0);
+            assert!(aci.radii_at(3).iter().all(|r| r.is_infinite()));
+            // Below the floor the widest radii grow, and keep growing with more misses.
+            let inflated = aci.planning_radii_at(3);
+            assert!(
+                inflated.iter().all(|r| r.is_finite()),
+                "{rule:?}: {inflated:?}"
+            );
+            assert!(
+                inflated.iter().zip(&widest).all(|(a, w)| a >= w) && inflated != widest,
+                "{rule:?}: {inflated:?} vs {widest:?}"
+            );
+            aci.update(false);
+            let more = aci.planning_radii_at(3);
+            assert!(more.iter().zip(&inflated).all(|(a, b)| a >= b) && more != inflated);
+        }
     }
 }

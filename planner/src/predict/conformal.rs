@@ -222,6 +222,18 @@ impl ScoreTable {
         }
     }
 
+    /// The smallest failure level whose radii at `times[k]` are all finite under `rule`: with
+    /// K scores, a level below `B/(K+1)` (B blocks; 1 for the joint score) asks for a rank
+    /// beyond the largest score.
+    pub fn min_finite_delta(&self, k: usize, rule: RegionRule) -> f64 {
+        let parts = match rule {
+            RegionRule::UnionBound => self.blocks[k].len(),
+            RegionRule::Normalized => 1,
+        };
+        // A hair above the edge so that ⌈(K+1)(1 − δ/B)⌉ rounds to K, not K + 1.
+        (parts as f64 / (self.size() as f64 + 1.0)) * (1.0 + 1e-9)
+    }
+
     /// The calibration of `rule` at `delta` over the whole grid.
     pub fn calibration(&self, rule: RegionRule, delta: f64) -> Calibration {
         Calibration {

@@ -509,6 +509,62 @@ pub fn train_scene(
     stop: &AtomicBool,
     progress: &mut dyn FnMut(&TrainProgress),
 ) -> Result<RnnPredictor, PredictError> {
+    train_scene_with(
+        scenario,
+        opts,
+        &mut |m| {
+            Ok(DataSet::generate(
+                scenario,
+                m,
+                Split::Train,
+                opts.trajectories,
+                opts.data_seed,
+            ))
+        },
+        stop,
+        progress,
+    )
+}
+
+/// Like [`train_scene`] on given training sets: `data[m]` is D_tra of target `m` (e.g.
+/// imported from recorded trajectories); every moving target needs one, static targets are
+/// ignored. At most `opts.trajectories` of each are used.
+pub fn train_scene_on(
+    scenario: &Scenario,
+    opts: &TrainOptions,
+    data: &[Option<DataSet>],
+    stop: &AtomicBool,
+    progress: &mut dyn FnMut(&TrainProgress),
+) -> Result<RnnPredictor, PredictError> {
+    train_scene_with(
+        scenario,
+        opts,
+        &mut |m| {
+            let name = &scenario.targets[m].name;
+            let mut d = data.get(m).cloned().flatten().ok_or_else(|| {
+                PredictError::Model(format!("no training data for target {name}"))
+            })?;
+            d.trajectories.retain(|y| !y.is_empty());
+            d.trajectories.truncate(opts.trajectories);
+            if d.trajectories.is_empty() {
+                return Err(PredictError::Model(format!(
+                    "the training data of target {name} has no trajectory"
+                )));
+            }
+            Ok(d)
+        },
+        stop,
+        progress,
+    )
+}
+
+fn train_scene_with(
+    scenario: &Scenario,
+    opts: &TrainOptions,
+    data_for: &mut dyn FnMut(usize) -> Result<DataSet, PredictError>,
+    stop: &AtomicBool,
+    progress: &mut dyn FnMut(&TrainProgress),
+) -> Result<RnnPredictor, PredictError> {
     if opts.hidden == 0 || opts.window == 0 || opts.batch == 0 || opts.epochs == 0 {
         return Err(PredictError::Model(
             "training needs hidden, window, batch and epochs ≥ 1".into(),
@@ -535,7 +591,7 @@ pub fn train_scene(
             continue;
         };
         let index = moving.iter().position(|&x| x == m).unwrap_or(0);
-        let data = DataSet::generate(scenario, m, Split::Train, opts.trajectories, opts.data_seed);
+        let data = data_for(m)?;
         let net = train_target(
             &config,
             scaling,

@@ -218,9 +218,21 @@ fn catmull_rom(pts: &[Point2<f64>], per_segment: usize) -> Vec<Point2<f64>> {
 
 /// True trajectories of every target of a scene for one simulated run.
 pub fn world_trajectories(scenario: &Scenario, seed: u64, steps: usize) -> Vec<Trajectory> {
+    world_trajectories_with(scenario, seed, steps, 1.0)
+}
+
+/// [`world_trajectories`] with every target's speed multiplied by `speed_factor` (a world whose
+/// motion departs from the model the predictors were trained and calibrated on).
+pub fn world_trajectories_with(
+    scenario: &Scenario,
+    seed: u64,
+    steps: usize,
+    speed_factor: f64,
+) -> Vec<Trajectory> {
     (0..scenario.targets.len())
         .map(|m| {
-            let model = TrajectoryModel::new(scenario, m, scenario.params.dt, steps);
+            let model = TrajectoryModel::new(scenario, m, scenario.params.dt, steps)
+                .with_speed_factor(speed_factor);
             let mut rng = TrajectoryRng::seed_from_u64(
                 seed.wrapping_mul(31).wrapping_add(m as u64 * 1_000_003),
             );

@@ -287,6 +287,14 @@ fn pairs(v: &Value, key: &str) -> Result<Vec<(String, f64)>, String> {
         .collect()
 }
 
+/// [`pairs`], or none when `key` is absent.
+fn optional_pairs(v: &Value, key: &str) -> Result<Vec<(String, f64)>, String> {
+    if v.get(key).is_none() {
+        return Ok(Vec::new());
+    }
+    pairs(v, key)
+}
+
 /// Parses a replan reason as `ReplanReason` serialises it.
 pub(crate) fn parse_reason(s: &str) -> Option<ReplanReason> {
     Some(match s {
@@ -360,6 +368,9 @@ fn decode_report(
         end_time: number(v, "end_time")?,
         failures: pairs(v, "failures")?,
         coverage: pairs(v, "coverage")?,
+        // Absent in recordings made before they were reported.
+        joint_coverage: optional_pairs(v, "joint_coverage")?,
+        adaptive_delta: optional_pairs(v, "adaptive_delta")?,
         robot_tracks,
         target_tracks,
     })

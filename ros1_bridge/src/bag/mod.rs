@@ -17,8 +17,11 @@
 //! Each chunk is followed by one index data record per connection with messages in it; the index
 //! section at `index_pos` holds every connection record then one chunk info record per chunk.
 
+mod import;
 mod poses;
 mod reader;
+mod recording;
+mod replay;
 mod writer;
 
 use std::path::PathBuf;
@@ -26,6 +29,15 @@ use std::path::PathBuf;
 pub use poses::{PoseSample, PoseTimeSource, read_pose_samples, read_pose_samples_with};
 pub use reader::{BagMessage, BagReader, ChunkSummary, Messages};
 pub use writer::{BagWriter, ConnectionId, DEFAULT_CHUNK_THRESHOLD};
+
+pub use import::{ImportOptions, TargetData, import_datasets};
+pub use recording::{
+    BAG_EPOCH, BagRecordOptions, BagRecorder, BagRecordingLink, BagStats, DispatchStep,
+    RUN_INFO_FORMAT, RUN_INFO_TOPIC, StringMsg, TopicNames, VRPN_POSE_TOPIC, step_of, topic_for,
+};
+pub use replay::{
+    BagLink, BagLinkConfig, BagReplayCheck, BagRunError, read_dispatch_steps, read_run_info,
+};
 
 use crate::wire::{RosDecodeError, RosTime};
 

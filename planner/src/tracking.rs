@@ -1,0 +1,302 @@
+//! Per-body mocap tracking shared by the middleware bridges.
+//!
+//! A [`BodyTrack`] keeps the last scene-frame position of one tracked body, when it was seen
+//! and a finite-difference velocity. Samples go through [`BodyTrack::update`]: a non-finite
+//! sample is dropped, a sample older than the last one is rejected as out of order, and a
+//! sample within `stale_after` seconds of the previous one updates the velocity; after a
+//! longer gap the velocity is reset to zero. A body is fresh while its last sample is at most
+//! `stale_after` seconds old ([`BodyTrack::is_fresh`]), and its position at a later time is
+//! extrapolated with its velocity for at most `stale_after` seconds
+//! ([`BodyTrack::position_at`]).
+//!
+//! [`Role`] and [`resolve_role`] / [`default_roles`] are the scene side of a body map: which
+//! robot or target a body stands for.
+
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::scene::Scenario;
+
+/// Slack on the freshness test, s.
+const FRESH_SLACK: f64 = 1e-9;
+/// A sample this much older than the last one is out of order, s.
+const ORDER_SLACK: f64 = 1e-9;
+/// Samples closer than this do not update the velocity, s.
+const MIN_VELOCITY_DT: f64 = 1e-6;
+
+/// What [`BodyTrack::update`] did with a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrackUpdate {
+    /// The sample is now the body's last known position.
+    Accepted,
+    /// The sample is older than the last one; the track is unchanged.
+    OutOfOrder,
+    /// The sample has a non-finite coordinate; the track is unchanged.
+    NonFinite,
+}
+
+/// The track of one mocap body: last scene-frame position, when it was seen and its velocity.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BodyTrack {
+    pos: Option<Point3<f64>>,
+    vel: Vector3<f64>,
+    seen: f64,
+}
+
+impl BodyTrack {
+    /// A track with no sample yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Takes the mocap-frame sample `mocap` stamped `t` (mission time, s), brought to the scene
+    /// frame with `mocap_to_scene`. The velocity is the finite difference to the previous sample
+    /// when that is at most `stale_after` seconds older, and zero after a longer gap.
+    pub fn update(
+        &mut self,
+        t: f64,
+        mocap: Point3<f64>,
+        mocap_to_scene: &Isometry3<f64>,
+        stale_after: f64,
+    ) -> TrackUpdate {
+        if !(mocap.x.is_finite() && mocap.y.is_finite() && mocap.z.is_finite()) {
+            return TrackUpdate::NonFinite;
+        }
+        let p = mocap_to_scene * mocap;
+        if let Some(prev) = self.pos {
+            let dt = t - self.seen;
+            if dt < -ORDER_SLACK {
+                return TrackUpdate::OutOfOrder;
+            }
+            if dt > MIN_VELOCITY_DT && dt <= stale_after {
+                self.vel = (p - prev) / dt;
+            } else if dt > stale_after {
+                self.vel = Vector3::zeros();
+            }
+        }
+        self.pos = Some(p);
+        self.seen = t;
+        TrackUpdate::Accepted
+    }
+
+    /// The last accepted scene-frame position, if any.
+    pub fn position(&self) -> Option<Point3<f64>> {
+        self.pos
+    }
+
+    /// The estimated scene-frame velocity (zero until two close samples were seen).
+    pub fn velocity(&self) -> Vector3<f64> {
+        self.vel
+    }
+
+    /// The last position and the velocity, if a sample was accepted.
+    pub fn state(&self) -> Option<(Point3<f64>, Vector3<f64>)> {
+        self.pos.map(|p| (p, self.vel))
+    }
+
+    /// Mission time of the last accepted sample, s, if any.
+    pub fn last_seen(&self) -> Option<f64> {
+        self.pos.map(|_| self.seen)
+    }
+
+    /// Seconds from the last accepted sample to `now` (negative if `now` is earlier), if any.
+    pub fn age(&self, now: f64) -> Option<f64> {
+        self.last_seen().map(|seen| now - seen)
+    }
+
+    /// Whether a sample was accepted at most `stale_after` seconds before `now`.
+    pub fn is_fresh(&self, now: f64, stale_after: f64) -> bool {
+        self.pos.is_some() && now - self.seen <= stale_after + FRESH_SLACK
+    }
+
+    /// The position at `now`, extrapolated with the velocity for at most `stale_after` seconds
+    /// past the last sample (never backwards), whether or not the track is fresh.
+    pub fn position_at(&self, now: f64, stale_after: f64) -> Option<Point3<f64>> {
+        let p = self.pos?;
+        let ahead = (now - self.seen).clamp(0.0, stale_after);
+        Some(p + self.vel * ahead)
+    }
+
+    /// [`BodyTrack::position_at`] if the track is fresh at `now`, else `None`.
+    pub fn fresh_position_at(&self, now: f64, stale_after: f64) -> Option<Point3<f64>> {
+        if self.is_fresh(now, stale_after) {
+            self.position_at(now, stale_after)
+        } else {
+            None
+        }
+    }
+}
+
+/// What a tracked body stands for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// A robot, by scene index.
+    Robot(usize),
+    /// A target, by scene index.
+    Target(usize),
+}
+
+/// Resolves a map entry naming exactly one of `robot` and `target` against `scenario`: the role
+/// and the scene name. The error message says what is wrong (no such robot or target, or not
+/// exactly one of them given); callers add where.
+pub fn resolve_role(
+    scenario: &Scenario,
+    robot: Option<&str>,
+    target: Option<&str>,
+) -> Result<(Role, String), String> {
+    match (robot, target) {
+        (Some(r), None) => Ok((
+            Role::Robot(
+                scenario
+                    .robot_index(r)
+                    .ok_or_else(|| format!("scene `{}` has no robot `{r}`", scenario.name))?,
+            ),
+            r.to_string(),
+        )),
+        (None, Some(t)) => Ok((
+            Role::Target(
+                scenario
+                    .target_index(t)
+                    .ok_or_else(|| format!("scene `{}` has no target `{t}`", scenario.name))?,
+            ),
+            t.to_string(),
+        )),
+        _ => Err("needs exactly one of `robot` and `target`".into()),
+    }
+}
+
+/// The bodies tracked without a map: every robot, then every moving target, in scene order,
+/// each with its scene name.
+pub fn default_roles(scenario: &Scenario) -> Vec<(Role, String)> {
+    let robots = scenario
+        .robots
+        .iter()
+        .enumerate()
+        .map(|(n, r)| (Role::Robot(n), r.name.clone()));
+    let targets = scenario
+        .targets
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| !t.is_static())
+        .map(|(m, t)| (Role::Target(m), t.name.clone()));
+    robots.chain(targets).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn id() -> Isometry3<f64> {
+        Isometry3::identity()
+    }
+
+    #[test]
+    fn first_sample_is_accepted_with_zero_velocity() {
+        let mut b = BodyTrack::new();
+        assert_eq!(b.state(), None);
+        assert_eq!(b.last_seen(), None);
+        assert!(!b.is_fresh(0.0, 1.0));
+        assert_eq!(
+            b.update(2.0, Point3::new(1.0, 2.0, 3.0), &id(), 1.0),
+            TrackUpdate::Accepted
+        );
+        assert_eq!(b.position(), Some(Point3::new(1.0, 2.0, 3.0)));
+        assert_eq!(b.velocity(), Vector3::zeros());
+        assert_eq!(b.last_seen(), Some(2.0));
+        assert_eq!(b.age(2.5), Some(0.5));
+    }
+
+    #[test]
+    fn velocity_is_the_finite_difference() {
+        let mut b = BodyTrack::new();
+        b.update(0.0, Point3::new(0.0, 0.0, 0.0), &id(), 1.0);
+        b.update(0.5, Point3::new(1.0, 0.0, 0.0), &id(), 1.0);
+        assert_eq!(b.velocity(), Vector3::new(2.0, 0.0, 0.0));
+        // a repeated stamp keeps the velocity
+        b.update(0.5, Point3::new(1.0, 0.0, 0.0), &id(), 1.0);
+        assert_eq!(b.velocity(), Vector3::new(2.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn out_of_order_is_rejected() {
+        let mut b = BodyTrack::new();
+        b.update(1.0, Point3::new(1.0, 0.0, 0.0), &id(), 1.0);
+        let before = b.clone();
+        assert_eq!(
+            b.update(0.5, Point3::new(9.0, 9.0, 9.0), &id(), 1.0),
+            TrackUpdate::OutOfOrder
+        );
+        assert_eq!(b, before);
+    }
+
+    #[test]
+    fn a_gap_resets_the_velocity() {
+        let mut b = BodyTrack::new();
+        b.update(0.0, Point3::new(0.0, 0.0, 0.0), &id(), 1.0);
+        b.update(0.5, Point3::new(1.0, 0.0, 0.0), &id(), 1.0);
+        assert_eq!(b.velocity(), Vector3::new(2.0, 0.0, 0.0));
+        b.update(2.0, Point3::new(5.0, 0.0, 0.0), &id(), 1.0);
+        assert_eq!(b.velocity(), Vector3::zeros());
+        assert_eq!(b.position(), Some(Point3::new(5.0, 0.0, 0.0)));
+    }
+
+    #[test]
+    fn extrapolation_is_clamped_to_stale_after() {
+        let mut b = BodyTrack::new();
+        b.update(0.0, Point3::new(0.0, 0.0, 0.0), &id(), 1.0);
+        b.update(1.0, Point3::new(1.0, 0.0, 0.0), &id(), 1.0);
+        let x = |now: f64| b.position_at(now, 1.0).unwrap().x;
+        assert_eq!(x(1.5), 1.5);
+        assert_eq!(x(5.0), 2.0); // at most stale_after ahead
+        assert_eq!(x(0.5), 1.0); // never backwards
+        assert!(b.is_fresh(2.0, 1.0));
+        assert!(!b.is_fresh(2.1, 1.0));
+        assert_eq!(b.fresh_position_at(2.1, 1.0), None);
+        assert_eq!(b.fresh_position_at(1.5, 1.0).map(|p| p.x), Some(1.5));
+    }
+
+    #[test]
+    fn non_finite_is_dropped() {
+        let mut b = BodyTrack::new();
+        for p in [
+            Point3::new(f64::NAN, 0.0, 0.0),
+            Point3::new(0.0, f64::INFINITY, 0.0),
+            Point3::new(0.0, 0.0, f64::NEG_INFINITY),
+        ] {
+            assert_eq!(b.update(0.0, p, &id(), 1.0), TrackUpdate::NonFinite);
+        }
+        assert_eq!(b, BodyTrack::new());
+    }
+
+    #[test]
+    fn samples_are_brought_to_the_scene_frame() {
+        let shift = Isometry3::translation(10.0, 0.0, -1.0);
+        let mut b = BodyTrack::new();
+        b.update(0.0, Point3::new(1.0, 2.0, 3.0), &shift, 1.0);
+        assert_eq!(b.position(), Some(Point3::new(11.0, 2.0, 2.0)));
+    }
+
+    #[test]
+    fn roles_resolve_by_name() {
+        let s = Scenario::load("lab").unwrap();
+        assert_eq!(
+            resolve_role(&s, Some("Ui2"), None),
+            Ok((Role::Robot(3), "Ui2".to_string()))
+        );
+        assert_eq!(
+            resolve_role(&s, None, Some("a1")),
+            Ok((Role::Target(0), "a1".to_string()))
+        );
+        for (robot, target, want) in [
+            (Some("X"), None, "scene `lab` has no robot `X`"),
+            (None, Some("X"), "scene `lab` has no target `X`"),
+            (Some("Ut1"), Some("a1"), "needs exactly one of `robot` and `target`"),
+            (None, None, "needs exactly one of `robot` and `target`"),
+        ] {
+            assert_eq!(resolve_role(&s, robot, target), Err(want.to_string()));
+        }
+        let roles = default_roles(&s);
+        assert_eq!(roles.len(), 6);
+        assert_eq!(roles[0].0, Role::Robot(0));
+        assert_eq!(roles[4], (Role::Target(0), "a1".to_string()));
+    }
+}

@@ -1,0 +1,1503 @@
+//! The planner's [`Link`] over ROS 1: mocap in, goals and dispatches out, the task API as
+//! services, plan and events on latched topics, rviz markers and `/diagnostics`.
+//!
+//! [`Ros1Link`] subscribes to
+//! - each mapped body's pose topic ([`TopicMap`]): `geometry_msgs/PoseStamped`
+//!   (vrpn_client_ros, mocap_optitrack) or `nav_msgs/Odometry`, moved into the scene frame by
+//!   the scene's `mocap_to_scene`; velocities are estimated from successive poses and bring each
+//!   pose to the loop's step time; a body silent for `stale_after` seconds is stale (its robot
+//!   is held);
+//! - `~task_release` (`std_msgs/String`, a formula) and `~robot_failure` (`std_msgs/String`, a
+//!   robot name);
+//!
+//! offers the services `~submit_task`, `~cancel_task` and `~list_tasks` (`umbrella_msgs`), and
+//! publishes
+//! - per robot, `geometry_msgs/PoseStamped` goals (`/<robot>/move_base_simple/goal`) and
+//!   `umbrella_msgs/Dispatch` (`/<robot>/umbrella/dispatch`) whenever its step changes and
+//!   every `dispatch_period` seconds; robots marked `stream` get their goal re-sent at
+//!   `stream_hz` from a thread (MAVROS setpoints);
+//! - latched `~plan` (`umbrella_msgs/PlanSummary`), `~events` (`umbrella_msgs/TaskEvent`) and
+//!   `~markers` (`visualization_msgs/MarkerArray`: targets, predicted paths, CP regions);
+//! - `/diagnostics` (`diagnostic_msgs/DiagnosticArray`): loop rate, backend, plan, heartbeat,
+//!   and the staleness of every body.
+//!
+//! Goals and dispatches are in the mocap frame (`frame_id`, default `world`), the frame the
+//! robots are tracked in.
+//!
+//! # Time base ([`Clock`])
+//! - [`Clock::Wall`]: mission time is wall time since the first `observe`.
+//! - [`Clock::Mocap`]: mission time is the pose stamps minus the first one. The step at time
+//!   t waits until every body has a pose stamped at or after t − dt/2 (or, once one has,
+//!   `sync_wait` of wall time passed), then `/diagnostics` goes out stamped with t after the
+//!   step: a simulator that publishes poses, waits for that status and then moves runs the loop
+//!   in lock-step, faster than real time. Its `dispatches_sent`/`goals_sent` values say how
+//!   many messages the simulator should have received by then.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use nalgebra::{Point2, Point3, Vector3};
+use planner::mission::Mission;
+use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
+use planner::predict::Forecast;
+use planner::scene::Scenario;
+use planner::tracking::{BodyTrack, TrackUpdate};
+
+use crate::mapping::{PoseType, Role, TopicMap};
+use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+use crate::msgs::geometry_msgs::{Point, Pose, PoseStamped, Quaternion, Vector3 as RosVector3};
+use crate::msgs::nav_msgs::Odometry;
+use crate::msgs::std_msgs::Header;
+use crate::msgs::std_msgs_extra::{ColorRGBA, StringMsg};
+use crate::msgs::umbrella_msgs::{self, Dispatch, PlanSummary, TaskEvent};
+use crate::msgs::umbrella_srvs::{self as srvs, decode_all, encode};
+use crate::msgs::visualization_msgs::{Marker, MarkerArray};
+use crate::node::{Incoming, NodeError, Publisher, Ros1Node, ServiceHandler};
+use crate::wire::{RosMessage, RosTime};
+
+/// The loop's time base.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Clock {
+    /// Real time.
+    Wall,
+    /// Pose stamps (lock-step with a simulator, or replay).
+    Mocap,
+}
+
+impl std::str::FromStr for Clock {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Clock, String> {
+        match s {
+            "wall" => Ok(Clock::Wall),
+            "mocap" | "sim" => Ok(Clock::Mocap),
+            _ => Err(format!("clock `{s}`: expected `wall` or `mocap`")),
+        }
+    }
+}
+
+/// Settings of a [`Ros1Link`].
+#[derive(Debug, Clone)]
+pub struct LinkConfig {
+    /// Time base.
+    pub clock: Clock,
+    /// A body with no pose for this long (s) is stale.
+    pub stale_after: f64,
+    /// Each robot's dispatch and goal are re-sent at least this often (s).
+    pub dispatch_period: f64,
+    /// `/diagnostics` period with the wall clock (s); the mocap clock sends one per step.
+    pub status_period: f64,
+    /// Mocap clock: fail when no pose arrives for this long.
+    pub idle_timeout: Duration,
+    /// Mocap clock: once one body reached the step, how long to wait for the others.
+    pub sync_wait: Duration,
+    /// Frame of goals and dispatches (the mocap frame).
+    pub frame_id: String,
+    /// Goal re-send rate for robots marked `stream`, Hz.
+    pub stream_hz: f64,
+    /// The rollout backend in use, for `/diagnostics`.
+    pub backend: String,
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        LinkConfig {
+            clock: Clock::Wall,
+            stale_after: 1.0,
+            dispatch_period: 1.0,
+            status_period: 1.0,
+            idle_timeout: Duration::from_secs(30),
+            sync_wait: Duration::from_millis(500),
+            frame_id: "world".into(),
+            stream_hz: 10.0,
+            backend: "cpu".into(),
+        }
+    }
+}
+
+impl LinkConfig {
+    /// Checks the settings, naming the bad one.
+    pub fn validate(&self) -> Result<(), LinkSetupError> {
+        for (name, v) in [
+            ("stale_after", self.stale_after),
+            ("dispatch_period", self.dispatch_period),
+            ("status_period", self.status_period),
+            ("stream_hz", self.stream_hz),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(LinkSetupError::Config(format!(
+                    "{name} must be a positive number, not {v}"
+                )));
+            }
+        }
+        if self.frame_id.trim().is_empty() {
+            return Err(LinkSetupError::Config("frame_id must not be empty".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Why a [`Ros1Link`] could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkSetupError {
+    /// The node failed (master, names).
+    #[error(transparent)]
+    Node(#[from] NodeError),
+    /// A bad setting.
+    #[error("{0}")]
+    Config(String),
+}
+
+/// A task's state in the task API (the `states` of `ListTasks`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TaskState {
+    /// Released or submitted, nothing started.
+    Pending,
+    /// A subtask has started.
+    Active,
+    /// Every subtask is done.
+    Completed,
+    /// Cancelled through `~cancel_task`.
+    Cancelled,
+    /// Unfinished when the run ended.
+    Failed,
+    /// A submission that was not accepted (its parse error is the message).
+    Rejected,
+}
+
+impl TaskState {
+    fn as_str(self) -> &'static str {
+        match self {
+            TaskState::Pending => "pending",
+            TaskState::Active => "active",
+            TaskState::Completed => "completed",
+            TaskState::Cancelled => "cancelled",
+            TaskState::Failed => "failed",
+            TaskState::Rejected => "rejected",
+        }
+    }
+}
+
+/// A task known to the task API.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TaskEntry {
+    /// Id.
+    pub id: u32,
+    /// Name in the mission (`ros-<id>` for submissions).
+    pub name: String,
+    /// Formula.
+    pub formula: String,
+    /// Priority.
+    pub priority: i32,
+    /// State.
+    pub state: TaskState,
+    /// Detail (the parse error of a rejected submission).
+    pub message: String,
+    /// Whether it came through the task API.
+    pub submitted: bool,
+    #[serde(skip)]
+    subtasks: Vec<usize>,
+    #[serde(skip)]
+    done: Vec<usize>,
+}
+
+/// The task table, shared with the service threads.
+struct TaskApi {
+    scenario: Scenario,
+    tasks: Vec<TaskEntry>,
+    next_id: u32,
+    submissions: Vec<(String, String, f64)>,
+    cancellations: Vec<String>,
+    events: Vec<(u32, u8, String)>,
+    requests: u64,
+}
+
+impl TaskApi {
+    fn submit(&mut self, formula: &str, priority: i32) -> Result<u32, String> {
+        self.requests += 1;
+        if formula.trim().is_empty() {
+            return Err("empty formula".into());
+        }
+        let id = self.next_id;
+        let name = format!("ros-{id}");
+        let weight = if priority > 0 { priority as f64 } else { 1.0 };
+        // The same check the loop makes when it releases the task, so that the caller hears
+        // the parse error now.
+        if let Err(e) = Mission::default().release(&self.scenario, &name, formula, 0.0, weight) {
+            let msg = e.to_string();
+            self.next_id += 1;
+            self.tasks.push(TaskEntry {
+                id,
+                name,
+                formula: formula.into(),
+                priority,
+                state: TaskState::Rejected,
+                message: msg.clone(),
+                submitted: true,
+                subtasks: Vec::new(),
+                done: Vec::new(),
+            });
+            self.events.push((id, TaskEvent::FAILED, msg.clone()));
+            return Err(msg);
+        }
+        self.next_id += 1;
+        self.submissions
+            .push((name.clone(), formula.into(), weight));
+        self.tasks.push(TaskEntry {
+            id,
+            name,
+            formula: formula.into(),
+            priority,
+            state: TaskState::Pending,
+            message: "submitted".into(),
+            submitted: true,
+            subtasks: Vec::new(),
+            done: Vec::new(),
+        });
+        self.events.push((id, TaskEvent::SUBMITTED, formula.into()));
+        Ok(id)
+    }
+
+    fn cancel(&mut self, id: u32) -> Result<(), String> {
+        self.requests += 1;
+        let Some(t) = self.tasks.iter_mut().find(|t| t.id == id) else {
+            return Err(format!("no task with id {id}"));
+        };
+        match t.state {
+            TaskState::Pending | TaskState::Active => {
+                t.state = TaskState::Cancelled;
+                t.message = "cancelled through ~cancel_task".into();
+                self.cancellations.push(t.name.clone());
+                self.events.push((id, TaskEvent::CANCELLED, String::new()));
+                Ok(())
+            }
+            s => Err(format!("task {id} is already {}", s.as_str())),
+        }
+    }
+
+    fn set_state(&mut self, i: usize, state: TaskState, kind: u8, message: &str) {
+        let t = &mut self.tasks[i];
+        if t.state == state {
+            return;
+        }
+        t.state = state;
+        t.message = message.into();
+        let id = t.id;
+        self.events.push((id, kind, message.into()));
+    }
+}
+
+/// Counters of a [`Ros1Link`].
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct LinkStats {
+    /// Poses used.
+    pub poses: u64,
+    /// Messages on subscribed topics that did not decode.
+    pub decode_errors: u64,
+    /// Poses without a stamp (mocap clock: dropped).
+    pub unstamped: u64,
+    /// Poses older than the body's last one.
+    pub out_of_order: u64,
+    /// Service calls and topic requests handled by the task API.
+    pub requests: u64,
+    /// Dispatches published.
+    pub dispatches: u64,
+    /// Goals published (streaming excluded).
+    pub goals: u64,
+    /// `/diagnostics` messages published.
+    pub statuses: u64,
+    /// Loop steps.
+    pub steps: u64,
+}
+
+#[derive(Debug, Clone, Default)]
+struct BodyState {
+    track: BodyTrack,
+    stale: bool,
+}
+
+struct Sample {
+    body: usize,
+    t: f64,
+    p: Point3<f64>,
+}
+
+#[derive(Clone, PartialEq)]
+struct StepKey {
+    kind: u8,
+    target: String,
+    action: String,
+    subtask: i64,
+}
+
+#[derive(Default, Clone)]
+struct RobotOut {
+    last: Option<StepKey>,
+    last_pub: f64,
+}
+
+/// A callback for notices.
+pub type Notifier = Arc<dyn Fn(&str) + Send + Sync>;
+
+const FAILURE_TOPIC: &str = "~robot_failure";
+const RELEASE_TOPIC: &str = "~task_release";
+
+/// The planner's link over a [`Ros1Node`]. See the module docs.
+pub struct Ros1Link {
+    scenario: Scenario,
+    map: TopicMap,
+    cfg: LinkConfig,
+    node: Ros1Node,
+    rx: Receiver<Incoming>,
+    goal_pubs: Vec<Publisher<PoseStamped>>,
+    dispatch_pubs: Vec<Publisher<Dispatch>>,
+    plan_pub: Publisher<PlanSummary>,
+    event_pub: Publisher<TaskEvent>,
+    marker_pub: Publisher<MarkerArray>,
+    diag_pub: Publisher<DiagnosticArray>,
+    failure_topic: String,
+    release_topic: String,
+    api: Arc<Mutex<TaskApi>>,
+    bodies: Vec<BodyState>,
+    future: VecDeque<Sample>,
+    origin_ns: Option<u64>,
+    origin_wall: Option<Instant>,
+    latest_mocap: f64,
+    now: f64,
+    failures: Vec<usize>,
+    failed: Vec<bool>,
+    shadow: Mission,
+    groups: HashMap<usize, Vec<usize>>,
+    plan_id: u32,
+    eta: f64,
+    out: Vec<RobotOut>,
+    streamed: Arc<Mutex<Vec<Option<PoseStamped>>>>,
+    last_status: f64,
+    last_step_wall: Option<Instant>,
+    loop_rate: f64,
+    heartbeat: u64,
+    stats: LinkStats,
+    notifier: Notifier,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn service<Req: crate::RosWire, Resp: crate::RosWire>(
+    what: &'static str,
+    f: impl Fn(Req) -> Resp + Send + Sync + 'static,
+) -> ServiceHandler {
+    Arc::new(move |bytes: &[u8]| {
+        let req: Req = decode_all(bytes, what).map_err(|e| e.to_string())?;
+        Ok(encode(&f(req)))
+    })
+}
+
+impl Ros1Link {
+    /// Builds the link on a started `node` (whose receiver is `rx`): subscribes, advertises
+    /// and offers the services.
+    pub fn new(
+        node: Ros1Node,
+        rx: Receiver<Incoming>,
+        scenario: &Scenario,
+        map: TopicMap,
+        cfg: LinkConfig,
+        notifier: Notifier,
+    ) -> Result<Ros1Link, LinkSetupError> {
+        cfg.validate()?;
+        for b in &map.bodies {
+            match b.pose_type {
+                PoseType::Pose => node.subscribe::<PoseStamped>(&b.topic)?,
+                PoseType::Odometry => node.subscribe::<Odometry>(&b.topic)?,
+            };
+        }
+        let failure_topic = node.subscribe::<StringMsg>(FAILURE_TOPIC)?;
+        let release_topic = node.subscribe::<StringMsg>(RELEASE_TOPIC)?;
+        let mut goal_pubs = Vec::new();
+        let mut dispatch_pubs = Vec::new();
+        for r in &map.robots {
+            goal_pubs.push(node.advertise::<PoseStamped>(&r.goal_topic, false)?);
+            dispatch_pubs.push(node.advertise::<Dispatch>(&r.dispatch_topic, false)?);
+        }
+        let plan_pub = node.advertise::<PlanSummary>("~plan", true)?;
+        let event_pub = node.advertise::<TaskEvent>("~events", true)?;
+        let marker_pub = node.advertise::<MarkerArray>("~markers", true)?;
+        let diag_pub = node.advertise::<DiagnosticArray>("/diagnostics", false)?;
+        let api = Arc::new(Mutex::new(TaskApi {
+            scenario: scenario.clone(),
+            tasks: Vec::new(),
+            next_id: 1,
+            submissions: Vec::new(),
+            cancellations: Vec::new(),
+            events: Vec::new(),
+            requests: 0,
+        }));
+        let a = api.clone();
+        node.advertise_service(
+            "~submit_task",
+            "umbrella_msgs/SubmitTask",
+            umbrella_msgs::SUBMIT_TASK_SRV_MD5,
+            service(
+                "umbrella_msgs/SubmitTaskRequest",
+                move |r: srvs::SubmitTaskRequest| match lock(&a).submit(&r.formula, r.priority) {
+                    Ok(id) => srvs::SubmitTaskResponse {
+                        accepted: true,
+                        task_id: id,
+                        error: String::new(),
+                    },
+                    Err(error) => srvs::SubmitTaskResponse {
+                        accepted: false,
+                        task_id: 0,
+                        error,
+                    },
+                },
+            ),
+        )?;
+        let a = api.clone();
+        node.advertise_service(
+            "~cancel_task",
+            "umbrella_msgs/CancelTask",
+            umbrella_msgs::CANCEL_TASK_SRV_MD5,
+            service(
+                "umbrella_msgs/CancelTaskRequest",
+                move |r: srvs::CancelTaskRequest| match lock(&a).cancel(r.task_id) {
+                    Ok(()) => srvs::CancelTaskResponse {
+                        cancelled: true,
+                        error: String::new(),
+                    },
+                    Err(error) => srvs::CancelTaskResponse {
+                        cancelled: false,
+                        error,
+                    },
+                },
+            ),
+        )?;
+        let a = api.clone();
+        node.advertise_service(
+            "~list_tasks",
+            "umbrella_msgs/ListTasks",
+            umbrella_msgs::LIST_TASKS_SRV_MD5,
+            service(
+                "umbrella_msgs/ListTasksRequest",
+                move |_: srvs::ListTasksRequest| {
+                    let mut api = lock(&a);
+                    api.requests += 1;
+                    let t = &api.tasks;
+                    srvs::ListTasksResponse {
+                        task_ids: t.iter().map(|t| t.id).collect(),
+                        formulas: t.iter().map(|t| t.formula.clone()).collect(),
+                        priorities: t.iter().map(|t| t.priority).collect(),
+                        states: t.iter().map(|t| t.state.as_str().to_string()).collect(),
+                    }
+                },
+            ),
+        )?;
+        let n = scenario.robots.len();
+        let streamed: Arc<Mutex<Vec<Option<PoseStamped>>>> = Arc::new(Mutex::new(vec![None; n]));
+        if map.robots.iter().any(|r| r.stream) {
+            let pubs: Vec<Option<Publisher<PoseStamped>>> = map
+                .robots
+                .iter()
+                .zip(&goal_pubs)
+                .map(|(r, p)| r.stream.then(|| p.clone()))
+                .collect();
+            let goals = Arc::downgrade(&streamed);
+            let period = Duration::from_secs_f64(1.0 / cfg.stream_hz);
+            std::thread::spawn(move || {
+                while let Some(goals) = goals.upgrade() {
+                    {
+                        // Publish under the lock: a new goal is never overtaken by an old one.
+                        let now = lock(&goals);
+                        for (p, g) in pubs.iter().zip(now.iter()) {
+                            if let (Some(p), Some(g)) = (p, g) {
+                                let mut g = g.clone();
+                                g.header.stamp = wall_stamp();
+                                p.publish(&g);
+                            }
+                        }
+                    }
+                    drop(goals);
+                    std::thread::sleep(period);
+                }
+            });
+        }
+        Ok(Ros1Link {
+            bodies: vec![BodyState::default(); map.bodies.len()],
+            scenario: scenario.clone(),
+            map,
+            cfg,
+            node,
+            rx,
+            goal_pubs,
+            dispatch_pubs,
+            plan_pub,
+            event_pub,
+            marker_pub,
+            diag_pub,
+            failure_topic,
+            release_topic,
+            api,
+            future: VecDeque::new(),
+            origin_ns: None,
+            origin_wall: None,
+            latest_mocap: f64::NEG_INFINITY,
+            now: 0.0,
+            failures: Vec::new(),
+            failed: vec![false; n],
+            shadow: Mission::default(),
+            groups: HashMap::new(),
+            plan_id: 0,
+            eta: f64::INFINITY,
+            out: vec![RobotOut::default(); n],
+            streamed,
+            last_status: f64::NEG_INFINITY,
+            last_step_wall: None,
+            loop_rate: 0.0,
+            heartbeat: 0,
+            stats: LinkStats::default(),
+            notifier,
+        })
+    }
+
+    /// The node.
+    pub fn node(&self) -> &Ros1Node {
+        &self.node
+    }
+
+    /// The topic map.
+    pub fn map(&self) -> &TopicMap {
+        &self.map
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> LinkStats {
+        let mut s = self.stats.clone();
+        s.requests = lock(&self.api).requests;
+        s
+    }
+
+    /// The tasks known to the task API.
+    pub fn tasks(&self) -> Vec<TaskEntry> {
+        lock(&self.api).tasks.clone()
+    }
+
+    /// The estimated scene-frame position and velocity of body `b`, if seen.
+    pub fn body_state(&self, b: usize) -> Option<(Point3<f64>, Vector3<f64>)> {
+        self.bodies.get(b)?.track.state()
+    }
+
+    /// Ends the run: unfinished tasks fail; a last status goes out.
+    pub fn finish(&mut self, report: &RunReport) {
+        {
+            let mut api = lock(&self.api);
+            for i in 0..api.tasks.len() {
+                if matches!(api.tasks[i].state, TaskState::Pending | TaskState::Active) {
+                    let msg = format!(
+                        "unfinished when the run ended at t = {:.1} s",
+                        report.end_time
+                    );
+                    api.set_state(i, TaskState::Failed, TaskEvent::FAILED, &msg);
+                }
+            }
+        }
+        self.flush_events();
+        self.publish_status();
+    }
+
+    fn notify(&self, msg: &str) {
+        (self.notifier)(msg);
+    }
+
+    fn stamp(&self) -> RosTime {
+        match self.cfg.clock {
+            Clock::Mocap => RosTime::from_nanos(
+                self.origin_ns.unwrap_or(0) + (self.now.max(0.0) * 1e9).round() as u64,
+            ),
+            Clock::Wall => wall_stamp(),
+        }
+    }
+
+    fn header(&self) -> Header {
+        Header {
+            seq: 0,
+            stamp: self.stamp(),
+            frame_id: self.cfg.frame_id.clone(),
+        }
+    }
+
+    fn wall_time(&self) -> f64 {
+        self.origin_wall.map_or(0.0, |o| o.elapsed().as_secs_f64())
+    }
+
+    /// Decodes and applies one incoming message.
+    fn handle(&mut self, m: Incoming) {
+        let decode_err = |link: &mut Ros1Link, e: &dyn std::fmt::Display| {
+            link.stats.decode_errors += 1;
+            link.notify(&format!(
+                "dropped a message on {} from {}: {e}",
+                m.topic, m.publisher
+            ));
+        };
+        if m.topic == self.failure_topic || m.topic == self.release_topic {
+            let s = match StringMsg::deserialize(&m.data) {
+                Ok(s) => s.data,
+                Err(e) => return decode_err(self, &e),
+            };
+            if m.topic == self.failure_topic {
+                match self.scenario.robot_index(s.trim()) {
+                    Some(n) if !self.failed[n] => {
+                        self.failed[n] = true;
+                        self.failures.push(n);
+                    }
+                    Some(_) => {}
+                    None => self.notify(&format!(
+                        "{}: unknown robot `{s}` (scene `{}`)",
+                        m.topic, self.scenario.name
+                    )),
+                }
+            } else if let Err(e) = lock(&self.api).submit(&s, 1) {
+                self.notify(&format!("{}: task not accepted: {e}", m.topic));
+            }
+            return;
+        }
+        let Some(b) = self.map.by_topic(&m.topic) else {
+            return;
+        };
+        let (stamp, pos) = match self.map.bodies[b].pose_type {
+            PoseType::Pose => match PoseStamped::deserialize(&m.data) {
+                Ok(p) => (p.header.stamp, p.pose.position),
+                Err(e) => return decode_err(self, &e),
+            },
+            PoseType::Odometry => match Odometry::deserialize(&m.data) {
+                Ok(o) => (o.header.stamp, o.pose.pose.position),
+                Err(e) => return decode_err(self, &e),
+            },
+        };
+        let t = match self.cfg.clock {
+            Clock::Wall => self.wall_time(),
+            Clock::Mocap => {
+                if stamp.is_zero() {
+                    self.stats.unstamped += 1;
+                    if self.stats.unstamped == 1 {
+                        self.notify(&format!(
+                            "{}: pose without a header stamp; the mocap clock needs stamps \
+                             (dropped)",
+                            m.topic
+                        ));
+                    }
+                    return;
+                }
+                let ns = stamp.as_nanos();
+                let origin = *self.origin_ns.get_or_insert(ns);
+                (ns as f64 - origin as f64) * 1e-9
+            }
+        };
+        self.stats.poses += 1;
+        let p = Point3::new(pos.x, pos.y, pos.z);
+        if self.cfg.clock == Clock::Mocap && t > self.now + 0.5 * self.scenario.params.dt + 1e-9 {
+            self.future.push_back(Sample { body: b, t, p });
+        } else {
+            self.update_body(b, t, p);
+        }
+    }
+
+    fn update_body(&mut self, b: usize, t: f64, mocap: Point3<f64>) {
+        let update = self.bodies[b].track.update(
+            t,
+            mocap,
+            &self.scenario.mocap_to_scene,
+            self.cfg.stale_after,
+        );
+        match update {
+            TrackUpdate::NonFinite => return,
+            TrackUpdate::OutOfOrder => self.stats.out_of_order += 1,
+            TrackUpdate::Accepted => {}
+        }
+        // Any finite sample, in order or not, advances the mocap clock.
+        if self.cfg.clock == Clock::Mocap {
+            self.latest_mocap = self.latest_mocap.max(t);
+        }
+    }
+
+    fn fresh(&self, b: usize) -> bool {
+        self.bodies[b].track.is_fresh(self.now, self.cfg.stale_after)
+    }
+
+    fn position_now(&self, b: usize) -> Option<Point3<f64>> {
+        self.bodies[b]
+            .track
+            .position_at(self.now, self.cfg.stale_after)
+    }
+
+    fn role_position(&self, role: Role) -> Option<Point3<f64>> {
+        self.map.of(role).and_then(|b| self.position_now(b))
+    }
+
+    fn recv(&mut self, wait: Duration) -> Result<bool, LinkError> {
+        match self.rx.recv_timeout(wait) {
+            Ok(m) => {
+                self.handle(m);
+                Ok(true)
+            }
+            Err(RecvTimeoutError::Timeout) => Ok(false),
+            Err(RecvTimeoutError::Disconnected) => {
+                Err(LinkError("the ROS node stopped delivering messages".into()))
+            }
+        }
+    }
+
+    fn wait_mocap(&mut self, t: f64) -> Result<(), LinkError> {
+        let tol = 0.5 * self.scenario.params.dt;
+        self.now = t;
+        // Samples that arrived early for this step.
+        let mut later = VecDeque::new();
+        while let Some(s) = self.future.pop_front() {
+            if s.t <= t + tol + 1e-9 {
+                self.update_body(s.body, s.t, s.p);
+            } else {
+                later.push_back(s);
+            }
+        }
+        self.future = later;
+        let reached = |link: &Ros1Link| {
+            link.bodies
+                .iter()
+                .all(|s| s.track.last_seen().is_some_and(|seen| seen >= t - tol - 1e-9))
+        };
+        let mut idle_since = Instant::now();
+        let mut first_at: Option<Instant> = None;
+        loop {
+            while let Ok(m) = self.rx.try_recv() {
+                self.handle(m);
+                idle_since = Instant::now();
+            }
+            if reached(self) {
+                return Ok(());
+            }
+            if self.latest_mocap >= t - tol - 1e-9 {
+                let at = *first_at.get_or_insert_with(Instant::now);
+                if at.elapsed() >= self.cfg.sync_wait {
+                    return Ok(());
+                }
+            }
+            if self.recv(Duration::from_millis(20))? {
+                idle_since = Instant::now();
+            } else if idle_since.elapsed() > self.cfg.idle_timeout {
+                return Err(LinkError(format!(
+                    "mocap clock: no message on the pose topics for {:.0} s while waiting for \
+                     t = {t:.2} s",
+                    self.cfg.idle_timeout.as_secs_f64()
+                )));
+            }
+        }
+    }
+
+    fn wait_wall(&mut self, t: f64) -> Result<(), LinkError> {
+        let origin = *self.origin_wall.get_or_insert_with(Instant::now);
+        let deadline = origin + Duration::from_secs_f64(t.max(0.0));
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                let mut n = 0;
+                while let Ok(m) = self.rx.try_recv() {
+                    self.handle(m);
+                    n += 1;
+                    if n > 10_000 {
+                        break;
+                    }
+                }
+                self.now = t;
+                return Ok(());
+            }
+            self.recv(left)?;
+        }
+    }
+
+    fn observation(&mut self) -> Observation {
+        let mut notices = Vec::new();
+        for b in 0..self.bodies.len() {
+            let fresh = self.fresh(b);
+            let s = &mut self.bodies[b];
+            let body = &self.map.bodies[b];
+            let robot = matches!(body.role, Role::Robot(_));
+            if !fresh && !s.stale {
+                s.stale = true;
+                notices.push(match s.track.age(self.now) {
+                    None => format!(
+                        "{} ({}): no pose yet{}",
+                        body.topic,
+                        body.label,
+                        if robot { "; holding the robot" } else { "" }
+                    ),
+                    Some(age) => format!(
+                        "{} ({}): stale, no pose for {:.1} s{}",
+                        body.topic,
+                        body.label,
+                        age,
+                        if robot { "; holding the robot" } else { "" }
+                    ),
+                });
+            } else if fresh && s.stale {
+                s.stale = false;
+                notices.push(format!("{} ({}): tracked", body.topic, body.label));
+            }
+        }
+        for n in notices {
+            self.notify(&n);
+        }
+        let pos2 = |p: Point3<f64>| Point2::new(p.x, p.y);
+        let robots = (0..self.scenario.robots.len())
+            .map(|n| {
+                self.map
+                    .of(Role::Robot(n))
+                    .filter(|&b| self.fresh(b))
+                    .and_then(|b| self.position_now(b))
+                    .map(pos2)
+            })
+            .collect();
+        let targets = (0..self.scenario.targets.len())
+            .map(|m| {
+                self.map
+                    .of(Role::Target(m))
+                    .filter(|&b| self.fresh(b))
+                    .and_then(|b| self.position_now(b))
+                    .map(pos2)
+            })
+            .collect();
+        let (submissions, cancellations) = {
+            let mut api = lock(&self.api);
+            (
+                std::mem::take(&mut api.submissions),
+                std::mem::take(&mut api.cancellations),
+            )
+        };
+        Observation {
+            robots,
+            targets,
+            events: Vec::new(),
+            failures: std::mem::take(&mut self.failures),
+            submissions,
+            cancellations,
+        }
+    }
+
+    fn to_mocap(&self, p: Point3<f64>) -> Point {
+        let q = self.scenario.mocap_to_scene.inverse() * p;
+        Point {
+            x: q.x,
+            y: q.y,
+            z: q.z,
+        }
+    }
+
+    fn dispatch_for(&self, n: usize, command: &Command) -> (Dispatch, Point) {
+        let robot = &self.scenario.robots[n];
+        let here = self
+            .role_position(Role::Robot(n))
+            .unwrap_or_else(|| Point3::new(robot.initial.x, robot.initial.y, 0.0));
+        let held = self.map.of(Role::Robot(n)).is_some_and(|b| !self.fresh(b));
+        let target_pos = |m: usize| {
+            let p = self.role_position(Role::Target(m)).unwrap_or_else(|| {
+                let p = self.scenario.targets[m].motion.start();
+                Point3::new(p.x, p.y, 0.0)
+            });
+            // Keep the robot's own altitude: a UAV goes over the target, not onto it.
+            Point3::new(p.x, p.y, here.z)
+        };
+        let (kind, target, action, subtask, goal) = if held {
+            (Dispatch::HOLD, None, String::new(), None, here)
+        } else {
+            match command {
+                Command::Idle => (Dispatch::IDLE, None, String::new(), None, here),
+                Command::GoTo { target, subtask } => (
+                    Dispatch::GO_TO,
+                    Some(*target),
+                    String::new(),
+                    Some(*subtask),
+                    target_pos(*target),
+                ),
+                Command::Wait { target, subtask } => (
+                    Dispatch::WAIT_FOR_GROUP,
+                    Some(*target),
+                    String::new(),
+                    Some(*subtask),
+                    target_pos(*target),
+                ),
+                Command::Perform {
+                    target,
+                    subtask,
+                    action,
+                } => (
+                    Dispatch::PERFORM,
+                    Some(*target),
+                    action.clone(),
+                    Some(*subtask),
+                    target_pos(*target),
+                ),
+            }
+        };
+        let group = subtask
+            .map(|s| {
+                self.groups
+                    .get(&s)
+                    .map(|g| {
+                        g.iter()
+                            .map(|&r| self.scenario.robots[r].name.clone())
+                            .collect()
+                    })
+                    .unwrap_or_else(|| vec![robot.name.clone()])
+            })
+            .unwrap_or_default();
+        let goal = self.to_mocap(goal);
+        (
+            Dispatch {
+                header: self.header(),
+                robot: robot.name.clone(),
+                plan_id: self.plan_id,
+                kind,
+                target: target
+                    .map(|m| self.scenario.targets[m].name.clone())
+                    .unwrap_or_default(),
+                action,
+                goal,
+                group,
+                subtask_id: subtask.map_or(u32::MAX, |s| s as u32),
+            },
+            goal,
+        )
+    }
+
+    fn publish_status(&mut self) {
+        self.heartbeat += 1;
+        let kv = |k: &str, v: String| KeyValue {
+            key: k.into(),
+            value: v,
+        };
+        let mut status = vec![DiagnosticStatus {
+            level: DiagnosticStatus::OK,
+            name: format!("umbrella: planner ({})", self.node.name()),
+            message: format!("plan {} running on {}", self.plan_id, self.cfg.backend),
+            hardware_id: self.node.name().to_string(),
+            values: vec![
+                kv("loop_rate_hz", format!("{:.3}", self.loop_rate)),
+                kv("backend", self.cfg.backend.clone()),
+                kv("plan_id", self.plan_id.to_string()),
+                kv("eta", format!("{:.3}", self.eta)),
+                kv("mission_time", format!("{:.3}", self.now)),
+                kv("heartbeat", self.heartbeat.to_string()),
+                kv("steps", self.stats.steps.to_string()),
+                kv("dispatches_sent", self.stats.dispatches.to_string()),
+                kv("goals_sent", self.stats.goals.to_string()),
+                kv("master_up", self.node.master_up().to_string()),
+            ],
+        }];
+        for (b, body) in self.map.bodies.iter().enumerate() {
+            let s = &self.bodies[b];
+            let fresh = self.fresh(b);
+            let staleness = s.track.age(self.now).map_or(-1.0, |age| age.max(0.0));
+            status.push(DiagnosticStatus {
+                level: if fresh {
+                    DiagnosticStatus::OK
+                } else {
+                    DiagnosticStatus::STALE
+                },
+                name: format!("umbrella: mocap {}", body.label),
+                message: if fresh {
+                    "tracked".into()
+                } else if s.track.position().is_none() {
+                    "no pose yet".into()
+                } else {
+                    format!("stale for {staleness:.1} s")
+                },
+                hardware_id: body.topic.clone(),
+                values: vec![
+                    kv("staleness_s", format!("{staleness:.3}")),
+                    kv("stale", (!fresh).to_string()),
+                    kv("topic", body.topic.clone()),
+                ],
+            });
+        }
+        let msg = DiagnosticArray {
+            header: self.header(),
+            status,
+        };
+        self.diag_pub.publish(&msg);
+        self.stats.statuses += 1;
+        self.last_status = self.now;
+    }
+
+    fn flush_events(&mut self) {
+        let events = std::mem::take(&mut lock(&self.api).events);
+        for (task_id, kind, detail) in events {
+            self.event_pub.publish(&TaskEvent {
+                header: self.header(),
+                task_id,
+                kind,
+                subtask_id: 0,
+                robot: String::new(),
+                detail,
+            });
+        }
+    }
+
+    fn dispatch_all(&mut self, time: f64, commands: &[Command]) {
+        self.now = time;
+        for (n, c) in commands.iter().enumerate().take(self.scenario.robots.len()) {
+            let (d, goal) = self.dispatch_for(n, c);
+            let key = StepKey {
+                kind: d.kind,
+                target: d.target.clone(),
+                action: d.action.clone(),
+                subtask: d.subtask_id as i64,
+            };
+            let out = &mut self.out[n];
+            let changed = out.last.as_ref() != Some(&key);
+            if changed {
+                out.last = Some(key);
+            } else if time - out.last_pub < self.cfg.dispatch_period - 1e-9 {
+                continue;
+            }
+            out.last_pub = time;
+            let g = PoseStamped {
+                header: d.header.clone(),
+                pose: Pose {
+                    position: goal,
+                    orientation: Quaternion::IDENTITY,
+                },
+            };
+            if self.map.robots[n].stream {
+                let mut streamed = lock(&self.streamed);
+                streamed[n] = Some(g.clone());
+                self.goal_pubs[n].publish(&g);
+            } else {
+                self.goal_pubs[n].publish(&g);
+            }
+            self.stats.goals += 1;
+            self.dispatch_pubs[n].publish(&d);
+            self.stats.dispatches += 1;
+        }
+        self.flush_events();
+        let wall = Instant::now();
+        if let Some(prev) = self.last_step_wall {
+            let dt = wall.duration_since(prev).as_secs_f64().max(1e-9);
+            self.loop_rate = if self.loop_rate > 0.0 {
+                0.8 * self.loop_rate + 0.2 / dt
+            } else {
+                1.0 / dt
+            };
+        }
+        self.last_step_wall = Some(wall);
+        self.stats.steps += 1;
+        let due = match self.cfg.clock {
+            Clock::Mocap => true,
+            Clock::Wall => time - self.last_status >= self.cfg.status_period - 1e-9,
+        };
+        if due {
+            self.publish_status();
+        }
+    }
+
+    fn publish_markers(&mut self, forecasts: &[Forecast]) {
+        let mut markers = vec![Marker {
+            header: self.header(),
+            action: Marker::DELETEALL,
+            ..Default::default()
+        }];
+        let color = |r, g, b, a| ColorRGBA { r, g, b, a };
+        let mut id = 0;
+        let mut add = |mut m: Marker| {
+            m.header = self.header();
+            m.id = id;
+            id += 1;
+            markers.push(m);
+        };
+        let pose_at = |p: Point| Pose {
+            position: p,
+            orientation: Quaternion::IDENTITY,
+        };
+        for (m, t) in self.scenario.targets.iter().enumerate() {
+            let here = self.role_position(Role::Target(m)).unwrap_or_else(|| {
+                let p = t.motion.start();
+                Point3::new(p.x, p.y, 0.0)
+            });
+            let at = self.to_mocap(here);
+            add(Marker {
+                ns: "targets".into(),
+                type_: if t.is_static() {
+                    Marker::CUBE
+                } else {
+                    Marker::SPHERE
+                },
+                pose: pose_at(at),
+                scale: RosVector3 {
+                    x: 0.2,
+                    y: 0.2,
+                    z: 0.2,
+                },
+                color: if t.is_static() {
+                    color(0.2, 0.6, 1.0, 0.8)
+                } else {
+                    color(1.0, 0.4, 0.1, 0.9)
+                },
+                ..Default::default()
+            });
+            add(Marker {
+                ns: "labels".into(),
+                type_: Marker::TEXT_VIEW_FACING,
+                pose: pose_at(Point {
+                    z: at.z + 0.3,
+                    ..at
+                }),
+                scale: RosVector3 {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.15,
+                },
+                color: color(1.0, 1.0, 1.0, 1.0),
+                text: t.name.clone(),
+                ..Default::default()
+            });
+            let Some(f) = forecasts.get(m) else { continue };
+            if t.is_static() || f.path.is_empty() {
+                continue;
+            }
+            let points: Vec<Point> = std::iter::once(f.origin)
+                .chain(f.path.iter().copied())
+                .map(|p| self.to_mocap(Point3::new(p.x, p.y, 0.0)))
+                .collect();
+            add(Marker {
+                ns: "predictions".into(),
+                type_: Marker::LINE_STRIP,
+                pose: pose_at(Point::default()),
+                scale: RosVector3 {
+                    x: 0.03,
+                    ..Default::default()
+                },
+                color: color(1.0, 0.8, 0.0, 0.9),
+                points,
+                ..Default::default()
+            });
+            // CP regions: a disc at every 5th predicted step with a finite radius.
+            for (k, (p, r)) in f.path.iter().zip(&f.radius).enumerate() {
+                if k % 5 != 4 || !r.is_finite() {
+                    continue;
+                }
+                add(Marker {
+                    ns: "cp_regions".into(),
+                    type_: Marker::CYLINDER,
+                    pose: pose_at(self.to_mocap(Point3::new(p.x, p.y, 0.0))),
+                    scale: RosVector3 {
+                        x: 2.0 * r,
+                        y: 2.0 * r,
+                        z: 0.01,
+                    },
+                    color: color(1.0, 0.8, 0.0, 0.15),
+                    ..Default::default()
+                });
+            }
+        }
+        self.marker_pub.publish(&MarkerArray { markers });
+    }
+
+    fn on_event(&mut self, event: &RunEvent<'_>) {
+        match *event {
+            RunEvent::Released {
+                time,
+                task,
+                formula,
+            } => {
+                let mut api = lock(&self.api);
+                let i = match api.tasks.iter().position(|t| {
+                    t.name == task
+                        && t.submitted
+                        && t.subtasks.is_empty()
+                        && t.state != TaskState::Rejected
+                }) {
+                    Some(i) => i,
+                    None => {
+                        let id = api.next_id;
+                        api.next_id += 1;
+                        let priority = self.scene_priority(task);
+                        api.tasks.push(TaskEntry {
+                            id,
+                            name: task.into(),
+                            formula: formula.into(),
+                            priority,
+                            state: TaskState::Pending,
+                            message: "released".into(),
+                            submitted: false,
+                            subtasks: Vec::new(),
+                            done: Vec::new(),
+                        });
+                        api.events.push((id, TaskEvent::SUBMITTED, formula.into()));
+                        api.tasks.len() - 1
+                    }
+                };
+                match self
+                    .shadow
+                    .release(&self.scenario, task, formula, time, 1.0)
+                {
+                    Ok(k) => {
+                        api.tasks[i].subtasks = (0..self.shadow.subtasks.len())
+                            .filter(|&s| self.shadow.subtasks[s].task == k)
+                            .collect();
+                    }
+                    Err(e) => {
+                        drop(api);
+                        self.notify(&format!("task `{task}`: cannot follow its subtasks: {e}"));
+                    }
+                }
+            }
+            RunEvent::Rejected { task, error, .. } => {
+                let mut api = lock(&self.api);
+                if let Some(i) = api.tasks.iter().position(|t| t.name == task) {
+                    api.set_state(i, TaskState::Rejected, TaskEvent::FAILED, error);
+                }
+            }
+            RunEvent::Replanned { event, plan } => {
+                if event.adopted {
+                    self.plan_id += 1;
+                    self.eta = event.eta_new;
+                } else {
+                    self.eta = event.eta_current;
+                }
+                for (s, g) in plan {
+                    self.groups.insert(*s, g.iter().map(|(r, _)| *r).collect());
+                }
+                let api = lock(&self.api);
+                let mut task_ids: Vec<u32> = plan
+                    .iter()
+                    .filter_map(|(s, _)| {
+                        api.tasks
+                            .iter()
+                            .find(|t| t.subtasks.contains(s))
+                            .map(|t| t.id)
+                    })
+                    .collect();
+                drop(api);
+                task_ids.sort_unstable();
+                task_ids.dedup();
+                let mut robots: Vec<usize> = plan
+                    .iter()
+                    .flat_map(|(_, g)| g.iter().map(|(r, _)| *r))
+                    .collect();
+                robots.sort_unstable();
+                robots.dedup();
+                let summary = PlanSummary {
+                    header: self.header(),
+                    plan_id: self.plan_id,
+                    planner: "cp-mcts".into(),
+                    task_ids,
+                    subtask_count: plan.len() as u32,
+                    robots: robots
+                        .iter()
+                        .map(|&r| self.scenario.robots[r].name.clone())
+                        .collect(),
+                    alpha: 0.0,
+                    cvar_makespan: self.eta,
+                    mean_makespan: self.eta,
+                    samples: 0,
+                    planning_time: event.search_s,
+                };
+                self.plan_pub.publish(&summary);
+                if event.adopted && self.plan_id > 1 {
+                    let mut api = lock(&self.api);
+                    let ids: Vec<u32> = summary.task_ids.clone();
+                    for id in ids {
+                        api.events.push((
+                            id,
+                            TaskEvent::REPLANNED,
+                            format!("plan {}", self.plan_id),
+                        ));
+                    }
+                }
+            }
+            RunEvent::Started {
+                subtask, robots, ..
+            } => {
+                self.groups.insert(subtask, robots.to_vec());
+                let mut api = lock(&self.api);
+                if let Some(i) = api.tasks.iter().position(|t| t.subtasks.contains(&subtask))
+                    && api.tasks[i].state == TaskState::Pending
+                {
+                    api.set_state(i, TaskState::Active, TaskEvent::STARTED, "started");
+                }
+            }
+            RunEvent::Completed {
+                subtask,
+                proposition,
+                robots,
+                ..
+            } => {
+                let names: Vec<String> = robots
+                    .iter()
+                    .map(|&r| self.scenario.robots[r].name.clone())
+                    .collect();
+                let mut api = lock(&self.api);
+                if let Some(i) = api.tasks.iter().position(|t| t.subtasks.contains(&subtask)) {
+                    let id = api.tasks[i].id;
+                    let t = &mut api.tasks[i];
+                    if !t.done.contains(&subtask) {
+                        t.done.push(subtask);
+                    }
+                    let all = t.done.len() == t.subtasks.len();
+                    self.event_pub.publish(&TaskEvent {
+                        header: self.header(),
+                        task_id: id,
+                        kind: TaskEvent::SUBTASK_DONE,
+                        subtask_id: subtask as u32,
+                        robot: names.join(","),
+                        detail: proposition.into(),
+                    });
+                    if all && matches!(api.tasks[i].state, TaskState::Pending | TaskState::Active) {
+                        api.set_state(i, TaskState::Completed, TaskEvent::COMPLETED, "completed");
+                    }
+                }
+            }
+            RunEvent::Failed { robot, time } => {
+                self.notify(&format!(
+                    "robot {} failed at t = {time:.1} s",
+                    self.scenario.robots[robot].name
+                ));
+            }
+            RunEvent::Forecasts { forecasts, .. } => self.publish_markers(forecasts),
+        }
+    }
+
+    fn scene_priority(&self, task: &str) -> i32 {
+        self.scenario
+            .tasks
+            .iter()
+            .find(|t| t.name == task)
+            .map(|t| t.priority)
+            .or_else(|| {
+                self.scenario
+                    .rules
+                    .iter()
+                    .find(|r| r.name == task)
+                    .map(|r| r.priority)
+            })
+            .unwrap_or(1.0)
+            .round() as i32
+    }
+}
+
+fn wall_stamp() -> RosTime {
+    let ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    RosTime::from_nanos(ns)
+}
+
+impl Link for Ros1Link {
+    fn dispatch(&mut self, time: f64, commands: &[Command]) -> Result<(), LinkError> {
+        self.dispatch_all(time, commands);
+        Ok(())
+    }
+
+    fn observe(&mut self, time: f64) -> Result<Observation, LinkError> {
+        match self.cfg.clock {
+            Clock::Mocap => self.wait_mocap(time)?,
+            Clock::Wall => self.wait_wall(time)?,
+        }
+        self.now = time;
+        Ok(self.observation())
+    }
+
+    fn report(&mut self, event: &RunEvent<'_>) {
+        self.on_event(event);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn api() -> TaskApi {
+        TaskApi {
+            scenario: Scenario::load("lab").unwrap(),
+            tasks: Vec::new(),
+            next_id: 1,
+            submissions: Vec::new(),
+            cancellations: Vec::new(),
+            events: Vec::new(),
+            requests: 0,
+        }
+    }
+
+    #[test]
+    fn submissions_are_checked_at_once_and_cancellable() {
+        let mut a = api();
+        assert_eq!(a.submit("F scout_s1", 3), Ok(1));
+        assert_eq!(
+            a.submissions,
+            vec![("ros-1".into(), "F scout_s1".into(), 3.0)]
+        );
+        let e = a.submit("F (scout_s1 & ", 0).unwrap_err();
+        assert!(e.contains("ros-2") && e.contains("column"), "{e}");
+        assert_eq!(a.tasks[1].state, TaskState::Rejected);
+        let e = a.submit("F photo_nowhere", 0).unwrap_err();
+        assert!(e.contains("photo_nowhere"), "{e}");
+        assert_eq!(a.submit("  ", 0).unwrap_err(), "empty formula");
+        assert_eq!(
+            a.submissions.len(),
+            1,
+            "rejected submissions never reach the loop"
+        );
+
+        assert_eq!(a.cancel(9).unwrap_err(), "no task with id 9");
+        assert_eq!(a.cancel(1), Ok(()));
+        assert_eq!(a.cancellations, vec!["ros-1".to_string()]);
+        assert_eq!(a.cancel(1).unwrap_err(), "task 1 is already cancelled");
+        assert_eq!(a.cancel(2).unwrap_err(), "task 2 is already rejected");
+        let kinds: Vec<u8> = a.events.iter().map(|e| e.1).collect();
+        assert_eq!(
+            kinds,
+            [
+                TaskEvent::SUBMITTED,
+                TaskEvent::FAILED,
+                TaskEvent::FAILED,
+                TaskEvent::CANCELLED
+            ]
+        );
+        assert_eq!(a.requests, 8);
+    }
+
+    #[test]
+    fn vendored_md5s_match_genpy() {
+        // Values printed by Debian's genpy (python3-visualization-msgs & co., 1.13.1).
+        assert_eq!(Marker::MD5, "4048c9de2a16f4ae8e0538085ebf1b97");
+        assert_eq!(MarkerArray::MD5, "d155b9ce5188fbaf89745847fd5882d7");
+        assert_eq!(DiagnosticArray::MD5, "60810da900de1dd6ddd437c3503511da");
+        assert_eq!(StringMsg::MD5, "992ce8a1687cec8c8bd883ec73ca41d1");
+        assert_eq!(Dispatch::MD5, "18aed2366ec43dc3677ab376e1a98223");
+        assert_eq!(
+            umbrella_msgs::SUBMIT_TASK_SRV_MD5,
+            "3bd2f9ea91dcfabbf184c5dfd670cc7b"
+        );
+    }
+
+    #[test]
+    fn clock_and_config_are_checked() {
+        assert_eq!("mocap".parse::<Clock>(), Ok(Clock::Mocap));
+        assert!("gps".parse::<Clock>().unwrap_err().contains("`gps`"));
+        let cfg = LinkConfig {
+            stale_after: 0.0,
+            ..LinkConfig::default()
+        };
+        assert!(
+            cfg.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("stale_after")
+        );
+        let cfg = LinkConfig {
+            frame_id: " ".into(),
+            ..LinkConfig::default()
+        };
+        assert!(cfg.validate().is_err());
+    }
+}

@@ -1,0 +1,191 @@
+//! The native node against Debian's ROS 1: rosmaster, rostopic (rospy) and rosparam. A latched
+//! topic reaches a late `rostopic echo`; `rostopic pub` reaches our subscription; a publisher of
+//! another type is refused and counted; parameters come from the parameter server; the slave
+//! API answers. Missing peers fail under `CI` and are skipped otherwise.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use ros1_bridge::RosMessage;
+use ros1_bridge::msgs::std_msgs_extra::StringMsg;
+use ros1_bridge::node::xmlrpc::Value;
+use ros1_bridge::node::{NodeConfig, Ros1Node, call};
+
+fn ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "0" && v != "false")
+}
+
+fn peers() -> bool {
+    for tool in ["rosmaster", "rostopic", "rosparam"] {
+        if !Path::new("/usr/bin").join(tool).exists() {
+            if ci() {
+                panic!("required peer missing (CI is set): Debian {tool} (ros-core)");
+            }
+            eprintln!("skipped: Debian {tool} (apt-get install ros-core)");
+            return false;
+        }
+    }
+    true
+}
+
+struct Killed(Child);
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn ros(cmd: &str, uri: &str, home: &Path) -> Command {
+    let mut c = Command::new(cmd);
+    c.env("ROS_MASTER_URI", uri)
+        .env("ROS_HOME", home)
+        .env("ROS_LOG_DIR", home.join("log"))
+        .env("ROS_HOSTNAME", "127.0.0.1");
+    c
+}
+
+#[test]
+fn node_talks_to_rostopic_rosparam_and_the_master() {
+    if !peers() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let home = dir.path();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let uri = format!("http://127.0.0.1:{port}/");
+    let _master = Killed(
+        ros("/usr/bin/rosmaster", &uri, home)
+            .args(["--core", "-p", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let st = ros("/usr/bin/rosparam", &uri, home)
+        .args(["set", "/umbrella_test/answer", "42"])
+        .status();
+    // rosparam needs the master: retry until it is up.
+    let end = Instant::now() + Duration::from_secs(20);
+    let mut st = st.unwrap();
+    while !st.success() {
+        assert!(Instant::now() < end, "rosparam set failed");
+        std::thread::sleep(Duration::from_millis(200));
+        st = ros("/usr/bin/rosparam", &uri, home)
+            .args(["set", "/umbrella_test/answer", "42"])
+            .status()
+            .unwrap();
+    }
+
+    let mut cfg = NodeConfig::from_env("umbrella_test");
+    cfg.master_uri = uri.clone();
+    cfg.host = "127.0.0.1".into();
+    let logs = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+    let sink = logs.clone();
+    let (node, rx) = Ros1Node::start(
+        cfg,
+        Arc::new(move |m: &str| sink.lock().unwrap().push(m.to_string())),
+    )
+    .unwrap();
+
+    // Parameters.
+    assert_eq!(node.get_param("~answer").unwrap(), Some(Value::Int(42)));
+    assert_eq!(node.get_param("~missing").unwrap(), None);
+
+    // A latched topic reaches a subscriber that comes later.
+    let latched = node.advertise::<StringMsg>("~latched", true).unwrap();
+    latched.publish(&StringMsg {
+        data: "hello from rust".into(),
+    });
+    let echo = ros("/usr/bin/rostopic", &uri, home)
+        .args(["echo", "-n", "1", "/umbrella_test/latched"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&echo.stdout);
+    assert!(text.contains("data: \"hello from rust\""), "{text}");
+
+    // The slave API lists the publication.
+    let (code, _, pubs) = call(
+        node.uri(),
+        "getPublications",
+        &["/t".into()],
+        Duration::from_secs(2),
+    )
+    .unwrap();
+    assert_eq!(code, 1);
+    assert!(
+        format!("{pubs:?}").contains("/umbrella_test/latched"),
+        "{pubs:?}"
+    );
+
+    // rostopic pub reaches our subscription.
+    node.subscribe::<StringMsg>("/from_rospy").unwrap();
+    let _pub = Killed(
+        ros("/usr/bin/rostopic", &uri, home)
+            .args([
+                "pub",
+                "-r",
+                "5",
+                "/from_rospy",
+                "std_msgs/String",
+                "data: hi",
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let m = rx
+        .recv_timeout(Duration::from_secs(20))
+        .expect("a message from rostopic pub");
+    assert_eq!(m.topic, "/from_rospy");
+    assert_eq!(StringMsg::deserialize(&m.data).unwrap().data, "hi");
+
+    // A publisher of another type: rospy refuses our md5sum; counted and logged.
+    node.subscribe::<StringMsg>("/typed").unwrap();
+    let _other = Killed(
+        ros("/usr/bin/rostopic", &uri, home)
+            .args(["pub", "-r", "5", "/typed", "std_msgs/Int32", "data: 3"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let end = Instant::now() + Duration::from_secs(20);
+    while node.stats().md5_mismatches == 0 {
+        assert!(
+            Instant::now() < end,
+            "no md5 mismatch counted: {:?}",
+            logs.lock().unwrap()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let l = logs.lock().unwrap().join("\n");
+    assert!(
+        l.contains("/typed: dropped the connection to publisher"),
+        "{l}"
+    );
+    while let Ok(m) = rx.try_recv() {
+        assert_ne!(
+            m.topic, "/typed",
+            "nothing is delivered from the refused publisher"
+        );
+    }
+    node.shutdown();
+    // Unregistered from the master.
+    let (_, _, state) = call(
+        &uri,
+        "getSystemState",
+        &["/t".into()],
+        Duration::from_secs(2),
+    )
+    .unwrap();
+    let state = format!("{state:?}");
+    assert!(!state.contains("/umbrella_test/latched"), "{state}");
+}
