@@ -160,6 +160,12 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
         Some(g) => g.adapter_name().to_string(),
         None => backend.name(),
     };
+    let kernels = gpu.as_ref().map(|g| g.kernels());
+    if let Some(g) = &gpu
+        && !args.json
+    {
+        println!("{}: {}", g.adapter_name(), g.self_check());
+    }
     let progress = bar(
         (args.batch.len() * (args.repeat + 1)) as u64,
         args.json,
@@ -204,6 +210,7 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
         rows.push(serde_json::json!({
             "backend": args.backend,
             "adapter": adapter,
+            "kernels": kernels,
             "scene": args.scene,
             "batch": batch,
             "z": args.z,

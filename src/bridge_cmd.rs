@@ -17,13 +17,17 @@ pub enum BridgeCmd {
     /// LCM: mocap frames in (Drake's optitrack_frame_t or umbrella.body_pose_t), per-robot
     /// dispatches out, the task API (submit/cancel/query) and planner status on the bus.
     Lcm(LcmArgs),
+    /// ROS 1: a native node (no ROS installation needed): mocap PoseStamped/Odometry in, per-robot
+    /// move_base_simple/goal and umbrella_msgs/Dispatch out, the task API as services
+    /// (~submit_task, ~cancel_task, ~list_tasks), latched plan/events/markers, /diagnostics.
+    Ros1(crate::ros1_cmd::Ros1Args),
 }
 
 /// `umbrella bridge lcm`.
 #[derive(clap::Args)]
 pub struct LcmArgs {
     #[command(flatten)]
-    search: SearchArgs,
+    pub(crate) search: SearchArgs,
     /// LCM URL, e.g. udpm://239.255.76.67:7667?ttl=0 (default: $LCM_DEFAULT_URL, else that).
     #[arg(long, default_value = "")]
     url: String,
@@ -50,8 +54,8 @@ pub struct LcmArgs {
     idle_timeout: f64,
     /// Stop the mission after this mission time, seconds.
     #[arg(long, default_value_t = 1000.0)]
-    max_time: f64,
-    /// Output directory for the Gantt chart and summary.
+    pub(crate) max_time: f64,
+    /// Output directory for the recording (run.mcap), plots and summary.
     #[arg(long, default_value = "out")]
     out: PathBuf,
 }
@@ -60,6 +64,7 @@ pub struct LcmArgs {
 pub fn run(cmd: BridgeCmd) -> Result<()> {
     match cmd {
         BridgeCmd::Lcm(args) => lcm(args),
+        BridgeCmd::Ros1(args) => crate::ros1_cmd::run(args),
     }
 }
 
@@ -112,6 +117,7 @@ fn lcm(args: LcmArgs) -> Result<()> {
     let backend = crate::backend(&args.search.backend);
     let cfg = link_config(&args, backend.name())?;
     let clock = cfg.clock;
+    let metadata = crate::replay_cmd::run_metadata(&args.search.scene, &scenario, &opts)?;
     let mut link = LcmLink::connect(&args.url, &scenario, map, cfg)
         .with_context(|| format!("cannot open LCM URL `{}`", args.url))?;
     link.set_run_info(run_info);
@@ -156,21 +162,33 @@ fn lcm(args: LcmArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     ));
-    let report = planner
-        .run(&mut link, &mut |p| {
-            bar.set_length(p.total as u64);
-            bar.set_position(p.done as u64);
-            bar.set_message(format!("{:5.1} s, η* = {:.1} s", p.time, p.eta));
-        })
-        .map_err(|e| anyhow!(e))?;
-    link.finish(&report)?;
-    bar.finish_and_clear();
-
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let gantt_path = args.out.join("gantt.svg");
-    crate::gantt::draw(&scenario, &report, &gantt_path)?;
-    let mut summary = crate::summary_json(&report, &gantt_path);
+    let mut recording = planner::record::RecordingLink::create(
+        link,
+        &args.out.join("run.mcap"),
+        &scenario,
+        &metadata,
+    )?;
+    let result = planner.run(&mut recording, &mut |p| {
+        bar.set_length(p.total as u64);
+        bar.set_position(p.done as u64);
+        bar.set_message(format!("{:5.1} s, η* = {:.1} s", p.time, p.eta));
+    });
+    bar.finish_and_clear();
+    let report = match result {
+        Ok(report) => report,
+        Err(e) => {
+            // Keep what was recorded: the file is valid up to the failure.
+            let _ = recording.finish(None);
+            return Err(anyhow!(e));
+        }
+    };
+    let (mut link, stats) = recording.finish(Some(&report))?;
+    link.finish(&report)?;
+
+    let (mut summary, gantt_path) =
+        crate::report_cmd::write_outputs(&scenario, &report, &args.out, &stats)?;
     summary["tasks"] = serde_json::to_value(link.tasks())?;
     summary["link"] = serde_json::to_value(link.stats())?;
     std::fs::write(
@@ -181,6 +199,10 @@ fn lcm(args: LcmArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         crate::print_report(&report, &gantt_path);
+        println!(
+            "Recording: {} ({} messages; open in Foxglove, replay with `umbrella replay`)",
+            stats.path, stats.total
+        );
         for t in link.tasks() {
             println!(
                 "  task id {:3} {:10} {:?}{}",
@@ -269,6 +291,9 @@ pub fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
     }
     let backend = gpu_rollouts::CpuBackend;
     let cfg = link_config(&args, gpu_rollouts::Backend::name(&backend))?;
+    let mut metadata =
+        crate::replay_cmd::run_metadata_for(&info.scene_toml, &argv, &scenario, &opts)?;
+    metadata.insert("replay_of".into(), file.display().to_string());
     let mut planner = crate::predict_cmd::online_planner(
         &scenario,
         &backend,
@@ -284,18 +309,33 @@ pub fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
         ProgressStyle::with_template("{spinner} replay t = {msg} [{bar:30}] {pos}/{len} subtasks")
             .map_err(|e| anyhow!("{e}"))?,
     );
-    let (report, check) =
-        lcm_bridge::replay_log(file, &scenario, map, cfg, &mut planner, &mut |p| {
-            bar.set_length(p.total as u64);
-            bar.set_position(p.done as u64);
-            bar.set_message(format!("{:5.1} s", p.time));
-        })?;
-    bar.finish_and_clear();
-
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let gantt_path = out.join("gantt.svg");
-    crate::gantt::draw(&scenario, &report, &gantt_path)?;
-    let mut summary = crate::summary_json(&report, &gantt_path);
+    let log_link = lcm_bridge::LogLink::open(file, &scenario, map, cfg)?;
+    let mut recording = planner::record::RecordingLink::create(
+        log_link,
+        &out.join("run.mcap"),
+        &scenario,
+        &metadata,
+    )?;
+    let result = planner.run(&mut recording, &mut |p| {
+        bar.set_length(p.total as u64);
+        bar.set_position(p.done as u64);
+        bar.set_message(format!("{:5.1} s", p.time));
+    });
+    bar.finish_and_clear();
+    let report = match result {
+        Ok(report) => report,
+        Err(e) => {
+            let _ = recording.finish(None);
+            return Err(anyhow!(e));
+        }
+    };
+    let (mut log_link, stats) = recording.finish(Some(&report))?;
+    log_link.finish(&report)?;
+    let check = log_link.compare();
+
+    let (mut summary, gantt_path) =
+        crate::report_cmd::write_outputs(&scenario, &report, out, &stats)?;
     summary["replay_of"] = serde_json::json!(file.display().to_string());
     summary["replay_check"] = serde_json::to_value(&check)?;
     summary["identical"] = serde_json::json!(check.identical());

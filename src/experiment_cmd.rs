@@ -121,9 +121,21 @@ pub fn compare(args: CompareArgs) -> Result<()> {
         .count();
     let progress = bar((runs * args.samples) as u64, args.json)?;
     progress.set_message(args.mode.clone());
-    let rows = experiments::compare(&scenario, &CpuBackend, &opts, &|| progress.inc(1))
-        .map_err(|e| anyhow!(e))?;
+    let rows = experiments::compare(
+        &scenario,
+        &CpuBackend,
+        &opts,
+        crate::interrupt::flag(),
+        &|| progress.inc(1),
+    )
+    .map_err(|e| anyhow!(e))?;
     progress.finish_and_clear();
+    if crate::interrupt::requested() {
+        eprintln!(
+            "interrupted: the rows below cover the samples finished before Ctrl-C (see \
+             `complete`)"
+        );
+    }
     if args.json {
         println!(
             "{}",

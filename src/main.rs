@@ -1,14 +1,16 @@
 //! The `umbrella` command-line interface: argument parsing, wiring, progress and output.
 //! No planning logic lives here.
 
+mod bag_cmd;
 mod bench_cmd;
 mod bridge_cmd;
 mod experiment_cmd;
-mod gantt;
+mod interrupt;
 mod ltl_cmd;
 mod predict_cmd;
 mod replay_cmd;
 mod report_cmd;
+mod ros1_cmd;
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -132,6 +134,10 @@ struct SearchArgs {
     /// Target predictor (default: lstm when weights are shipped for the scene, else cv).
     #[arg(long, value_parser = ["lstm", "gru", "cv"])]
     predictor: Option<String>,
+    /// Adaptive conformal regions (ACI) with this step γ, e.g. 0.05: each moving target's
+    /// failure level follows its realised coverage during the run. Off: fixed regions at δ.
+    #[arg(long, value_name = "GAMMA")]
+    adaptive_cp: Option<f64>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -159,10 +165,20 @@ struct RunArgs {
     /// Stop the mission after this time, seconds.
     #[arg(long, default_value_t = 1000.0)]
     max_time: f64,
+    /// Multiply the true targets' speeds in the simulated world by this factor (distribution
+    /// shift: the predictor and its regions still assume the scene's model).
+    #[arg(long, default_value_t = 1.0)]
+    world_speed: f64,
+    /// Also write a ROS 1 bag of the run: poses on /vrpn_client_node/<name>/pose, goals on
+    /// /<robot>/move_base_simple/goal, umbrella_msgs/Dispatch on /<robot>/umbrella/dispatch,
+    /// stamped 1700000000 s + mission time (see ros1_bridge::bag).
+    #[arg(long)]
+    bag: Option<PathBuf>,
 }
 
 fn main() {
     let cli = Cli::parse();
+    interrupt::install();
     let result = match cli.command {
         None => run(RunArgs::default_args()),
         Some(Command::Scene { action }) => scene(action),
@@ -317,6 +333,12 @@ fn options(scenario: &mut Scenario, args: &SearchArgs) -> Result<RunOptions> {
     opts.mcts.budget = Duration::from_secs_f64(scenario.params.budget);
     opts.mcts.max_iterations = (args.iterations > 0).then_some(args.iterations);
     opts.mcts.zeta_filter = !args.no_zeta;
+    if let Some(gamma) = args.adaptive_cp {
+        if !(gamma > 0.0 && gamma < 1.0) {
+            bail!("--adaptive-cp {gamma}: the ACI step γ must lie in (0, 1), e.g. 0.05");
+        }
+        opts.adaptive = Some(gamma);
+    }
     Ok(opts)
 }
 
@@ -417,8 +439,21 @@ fn run(args: RunArgs) -> Result<()> {
     let steps = (args.max_time / scenario.params.dt) as usize
         + planner::online::horizon_steps(&scenario)
         + 2;
-    let world = SimWorld::new(&scenario, scenario.params.seed, steps, failures);
+    if !(args.world_speed > 0.0 && args.world_speed.is_finite()) {
+        bail!(
+            "--world-speed {}: expected a positive factor",
+            args.world_speed
+        );
+    }
+    let world = SimWorld::with_speed_factor(
+        &scenario,
+        scenario.params.seed,
+        steps,
+        failures,
+        args.world_speed,
+    );
     let metadata = replay_cmd::run_metadata(&args.search.scene, &scenario, &opts)?;
+    let world = bag_cmd::recording_link(world, args.bag.as_deref(), &scenario, &metadata)?;
     let (mut planner, predictor_note) = predict_cmd::online_planner_noted(
         &scenario,
         backend.as_ref(),
@@ -457,8 +492,20 @@ fn run(args: RunArgs) -> Result<()> {
             return Err(anyhow!(e));
         }
     };
-    let (_, stats) = link.finish(Some(&report))?;
-    let (summary, gantt_path) = report_cmd::write_outputs(&scenario, &report, &args.out, &stats)?;
+    let (world, stats) = link.finish(Some(&report))?;
+    let bag = bag_cmd::finish_recording(world)?;
+    let (mut summary, gantt_path) =
+        report_cmd::write_outputs(&scenario, &report, &args.out, &stats)?;
+    if let Some(bag) = &bag {
+        summary["bag"] = serde_json::to_value(bag)?;
+        std::fs::write(
+            args.out.join("summary.json"),
+            serde_json::to_string_pretty(&summary)?,
+        )?;
+        if !args.search.json {
+            println!("ROS bag: {} ({} messages)", bag.path, bag.messages);
+        }
+    }
     if args.search.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
@@ -488,6 +535,8 @@ fn summary_json(report: &RunReport, gantt: &std::path::Path) -> serde_json::Valu
         "executed": report.executed,
         "failures": report.failures,
         "coverage": report.coverage,
+        "joint_coverage": report.joint_coverage,
+        "adaptive_delta": report.adaptive_delta,
         "gantt": gantt.display().to_string(),
     })
 }

@@ -1,7 +1,6 @@
 //! `umbrella predict train|eval|plot|data|shift`, and the predictor choice of `plan`/`run`.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Subcommand;
@@ -46,6 +45,24 @@ pub enum PredictCmd {
         /// D_tra trajectories used (at most 1000).
         #[arg(long)]
         trajectories: Option<usize>,
+        /// Train on trajectories imported from this ROS 1 bag's pose topics instead of the
+        /// scene's generated D_tra/D_cal: resampled at the scene's dt, the first part of the
+        /// recording cut into D_tra windows, its end (--cal-fraction) into D_cal windows.
+        #[arg(long)]
+        from_bag: Option<PathBuf>,
+        /// --from-bag: topic map, the map file of `bridge ros1 --map` ([[body]] target, topic,
+        /// type); default /vrpn_client_node/<target>/pose.
+        #[arg(long, requires = "from_bag")]
+        topic_map: Option<PathBuf>,
+        /// --from-bag: trajectory window, s.
+        #[arg(long, default_value_t = 60.0, requires = "from_bag")]
+        window: f64,
+        /// --from-bag: start-to-start window spacing, s (default: the window).
+        #[arg(long, requires = "from_bag")]
+        stride: Option<f64>,
+        /// --from-bag: fraction of each target's recording (its end) used for D_cal.
+        #[arg(long, default_value_t = 0.3, requires = "from_bag")]
+        cal_fraction: f64,
     },
     /// Evaluate a predictor on fresh test trajectories: ADE, FDE, mean radius and joint
     /// coverage of both region rules, per target.
@@ -164,7 +181,25 @@ pub fn run(cmd: PredictCmd) -> Result<()> {
             epochs,
             hidden,
             trajectories,
+            from_bag,
+            topic_map,
+            window,
+            stride,
+            cal_fraction,
         } => {
+            let from_bag = from_bag.map(|bag| crate::bag_cmd::FromBag {
+                bag,
+                topic_map,
+                import: ros1_bridge::bag::ImportOptions {
+                    window_s: window,
+                    stride_s: stride.unwrap_or(window),
+                    cal_fraction,
+                    ..ros1_bridge::bag::ImportOptions::default()
+                },
+            });
+            if from_bag.is_some() && scene == "all" {
+                bail!("--from-bag trains one scene: name it with --scene");
+            }
             let scenes: Vec<String> = if scene == "all" {
                 builtin_names().into_iter().map(String::from).collect()
             } else {
@@ -189,7 +224,10 @@ pub fn run(cmd: PredictCmd) -> Result<()> {
                     if let Some(n) = trajectories {
                         opts.trajectories = n;
                     }
-                    train(&scenario, &opts, &out)?;
+                    match &from_bag {
+                        Some(f) => crate::bag_cmd::train_from_bag(&scenario, &opts, &out, f)?,
+                        None => train(&scenario, &opts, &out)?,
+                    }
                 }
             }
             Ok(())
@@ -407,11 +445,11 @@ fn train(scenario: &Scenario, opts: &TrainOptions, out: &Path) -> Result<()> {
         )
         .map_err(|e| anyhow!("{e}"))?,
     );
-    // Ctrl-C ends the process; weights are written atomically at the end, so an interrupted
-    // run leaves the previous files intact.
-    let stop = AtomicBool::new(false);
+    // Ctrl-C stops training at the next step; weights are written only at the end, so an
+    // interrupted run leaves the previous files intact.
+    let stop = crate::interrupt::flag();
     let started = std::time::Instant::now();
-    let mut model = planner::predict::rnn::train_scene(scenario, opts, &stop, &mut |p| {
+    let trained = planner::predict::rnn::train_scene(scenario, opts, stop, &mut |p| {
         bar.set_length(p.steps as u64);
         bar.set_position(p.step as u64);
         bar.set_prefix(format!(
@@ -426,8 +464,16 @@ fn train(scenario: &Scenario, opts: &TrainOptions, out: &Path) -> Result<()> {
             "epoch {}/{}, loss {:.4}",
             p.epoch, p.epochs, p.loss
         ));
-    })?;
+    });
     bar.finish_and_clear();
+    let mut model = match trained {
+        Err(planner::predict::PredictError::Interrupted) => bail!(
+            "interrupted after {:.1} s: {} was left as it was",
+            started.elapsed().as_secs_f64(),
+            weights_path(out, &scenario.name, opts.kind).display()
+        ),
+        other => other?,
+    };
     let trained = started.elapsed().as_secs_f64();
     // Calibrate normalised radii at the scene's δ on D_cal for the online loop.
     let layout = Layout::for_scenario(scenario);

@@ -16,14 +16,28 @@ use planner::scene::Scenario;
 /// Arguments of `umbrella replay`.
 #[derive(clap::Args)]
 pub struct ReplayArgs {
-    /// The recording (`run.mcap` of an earlier run).
-    file: PathBuf,
+    /// The recording (`run.mcap` of an earlier run, an LCM log, or a ROS 1 `.bag`).
+    pub(crate) file: PathBuf,
     /// Output directory for the replay's own recording, plots and summary.
     #[arg(long, default_value = "out/replay")]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Print the comparison as JSON.
     #[arg(long)]
-    json: bool,
+    pub(crate) json: bool,
+    /// `.bag` only: the scene (needed when the bag has no UMBRELLA run info, e.g. from
+    /// `rosbag record`; overrides the recorded scene otherwise).
+    #[arg(long)]
+    pub(crate) scene: Option<String>,
+    /// `.bag` only: topic map, the map file of `bridge ros1 --map` ([[body]] robot/target,
+    /// name/topic, type); default: robots and moving targets on /vrpn_client_node/<name>/pose.
+    #[arg(long)]
+    pub(crate) map: Option<PathBuf>,
+    /// `.bag` only: iterations per search (overrides the recorded run's; default 200).
+    #[arg(long)]
+    pub(crate) iterations: Option<usize>,
+    /// `.bag` only: seconds without a pose before a body is stale.
+    #[arg(long, default_value_t = 1.0)]
+    pub(crate) stale_after: f64,
 }
 
 /// The `umbrella.run` metadata of a run: seed, arguments, the scene text and the effective
@@ -42,20 +56,31 @@ pub fn run_metadata(
     if argv.is_empty() {
         argv.push("run".into()); // `umbrella` alone is `umbrella run` with the defaults
     }
+    run_metadata_for(&scene_toml, &argv, scenario, opts)
+}
+
+/// [`run_metadata`] from the scene's text and the arguments that rebuild the run.
+pub fn run_metadata_for(
+    scene_toml: &str,
+    argv: &[String],
+    scenario: &Scenario,
+    opts: &RunOptions,
+) -> Result<BTreeMap<String, String>> {
     let search = serde_json::json!({
         "params": scenario.params,
         "max_iterations": opts.mcts.max_iterations,
         "budget_s": opts.mcts.budget.as_secs_f64(),
         "zeta_filter": opts.mcts.zeta_filter,
         "weighted": opts.weighted,
+        "adaptive_cp": opts.adaptive,
         "max_time": opts.max_time,
     });
     Ok(BTreeMap::from([
         (meta::SCENE.to_string(), scenario.name.clone()),
-        (meta::SCENE_TOML.to_string(), scene_toml),
+        (meta::SCENE_TOML.to_string(), scene_toml.to_string()),
         (meta::SEED.to_string(), scenario.params.seed.to_string()),
         (meta::SEARCH_SEED.to_string(), opts.mcts.seed.to_string()),
-        (meta::ARGV.to_string(), serde_json::to_string(&argv)?),
+        (meta::ARGV.to_string(), serde_json::to_string(argv)?),
         (meta::SEARCH.to_string(), search.to_string()),
     ]))
 }
@@ -68,11 +93,15 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
+    if ext != "bag" && (args.scene.is_some() || args.map.is_some() || args.iterations.is_some()) {
+        bail!("--scene, --map and --iterations apply to .bag replays only");
+    }
     match ext.as_str() {
+        "bag" => crate::bag_cmd::replay_bag(&args),
         "mcap" => replay_mcap(&args),
         "lcmlog" => crate::bridge_cmd::replay_lcmlog(&args.file, &args.out, args.json),
         other => bail!(
-            "{}: unsupported recording format `{}` (replay reads .mcap and .lcmlog)",
+            "{}: unsupported recording format `{}` (replay reads .mcap, .lcmlog and .bag)",
             args.file.display(),
             if other.is_empty() {
                 "(no extension)".to_string()
@@ -83,7 +112,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     }
 }
 
-fn same_file(a: &Path, b: &Path) -> bool {
+pub(crate) fn same_file(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {
         (Ok(a), Ok(b)) => a == b,
         _ => false,
@@ -108,17 +137,25 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
                     e.to_string().lines().next().unwrap_or("")
                 )
             })?;
-    let Some(crate::Command::Run(run_args)) = cli.command else {
-        bail!(
-            "{}: the recording was not made by `umbrella run` (arguments {argv:?}); replay \
-             rebuilds `run` recordings",
+    // The search options, priorities and time limit of the recorded run.
+    let (search, priority, max_time) = match cli.command {
+        Some(crate::Command::Run(a)) => (a.search, a.priority, a.max_time),
+        Some(crate::Command::Bridge {
+            bus: crate::bridge_cmd::BridgeCmd::Lcm(a),
+        }) => (a.search, Vec::new(), a.max_time),
+        Some(crate::Command::Bridge {
+            bus: crate::bridge_cmd::BridgeCmd::Ros1(a),
+        }) => (a.search, Vec::new(), a.max_time),
+        _ => bail!(
+            "{}: the recording was not made by `umbrella run` or `umbrella bridge` (arguments \
+             {argv:?}); replay rebuilds those recordings",
             args.file.display()
-        );
+        ),
     };
     let mut scenario = recording.scenario()?;
-    let mut opts = crate::options(&mut scenario, &run_args.search)?;
-    opts.weighted = crate::apply_priorities(&mut scenario, &run_args.priority)?;
-    opts.max_time = run_args.max_time;
+    let mut opts = crate::options(&mut scenario, &search)?;
+    opts.weighted = crate::apply_priorities(&mut scenario, &priority)?;
+    opts.max_time = max_time;
     let recorded_seed = recording.meta(meta::SEED)?;
     if recorded_seed != scenario.params.seed.to_string() {
         bail!(
@@ -133,10 +170,10 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
              on wall time, so the replay may take other decisions"
         );
     }
-    if run_args.search.backend != "cpu" {
+    if search.backend != "cpu" {
         eprintln!(
             "note: the run used --backend {}; the replay runs on the CPU backend",
-            run_args.search.backend
+            search.backend
         );
     }
 
@@ -154,7 +191,7 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
         &scenario,
         &backend,
         opts,
-        run_args.search.predictor.as_deref(),
+        search.predictor.as_deref(),
     )?;
     let mut metadata = recording.metadata.clone();
     metadata.insert("replay_of".into(), args.file.display().to_string());

@@ -34,6 +34,7 @@ pub fn write_outputs(
         .map(|f| dir.join(f))
         .unwrap_or_else(|| dir.join("run.mcap"));
     if let Some(o) = summary.as_object_mut() {
+        o.insert("dt".into(), scenario.params.dt.into());
         o.insert(
             "gantt_png".into(),
             files.gantt_png.display().to_string().into(),

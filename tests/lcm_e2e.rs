@@ -296,6 +296,40 @@ fn lab_over_lcm_with_python_world_client_and_replay() {
         dispatches.len() as u64,
         "the log holds every dispatch"
     );
+    // The replay of the log records its own run.mcap.
+    assert!(dir.path().join("replay/run.mcap").exists());
+
+    // The bridge recorded the live run to run.mcap: the official Python reader decodes every
+    // channel and agrees with the summary, and `umbrella replay` reproduces the decisions
+    // from the recorded observations (mocap frames and task requests included).
+    assert_eq!(
+        summary["recording"]["file"],
+        out.join("run.mcap").display().to_string()
+    );
+    let check = Command::new(py)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/check_mcap.py"))
+        .arg(out.join("run.mcap"))
+        .arg(out.join("summary.json"))
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "Python mcap check of the bridge recording: {}{}",
+        String::from_utf8_lossy(&check.stdout),
+        String::from_utf8_lossy(&check.stderr)
+    );
+    let (ok, outcome, stderr) = replay(&out.join("run.mcap"), &dir.path().join("mcap-replay"));
+    assert!(
+        ok,
+        "umbrella replay of the bridge's run.mcap diverged or failed: {outcome:#} {stderr}"
+    );
+    let from_mcap: Value = serde_json::from_slice(
+        &std::fs::read(dir.path().join("mcap-replay/summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(from_mcap["end_time"], summary["end_time"]);
+    assert_eq!(from_mcap["executed"], summary["executed"]);
+
     eprintln!(
         "lab over LCM: mission {:.1} s in {} lock-step frames, {} dispatches decoded by Python, \
          {} log events; replay identical ({} logged dispatches)",

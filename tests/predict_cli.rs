@@ -145,3 +145,92 @@ fn plan_says_which_predictor_it_uses() {
     let v: Value = serde_json::from_slice(&o.stdout).expect("JSON");
     assert!(v["eta"].as_f64().is_some_and(f64::is_finite));
 }
+
+#[test]
+fn run_with_adaptive_regions_reports_the_adapted_levels() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let args = [
+        "run",
+        "--scene",
+        "scene-2",
+        "--predictor",
+        "cv",
+        "--iterations",
+        "20",
+        "--world-speed",
+        "1.8",
+        "--json",
+        "--out",
+        out,
+    ];
+    let fixed: Value = serde_json::from_slice(&ok(&args).stdout).expect("JSON");
+    assert_eq!(fixed["adaptive_delta"].as_array().map(Vec::len), Some(0));
+    let mut adaptive_args = args.to_vec();
+    adaptive_args.extend(["--adaptive-cp", "0.1"]);
+    let adaptive: Value = serde_json::from_slice(&ok(&adaptive_args).stdout).expect("JSON");
+    assert_eq!(adaptive["trace_accepted"], true);
+    let levels = adaptive["adaptive_delta"].as_array().expect("levels");
+    let names: Vec<&str> = levels.iter().filter_map(|l| l[0].as_str()).collect();
+    assert_eq!(names, ["a", "r", "e", "t"], "one level per moving target");
+    // Faster targets than the model: some level fell below the scene's δ = 0.15.
+    assert!(
+        levels.iter().any(|l| l[1].as_f64().unwrap() < 0.15),
+        "{levels:?}"
+    );
+    assert!(!adaptive["joint_coverage"].as_array().unwrap().is_empty());
+    // The recording replays with the same adaptive decisions.
+    let replay = umbrella(&[
+        "replay",
+        &format!("{out}/run.mcap"),
+        "--out",
+        dir.path().join("replay").to_str().unwrap(),
+    ]);
+    assert!(replay.status.success(), "replay: {}", stderr(&replay));
+
+    assert_bad_input(
+        &["run", "--adaptive-cp", "1.5", "--iterations", "1"],
+        "--adaptive-cp 1.5",
+    );
+    assert_bad_input(
+        &["run", "--world-speed", "0", "--iterations", "1"],
+        "--world-speed 0",
+    );
+}
+
+#[test]
+fn ctrl_c_stops_training_cleanly_and_leaves_the_weights_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let weights = dir.path().join("scene-2").join("lstm.safetensors");
+    std::fs::create_dir_all(weights.parent().unwrap()).unwrap();
+    std::fs::write(&weights, b"previous weights").unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .args(["predict", "train", "--scene", "scene-2", "--kind", "lstm"])
+        .args(["--epochs", "1000", "--out"])
+        .arg(dir.path())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawns");
+    // Let it get into training (data generation takes a moment), then press Ctrl-C once.
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(status.success());
+    let started = std::time::Instant::now();
+    let out = loop {
+        if child.try_wait().expect("waits").is_some() {
+            break child.wait_with_output().expect("output");
+        }
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(60),
+            "training did not stop after Ctrl-C"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("interrupted"), "{err}");
+    assert_eq!(std::fs::read(&weights).unwrap(), b"previous weights");
+}

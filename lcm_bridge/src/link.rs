@@ -38,6 +38,7 @@ use nalgebra::{Point2, Point3, Vector3};
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::scene::Scenario;
+use planner::tracking::BodyTrack;
 
 use crate::channels;
 use crate::mapping::{BodyMap, Role};
@@ -271,9 +272,7 @@ pub struct LinkStats {
 
 #[derive(Debug, Clone, Default)]
 struct BodyState {
-    pos: Option<Point3<f64>>,
-    vel: Vector3<f64>,
-    seen: f64,
+    track: BodyTrack,
     stale: bool,
 }
 
@@ -463,8 +462,7 @@ impl<B: Bus> LcmLink<B> {
 
     /// The estimated scene-frame position and velocity of body `b` (map index), if seen.
     pub fn body_state(&self, b: usize) -> Option<(Point3<f64>, Vector3<f64>)> {
-        let s = self.bodies.get(b)?;
-        s.pos.map(|p| (p, s.vel))
+        self.bodies.get(b)?.track.state()
     }
 
     /// Ends the run: tasks not finished fail, and a last status goes out.
@@ -613,39 +611,25 @@ impl<B: Bus> LcmLink<B> {
         }
     }
 
+    /// Non-finite and out-of-order samples are dropped.
     fn update_body(&mut self, b: usize, t: f64, mocap: Point3<f64>) {
-        if !(mocap.x.is_finite() && mocap.y.is_finite() && mocap.z.is_finite()) {
-            return;
-        }
-        let p = self.scenario.mocap_to_scene * mocap;
-        let stale_after = self.cfg.stale_after;
-        let s = &mut self.bodies[b];
-        if let Some(prev) = s.pos {
-            let dt = t - s.seen;
-            if dt < -1e-9 {
-                return; // out of order
-            }
-            if dt > 1e-6 && dt <= stale_after {
-                s.vel = (p - prev) / dt;
-            } else if dt > stale_after {
-                s.vel = Vector3::zeros();
-            }
-        }
-        s.pos = Some(p);
-        s.seen = t;
+        self.bodies[b].track.update(
+            t,
+            mocap,
+            &self.scenario.mocap_to_scene,
+            self.cfg.stale_after,
+        );
     }
 
     fn fresh(&self, b: usize) -> bool {
-        let s = &self.bodies[b];
-        s.pos.is_some() && self.now - s.seen <= self.cfg.stale_after + 1e-9
+        self.bodies[b].track.is_fresh(self.now, self.cfg.stale_after)
     }
 
     /// Body `b`'s position brought to the current step time with its velocity.
     fn position_now(&self, b: usize) -> Option<Point3<f64>> {
-        let s = &self.bodies[b];
-        let p = s.pos?;
-        let ahead = (self.now - s.seen).clamp(0.0, self.cfg.stale_after);
-        Some(p + s.vel * ahead)
+        self.bodies[b]
+            .track
+            .position_at(self.now, self.cfg.stale_after)
     }
 
     fn role_position(&self, role: Role) -> Option<Point3<f64>> {
@@ -888,7 +872,7 @@ impl<B: Bus> LcmLink<B> {
             if !fresh && !s.stale {
                 s.stale = true;
                 let body = &self.map.bodies[b];
-                notices.push(match (s.pos, body.role) {
+                notices.push(match (s.track.age(self.now), body.role) {
                     (None, Role::Robot(_)) => format!(
                         "body {} ({}): no pose yet; holding the robot",
                         body.describe(),
@@ -897,11 +881,11 @@ impl<B: Bus> LcmLink<B> {
                     (None, Role::Target(_)) => {
                         format!("body {} ({}): no pose yet", body.describe(), body.label)
                     }
-                    (Some(_), _) => format!(
+                    (Some(age), _) => format!(
                         "body {} ({}): stale, no pose for {:.1} s{}",
                         body.describe(),
                         body.label,
-                        self.now - s.seen,
+                        age,
                         if matches!(body.role, Role::Robot(_)) {
                             "; holding the robot"
                         } else {
@@ -1028,13 +1012,7 @@ impl<B: Bus> LcmLink<B> {
         let staleness_s: Vec<f64> = self
             .bodies
             .iter()
-            .map(|s| {
-                if s.pos.is_some() {
-                    (self.now - s.seen).max(0.0)
-                } else {
-                    -1.0
-                }
-            })
+            .map(|s| s.track.age(self.now).map_or(-1.0, |age| age.max(0.0)))
             .collect();
         let stale = (0..self.bodies.len()).map(|b| !self.fresh(b)).collect();
         let status = PlannerStatus {

@@ -19,16 +19,9 @@
 //! body after its robot or target.
 
 use planner::scene::Scenario;
+pub use planner::tracking::Role;
+use planner::tracking::{default_roles, resolve_role};
 use serde::Deserialize;
-
-/// What a body stands for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    /// A robot, by scene index.
-    Robot(usize),
-    /// A target, by scene index.
-    Target(usize),
-}
 
 /// One tracked body.
 #[derive(Debug, Clone, PartialEq)]
@@ -102,33 +95,16 @@ impl BodyMap {
     /// order); each body is also named after its robot or target. Static targets are not
     /// tracked.
     pub fn default_for(scenario: &Scenario) -> BodyMap {
-        let mut bodies: Vec<Body> = scenario
-            .robots
-            .iter()
+        let bodies = default_roles(scenario)
+            .into_iter()
             .enumerate()
-            .map(|(n, r)| Body {
-                id: None,
-                name: Some(r.name.clone()),
-                role: Role::Robot(n),
-                label: r.name.clone(),
+            .map(|(i, (role, label))| Body {
+                id: Some(i as i32 + 1),
+                name: Some(label.clone()),
+                role,
+                label,
             })
             .collect();
-        bodies.extend(
-            scenario
-                .targets
-                .iter()
-                .enumerate()
-                .filter(|(_, t)| !t.is_static())
-                .map(|(m, t)| Body {
-                    id: None,
-                    name: Some(t.name.clone()),
-                    role: Role::Target(m),
-                    label: t.name.clone(),
-                }),
-        );
-        for (i, b) in bodies.iter_mut().enumerate() {
-            b.id = Some(i as i32 + 1);
-        }
         BodyMap { bodies }
     }
 
@@ -161,21 +137,8 @@ impl BodyMap {
             if b.id.is_none() && b.name.is_none() {
                 return Err(err("needs an `id`, a `name` or both".into()));
             }
-            let (role, label) = match (&b.robot, &b.target) {
-                (Some(r), None) => (
-                    Role::Robot(scenario.robot_index(r).ok_or_else(|| {
-                        err(format!("scene `{}` has no robot `{r}`", scenario.name))
-                    })?),
-                    r.clone(),
-                ),
-                (None, Some(t)) => (
-                    Role::Target(scenario.target_index(t).ok_or_else(|| {
-                        err(format!("scene `{}` has no target `{t}`", scenario.name))
-                    })?),
-                    t.clone(),
-                ),
-                _ => return Err(err("needs exactly one of `robot` and `target`".into())),
-            };
+            let (role, label) =
+                resolve_role(scenario, b.robot.as_deref(), b.target.as_deref()).map_err(err)?;
             if let Some(prev) = bodies.iter().find(|p| p.role == role) {
                 return Err(err(format!(
                     "`{label}` is already body {}",

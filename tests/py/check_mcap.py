@@ -101,7 +101,7 @@ def main():
         ("completions", kinds["completed"], summary["subtasks_completed"]),
         ("starts", kinds["started"], summary["subtasks_completed"]),
         ("failures", kinds["failed"], len(summary["failures"])),
-        ("steps", steps, int(round(summary["end_time"])) + 1),
+        ("steps", steps, int(round(summary["end_time"] / summary.get("dt", 1.0))) + 1),
         ("final report", counts["/umbrella/report"], 1),
         ("map", counts["/map"], 1),
     ]

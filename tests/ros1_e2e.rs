@@ -1,0 +1,800 @@
+//! End to end over real ROS 1 (Debian ros-core): `umbrella bridge ros1` joins a graph run by
+//! Debian's rosmaster and plays the `lab` scene against a rospy world (tests/py/ros1_world.py)
+//! that publishes mocap poses (vrpn PoseStamped and an Odometry), flies the robots toward the
+//! goals it receives and calls the task services; `rostopic echo` decodes a dispatch topic.
+//! A second test starts the bridge before the master, restarts the master, and feeds it
+//! misbehaving publishers (wrong md5sum, an absurd frame length).
+//!
+//! The bridge runs on the mocap clock, lock-stepped with the world, so the ~100 s mission takes
+//! seconds. Missing peers fail under `CI` and are skipped otherwise.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{self, Receiver};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use ros1_bridge::node::call;
+use ros1_bridge::node::xmlrpc::Value;
+use serde_json::{Value as Json, json};
+
+const PY: &str = "/usr/bin/python3";
+
+fn ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "0" && v != "false")
+}
+
+fn missing(what: &str) -> bool {
+    if ci() {
+        panic!("required peer missing (CI is set): {what}");
+    }
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "skipped: {what}");
+    false
+}
+
+fn peers_present() -> bool {
+    let ok = |c: &mut Command| {
+        c.stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    for tool in ["rosmaster", "rostopic", "rosbag"] {
+        if !Path::new("/usr/bin").join(tool).exists() {
+            return missing(&format!(
+                "Debian {tool} (apt-get install ros-core python3-rosbag)"
+            ));
+        }
+    }
+    if !ok(Command::new(PY).args([
+        "-c",
+        "import rospy, rostopic, genpy, geometry_msgs.msg, nav_msgs.msg, \
+         diagnostic_msgs.msg, visualization_msgs.msg",
+    ])) {
+        return missing(
+            "rospy/rostopic/genpy and geometry, nav, diagnostic, visualization msgs for \
+             /usr/bin/python3 (scripts/install-test-deps.sh)",
+        );
+    }
+    true
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A child whose output lines are collected; killed on drop.
+struct Proc {
+    child: Child,
+    lines: Receiver<String>,
+    stderr: Arc<Mutex<String>>,
+}
+
+impl Proc {
+    fn spawn(mut cmd: Command) -> Proc {
+        let mut child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn");
+        let (tx, lines) = mpsc::channel();
+        let out = child.stdout.take().unwrap();
+        std::thread::spawn(move || {
+            for l in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(l).is_err() {
+                    break;
+                }
+            }
+        });
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let sink = stderr.clone();
+        let err = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for l in BufReader::new(err).lines().map_while(Result::ok) {
+                let mut s = sink.lock().unwrap();
+                s.push_str(&l);
+                s.push('\n');
+            }
+        });
+        Proc {
+            child,
+            lines,
+            stderr,
+        }
+    }
+
+    fn stderr(&self) -> String {
+        self.stderr.lock().unwrap().clone()
+    }
+
+    /// Lines until `marker` (exclusive), waiting at most `t`.
+    fn until(&self, marker: &str, t: Duration) -> Vec<String> {
+        let end = Instant::now() + t;
+        let mut v = Vec::new();
+        loop {
+            match self
+                .lines
+                .recv_timeout(end.saturating_duration_since(Instant::now()))
+            {
+                Ok(l) if l == marker => return v,
+                Ok(l) => v.push(l),
+                Err(_) => panic!(
+                    "no {marker:?} in {t:?}; lines: {v:?}\nstderr:\n{}",
+                    self.stderr()
+                ),
+            }
+        }
+    }
+
+    fn wait(&mut self, t: Duration, what: &str) -> std::process::ExitStatus {
+        let end = Instant::now() + t;
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            assert!(
+                Instant::now() < end,
+                "{what} did not finish in {t:?}; stderr:\n{}",
+                self.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn all_stdout(&self) -> String {
+        let mut s = String::new();
+        while let Ok(l) = self.lines.try_recv() {
+            s.push_str(&l);
+            s.push('\n');
+        }
+        s
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Debian's rosmaster on `port`, with its logs in `home`; waits until it answers.
+fn rosmaster(port: u16, home: &Path) -> Proc {
+    let mut c = Command::new("/usr/bin/rosmaster");
+    c.args(["--core", "-p", &port.to_string()])
+        .env("ROS_HOME", home)
+        .env("ROS_LOG_DIR", home.join("log"));
+    let p = Proc::spawn(c);
+    let uri = master_uri(port);
+    let end = Instant::now() + Duration::from_secs(20);
+    while call(&uri, "getPid", &["/test".into()], Duration::from_secs(1)).is_err() {
+        assert!(
+            Instant::now() < end,
+            "rosmaster did not start: {}",
+            p.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    p
+}
+
+fn master_uri(port: u16) -> String {
+    format!("http://127.0.0.1:{port}/")
+}
+
+fn ros_env(c: &mut Command, port: u16, home: &Path) {
+    c.env("ROS_MASTER_URI", master_uri(port))
+        .env("ROS_HOME", home)
+        .env("ROS_LOG_DIR", home.join("log"))
+        .env("ROS_HOSTNAME", "127.0.0.1")
+        .env("PYTHONUNBUFFERED", "1");
+}
+
+/// Nodes subscribed to `topic` (`getSystemState`).
+fn subscribers(port: u16, topic: &str) -> Vec<String> {
+    match call(
+        &master_uri(port),
+        "getSystemState",
+        &["/test".into()],
+        Duration::from_secs(2),
+    ) {
+        Ok((1, _, Value::Array(a))) if a.len() == 3 => a[1]
+            .as_array()
+            .unwrap_or(&[])
+            .iter()
+            .filter_map(|e| {
+                let e = e.as_array()?;
+                (e.first()?.as_str()? == topic).then(|| {
+                    e.get(1)
+                        .and_then(Value::as_array)
+                        .unwrap_or(&[])
+                        .iter()
+                        .filter_map(|n| n.as_str().map(str::to_string))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .flatten()
+            .collect(),
+        _ => Vec::new(),
+    }
+}
+
+/// Services registered with the master (`getSystemState`).
+fn services(port: u16) -> Vec<String> {
+    match call(
+        &master_uri(port),
+        "getSystemState",
+        &["/test".into()],
+        Duration::from_secs(2),
+    ) {
+        Ok((1, _, Value::Array(a))) if a.len() == 3 => a[2]
+            .as_array()
+            .unwrap_or(&[])
+            .iter()
+            .filter_map(|e| e.as_array()?.first()?.as_str().map(str::to_string))
+            .collect(),
+        _ => Vec::new(),
+    }
+}
+
+const MAP: &str = r#"# lab bodies: vrpn_client_ros for the UAVs and a1, an Odometry for a2
+convention = "vrpn"
+[[body]]
+robot = "Ut1"
+[[body]]
+robot = "Ut2"
+[[body]]
+robot = "Ui1"
+[[body]]
+robot = "Ui2"
+[[body]]
+name = "ugv_a1"
+target = "a1"
+[[body]]
+topic = "/a2_ugv/odom"
+type = "odometry"
+target = "a2"
+"#;
+
+#[test]
+fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
+    if !peers_present() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let home = dir.path().join("ros_home");
+    std::fs::create_dir_all(&home).unwrap();
+    let port = free_port();
+    let _master = rosmaster(port, &home);
+    let uri = master_uri(port);
+    // A private parameter the CLI does not override.
+    call(
+        &uri,
+        "setParam",
+        &[
+            "/test".into(),
+            "/umbrella/stale_after".into(),
+            Value::Double(2.0),
+        ],
+        Duration::from_secs(2),
+    )
+    .unwrap();
+
+    let gen_dir = dir.path().join("py");
+    let msg_dir = root().join("ros1_bridge/msg/umbrella_msgs");
+    let world_py = root().join("tests/py/ros1_world.py");
+    let st = Command::new(PY)
+        .arg(&world_py)
+        .arg("--gen")
+        .arg(&msg_dir)
+        .arg(&gen_dir)
+        .status()
+        .unwrap();
+    assert!(st.success(), "genpy could not generate umbrella_msgs");
+
+    let map = dir.path().join("map.toml");
+    std::fs::write(&map, MAP).unwrap();
+    let out = dir.path().join("out");
+    let mut bridge = Proc::spawn({
+        let mut c = Command::new(env!("CARGO_BIN_EXE_umbrella"));
+        c.args(["bridge", "ros1", "--scene", "lab", "--clock", "mocap"])
+            .args(["--master", &uri, "--map"])
+            .arg(&map)
+            .args([
+                "--iterations",
+                "30",
+                "--budget",
+                "30",
+                "--idle-timeout",
+                "60",
+            ])
+            .args(["--max-time", "400", "--json", "--out"])
+            .arg(&out);
+        ros_env(&mut c, port, &home);
+        c
+    });
+
+    let bodies = json!([
+        {"topic": "/vrpn_client_node/Ut1/pose", "type": "pose", "name": "Ut1"},
+        {"topic": "/vrpn_client_node/Ut2/pose", "type": "pose", "name": "Ut2"},
+        {"topic": "/vrpn_client_node/Ui1/pose", "type": "pose", "name": "Ui1"},
+        {"topic": "/vrpn_client_node/Ui2/pose", "type": "pose", "name": "Ui2"},
+        {"topic": "/vrpn_client_node/ugv_a1/pose", "type": "pose", "name": "a1"},
+        {"topic": "/a2_ugv/odom", "type": "odometry", "name": "a2"},
+    ]);
+    let robots: serde_json::Map<String, Json> = ["Ut1", "Ut2", "Ui1", "Ui2"]
+        .iter()
+        .map(|r| {
+            (
+                r.to_string(),
+                json!({"goal": format!("/{r}/move_base_simple/goal"),
+                       "dispatch": format!("/{r}/umbrella/dispatch")}),
+            )
+        })
+        .collect();
+    let config = json!({
+        "scene": root().join("planner/scenes/lab.toml"),
+        "msg_dir": msg_dir,
+        "gen_dir": dir.path().join("py_world"),
+        "bodies": bodies,
+        "robots": robots,
+        "node": "/umbrella",
+        "t0": 1_700_000_000.0,
+        "calls": [
+            {"at": 5.0, "service": "submit_task", "formula": "F (scout_s2 & F scout_s1)", "priority": 2},
+            {"at": 5.0, "service": "submit_task", "formula": "F (scout_s1 & ", "priority": 0},
+            {"at": 6.0, "service": "list_tasks"},
+            {"at": 6.0, "service": "cancel_task", "task_id": 99},
+        ],
+        "topic_msgs": [
+            {"at": 8.0, "topic": "/umbrella/task_release", "data": "F scout_s3"},
+            {"at": 30.0, "topic": "/umbrella/robot_failure", "data": "Ut2"},
+        ],
+        "pose_subscribers": 2,
+        "first_wait": 60.0,
+        "step_wait": 1.0,
+        "retries": 1,
+        "max_steps": 1000,
+    });
+    // Debian's rosbag record captures our topics.
+    let bag = dir.path().join("run.bag");
+    let mut recorder = Proc::spawn({
+        let mut c = Command::new("/usr/bin/rosbag");
+        std::os::unix::process::CommandExt::process_group(&mut c, 0);
+        c.args(["record", "-O"]).arg(&bag).args([
+            "/Ut1/umbrella/dispatch",
+            "/Ut1/move_base_simple/goal",
+            "/umbrella/plan",
+            "/diagnostics",
+            "/vrpn_client_node/Ut1/pose",
+            "/vrpn_client_node/Ut2/pose",
+            "/vrpn_client_node/Ui1/pose",
+            "/vrpn_client_node/Ui2/pose",
+            "/vrpn_client_node/ugv_a1/pose",
+            "/a2_ugv/odom",
+        ]);
+        ros_env(&mut c, port, &home);
+        c
+    });
+    let end = Instant::now() + Duration::from_secs(20);
+    while !subscribers(port, "/Ut1/umbrella/dispatch")
+        .iter()
+        .any(|n| n.starts_with("/record"))
+    {
+        assert!(
+            Instant::now() < end,
+            "rosbag record did not subscribe: {}",
+            recorder.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let world = Proc::spawn({
+        let mut c = Command::new(PY);
+        c.arg(&world_py).arg(config.to_string());
+        ros_env(&mut c, port, &home);
+        c
+    });
+    // rostopic (rospy) decodes our dispatches with the genpy-generated umbrella_msgs.
+    let echo = Proc::spawn({
+        let mut c = Command::new("/usr/bin/rostopic");
+        c.args(["echo", "-n", "1", "/Ut1/umbrella/dispatch"])
+            .env("PYTHONPATH", &gen_dir);
+        ros_env(&mut c, port, &home);
+        c
+    });
+
+    let started = Instant::now();
+    let status = bridge.wait(Duration::from_secs(300), "umbrella bridge ros1");
+    let stdout = bridge.all_stdout();
+    assert!(status.success(), "bridge failed: {}", bridge.stderr());
+    let summary: Json = serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("bridge JSON: {e}: {stdout}\nstderr: {}", bridge.stderr()));
+    let elapsed = started.elapsed();
+    let lines: Vec<Json> = world
+        .until("DONE", Duration::from_secs(30))
+        .iter()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let mut echo = echo;
+    echo.wait(Duration::from_secs(20), "rostopic echo");
+    let echoed = echo.all_stdout();
+    // `rosbag record` is a wrapper around the recorder: interrupt its whole process group,
+    // then wait for the recorder to close the bag (it renames run.bag.active).
+    let _ = Command::new("kill")
+        .args(["-INT", "--", &format!("-{}", recorder.child.id())])
+        .status();
+    recorder.wait(Duration::from_secs(20), "rosbag record");
+    let end = Instant::now() + Duration::from_secs(20);
+    while !bag.exists() {
+        assert!(
+            Instant::now() < end,
+            "rosbag record left no {}",
+            bag.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let stderr = bridge.stderr();
+    if std::env::var_os("ROS1_E2E_VERBOSE").is_some() {
+        eprintln!("bridge stderr:\n{stderr}");
+    }
+
+    // Settings: the private parameter was read (stale_after 2), CLI flags applied.
+    assert!(stderr.contains("stale after 2 s"), "{stderr}");
+
+    // Every task done, the submitted one included; the trace is accepted.
+    assert_eq!(summary["trace_accepted"], true, "{summary:#}");
+    assert_eq!(summary["subtasks_completed"], summary["subtasks_total"]);
+    let tasks = summary["tasks"].as_array().unwrap();
+    let task = |name: &str| {
+        tasks
+            .iter()
+            .find(|t| t["name"] == name)
+            .unwrap_or_else(|| panic!("no task {name}: {summary:#}"))
+            .clone()
+    };
+    for t in ["s-s1", "s-s2", "ti-a1", "ti-a2", "s-s3"] {
+        assert_eq!(task(t)["state"], "completed", "{t}: {summary:#}");
+    }
+    let of = |ev: &str| -> Vec<&Json> { lines.iter().filter(|l| l["ev"] == ev).collect() };
+    let calls = of("call");
+    assert_eq!(calls.len(), 4, "{calls:?}");
+    let submitted = calls[0];
+    assert_eq!(submitted["accepted"], true, "{submitted}");
+    let id = submitted["task_id"].as_u64().unwrap();
+    let name = format!("ros-{id}");
+    assert_eq!(task(&name)["state"], "completed", "{summary:#}");
+    assert!(
+        summary["executed"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| e["task"] == name.as_str()),
+        "the submitted task was executed"
+    );
+    let bad = calls[1];
+    assert_eq!(bad["accepted"], false, "{bad}");
+    let err = bad["error"].as_str().unwrap();
+    assert!(err.contains("column"), "parse error with its column: {err}");
+    assert_eq!(task(&format!("ros-{}", id + 1))["state"], "rejected");
+    // A task released on ~task_release (after the two submissions: id + 2) and a robot
+    // failure on ~robot_failure.
+    assert_eq!(
+        task(&format!("ros-{}", id + 2))["state"],
+        "completed",
+        "{summary:#}"
+    );
+    assert!(
+        summary["failures"].to_string().contains("Ut2"),
+        "{}",
+        summary["failures"]
+    );
+    let listed = calls[2];
+    let states = listed["states"].as_array().unwrap();
+    assert!(listed["task_ids"].as_array().unwrap().contains(&json!(id)));
+    assert!(
+        states.iter().all(|s| s.is_string()) && states.len() >= 5,
+        "{listed}"
+    );
+    assert_eq!(calls[3]["cancelled"], false);
+    assert!(
+        calls[3]["error"]
+            .as_str()
+            .unwrap()
+            .contains("no task with id 99")
+    );
+
+    // The world received every dispatch and goal the bridge sent, and decoded them.
+    let ws = of("summary")[0];
+    let link = &summary["link"];
+    assert_eq!(ws["dispatches"], link["dispatches"], "{ws} vs {link}");
+    assert_eq!(ws["goals"], link["goals"], "{ws} vs {link}");
+    let dispatches = of("dispatch");
+    assert!(dispatches.iter().all(|d| d["topic"]
+        == format!("/{}/umbrella/dispatch", d["robot"].as_str().unwrap()).as_str()
+        && d["frame"] == "world"));
+    assert!(
+        dispatches
+            .iter()
+            .any(|d| d["kind"] == 1 && d["action"] == "intercept"),
+        "an intercept was dispatched"
+    );
+    assert!(ws["plans"].as_u64().unwrap() >= 1, "{ws}");
+    assert!(ws["markers"].as_u64().unwrap() >= 1, "{ws}");
+    let ns = ws["marker_ns"].as_array().unwrap();
+    for want in ["targets", "predictions", "cp_regions"] {
+        assert!(ns.contains(&json!(want)), "markers {ns:?}");
+    }
+    let status = &ws["last_status"];
+    assert!(
+        status["values"]["backend"]
+            .as_str()
+            .unwrap()
+            .starts_with("cpu")
+    );
+    assert!(
+        status["values"]["heartbeat"]
+            .as_str()
+            .unwrap()
+            .parse::<u64>()
+            .unwrap()
+            > 10
+    );
+    assert_eq!(status["bodies"].as_array().unwrap().len(), 6, "{status}");
+    let events = of("event");
+    assert!(
+        events.iter().any(|e| e["kind"] == 3 && e["task_id"] == id),
+        "completed event"
+    );
+    assert_eq!(summary["link"]["decode_errors"], 0);
+    assert_eq!(summary["node"]["md5_mismatches"], 0);
+
+    // rostopic decoded a dispatch.
+    assert!(
+        echoed.contains("robot: \"Ut1\"")
+            && echoed.contains("plan_id:")
+            && echoed.contains("goal:"),
+        "rostopic echo: {echoed}"
+    );
+    // The recorded bag holds our messages, which decode with our types.
+    let reader = ros1_bridge::BagReader::open(&bag).unwrap();
+    let mut counts = std::collections::BTreeMap::<String, usize>::new();
+    for m in reader.messages() {
+        let m = m.unwrap();
+        match m.topic() {
+            "/Ut1/umbrella/dispatch" => {
+                let d: ros1_bridge::msgs::umbrella_msgs::Dispatch = m.decode().unwrap();
+                assert_eq!(d.robot, "Ut1");
+            }
+            "/umbrella/plan" => {
+                let _: ros1_bridge::msgs::umbrella_msgs::PlanSummary = m.decode().unwrap();
+            }
+            "/diagnostics" => {
+                let _: ros1_bridge::msgs::diagnostic_msgs::DiagnosticArray = m.decode().unwrap();
+            }
+            _ => {}
+        }
+        *counts.entry(m.topic().to_string()).or_default() += 1;
+    }
+    for t in [
+        "/Ut1/umbrella/dispatch",
+        "/Ut1/move_base_simple/goal",
+        "/diagnostics",
+        "/umbrella/plan",
+    ] {
+        assert!(
+            counts.get(t).is_some_and(|&n| n > 0),
+            "rosbag record missed {t}: {counts:?}"
+        );
+    }
+    // The recorded bag replays through `umbrella replay` (mocap clock, the same map).
+    let o = Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .arg("replay")
+        .arg(&bag)
+        .args(["--scene", "lab", "--iterations", "30", "--json", "--map"])
+        .arg(&map)
+        .arg("--out")
+        .arg(dir.path().join("replay"))
+        .output()
+        .unwrap();
+    let replay_err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success(),
+        "umbrella replay of the rosbag: {replay_err}"
+    );
+    let replayed: Json = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(replayed["trace_accepted"], true, "{replayed:#}");
+    for t in ["s-s1", "s-s2", "ti-a1", "ti-a2", "s-s3"] {
+        assert!(
+            replayed["completion_times"][t].is_number(),
+            "{t}: {replayed:#}"
+        );
+    }
+    // The bridge's own run.mcap replays with the same decisions (observations, submitted and
+    // released tasks and the robot failure come from the recording).
+    let o = Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .arg("replay")
+        .arg(out.join("run.mcap"))
+        .arg("--out")
+        .arg(dir.path().join("mcap-replay"))
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "umbrella replay of the bridge's run.mcap: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let from_mcap: Json = serde_json::from_slice(
+        &std::fs::read(dir.path().join("mcap-replay/summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(from_mcap["executed"], summary["executed"]);
+
+    eprintln!(
+        "lab over ROS 1: mission {:.1} s in {} lock-step steps ({:.1} s wall), {} dispatches and \
+         {} goals decoded by rospy, submitted task {name} completed; rosbag record: {counts:?}",
+        summary["end_time"].as_f64().unwrap(),
+        ws["steps"],
+        elapsed.as_secs_f64(),
+        ws["dispatches"],
+        ws["goals"],
+    );
+}
+
+#[test]
+fn waits_for_the_master_reregisters_after_a_restart_and_drops_bad_publishers() {
+    if !peers_present() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let home = dir.path().join("ros_home");
+    std::fs::create_dir_all(&home).unwrap();
+    let port = free_port();
+    let out = dir.path().join("out");
+    let map = dir.path().join("map.toml");
+    std::fs::write(
+        &map,
+        "[[robot]]\nname = \"Ut1\"\ngoal_topic = \"/Ut1/mavros/setpoint_position/local\"\n\
+         stream = true\n",
+    )
+    .unwrap();
+    // The bridge starts first: no master yet.
+    let bridge = Proc::spawn({
+        let mut c = Command::new(env!("CARGO_BIN_EXE_umbrella"));
+        c.args([
+            "bridge",
+            "ros1",
+            "--scene",
+            "lab",
+            "--master",
+            &master_uri(port),
+        ])
+        .arg("--map")
+        .arg(&map)
+        .args(["--iterations", "5", "--max-time", "60", "--json", "--out"])
+        .arg(&out);
+        ros_env(&mut c, port, &home);
+        c
+    });
+    let end = Instant::now() + Duration::from_secs(20);
+    while !bridge.stderr().contains("not reachable") {
+        assert!(
+            Instant::now() < end,
+            "no retry message: {}",
+            bridge.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let wait_service = |what: &str| {
+        let end = Instant::now() + Duration::from_secs(20);
+        while !services(port).contains(&"/umbrella/submit_task".to_string()) {
+            assert!(Instant::now() < end, "{what}: {}", bridge.stderr());
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    let mut master = rosmaster(port, &home);
+    wait_service("registered once the master is up");
+    assert!(bridge.stderr().contains("is up"), "{}", bridge.stderr());
+
+    // Restart the master: the bridge registers everything again.
+    let _ = master.child.kill();
+    let _ = master.child.wait();
+    let end = Instant::now() + Duration::from_secs(10);
+    while call(
+        &master_uri(port),
+        "getPid",
+        &["/t".into()],
+        Duration::from_millis(200),
+    )
+    .is_ok()
+    {
+        assert!(Instant::now() < end);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _master = rosmaster(port, &home);
+    wait_service("registered again after the master restarted");
+    let end = Instant::now() + Duration::from_secs(10);
+    while !bridge.stderr().contains("registered") {
+        assert!(Instant::now() < end, "{}", bridge.stderr());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    // MAVROS-style streaming: Ut1's goal is re-sent at 10 Hz (its dispatch period is 1 s), and
+    // rostopic finds the publisher through the restarted master.
+    let mut echo = Proc::spawn({
+        let mut c = Command::new("/usr/bin/rostopic");
+        c.args(["echo", "-n", "6", "/Ut1/mavros/setpoint_position/local"]);
+        ros_env(&mut c, port, &home);
+        c
+    });
+    let t0 = Instant::now();
+    let st = echo.wait(
+        Duration::from_secs(20),
+        "rostopic echo of the streamed goal",
+    );
+    let echoed = echo.all_stdout();
+    assert!(st.success(), "{echoed} {}", echo.stderr());
+    assert_eq!(echoed.matches("frame_id: \"world\"").count(), 6, "{echoed}");
+    // Their stamps span well under the 5 s six unstreamed goals would need.
+    let field = |name: &str| -> Vec<f64> {
+        echoed
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix(name)?.trim().parse().ok())
+            .collect()
+    };
+    let stamps: Vec<f64> = field("secs:")
+        .iter()
+        .zip(field("nsecs:"))
+        .map(|(s, n)| s + n * 1e-9)
+        .collect();
+    assert_eq!(stamps.len(), 6, "{echoed}");
+    let span = stamps[5] - stamps[0];
+    assert!(
+        span > 0.0 && span < 2.5,
+        "streamed goal stamps span {span} s"
+    );
+    eprintln!(
+        "6 streamed goals echoed in {:.1} s (stamps span {span:.2} s)",
+        t0.elapsed().as_secs_f64()
+    );
+
+    // Publishers with a wrong md5sum and a malformed frame are dropped with a clear line.
+    let bad = Proc::spawn({
+        let mut c = Command::new(PY);
+        c.arg(root().join("tests/py/ros1_bad_publisher.py"))
+            .arg(master_uri(port))
+            .arg("/vrpn_client_node/Ut1/pose")
+            .arg("/vrpn_client_node/a1/pose");
+        c
+    });
+    bad.until("READY", Duration::from_secs(20));
+    let end = Instant::now() + Duration::from_secs(20);
+    loop {
+        let e = bridge.stderr();
+        if e.contains("md5 00000000000000000000000000000000") && e.contains("message frame of") {
+            break;
+        }
+        assert!(Instant::now() < end, "no drop messages: {e}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let mut bridge = bridge;
+    assert!(
+        bridge.child.try_wait().unwrap().is_none(),
+        "the bridge survived: {}",
+        bridge.stderr()
+    );
+    let e = bridge.stderr();
+    assert!(!e.contains("panicked"), "{e}");
+}
