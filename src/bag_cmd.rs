@@ -22,6 +22,11 @@ use ros1_bridge::bag::{
 use ros1_bridge::mapping::{Convention, TopicMap};
 use ros1_bridge::{BagLink, BagRecorder, BagRecordingLink};
 
+use crate::loop_cmd::{
+    REPLAY_BAR, loop_progress_bar, per_robot_steps, print_outcome, replay_message, run_recorded,
+    write_summary,
+};
+
 /// The run metadata (`run_metadata`'s map) as run-info JSON fields: `argv` and `search` as
 /// JSON, the rest as strings.
 fn info_fields(metadata: &BTreeMap<String, String>) -> Vec<(String, serde_json::Value)> {
@@ -197,35 +202,16 @@ pub fn replay_bag(args: &crate::replay_cmd::ReplayArgs) -> Result<()> {
     let samples = bag_link.sample_count();
     let duration = bag_link.duration();
     let bag_link = recording_link(bag_link, Some(&out_bag), &scenario, &metadata)?;
-    let mut link = planner::record::RecordingLink::create(
+    let bar = loop_progress_bar(args.json, REPLAY_BAR)?;
+    let (report, bag_link, stats) = run_recorded(
+        &mut planner,
         bag_link,
-        &args.out.join("run.mcap"),
+        &args.out,
         &scenario,
         &metadata,
+        &bar,
+        replay_message,
     )?;
-    let bar = if args.json {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(0)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} replay t = {msg} [{bar:30}] {pos}/{len} subtasks")
-            .map_err(|e| anyhow!("{e}"))?,
-    );
-    let result = planner.run(&mut link, &mut |p| {
-        bar.set_length(p.total as u64);
-        bar.set_position(p.done as u64);
-        bar.set_message(format!("{:5.1} s", p.time));
-    });
-    bar.finish_and_clear();
-    let report = match result {
-        Ok(report) => report,
-        Err(e) => {
-            let _ = link.finish(None);
-            return Err(anyhow!(e));
-        }
-    };
-    let (bag_link, stats) = link.finish(Some(&report))?;
     let replayed = bag_link
         .recorder()
         .map(|r| r.dispatch_steps().to_vec())
@@ -246,14 +232,8 @@ pub fn replay_bag(args: &crate::replay_cmd::ReplayArgs) -> Result<()> {
     summary["bag"] = serde_json::to_value(&out_stats)?;
     summary["replay_check"] = serde_json::to_value(&check)?;
     summary["identical"] = serde_json::json!(check.identical());
-    std::fs::write(
-        args.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        crate::print_report(&report, &gantt_path);
+    write_summary(&args.out, &summary)?;
+    print_outcome(args.json, &summary, &report, &gantt_path, || {
         println!(
             "replay of {}: {samples} poses over {duration:.1} s; {}",
             file.display(),
@@ -263,15 +243,7 @@ pub fn replay_bag(args: &crate::replay_cmd::ReplayArgs) -> Result<()> {
                 format!(
                     "{} recorded dispatches; per robot (recorded/replayed steps): {} → {}",
                     check.recorded_dispatches,
-                    check
-                        .robots
-                        .iter()
-                        .map(|(r, a, b, same)| format!(
-                            "{r} {a}/{b}{}",
-                            if *same { "" } else { " DIFFERS" }
-                        ))
-                        .collect::<Vec<_>>()
-                        .join(", "),
+                    per_robot_steps(&check.robots),
                     if check.identical() {
                         "identical"
                     } else {
@@ -285,7 +257,7 @@ pub fn replay_bag(args: &crate::replay_cmd::ReplayArgs) -> Result<()> {
             args.out.join("run.mcap").display(),
             out_bag.display()
         );
-    }
+    })?;
     crate::predict_cmd::say(&predictor_note, args.json);
     if from_run && recorded_count > 0 && args.iterations.is_none() && !check.identical() {
         bail!(

@@ -5,11 +5,14 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 use lcm_bridge::types::umbrella::RunInfo;
 use lcm_bridge::{BodyMap, Clock, LcmLink, LinkConfig};
 
 use crate::SearchArgs;
+use crate::loop_cmd::{
+    REPLAY_BAR, RUN_BAR, bridge_message, loop_progress_bar, notice, per_robot_steps, print_outcome,
+    print_task, replay_message, run_recorded, write_summary,
+};
 
 /// The buses the planner can sit on.
 #[derive(Subcommand)]
@@ -128,25 +131,11 @@ fn lcm(args: LcmArgs) -> Result<()> {
         args.search.predictor.as_deref(),
     )?;
 
-    let bar = if args.search.json {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(0)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done")
-            .map_err(|e| anyhow!("{e}"))?,
-    );
+    let bar = loop_progress_bar(args.search.json, RUN_BAR)?;
     // Notices go above the bar on a terminal, else (and with --json) to stderr.
     let say = {
         let bar = bar.clone();
-        move |m: String| {
-            if bar.is_hidden() {
-                eprintln!("{m}");
-            } else {
-                bar.println(m);
-            }
-        }
+        move |m: String| notice(&bar, &m)
     };
     let notices = say.clone();
     link.set_notifier(Box::new(move |m| notices(format!("note: {m}"))));
@@ -162,61 +151,31 @@ fn lcm(args: LcmArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     ));
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut recording = planner::record::RecordingLink::create(
+    let (report, mut link, stats) = run_recorded(
+        &mut planner,
         link,
-        &args.out.join("run.mcap"),
+        &args.out,
         &scenario,
         &metadata,
+        &bar,
+        bridge_message,
     )?;
-    let result = planner.run(&mut recording, &mut |p| {
-        bar.set_length(p.total as u64);
-        bar.set_position(p.done as u64);
-        bar.set_message(format!("{:5.1} s, η* = {:.1} s", p.time, p.eta));
-    });
-    bar.finish_and_clear();
-    let report = match result {
-        Ok(report) => report,
-        Err(e) => {
-            // Keep what was recorded: the file is valid up to the failure.
-            let _ = recording.finish(None);
-            return Err(anyhow!(e));
-        }
-    };
-    let (mut link, stats) = recording.finish(Some(&report))?;
     link.finish(&report)?;
 
     let (mut summary, gantt_path) =
         crate::report_cmd::write_outputs(&scenario, &report, &args.out, &stats)?;
     summary["tasks"] = serde_json::to_value(link.tasks())?;
     summary["link"] = serde_json::to_value(link.stats())?;
-    std::fs::write(
-        args.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
-    if args.search.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        crate::print_report(&report, &gantt_path);
+    write_summary(&args.out, &summary)?;
+    print_outcome(args.search.json, &summary, &report, &gantt_path, || {
         println!(
             "Recording: {} ({} messages; open in Foxglove, replay with `umbrella replay`)",
             stats.path, stats.total
         );
         for t in link.tasks() {
-            println!(
-                "  task id {:3} {:10} {:?}{}",
-                t.id,
-                t.name,
-                t.state,
-                if t.message.is_empty() {
-                    String::new()
-                } else {
-                    format!(": {}", t.message)
-                }
-            );
+            print_task(t.id, &t.name, &t.state, &t.message);
         }
-    }
+    })?;
     Ok(())
 }
 
@@ -300,37 +259,19 @@ pub fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
         opts,
         args.search.predictor.as_deref(),
     )?;
-    let bar = if json {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(0)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} replay t = {msg} [{bar:30}] {pos}/{len} subtasks")
-            .map_err(|e| anyhow!("{e}"))?,
-    );
+    let bar = loop_progress_bar(json, REPLAY_BAR)?;
+    // Before opening the log, as ever: `out` exists even when the log cannot be read.
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let log_link = lcm_bridge::LogLink::open(file, &scenario, map, cfg)?;
-    let mut recording = planner::record::RecordingLink::create(
+    let (report, mut log_link, stats) = run_recorded(
+        &mut planner,
         log_link,
-        &out.join("run.mcap"),
+        out,
         &scenario,
         &metadata,
+        &bar,
+        replay_message,
     )?;
-    let result = planner.run(&mut recording, &mut |p| {
-        bar.set_length(p.total as u64);
-        bar.set_position(p.done as u64);
-        bar.set_message(format!("{:5.1} s", p.time));
-    });
-    bar.finish_and_clear();
-    let report = match result {
-        Ok(report) => report,
-        Err(e) => {
-            let _ = recording.finish(None);
-            return Err(anyhow!(e));
-        }
-    };
-    let (mut log_link, stats) = recording.finish(Some(&report))?;
     log_link.finish(&report)?;
     let check = log_link.compare();
 
@@ -339,29 +280,15 @@ pub fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
     summary["replay_of"] = serde_json::json!(file.display().to_string());
     summary["replay_check"] = serde_json::to_value(&check)?;
     summary["identical"] = serde_json::json!(check.identical());
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        crate::print_report(&report, &gantt_path);
+    write_summary(out, &summary)?;
+    print_outcome(json, &summary, &report, &gantt_path, || {
         println!(
             "replay of {}: {} logged dispatches; per robot (logged/replayed steps): {}",
             file.display(),
             check.logged_dispatches,
-            check
-                .robots
-                .iter()
-                .map(|(r, a, b, same)| format!(
-                    "{r} {a}/{b}{}",
-                    if *same { "" } else { " DIFFERS" }
-                ))
-                .collect::<Vec<_>>()
-                .join(", ")
+            per_robot_steps(&check.robots)
         );
-    }
+    })?;
     if live_clock == Clock::Mocap && !check.identical() {
         bail!(
             "replay of {} diverged from the logged dispatches ({} logged)",

@@ -6,6 +6,7 @@ mod bench_cmd;
 mod bridge_cmd;
 mod experiment_cmd;
 mod interrupt;
+mod loop_cmd;
 mod ltl_cmd;
 mod predict_cmd;
 mod replay_cmd;
@@ -18,7 +19,6 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
 use gpu_rollouts::{Backend, CpuBackend};
-use indicatif::{ProgressBar, ProgressStyle};
 use planner::online::{RunOptions, RunReport, SimWorld};
 use planner::scene::{Scenario, builtin_names};
 
@@ -461,55 +461,27 @@ fn run(args: RunArgs) -> Result<()> {
         args.search.predictor.as_deref(),
     )?;
 
-    let bar = if args.search.json {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(0)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done")
-            .map_err(|e| anyhow!("{e}"))?,
-    );
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut link = planner::record::RecordingLink::create(
+    let bar = loop_cmd::loop_progress_bar(args.search.json, loop_cmd::RUN_BAR)?;
+    let (report, world, stats) = loop_cmd::run_recorded(
+        &mut planner,
         world,
-        &args.out.join("run.mcap"),
+        &args.out,
         &scenario,
         &metadata,
+        &bar,
+        |p| format!("{:5.0} s, η* = {:.1} s", p.time, p.eta),
     )?;
-    let result = planner.run(&mut link, &mut |p| {
-        bar.set_length(p.total as u64);
-        bar.set_position(p.done as u64);
-        bar.set_message(format!("{:5.0} s, η* = {:.1} s", p.time, p.eta));
-    });
-    bar.finish_and_clear();
-    let report = match result {
-        Ok(report) => report,
-        Err(e) => {
-            // Keep what was recorded: the file is valid up to the failure.
-            let _ = link.finish(None);
-            return Err(anyhow!(e));
-        }
-    };
-    let (world, stats) = link.finish(Some(&report))?;
     let bag = bag_cmd::finish_recording(world)?;
     let (mut summary, gantt_path) =
         report_cmd::write_outputs(&scenario, &report, &args.out, &stats)?;
     if let Some(bag) = &bag {
         summary["bag"] = serde_json::to_value(bag)?;
-        std::fs::write(
-            args.out.join("summary.json"),
-            serde_json::to_string_pretty(&summary)?,
-        )?;
+        loop_cmd::write_summary(&args.out, &summary)?;
         if !args.search.json {
             println!("ROS bag: {} ({} messages)", bag.path, bag.messages);
         }
     }
-    if args.search.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        print_report(&report, &gantt_path);
+    loop_cmd::print_outcome(args.search.json, &summary, &report, &gantt_path, || {
         println!(
             "Recording: {} ({} messages; open in Foxglove, replay with `umbrella replay`); \
              trajectories: {}",
@@ -517,7 +489,7 @@ fn run(args: RunArgs) -> Result<()> {
             stats.total,
             args.out.join("trajectories.svg").display()
         );
-    }
+    })?;
     predict_cmd::say(&predictor_note, args.search.json);
     Ok(())
 }

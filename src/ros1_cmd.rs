@@ -5,13 +5,16 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
-use indicatif::{ProgressBar, ProgressStyle};
 use ros1_bridge::link::{Clock, LinkConfig, Ros1Link};
 use ros1_bridge::mapping::{Convention, TopicMap};
 use ros1_bridge::node::xmlrpc::Value;
 use ros1_bridge::node::{NodeConfig, Ros1Node};
 
 use crate::SearchArgs;
+use crate::loop_cmd::{
+    RUN_BAR, bridge_message, loop_progress_bar, notice, print_outcome, print_task, run_recorded,
+    write_summary,
+};
 
 /// `umbrella bridge ros1`. Settings left out on the command line are read from the node's
 /// private parameters (`~clock`, `~stale_after`, …, `~map` as TOML text) when set, else the
@@ -127,24 +130,10 @@ pub fn run(args: Ros1Args) -> Result<()> {
     }
 
     let backend = crate::backend(&args.search.backend);
-    let bar = if args.search.json {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(0)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done")
-            .map_err(|e| anyhow!("{e}"))?,
-    );
+    let bar = loop_progress_bar(args.search.json, RUN_BAR)?;
     let say: Arc<dyn Fn(&str) + Send + Sync> = {
         let bar = bar.clone();
-        Arc::new(move |m: &str| {
-            if bar.is_hidden() {
-                eprintln!("{m}");
-            } else {
-                bar.println(m);
-            }
-        })
+        Arc::new(move |m: &str| notice(&bar, m))
     };
     let mut ncfg = NodeConfig::from_env(&args.name);
     if let Some(m) = &args.master {
@@ -255,28 +244,15 @@ pub fn run(args: Ros1Args) -> Result<()> {
         opts,
         args.search.predictor.as_deref(),
     )?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut recording = planner::record::RecordingLink::create(
+    let (report, mut link, stats) = run_recorded(
+        &mut planner,
         link,
-        &args.out.join("run.mcap"),
+        &args.out,
         &scenario,
         &metadata,
+        &bar,
+        bridge_message,
     )?;
-    let result = planner.run(&mut recording, &mut |p| {
-        bar.set_length(p.total as u64);
-        bar.set_position(p.done as u64);
-        bar.set_message(format!("{:5.1} s, η* = {:.1} s", p.time, p.eta));
-    });
-    bar.finish_and_clear();
-    let report = match result {
-        Ok(report) => report,
-        Err(e) => {
-            let _ = recording.finish(None);
-            return Err(anyhow!(e));
-        }
-    };
-    let (mut link, stats) = recording.finish(Some(&report))?;
     link.finish(&report);
 
     let (mut summary, gantt_path) =
@@ -284,34 +260,18 @@ pub fn run(args: Ros1Args) -> Result<()> {
     summary["tasks"] = serde_json::to_value(link.tasks())?;
     summary["link"] = serde_json::to_value(link.stats())?;
     summary["node"] = serde_json::to_value(link.node().stats())?;
-    std::fs::write(
-        args.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
+    write_summary(&args.out, &summary)?;
     // Let the last latched messages and the final status reach slow subscribers.
     std::thread::sleep(Duration::from_millis(200));
     link.node().shutdown();
-    if args.search.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        crate::print_report(&report, &gantt_path);
+    print_outcome(args.search.json, &summary, &report, &gantt_path, || {
         println!(
             "Recording: {} ({} messages; open in Foxglove)",
             stats.path, stats.total
         );
         for t in link.tasks() {
-            println!(
-                "  task id {:3} {:10} {:?}{}",
-                t.id,
-                t.name,
-                t.state,
-                if t.message.is_empty() {
-                    String::new()
-                } else {
-                    format!(": {}", t.message)
-                }
-            );
+            print_task(t.id, &t.name, &t.state, &t.message);
         }
-    }
+    })?;
     Ok(())
 }

@@ -34,11 +34,11 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use nalgebra::{Point2, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::scene::Scenario;
-use planner::tracking::BodyTrack;
+use planner::tracking::{BodyTrack, fresh_positions};
 
 use crate::channels;
 use crate::mapping::{BodyMap, Role};
@@ -622,7 +622,9 @@ impl<B: Bus> LcmLink<B> {
     }
 
     fn fresh(&self, b: usize) -> bool {
-        self.bodies[b].track.is_fresh(self.now, self.cfg.stale_after)
+        self.bodies[b]
+            .track
+            .is_fresh(self.now, self.cfg.stale_after)
     }
 
     /// Body `b`'s position brought to the current step time with its velocity.
@@ -906,25 +908,12 @@ impl<B: Bus> LcmLink<B> {
         for n in notices {
             self.notify(&n);
         }
-        let pos2 = |p: Point3<f64>| Point2::new(p.x, p.y);
-        let robots = (0..self.scenario.robots.len())
-            .map(|n| {
-                self.map
-                    .of(Role::Robot(n))
-                    .filter(|&b| self.fresh(b))
-                    .and_then(|b| self.position_now(b))
-                    .map(pos2)
-            })
-            .collect();
-        let targets = (0..self.scenario.targets.len())
-            .map(|m| {
-                self.map
-                    .of(Role::Target(m))
-                    .filter(|&b| self.fresh(b))
-                    .and_then(|b| self.position_now(b))
-                    .map(pos2)
-            })
-            .collect();
+        let (robots, targets) = fresh_positions(
+            &self.scenario,
+            |role| self.map.of(role).map(|b| &self.bodies[b].track),
+            self.now,
+            self.cfg.stale_after,
+        );
         Observation {
             robots,
             targets,

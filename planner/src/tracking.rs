@@ -12,7 +12,7 @@
 //! [`Role`] and [`resolve_role`] / [`default_roles`] are the scene side of a body map: which
 //! robot or target a body stands for.
 
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Point2, Point3, Vector3};
 
 use crate::scene::Scenario;
 
@@ -181,6 +181,32 @@ pub fn default_roles(scenario: &Scenario) -> Vec<(Role, String)> {
     robots.chain(targets).collect()
 }
 
+/// One (x, y) position per robot or target of a scene, `None` where unknown.
+pub type Positions = Vec<Option<Point2<f64>>>;
+
+/// Fresh (x, y) positions at `now` of every robot and every target of `scenario`, in scene
+/// order, as [`Observation`](crate::online::Observation) wants them: `None` for a role without
+/// a track (`track_of` gives the track standing for a role) or whose track is not fresh.
+pub fn fresh_positions<'a>(
+    scenario: &Scenario,
+    track_of: impl Fn(Role) -> Option<&'a BodyTrack>,
+    now: f64,
+    stale_after: f64,
+) -> (Positions, Positions) {
+    let at = |role: Role| {
+        track_of(role)
+            .and_then(|t| t.fresh_position_at(now, stale_after))
+            .map(|p| Point2::new(p.x, p.y))
+    };
+    let robots = (0..scenario.robots.len())
+        .map(|n| at(Role::Robot(n)))
+        .collect();
+    let targets = (0..scenario.targets.len())
+        .map(|m| at(Role::Target(m)))
+        .collect();
+    (robots, targets)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -289,11 +315,24 @@ mod tests {
         for (robot, target, want) in [
             (Some("X"), None, "scene `lab` has no robot `X`"),
             (None, Some("X"), "scene `lab` has no target `X`"),
-            (Some("Ut1"), Some("a1"), "needs exactly one of `robot` and `target`"),
+            (
+                Some("Ut1"),
+                Some("a1"),
+                "needs exactly one of `robot` and `target`",
+            ),
             (None, None, "needs exactly one of `robot` and `target`"),
         ] {
             assert_eq!(resolve_role(&s, robot, target), Err(want.to_string()));
         }
+        let mut track = BodyTrack::new();
+        track.update(0.0, Point3::new(1.0, 2.0, 3.0), &id(), 1.0);
+        let (robots, targets) =
+            fresh_positions(&s, |r| (r == Role::Target(1)).then_some(&track), 0.5, 1.0);
+        assert_eq!(robots, vec![None; s.robots.len()]);
+        assert_eq!(targets[1], Some(Point2::new(1.0, 2.0)));
+        assert_eq!(targets.iter().flatten().count(), 1);
+        let (_, targets) = fresh_positions(&s, |_| Some(&track), 2.0, 1.0);
+        assert!(targets.iter().all(Option::is_none));
         let roles = default_roles(&s);
         assert_eq!(roles.len(), 6);
         assert_eq!(roles[0].0, Role::Robot(0));

@@ -38,12 +38,12 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use nalgebra::{Point2, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::predict::Forecast;
 use planner::scene::Scenario;
-use planner::tracking::{BodyTrack, TrackUpdate};
+use planner::tracking::{BodyTrack, TrackUpdate, fresh_positions};
 
 use crate::mapping::{PoseType, Role, TopicMap};
 use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
@@ -723,7 +723,9 @@ impl Ros1Link {
     }
 
     fn fresh(&self, b: usize) -> bool {
-        self.bodies[b].track.is_fresh(self.now, self.cfg.stale_after)
+        self.bodies[b]
+            .track
+            .is_fresh(self.now, self.cfg.stale_after)
     }
 
     fn position_now(&self, b: usize) -> Option<Point3<f64>> {
@@ -763,9 +765,11 @@ impl Ros1Link {
         }
         self.future = later;
         let reached = |link: &Ros1Link| {
-            link.bodies
-                .iter()
-                .all(|s| s.track.last_seen().is_some_and(|seen| seen >= t - tol - 1e-9))
+            link.bodies.iter().all(|s| {
+                s.track
+                    .last_seen()
+                    .is_some_and(|seen| seen >= t - tol - 1e-9)
+            })
         };
         let mut idle_since = Instant::now();
         let mut first_at: Option<Instant> = None;
@@ -848,25 +852,12 @@ impl Ros1Link {
         for n in notices {
             self.notify(&n);
         }
-        let pos2 = |p: Point3<f64>| Point2::new(p.x, p.y);
-        let robots = (0..self.scenario.robots.len())
-            .map(|n| {
-                self.map
-                    .of(Role::Robot(n))
-                    .filter(|&b| self.fresh(b))
-                    .and_then(|b| self.position_now(b))
-                    .map(pos2)
-            })
-            .collect();
-        let targets = (0..self.scenario.targets.len())
-            .map(|m| {
-                self.map
-                    .of(Role::Target(m))
-                    .filter(|&b| self.fresh(b))
-                    .and_then(|b| self.position_now(b))
-                    .map(pos2)
-            })
-            .collect();
+        let (robots, targets) = fresh_positions(
+            &self.scenario,
+            |role| self.map.of(role).map(|b| &self.bodies[b].track),
+            self.now,
+            self.cfg.stale_after,
+        );
         let (submissions, cancellations) = {
             let mut api = lock(&self.api);
             (

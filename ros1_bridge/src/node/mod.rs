@@ -30,6 +30,9 @@ use crate::wire::RosMessage;
 use tcpros::TcprosError;
 use xmlrpc::Value;
 
+/// Extra attempts of a master call after a transport failure (see `Inner::master_call`).
+const MASTER_CALL_RETRIES: u32 = 2;
+
 /// Messages queued per subscriber connection before new ones are dropped.
 pub const SUBSCRIBER_QUEUE: usize = 256;
 
@@ -704,9 +707,21 @@ impl Inner {
         r
     }
 
-    /// Calls the master; fails unless the code is 1.
+    /// Calls the master; fails unless the code is 1. A transport failure (a reset or refused
+    /// connection, as happens while a master is starting or busy) is retried twice, 200 ms
+    /// apart, before it counts.
     fn master_call(&self, method: &str, params: Vec<Value>) -> Result<Value, NodeError> {
-        match self.master_raw(method, params)? {
+        let mut attempt = 0;
+        let reply = loop {
+            match self.master_raw(method, params.clone()) {
+                Err(_) if attempt < MASTER_CALL_RETRIES => {
+                    attempt += 1;
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+                r => break r?,
+            }
+        };
+        match reply {
             (1, _, v) => Ok(v),
             (code, msg, _) => Err(NodeError::Call {
                 method: method.into(),
