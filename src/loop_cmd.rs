@@ -38,8 +38,8 @@ pub fn notice(bar: &ProgressBar, message: &str) {
 }
 
 /// Runs the mission on `inner`, recorded to `out/run.mcap` (`out` is created), showing progress
-/// on `bar` with `message` as its text. When the loop fails, what was recorded is kept (the file
-/// is valid up to the failure) and the loop's error is returned. Gives back the report, the
+/// on `bar` with `message` as its text. When the loop fails or Ctrl-C stops it, what was
+/// recorded is kept (the file is valid up to that step) and the loop's error is returned. Gives back the report, the
 /// inner link and the recording's statistics.
 pub fn run_recorded<L: Link>(
     planner: &mut OnlinePlanner<'_>,
@@ -51,6 +51,8 @@ pub fn run_recorded<L: Link>(
     message: impl Fn(&Progress) -> String,
 ) -> Result<(RunReport, L, RecordStats)> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // Ctrl-C ends the loop at the next step; the recording keeps what happened until then.
+    let inner = crate::interrupt::Interruptible::new(inner);
     let mut recording = RecordingLink::create(inner, &out.join("run.mcap"), scenario, metadata)?;
     let result = planner.run(&mut recording, &mut |p| {
         bar.set_length(p.total as u64);
@@ -67,7 +69,7 @@ pub fn run_recorded<L: Link>(
         }
     };
     let (inner, stats) = recording.finish(Some(&report))?;
-    Ok((report, inner, stats))
+    Ok((report, inner.0, stats))
 }
 
 /// Writes `summary` to `out/summary.json`.

@@ -178,7 +178,6 @@ struct RunArgs {
 
 fn main() {
     let cli = Cli::parse();
-    interrupt::install();
     let result = match cli.command {
         None => run(RunArgs::default_args()),
         Some(Command::Scene { action }) => scene(action),

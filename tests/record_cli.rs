@@ -256,3 +256,43 @@ fn damaged_or_foreign_input_gives_clear_errors() {
         &["nowhere"],
     );
 }
+
+#[test]
+fn ctrl_c_ends_a_run_cleanly_and_keeps_the_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    // Time-budget searches (no iteration cap) keep the run busy for several seconds.
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .args([
+            "run",
+            "--iterations",
+            "0",
+            "--budget",
+            "2",
+            "--json",
+            "--out",
+        ])
+        .arg(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawns");
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let kill = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(kill.success());
+    let out = child.wait_with_output().expect("exits");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("interrupted by Ctrl-C"), "{err}");
+    // The recording holds the steps before the interruption and is a readable MCAP file.
+    let bytes = std::fs::read(dir.path().join("run.mcap")).expect("run.mcap is kept");
+    assert!(bytes.len() > 1000, "{} bytes", bytes.len());
+    assert_eq!(&bytes[..8], b"\x89MCAP0\r\n");
+    assert_eq!(
+        &bytes[bytes.len() - 8..],
+        b"\x89MCAP0\r\n",
+        "closed with a footer"
+    );
+}
