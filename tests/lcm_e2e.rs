@@ -180,6 +180,8 @@ fn lab_over_lcm_with_python_world_client_and_replay() {
     let summary: Value = serde_json::from_slice(&output.stdout)
         .unwrap_or_else(|e| panic!("bridge JSON: {e}; stderr: {stderr}"));
     let lines = world.until("DONE", Duration::from_secs(30));
+    // Let the logger write what is still in flight (the last dispatches) before stopping it.
+    std::thread::sleep(Duration::from_secs(1));
     interrupt(&mut logger.child);
 
     // The bridge planned and completed everything, the submitted task included.
