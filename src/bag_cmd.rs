@@ -5,13 +5,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use clap::Parser;
-use indicatif::{ProgressBar, ProgressStyle};
 use planner::online::Link;
 use planner::predict::eval::SIGMA_SPLIT;
-use planner::predict::rnn::ShippedCalibration;
-use planner::predict::shipped::weights_path;
 use planner::predict::{CalibrationSpec, Layout, RegionRule, ScoreTable, TrainOptions};
 use planner::record::meta;
 use planner::scene::Scenario;
@@ -307,36 +304,10 @@ pub fn train_from_bag(
         );
         train_sets[d.target] = Some(d.train.clone());
     }
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} steps, {msg}")
-            .map_err(|e| anyhow!("{e}"))?,
-    );
-    let stop = crate::interrupt::flag();
-    let started = std::time::Instant::now();
-    let mut model =
-        planner::predict::rnn::train_scene_on(scenario, opts, &train_sets, stop, &mut |p| {
-            bar.set_length(p.steps as u64);
-            bar.set_position(p.step as u64);
-            bar.set_prefix(format!(
-                "{} {} target {}",
-                scenario.name,
-                opts.kind.name(),
-                p.target
-            ));
-            bar.set_message(format!(
-                "epoch {}/{}, loss {:.4}",
-                p.epoch, p.epochs, p.loss
-            ));
-        })
-        .map_err(|e| match e {
-            planner::predict::PredictError::Interrupted => {
-                anyhow!("interrupted: no weights were written")
-            }
-            e => anyhow!(e),
+    let (mut model, started, trained) =
+        crate::predict_cmd::train_with_progress(scenario, opts, out, |stop, progress| {
+            planner::predict::rnn::train_scene_on(scenario, opts, &train_sets, stop, progress)
         })?;
-    bar.finish_and_clear();
-    let trained = started.elapsed().as_secs_f64();
     let layout = Layout::for_scenario(scenario);
     let delta = scenario.params.delta;
     let spec = CalibrationSpec {
@@ -348,13 +319,12 @@ pub fn train_from_bag(
     let mut size = usize::MAX;
     for m in 0..scenario.targets.len() {
         let Some(d) = data.iter().find(|d| d.target == m) else {
-            targets.push(planner::predict::Calibration {
-                rule: RegionRule::Normalized,
+            targets.push(planner::predict::Calibration::zero(
+                RegionRule::Normalized,
                 delta,
-                horizon: layout.horizon,
-                times: layout.times.clone(),
-                radii: vec![vec![0.0; layout.horizon]; layout.times.len()],
-            });
+                layout.horizon,
+                layout.times.clone(),
+            ));
             continue;
         };
         let sigma = &d.train.trajectories[..d.train.trajectories.len().min(SIGMA_SPLIT)];
@@ -370,21 +340,13 @@ pub fn train_from_bag(
         }
         targets.push(table.calibration(RegionRule::Normalized, delta));
     }
-    model.set_calibration(ShippedCalibration {
-        rule: RegionRule::Normalized,
-        delta,
-        size,
-        targets,
-    });
-    let path = weights_path(out, &scenario.name, opts.kind);
-    model.save(&path, &scenario.name)?;
-    println!(
-        "{} {}: trained on {} in {trained:.1} s, calibrated in {:.1} s → {}",
-        scenario.name,
-        opts.kind.name(),
-        from.bag.display(),
-        started.elapsed().as_secs_f64() - trained,
-        path.display()
-    );
-    Ok(())
+    crate::predict_cmd::save_calibrated(
+        &mut model,
+        scenario,
+        opts,
+        out,
+        (targets, size),
+        (started, trained),
+        &format!(" on {}", from.bag.display()),
+    )
 }

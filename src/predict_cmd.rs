@@ -1,6 +1,8 @@
 //! `umbrella predict train|eval|plot|data|shift`, and the predictor choice of `plan`/`run`.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Subcommand;
@@ -14,7 +16,9 @@ use planner::predict::eval::{
 };
 use planner::predict::shipped::{PredictorChoice, Selected, WEIGHTS_DIR, select, weights_path};
 use planner::predict::{
-    DataSet, Layout, Predictor, RegionRule, RnnKind, Split, TrainOptions, rnn::ShippedCalibration,
+    Calibration, DataSet, Layout, PredictError, Predictor, RegionRule, RnnKind, Split,
+    TrainOptions,
+    rnn::{RnnPredictor, ShippedCalibration, TrainProgress},
 };
 use planner::scene::{Scenario, builtin_names};
 use plotters::prelude::*;
@@ -438,6 +442,56 @@ fn spinner(hidden: bool) -> ProgressBar {
 }
 
 fn train(scenario: &Scenario, opts: &TrainOptions, out: &Path) -> Result<()> {
+    let (mut model, started, trained) = train_with_progress(scenario, opts, out, |stop, p| {
+        planner::predict::rnn::train_scene(scenario, opts, stop, p)
+    })?;
+    // Calibrate normalised radii at the scene's δ on D_cal for the online loop.
+    let layout = Layout::for_scenario(scenario);
+    let delta = scenario.params.delta;
+    let mut targets = Vec::new();
+    for m in 0..scenario.targets.len() {
+        if scenario.targets[m].is_static() {
+            targets.push(Calibration::zero(
+                RegionRule::Normalized,
+                delta,
+                layout.horizon,
+                layout.times.clone(),
+            ));
+            continue;
+        }
+        let table = score_table(
+            scenario,
+            &model,
+            m,
+            DATASET_SIZE,
+            opts.data_seed,
+            &layout.times,
+        )?;
+        targets.push(table.calibration(RegionRule::Normalized, delta));
+    }
+    save_calibrated(
+        &mut model,
+        scenario,
+        opts,
+        out,
+        (targets, DATASET_SIZE),
+        (started, trained),
+        "",
+    )
+}
+
+/// Runs `train` (given the Ctrl-C flag and a progress callback) under a progress bar. Ctrl-C
+/// stops it at the next step with an error saying the weights under `out` were left as they
+/// were. Returns the model, when training started and how long it took (s).
+pub(crate) fn train_with_progress(
+    scenario: &Scenario,
+    opts: &TrainOptions,
+    out: &Path,
+    train: impl FnOnce(
+        &AtomicBool,
+        &mut dyn FnMut(&TrainProgress),
+    ) -> Result<RnnPredictor, PredictError>,
+) -> Result<(RnnPredictor, Instant, f64)> {
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template(
@@ -445,11 +499,10 @@ fn train(scenario: &Scenario, opts: &TrainOptions, out: &Path) -> Result<()> {
         )
         .map_err(|e| anyhow!("{e}"))?,
     );
-    // Ctrl-C stops training at the next step; weights are written only at the end, so an
-    // interrupted run leaves the previous files intact.
-    let stop = crate::interrupt::flag();
-    let started = std::time::Instant::now();
-    let trained = planner::predict::rnn::train_scene(scenario, opts, stop, &mut |p| {
+    // Weights are written only at the end, so an interrupted run leaves the previous files
+    // intact.
+    let started = Instant::now();
+    let trained = train(crate::interrupt::flag(), &mut |p| {
         bar.set_length(p.steps as u64);
         bar.set_position(p.step as u64);
         bar.set_prefix(format!(
@@ -466,50 +519,40 @@ fn train(scenario: &Scenario, opts: &TrainOptions, out: &Path) -> Result<()> {
         ));
     });
     bar.finish_and_clear();
-    let mut model = match trained {
-        Err(planner::predict::PredictError::Interrupted) => bail!(
+    let model = match trained {
+        Err(PredictError::Interrupted) => bail!(
             "interrupted after {:.1} s: {} was left as it was",
             started.elapsed().as_secs_f64(),
             weights_path(out, &scenario.name, opts.kind).display()
         ),
         other => other?,
     };
-    let trained = started.elapsed().as_secs_f64();
-    // Calibrate normalised radii at the scene's δ on D_cal for the online loop.
-    let layout = Layout::for_scenario(scenario);
-    let delta = scenario.params.delta;
-    let mut targets = Vec::new();
-    for m in 0..scenario.targets.len() {
-        if scenario.targets[m].is_static() {
-            targets.push(planner::predict::Calibration {
-                rule: RegionRule::Normalized,
-                delta,
-                horizon: layout.horizon,
-                times: layout.times.clone(),
-                radii: vec![vec![0.0; layout.horizon]; layout.times.len()],
-            });
-            continue;
-        }
-        let table = score_table(
-            scenario,
-            &model,
-            m,
-            DATASET_SIZE,
-            opts.data_seed,
-            &layout.times,
-        )?;
-        targets.push(table.calibration(RegionRule::Normalized, delta));
-    }
+    Ok((model, started, started.elapsed().as_secs_f64()))
+}
+
+/// Stores the per-target normalised `calibration` (targets, calibration size) in `model`,
+/// saves it under `out` and says so; `source` names the training data (empty: the scene's
+/// own data sets).
+pub(crate) fn save_calibrated(
+    model: &mut RnnPredictor,
+    scenario: &Scenario,
+    opts: &TrainOptions,
+    out: &Path,
+    calibration: (Vec<Calibration>, usize),
+    (started, trained): (Instant, f64),
+    source: &str,
+) -> Result<()> {
+    let (targets, size) = calibration;
     model.set_calibration(ShippedCalibration {
         rule: RegionRule::Normalized,
-        delta,
-        size: DATASET_SIZE,
+        delta: scenario.params.delta,
+        size,
         targets,
     });
     let path = weights_path(out, &scenario.name, opts.kind);
     model.save(&path, &scenario.name)?;
     println!(
-        "{} {}: trained in {trained:.1} s, calibrated in {:.1} s → {}",
+        "{} {}: trained{source} in {trained:.1} s, calibrated in {:.1} s → {}",
         scenario.name,
         opts.kind.name(),
         started.elapsed().as_secs_f64() - trained,

@@ -475,13 +475,12 @@ pub fn calibrate_scene(
     (0..scenario.targets.len())
         .map(|m| {
             if scenario.targets[m].is_static() {
-                return Ok(Calibration {
+                return Ok(Calibration::zero(
                     rule,
-                    delta: scenario.params.delta,
+                    scenario.params.delta,
                     horizon,
-                    times: layout.times.clone(),
-                    radii: vec![vec![0.0; horizon]; layout.times.len()],
-                });
+                    layout.times.clone(),
+                ));
             }
             crate::predict::eval::score_table(
                 scenario,

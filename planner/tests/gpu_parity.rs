@@ -11,8 +11,8 @@
 
 use std::time::Duration;
 
-use gpu_rollouts::sim::Stream;
-use gpu_rollouts::{Assignment, Backend, CpuBackend, PlanRequest, Problem, WgpuBackend};
+use gpu_rollouts::testgen::random_plans;
+use gpu_rollouts::{Backend, CpuBackend, WgpuBackend};
 use planner::batch::PlanningProblem;
 use planner::mcts::{MctsParams, search_with_leaf_batch};
 use planner::online::{OnlinePlanner, RunOptions, SimWorld, horizon_steps};
@@ -42,37 +42,6 @@ fn initial_problem(name: &str, seed: u64) -> PlanningProblem {
     planner
         .initial_problem(&mut world)
         .expect("problem at t = 0")
-}
-
-/// Partial plans in precedence order with random groups, and random seeds.
-fn random_plans(problem: &Problem, seed: u32, count: usize) -> Vec<PlanRequest> {
-    let mut r = Stream::new(seed);
-    let n = problem.subtasks.len();
-    (0..count)
-        .map(|_| {
-            let len = r.below(n as u32 + 1) as usize;
-            let mut assigned = Vec::new();
-            let mut done = 0u64;
-            while assigned.len() < len {
-                let ready: Vec<usize> = (0..n)
-                    .filter(|&j| {
-                        done & (1 << j) == 0 && problem.subtasks[j].predecessors & !done == 0
-                    })
-                    .collect();
-                let j = ready[r.below(ready.len() as u32) as usize];
-                let s = &problem.subtasks[j];
-                assigned.push(Assignment {
-                    subtask: j as u16,
-                    group: s.group_start + r.below(s.group_count),
-                });
-                done |= 1 << j;
-            }
-            PlanRequest {
-                assigned,
-                seed: r.next_u32(),
-            }
-        })
-        .collect()
 }
 
 fn close(a: f32, b: f32) -> bool {

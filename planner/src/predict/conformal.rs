@@ -249,6 +249,17 @@ impl ScoreTable {
 }
 
 impl Calibration {
+    /// The regions of a static target (or one without data): zero radii everywhere.
+    pub fn zero(rule: RegionRule, delta: f64, horizon: usize, times: Vec<usize>) -> Calibration {
+        Calibration {
+            rule,
+            delta,
+            horizon,
+            radii: vec![vec![0.0; horizon]; times.len()],
+            times,
+        }
+    }
+
     /// Calibrates target `target` of `predictor` on `cal` (D_cal); the normalised rule fits
     /// `σ_h` on `sigma_split`, a split disjoint from `cal`.
     pub fn fit(
