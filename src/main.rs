@@ -8,6 +8,7 @@ mod experiment_cmd;
 mod interrupt;
 mod loop_cmd;
 mod ltl_cmd;
+mod pace;
 mod predict_cmd;
 mod replay_cmd;
 mod report_cmd;
@@ -169,6 +170,10 @@ struct RunArgs {
     /// shift: the predictor and its regions still assume the scene's model).
     #[arg(long, default_value_t = 1.0)]
     world_speed: f64,
+    /// Run the simulated world at most F times as fast as real time (1 = real time), e.g. to
+    /// watch it live or stop it by hand. Default: as fast as the planner allows.
+    #[arg(long, value_name = "F")]
+    pace: Option<f64>,
     /// Also write a ROS 1 bag of the run: poses on /vrpn_client_node/<name>/pose, goals on
     /// /<robot>/move_base_simple/goal, umbrella_msgs/Dispatch on /<robot>/umbrella/dispatch,
     /// stamped 1700000000 s + mission time (see ros1_bridge::bag).
@@ -444,6 +449,7 @@ fn run(args: RunArgs) -> Result<()> {
             args.world_speed
         );
     }
+    pace::validate(args.pace).map_err(|e| anyhow!(e))?;
     let world = SimWorld::with_speed_factor(
         &scenario,
         scenario.params.seed,
@@ -451,6 +457,7 @@ fn run(args: RunArgs) -> Result<()> {
         failures,
         args.world_speed,
     );
+    let world = pace::Paced::new(world, args.pace);
     let metadata = replay_cmd::run_metadata(&args.search.scene, &scenario, &opts)?;
     let world = bag_cmd::recording_link(world, args.bag.as_deref(), &scenario, &metadata)?;
     let (mut planner, predictor_note) = predict_cmd::online_planner_noted(

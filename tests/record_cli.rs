@@ -260,14 +260,15 @@ fn damaged_or_foreign_input_gives_clear_errors() {
 #[test]
 fn ctrl_c_ends_a_run_cleanly_and_keeps_the_recording() {
     let dir = tempfile::tempdir().unwrap();
-    // Time-budget searches (no iteration cap) keep the run busy for several seconds.
+    // At 10× real time scene-1's mission (about 160 s) takes about 16 s of wall time, far
+    // longer than the second or two before Ctrl-C.
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_umbrella"))
         .args([
             "run",
             "--iterations",
-            "0",
-            "--budget",
-            "2",
+            "50",
+            "--pace",
+            "10",
             "--json",
             "--out",
         ])
@@ -276,7 +277,17 @@ fn ctrl_c_ends_a_run_cleanly_and_keeps_the_recording() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("spawns");
-    std::thread::sleep(std::time::Duration::from_secs(3));
+    // Wait until the run is under way (its recording exists), then press Ctrl-C.
+    let recording = dir.path().join("run.mcap");
+    let started = std::time::Instant::now();
+    while !recording.exists() {
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(60),
+            "the run never started recording"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_secs(1));
     let kill = std::process::Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
