@@ -578,7 +578,18 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
                 assert_eq!(d.robot, "Ut1");
             }
             "/umbrella/plan" => {
-                let _: ros1_bridge::msgs::umbrella_msgs::PlanSummary = m.decode().unwrap();
+                let p: ros1_bridge::msgs::umbrella_msgs::PlanSummary = m.decode().unwrap();
+                // Scored with the scene's CVaR level and sample count; the mean of the sampled
+                // average makespans is at most their upper-tail CVaR.
+                let lab = planner::scene::Scenario::load("lab").unwrap();
+                assert_eq!(p.alpha, lab.params.alpha);
+                assert_eq!(p.samples, lab.params.samples);
+                assert!(
+                    p.mean_makespan.is_finite() && p.mean_makespan <= p.cvar_makespan + 1e-6,
+                    "mean {} vs CVaR {}",
+                    p.mean_makespan,
+                    p.cvar_makespan
+                );
             }
             "/diagnostics" => {
                 let _: ros1_bridge::msgs::diagnostic_msgs::DiagnosticArray = m.decode().unwrap();

@@ -340,8 +340,12 @@ pub struct ReplanEvent {
     pub nodes: usize,
     /// η of the new plan.
     pub eta_new: f64,
+    /// Mean sampled average makespan of the new plan, s.
+    pub mean_new: f64,
     /// η*_t of the current plan before replanning (∞ when there was none).
     pub eta_current: f64,
+    /// Mean sampled average makespan of the current plan before replanning (∞ when none).
+    pub mean_current: f64,
     /// Pending subtasks at that time.
     pub pending: usize,
     /// Search wall time, s.
@@ -801,12 +805,17 @@ impl<'a> OnlinePlanner<'a> {
         (out.len() == pp.subtask_ids.len()).then_some(out)
     }
 
-    fn evaluate(&self, pp: &PlanningProblem, assigned: Vec<Assignment>) -> Result<f64, String> {
+    /// The current plan's (η*_t, mean) on `pp`.
+    fn evaluate(
+        &self,
+        pp: &PlanningProblem,
+        assigned: Vec<Assignment>,
+    ) -> Result<(f64, f64), String> {
         let out = self
             .backend
             .run(&pp.problem, &[PlanRequest { assigned, seed: 0 }])
             .map_err(|e| e.to_string())?;
-        Ok(out[0].cvar as f64)
+        Ok((out[0].cvar as f64, out[0].mean as f64))
     }
 
     fn adopt(&mut self, pp: &PlanningProblem, result: &SearchResult) {
@@ -838,9 +847,9 @@ impl<'a> OnlinePlanner<'a> {
         let forecasts = self.forecasts(k);
         let pp = self.build(t, &forecasts)?;
         let current = self.current_assignments(&pp);
-        let eta_current = match &current {
+        let scored_current = match &current {
             Some(a) => self.evaluate(&pp, a.clone())?,
-            None => f64::INFINITY,
+            None => (f64::INFINITY, f64::INFINITY),
         };
         self.search_and_adopt(
             t,
@@ -848,13 +857,13 @@ impl<'a> OnlinePlanner<'a> {
             force || current.is_none(),
             &pp,
             &forecasts,
-            eta_current,
+            scored_current,
             link,
         )
     }
 
-    /// Searches on `pp` and adopts the result when `force`d or better than `eta_current`, the
-    /// current plan's η*_t on the same problem.
+    /// Searches on `pp` and adopts the result when `force`d or better than the current plan's
+    /// η*_t on the same problem (`current` = its (η*_t, mean), ∞ when there is none).
     #[allow(clippy::too_many_arguments)]
     fn search_and_adopt(
         &mut self,
@@ -863,9 +872,10 @@ impl<'a> OnlinePlanner<'a> {
         force: bool,
         pp: &PlanningProblem,
         forecasts: &[Forecast],
-        eta_current: f64,
+        current: (f64, f64),
         link: &mut dyn Link,
     ) -> Result<(), String> {
+        let (eta_current, mean_current) = current;
         link.report(&RunEvent::Forecasts { time: t, forecasts });
         let mut params = self.opts.mcts.clone();
         params.seed ^= self.search_counter;
@@ -890,7 +900,9 @@ impl<'a> OnlinePlanner<'a> {
             adopted,
             nodes: result.nodes,
             eta_new: result.eta as f64,
+            mean_new: result.mean as f64,
             eta_current,
+            mean_current,
             pending: pp.subtask_ids.len(),
             search_s: started.elapsed().as_secs_f64(),
         });
@@ -1196,12 +1208,12 @@ impl<'a> OnlinePlanner<'a> {
                 true,
                 &pp,
                 &forecasts,
-                f64::INFINITY,
+                (f64::INFINITY, f64::INFINITY),
                 link,
             );
         };
-        let eta_t = self.evaluate(&pp, current)?;
-        if eta_t > (1.0 + self.scenario.params.gamma) * self.eta_star {
+        let scored = self.evaluate(&pp, current)?;
+        if scored.0 > (1.0 + self.scenario.params.gamma) * self.eta_star {
             // Search on the problem just evaluated: same forecasts, same samples as η*_t.
             self.search_and_adopt(
                 t,
@@ -1209,7 +1221,7 @@ impl<'a> OnlinePlanner<'a> {
                 false,
                 &pp,
                 &forecasts,
-                eta_t,
+                scored,
                 link,
             )?;
         }

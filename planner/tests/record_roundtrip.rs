@@ -100,7 +100,9 @@ fn write_run(path: &Path, steps: usize) -> (Scenario, record::RecordStats) {
                 adopted: true,
                 nodes: 41,
                 eta_new: 82.5,
+                mean_new: 80.0,
                 eta_current: f64::INFINITY,
+                mean_current: f64::INFINITY,
                 pending: 2,
                 search_s: 0.01,
             };

@@ -372,6 +372,8 @@ pub struct Ros1Link {
     groups: HashMap<usize, Vec<usize>>,
     plan_id: u32,
     eta: f64,
+    /// Mean sampled average makespan of the plan in force.
+    mean: f64,
     out: Vec<RobotOut>,
     streamed: Arc<Mutex<Vec<Option<PoseStamped>>>>,
     last_status: f64,
@@ -551,6 +553,7 @@ impl Ros1Link {
             groups: HashMap::new(),
             plan_id: 0,
             eta: f64::INFINITY,
+            mean: f64::INFINITY,
             out: vec![RobotOut::default(); n],
             streamed,
             last_status: f64::NEG_INFINITY,
@@ -1252,8 +1255,10 @@ impl Ros1Link {
                 if event.adopted {
                     self.plan_id += 1;
                     self.eta = event.eta_new;
+                    self.mean = event.mean_new;
                 } else {
                     self.eta = event.eta_current;
+                    self.mean = event.mean_current;
                 }
                 for (s, g) in plan {
                     self.groups.insert(*s, g.iter().map(|(r, _)| *r).collect());
@@ -1287,10 +1292,10 @@ impl Ros1Link {
                         .iter()
                         .map(|&r| self.scenario.robots[r].name.clone())
                         .collect(),
-                    alpha: 0.0,
+                    alpha: self.scenario.params.alpha,
                     cvar_makespan: self.eta,
-                    mean_makespan: self.eta,
-                    samples: 0,
+                    mean_makespan: self.mean,
+                    samples: self.scenario.params.samples,
                     planning_time: event.search_s,
                 };
                 self.plan_pub.publish(&summary);

@@ -323,7 +323,9 @@ fn decode_report(
                 adopted: r["adopted"].as_bool().ok_or("`adopted` is not a bool")?,
                 nodes: count(r, "nodes")?,
                 eta_new: num_or_inf(&r["eta_new"]),
+                mean_new: num_or_inf(&r["mean_new"]),
                 eta_current: num_or_inf(&r["eta_current"]),
+                mean_current: num_or_inf(&r["mean_current"]),
                 pending: count(r, "pending")?,
                 search_s: number(r, "search_s")?,
             })
