@@ -79,7 +79,7 @@ fn link_config(args: &LcmArgs, backend: String) -> Result<LinkConfig> {
         bail!("--idle-timeout must be a positive number of seconds");
     }
     let cfg = LinkConfig {
-        clock: args.clock.parse::<Clock>()?,
+        clock: args.clock.parse::<Clock>().map_err(anyhow::Error::msg)?,
         stale_after: args.stale_after,
         dispatch_period: args.dispatch_period,
         status_period: args.status_period,
@@ -229,7 +229,7 @@ pub fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
     } else {
         BodyMap::from_toml_str(&info.map_toml, &origin, &scenario)?
     };
-    let live_clock = args.clock.parse::<Clock>()?;
+    let live_clock = args.clock.parse::<Clock>().map_err(anyhow::Error::msg)?;
     if live_clock == Clock::Wall {
         eprintln!(
             "note: the run used the wall clock; the replay steps on the frames' utime, so its \

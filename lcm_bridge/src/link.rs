@@ -35,6 +35,10 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Point3, Vector3};
+pub use planner::bridge_common::Clock;
+use planner::bridge_common::{
+    DispatchSchedule, LoopRate, Step, StepKind, check_positive, follow_release, staleness_notice,
+};
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::scene::Scenario;
@@ -53,28 +57,6 @@ pub use crate::channels::BODY_POSE_PREFIX;
 
 /// Seconds between two `run_info_t` messages.
 pub const RUN_INFO_PERIOD: f64 = 5.0;
-
-/// The loop's time base.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Clock {
-    /// Real time: the loop steps at the scene's dt of wall-clock time.
-    Wall,
-    /// Mocap time: the loop steps when mocap messages with later `utime`s arrive.
-    Mocap,
-}
-
-impl std::str::FromStr for Clock {
-    type Err = BridgeError;
-    fn from_str(s: &str) -> Result<Clock, BridgeError> {
-        match s {
-            "wall" => Ok(Clock::Wall),
-            "mocap" => Ok(Clock::Mocap),
-            _ => Err(BridgeError::Config(format!(
-                "clock `{s}`: expected `wall` or `mocap`"
-            ))),
-        }
-    }
-}
 
 /// Settings of an [`LcmLink`].
 #[derive(Debug, Clone)]
@@ -109,18 +91,12 @@ impl Default for LinkConfig {
 impl LinkConfig {
     /// Checks the settings, naming the bad one.
     pub fn validate(&self) -> Result<(), BridgeError> {
-        for (name, v) in [
+        check_positive(&[
             ("stale_after", self.stale_after),
             ("dispatch_period", self.dispatch_period),
             ("status_period", self.status_period),
-        ] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(BridgeError::Config(format!(
-                    "{name} must be a positive number of seconds, not {v}"
-                )));
-            }
-        }
-        Ok(())
+        ])
+        .map_err(BridgeError::Config)
     }
 }
 
@@ -298,21 +274,6 @@ enum Reply {
     Query { request_id: i64, task_id: i64 },
 }
 
-#[derive(Clone, PartialEq)]
-struct StepKey {
-    kind: i8,
-    target: String,
-    action: String,
-    subtask: i32,
-}
-
-#[derive(Default, Clone)]
-struct RobotOut {
-    last: Option<StepKey>,
-    seq: i32,
-    last_pub: f64,
-}
-
 /// A callback for notices (stale bodies, unknown robots, the end of a log).
 pub type Notifier = Box<dyn FnMut(&str) + Send>;
 
@@ -340,10 +301,9 @@ pub struct LcmLink<B: Bus = Lcm> {
     groups: HashMap<usize, Vec<usize>>,
     plan_id: i64,
     eta: f64,
-    out: Vec<RobotOut>,
+    out: Vec<DispatchSchedule>,
     last_status: f64,
-    last_step_wall: Option<Instant>,
-    loop_rate: f64,
+    loop_rate: LoopRate,
     stats: LinkStats,
     notifier: Option<Notifier>,
     run_info: Option<RunInfo>,
@@ -413,10 +373,9 @@ impl<B: Bus> LcmLink<B> {
             groups: HashMap::new(),
             plan_id: 0,
             eta: f64::INFINITY,
-            out: vec![RobotOut::default(); n],
+            out: vec![DispatchSchedule::default(); n],
             last_status: f64::NEG_INFINITY,
-            last_step_wall: None,
-            loop_rate: 0.0,
+            loop_rate: LoopRate::default(),
             stats: LinkStats::default(),
             notifier: None,
             run_info: None,
@@ -871,39 +830,16 @@ impl<B: Bus> LcmLink<B> {
         for b in 0..self.bodies.len() {
             let fresh = self.fresh(b);
             let s = &mut self.bodies[b];
-            if !fresh && !s.stale {
-                s.stale = true;
-                let body = &self.map.bodies[b];
-                notices.push(match (s.track.age(self.now), body.role) {
-                    (None, Role::Robot(_)) => format!(
-                        "body {} ({}): no pose yet; holding the robot",
-                        body.describe(),
-                        body.label
-                    ),
-                    (None, Role::Target(_)) => {
-                        format!("body {} ({}): no pose yet", body.describe(), body.label)
-                    }
-                    (Some(age), _) => format!(
-                        "body {} ({}): stale, no pose for {:.1} s{}",
-                        body.describe(),
-                        body.label,
-                        age,
-                        if matches!(body.role, Role::Robot(_)) {
-                            "; holding the robot"
-                        } else {
-                            ""
-                        }
-                    ),
-                });
-            } else if fresh && s.stale {
-                s.stale = false;
-                let body = &self.map.bodies[b];
-                notices.push(format!(
-                    "body {} ({}): tracked",
-                    body.describe(),
-                    body.label
-                ));
-            }
+            let body = &self.map.bodies[b];
+            let who = format!("body {} ({})", body.describe(), body.label);
+            let robot = matches!(body.role, Role::Robot(_));
+            notices.extend(staleness_notice(
+                &mut s.stale,
+                fresh,
+                s.track.age(self.now),
+                robot,
+                &who,
+            ));
         }
         for n in notices {
             self.notify(&n);
@@ -924,75 +860,44 @@ impl<B: Bus> LcmLink<B> {
         }
     }
 
-    fn dispatch_for(&self, n: usize, command: &Command) -> Dispatch {
+    /// Robot `n`'s step for `command` (held while its body is stale).
+    fn step_for(&self, n: usize, command: &Command) -> Step {
         let robot = &self.scenario.robots[n];
         let here = self
             .role_position(Role::Robot(n))
             .unwrap_or_else(|| Point3::new(robot.initial.x, robot.initial.y, 0.0));
         let held = self.map.of(Role::Robot(n)).is_some_and(|b| !self.fresh(b));
-        let target_pos = |m: usize| {
+        Step::for_command(command, held, here, |m| {
             self.role_position(Role::Target(m)).unwrap_or_else(|| {
                 let p = self.scenario.targets[m].motion.start();
                 Point3::new(p.x, p.y, 0.0)
             })
-        };
-        let group = |s: usize| -> Vec<String> {
-            self.groups
-                .get(&s)
-                .map(|g| {
-                    g.iter()
-                        .map(|&r| self.scenario.robots[r].name.clone())
-                        .collect()
-                })
-                .unwrap_or_else(|| vec![robot.name.clone()])
-        };
-        let (kind, target, action, subtask, goal) = if held {
-            (Dispatch::KIND_HOLD, None, String::new(), None, here)
-        } else {
-            match command {
-                Command::Idle => (Dispatch::KIND_IDLE, None, String::new(), None, here),
-                Command::GoTo { target, subtask } => (
-                    Dispatch::KIND_GO_TO,
-                    Some(*target),
-                    String::new(),
-                    Some(*subtask),
-                    target_pos(*target),
-                ),
-                Command::Wait { target, subtask } => (
-                    Dispatch::KIND_WAIT_FOR_GROUP,
-                    Some(*target),
-                    String::new(),
-                    Some(*subtask),
-                    target_pos(*target),
-                ),
-                Command::Perform {
-                    target,
-                    subtask,
-                    action,
-                } => (
-                    Dispatch::KIND_PERFORM,
-                    Some(*target),
-                    action.clone(),
-                    Some(*subtask),
-                    target_pos(*target),
-                ),
-            }
-        };
-        let group = subtask.map(group).unwrap_or_default();
+        })
+    }
+
+    fn dispatch_for(&self, n: usize, step: &Step, seq: i32) -> Dispatch {
+        let group = step.group_names(&self.scenario, &self.groups, n);
         Dispatch {
             utime: self.stamp(),
-            robot: robot.name.clone(),
+            robot: self.scenario.robots[n].name.clone(),
             plan_id: self.plan_id,
-            seq: 0,
-            kind,
-            target: target
+            seq,
+            kind: match step.kind {
+                StepKind::Hold => Dispatch::KIND_HOLD,
+                StepKind::Idle => Dispatch::KIND_IDLE,
+                StepKind::GoTo => Dispatch::KIND_GO_TO,
+                StepKind::Wait => Dispatch::KIND_WAIT_FOR_GROUP,
+                StepKind::Perform => Dispatch::KIND_PERFORM,
+            },
+            target: step
+                .target
                 .map(|m| self.scenario.targets[m].name.clone())
                 .unwrap_or_default(),
-            action,
-            goal: [goal.x, goal.y, goal.z],
+            action: step.action.clone(),
+            goal: [step.goal.x, step.goal.y, step.goal.z],
             num_group: group.len() as i32,
             group,
-            subtask_id: subtask.map_or(-1, |s| s as i32),
+            subtask_id: step.subtask.map_or(-1, |s| s as i32),
         }
     }
 
@@ -1006,7 +911,7 @@ impl<B: Bus> LcmLink<B> {
         let stale = (0..self.bodies.len()).map(|b| !self.fresh(b)).collect();
         let status = PlannerStatus {
             utime: self.stamp(),
-            loop_rate_hz: self.loop_rate,
+            loop_rate_hz: self.loop_rate.hz(),
             backend: self.cfg.backend.clone(),
             plan_id: self.plan_id,
             eta: self.eta,
@@ -1025,25 +930,11 @@ impl<B: Bus> LcmLink<B> {
     fn dispatch_all(&mut self, time: f64, commands: &[Command]) -> Result<(), BridgeError> {
         self.now = time;
         for (n, c) in commands.iter().enumerate().take(self.scenario.robots.len()) {
-            let mut d = self.dispatch_for(n, c);
-            let key = StepKey {
-                kind: d.kind,
-                target: d.target.clone(),
-                action: d.action.clone(),
-                subtask: d.subtask_id,
-            };
-            let out = &mut self.out[n];
-            let changed = out.last.as_ref() != Some(&key);
-            if changed {
-                if out.last.is_some() {
-                    out.seq += 1;
-                }
-                out.last = Some(key);
-            } else if time - out.last_pub < self.cfg.dispatch_period - 1e-9 {
+            let step = self.step_for(n, c);
+            if !self.out[n].due(&step, time, self.cfg.dispatch_period) {
                 continue;
             }
-            out.last_pub = time;
-            d.seq = out.seq;
+            let d = self.dispatch_for(n, &step, self.out[n].seq());
             let channel = channels::dispatch(&d.robot).unwrap_or_default();
             self.bus.publish(&channel, &d.encode())?;
             self.stats.dispatches += 1;
@@ -1060,22 +951,13 @@ impl<B: Bus> LcmLink<B> {
             self.bus.publish(channels::RUN_INFO, &data)?;
             self.last_run_info = time;
         }
-        let wall = Instant::now();
-        if let Some(prev) = self.last_step_wall {
-            let dt = wall.duration_since(prev).as_secs_f64().max(1e-9);
-            self.loop_rate = if self.loop_rate > 0.0 {
-                0.8 * self.loop_rate + 0.2 / dt
-            } else {
-                1.0 / dt
-            };
-        }
-        self.last_step_wall = Some(wall);
+        self.loop_rate.tick();
         self.stats.steps += 1;
-        let due = match self.cfg.clock {
-            Clock::Mocap => true,
-            Clock::Wall => time - self.last_status >= self.cfg.status_period - 1e-9,
-        };
-        if due {
+        if self
+            .cfg
+            .clock
+            .status_due(time, self.last_status, self.cfg.status_period)
+        {
             self.publish_status()?;
         }
         Ok(())
@@ -1114,19 +996,9 @@ impl<B: Bus> LcmLink<B> {
                         self.tasks.len() - 1
                     }
                 };
-                match self
-                    .shadow
-                    .release(&self.scenario, task, formula, time, 1.0)
-                {
-                    Ok(k) => {
-                        self.tasks[i].subtasks = (0..self.shadow.subtasks.len())
-                            .filter(|&s| self.shadow.subtasks[s].task == k)
-                            .collect();
-                    }
-                    Err(e) => {
-                        let msg = format!("task `{task}`: cannot follow its subtasks: {e}");
-                        self.notify(&msg);
-                    }
+                match follow_release(&mut self.shadow, &self.scenario, task, formula, time) {
+                    Ok(subtasks) => self.tasks[i].subtasks = subtasks,
+                    Err(msg) => self.notify(&msg),
                 }
                 if self.tasks[i].state == TaskState::Queued {
                     self.set_state(i, TaskState::Accepted, "accepted".into());
@@ -1201,21 +1073,7 @@ impl<B: Bus> LcmLink<B> {
     }
 
     fn scene_priority(&self, task: &str) -> i32 {
-        let p = self
-            .scenario
-            .tasks
-            .iter()
-            .find(|t| t.name == task)
-            .map(|t| t.priority)
-            .or_else(|| {
-                self.scenario
-                    .rules
-                    .iter()
-                    .find(|r| r.name == task)
-                    .map(|r| r.priority)
-            })
-            .unwrap_or(1.0);
-        p.round() as i32
+        self.scenario.task_priority(task).unwrap_or(1.0).round() as i32
     }
 
     fn publish_plan(

@@ -6,6 +6,7 @@
 
 pub mod baselines;
 pub mod batch;
+pub mod bridge_common;
 pub mod experiments;
 pub mod geometry;
 pub mod ltl;

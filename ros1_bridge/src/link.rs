@@ -39,6 +39,10 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Point3, Vector3};
+pub use planner::bridge_common::Clock;
+use planner::bridge_common::{
+    DispatchSchedule, LoopRate, Step, StepKind, check_positive, follow_release, staleness_notice,
+};
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::predict::Forecast;
@@ -56,26 +60,6 @@ use crate::msgs::umbrella_srvs::{self as srvs, decode_all, encode};
 use crate::msgs::visualization_msgs::{Marker, MarkerArray};
 use crate::node::{Incoming, NodeError, Publisher, Ros1Node, ServiceHandler};
 use crate::wire::{RosMessage, RosTime};
-
-/// The loop's time base.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Clock {
-    /// Real time.
-    Wall,
-    /// Pose stamps (lock-step with a simulator, or replay).
-    Mocap,
-}
-
-impl std::str::FromStr for Clock {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Clock, String> {
-        match s {
-            "wall" => Ok(Clock::Wall),
-            "mocap" | "sim" => Ok(Clock::Mocap),
-            _ => Err(format!("clock `{s}`: expected `wall` or `mocap`")),
-        }
-    }
-}
 
 /// Settings of a [`Ros1Link`].
 #[derive(Debug, Clone)]
@@ -119,18 +103,13 @@ impl Default for LinkConfig {
 impl LinkConfig {
     /// Checks the settings, naming the bad one.
     pub fn validate(&self) -> Result<(), LinkSetupError> {
-        for (name, v) in [
+        check_positive(&[
             ("stale_after", self.stale_after),
             ("dispatch_period", self.dispatch_period),
             ("status_period", self.status_period),
             ("stream_hz", self.stream_hz),
-        ] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(LinkSetupError::Config(format!(
-                    "{name} must be a positive number, not {v}"
-                )));
-            }
-        }
+        ])
+        .map_err(LinkSetupError::Config)?;
         if self.frame_id.trim().is_empty() {
             return Err(LinkSetupError::Config("frame_id must not be empty".into()));
         }
@@ -324,20 +303,6 @@ struct Sample {
     p: Point3<f64>,
 }
 
-#[derive(Clone, PartialEq)]
-struct StepKey {
-    kind: u8,
-    target: String,
-    action: String,
-    subtask: i64,
-}
-
-#[derive(Default, Clone)]
-struct RobotOut {
-    last: Option<StepKey>,
-    last_pub: f64,
-}
-
 /// A callback for notices.
 pub type Notifier = Arc<dyn Fn(&str) + Send + Sync>;
 
@@ -374,11 +339,10 @@ pub struct Ros1Link {
     eta: f64,
     /// Mean sampled average makespan of the plan in force.
     mean: f64,
-    out: Vec<RobotOut>,
+    out: Vec<DispatchSchedule>,
     streamed: Arc<Mutex<Vec<Option<PoseStamped>>>>,
     last_status: f64,
-    last_step_wall: Option<Instant>,
-    loop_rate: f64,
+    loop_rate: LoopRate,
     heartbeat: u64,
     stats: LinkStats,
     notifier: Notifier,
@@ -554,11 +518,10 @@ impl Ros1Link {
             plan_id: 0,
             eta: f64::INFINITY,
             mean: f64::INFINITY,
-            out: vec![RobotOut::default(); n],
+            out: vec![DispatchSchedule::default(); n],
             streamed,
             last_status: f64::NEG_INFINITY,
-            last_step_wall: None,
-            loop_rate: 0.0,
+            loop_rate: LoopRate::default(),
             heartbeat: 0,
             stats: LinkStats::default(),
             notifier,
@@ -829,28 +792,15 @@ impl Ros1Link {
             let fresh = self.fresh(b);
             let s = &mut self.bodies[b];
             let body = &self.map.bodies[b];
+            let who = format!("{} ({})", body.topic, body.label);
             let robot = matches!(body.role, Role::Robot(_));
-            if !fresh && !s.stale {
-                s.stale = true;
-                notices.push(match s.track.age(self.now) {
-                    None => format!(
-                        "{} ({}): no pose yet{}",
-                        body.topic,
-                        body.label,
-                        if robot { "; holding the robot" } else { "" }
-                    ),
-                    Some(age) => format!(
-                        "{} ({}): stale, no pose for {:.1} s{}",
-                        body.topic,
-                        body.label,
-                        age,
-                        if robot { "; holding the robot" } else { "" }
-                    ),
-                });
-            } else if fresh && s.stale {
-                s.stale = false;
-                notices.push(format!("{} ({}): tracked", body.topic, body.label));
-            }
+            notices.extend(staleness_notice(
+                &mut s.stale,
+                fresh,
+                s.track.age(self.now),
+                robot,
+                &who,
+            ));
         }
         for n in notices {
             self.notify(&n);
@@ -887,81 +837,44 @@ impl Ros1Link {
         }
     }
 
-    fn dispatch_for(&self, n: usize, command: &Command) -> (Dispatch, Point) {
+    /// Robot `n`'s step for `command` (held while its body is stale). Goals on a target keep
+    /// the robot's own altitude: a UAV goes over the target, not onto it.
+    fn step_for(&self, n: usize, command: &Command) -> Step {
         let robot = &self.scenario.robots[n];
         let here = self
             .role_position(Role::Robot(n))
             .unwrap_or_else(|| Point3::new(robot.initial.x, robot.initial.y, 0.0));
         let held = self.map.of(Role::Robot(n)).is_some_and(|b| !self.fresh(b));
-        let target_pos = |m: usize| {
+        Step::for_command(command, held, here, |m| {
             let p = self.role_position(Role::Target(m)).unwrap_or_else(|| {
                 let p = self.scenario.targets[m].motion.start();
                 Point3::new(p.x, p.y, 0.0)
             });
-            // Keep the robot's own altitude: a UAV goes over the target, not onto it.
             Point3::new(p.x, p.y, here.z)
-        };
-        let (kind, target, action, subtask, goal) = if held {
-            (Dispatch::HOLD, None, String::new(), None, here)
-        } else {
-            match command {
-                Command::Idle => (Dispatch::IDLE, None, String::new(), None, here),
-                Command::GoTo { target, subtask } => (
-                    Dispatch::GO_TO,
-                    Some(*target),
-                    String::new(),
-                    Some(*subtask),
-                    target_pos(*target),
-                ),
-                Command::Wait { target, subtask } => (
-                    Dispatch::WAIT_FOR_GROUP,
-                    Some(*target),
-                    String::new(),
-                    Some(*subtask),
-                    target_pos(*target),
-                ),
-                Command::Perform {
-                    target,
-                    subtask,
-                    action,
-                } => (
-                    Dispatch::PERFORM,
-                    Some(*target),
-                    action.clone(),
-                    Some(*subtask),
-                    target_pos(*target),
-                ),
-            }
-        };
-        let group = subtask
-            .map(|s| {
-                self.groups
-                    .get(&s)
-                    .map(|g| {
-                        g.iter()
-                            .map(|&r| self.scenario.robots[r].name.clone())
-                            .collect()
-                    })
-                    .unwrap_or_else(|| vec![robot.name.clone()])
-            })
-            .unwrap_or_default();
-        let goal = self.to_mocap(goal);
-        (
-            Dispatch {
-                header: self.header(),
-                robot: robot.name.clone(),
-                plan_id: self.plan_id,
-                kind,
-                target: target
-                    .map(|m| self.scenario.targets[m].name.clone())
-                    .unwrap_or_default(),
-                action,
-                goal,
-                group,
-                subtask_id: subtask.map_or(u32::MAX, |s| s as u32),
+        })
+    }
+
+    fn dispatch_for(&self, n: usize, step: &Step) -> Dispatch {
+        Dispatch {
+            header: self.header(),
+            robot: self.scenario.robots[n].name.clone(),
+            plan_id: self.plan_id,
+            kind: match step.kind {
+                StepKind::Hold => Dispatch::HOLD,
+                StepKind::Idle => Dispatch::IDLE,
+                StepKind::GoTo => Dispatch::GO_TO,
+                StepKind::Wait => Dispatch::WAIT_FOR_GROUP,
+                StepKind::Perform => Dispatch::PERFORM,
             },
-            goal,
-        )
+            target: step
+                .target
+                .map(|m| self.scenario.targets[m].name.clone())
+                .unwrap_or_default(),
+            action: step.action.clone(),
+            goal: self.to_mocap(step.goal),
+            group: step.group_names(&self.scenario, &self.groups, n),
+            subtask_id: step.subtask.map_or(u32::MAX, |s| s as u32),
+        }
     }
 
     fn publish_status(&mut self) {
@@ -976,7 +889,7 @@ impl Ros1Link {
             message: format!("plan {} running on {}", self.plan_id, self.cfg.backend),
             hardware_id: self.node.name().to_string(),
             values: vec![
-                kv("loop_rate_hz", format!("{:.3}", self.loop_rate)),
+                kv("loop_rate_hz", format!("{:.3}", self.loop_rate.hz())),
                 kv("backend", self.cfg.backend.clone()),
                 kv("plan_id", self.plan_id.to_string()),
                 kv("eta", format!("{:.3}", self.eta)),
@@ -1040,25 +953,15 @@ impl Ros1Link {
     fn dispatch_all(&mut self, time: f64, commands: &[Command]) {
         self.now = time;
         for (n, c) in commands.iter().enumerate().take(self.scenario.robots.len()) {
-            let (d, goal) = self.dispatch_for(n, c);
-            let key = StepKey {
-                kind: d.kind,
-                target: d.target.clone(),
-                action: d.action.clone(),
-                subtask: d.subtask_id as i64,
-            };
-            let out = &mut self.out[n];
-            let changed = out.last.as_ref() != Some(&key);
-            if changed {
-                out.last = Some(key);
-            } else if time - out.last_pub < self.cfg.dispatch_period - 1e-9 {
+            let step = self.step_for(n, c);
+            if !self.out[n].due(&step, time, self.cfg.dispatch_period) {
                 continue;
             }
-            out.last_pub = time;
+            let d = self.dispatch_for(n, &step);
             let g = PoseStamped {
                 header: d.header.clone(),
                 pose: Pose {
-                    position: goal,
+                    position: d.goal,
                     orientation: Quaternion::IDENTITY,
                 },
             };
@@ -1074,22 +977,13 @@ impl Ros1Link {
             self.stats.dispatches += 1;
         }
         self.flush_events();
-        let wall = Instant::now();
-        if let Some(prev) = self.last_step_wall {
-            let dt = wall.duration_since(prev).as_secs_f64().max(1e-9);
-            self.loop_rate = if self.loop_rate > 0.0 {
-                0.8 * self.loop_rate + 0.2 / dt
-            } else {
-                1.0 / dt
-            };
-        }
-        self.last_step_wall = Some(wall);
+        self.loop_rate.tick();
         self.stats.steps += 1;
-        let due = match self.cfg.clock {
-            Clock::Mocap => true,
-            Clock::Wall => time - self.last_status >= self.cfg.status_period - 1e-9,
-        };
-        if due {
+        if self
+            .cfg
+            .clock
+            .status_due(time, self.last_status, self.cfg.status_period)
+        {
             self.publish_status();
         }
     }
@@ -1230,18 +1124,11 @@ impl Ros1Link {
                         api.tasks.len() - 1
                     }
                 };
-                match self
-                    .shadow
-                    .release(&self.scenario, task, formula, time, 1.0)
-                {
-                    Ok(k) => {
-                        api.tasks[i].subtasks = (0..self.shadow.subtasks.len())
-                            .filter(|&s| self.shadow.subtasks[s].task == k)
-                            .collect();
-                    }
-                    Err(e) => {
+                match follow_release(&mut self.shadow, &self.scenario, task, formula, time) {
+                    Ok(subtasks) => api.tasks[i].subtasks = subtasks,
+                    Err(msg) => {
                         drop(api);
-                        self.notify(&format!("task `{task}`: cannot follow its subtasks: {e}"));
+                        self.notify(&msg);
                     }
                 }
             }
@@ -1364,20 +1251,7 @@ impl Ros1Link {
     }
 
     fn scene_priority(&self, task: &str) -> i32 {
-        self.scenario
-            .tasks
-            .iter()
-            .find(|t| t.name == task)
-            .map(|t| t.priority)
-            .or_else(|| {
-                self.scenario
-                    .rules
-                    .iter()
-                    .find(|r| r.name == task)
-                    .map(|r| r.priority)
-            })
-            .unwrap_or(1.0)
-            .round() as i32
+        self.scenario.task_priority(task).unwrap_or(1.0).round() as i32
     }
 }
 

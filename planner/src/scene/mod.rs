@@ -294,6 +294,20 @@ impl Scenario {
         file::parse(text, origin)
     }
 
+    /// The priority of the scene task or reactive rule named `name`.
+    pub fn task_priority(&self, name: &str) -> Option<f64> {
+        self.tasks
+            .iter()
+            .find(|t| t.name == name)
+            .map(|t| t.priority)
+            .or_else(|| {
+                self.rules
+                    .iter()
+                    .find(|r| r.name == name)
+                    .map(|r| r.priority)
+            })
+    }
+
     /// Looks up a robot by name.
     pub fn robot_index(&self, name: &str) -> Option<usize> {
         self.robots.iter().position(|r| r.name == name)

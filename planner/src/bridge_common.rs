@@ -1,0 +1,436 @@
+//! What the middleware links (`lcm_bridge::LcmLink`, `ros1_bridge::Ros1Link`) share besides
+//! body tracking ([`crate::tracking`]): the loop's time base, the check of their settings,
+//! the step each robot is sent, when a dispatch is (re)published, the loop-rate meter,
+//! staleness notices, and following a released task's subtasks.
+//!
+//! Each bridge keeps its own wire types: a [`Step`] is mapped onto the bridge's dispatch
+//! message, with its own constants for [`StepKind`].
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use nalgebra::Point3;
+
+use crate::mission::Mission;
+use crate::online::Command;
+use crate::scene::Scenario;
+
+/// Slack on period comparisons, s.
+const PERIOD_SLACK: f64 = 1e-9;
+
+/// The loop's time base.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Clock {
+    /// Real time: the loop steps at the scene's dt of wall-clock time.
+    Wall,
+    /// Mocap time: the loop steps as mocap messages with later stamps arrive (lock-step with
+    /// a simulator, or replay).
+    Mocap,
+}
+
+impl std::str::FromStr for Clock {
+    type Err = String;
+    /// `wall`, or `mocap` (alias `sim`).
+    fn from_str(s: &str) -> Result<Clock, String> {
+        match s {
+            "wall" => Ok(Clock::Wall),
+            "mocap" | "sim" => Ok(Clock::Mocap),
+            _ => Err(format!("clock `{s}`: expected `wall` or `mocap`")),
+        }
+    }
+}
+
+impl Clock {
+    /// Whether a status message is due at `time` when the last went out at `last` and the
+    /// wall clock sends one every `period` seconds (the mocap clock sends one every step).
+    pub fn status_due(self, time: f64, last: f64, period: f64) -> bool {
+        match self {
+            Clock::Mocap => true,
+            Clock::Wall => time - last >= period - PERIOD_SLACK,
+        }
+    }
+}
+
+/// Checks that every named setting is a positive, finite number, naming the first bad one.
+pub fn check_positive(settings: &[(&str, f64)]) -> Result<(), String> {
+    match settings.iter().find(|(_, v)| !(*v > 0.0 && v.is_finite())) {
+        Some((name, v)) => Err(format!("{name} must be a positive number, not {v}")),
+        None => Ok(()),
+    }
+}
+
+/// What a robot is told to do for a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepKind {
+    /// Its body is stale: stay where it is.
+    Hold,
+    /// Nothing to do.
+    Idle,
+    /// Travel to a target.
+    GoTo,
+    /// At the target, waiting for the rest of its group.
+    Wait,
+    /// Perform an action on the target with its group.
+    Perform,
+}
+
+/// One robot's step, as a bridge publishes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// What to do.
+    pub kind: StepKind,
+    /// Target index, if any.
+    pub target: Option<usize>,
+    /// Action name (`Perform` only).
+    pub action: String,
+    /// Mission subtask index, if any.
+    pub subtask: Option<usize>,
+    /// Where to go, in the scene frame.
+    pub goal: Point3<f64>,
+}
+
+impl Step {
+    /// The step for `command`: `Hold` at `here` when the robot's body is stale (`held`), else
+    /// the command with `target_position(m)` as the goal of a target `m` (`here` when idle).
+    pub fn for_command(
+        command: &Command,
+        held: bool,
+        here: Point3<f64>,
+        target_position: impl Fn(usize) -> Point3<f64>,
+    ) -> Step {
+        let on_target = |kind, target: usize, subtask: usize, action: &str| Step {
+            kind,
+            target: Some(target),
+            action: action.to_string(),
+            subtask: Some(subtask),
+            goal: target_position(target),
+        };
+        let stay = |kind| Step {
+            kind,
+            target: None,
+            action: String::new(),
+            subtask: None,
+            goal: here,
+        };
+        if held {
+            return stay(StepKind::Hold);
+        }
+        match command {
+            Command::Idle => stay(StepKind::Idle),
+            Command::GoTo { target, subtask } => on_target(StepKind::GoTo, *target, *subtask, ""),
+            Command::Wait { target, subtask } => on_target(StepKind::Wait, *target, *subtask, ""),
+            Command::Perform {
+                target,
+                subtask,
+                action,
+            } => on_target(StepKind::Perform, *target, *subtask, action),
+        }
+    }
+
+    /// Whether `other` tells the robot the same thing (the goal may have moved).
+    pub fn same_instruction(&self, other: &Step) -> bool {
+        self.kind == other.kind
+            && self.target == other.target
+            && self.action == other.action
+            && self.subtask == other.subtask
+    }
+
+    /// The names of the robots doing this step's subtask: its group in `groups` (subtask →
+    /// robots), else `robot` alone; empty without a subtask.
+    pub fn group_names(
+        &self,
+        scenario: &Scenario,
+        groups: &HashMap<usize, Vec<usize>>,
+        robot: usize,
+    ) -> Vec<String> {
+        let Some(s) = self.subtask else {
+            return Vec::new();
+        };
+        match groups.get(&s) {
+            Some(g) => g.iter().map(|&r| scenario.robots[r].name.clone()).collect(),
+            None => vec![scenario.robots[robot].name.clone()],
+        }
+    }
+}
+
+/// When one robot's dispatch goes out: whenever its instruction changes, and again every
+/// `period` seconds unchanged. Counts the changes (the dispatch's sequence number).
+#[derive(Debug, Clone, Default)]
+pub struct DispatchSchedule {
+    last: Option<Step>,
+    last_sent: f64,
+    seq: i32,
+}
+
+impl DispatchSchedule {
+    /// Whether `step` is to be published at `time`; if so, the schedule records it.
+    pub fn due(&mut self, step: &Step, time: f64, period: f64) -> bool {
+        let changed = !self.last.as_ref().is_some_and(|l| l.same_instruction(step));
+        if changed {
+            if self.last.is_some() {
+                self.seq += 1;
+            }
+            self.last = Some(step.clone());
+        } else if time - self.last_sent < period - PERIOD_SLACK {
+            return false;
+        }
+        self.last_sent = time;
+        true
+    }
+
+    /// The number of instruction changes so far (0 for the first instruction).
+    pub fn seq(&self) -> i32 {
+        self.seq
+    }
+}
+
+/// The loop rate, Hz: an exponential moving average over the wall time between steps.
+#[derive(Debug, Clone, Default)]
+pub struct LoopRate {
+    last: Option<Instant>,
+    hz: f64,
+}
+
+impl LoopRate {
+    /// Records a step now.
+    pub fn tick(&mut self) {
+        let now = Instant::now();
+        if let Some(prev) = self.last {
+            let dt = now.duration_since(prev).as_secs_f64().max(1e-9);
+            self.hz = if self.hz > 0.0 {
+                0.8 * self.hz + 0.2 / dt
+            } else {
+                1.0 / dt
+            };
+        }
+        self.last = Some(now);
+    }
+
+    /// The current rate, Hz (0 before the second step).
+    pub fn hz(&self) -> f64 {
+        self.hz
+    }
+}
+
+/// The notice for a body whose freshness changed, or `None`. `stale` is the body's reported
+/// state, updated here; `age` is how old its last pose is (`None`: no pose yet); `who` names
+/// the body in the notice; a robot's notice says that it is being held.
+pub fn staleness_notice(
+    stale: &mut bool,
+    fresh: bool,
+    age: Option<f64>,
+    robot: bool,
+    who: &str,
+) -> Option<String> {
+    let holding = if robot { "; holding the robot" } else { "" };
+    if !fresh && !*stale {
+        *stale = true;
+        Some(match age {
+            None => format!("{who}: no pose yet{holding}"),
+            Some(age) => format!("{who}: stale, no pose for {age:.1} s{holding}"),
+        })
+    } else if fresh && *stale {
+        *stale = false;
+        Some(format!("{who}: tracked"))
+    } else {
+        None
+    }
+}
+
+/// Releases `task` into `shadow`, a copy of the mission the link keeps to know which mission
+/// subtasks belong to which task, and returns those subtasks' indices.
+pub fn follow_release(
+    shadow: &mut Mission,
+    scenario: &Scenario,
+    task: &str,
+    formula: &str,
+    time: f64,
+) -> Result<Vec<usize>, String> {
+    let k = shadow
+        .release(scenario, task, formula, time, 1.0)
+        .map_err(|e| format!("task `{task}`: cannot follow its subtasks: {e}"))?;
+    Ok((0..shadow.subtasks.len())
+        .filter(|&s| shadow.subtasks[s].task == k)
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clocks_parse_with_the_sim_alias_and_name_bad_input() {
+        assert_eq!("wall".parse::<Clock>(), Ok(Clock::Wall));
+        assert_eq!("mocap".parse::<Clock>(), Ok(Clock::Mocap));
+        assert_eq!("sim".parse::<Clock>(), Ok(Clock::Mocap));
+        assert!("gps".parse::<Clock>().unwrap_err().contains("`gps`"));
+        assert!(Clock::Mocap.status_due(1.0, 1.0, 5.0));
+        assert!(!Clock::Wall.status_due(1.0, 0.5, 1.0));
+        assert!(Clock::Wall.status_due(1.5, 0.5, 1.0));
+    }
+
+    #[test]
+    fn settings_must_be_positive_and_the_bad_one_is_named() {
+        assert!(check_positive(&[("a", 1.0), ("b", 0.5)]).is_ok());
+        let e = check_positive(&[("a", 1.0), ("stale_after", 0.0), ("c", -1.0)]).unwrap_err();
+        assert!(e.contains("stale_after") && e.contains('0'), "{e}");
+        assert!(
+            check_positive(&[("x", f64::NAN)])
+                .unwrap_err()
+                .contains('x')
+        );
+    }
+
+    #[test]
+    fn steps_follow_the_command_and_stale_robots_hold() {
+        let here = Point3::new(1.0, 2.0, 3.0);
+        let at = |m: usize| Point3::new(10.0 * m as f64, 0.0, 0.0);
+        let perform = Command::Perform {
+            target: 2,
+            subtask: 7,
+            action: "film".into(),
+        };
+        let s = Step::for_command(&perform, false, here, at);
+        assert_eq!(
+            (s.kind, s.target, s.subtask, s.action.as_str()),
+            (StepKind::Perform, Some(2), Some(7), "film")
+        );
+        assert_eq!(s.goal, at(2));
+        let held = Step::for_command(&perform, true, here, at);
+        assert_eq!(
+            (held.kind, held.target, held.goal),
+            (StepKind::Hold, None, here)
+        );
+        let idle = Step::for_command(&Command::Idle, false, here, at);
+        assert_eq!((idle.kind, idle.goal), (StepKind::Idle, here));
+        let go = Step::for_command(
+            &Command::GoTo {
+                target: 1,
+                subtask: 3,
+            },
+            false,
+            here,
+            at,
+        );
+        assert_eq!(
+            (go.kind, go.goal, go.action.as_str()),
+            (StepKind::GoTo, at(1), "")
+        );
+        let wait = Step::for_command(
+            &Command::Wait {
+                target: 1,
+                subtask: 3,
+            },
+            false,
+            here,
+            at,
+        );
+        assert_eq!(wait.kind, StepKind::Wait);
+        // A moved goal is the same instruction; another kind is not.
+        let mut moved = go.clone();
+        moved.goal.x += 5.0;
+        assert!(go.same_instruction(&moved) && !go.same_instruction(&wait));
+    }
+
+    #[test]
+    fn groups_name_the_robots_of_the_subtask() {
+        let scenario = Scenario::load("scene-1").unwrap();
+        let go = Step::for_command(
+            &Command::GoTo {
+                target: 0,
+                subtask: 4,
+            },
+            false,
+            Point3::origin(),
+            |_| Point3::origin(),
+        );
+        let mut groups = HashMap::new();
+        assert_eq!(
+            go.group_names(&scenario, &groups, 1),
+            vec![scenario.robots[1].name.clone()]
+        );
+        groups.insert(4, vec![0, 2]);
+        assert_eq!(
+            go.group_names(&scenario, &groups, 1),
+            vec![
+                scenario.robots[0].name.clone(),
+                scenario.robots[2].name.clone()
+            ]
+        );
+        let idle = Step::for_command(&Command::Idle, false, Point3::origin(), |_| {
+            Point3::origin()
+        });
+        assert!(idle.group_names(&scenario, &groups, 1).is_empty());
+    }
+
+    #[test]
+    fn dispatches_go_out_on_change_and_every_period() {
+        let here = Point3::origin();
+        let go = |t| {
+            Step::for_command(
+                &Command::GoTo {
+                    target: t,
+                    subtask: 0,
+                },
+                false,
+                here,
+                |_| here,
+            )
+        };
+        let mut s = DispatchSchedule::default();
+        assert!(s.due(&go(0), 0.0, 1.0) && s.seq() == 0);
+        assert!(!s.due(&go(0), 0.5, 1.0), "unchanged within the period");
+        assert!(
+            s.due(&go(0), 1.0, 1.0) && s.seq() == 0,
+            "re-sent after a period"
+        );
+        assert!(
+            s.due(&go(1), 1.2, 1.0) && s.seq() == 1,
+            "a change goes out at once"
+        );
+        assert!(!s.due(&go(1), 1.7, 1.0));
+    }
+
+    #[test]
+    fn staleness_is_noticed_once_per_change() {
+        let mut stale = false;
+        assert_eq!(
+            staleness_notice(&mut stale, false, None, true, "body 3 (U1)").as_deref(),
+            Some("body 3 (U1): no pose yet; holding the robot")
+        );
+        assert_eq!(
+            staleness_notice(&mut stale, false, Some(2.0), true, "x"),
+            None
+        );
+        assert_eq!(
+            staleness_notice(&mut stale, true, Some(0.0), true, "b").as_deref(),
+            Some("b: tracked")
+        );
+        assert_eq!(
+            staleness_notice(&mut stale, false, Some(1.31), false, "t").as_deref(),
+            Some("t: stale, no pose for 1.3 s")
+        );
+    }
+
+    #[test]
+    fn rates_are_measured_between_steps() {
+        let mut r = LoopRate::default();
+        r.tick();
+        assert_eq!(r.hz(), 0.0);
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        r.tick();
+        assert!(r.hz() > 0.0 && r.hz() <= 50.0 + 1e-6, "{}", r.hz());
+    }
+
+    #[test]
+    fn a_released_task_is_followed_to_its_subtasks() {
+        let scenario = Scenario::load("scene-1").unwrap();
+        let mut shadow = Mission::default();
+        let t = &scenario.tasks[0];
+        let subtasks = follow_release(&mut shadow, &scenario, &t.name, &t.formula, 0.0).unwrap();
+        assert!(!subtasks.is_empty());
+        assert!(subtasks.iter().all(|&s| shadow.subtasks[s].task == 0));
+        let e = follow_release(&mut shadow, &scenario, "bad", "F (", 0.0).unwrap_err();
+        assert!(e.contains("task `bad`"), "{e}");
+    }
+}
