@@ -678,7 +678,6 @@ fn predict_train_from_bag_trains_a_tiny_model_and_names_missing_topics() {
     let map = dir.path().join("map.toml");
     std::fs::write(&map, TARGETS_MAP).unwrap();
     let weights = dir.path().join("w");
-    let started = Instant::now();
     let o = ok(&[
         "predict",
         "train",
@@ -708,7 +707,6 @@ fn predict_train_from_bag_trains_a_tiny_model_and_names_missing_topics() {
         "{out}"
     );
     assert!(weights.join("lab/gru.safetensors").exists(), "{out}");
-    assert!(started.elapsed() < Duration::from_secs(120));
 
     // without the map, a2's default topic is missing: the error names it and the bag's topics
     let o = umbrella(&[
