@@ -1,7 +1,8 @@
 //! The native node against Debian's ROS 1: rosmaster, rostopic (rospy) and rosparam. A latched
 //! topic reaches a late `rostopic echo`; `rostopic pub` reaches our subscription; a publisher of
 //! another type is refused and counted; parameters come from the parameter server; the slave
-//! API answers. Missing peers fail under `CI` and are skipped otherwise.
+//! API answers; a publisher whose connections close is redialled while it stays registered, and
+//! a refused one is not. Missing peers fail under `CI` and are skipped otherwise.
 
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -47,20 +48,15 @@ fn ros(cmd: &str, uri: &str, home: &Path) -> Command {
     c
 }
 
-#[test]
-fn node_talks_to_rostopic_rosparam_and_the_master() {
-    if !peers() {
-        return;
-    }
-    let dir = tempfile::tempdir().unwrap();
-    let home = dir.path();
+/// A rosmaster on a free port, with its URI.
+fn start_master(home: &Path) -> (Killed, String) {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap()
         .port();
     let uri = format!("http://127.0.0.1:{port}/");
-    let _master = Killed(
+    let master = Killed(
         ros("/usr/bin/rosmaster", &uri, home)
             .args(["--core", "-p", &port.to_string()])
             .stdout(Stdio::null())
@@ -68,6 +64,41 @@ fn node_talks_to_rostopic_rosparam_and_the_master() {
             .spawn()
             .unwrap(),
     );
+    (master, uri)
+}
+
+/// A node named `name` on the master at `uri`, its log lines collected.
+fn start_node(
+    name: &str,
+    uri: &str,
+    tune: impl FnOnce(&mut NodeConfig),
+) -> (
+    Ros1Node,
+    std::sync::mpsc::Receiver<ros1_bridge::node::Incoming>,
+    Arc<std::sync::Mutex<Vec<String>>>,
+) {
+    let mut cfg = NodeConfig::from_env(name);
+    cfg.master_uri = uri.to_string();
+    cfg.host = "127.0.0.1".into();
+    tune(&mut cfg);
+    let logs = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+    let sink = logs.clone();
+    let (node, rx) = Ros1Node::start(
+        cfg,
+        Arc::new(move |m: &str| sink.lock().unwrap().push(m.to_string())),
+    )
+    .unwrap();
+    (node, rx, logs)
+}
+
+#[test]
+fn node_talks_to_rostopic_rosparam_and_the_master() {
+    if !peers() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let home = dir.path();
+    let (_master, uri) = start_master(home);
     let st = ros("/usr/bin/rosparam", &uri, home)
         .args(["set", "/umbrella_test/answer", "42"])
         .status();
@@ -83,16 +114,7 @@ fn node_talks_to_rostopic_rosparam_and_the_master() {
             .unwrap();
     }
 
-    let mut cfg = NodeConfig::from_env("umbrella_test");
-    cfg.master_uri = uri.clone();
-    cfg.host = "127.0.0.1".into();
-    let logs = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
-    let sink = logs.clone();
-    let (node, rx) = Ros1Node::start(
-        cfg,
-        Arc::new(move |m: &str| sink.lock().unwrap().push(m.to_string())),
-    )
-    .unwrap();
+    let (node, rx, logs) = start_node("umbrella_test", &uri, |_| {});
 
     // Parameters.
     assert_eq!(node.get_param("~answer").unwrap(), Some(Value::Int(42)));
@@ -188,4 +210,76 @@ fn node_talks_to_rostopic_rosparam_and_the_master() {
     .unwrap();
     let state = format!("{state:?}");
     assert!(!state.contains("/umbrella_test/latched"), "{state}");
+}
+
+#[test]
+fn closed_publisher_connections_are_redialled_and_refused_ones_are_not() {
+    if !peers() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let home = dir.path();
+    let (_master, uri) = start_master(home);
+    let (node, rx, logs) = start_node("umbrella_redial", &uri, |cfg| {
+        cfg.master_timeout = Duration::from_secs(20);
+        cfg.watchdog_period = Duration::from_millis(100);
+        cfg.resync_period = Duration::from_millis(300);
+    });
+    node.subscribe::<StringMsg>("/flaky").unwrap();
+    node.subscribe::<StringMsg>("/typed").unwrap();
+
+    // A publisher that closes every connection after one message, staying registered: the
+    // master never announces it again, so only the resync brings conn-2 and conn-3.
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/ros1_flaky_publisher.py");
+    let mut flaky = Command::new("python3");
+    flaky
+        .arg(&script)
+        .arg(&uri)
+        .arg("/flaky")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    let _flaky = Killed(flaky.spawn().unwrap());
+    // A publisher of another type: refused once, then left alone by the resync.
+    let _other = Killed(
+        ros("/usr/bin/rostopic", &uri, home)
+            .args(["pub", "-r", "5", "/typed", "std_msgs/Int32", "data: 3"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let mut got = Vec::new();
+    let end = Instant::now() + Duration::from_secs(30);
+    while !got.contains(&"conn-3".to_string()) {
+        let left = end.saturating_duration_since(Instant::now());
+        assert!(
+            !left.is_zero(),
+            "got {got:?}; log: {:?}",
+            logs.lock().unwrap()
+        );
+        if let Ok(m) = rx.recv_timeout(left)
+            && m.topic == "/flaky"
+        {
+            got.push(StringMsg::deserialize(&m.data).unwrap().data);
+        }
+    }
+    assert_eq!(&got[..3], ["conn-1", "conn-2", "conn-3"]);
+    let stats = node.stats();
+    assert!(stats.redials >= 2, "{stats:?}");
+    let l = logs.lock().unwrap().join("\n");
+    assert!(l.contains("/flaky: reconnected to publisher"), "{l}");
+
+    // The refused publisher: one mismatch, and none more over several resyncs.
+    let end = Instant::now() + Duration::from_secs(20);
+    while node.stats().md5_mismatches == 0 {
+        assert!(
+            Instant::now() < end,
+            "no md5 mismatch: {:?}",
+            logs.lock().unwrap()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    assert_eq!(node.stats().md5_mismatches, 1, "{:?}", logs.lock().unwrap());
+    node.shutdown();
 }

@@ -8,7 +8,10 @@
 //! master names (and to those `publisherUpdate` announces later), check the type's md5sum in
 //! the connection header, and deliver raw messages on one channel ([`Incoming`]); a malformed
 //! header or frame, or a wrong md5sum, is counted in [`NodeStats`], logged, and that connection
-//! dropped — never a panic. Publishers keep a bounded queue per subscriber (a slow subscriber
+//! dropped — never a panic. A connection that closes while its publisher is still registered
+//! is dialled again: every `resync_period` the watchdog asks the master for each topic's
+//! publishers and reconnects to those it is not connected to, except publishers that broke the
+//! protocol (those wait until the master announces them again). Publishers keep a bounded queue per subscriber (a slow subscriber
 //! loses messages, counted, instead of stalling the caller) and latch when asked.
 //!
 //! Threads: one accept loop per server, one per connection, one watchdog.
@@ -53,6 +56,8 @@ pub struct NodeConfig {
     pub call_timeout: Duration,
     /// Largest message frame accepted from a publisher.
     pub max_frame: usize,
+    /// How often the watchdog redials registered publishers whose connection closed.
+    pub resync_period: Duration,
 }
 
 impl NodeConfig {
@@ -75,6 +80,7 @@ impl NodeConfig {
             watchdog_period: Duration::from_secs(1),
             call_timeout: Duration::from_secs(5),
             max_frame: tcpros::MAX_FRAME,
+            resync_period: Duration::from_secs(5),
         }
     }
 }
@@ -140,6 +146,8 @@ pub struct NodeStats {
     pub service_calls: AtomicU64,
     /// Times everything was registered again after the master came back.
     pub reregistrations: AtomicU64,
+    /// Publisher connections made again after one closed (the publisher still registered).
+    pub redials: AtomicU64,
     /// Failed XML-RPC calls to the master.
     pub master_errors: AtomicU64,
 }
@@ -167,6 +175,8 @@ pub struct NodeStatsSnapshot {
     pub service_calls: u64,
     /// See [`NodeStats::reregistrations`].
     pub reregistrations: u64,
+    /// See [`NodeStats::redials`].
+    pub redials: u64,
     /// See [`NodeStats::master_errors`].
     pub master_errors: u64,
 }
@@ -190,6 +200,7 @@ impl NodeStats {
             connections_in: g(&self.connections_in),
             service_calls: g(&self.service_calls),
             reregistrations: g(&self.reregistrations),
+            redials: g(&self.redials),
             master_errors: g(&self.master_errors),
         }
     }
@@ -245,7 +256,19 @@ struct PubEntry {
 
 struct SubEntry {
     info: TypeInfo,
+    /// Publishers with a connection (or one being made).
     connected: BTreeSet<String>,
+    /// Publishers whose connection broke the protocol: not redialled until announced again.
+    refused: BTreeSet<String>,
+}
+
+/// Why [`Inner::connect_publishers`] was called.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Dial {
+    /// Registration, or the master announcing the publishers (`publisherUpdate`).
+    Announced,
+    /// The watchdog's periodic resync: redial closed connections, skip refused publishers.
+    Resync,
 }
 
 struct SrvEntry {
@@ -561,8 +584,9 @@ impl Ros1Node {
                     definition: definition.into(),
                 },
                 connected: BTreeSet::new(),
+                refused: BTreeSet::new(),
             });
-        self.inner.register_subscriber(&topic)?;
+        self.inner.register_subscriber(&topic, Dial::Announced)?;
         Ok(topic)
     }
 
@@ -744,7 +768,7 @@ impl Inner {
         .map(|_| ())
     }
 
-    fn register_subscriber(self: &Arc<Inner>, topic: &str) -> Result<(), NodeError> {
+    fn register_subscriber(self: &Arc<Inner>, topic: &str, dial: Dial) -> Result<(), NodeError> {
         let msg_type = match lock(&self.subs).get(topic) {
             Some(e) => e.info.msg_type.clone(),
             None => return Ok(()),
@@ -764,7 +788,7 @@ impl Inner {
             .iter()
             .filter_map(|u| u.as_str().map(str::to_string))
             .collect();
-        self.connect_publishers(topic, &uris);
+        self.connect_publishers(topic, &uris, dial);
         Ok(())
     }
 
@@ -814,20 +838,39 @@ impl Inner {
         }
     }
 
-    /// Connects to every publisher in `uris` not connected yet.
-    fn connect_publishers(self: &Arc<Inner>, topic: &str, uris: &[String]) {
+    /// Connects to every publisher in `uris` not connected yet (on a resync, not to those
+    /// that broke the protocol; an announcement gives those another chance).
+    fn connect_publishers(self: &Arc<Inner>, topic: &str, uris: &[String], dial: Dial) {
         let mut subs = lock(&self.subs);
         let Some(e) = subs.get_mut(topic) else { return };
         for uri in uris {
+            match dial {
+                Dial::Announced => {
+                    e.refused.remove(uri);
+                }
+                Dial::Resync if e.refused.contains(uri) => continue,
+                Dial::Resync => {}
+            }
             if e.connected.insert(uri.clone()) {
                 let job = SubscriberJob {
                     topic: topic.to_string(),
                     publisher_uri: uri.clone(),
                     info: e.info.clone(),
+                    redial: dial == Dial::Resync,
                 };
                 let me = self.clone();
                 std::thread::spawn(move || run_subscriber(&me, job));
             }
+        }
+    }
+
+    /// Asks the master for every subscribed topic's publishers and redials those whose
+    /// connection closed.
+    fn resync_subscriptions(self: &Arc<Inner>) {
+        let topics: Vec<String> = lock(&self.subs).keys().cloned().collect();
+        for t in &topics {
+            // A failure here is the master's; the next watchdog call notices and says so.
+            let _ = self.register_subscriber(t, Dial::Resync);
         }
     }
 
@@ -845,7 +888,7 @@ impl Inner {
             }
         }
         for t in &subs {
-            if let Err(e) = self.register_subscriber(t) {
+            if let Err(e) = self.register_subscriber(t, Dial::Announced) {
                 errors.push(e.to_string());
             }
         }
@@ -902,6 +945,7 @@ pub fn call(
 }
 
 fn watchdog(weak: std::sync::Weak<Inner>) {
+    let mut last_resync = Instant::now();
     loop {
         let period = match weak.upgrade() {
             Some(inner) => inner.cfg.watchdog_period,
@@ -939,6 +983,10 @@ fn watchdog(weak: std::sync::Weak<Inner>) {
                             if restarted { ", restarted" } else { "" },
                             pid.map_or("?".into(), |p| p.to_string())
                         ));
+                        last_resync = Instant::now();
+                    } else if last_resync.elapsed() >= inner.cfg.resync_period {
+                        inner.resync_subscriptions();
+                        last_resync = Instant::now();
                     }
                 }
             }
@@ -1007,7 +1055,7 @@ fn slave_api(inner: &Arc<Inner>, body: &str) -> String {
                 .iter()
                 .filter_map(|u| u.as_str().map(str::to_string))
                 .collect();
-            inner.connect_publishers(&topic, &uris);
+            inner.connect_publishers(&topic, &uris, Dial::Announced);
             api_result(1, "", Value::Int(0))
         }
         "requestTopic" => {
@@ -1053,6 +1101,8 @@ struct SubscriberJob {
     topic: String,
     publisher_uri: String,
     info: TypeInfo,
+    /// Made by the resync after an earlier connection to this publisher closed.
+    redial: bool,
 }
 
 /// Why a subscriber connection ended.
@@ -1152,11 +1202,15 @@ pub fn receive_topic<S: Read + Write>(
 }
 
 fn run_subscriber(inner: &Arc<Inner>, job: SubscriberJob) {
-    let done = |inner: &Arc<Inner>| {
+    let finish = |inner: &Arc<Inner>, broke_protocol: bool| {
         if let Some(e) = lock(&inner.subs).get_mut(&job.topic) {
             e.connected.remove(&job.publisher_uri);
+            if broke_protocol {
+                e.refused.insert(job.publisher_uri.clone());
+            }
         }
     };
+    let done = |inner: &Arc<Inner>| finish(inner, false);
     let r = call(
         &job.publisher_uri,
         "requestTopic",
@@ -1178,7 +1232,7 @@ fn run_subscriber(inner: &Arc<Inner>, job: SubscriberJob) {
                         "{}: publisher {} answered requestTopic with unusable parameters; not connected",
                         job.topic, job.publisher_uri
                     ));
-                    return done(inner);
+                    return finish(inner, true);
                 }
             }
         }
@@ -1187,7 +1241,7 @@ fn run_subscriber(inner: &Arc<Inner>, job: SubscriberJob) {
                 "{}: publisher {} declined requestTopic (code {code}: {msg})",
                 job.topic, job.publisher_uri
             ));
-            return done(inner);
+            return finish(inner, true);
         }
         Err(e) => {
             // Publishers that went away stay in the master's list for a while; not an error.
@@ -1200,10 +1254,13 @@ fn run_subscriber(inner: &Arc<Inner>, job: SubscriberJob) {
     let mut stream = match stream {
         Ok(s) => s,
         Err(e) => {
-            inner.say(&format!(
-                "{}: cannot connect to publisher {} at {}:{}: {e}",
-                job.topic, job.publisher_uri, addr.0, addr.1
-            ));
+            // A redial that fails is retried at the next resync without another line.
+            if !job.redial {
+                inner.say(&format!(
+                    "{}: cannot connect to publisher {} at {}:{}: {e}",
+                    job.topic, job.publisher_uri, addr.0, addr.1
+                ));
+            }
             return done(inner);
         }
     };
@@ -1214,6 +1271,13 @@ fn run_subscriber(inner: &Arc<Inner>, job: SubscriberJob) {
         return done(inner);
     }
     NodeStats::bump(&inner.stats.connections_out);
+    if job.redial {
+        NodeStats::bump(&inner.stats.redials);
+        inner.say(&format!(
+            "{}: reconnected to publisher {} (its connection had closed)",
+            job.topic, job.publisher_uri
+        ));
+    }
     let tx = lock(&inner.tx).clone();
     let (topic, publisher) = (job.topic.clone(), job.publisher_uri.clone());
     let stats = &inner.stats;
@@ -1244,13 +1308,14 @@ fn run_subscriber(inner: &Arc<Inner>, job: SubscriberJob) {
         }
         SubscriberError::Refused(_) => {}
     }
-    if !matches!(end, SubscriberError::Closed { .. }) {
+    let broke_protocol = !matches!(end, SubscriberError::Closed { .. });
+    if broke_protocol {
         inner.say(&format!(
             "{}: dropped the connection to publisher {}: {end}",
             job.topic, job.publisher_uri
         ));
     }
-    done(inner);
+    finish(inner, broke_protocol);
 }
 
 fn handle_tcpros(inner: &Arc<Inner>, mut s: TcpStream) {
