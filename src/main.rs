@@ -534,13 +534,17 @@ fn print_report(report: &RunReport, gantt: &std::path::Path) {
         }
     );
     for r in &report.replans {
+        let current = if r.eta_current.is_finite() {
+            format!("current {:.1} s", r.eta_current)
+        } else {
+            "no current plan".to_string()
+        };
         println!(
-            "  replan at {:5.0} s ({:?}): {} nodes, η new {:.1} s vs current {:.1} s → {}",
+            "  replan at {:5.0} s ({:?}): {} nodes, η new {:.1} s vs {current} → {}",
             r.time,
             r.reason,
             r.nodes,
             r.eta_new,
-            r.eta_current,
             if r.adopted {
                 "adopted"
             } else {
@@ -548,8 +552,14 @@ fn print_report(report: &RunReport, gantt: &std::path::Path) {
             }
         );
     }
+    let width = report
+        .completion_times
+        .iter()
+        .map(|(task, _)| task.len())
+        .max()
+        .unwrap_or(0);
     for (task, t) in &report.completion_times {
-        println!("  task {task:8} done at {t:6.1} s");
+        println!("  task {task:width$} done at {t:6.1} s");
     }
     for (name, t) in &report.failures {
         println!("  robot {name} failed at {t:.0} s");
