@@ -554,8 +554,8 @@ fn print_report(report: &RunReport, gantt: &std::path::Path) {
     }
     let width = report
         .completion_times
-        .iter()
-        .map(|(task, _)| task.len())
+        .keys()
+        .map(String::len)
         .max()
         .unwrap_or(0);
     for (task, t) in &report.completion_times {

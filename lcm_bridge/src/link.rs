@@ -37,12 +37,13 @@ use std::time::{Duration, Instant};
 use nalgebra::{Point3, Vector3};
 pub use planner::bridge_common::Clock;
 use planner::bridge_common::{
-    DispatchSchedule, LoopRate, Step, StepKind, check_positive, follow_release, staleness_notice,
+    DispatchSchedule, LoopRate, Step, StepKind, TrackedBody, check_positive, follow_release,
+    staleness_notices,
 };
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::scene::Scenario;
-use planner::tracking::{BodyTrack, fresh_positions};
+use planner::tracking::fresh_positions;
 
 use crate::channels;
 use crate::mapping::{BodyMap, Role};
@@ -246,12 +247,6 @@ pub struct LinkStats {
     pub steps: u64,
 }
 
-#[derive(Debug, Clone, Default)]
-struct BodyState {
-    track: BodyTrack,
-    stale: bool,
-}
-
 enum Input {
     Frame(OptitrackFrame),
     Pose(BodyPose),
@@ -283,7 +278,7 @@ pub struct LcmLink<B: Bus = Lcm> {
     map: BodyMap,
     cfg: LinkConfig,
     bus: B,
-    bodies: Vec<BodyState>,
+    bodies: Vec<TrackedBody>,
     origin_utime: Option<i64>,
     origin_wall: Option<Instant>,
     latest_mocap: f64,
@@ -351,7 +346,7 @@ impl<B: Bus> LcmLink<B> {
         }
         let n = scenario.robots.len();
         Ok(LcmLink {
-            bodies: vec![BodyState::default(); map.bodies.len()],
+            bodies: vec![TrackedBody::default(); map.bodies.len()],
             scenario: scenario.clone(),
             map,
             cfg,
@@ -826,21 +821,14 @@ impl<B: Bus> LcmLink<B> {
     }
 
     fn observation(&mut self) -> Observation {
-        let mut notices = Vec::new();
-        for b in 0..self.bodies.len() {
-            let fresh = self.fresh(b);
-            let s = &mut self.bodies[b];
-            let body = &self.map.bodies[b];
-            let who = format!("body {} ({})", body.describe(), body.label);
-            let robot = matches!(body.role, Role::Robot(_));
-            notices.extend(staleness_notice(
-                &mut s.stale,
-                fresh,
-                s.track.age(self.now),
-                robot,
-                &who,
-            ));
-        }
+        let map = &self.map;
+        let notices = staleness_notices(&mut self.bodies, self.now, self.cfg.stale_after, |b| {
+            let body = &map.bodies[b];
+            (
+                format!("body {} ({})", body.describe(), body.label),
+                matches!(body.role, Role::Robot(_)),
+            )
+        });
         for n in notices {
             self.notify(&n);
         }

@@ -14,6 +14,7 @@ use nalgebra::Point3;
 use crate::mission::Mission;
 use crate::online::Command;
 use crate::scene::Scenario;
+use crate::tracking::BodyTrack;
 
 /// Slack on period comparisons, s.
 const PERIOD_SLACK: f64 = 1e-9;
@@ -210,6 +211,36 @@ impl LoopRate {
     pub fn hz(&self) -> f64 {
         self.hz
     }
+}
+
+/// A mapped body's track, and whether it was last reported stale.
+#[derive(Debug, Clone, Default)]
+pub struct TrackedBody {
+    /// Position, velocity and when it was last seen.
+    pub track: BodyTrack,
+    /// Reported stale (so that a change is noticed once).
+    pub stale: bool,
+}
+
+/// The notices for the bodies whose freshness changed at `now`; `describe(b)` names body `b`
+/// for its notice and says whether it is a robot.
+pub fn staleness_notices(
+    bodies: &mut [TrackedBody],
+    now: f64,
+    stale_after: f64,
+    describe: impl Fn(usize) -> (String, bool),
+) -> Vec<String> {
+    let mut notices = Vec::new();
+    for (b, body) in bodies.iter_mut().enumerate() {
+        let fresh = body.track.is_fresh(now, stale_after);
+        let age = body.track.age(now);
+        if fresh != body.stale {
+            continue;
+        }
+        let (who, robot) = describe(b);
+        notices.extend(staleness_notice(&mut body.stale, fresh, age, robot, &who));
+    }
+    notices
 }
 
 /// The notice for a body whose freshness changed, or `None`. `stale` is the body's reported
@@ -410,6 +441,19 @@ mod tests {
             staleness_notice(&mut stale, false, Some(1.31), false, "t").as_deref(),
             Some("t: stale, no pose for 1.3 s")
         );
+    }
+
+    #[test]
+    fn notices_name_the_bodies_that_changed() {
+        let iso = nalgebra::Isometry3::identity();
+        let mut bodies = vec![TrackedBody::default(), TrackedBody::default()];
+        bodies[1].track.update(0.0, Point3::origin(), &iso, 1.0);
+        let describe = |b: usize| (format!("body {b}"), b == 0);
+        let n = staleness_notices(&mut bodies, 0.5, 1.0, describe);
+        assert_eq!(n, vec!["body 0: no pose yet; holding the robot"]);
+        assert!(staleness_notices(&mut bodies, 0.5, 1.0, describe).is_empty());
+        let n = staleness_notices(&mut bodies, 3.0, 1.0, describe);
+        assert_eq!(n, vec!["body 1: stale, no pose for 3.0 s"]);
     }
 
     #[test]

@@ -41,13 +41,14 @@ use std::time::{Duration, Instant};
 use nalgebra::{Point3, Vector3};
 pub use planner::bridge_common::Clock;
 use planner::bridge_common::{
-    DispatchSchedule, LoopRate, Step, StepKind, check_positive, follow_release, staleness_notice,
+    DispatchSchedule, LoopRate, Step, StepKind, TrackedBody, check_positive, follow_release,
+    staleness_notices,
 };
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::predict::Forecast;
 use planner::scene::Scenario;
-use planner::tracking::{BodyTrack, TrackUpdate, fresh_positions};
+use planner::tracking::{TrackUpdate, fresh_positions};
 
 use crate::mapping::{PoseType, Role, TopicMap};
 use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
@@ -291,12 +292,6 @@ pub struct LinkStats {
     pub steps: u64,
 }
 
-#[derive(Debug, Clone, Default)]
-struct BodyState {
-    track: BodyTrack,
-    stale: bool,
-}
-
 struct Sample {
     body: usize,
     t: f64,
@@ -325,7 +320,7 @@ pub struct Ros1Link {
     failure_topic: String,
     release_topic: String,
     api: Arc<Mutex<TaskApi>>,
-    bodies: Vec<BodyState>,
+    bodies: Vec<TrackedBody>,
     future: VecDeque<Sample>,
     origin_ns: Option<u64>,
     origin_wall: Option<Instant>,
@@ -491,7 +486,7 @@ impl Ros1Link {
             });
         }
         Ok(Ros1Link {
-            bodies: vec![BodyState::default(); map.bodies.len()],
+            bodies: vec![TrackedBody::default(); map.bodies.len()],
             scenario: scenario.clone(),
             map,
             cfg,
@@ -787,21 +782,14 @@ impl Ros1Link {
     }
 
     fn observation(&mut self) -> Observation {
-        let mut notices = Vec::new();
-        for b in 0..self.bodies.len() {
-            let fresh = self.fresh(b);
-            let s = &mut self.bodies[b];
-            let body = &self.map.bodies[b];
-            let who = format!("{} ({})", body.topic, body.label);
-            let robot = matches!(body.role, Role::Robot(_));
-            notices.extend(staleness_notice(
-                &mut s.stale,
-                fresh,
-                s.track.age(self.now),
-                robot,
-                &who,
-            ));
-        }
+        let map = &self.map;
+        let notices = staleness_notices(&mut self.bodies, self.now, self.cfg.stale_after, |b| {
+            let body = &map.bodies[b];
+            (
+                format!("{} ({})", body.topic, body.label),
+                matches!(body.role, Role::Robot(_)),
+            )
+        });
         for n in notices {
             self.notify(&n);
         }
