@@ -367,7 +367,8 @@ pub struct RunOptions {
     pub use_regions: bool,
     /// Optimise the weighted makespan with task priorities.
     pub weighted: bool,
-    /// Replan every this many seconds instead of event-triggered (P10 baseline), if set.
+    /// Replan every this many seconds instead of event-triggered (P10 baseline), if set: new
+    /// tasks and robot failures are planned for at the next period, not when they happen.
     pub periodic: Option<f64>,
     /// The assignment search (CP-MCTS, or a baseline's).
     pub search: crate::baselines::SearchMethod,
@@ -940,6 +941,10 @@ impl<'a> OnlinePlanner<'a> {
             }
             let completed = self.advance_execution(t, link);
             self.update_eta(completed, dt, k);
+            if k > 0 && self.opts.periodic.is_some() {
+                // P10: new tasks and failures wait for the next periodic replanning.
+                trigger = None;
+            }
             match trigger {
                 Some(reason) => self.replan(t, k, reason, true, link)?,
                 None => self.maybe_replan(t, k, link)?,
