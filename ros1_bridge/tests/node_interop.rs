@@ -85,10 +85,19 @@ fn start_node(
     let sink = logs.clone();
     let (node, rx) = Ros1Node::start(
         cfg,
-        Arc::new(move |m: &str| sink.lock().unwrap().push(m.to_string())),
+        Arc::new(move |m: &str| {
+            if let Ok(mut l) = sink.lock() {
+                l.push(m.to_string());
+            }
+        }),
     )
     .unwrap();
     (node, rx, logs)
+}
+
+/// The collected log lines, one per line (the lock is released before any assertion fails).
+fn log_text(logs: &std::sync::Mutex<Vec<String>>) -> String {
+    logs.lock().map(|l| l.join("\n")).unwrap_or_default()
 }
 
 #[test]
@@ -183,12 +192,12 @@ fn node_talks_to_rostopic_rosparam_and_the_master() {
     while node.stats().md5_mismatches == 0 {
         assert!(
             Instant::now() < end,
-            "no md5 mismatch counted: {:?}",
-            logs.lock().unwrap()
+            "no md5 mismatch counted: {}",
+            log_text(&logs)
         );
         std::thread::sleep(Duration::from_millis(100));
     }
-    let l = logs.lock().unwrap().join("\n");
+    let l = log_text(&logs);
     assert!(
         l.contains("/typed: dropped the connection to publisher"),
         "{l}"
@@ -252,11 +261,7 @@ fn closed_publisher_connections_are_redialled_and_refused_ones_are_not() {
     let end = Instant::now() + Duration::from_secs(30);
     while !got.contains(&"conn-3".to_string()) {
         let left = end.saturating_duration_since(Instant::now());
-        assert!(
-            !left.is_zero(),
-            "got {got:?}; log: {:?}",
-            logs.lock().unwrap()
-        );
+        assert!(!left.is_zero(), "got {got:?}; log: {}", log_text(&logs));
         if let Ok(m) = rx.recv_timeout(left)
             && m.topic == "/flaky"
         {
@@ -266,20 +271,16 @@ fn closed_publisher_connections_are_redialled_and_refused_ones_are_not() {
     assert_eq!(&got[..3], ["conn-1", "conn-2", "conn-3"]);
     let stats = node.stats();
     assert!(stats.redials >= 2, "{stats:?}");
-    let l = logs.lock().unwrap().join("\n");
+    let l = log_text(&logs);
     assert!(l.contains("/flaky: reconnected to publisher"), "{l}");
 
     // The refused publisher: one mismatch, and none more over several resyncs.
     let end = Instant::now() + Duration::from_secs(20);
     while node.stats().md5_mismatches == 0 {
-        assert!(
-            Instant::now() < end,
-            "no md5 mismatch: {:?}",
-            logs.lock().unwrap()
-        );
+        assert!(Instant::now() < end, "no md5 mismatch: {}", log_text(&logs));
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(1500));
-    assert_eq!(node.stats().md5_mismatches, 1, "{:?}", logs.lock().unwrap());
+    assert_eq!(node.stats().md5_mismatches, 1, "{}", log_text(&logs));
     node.shutdown();
 }

@@ -11,7 +11,8 @@
 //! dropped — never a panic. A connection that closes while its publisher is still registered
 //! is dialled again: every `resync_period` the watchdog asks the master for each topic's
 //! publishers and reconnects to those it is not connected to, except publishers that broke the
-//! protocol (those wait until the master announces them again). Publishers keep a bounded queue per subscriber (a slow subscriber
+//! protocol (those get another chance only after the master stopped listing them, e.g. when
+//! they restarted). Publishers keep a bounded queue per subscriber (a slow subscriber
 //! loses messages, counted, instead of stalling the caller) and latch when asked.
 //!
 //! Threads: one accept loop per server, one per connection, one watchdog.
@@ -258,17 +259,11 @@ struct SubEntry {
     info: TypeInfo,
     /// Publishers with a connection (or one being made).
     connected: BTreeSet<String>,
-    /// Publishers whose connection broke the protocol: not redialled until announced again.
+    /// Publishers whose connection broke the protocol: not dialled while the master keeps
+    /// listing them.
     refused: BTreeSet<String>,
-}
-
-/// Why [`Inner::connect_publishers`] was called.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Dial {
-    /// Registration, or the master announcing the publishers (`publisherUpdate`).
-    Announced,
-    /// The watchdog's periodic resync: redial closed connections, skip refused publishers.
-    Resync,
+    /// Publishers this node had a TCPROS connection to (a later one is a redial).
+    dialled: BTreeSet<String>,
 }
 
 struct SrvEntry {
@@ -585,8 +580,9 @@ impl Ros1Node {
                 },
                 connected: BTreeSet::new(),
                 refused: BTreeSet::new(),
+                dialled: BTreeSet::new(),
             });
-        self.inner.register_subscriber(&topic, Dial::Announced)?;
+        self.inner.register_subscriber(&topic)?;
         Ok(topic)
     }
 
@@ -768,7 +764,7 @@ impl Inner {
         .map(|_| ())
     }
 
-    fn register_subscriber(self: &Arc<Inner>, topic: &str, dial: Dial) -> Result<(), NodeError> {
+    fn register_subscriber(self: &Arc<Inner>, topic: &str) -> Result<(), NodeError> {
         let msg_type = match lock(&self.subs).get(topic) {
             Some(e) => e.info.msg_type.clone(),
             None => return Ok(()),
@@ -788,7 +784,7 @@ impl Inner {
             .iter()
             .filter_map(|u| u.as_str().map(str::to_string))
             .collect();
-        self.connect_publishers(topic, &uris, dial);
+        self.connect_publishers(topic, &uris);
         Ok(())
     }
 
@@ -838,25 +834,23 @@ impl Inner {
         }
     }
 
-    /// Connects to every publisher in `uris` not connected yet (on a resync, not to those
-    /// that broke the protocol; an announcement gives those another chance).
-    fn connect_publishers(self: &Arc<Inner>, topic: &str, uris: &[String], dial: Dial) {
+    /// Connects to every publisher in `uris` (the master's current list for `topic`) that has
+    /// no connection and has not broken the protocol; a publisher that left the list is
+    /// forgiven.
+    fn connect_publishers(self: &Arc<Inner>, topic: &str, uris: &[String]) {
         let mut subs = lock(&self.subs);
         let Some(e) = subs.get_mut(topic) else { return };
+        e.refused.retain(|u| uris.contains(u));
         for uri in uris {
-            match dial {
-                Dial::Announced => {
-                    e.refused.remove(uri);
-                }
-                Dial::Resync if e.refused.contains(uri) => continue,
-                Dial::Resync => {}
+            if e.refused.contains(uri) {
+                continue;
             }
             if e.connected.insert(uri.clone()) {
                 let job = SubscriberJob {
                     topic: topic.to_string(),
                     publisher_uri: uri.clone(),
                     info: e.info.clone(),
-                    redial: dial == Dial::Resync,
+                    redial: e.dialled.contains(uri),
                 };
                 let me = self.clone();
                 std::thread::spawn(move || run_subscriber(&me, job));
@@ -870,7 +864,7 @@ impl Inner {
         let topics: Vec<String> = lock(&self.subs).keys().cloned().collect();
         for t in &topics {
             // A failure here is the master's; the next watchdog call notices and says so.
-            let _ = self.register_subscriber(t, Dial::Resync);
+            let _ = self.register_subscriber(t);
         }
     }
 
@@ -888,7 +882,7 @@ impl Inner {
             }
         }
         for t in &subs {
-            if let Err(e) = self.register_subscriber(t, Dial::Announced) {
+            if let Err(e) = self.register_subscriber(t) {
                 errors.push(e.to_string());
             }
         }
@@ -1055,7 +1049,7 @@ fn slave_api(inner: &Arc<Inner>, body: &str) -> String {
                 .iter()
                 .filter_map(|u| u.as_str().map(str::to_string))
                 .collect();
-            inner.connect_publishers(&topic, &uris, Dial::Announced);
+            inner.connect_publishers(&topic, &uris);
             api_result(1, "", Value::Int(0))
         }
         "requestTopic" => {
@@ -1101,7 +1095,7 @@ struct SubscriberJob {
     topic: String,
     publisher_uri: String,
     info: TypeInfo,
-    /// Made by the resync after an earlier connection to this publisher closed.
+    /// This node was connected to this publisher before (its connection closed).
     redial: bool,
 }
 
@@ -1271,6 +1265,9 @@ fn run_subscriber(inner: &Arc<Inner>, job: SubscriberJob) {
         return done(inner);
     }
     NodeStats::bump(&inner.stats.connections_out);
+    if let Some(e) = lock(&inner.subs).get_mut(&job.topic) {
+        e.dialled.insert(job.publisher_uri.clone());
+    }
     if job.redial {
         NodeStats::bump(&inner.stats.redials);
         inner.say(&format!(
