@@ -15,12 +15,18 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use ros1_bridge::bag::{BagMessage, StringMsg};
-use ros1_bridge::msgs::geometry_msgs::{PoseStamped, Quaternion};
+use ros1_bridge::msgs::geometry_msgs::PoseStamped;
 use ros1_bridge::msgs::nav_msgs::Odometry;
 use ros1_bridge::msgs::umbrella_msgs::Dispatch;
 use ros1_bridge::{BagReader, BagWriter, RosTime};
-use serde_json::{Value, json};
+use serde_json::Value;
+
+#[path = "../ros1_bridge/tests/common/mod.rs"]
+mod common;
+use common::{
+    assert_same_messages, msg_dir, oracle, our_entries, py_dir, require, rosbag_cli,
+    rosbags_python, run as run_cmd, sort_entries,
+};
 
 fn umbrella(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_umbrella"))
@@ -49,30 +55,8 @@ fn json_out(args: &[&str]) -> Value {
         .unwrap_or_else(|e| panic!("{args:?}: no JSON on stdout ({e}):\n{}", text(&o)))
 }
 
-fn in_ci() -> bool {
-    matches!(std::env::var("CI"), Ok(v) if !v.is_empty() && v != "0" && v != "false")
-}
-
-fn require<T>(peer: Option<T>, what: &str) -> Option<T> {
-    if peer.is_none() {
-        if in_ci() {
-            panic!(
-                "{what} is required when CI is set (install: bash ros1_bridge/scripts/install-test-peers.sh)"
-            );
-        }
-        eprintln!(
-            "skipped: {what} is not available (run ros1_bridge/scripts/install-test-peers.sh)"
-        );
-    }
-    peer
-}
-
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn bridge_py(script: &str) -> PathBuf {
-    root().join("ros1_bridge/tests/py").join(script)
 }
 
 fn succeeds(cmd: &mut Command) -> bool {
@@ -80,21 +64,6 @@ fn succeeds(cmd: &mut Command) -> bool {
         .stderr(Stdio::null())
         .status()
         .is_ok_and(|s| s.success())
-}
-
-/// A Python with PyPI `rosbags` (`ROSBAGS_PYTHON` overrides).
-fn rosbags_python() -> Option<String> {
-    let candidates = match std::env::var("ROSBAGS_PYTHON") {
-        Ok(p) => vec![p],
-        Err(_) => vec!["python3".to_string(), "/usr/bin/python3".to_string()],
-    };
-    candidates.into_iter().find(|py| {
-        succeeds(
-            Command::new(py)
-                .arg(bridge_py("rosbags_oracle.py"))
-                .arg("probe"),
-        )
-    })
 }
 
 /// Debian's ROS 1 Python (rospy, genpy, rosbag, nav_msgs); `ROS_PYTHON` overrides.
@@ -107,10 +76,6 @@ fn ros_python() -> Option<String> {
     .then_some(py)
 }
 
-fn rosbag_cli() -> Option<String> {
-    succeeds(Command::new("rosbag").arg("help")).then(|| "rosbag".to_string())
-}
-
 fn recorder() -> Option<String> {
     let p = std::env::var("ROSBAG_RECORD").unwrap_or_else(|_| "/usr/lib/rosbag/record".into());
     Path::new(&p).exists().then_some(p)
@@ -118,110 +83,6 @@ fn recorder() -> Option<String> {
 
 fn rosmaster() -> Option<String> {
     succeeds(Command::new("rosmaster").arg("--help")).then(|| "rosmaster".to_string())
-}
-
-fn run_cmd(cmd: &mut Command) -> String {
-    let out = cmd
-        .output()
-        .unwrap_or_else(|e| panic!("running {cmd:?}: {e}"));
-    assert!(out.status.success(), "{cmd:?} failed:\n{}", text(&out));
-    String::from_utf8(out.stdout).unwrap()
-}
-
-// ---------------------------------------------------------------------------------------------
-// Our reader's view of a bag, in the layout of rosbags_oracle.py's `dump`.
-
-fn time_json(t: RosTime) -> Value {
-    json!({"secs": t.sec, "nsecs": t.nsec})
-}
-
-fn header_json(h: &ros1_bridge::msgs::std_msgs::Header) -> Value {
-    json!({"seq": h.seq, "stamp": time_json(h.stamp), "frame_id": h.frame_id})
-}
-
-fn point_json(p: &ros1_bridge::msgs::geometry_msgs::Point) -> Value {
-    json!({"x": p.x, "y": p.y, "z": p.z})
-}
-
-fn quat_json(q: &Quaternion) -> Value {
-    json!({"x": q.x, "y": q.y, "z": q.z, "w": q.w})
-}
-
-fn message_json(m: &BagMessage) -> Value {
-    match m.msg_type() {
-        "geometry_msgs/PoseStamped" => {
-            let p: PoseStamped = m.decode().unwrap();
-            json!({"header": header_json(&p.header), "pose": {
-                "position": point_json(&p.pose.position),
-                "orientation": quat_json(&p.pose.orientation)}})
-        }
-        "umbrella_msgs/Dispatch" => {
-            let d: Dispatch = m.decode().unwrap();
-            json!({
-                "header": header_json(&d.header), "robot": d.robot, "plan_id": d.plan_id,
-                "kind": d.kind, "target": d.target, "action": d.action,
-                "goal": point_json(&d.goal), "group": d.group, "subtask_id": d.subtask_id,
-            })
-        }
-        "std_msgs/String" => {
-            let s: StringMsg = m.decode().unwrap();
-            json!({"data": s.data})
-        }
-        other => panic!("unexpected type {other} in a bag of `umbrella run --bag`"),
-    }
-}
-
-fn sort_entries(v: &mut [Value]) {
-    v.sort_by(|a, b| {
-        (a["t_ns"].as_u64(), a["topic"].as_str()).cmp(&(b["t_ns"].as_u64(), b["topic"].as_str()))
-    });
-}
-
-fn our_entries(path: &Path) -> Vec<Value> {
-    let reader = BagReader::open(path).unwrap();
-    let mut v: Vec<Value> = reader
-        .messages()
-        .map(|m| {
-            let m = m.unwrap();
-            json!({"topic": m.topic(), "type": m.msg_type(), "t_ns": m.time.as_nanos(),
-                   "msg": message_json(&m)})
-        })
-        .collect();
-    sort_entries(&mut v);
-    v
-}
-
-fn assert_json_close(a: &Value, b: &Value, at: &str) {
-    match (a, b) {
-        (Value::Number(x), Value::Number(y)) => {
-            if let (Some(x), Some(y)) = (x.as_u64(), y.as_u64()) {
-                assert_eq!(x, y, "at {at}");
-                return;
-            }
-            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
-            assert!(
-                (x - y).abs() <= 1e-12 * x.abs().max(y.abs()).max(1.0),
-                "at {at}: {x} != {y}"
-            );
-        }
-        (Value::Object(x), Value::Object(y)) => {
-            let mut kx: Vec<_> = x.keys().collect();
-            let mut ky: Vec<_> = y.keys().collect();
-            kx.sort();
-            ky.sort();
-            assert_eq!(kx, ky, "keys at {at}");
-            for k in kx {
-                assert_json_close(&x[k], &y[k], &format!("{at}.{k}"));
-            }
-        }
-        (Value::Array(x), Value::Array(y)) => {
-            assert_eq!(x.len(), y.len(), "length at {at}");
-            for (i, (p, q)) in x.iter().zip(y).enumerate() {
-                assert_json_close(p, q, &format!("{at}[{i}]"));
-            }
-        }
-        _ => assert_eq!(a, b, "at {at}"),
-    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -321,9 +182,9 @@ fn run_bag_passes_ros_tools_reads_in_rosbags_and_replays_identically() {
             std::fs::create_dir(&gen_dir).unwrap();
             run_cmd(
                 Command::new(&py)
-                    .arg(bridge_py("ros_oracle.py"))
+                    .arg(py_dir().join("ros_oracle.py"))
                     .arg("genpy")
-                    .arg(root().join("ros1_bridge/msg/umbrella_msgs"))
+                    .arg(msg_dir().join("umbrella_msgs"))
                     .arg(&gen_dir),
             );
             let out = Command::new(&rosbag)
@@ -343,20 +204,11 @@ fn run_bag_passes_ros_tools_reads_in_rosbags_and_replays_identically() {
 
     // PyPI rosbags: message for message
     if let Some(py) = require(rosbags_python(), "PyPI rosbags") {
-        let dump = run_cmd(
-            Command::new(&py)
-                .arg(bridge_py("rosbags_oracle.py"))
-                .arg("dump")
-                .arg(&bag),
-        );
-        let dump: Value = serde_json::from_str(&dump).unwrap();
+        let dump = oracle(&py, "rosbags_oracle.py", &["dump", bag.to_str().unwrap()]);
         let mut theirs = dump["messages"].as_array().unwrap().clone();
         sort_entries(&mut theirs);
         let ours = our_entries(&bag);
-        assert_eq!(ours.len(), theirs.len(), "message count");
-        for (i, (a, b)) in ours.iter().zip(&theirs).enumerate() {
-            assert_json_close(a, b, &format!("message {i}"));
-        }
+        assert_same_messages(&ours, &theirs, "run --bag");
         let info = dump["connections"]
             .as_array()
             .unwrap()

@@ -1,5 +1,7 @@
 //! Shared helpers of the ros1_bridge integration tests: peer discovery (skip locally, fail under
-//! CI), running the Python oracles, JSON views of decoded messages, and a sample bag.
+//! CI), running the Python oracles, JSON views of decoded messages, and a sample bag. The root
+//! crate's bag CLI test includes this module too (`#[path]`), so paths are found from either
+//! manifest.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -36,14 +38,24 @@ pub fn require<T>(peer: Option<T>, what: &str) -> Option<T> {
     peer
 }
 
+/// The `ros1_bridge` crate directory, from its own manifest or the workspace root's.
+fn bridge_dir() -> PathBuf {
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    if manifest.ends_with("ros1_bridge") {
+        manifest.to_path_buf()
+    } else {
+        manifest.join("ros1_bridge")
+    }
+}
+
 /// `ros1_bridge/tests/py`.
 pub fn py_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py")
+    bridge_dir().join("tests/py")
 }
 
 /// `ros1_bridge/msg`.
 pub fn msg_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("msg")
+    bridge_dir().join("msg")
 }
 
 fn probe(python: &str, script: &str) -> bool {
@@ -170,6 +182,10 @@ pub fn decoded_json(m: &BagMessage) -> Value {
         "geometry_msgs/PoseStamped" => pose_stamped_json(&m.decode().unwrap()),
         "nav_msgs/Odometry" => odometry_json(&m.decode().unwrap()),
         "umbrella_msgs/Dispatch" => dispatch_json(&m.decode().unwrap()),
+        "std_msgs/String" => {
+            let s: ros1_bridge::bag::StringMsg = m.decode().unwrap();
+            json!({"data": s.data})
+        }
         other => panic!("no typed decoder for {other}"),
     }
 }
