@@ -10,9 +10,9 @@
 //!
 //! Peers: under `CI` a missing peer fails the test; elsewhere the test prints "skipped: …".
 
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use ros1_bridge::msgs::geometry_msgs::PoseStamped;
@@ -24,8 +24,8 @@ use serde_json::Value;
 #[path = "../ros1_bridge/tests/common/mod.rs"]
 mod common;
 use common::{
-    assert_same_messages, msg_dir, oracle, our_entries, py_dir, require, rosbag_cli,
-    rosbags_python, run as run_cmd, sort_entries,
+    Reaper, assert_same_messages, free_port, msg_dir, oracle, our_entries, py_dir, recorder,
+    require, ros_env, rosbag_cli, rosbags_python, run as run_cmd, sort_entries,
 };
 
 fn umbrella(args: &[&str]) -> Output {
@@ -74,11 +74,6 @@ fn ros_python() -> Option<String> {
         "import rospy, rosbag, genpy, geometry_msgs.msg, nav_msgs.msg",
     ]))
     .then_some(py)
-}
-
-fn recorder() -> Option<String> {
-    let p = std::env::var("ROSBAG_RECORD").unwrap_or_else(|_| "/usr/lib/rosbag/record".into());
-    Path::new(&p).exists().then_some(p)
 }
 
 fn rosmaster() -> Option<String> {
@@ -278,33 +273,6 @@ fn run_bag_passes_ros_tools_reads_in_rosbags_and_replays_identically() {
         "{}",
         text(&o)
     );
-}
-
-/// Kills (by pid) and reaps a child this test started, when dropped.
-struct Reaper(Child);
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        if let Ok(None) = self.0.try_wait() {
-            let _ = self.0.kill();
-        }
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn ros_env<'a>(cmd: &'a mut Command, home: &Path, port: u16) -> &'a mut Command {
-    cmd.env("ROS_MASTER_URI", format!("http://127.0.0.1:{port}"))
-        .env("ROS_IP", "127.0.0.1")
-        .env_remove("ROS_HOSTNAME")
-        .env("ROS_HOME", home)
-        .env("ROS_LOG_DIR", home.join("log"))
 }
 
 /// The lab's moving targets, a2 as nav_msgs/Odometry (the live node's map file format).

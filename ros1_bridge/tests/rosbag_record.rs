@@ -5,39 +5,14 @@
 
 mod common;
 
-use std::net::{TcpListener, TcpStream};
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::net::TcpStream;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::*;
 use ros1_bridge::msgs::umbrella_msgs::Dispatch;
 use ros1_bridge::{BagReader, RosMessage};
 use serde_json::Value;
-
-/// Kills (by pid) and reaps a child this test started, when dropped.
-struct Reaper(Child);
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        if let Ok(None) = self.0.try_wait() {
-            let _ = self.0.kill();
-        }
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn recorder() -> Option<String> {
-    let p = std::env::var("ROSBAG_RECORD").unwrap_or_else(|_| "/usr/lib/rosbag/record".into());
-    Path::new(&p).exists().then_some(p)
-}
 
 fn rosmaster() -> Option<String> {
     Command::new("rosmaster")
@@ -47,14 +22,6 @@ fn rosmaster() -> Option<String> {
         .status()
         .ok()
         .map(|_| "rosmaster".to_string())
-}
-
-fn ros_env<'a>(cmd: &'a mut Command, home: &Path, port: u16) -> &'a mut Command {
-    cmd.env("ROS_MASTER_URI", format!("http://127.0.0.1:{port}"))
-        .env("ROS_IP", "127.0.0.1")
-        .env_remove("ROS_HOSTNAME")
-        .env("ROS_HOME", home)
-        .env("ROS_LOG_DIR", home.join("log"))
 }
 
 /// Drop `t_ns` and sort by (topic, header.seq): the recorder stamps receipt times.

@@ -4,8 +4,9 @@
 //! manifest.
 #![allow(dead_code)]
 
+use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Child, Command};
 use std::sync::OnceLock;
 
 use ros1_bridge::bag::BagMessage;
@@ -104,6 +105,41 @@ pub fn rosbag_cli() -> Option<String> {
             .map(|_| "rosbag".to_string())
     })
     .clone()
+}
+
+/// Kills (by pid) and reaps a child a test started, when dropped.
+pub struct Reaper(pub Child);
+impl Drop for Reaper {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+        }
+        let _ = self.0.wait();
+    }
+}
+
+/// A TCP port free right now (for a rosmaster).
+pub fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// ros_comm's C++ recorder (`rosbag record`; `ROSBAG_RECORD` overrides the path).
+pub fn recorder() -> Option<String> {
+    let p = std::env::var("ROSBAG_RECORD").unwrap_or_else(|_| "/usr/lib/rosbag/record".into());
+    Path::new(&p).exists().then_some(p)
+}
+
+/// `cmd` talking to the master on `port`, with its ROS home (and logs) in `home`.
+pub fn ros_env<'a>(cmd: &'a mut Command, home: &Path, port: u16) -> &'a mut Command {
+    cmd.env("ROS_MASTER_URI", format!("http://127.0.0.1:{port}"))
+        .env("ROS_IP", "127.0.0.1")
+        .env_remove("ROS_HOSTNAME")
+        .env("ROS_HOME", home)
+        .env("ROS_LOG_DIR", home.join("log"))
 }
 
 /// Run a command, panic with its stderr on failure, return stdout.
