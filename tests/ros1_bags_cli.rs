@@ -10,7 +10,6 @@
 //!
 //! Peers: under `CI` a missing peer fails the test; elsewhere the test prints "skipped: …".
 
-use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -24,8 +23,8 @@ use serde_json::Value;
 #[path = "../ros1_bridge/tests/common/mod.rs"]
 mod common;
 use common::{
-    Reaper, assert_same_messages, free_port, msg_dir, oracle, our_entries, py_dir, recorder,
-    require, ros_env, rosbag_cli, rosbags_python, run as run_cmd, sort_entries,
+    Reaper, assert_same_messages, msg_dir, oracle, our_entries, py_dir, recorder, require, ros_env,
+    rosbag_cli, rosbags_python, run as run_cmd, sort_entries, start_rosmaster,
 };
 
 fn umbrella(args: &[&str]) -> Output {
@@ -310,23 +309,7 @@ fn rosbag_record_of_vrpn_mocap_replays_and_trains() {
     };
     let dir = tempfile::tempdir().unwrap();
     let home = dir.path().join("ros_home");
-    let port = free_port();
-    let _master = Reaper(
-        ros_env(&mut Command::new(&master), &home, port)
-            .args(["--core", "-p", &port.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let start = Instant::now();
-    while TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            start.elapsed() < Duration::from_secs(15),
-            "rosmaster did not come up"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let (_master, port) = start_rosmaster(&master, &home);
     // the lab's bodies in its mocap frame (origin at the arena centre): robots hover at their
     // start, a1 drives along +y (PoseStamped), a2 along -x (Odometry on /a2/odom)
     let bodies = [

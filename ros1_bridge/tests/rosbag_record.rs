@@ -5,7 +5,6 @@
 
 mod common;
 
-use std::net::TcpStream;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -61,23 +60,7 @@ fn rosbag_record_of_rospy_publisher_reads_with_our_reader() {
         &["genpy", pkg.to_str().unwrap(), gen_dir.to_str().unwrap()],
     );
 
-    let port = free_port();
-    let _master = Reaper(
-        ros_env(&mut Command::new(&master), &home, port)
-            .args(["--core", "-p", &port.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let start = Instant::now();
-    while TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            start.elapsed() < Duration::from_secs(15),
-            "rosmaster did not come up"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let (_master, port) = start_rosmaster(&master, &home);
 
     const N: usize = 25;
     let bag = dir.path().join("recorded.bag");

@@ -4,10 +4,11 @@
 //! manifest.
 #![allow(dead_code)]
 
-use std::net::TcpListener;
+use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
+use std::time::{Duration, Instant};
 
 use ros1_bridge::bag::BagMessage;
 use ros1_bridge::msgs::geometry_msgs::{
@@ -140,6 +141,29 @@ pub fn ros_env<'a>(cmd: &'a mut Command, home: &Path, port: u16) -> &'a mut Comm
         .env_remove("ROS_HOSTNAME")
         .env("ROS_HOME", home)
         .env("ROS_LOG_DIR", home.join("log"))
+}
+
+/// Starts `rosmaster --core` (the binary `master`) on a free port with its ROS home in `home`,
+/// and waits (at most 15 s) until it accepts connections.
+pub fn start_rosmaster(master: &str, home: &Path) -> (Reaper, u16) {
+    let port = free_port();
+    let reaper = Reaper(
+        ros_env(&mut Command::new(master), home, port)
+            .args(["--core", "-p", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let start = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "rosmaster did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    (reaper, port)
 }
 
 /// Run a command, panic with its stderr on failure, return stdout.
