@@ -195,6 +195,19 @@ struct TaskApi {
 }
 
 impl TaskApi {
+    /// An empty task table for `scenario` (ids start at 1).
+    fn new(scenario: &Scenario) -> TaskApi {
+        TaskApi {
+            scenario: scenario.clone(),
+            tasks: Vec::new(),
+            next_id: 1,
+            submissions: Vec::new(),
+            cancellations: Vec::new(),
+            events: Vec::new(),
+            requests: 0,
+        }
+    }
+
     fn submit(&mut self, formula: &str, priority: i32) -> Result<u32, String> {
         self.requests += 1;
         if formula.trim().is_empty() {
@@ -387,15 +400,7 @@ impl Ros1Link {
         let event_pub = node.advertise::<TaskEvent>("~events", true)?;
         let marker_pub = node.advertise::<MarkerArray>("~markers", true)?;
         let diag_pub = node.advertise::<DiagnosticArray>("/diagnostics", false)?;
-        let api = Arc::new(Mutex::new(TaskApi {
-            scenario: scenario.clone(),
-            tasks: Vec::new(),
-            next_id: 1,
-            submissions: Vec::new(),
-            cancellations: Vec::new(),
-            events: Vec::new(),
-            requests: 0,
-        }));
+        let api = Arc::new(Mutex::new(TaskApi::new(scenario)));
         let a = api.clone();
         node.advertise_service(
             "~submit_task",
@@ -1275,15 +1280,7 @@ mod tests {
     use super::*;
 
     fn api() -> TaskApi {
-        TaskApi {
-            scenario: Scenario::load("lab").unwrap(),
-            tasks: Vec::new(),
-            next_id: 1,
-            submissions: Vec::new(),
-            cancellations: Vec::new(),
-            events: Vec::new(),
-            requests: 0,
-        }
+        TaskApi::new(&Scenario::load("lab").unwrap())
     }
 
     #[test]
