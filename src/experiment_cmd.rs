@@ -20,7 +20,8 @@ pub struct CompareArgs {
     /// Number of sampled worlds.
     #[arg(long, default_value_t = 500)]
     samples: usize,
-    /// Methods (comma-separated): Ours, NU, NTP, MILP, BnB, Ours-G, Ours-P10, CS.
+    /// Methods (comma-separated): Ours, NU, NTP, MILP, BnB, Ours-G, Ours-P10, CS. A build
+    /// without `--features milp` skips MILP (an error when it is the only method).
     #[arg(
         long,
         value_delimiter = ',',
@@ -91,13 +92,24 @@ fn bar(len: u64, hidden: bool) -> Result<ProgressBar> {
 /// Runs `umbrella compare`.
 pub fn compare(args: CompareArgs) -> Result<()> {
     let scenario = Scenario::load(&args.scene)?;
-    let methods = args
+    let requested = args
         .methods
         .iter()
         .map(|m| Method::parse(m).ok_or_else(|| anyhow!("--methods: unknown method `{m}` (known: Ours, NU, NTP, MILP, BnB, Ours-G, Ours-P10, CS)")))
         .collect::<Result<Vec<_>>>()?;
     if args.samples == 0 {
         bail!("--samples must be at least 1");
+    }
+    // Methods this build lacks (MILP without `--features milp`) are left out with a note, unless
+    // nothing else was asked for.
+    let (methods, skipped) = experiments::available_methods(&requested);
+    if methods.is_empty()
+        && let Some(first) = skipped.first()
+    {
+        bail!("--methods {}: {}", first.name, first.reason);
+    }
+    for s in &skipped {
+        eprintln!("compare: skipping {}: {}", s.name, s.reason);
     }
     let mode = if args.mode == "online" {
         Mode::Online
@@ -140,7 +152,7 @@ pub fn compare(args: CompareArgs) -> Result<()> {
         println!(
             "{}",
             serde_json::to_string_pretty(
-                &serde_json::json!({ "scene": scenario.name, "mode": args.mode, "samples": args.samples, "methods": rows })
+                &serde_json::json!({ "scene": scenario.name, "mode": args.mode, "samples": args.samples, "methods": rows, "skipped": skipped })
             )?
         );
         return Ok(());

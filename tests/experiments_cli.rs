@@ -100,6 +100,88 @@ fn unknown_methods_are_rejected() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("unknown method `Magic`"));
 }
 
+/// The smallest `compare` on the lab scene, with the default methods unless `methods` is given.
+fn tiny_compare(methods: Option<&str>) -> std::process::Output {
+    let mut args = vec![
+        "compare",
+        "--scene",
+        "lab",
+        "--samples",
+        "2",
+        "--iterations",
+        "5",
+        "--budget",
+        "0.2",
+        "--json",
+    ];
+    if let Some(m) = methods {
+        args.extend(["--methods", m]);
+    }
+    umbrella(&args)
+}
+
+/// Whatever features the binary was built with, the default `compare` runs: without `milp` it
+/// leaves MILP out and says why (stderr and the JSON's `skipped`), with `milp` MILP runs.
+#[test]
+fn compare_runs_without_milp_and_says_how_to_build_it() {
+    let o = tiny_compare(None);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{err}");
+    let v: Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let names: Vec<&str> = v["methods"]
+        .as_array()
+        .expect("methods")
+        .iter()
+        .map(|m| m["name"].as_str().expect("name"))
+        .collect();
+    let skipped = v["skipped"].as_array().expect("skipped is always present");
+    let milp_ran = names.contains(&"MILP");
+    // The integration tests are built with the package's features, like the binary.
+    assert_eq!(milp_ran, cfg!(feature = "milp"), "{names:?} {skipped:?}");
+    // t0 mode: every default method but the online-only Ours-P10 and CS.
+    let others = ["Ours", "NU", "NTP", "BnB", "Ours-G"];
+    if milp_ran {
+        assert!(skipped.is_empty(), "{skipped:?}");
+        assert_eq!(names, ["Ours", "NU", "NTP", "MILP", "BnB", "Ours-G"]);
+    } else {
+        assert_eq!(names, others);
+        assert_eq!(skipped.len(), 1, "{skipped:?}");
+        assert_eq!(skipped[0]["name"], "MILP");
+        let reason = skipped[0]["reason"].as_str().expect("reason");
+        for needle in ["--features milp", "cmake", "libclang-dev"] {
+            assert!(reason.contains(needle), "{reason}");
+        }
+        assert!(
+            err.contains("skipping MILP") && err.contains(reason),
+            "{err}"
+        );
+    }
+    for m in v["methods"].as_array().expect("methods") {
+        assert_eq!(m["completed"], 2, "{m}");
+    }
+}
+
+/// Asking for MILP alone is an error in a build without it (with how to build it), and runs it
+/// in a build with it.
+#[test]
+fn compare_of_only_milp_needs_the_milp_feature() {
+    let o = tiny_compare(Some("MILP"));
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    if cfg!(feature = "milp") {
+        assert!(o.status.success(), "{err}");
+        let v: Value = serde_json::from_slice(&o.stdout).expect("JSON");
+        assert_eq!(v["methods"][0]["name"], "MILP", "{v}");
+        assert_eq!(v["skipped"], serde_json::json!([]));
+    } else {
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("MILP") && err.contains("--features milp") && err.contains("cmake"),
+            "{err}"
+        );
+        assert!(o.stdout.is_empty(), "no table without a method");
+    }
+}
+
 #[test]
 fn convergence_writes_svg_and_csv() {
     let dir = tempfile::tempdir().expect("tempdir");

@@ -1,8 +1,8 @@
 //! The `umbrella` binary with the wgpu backend: an online run on scene-1, the rollout
 //! benchmark's JSON, the environment override and the CPU fallback without an adapter.
 //!
-//! Needs a GPU adapter (Mesa lavapipe is enough) for the first two tests: they fail when `CI`
-//! is set and print "skipped: …" otherwise.
+//! Needs a GPU adapter (Mesa lavapipe is enough) for the first two tests: they fail under CI
+//! and print "skipped: …" otherwise (`test_support::require_peer`).
 
 use std::process::{Command, Output};
 
@@ -21,17 +21,16 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// Whether a GPU adapter exists; panics in CI when it does not.
+/// Whether a GPU adapter exists; fails the test under CI when it does not.
 fn have_gpu() -> bool {
     match gpu_adapter() {
         Ok(()) => true,
-        Err(e) => {
-            if std::env::var_os("CI").is_some() {
-                panic!("CI needs a GPU adapter (mesa-vulkan-drivers) for the GPU CLI tests: {e}");
-            }
-            eprintln!("skipped: {e}");
-            false
-        }
+        Err(e) => test_support::require_peer(
+            None::<()>,
+            &format!("a GPU adapter for wgpu ({e})"),
+            test_support::install::GPU,
+        )
+        .is_some(),
     }
 }
 

@@ -15,7 +15,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{Peer, missing, multicast_ok, python, python_types, udpm_url, unique_port};
+use common::{INSTALL_LCM_LOGGER, Peer, multicast_ok, python, python_types, udpm_url, unique_port};
 use serde_json::{Value, json};
 
 const T0: i64 = 1_700_000_000_000_000;
@@ -56,7 +56,7 @@ fn logger() -> Option<String> {
             return Some(cand.to_string());
         }
     }
-    missing("official lcm-logger (Debian liblcm-bin)")
+    test_support::require_peer(None, "official lcm-logger", INSTALL_LCM_LOGGER)
 }
 
 fn wait_exit(child: &mut std::process::Child, limit: Duration, what: &str) {

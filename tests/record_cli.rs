@@ -3,8 +3,8 @@
 //! `umbrella replay` reproduces the run (and exits non-zero on a tampered copy);
 //! `umbrella report` regenerates the outputs; damaged input gives a clear error.
 //!
-//! The Python peer (`mcap`, from scripts/install-test-deps.sh) is required under `CI`; without
-//! it the Python checks print "skipped: …" elsewhere.
+//! The Python peer (`mcap`, from scripts/install-test-deps.sh) is required under CI; without
+//! it the Python checks print "skipped: …" elsewhere (`test_support::require_peer`).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -56,14 +56,11 @@ fn python_mcap() -> Option<PathBuf> {
         .args(["-c", "import mcap.reader, mcap.writer"])
         .output()
         .is_ok_and(|o| o.status.success());
-    if found {
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py"))
-    } else if std::env::var_os("CI").is_some() {
-        panic!("Python `mcap` is missing (scripts/install-test-deps.sh installs it)");
-    } else {
-        eprintln!("skipped: Python `mcap` not installed (run scripts/install-test-deps.sh)");
-        None
-    }
+    test_support::require_peer(
+        found.then(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py")),
+        "python3 with the PyPI `mcap` package",
+        "pip install mcap (scripts/install-test-deps.sh)",
+    )
 }
 
 fn python(script: &Path, args: &[&Path]) -> Output {

@@ -21,19 +21,6 @@ use serde_json::{Value as Json, json};
 
 const PY: &str = "/usr/bin/python3";
 
-fn ci() -> bool {
-    std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "0" && v != "false")
-}
-
-fn missing(what: &str) -> bool {
-    if ci() {
-        panic!("required peer missing (CI is set): {what}");
-    }
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr(), "skipped: {what}");
-    false
-}
-
 fn peers_present() -> bool {
     let ok = |c: &mut Command| {
         c.stdout(Stdio::null())
@@ -43,9 +30,11 @@ fn peers_present() -> bool {
     };
     for tool in ["rosmaster", "rostopic", "rosbag"] {
         if !Path::new("/usr/bin").join(tool).exists() {
-            return missing(&format!(
-                "Debian {tool} (apt-get install ros-core python3-rosbag)"
-            ));
+            test_support::missing_peer(
+                &format!("Debian {tool}"),
+                "apt-get install ros-core python3-rosbag",
+            );
+            return false;
         }
     }
     if !ok(Command::new(PY).args([
@@ -53,10 +42,12 @@ fn peers_present() -> bool {
         "import rospy, rostopic, genpy, geometry_msgs.msg, nav_msgs.msg, \
          diagnostic_msgs.msg, visualization_msgs.msg",
     ])) {
-        return missing(
+        test_support::missing_peer(
             "rospy/rostopic/genpy and geometry, nav, diagnostic, visualization msgs for \
-             /usr/bin/python3 (scripts/install-test-deps.sh)",
+             /usr/bin/python3",
+            "bash scripts/install-test-deps.sh",
         );
+        return false;
     }
     true
 }

@@ -1,8 +1,8 @@
 //! The wgpu backend against the CPU reference on randomized problems.
 //!
 //! Needs a Vulkan (or Metal/DX12) adapter; on Debian, Mesa lavapipe (`mesa-vulkan-drivers`,
-//! installed by `scripts/install-test-deps.sh`) is enough. Without one these tests fail when
-//! the environment variable `CI` is set and print "skipped: …" otherwise.
+//! installed by `scripts/install-test-deps.sh`) is enough. Without one these tests fail under
+//! CI and print "skipped: …" otherwise (`test_support::require_peer`).
 //!
 //! Tolerance: completed assignments must be identical; CVaR, mean and nominal makespans must
 //! agree within 1e-4 relative (on lavapipe they are bit-identical, which the tests report).
@@ -22,15 +22,7 @@ fn gpu() -> Option<&'static WgpuBackend> {
     static GPU: OnceLock<Option<WgpuBackend>> = OnceLock::new();
     GPU.get_or_init(|| match WgpuBackend::new() {
         Ok(g) => Some(g),
-        Err(e) => {
-            if std::env::var_os("CI").is_some() {
-                panic!(
-                    "CI needs a GPU adapter for the wgpu tests (install mesa-vulkan-drivers): {e}"
-                );
-            }
-            eprintln!("skipped: {e}");
-            None
-        }
+        Err(e) => missing_gpu(&e),
     })
     .as_ref()
 }
@@ -39,14 +31,17 @@ fn gpu() -> Option<&'static WgpuBackend> {
 fn gpu_with(options: WgpuOptions) -> Option<WgpuBackend> {
     match WgpuBackend::with_options(options) {
         Ok(g) => Some(g),
-        Err(e) => {
-            if std::env::var_os("CI").is_some() {
-                panic!("CI needs a GPU adapter for the wgpu tests: {e}");
-            }
-            eprintln!("skipped: {e}");
-            None
-        }
+        Err(e) => missing_gpu(&e),
     }
+}
+
+/// Reports the missing adapter (fails under CI, else prints "skipped: ...").
+fn missing_gpu<T>(e: &dyn std::fmt::Display) -> Option<T> {
+    test_support::require_peer(
+        None,
+        &format!("a GPU adapter for wgpu ({e})"),
+        test_support::install::GPU,
+    )
 }
 
 fn close(a: f32, b: f32) -> bool {

@@ -73,7 +73,7 @@ fn fingerprints_match_official_lcm_gen() {
     let Some(py) = python() else { return };
     let gens = lcm_gens();
     if gens.is_empty() {
-        missing::<()>("official lcm-gen (Debian liblcm-bin or PyPI lcm)");
+        test_support::missing_peer("official lcm-gen", INSTALL_LCM_GEN);
         return;
     }
     for lcmgen in gens {
@@ -420,7 +420,7 @@ fn logger_binary() -> Option<String> {
             return Some(cand.to_string());
         }
     }
-    missing("official lcm-logger (Debian liblcm-bin)")
+    test_support::require_peer(None, "official lcm-logger", INSTALL_LCM_LOGGER)
 }
 
 /// Read a log that may still be growing: complete events, and whether the

@@ -95,6 +95,35 @@ pub struct CompareOptions {
     pub run: RunOptions,
 }
 
+/// A requested method this build cannot run, left out of a comparison.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct SkippedMethod {
+    /// Method name.
+    pub name: String,
+    /// Why it is missing and how to build it in.
+    pub reason: String,
+}
+
+/// Splits `methods` into those this build runs (in order) and those it cannot (see
+/// [`Method::unavailable`]), each named once.
+pub fn available_methods(methods: &[Method]) -> (Vec<Method>, Vec<SkippedMethod>) {
+    let mut run = Vec::new();
+    let mut skipped: Vec<SkippedMethod> = Vec::new();
+    for &m in methods {
+        match m.unavailable() {
+            None => run.push(m),
+            Some(reason) if !skipped.iter().any(|s| s.name == m.name()) => {
+                skipped.push(SkippedMethod {
+                    name: m.name().to_string(),
+                    reason: reason.to_string(),
+                });
+            }
+            Some(_) => {}
+        }
+    }
+    (run, skipped)
+}
+
 /// How a method predicts: a shipped predictor (with its stored calibration) or a plain one.
 pub enum PredictorSetup {
     /// A shipped/selected predictor.
@@ -548,5 +577,26 @@ mod tests {
         assert_eq!(convergence_time(&h, 0.005), s(2));
         assert_eq!(convergence_time(&h, 0.0), s(4));
         assert_eq!(convergence_time(&[], 0.005), Duration::ZERO);
+    }
+
+    #[test]
+    fn only_milp_can_be_unavailable_and_only_without_the_feature() {
+        let asked = [Method::Ours, Method::Milp, Method::Bnb, Method::Milp];
+        let (run, skipped) = available_methods(&asked);
+        if cfg!(feature = "milp") {
+            assert_eq!(run, asked);
+            assert!(skipped.is_empty());
+        } else {
+            assert_eq!(run, [Method::Ours, Method::Bnb]);
+            assert_eq!(skipped.len(), 1, "MILP is named once: {skipped:?}");
+            assert_eq!(skipped[0].name, "MILP");
+            assert!(skipped[0].reason.contains("--features milp"), "{skipped:?}");
+        }
+        for m in Method::ALL {
+            assert_eq!(
+                m.unavailable().is_some(),
+                m == Method::Milp && !cfg!(feature = "milp")
+            );
+        }
     }
 }

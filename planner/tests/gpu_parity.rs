@@ -6,8 +6,8 @@
 //! lavapipe, which the test reports). A whole CP-MCTS search (leaf-batched) must also give the
 //! same plan on both backends.
 //!
-//! Needs a GPU adapter (Mesa lavapipe is enough): fails when `CI` is set, else prints
-//! "skipped: …".
+//! Needs a GPU adapter (Mesa lavapipe is enough): fails under CI, else prints "skipped: …"
+//! (`test_support::require_peer`).
 
 use std::time::Duration;
 
@@ -23,13 +23,11 @@ const TOLERANCE: f32 = 1e-4;
 fn gpu() -> Option<WgpuBackend> {
     match WgpuBackend::new() {
         Ok(g) => Some(g),
-        Err(e) => {
-            if std::env::var_os("CI").is_some() {
-                panic!("CI needs a GPU adapter for the parity suite (mesa-vulkan-drivers): {e}");
-            }
-            eprintln!("skipped: {e}");
-            None
-        }
+        Err(e) => test_support::require_peer(
+            None,
+            &format!("a GPU adapter for wgpu ({e})"),
+            test_support::install::GPU,
+        ),
     }
 }
 

@@ -514,8 +514,10 @@ fn lbt_negation(f: &Formula, props: &[String]) -> Gba {
 /// automaton for the negation.
 #[test]
 fn automaton_matches_lbt() {
-    if !lbt_available() {
-        println!("lbt not installed: skipping the lbt cross-check");
+    let lbt = lbt_available().then_some(());
+    if test_support::require_peer(lbt, "lbt (LTL to Büchi translator)", "apt-get install lbt")
+        .is_none()
+    {
         return;
     }
     let mut formulas: Vec<Formula> = [

@@ -40,11 +40,10 @@ fn node(
 
 #[test]
 fn mapping_velocity_staleness_and_goals_on_a_live_graph() {
-    if !Path::new("/usr/bin/rosmaster").exists() {
-        if std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "0" && v != "false") {
-            panic!("required peer missing (CI is set): Debian rosmaster (ros-core)");
-        }
-        eprintln!("skipped: Debian rosmaster (apt-get install ros-core)");
+    let rosmaster = Path::new("/usr/bin/rosmaster").exists().then_some(());
+    if test_support::require_peer(rosmaster, "Debian rosmaster", "apt-get install ros-core")
+        .is_none()
+    {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

@@ -14,21 +14,14 @@ use ros1_bridge::msgs::std_msgs_extra::StringMsg;
 use ros1_bridge::node::xmlrpc::Value;
 use ros1_bridge::node::{NodeConfig, Ros1Node, call};
 
-fn ci() -> bool {
-    std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "0" && v != "false")
-}
-
 fn peers() -> bool {
-    for tool in ["rosmaster", "rostopic", "rosparam"] {
-        if !Path::new("/usr/bin").join(tool).exists() {
-            if ci() {
-                panic!("required peer missing (CI is set): Debian {tool} (ros-core)");
-            }
-            eprintln!("skipped: Debian {tool} (apt-get install ros-core)");
-            return false;
-        }
-    }
-    true
+    ["rosmaster", "rostopic", "rosparam"]
+        .into_iter()
+        .all(|tool| {
+            let found = Path::new("/usr/bin").join(tool).exists().then_some(());
+            test_support::require_peer(found, &format!("Debian {tool}"), "apt-get install ros-core")
+                .is_some()
+        })
 }
 
 struct Killed(Child);

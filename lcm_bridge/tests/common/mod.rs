@@ -1,8 +1,8 @@
 //! Helpers for tests that run the official LCM peers.
 //!
 //! A missing peer (python `lcm`, `lcm-gen`, `lcm-logger`) or a machine
-//! without a multicast route fails the test when `CI` is set, and otherwise
-//! prints `skipped: ...` and lets the test return early.
+//! without a multicast route fails the test under CI, and otherwise prints
+//! `skipped: ...` and lets the test return early (`test_support::require_peer`).
 
 #![allow(dead_code)]
 
@@ -13,24 +13,17 @@ use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
 use std::sync::mpsc::{self, Receiver};
 use std::time::{Duration, Instant};
+use test_support::require_peer;
 
 /// Python packages generated from `lcm/`.
 pub const PACKAGES: &[&str] = &["umbrella", "optitrack", "umbrella_test"];
 
-pub fn ci() -> bool {
-    std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "0" && v != "false")
-}
+/// How to install the official lcm-gen.
+pub const INSTALL_LCM_GEN: &str =
+    "apt-get install liblcm-bin, or pip install lcm (scripts/install-test-deps.sh)";
 
-/// Fail under CI, else report a skip. Returns `None` so callers can `?`-like return.
-pub fn missing<T>(what: &str) -> Option<T> {
-    if ci() {
-        panic!("required peer missing (CI is set): {what}");
-    }
-    // Written to the stderr handle rather than with eprintln!, so the libtest
-    // output capture does not hide it.
-    let _ = writeln!(std::io::stderr(), "skipped: {what}");
-    None
-}
+/// How to install the official lcm-logger.
+pub const INSTALL_LCM_LOGGER: &str = "apt-get install liblcm-bin (scripts/install-test-deps.sh)";
 
 /// The lcm_bridge crate's directory (this module is also used by the workspace root's tests,
 /// through `#[path]`).
@@ -79,10 +72,11 @@ pub fn python() -> Option<&'static str> {
             .find(|p| works(Command::new(p).args(["-c", "import lcm"])))
             .map(str::to_string)
     });
-    match p {
-        Some(p) => Some(p.as_str()),
-        None => missing("python3 with the PyPI `lcm` package (pip install lcm)"),
-    }
+    require_peer(
+        p.as_deref(),
+        "python3 with the PyPI `lcm` package",
+        "pip install lcm (scripts/install-test-deps.sh)",
+    )
 }
 
 /// Every distinct official lcm-gen found (by version, newest first): the one
@@ -137,10 +131,11 @@ pub fn python_types() -> Option<&'static Path> {
         let generator = gens.first()?;
         Some(generate_python(generator))
     });
-    match d {
-        Some(d) => Some(d.path()),
-        None => missing("official lcm-gen (Debian liblcm-bin or PyPI lcm)"),
-    }
+    require_peer(
+        d.as_ref().map(tempfile::TempDir::path),
+        "official lcm-gen",
+        INSTALL_LCM_GEN,
+    )
 }
 
 pub fn peer_script() -> PathBuf {
@@ -312,9 +307,11 @@ pub fn multicast_ok(url: &str) -> Option<()> {
         Ok(false) => "multicast loopback delivered nothing in 2 s".to_string(),
         Err(e) => e,
     };
-    missing(&format!(
-        "UDP multicast does not work on this machine ({why}); add a route, e.g. `ip route add 224.0.0.0/4 dev lo`"
-    ))
+    require_peer(
+        None,
+        &format!("working UDP multicast loopback ({why})"),
+        "add a route, e.g. `ip route add 224.0.0.0/4 dev lo`",
+    )
 }
 
 pub fn hex(b: &[u8]) -> String {

@@ -21,6 +21,13 @@ use gpu_rollouts::{Assignment, Backend, PlanRequest, Problem};
 
 use crate::mcts::{self, MctsParams, SearchError, SearchResult};
 
+/// Whether this build has the MILP baseline (cargo feature `milp`).
+pub const MILP_AVAILABLE: bool = cfg!(feature = "milp");
+
+/// Why a build without the `milp` feature has no MILP baseline, and how to get one.
+pub const MILP_UNAVAILABLE: &str = "the MILP baseline needs HiGHS: build with `--features milp` \
+     (needs cmake and libclang-dev)";
+
 /// Which assignment search a planner runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -60,10 +67,7 @@ fn milp_search(
 
 #[cfg(not(feature = "milp"))]
 fn milp_search(_: &Problem, _: &dyn Backend, _: &MctsParams) -> Result<SearchResult, SearchError> {
-    Err(SearchError::Unavailable(
-        "the MILP baseline needs HiGHS: build with `--features milp` (needs cmake and libclang)"
-            .into(),
-    ))
+    Err(SearchError::Unavailable(MILP_UNAVAILABLE.into()))
 }
 
 /// Scores a complete assignment with the backend (its CVaR and mean over the problem's samples).
@@ -148,6 +152,11 @@ impl Method {
     /// Whether the method sees targets frozen at their last observed position.
     pub fn static_targets(self) -> bool {
         matches!(self, Method::Ntp | Method::Milp | Method::Bnb)
+    }
+
+    /// Why this build cannot run the method (`None`: it can); only MILP can be missing.
+    pub fn unavailable(self) -> Option<&'static str> {
+        (self == Method::Milp && !MILP_AVAILABLE).then_some(MILP_UNAVAILABLE)
     }
 
     /// Whether the method is only meaningful online (periodic replanning, clairvoyance).

@@ -20,24 +20,15 @@ use ros1_bridge::msgs::umbrella_msgs::Dispatch;
 use ros1_bridge::{BagWriter, RosMessage, RosTime};
 use serde_json::{Value, json};
 
-/// Whether the environment says we run under CI (then missing peers are failures).
-pub fn in_ci() -> bool {
-    matches!(std::env::var("CI"), Ok(v) if !v.is_empty() && v != "0" && v != "false")
-}
+/// How to install every ROS 1 peer of these tests.
+pub const INSTALL_ROS1_PEERS: &str =
+    "bash ros1_bridge/scripts/install-test-peers.sh (or scripts/install-test-deps.sh)";
 
-/// Return `peer`, or report it missing: panic under CI, print "skipped: ..." otherwise.
+/// Returns `peer`, or reports it missing (`test_support::require_peer`: fails under CI, prints
+/// "skipped: ..." otherwise) with the ROS 1 install instructions.
+#[track_caller]
 pub fn require<T>(peer: Option<T>, what: &str) -> Option<T> {
-    if peer.is_none() {
-        if in_ci() {
-            panic!(
-                "{what} is required when CI is set (install: bash ros1_bridge/scripts/install-test-peers.sh)"
-            );
-        }
-        eprintln!(
-            "skipped: {what} is not available (run ros1_bridge/scripts/install-test-peers.sh)"
-        );
-    }
-    peer
+    test_support::require_peer(peer, what, INSTALL_ROS1_PEERS)
 }
 
 /// The `ros1_bridge` crate directory, from its own manifest or the workspace root's.
