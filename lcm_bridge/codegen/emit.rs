@@ -274,7 +274,7 @@ fn emit_struct(out: &mut String, schema: &Schema, s: &Struct, ind: &str) {
     emit_doc(
         out,
         &i2,
-        "Encode fingerprint + body.\n\n# Panics\n\nWhen a variable-length array's length differs from its size member, or a\nstring is longer than `i32::MAX - 1` bytes; [`Self::try_encode`] reports these instead.",
+        "Encode fingerprint + body. Size members are written from the lengths of the\narrays they size, whatever the fields hold.\n\n# Panics\n\nWhen arrays sized by one member have different lengths, an array is longer than\nits size member's type counts, or a string is longer than `i32::MAX - 1` bytes;\n[`Self::try_encode`] reports these instead.",
     );
     let _ = writeln!(out, "{i2}pub fn encode(&self) -> Vec<u8> {{");
     let _ = writeln!(out, "{i3}crate::codec::LcmMessage::encode(self)");
@@ -282,7 +282,7 @@ fn emit_struct(out: &mut String, schema: &Schema, s: &Struct, ind: &str) {
     emit_doc(
         out,
         &i2,
-        "Encode fingerprint + body, reporting inconsistent array sizes.",
+        "Encode fingerprint + body, reporting values no LCM message can represent\n(arrays sized by one member with different lengths, overlong arrays or strings).",
     );
     let _ = writeln!(
         out,
@@ -335,9 +335,16 @@ fn emit_struct(out: &mut String, schema: &Schema, s: &Struct, ind: &str) {
         out,
         "{i2}fn encode_body(&self, {wname}: &mut Vec<u8>) -> Result<(), crate::codec::EncodeError> {{"
     );
+    let counts = size_members(s);
+    emit_sizes(out, s, &counts, &i3);
     for m in &s.members {
         let label = field_label(s, m);
         let f = rust_field(&m.name);
+        if counts.contains(m.name.as_str()) {
+            // A size member: the length of the arrays it sizes (see emit_sizes).
+            let _ = writeln!(out, "{i3}w.extend_from_slice(&s_{}.to_be_bytes());", m.name);
+            continue;
+        }
         let mut code = String::new();
         encode_member(
             &mut code,
@@ -374,15 +381,6 @@ fn emit_struct(out: &mut String, schema: &Schema, s: &Struct, ind: &str) {
     let _ = writeln!(out, "{ind}}}\n");
 
     // Sample.
-    let counts: HashSet<&str> = s
-        .members
-        .iter()
-        .flat_map(|m| m.dims.iter())
-        .filter_map(|d| match d {
-            Dim::Var(v) => Some(v.as_str()),
-            Dim::Const { .. } => None,
-        })
-        .collect();
     let rng = if s.members.is_empty() { "_rng" } else { "rng" };
     let _ = writeln!(out, "{ind}impl crate::codec::Sample for {rname} {{");
     let _ = writeln!(
@@ -410,6 +408,77 @@ fn emit_struct(out: &mut String, schema: &Schema, s: &Struct, ind: &str) {
     let _ = writeln!(out, "{i3}}}");
     let _ = writeln!(out, "{i2}}}");
     let _ = writeln!(out, "{ind}}}\n");
+}
+
+/// Names of the members that size a variable-length array.
+fn size_members(s: &Struct) -> HashSet<&str> {
+    s.members
+        .iter()
+        .flat_map(|m| m.dims.iter())
+        .filter_map(|d| match d {
+            Dim::Var(v) => Some(v.as_str()),
+            Dim::Const { .. } => None,
+        })
+        .collect()
+}
+
+/// Emit, at the top of `encode_body`, the value written for each size member
+/// `n` as `s_n`: the length of every array (or row, for an inner dimension)
+/// it sizes, which must agree, so a size field set by hand can never
+/// disagree with what is sent. When no array constrains it (the inner size
+/// of an empty outer array) the field's own value is written, as lcm-gen's
+/// coders do.
+fn emit_sizes(out: &mut String, s: &Struct, counts: &HashSet<&str>, ind: &str) {
+    for n in s
+        .members
+        .iter()
+        .filter(|m| counts.contains(m.name.as_str()))
+    {
+        let member_label = field_label(s, n);
+        let _ = writeln!(
+            out,
+            "{ind}let mut z_{} = crate::codec::SizeOf::new(\"{member_label}\");",
+            n.name
+        );
+        for m in &s.members {
+            let label = field_label(s, m);
+            for (k, d) in m.dims.iter().enumerate() {
+                if !matches!(d, Dim::Var(v) if *v == n.name) {
+                    continue;
+                }
+                // Rows at depth k: k nested loops over the outer dimensions.
+                let mut expr = format!("self.{}", rust_field(&m.name));
+                let mut code = String::new();
+                let mut indent = ind.to_string();
+                for level in 0..k {
+                    let _ = writeln!(code, "{indent}for v{level} in {expr}.iter() {{");
+                    expr = format!("v{level}");
+                    indent.push_str("    ");
+                }
+                let _ = writeln!(
+                    code,
+                    "{indent}z_{}.observe(\"{label}\", {expr}.len())?;",
+                    n.name
+                );
+                for _ in 0..k {
+                    indent.truncate(indent.len() - 4);
+                    let _ = writeln!(code, "{indent}}}");
+                }
+                out.push_str(&code);
+            }
+        }
+        let (ty, lcm_ty) = match &n.ty {
+            MemberType::Primitive(p) => (prim_rust(p), p.as_str()),
+            MemberType::Struct(_) => ("i64", "int64_t"),
+        };
+        let _ = writeln!(
+            out,
+            "{ind}let s_{}: {ty} = z_{}.value(self.{}, \"{lcm_ty}\")?;",
+            n.name,
+            n.name,
+            rust_field(&n.name)
+        );
+    }
 }
 
 fn default_expr(ty: &MemberType, dims: &[Dim]) -> String {
@@ -454,7 +523,7 @@ fn encode_member(
     label: &str,
     ind: &str,
 ) {
-    let Some(d) = dims.first() else {
+    if dims.is_empty() {
         let line = match &m.ty {
             MemberType::Primitive(p) => match p.as_str() {
                 "byte" => format!("w.push({}{expr});", if is_ref { "*" } else { "" }),
@@ -472,14 +541,9 @@ fn encode_member(
         };
         let _ = writeln!(out, "{ind}{line}");
         return;
-    };
-    if let Dim::Var(n) = d {
-        let nf = rust_field(n);
-        let _ = writeln!(
-            out,
-            "{ind}crate::codec::check_len(\"{label}\", {expr}.len(), self.{nf} as i64)?;"
-        );
     }
+    // Variable dimensions need no check: their size members were written
+    // from these lengths (emit_sizes).
     let is_bytes = matches!(&m.ty, MemberType::Primitive(p) if p == "byte");
     if is_bytes && dims.len() == 1 {
         let _ = writeln!(out, "{ind}w.extend_from_slice(&{expr}[..]);");
@@ -565,6 +629,21 @@ mod tests {
         let code = emit_rust(&s).unwrap();
         assert!(code.contains("pub m: Vec<[f32; 3]>,"), "{code}");
         assert!(code.contains("pub s: [Vec<String>; 2],"), "{code}");
+        // The size member is written from the arrays it sizes (both of them,
+        // the inner rows of `s` included), never from the field.
+        assert!(
+            code.contains("w.extend_from_slice(&s_n.to_be_bytes());"),
+            "{code}"
+        );
+        assert!(!code.contains("self.n.to_be_bytes()"), "{code}");
+        assert!(
+            code.contains("z_n.observe(\"p.a_t.m\", self.m.len())?;"),
+            "{code}"
+        );
+        assert!(
+            code.contains("z_n.observe(\"p.a_t.s\", v0.len())?;"),
+            "{code}"
+        );
         let clash = Schema::new(
             super::super::parse_file(
                 "package p; struct a_t { int8_t x; } struct a { int8_t y; }",

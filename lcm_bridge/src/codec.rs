@@ -146,17 +146,42 @@ pub enum DecodeError {
 }
 
 /// Why a value could not be encoded (the value is inconsistent, never I/O).
+///
+/// Size members are not a source of errors: the encoder writes each one from
+/// the length of the array it sizes, whatever the struct's field holds. What
+/// remains are values no LCM message can represent.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum EncodeError {
-    /// A variable-length array's length differs from its size member.
-    #[error("{field}: array has {len} elements but its size member says {size_member}")]
-    ArrayLength {
-        /// `package.type.member`.
+    /// Two arrays (or two rows of one array) sized by the same member have
+    /// different lengths, so no single value of the member fits both.
+    #[error(
+        "{size_member} sizes arrays of different lengths: {first_field} has {first_len}, {field} has {len}"
+    )]
+    SizeConflict {
+        /// `package.type.member` of the size member.
+        size_member: &'static str,
+        /// The array seen first.
+        first_field: &'static str,
+        /// Its length.
+        first_len: usize,
+        /// The array that disagrees.
         field: &'static str,
-        /// Actual length.
+        /// Its length.
         len: usize,
-        /// Value of the size member.
-        size_member: i64,
+    },
+    /// An array is longer than its size member's integer type can count.
+    #[error(
+        "{field}: array of {len} elements is too long for its size member {size_member} ({size_type})"
+    )]
+    SizeOverflow {
+        /// `package.type.member` of the array.
+        field: &'static str,
+        /// Its length.
+        len: usize,
+        /// `package.type.member` of the size member.
+        size_member: &'static str,
+        /// The size member's LCM type (`int8_t`, …).
+        size_type: &'static str,
     },
     /// A string does not fit the 32-bit length prefix.
     #[error("{field}: string of {len} bytes is too long for LCM")]
@@ -185,7 +210,12 @@ pub trait LcmMessage: Sized {
     /// Read a body (no fingerprint) from `r`.
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError>;
 
-    /// Fingerprint + body, reporting inconsistent array sizes.
+    /// Fingerprint + body. Size members are written from the lengths of the
+    /// arrays they size (the struct's own value only when no array constrains
+    /// it, e.g. the inner size of an empty 2-D array), so for a consistent
+    /// value the bytes are lcm-gen's. Fails only for values no message can
+    /// represent: arrays sized by one member with different lengths, an array
+    /// longer than its size member's type counts, a string over 2 GiB.
     fn try_encode(&self) -> Result<Vec<u8>, EncodeError> {
         let mut w = Vec::with_capacity(8 + Self::MIN_BODY_SIZE);
         w.extend_from_slice(&Self::FINGERPRINT.to_be_bytes());
@@ -195,10 +225,15 @@ pub trait LcmMessage: Sized {
 
     /// Fingerprint + body.
     ///
+    /// A size member that disagrees with its array cannot make this fail: the
+    /// array's length is what is sent.
+    ///
     /// # Panics
     ///
-    /// When [`LcmMessage::try_encode`] fails: a variable-length array whose
-    /// length differs from its size member (a programming error, not input).
+    /// When [`LcmMessage::try_encode`] fails: arrays sized by one member with
+    /// different lengths, an array longer than its size member's integer type
+    /// counts, or a string of 2 GiB (a programming error, not input). Code
+    /// that builds such values from input should call `try_encode`.
     fn encode(&self) -> Vec<u8> {
         match self.try_encode() {
             Ok(v) => v,
@@ -446,16 +481,56 @@ pub fn put_string(w: &mut Vec<u8>, field: &'static str, s: &str) -> Result<(), E
     Ok(())
 }
 
-/// Check a variable-length array against its size member.
-pub fn check_len(field: &'static str, len: usize, size_member: i64) -> Result<(), EncodeError> {
-    if size_member < 0 || len as u64 != size_member as u64 {
-        return Err(EncodeError::ArrayLength {
-            field,
-            len,
-            size_member,
-        });
+/// The value of one size member while encoding: the length of the arrays it
+/// sizes, checked to agree (generated `encode_body`s use it; see
+/// [`LcmMessage::try_encode`]).
+#[derive(Debug, Clone)]
+pub struct SizeOf {
+    member: &'static str,
+    seen: Option<(&'static str, usize)>,
+}
+
+impl SizeOf {
+    /// No array seen yet for size member `member` (`package.type.member`).
+    pub fn new(member: &'static str) -> Self {
+        SizeOf { member, seen: None }
     }
-    Ok(())
+
+    /// One array (or row) of `len` elements sized by this member.
+    pub fn observe(&mut self, field: &'static str, len: usize) -> Result<(), EncodeError> {
+        match self.seen {
+            None => {
+                self.seen = Some((field, len));
+                Ok(())
+            }
+            Some((_, l)) if l == len => Ok(()),
+            Some((first_field, first_len)) => Err(EncodeError::SizeConflict {
+                size_member: self.member,
+                first_field,
+                first_len,
+                field,
+                len,
+            }),
+        }
+    }
+
+    /// The value to write: the observed length converted to the member's
+    /// type, or `unconstrained` (the struct's field) when no array was seen.
+    pub fn value<T: TryFrom<usize>>(
+        &self,
+        unconstrained: T,
+        size_type: &'static str,
+    ) -> Result<T, EncodeError> {
+        match self.seen {
+            None => Ok(unconstrained),
+            Some((field, len)) => T::try_from(len).map_err(|_| EncodeError::SizeOverflow {
+                field,
+                len,
+                size_member: self.member,
+                size_type,
+            }),
+        }
+    }
 }
 
 /// Deterministic pseudo-random source for [`Sample`] (SplitMix64).

@@ -73,3 +73,69 @@ pub fn log(data: &[u8]) {
         assert!(r.offset() <= data.len() as u64);
     }
 }
+
+/// Drive a [`Reassembler`](crate::fragments::Reassembler) with small limits through fragments
+/// described by `data`, 9 bytes each plus their payload: sender, sequence number, message size
+/// (u16), fragment count, index, offset (u16), payload length, milliseconds to advance the
+/// clock. Each is built into an `LC03` datagram and parsed first, as the receive path does.
+/// The reassembler's bounds must hold after every fragment, and a completed message must have
+/// the size its fragments declared.
+pub fn fragments(data: &[u8]) {
+    use crate::fragments::{FragmentOutcome, Reassembler, ReassemblyLimits};
+    use crate::packet::{Datagram, MAGIC_LONG, parse_datagram};
+    use std::time::{Duration, Instant};
+
+    let limits = ReassemblyLimits {
+        max_message_size: 3000,
+        max_pending_bytes: 5000,
+        max_pending: 3,
+        timeout: Duration::from_millis(40),
+    };
+    let mut r = Reassembler::new(limits);
+    let mut now = Instant::now();
+    let mut rest = data;
+    while rest.len() >= 9 {
+        let (h, tail) = rest.split_at(9);
+        let len = (h[8] as usize).min(tail.len());
+        let (payload, tail) = tail.split_at(len);
+        rest = tail;
+        let from = SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::new(10, 0, 0, h[0] % 3), 7667));
+        let seq = u32::from(h[1] % 4);
+        let msg_size = u32::from(u16::from_be_bytes([h[2], h[3]])) % 4000;
+        let count = u16::from(h[4] % 8) + 1;
+        let index = u16::from(h[5]) % (count + 1); // sometimes out of range
+        let offset = u32::from(u16::from_be_bytes([h[6], h[7]])) % 4000;
+        now += Duration::from_millis(u64::from(h[8] % 16));
+        let mut dg = Vec::with_capacity(20 + 4 + payload.len());
+        dg.extend_from_slice(&MAGIC_LONG.to_be_bytes());
+        dg.extend_from_slice(&seq.to_be_bytes());
+        dg.extend_from_slice(&msg_size.to_be_bytes());
+        dg.extend_from_slice(&offset.to_be_bytes());
+        dg.extend_from_slice(&index.to_be_bytes());
+        dg.extend_from_slice(&count.to_be_bytes());
+        if index == 0 {
+            dg.extend_from_slice(b"CH\0");
+        }
+        dg.extend_from_slice(payload);
+        let Ok(Datagram::Fragment(f)) = parse_datagram(&dg) else {
+            continue;
+        };
+        match r.push(from, &f, now) {
+            FragmentOutcome::Complete {
+                payload, seq: s, ..
+            } => {
+                assert_eq!(payload.len(), msg_size as usize);
+                assert!(payload.len() <= limits.max_message_size);
+                assert_eq!(s, seq);
+            }
+            FragmentOutcome::Pending
+            | FragmentOutcome::Duplicate
+            | FragmentOutcome::Oversized
+            | FragmentOutcome::Malformed => {}
+        }
+        assert!(r.pending() <= limits.max_pending, "{r:?}");
+        assert!(r.buffered_bytes() <= limits.max_pending_bytes, "{r:?}");
+    }
+    r.expire(now + Duration::from_secs(1));
+    assert_eq!((r.pending(), r.buffered_bytes()), (0, 0));
+}

@@ -1,7 +1,13 @@
-//! Property and fuzz tests: round trips of every generated type, and random
-//! or mutated inputs to the datagram parser, the reassembler, every decoder
-//! and the log reader, none of which may panic. About 150,000 cases in all;
-//! `lcm_bridge/fuzz/` runs the same entry points under libFuzzer for longer.
+//! Property and fuzz tests: round trips of every generated type, size members
+//! derived from their arrays on encoding, and random or mutated inputs to the
+//! datagram parser, the reassembler, every decoder and the log reader, none of
+//! which may panic.
+//!
+//! Each target runs a few thousand cases by default (seconds); `PROPTEST_CASES`
+//! sets the count of every target (the hand-rolled mutation loops scale with
+//! it too), for long runs: `PROPTEST_CASES=1000000 cargo test --workspace
+//! --features milp --test fuzz_props`. `lcm_bridge/fuzz/` runs the same
+//! entry points ([`lcm_bridge::fuzzing`]) under libFuzzer.
 
 use lcm_bridge::Lcm;
 use lcm_bridge::codec::{LcmMessage, Sample, SampleRng};
@@ -12,6 +18,25 @@ use lcm_bridge::types::{ALL_TYPES, optitrack, umbrella, umbrella_test};
 use proptest::prelude::*;
 use std::fmt::Debug;
 use std::net::SocketAddr;
+
+/// Cases per target: `PROPTEST_CASES` when set, else `default`.
+fn cases(default: u32) -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(default)
+}
+
+/// Cases of a hand-rolled loop whose default is `default`: scaled like [`cases`].
+fn loop_cases(default: usize) -> usize {
+    match std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.trim().parse::<usize>().ok())
+    {
+        Some(n) => n.max(1),
+        None => default,
+    }
+}
 
 /// Seeded mutations of a valid encoding: bit flips, byte overwrites,
 /// truncation, extension, and 1/2/4/8-byte windows set to boundary values
@@ -80,7 +105,7 @@ fn roundtrip<T: LcmMessage + Sample + PartialEq + Debug>(seed: u64) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 300, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(300), failure_persistence: None, ..ProptestConfig::default() })]
 
     /// encode → decode is the identity for every generated type.
     #[test]
@@ -106,7 +131,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 20_000, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(5_000), failure_persistence: None, ..ProptestConfig::default() })]
 
     /// Arbitrary bytes as a datagram never panic the receive path.
     #[test]
@@ -119,14 +144,217 @@ proptest! {
     fn random_bytes_never_panic_decoders(data in proptest::collection::vec(any::<u8>(), 0..120)) {
         fuzzing::decoders(&data);
     }
+
+    /// Arbitrary fragment sets keep the reassembler inside its limits.
+    #[test]
+    fn random_fragments_keep_reassembly_bounded(data in proptest::collection::vec(any::<u8>(), 0..600)) {
+        fuzzing::fragments(&data);
+    }
+
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(2_000), failure_persistence: None, ..ProptestConfig::default() })]
+
+    /// Arbitrary bytes as an event log never panic the reader.
+    #[test]
+    fn random_logs_never_panic_reader(data in proptest::collection::vec(any::<u8>(), 0..400)) {
+        fuzzing::log(&data);
+    }
+
+    /// A size member set by hand to anything is ignored: what is sent is
+    /// what the arrays hold, byte for byte what a consistent value encodes to.
+    #[test]
+    fn hand_set_sizes_are_derived_from_the_arrays(seed in any::<u64>(), junk in any::<[i32; 4]>()) {
+        hand_set_sizes(seed, junk);
+    }
+}
+
+fn hand_set_sizes(seed: u64, junk: [i32; 4]) {
+    let mut rng = SampleRng::with_max_count(seed, 4);
+    fn check<T: LcmMessage + Sample + Clone + PartialEq + Debug>(
+        rng: &mut SampleRng,
+        spoil: impl Fn(&mut T),
+    ) {
+        let good = T::sample(rng);
+        let mut bad = good.clone();
+        spoil(&mut bad);
+        let bytes = bad
+            .try_encode()
+            .expect("hand-set sizes never make encoding fail");
+        assert_eq!(bytes, good.encode(), "{}", T::LCM_NAME);
+        assert_eq!(bad.encode(), bytes);
+        assert_eq!(T::decode(&bytes).unwrap(), good, "{}", T::LCM_NAME);
+    }
+    let [a, b, c, d] = junk;
+    check::<umbrella::Dispatch>(&mut rng, |v| v.num_group = a);
+    check::<umbrella::PlanSummary>(&mut rng, |v| {
+        v.num_robots = a;
+        v.num_steps = b;
+    });
+    check::<umbrella::PlannerStatus>(&mut rng, |v| v.num_bodies = c);
+    check::<optitrack::OptitrackFrame>(&mut rng, |v| {
+        v.num_rigid_bodies = a;
+        v.num_skeletons = b;
+        v.num_other_markers = c;
+        v.num_marker_sets = d;
+        for r in &mut v.rigid_bodies {
+            r.num_markers = d.wrapping_add(1);
+        }
+    });
+    check::<umbrella_test::AllTypes>(&mut rng, |v| {
+        v.n = a;
+        v.m = b as i16;
+        v.k = c as i8;
+        v.tree.num_children = d as i8;
+    });
+}
+
+#[test]
+fn wrong_size_fields_encode_what_the_arrays_hold() {
+    // Before size members were derived, each of these panicked in encode().
+    let d = umbrella::Dispatch {
+        robot: "uav1".into(),
+        num_group: 5,
+        group: vec!["uav1".into(), "uav2".into()],
+        ..Default::default()
+    };
+    let back = umbrella::Dispatch::decode(&d.encode()).unwrap();
+    assert_eq!((back.num_group, back.group), (2, d.group.clone()));
+    let s = umbrella::PlannerStatus {
+        num_bodies: -1,
+        body_names: vec!["a".into()],
+        staleness_s: vec![0.5],
+        stale: vec![false],
+        ..Default::default()
+    };
+    assert_eq!(
+        umbrella::PlannerStatus::decode(&s.encode())
+            .unwrap()
+            .num_bodies,
+        1
+    );
+}
+
+#[test]
+fn unrepresentable_values_are_typed_errors() {
+    // Arrays sized by one member with different lengths: no size fits both.
+    let s = umbrella::PlannerStatus {
+        body_names: vec!["a".into(), "b".into()],
+        staleness_s: vec![0.5],
+        stale: vec![false, true],
+        ..Default::default()
+    };
+    let e = s.try_encode().unwrap_err();
+    assert!(
+        matches!(
+            e,
+            lcm_bridge::EncodeError::SizeConflict {
+                first_len: 2,
+                len: 1,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let text = e.to_string();
+    assert!(
+        text.contains("umbrella.planner_status_t.num_bodies")
+            && text.contains("body_names has 2")
+            && text.contains("staleness_s has 1"),
+        "{text}"
+    );
+    // Rows of a 2-D array that disagree.
+    let a = umbrella_test::AllTypes {
+        flags: vec![true, false],
+        many: vec![Default::default(), Default::default()],
+        names: vec![vec!["x".into()], vec![]],
+        grid: vec![[0; 3]],
+        cols: [vec![1.0], vec![2.0]],
+        ..Default::default()
+    };
+    let e = a.try_encode().unwrap_err();
+    assert!(e.to_string().contains("umbrella_test.all_types_t.m"), "{e}");
+    // More elements than the size member's type counts.
+    let n = umbrella_test::Node {
+        children: vec![umbrella_test::Node::default(); 200],
+        ..Default::default()
+    };
+    let e = n.try_encode().unwrap_err();
+    assert!(
+        matches!(
+            e,
+            lcm_bridge::EncodeError::SizeOverflow {
+                len: 200,
+                size_type: "int8_t",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let n = umbrella_test::Node {
+        children: vec![umbrella_test::Node::default(); 127],
+        ..Default::default()
+    };
+    assert_eq!(
+        umbrella_test::Node::decode(&n.encode())
+            .unwrap()
+            .num_children,
+        127
+    );
+}
+
+/// The cargo-fuzz crate needs nightly, so CI does not build it; this keeps it in
+/// step with the library: every target is listed in `fuzz/Cargo.toml` and calls
+/// one of the entry points below, which must keep the `fn(&[u8])` signature.
+#[test]
+fn fuzz_targets_match_the_entry_points() {
+    type EntryPoint = (&'static str, fn(&[u8]));
+    let entry_points: [EntryPoint; 4] = [
+        ("decoders", fuzzing::decoders),
+        ("datagrams", fuzzing::datagrams),
+        ("log", fuzzing::log),
+        ("fragments", fuzzing::fragments),
+    ];
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz");
+    let manifest = std::fs::read_to_string(dir.join("Cargo.toml")).unwrap();
+    let mut targets: Vec<String> = std::fs::read_dir(dir.join("fuzz_targets"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    targets.sort();
+    let mut names: Vec<&str> = entry_points.iter().map(|(n, _)| *n).collect();
+    names.sort();
+    assert_eq!(
+        targets,
+        names.iter().map(|n| format!("{n}.rs")).collect::<Vec<_>>()
+    );
+    for (name, f) in entry_points {
+        let src =
+            std::fs::read_to_string(dir.join("fuzz_targets").join(format!("{name}.rs"))).unwrap();
+        assert!(src.contains("#![no_main]"), "{name}");
+        assert!(
+            src.contains(&format!("lcm_bridge::fuzzing::{name}(data);"))
+                && src.contains("libfuzzer_sys::fuzz_target!(|data: &[u8]|"),
+            "fuzz/fuzz_targets/{name}.rs must call lcm_bridge::fuzzing::{name}(data)"
+        );
+        assert!(
+            manifest.contains(&format!(
+                "[[bin]]\nname = \"{name}\"\npath = \"fuzz_targets/{name}.rs\""
+            )),
+            "fuzz/Cargo.toml lacks the [[bin]] of {name}"
+        );
+        f(b"");
+        f(&[0xff; 64]);
+    }
 }
 
 #[test]
 fn mutated_encodings_never_panic_decoders() {
-    const CASES: usize = 60_000;
+    let cases = loop_cases(20_000);
     let mut rng = SampleRng::new(0xdec0de);
     let (mut ok, mut err) = (0usize, 0usize);
-    for i in 0..CASES {
+    for i in 0..cases {
         let t = &ALL_TYPES[i % ALL_TYPES.len()];
         let valid = (t.sample_encoded)(&mut rng);
         let bad = mutate(&mut rng, &valid);
@@ -146,23 +374,23 @@ fn mutated_encodings_never_panic_decoders() {
         let other = &ALL_TYPES[rng.below(ALL_TYPES.len() as u64) as usize];
         let _ = (other.decode_body)(&bad[bad.len().min(8)..]);
     }
-    assert_eq!(ok + err, CASES);
+    assert_eq!(ok + err, cases);
     assert!(
-        err > CASES / 4,
+        cases < 1000 || err > cases / 4,
         "mutations should mostly break messages ({ok} ok / {err} err)"
     );
 }
 
 #[test]
 fn mutated_datagrams_never_panic_transport() {
-    const CASES: usize = 30_000;
+    let cases = loop_cases(10_000);
     let mut rng = SampleRng::new(0xda7a);
     let mut lcm = Lcm::new("memq://").unwrap();
     lcm.subscribe("CHAN.*").unwrap();
     lcm.subscribe_msg::<umbrella::Dispatch>("TYPED_.*").unwrap();
     let from: SocketAddr = "127.0.0.1:7667".parse().unwrap();
     let mut delivered = 0;
-    for i in 0..CASES {
+    for i in 0..cases {
         let t = &ALL_TYPES[i % ALL_TYPES.len()];
         let mut payload = (t.sample_encoded)(&mut rng);
         if i % 50 == 0 {
@@ -197,17 +425,17 @@ fn mutated_datagrams_never_panic_transport() {
         }
     }
     let s = lcm.stats();
-    assert!(delivered > CASES / 3, "{s:?}");
+    assert!(cases < 1000 || delivered > cases / 3, "{s:?}");
     assert!(
-        s.dropped_malformed > 0 && s.dropped_fingerprint > 0,
+        cases < 1000 || (s.dropped_malformed > 0 && s.dropped_fingerprint > 0),
         "{s:?}"
     );
-    eprintln!("{CASES} mutated message sets: {s:?}");
+    eprintln!("{cases} mutated message sets: {s:?}");
 }
 
 #[test]
 fn mutated_logs_never_panic_reader() {
-    const CASES: usize = 10_000;
+    let cases = loop_cases(2_000);
     let mut rng = SampleRng::new(0x106);
     let mut w = LogWriter::new(Vec::new());
     for (i, t) in ALL_TYPES.iter().enumerate() {
@@ -215,7 +443,7 @@ fn mutated_logs_never_panic_reader() {
             .unwrap();
     }
     let log = w.into_inner().unwrap();
-    for _ in 0..CASES {
+    for _ in 0..cases {
         let bad = mutate(&mut rng, &log);
         fuzzing::log(&bad);
     }

@@ -14,6 +14,8 @@
 //!
 //! * [`node`]: a native ROS 1 node (master/slave XML-RPC, TCPROS topics and services) on
 //!   std threads, checked against Debian's rosmaster, rospy and rostopic.
+//! * [`fuzzing`]: never-panic entry points over arbitrary bytes (TCPROS, XML-RPC, HTTP, bags,
+//!   messages) for the property tests and longer fuzzing.
 //! * [`link`]: [`link::Ros1Link`], the planner's `Link` over that node (mocap in, goals and
 //!   dispatches out, the task API as services, `/diagnostics`); [`mapping`]: which topic is
 //!   which robot or target.
@@ -48,6 +50,7 @@
 //! ```
 
 pub mod bag;
+pub mod fuzzing;
 pub mod link;
 pub mod mapping;
 pub mod msgs;

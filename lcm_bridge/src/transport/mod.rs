@@ -756,11 +756,19 @@ mod tests {
             Err(LcmError::Publish { .. })
         ));
         assert!(matches!(lcm.subscribe("("), Err(LcmError::Pattern { .. })));
-        let bad = Dispatch {
+        // A size field that disagrees with its array cannot make a bad packet: the encoder
+        // writes the array's length.
+        let mismatched = Dispatch {
             num_group: 2,
             ..Default::default()
         };
-        let e = lcm.publish_msg("D", &bad).unwrap_err().to_string();
-        assert!(e.contains("umbrella.dispatch_t.group"), "{e}");
+        lcm.subscribe_exact("D");
+        lcm.publish_msg("D", &mismatched).unwrap();
+        let m = lcm
+            .recv_timeout(std::time::Duration::from_secs(1))
+            .unwrap()
+            .unwrap();
+        let back = Dispatch::decode(&m.data).unwrap();
+        assert_eq!((back.num_group, back.group.len()), (0, 0));
     }
 }

@@ -79,20 +79,173 @@ pub fn read_lenient(path: &Path) -> Result<(Recording, Option<RecordError>), Rec
     Ok((rec, err))
 }
 
+/// IEEE CRC-32 (MCAP's chunk checksum), table-driven.
+fn crc32(data: &[u8]) -> u32 {
+    const TABLE: [u32; 256] = {
+        let mut t = [0u32; 256];
+        let mut i = 0;
+        while i < 256 {
+            let mut c = i as u32;
+            let mut k = 0;
+            while k < 8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+                k += 1;
+            }
+            t[i] = c;
+            i += 1;
+        }
+        t
+    };
+    let mut crc = !0u32;
+    for &b in data {
+        crc = TABLE[((crc ^ b as u32) & 0xff) as usize] ^ (crc >> 8);
+    }
+    !crc
+}
+
+/// What the stream has seen so far.
+struct Stream<'a> {
+    name: &'a str,
+    channels: BTreeMap<u16, String>,
+    offset: u64,
+    messages: u64,
+}
+
+impl Stream<'_> {
+    fn corrupt(&self, why: String) -> RecordError {
+        RecordError::Corrupt {
+            path: self.name.to_string(),
+            why: format!(
+                "{why} (near byte {}, after {} messages)",
+                self.offset, self.messages
+            ),
+        }
+    }
+
+    /// One record of the file, or of a chunk.
+    fn record(&mut self, rec: &mut Recording, opcode: u8, data: &[u8]) -> Result<(), RecordError> {
+        use mcap::records::op;
+        if opcode == op::CHUNK {
+            return self.chunk(rec, data);
+        }
+        // Attachments are not used, and the mcap crate's attachment parser slices without
+        // checking lengths (it panics on a short record): skip them unparsed.
+        if opcode == op::ATTACHMENT {
+            return Ok(());
+        }
+        let record = mcap::parse_record(opcode, data).map_err(|e| {
+            self.corrupt(format!("corrupt MCAP record (opcode {opcode:#04x}): {e}"))
+        })?;
+        match record {
+            Record::Channel(c) => {
+                rec.counts.entry(c.topic.clone()).or_insert(0);
+                self.channels.insert(c.id, c.topic);
+            }
+            Record::Metadata(m) if m.name == METADATA_NAME => rec.metadata = m.metadata,
+            Record::Message { header, data } => {
+                let topic = self
+                    .channels
+                    .get(&header.channel_id)
+                    .cloned()
+                    .ok_or_else(|| {
+                        self.corrupt(format!(
+                            "message on channel {} that was never declared",
+                            header.channel_id
+                        ))
+                    })?;
+                self.messages += 1;
+                *rec.counts.entry(topic.clone()).or_insert(0) += 1;
+                take_message(rec, &topic, &data).map_err(|why| RecordError::Content {
+                    path: self.name.to_string(),
+                    why: format!("message {} on {topic}: {why}", self.messages),
+                })?;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// A chunk, read here rather than by the mcap crate's reader (whose chunk walk subtracts a
+    /// record's claimed length from what is left without checking it, and panics on a length
+    /// that runs past the chunk): sizes and the CRC checked, then each record bounds-checked.
+    fn chunk(&mut self, rec: &mut Recording, data: &[u8]) -> Result<(), RecordError> {
+        let record = mcap::parse_record(mcap::records::op::CHUNK, data)
+            .map_err(|e| self.corrupt(format!("corrupt MCAP chunk: {e}")))?;
+        let Record::Chunk { header, data } = record else {
+            return Err(self.corrupt("corrupt MCAP chunk".into()));
+        };
+        if !header.compression.is_empty() {
+            return Err(self.corrupt(format!(
+                "compressed with `{}`, which this build does not read (recordings are \
+                 written uncompressed; decompress with `mcap convert --compression none`)",
+                header.compression
+            )));
+        }
+        if header.uncompressed_size != data.len() as u64 {
+            return Err(self.corrupt(format!(
+                "corrupt MCAP chunk: {} bytes of records, but its header says {}",
+                data.len(),
+                header.uncompressed_size
+            )));
+        }
+        if header.uncompressed_crc != 0 {
+            let calculated = crc32(&data);
+            if calculated != header.uncompressed_crc {
+                return Err(self.corrupt(format!(
+                    "corrupt MCAP chunk: CRC {calculated:#010x} of its records, {:#010x} saved",
+                    header.uncompressed_crc
+                )));
+            }
+        }
+        let mut rest: &[u8] = &data;
+        while !rest.is_empty() {
+            let Some((&[opcode], tail)) = rest.split_first_chunk::<1>() else {
+                break;
+            };
+            let Some((len, tail)) = tail.split_first_chunk::<8>() else {
+                return Err(self.corrupt(format!(
+                    "corrupt MCAP chunk: {} stray bytes at its end",
+                    rest.len()
+                )));
+            };
+            let len = u64::from_le_bytes(*len);
+            if len > tail.len() as u64 {
+                return Err(self.corrupt(format!(
+                    "corrupt MCAP chunk: a record (opcode {opcode:#04x}) of {len} bytes, only {} \
+                     left in the chunk",
+                    tail.len()
+                )));
+            }
+            let (body, tail) = tail.split_at(len as usize);
+            if opcode == mcap::records::op::CHUNK {
+                return Err(self.corrupt("corrupt MCAP chunk: a chunk inside a chunk".into()));
+            }
+            self.record(rec, opcode, body)?;
+            rest = tail;
+        }
+        Ok(())
+    }
+}
+
 fn stream(mut source: impl Read, name: &str, rec: &mut Recording) -> Result<(), RecordError> {
     let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT),
+        LinearReaderOptions::default()
+            .with_record_length_limit(RECORD_LIMIT)
+            .with_emit_chunks(true),
     );
-    let mut channels: BTreeMap<u16, String> = BTreeMap::new();
-    let mut offset: u64 = 0;
-    let mut messages: u64 = 0;
-    let corrupt = |why: String, offset: u64, messages: u64| RecordError::Corrupt {
-        path: name.to_string(),
-        why: format!("{why} (near byte {offset}, after {messages} messages)"),
+    let mut st = Stream {
+        name,
+        channels: BTreeMap::new(),
+        offset: 0,
+        messages: 0,
     };
     while let Some(event) = reader.next_event() {
         let event = event.map_err(|e| {
-            let why = match e {
+            st.corrupt(match e {
                 mcap::McapError::UnexpectedEof => {
                     "truncated MCAP file: it ends inside a record (was the run interrupted?)"
                         .to_string()
@@ -103,8 +256,7 @@ fn stream(mut source: impl Read, name: &str, rec: &mut Recording) -> Result<(), 
                      written uncompressed; decompress with `mcap convert --compression none`)"
                 ),
                 other => format!("corrupt or truncated MCAP file: {other}"),
-            };
-            corrupt(why, offset, messages)
+            })
         })?;
         match event {
             LinearReadEvent::ReadRequest(need) => {
@@ -121,45 +273,10 @@ fn stream(mut source: impl Read, name: &str, rec: &mut Recording) -> Result<(), 
                         }
                     }
                 };
-                offset += n as u64;
+                st.offset += n as u64;
                 reader.notify_read(n);
             }
-            LinearReadEvent::Record { opcode, data } => {
-                let record = mcap::parse_record(opcode, data).map_err(|e| {
-                    corrupt(
-                        format!("corrupt MCAP record (opcode {opcode:#04x}): {e}"),
-                        offset,
-                        messages,
-                    )
-                })?;
-                match record {
-                    Record::Channel(c) => {
-                        rec.counts.entry(c.topic.clone()).or_insert(0);
-                        channels.insert(c.id, c.topic);
-                    }
-                    Record::Metadata(m) if m.name == METADATA_NAME => rec.metadata = m.metadata,
-                    Record::Message { header, data } => {
-                        let topic = channels.get(&header.channel_id).ok_or_else(|| {
-                            corrupt(
-                                format!(
-                                    "message on channel {} that was never declared",
-                                    header.channel_id
-                                ),
-                                offset,
-                                messages,
-                            )
-                        })?;
-                        messages += 1;
-                        *rec.counts.entry(topic.clone()).or_insert(0) += 1;
-                        let topic = topic.clone();
-                        take_message(rec, &topic, &data).map_err(|why| RecordError::Content {
-                            path: name.to_string(),
-                            why: format!("message {messages} on {topic}: {why}"),
-                        })?;
-                    }
-                    _ => {}
-                }
-            }
+            LinearReadEvent::Record { opcode, data } => st.record(rec, opcode, data)?,
         }
     }
     Ok(())
@@ -376,4 +493,94 @@ fn decode_report(
         robot_tracks,
         target_tracks,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+    fn record(out: &mut Vec<u8>, opcode: u8, body: &[u8]) {
+        out.push(opcode);
+        out.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        out.extend_from_slice(body);
+    }
+
+    fn string(out: &mut Vec<u8>, s: &str) {
+        out.extend_from_slice(&(s.len() as u32).to_le_bytes());
+        out.extend_from_slice(s.as_bytes());
+    }
+
+    /// An MCAP file: header, one uncompressed chunk holding `records` (CRC `crc`), footer.
+    fn file(records: &[u8], crc: u32) -> Vec<u8> {
+        let mut f = MAGIC.to_vec();
+        let mut header = Vec::new();
+        string(&mut header, "");
+        string(&mut header, "test");
+        record(&mut f, 0x01, &header);
+        let mut chunk = Vec::new();
+        chunk.extend_from_slice(&0u64.to_le_bytes());
+        chunk.extend_from_slice(&0u64.to_le_bytes());
+        chunk.extend_from_slice(&(records.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&crc.to_le_bytes());
+        string(&mut chunk, "");
+        chunk.extend_from_slice(&(records.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(records);
+        record(&mut f, 0x06, &chunk);
+        record(&mut f, 0x02, &[0u8; 20]);
+        f.extend_from_slice(MAGIC);
+        f
+    }
+
+    fn read_bytes(bytes: &[u8]) -> Result<Recording, RecordError> {
+        let mut rec = Recording::default();
+        stream(bytes, "t.mcap", &mut rec).map(|()| rec)
+    }
+
+    #[test]
+    fn crc32_is_ieee() {
+        assert_eq!(crc32(b""), 0);
+        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+    }
+
+    /// Found by fuzzing: a record inside a chunk claiming more bytes than the chunk has left
+    /// (but no more than the file has) made the mcap crate's reader subtract with overflow.
+    #[test]
+    fn chunk_record_longer_than_its_chunk_is_an_error_not_a_panic() {
+        let mut records = Vec::new();
+        records.push(0x04); // a channel record...
+        records.extend_from_slice(&20u64.to_le_bytes()); // ...of 20 bytes...
+        records.extend_from_slice(&[0u8; 5]); // ...of which the chunk holds 5
+        for crc in [0, crc32(&records)] {
+            let err = read_bytes(&file(&records, crc)).unwrap_err().to_string();
+            assert!(
+                err.contains("t.mcap") && err.contains("only 5 left in the chunk"),
+                "{err}"
+            );
+        }
+        // A wrong CRC is reported before the records are read.
+        let err = read_bytes(&file(&records, 1)).unwrap_err().to_string();
+        assert!(err.contains("CRC"), "{err}");
+        // The same file with a well-formed (empty) chunk reads.
+        read_bytes(&file(&[], 0)).unwrap();
+    }
+
+    /// Found by reading the mcap crate: its attachment parser slices `body.len() - 4` without
+    /// checking; a short attachment record is skipped, not parsed.
+    #[test]
+    fn short_attachment_records_do_not_panic() {
+        let mut f = MAGIC.to_vec();
+        let mut header = Vec::new();
+        string(&mut header, "");
+        string(&mut header, "test");
+        record(&mut f, 0x01, &header);
+        record(&mut f, 0x09, &[1, 2]);
+        record(&mut f, 0x02, &[0u8; 20]);
+        f.extend_from_slice(MAGIC);
+        read_bytes(&f).unwrap();
+        let mut records = Vec::new();
+        record(&mut records, 0x09, &[]);
+        read_bytes(&file(&records, 0)).unwrap();
+    }
 }

@@ -63,12 +63,14 @@ pub fn resolve(host: &str, port: u16) -> std::io::Result<SocketAddr> {
     })
 }
 
-struct Head {
-    first: String,
-    content_length: Option<usize>,
+/// The request or status line and the Content-Length of one HTTP message.
+pub(crate) struct Head {
+    pub(crate) first: String,
+    pub(crate) content_length: Option<usize>,
 }
 
-fn read_head(r: &mut impl BufRead) -> std::io::Result<Option<Head>> {
+/// Reads a header block (at most [`MAX_HEAD`] bytes); `None` when the peer closed first.
+pub(crate) fn read_head(r: &mut impl BufRead) -> std::io::Result<Option<Head>> {
     let mut total = 0;
     let mut first = String::new();
     let mut content_length = None;
@@ -124,7 +126,8 @@ fn read_head(r: &mut impl BufRead) -> std::io::Result<Option<Head>> {
     }
 }
 
-fn read_body(r: &mut impl Read, len: Option<usize>) -> std::io::Result<String> {
+/// Reads a body of `len` bytes (or up to the end when `None`), at most [`MAX_BODY`].
+pub(crate) fn read_body(r: &mut impl Read, len: Option<usize>) -> std::io::Result<String> {
     let mut body = Vec::new();
     match len {
         Some(n) if n > MAX_BODY => {
@@ -134,8 +137,15 @@ fn read_body(r: &mut impl Read, len: Option<usize>) -> std::io::Result<String> {
             ));
         }
         Some(n) => {
-            body.resize(n, 0);
-            r.read_exact(&mut body)?;
+            // Grow with the data: a Content-Length alone must not allocate the limit.
+            body.reserve(n.min(64 << 10));
+            let got = r.take(n as u64).read_to_end(&mut body)?;
+            if got < n {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::UnexpectedEof,
+                    format!("connection closed after {got} of {n} body bytes"),
+                ));
+            }
         }
         None => {
             r.take(MAX_BODY as u64 + 1).read_to_end(&mut body)?;

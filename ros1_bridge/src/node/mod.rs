@@ -15,7 +15,12 @@
 //! they restarted). Publishers keep a bounded queue per subscriber (a slow subscriber
 //! loses messages, counted, instead of stalling the caller) and latch when asked.
 //!
-//! Threads: one accept loop per server, one per connection, one watchdog.
+//! Threads: one accept loop per server, one per connection, one watchdog. Each server runs at
+//! most [`NodeConfig::max_connections`] connections at once; a connection over the limit is
+//! closed as soon as it is accepted and counted in [`NodeStats::connections_refused`], so a
+//! peer that opens connections and never speaks cannot exhaust the node's threads. Subscriber
+//! connections the node dials (one per publisher the master or a `publisherUpdate` names) are
+//! bounded the same way, per topic.
 
 pub mod http;
 pub mod tcpros;
@@ -40,6 +45,9 @@ const MASTER_CALL_RETRIES: u32 = 2;
 /// Messages queued per subscriber connection before new ones are dropped.
 pub const SUBSCRIBER_QUEUE: usize = 256;
 
+/// Default for [`NodeConfig::max_connections`].
+pub const DEFAULT_MAX_CONNECTIONS: usize = 128;
+
 /// How a node finds the master and presents itself.
 #[derive(Debug, Clone)]
 pub struct NodeConfig {
@@ -59,6 +67,9 @@ pub struct NodeConfig {
     pub max_frame: usize,
     /// How often the watchdog redials registered publishers whose connection closed.
     pub resync_period: Duration,
+    /// Connections served at once by each server (XML-RPC, TCPROS), and publisher connections
+    /// per subscribed topic; more are refused (closed) and counted.
+    pub max_connections: usize,
 }
 
 impl NodeConfig {
@@ -82,6 +93,7 @@ impl NodeConfig {
             call_timeout: Duration::from_secs(5),
             max_frame: tcpros::MAX_FRAME,
             resync_period: Duration::from_secs(5),
+            max_connections: DEFAULT_MAX_CONNECTIONS,
         }
     }
 }
@@ -151,6 +163,9 @@ pub struct NodeStats {
     pub redials: AtomicU64,
     /// Failed XML-RPC calls to the master.
     pub master_errors: AtomicU64,
+    /// Connections closed unserved because [`NodeConfig::max_connections`] were open (accepted
+    /// ones, and publishers not dialled for a topic already at the limit).
+    pub connections_refused: AtomicU64,
 }
 
 /// A snapshot of [`NodeStats`].
@@ -180,6 +195,8 @@ pub struct NodeStatsSnapshot {
     pub redials: u64,
     /// See [`NodeStats::master_errors`].
     pub master_errors: u64,
+    /// See [`NodeStats::connections_refused`].
+    pub connections_refused: u64,
 }
 
 impl NodeStats {
@@ -203,6 +220,7 @@ impl NodeStats {
             reregistrations: g(&self.reregistrations),
             redials: g(&self.redials),
             master_errors: g(&self.master_errors),
+            connections_refused: g(&self.connections_refused),
         }
     }
 }
@@ -428,11 +446,11 @@ impl Ros1Node {
             conns: Mutex::new(BTreeMap::new()),
             next_conn: AtomicU64::new(0),
         });
-        spawn_accept(inner.clone(), xl, |inner, s| {
+        spawn_accept(inner.clone(), xl, "XML-RPC server", |inner, s| {
             let i = inner.clone();
             let _ = http::serve_one(s, &move |body| slave_api(&i, body));
         });
-        spawn_accept(inner.clone(), tl, handle_tcpros);
+        spawn_accept(inner.clone(), tl, "TCPROS server", handle_tcpros);
         let node = Ros1Node { inner };
         node.wait_for_master()?;
         let weak = Arc::downgrade(&node.inner);
@@ -659,19 +677,89 @@ impl Drop for Inner {
     }
 }
 
-fn spawn_accept(inner: Arc<Inner>, l: TcpListener, f: fn(&Arc<Inner>, TcpStream)) {
+/// Counts the connections one server is running; a slot is held while its [`Slot`] lives.
+#[derive(Debug, Default)]
+struct ConnectionLimit {
+    active: std::sync::atomic::AtomicUsize,
+}
+
+/// One running connection of a server (released when dropped).
+struct Slot(Arc<ConnectionLimit>);
+
+impl ConnectionLimit {
+    fn try_acquire(self: &Arc<Self>, max: usize) -> Option<Slot> {
+        let mut n = self.active.load(Ordering::Relaxed);
+        loop {
+            if n >= max {
+                return None;
+            }
+            match self
+                .active
+                .compare_exchange_weak(n, n + 1, Ordering::AcqRel, Ordering::Relaxed)
+            {
+                Ok(_) => return Some(Slot(self.clone())),
+                Err(now) => n = now,
+            }
+        }
+    }
+}
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.0.active.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+fn spawn_accept(
+    inner: Arc<Inner>,
+    l: TcpListener,
+    what: &'static str,
+    f: fn(&Arc<Inner>, TcpStream),
+) {
     // The accept loop holds a weak reference so that dropping the node ends it (after the
     // next connection).
     let weak = Arc::downgrade(&inner);
+    let max = inner.cfg.max_connections.max(1);
     drop(inner);
+    let limit = Arc::new(ConnectionLimit::default());
     std::thread::spawn(move || {
         for s in l.incoming() {
             let Some(inner) = weak.upgrade() else { return };
             if inner.shutdown.load(Ordering::Relaxed) {
                 return;
             }
-            let Ok(s) = s else { continue };
-            std::thread::spawn(move || f(&inner, s));
+            let s = match s {
+                Ok(s) => s,
+                Err(_) => {
+                    // Out of file descriptors and the like: do not spin.
+                    std::thread::sleep(Duration::from_millis(10));
+                    continue;
+                }
+            };
+            let Some(slot) = limit.try_acquire(max) else {
+                let refused = inner
+                    .stats
+                    .connections_refused
+                    .fetch_add(1, Ordering::Relaxed)
+                    + 1;
+                if refused.is_power_of_two() {
+                    let peer = s.peer_addr().map_or("?".into(), |a| a.to_string());
+                    inner.say(&format!(
+                        "{what}: refused a connection from {peer}: {max} connections are open \
+                         ({refused} refused so far)"
+                    ));
+                }
+                let _ = s.shutdown(std::net::Shutdown::Both);
+                continue;
+            };
+            let spawned = std::thread::Builder::new().spawn(move || {
+                let _slot = slot;
+                f(&inner, s)
+            });
+            if spawned.is_err() {
+                // No thread for it: the stream and the slot went with the closure.
+                std::thread::sleep(Duration::from_millis(10));
+            }
         }
     });
 }
@@ -841,8 +929,23 @@ impl Inner {
         let mut subs = lock(&self.subs);
         let Some(e) = subs.get_mut(topic) else { return };
         e.refused.retain(|u| uris.contains(u));
+        let max = self.cfg.max_connections.max(1);
         for uri in uris {
-            if e.refused.contains(uri) {
+            if e.refused.contains(uri) || e.connected.contains(uri) {
+                continue;
+            }
+            if e.connected.len() >= max {
+                let refused = self
+                    .stats
+                    .connections_refused
+                    .fetch_add(1, Ordering::Relaxed)
+                    + 1;
+                if refused.is_power_of_two() {
+                    self.say(&format!(
+                        "{topic}: not connecting to publisher {uri}: {max} publisher connections \
+                         are open ({refused} refused so far)"
+                    ));
+                }
                 continue;
             }
             if e.connected.insert(uri.clone()) {
@@ -1517,6 +1620,147 @@ mod tests {
         for bad in ["", "/", "a//b", "/1abc", "/a b", "~"] {
             assert!(resolve_name("/umbrella", bad).is_err(), "{bad:?}");
         }
+    }
+
+    /// A master that answers `getPid` and accepts every registration.
+    fn fake_master() -> String {
+        let l = http::bind("127.0.0.1").unwrap();
+        let uri = format!("http://127.0.0.1:{}/", l.local_addr().unwrap().port());
+        std::thread::spawn(move || {
+            for s in l.incoming() {
+                let Ok(s) = s else { continue };
+                std::thread::spawn(move || {
+                    let _ = http::serve_one(s, &|body| {
+                        let v = match xmlrpc::parse_call(body) {
+                            Ok((m, _)) if m == "getPid" => api_result(1, "", Value::Int(4242)),
+                            Ok(_) => api_result(1, "", Value::Array(vec![])),
+                            Err(e) => api_result(-1, &e.to_string(), Value::Int(0)),
+                        };
+                        xmlrpc::method_response(&v)
+                    });
+                });
+            }
+        });
+        uri
+    }
+
+    /// Whether the node closes `s` without a word (refused), within a few seconds.
+    fn closed_unserved(s: &mut TcpStream) -> bool {
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        let mut b = [0u8; 1];
+        match s.read(&mut b) {
+            Ok(n) => n == 0,
+            // Still open, waiting for us to speak: served, not refused.
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                false
+            }
+            Err(_) => true,
+        }
+    }
+
+    fn wait_for(what: &str, mut ok: impl FnMut() -> bool) {
+        let t0 = Instant::now();
+        while !ok() {
+            assert!(t0.elapsed() < Duration::from_secs(10), "timed out: {what}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    #[test]
+    fn connections_over_the_limit_are_refused_and_counted() {
+        let mut cfg = NodeConfig::from_env("/limit_test");
+        cfg.master_uri = fake_master();
+        cfg.host = "127.0.0.1".into();
+        cfg.max_connections = 3;
+        cfg.watchdog_period = Duration::from_millis(200);
+        let (node, _rx) = Ros1Node::start(cfg, Arc::new(|_: &str| {})).unwrap();
+        let tcpros = ("127.0.0.1", node.inner.tcpros_port);
+        let xmlrpc_addr = {
+            let (h, p, _) = http::split_uri(node.uri()).unwrap();
+            (h, p)
+        };
+        let sum: ServiceHandler = Arc::new(|req: &[u8]| Ok(req.iter().rev().copied().collect()));
+        node.advertise_service("~echo", "test_msgs/Echo", "*", sum)
+            .unwrap();
+
+        // Silent peers fill every slot of both servers...
+        let mut holders: Vec<TcpStream> = (0..3)
+            .flat_map(|_| {
+                [
+                    TcpStream::connect(tcpros).unwrap(),
+                    TcpStream::connect((xmlrpc_addr.0.as_str(), xmlrpc_addr.1)).unwrap(),
+                ]
+            })
+            .collect();
+        // ...so the next connections are closed unserved, and counted.
+        for _ in 0..4 {
+            let mut s = TcpStream::connect(tcpros).unwrap();
+            assert!(closed_unserved(&mut s));
+        }
+        let mut s = TcpStream::connect((xmlrpc_addr.0.as_str(), xmlrpc_addr.1)).unwrap();
+        assert!(closed_unserved(&mut s));
+        assert!(call(node.uri(), "getPid", &["/x".into()], Duration::from_secs(2)).is_err());
+        wait_for("refusals counted", || node.stats().connections_refused >= 6);
+
+        // The peers leave; the node serves again, on both servers.
+        holders.clear();
+        wait_for("slots released", || {
+            call(node.uri(), "getPid", &["/x".into()], Duration::from_secs(2))
+                .is_ok_and(|(code, _, _)| code == 1)
+        });
+        let mut s = TcpStream::connect(tcpros).unwrap();
+        tcpros::write_header(
+            &mut s,
+            &[
+                ("callerid", "/client"),
+                ("service", "/limit_test/echo"),
+                ("md5sum", "*"),
+            ],
+        )
+        .unwrap();
+        let h = tcpros::read_header(&mut s).unwrap();
+        assert_eq!(h["type"], "test_msgs/Echo");
+        s.write_all(&tcpros::frame(b"abc")).unwrap();
+        let mut ok = [0u8; 1];
+        s.read_exact(&mut ok).unwrap();
+        assert_eq!(ok[0], 1);
+        assert_eq!(tcpros::read_frame(&mut s, 100).unwrap(), b"cba");
+        assert!(node.stats().connections_refused >= 6);
+        node.shutdown();
+    }
+
+    #[test]
+    fn publishers_over_the_limit_are_not_dialled() {
+        let mut cfg = NodeConfig::from_env("/dial_test");
+        cfg.master_uri = fake_master();
+        cfg.host = "127.0.0.1".into();
+        cfg.max_connections = 2;
+        let (node, _rx) = Ros1Node::start(cfg, Arc::new(|_: &str| {})).unwrap();
+        let topic = node
+            .subscribe::<crate::msgs::geometry_msgs::PoseStamped>("/p")
+            .unwrap();
+        // A publisher that accepts requestTopic calls and never answers them holds its slot.
+        let l = http::bind("127.0.0.1").unwrap();
+        let port = l.local_addr().unwrap().port();
+        let held = Arc::new(Mutex::new(Vec::new()));
+        let h2 = held.clone();
+        std::thread::spawn(move || {
+            for s in l.incoming().flatten() {
+                lock(&h2).push(s);
+            }
+        });
+        let uris: Vec<String> = (0..50)
+            .map(|i| format!("http://127.0.0.1:{port}/p{i}"))
+            .collect();
+        node.inner.connect_publishers(&topic, &uris);
+        assert_eq!(lock(&node.inner.subs)[&topic].connected.len(), 2);
+        assert_eq!(node.stats().connections_refused, 48);
+        node.shutdown();
     }
 
     /// A scripted publisher on the other end of an in-memory stream.

@@ -166,7 +166,9 @@ fn encode_value(v: &Value, out: &mut String) {
             out.push_str("</struct>");
         }
         Value::Base64(b) => {
-            let _ = write!(out, "<base64>{b}</base64>");
+            out.push_str("<base64>");
+            escape(b, out);
+            out.push_str("</base64>");
         }
         Value::Nil => out.push_str("<nil/>"),
     }
@@ -595,6 +597,16 @@ mod tests {
                 message: "boom".into()
             }
         );
+    }
+
+    #[test]
+    fn base64_text_is_escaped() {
+        // Base64 text holding markup (escaped in the input) was written back unescaped.
+        let doc = "<methodResponse><params><param><value><base64>a&lt;b&amp;</base64></value>\
+                   </param></params></methodResponse>";
+        let v = parse_response(doc).unwrap();
+        assert_eq!(v, Value::Base64("a<b&".into()));
+        assert_eq!(parse_response(&method_response(&v)).unwrap(), v);
     }
 
     #[test]
