@@ -143,6 +143,8 @@ pub fn replay_bag(args: &crate::replay_cmd::ReplayArgs) -> Result<()> {
     }
     let mut opts = crate::options(&mut scenario, &run.search)?;
     opts.weighted = crate::apply_priorities(&mut scenario, &run.priority)?;
+    // Bag input is recorded lab data: hold on planning failures as the live bridge does.
+    opts.on_planning_failure = planner::online::PlanningFailure::Hold;
     let failures = crate::parse_failures(&scenario, &run.fail)?;
     let map = read_map(args.map.as_deref(), &scenario)?;
     let cfg = BagLinkConfig {

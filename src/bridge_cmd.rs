@@ -7,6 +7,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
 use lcm_bridge::types::umbrella::RunInfo;
 use lcm_bridge::{BodyMap, Clock, LcmLink, LinkConfig};
+use planner::online::PlanningFailure;
 
 use crate::SearchArgs;
 use crate::loop_cmd::{
@@ -58,6 +59,10 @@ pub struct LcmArgs {
     /// Stop the mission after this mission time, seconds.
     #[arg(long, default_value_t = 1000.0)]
     pub(crate) max_time: f64,
+    /// Stay up after every task is done, waiting for new tasks, until --max-time or Ctrl-C
+    /// (default: end when the mission is done).
+    #[arg(long)]
+    pub(crate) keep_running: bool,
     /// Output directory for the recording (run.mcap), plots and summary.
     #[arg(long, default_value = "out")]
     out: PathBuf,
@@ -96,6 +101,8 @@ fn lcm(args: LcmArgs) -> Result<()> {
     let mut scenario = crate::load_scene(&args.search.scene)?;
     let mut opts = crate::options(&mut scenario, &args.search)?;
     opts.max_time = args.max_time;
+    opts.keep_running = args.keep_running;
+    opts.on_planning_failure = PlanningFailure::Hold;
     let (map, map_toml) = match &args.map {
         Some(p) => {
             let text = std::fs::read_to_string(p)
@@ -166,6 +173,8 @@ fn lcm(args: LcmArgs) -> Result<()> {
         crate::report_cmd::write_outputs(&scenario, &report, &args.out, &stats)?;
     summary["tasks"] = serde_json::to_value(link.tasks())?;
     summary["link"] = serde_json::to_value(link.stats())?;
+    // A long-running process reports how much memory it needed at most.
+    summary["peak_rss_kib"] = serde_json::json!(crate::report_cmd::peak_rss_kib());
     write_summary(&args.out, &summary)?;
     print_outcome(args.search.json, &summary, &report, &gantt_path, || {
         println!(
@@ -224,6 +233,8 @@ pub fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
     let mut opts = crate::options(&mut scenario, &args.search)?;
     let duration = lcm_bridge::replay::log_duration(file)?;
     opts.max_time = args.max_time.min(duration);
+    opts.keep_running = args.keep_running;
+    opts.on_planning_failure = PlanningFailure::Hold;
     let map = if info.map_toml.is_empty() {
         BodyMap::default_for(&scenario)
     } else {

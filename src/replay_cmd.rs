@@ -9,7 +9,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::Parser;
 use gpu_rollouts::CpuBackend;
 use indicatif::{ProgressBar, ProgressStyle};
-use planner::online::RunOptions;
+use planner::online::{PlanningFailure, RunOptions};
 use planner::record::{RecordingLink, ReplayLink, ReplayOutcome, meta};
 use planner::scene::Scenario;
 
@@ -138,14 +138,33 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
                 )
             })?;
     // The search options, priorities and time limit of the recorded run.
-    let (search, priority, max_time) = match cli.command {
-        Some(crate::Command::Run(a)) => (a.search, a.priority, a.max_time),
+    // Bridges hold their robots on planning failures; `run` stops with the error.
+    let (search, priority, max_time, on_failure, keep_running) = match cli.command {
+        Some(crate::Command::Run(a)) => (
+            a.search,
+            a.priority,
+            a.max_time,
+            PlanningFailure::Stop,
+            false,
+        ),
         Some(crate::Command::Bridge {
             bus: crate::bridge_cmd::BridgeCmd::Lcm(a),
-        }) => (a.search, Vec::new(), a.max_time),
+        }) => (
+            a.search,
+            Vec::new(),
+            a.max_time,
+            PlanningFailure::Hold,
+            a.keep_running,
+        ),
         Some(crate::Command::Bridge {
             bus: crate::bridge_cmd::BridgeCmd::Ros1(a),
-        }) => (a.search, Vec::new(), a.max_time),
+        }) => (
+            a.search,
+            Vec::new(),
+            a.max_time,
+            PlanningFailure::Hold,
+            a.keep_running,
+        ),
         _ => bail!(
             "{}: the recording was not made by `umbrella run` or `umbrella bridge` (arguments \
              {argv:?}); replay rebuilds those recordings",
@@ -156,6 +175,8 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
     let mut opts = crate::options(&mut scenario, &search)?;
     opts.weighted = crate::apply_priorities(&mut scenario, &priority)?;
     opts.max_time = max_time;
+    opts.on_planning_failure = on_failure;
+    opts.keep_running = keep_running;
     let recorded_seed = recording.meta(meta::SEED)?;
     if recorded_seed != scenario.params.seed.to_string() {
         bail!(

@@ -99,3 +99,13 @@ pub fn run(args: ReportArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// This process's peak resident memory so far, KiB (`VmHWM` of /proc/self/status; `None`
+/// where there is no procfs).
+pub fn peak_rss_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}

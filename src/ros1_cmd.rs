@@ -67,6 +67,10 @@ pub struct Ros1Args {
     /// Stop the mission after this mission time, seconds.
     #[arg(long, default_value_t = 1000.0)]
     pub(crate) max_time: f64,
+    /// Stay up after every task is done, waiting for new tasks, until --max-time or Ctrl-C
+    /// (default: end when the mission is done).
+    #[arg(long)]
+    pub(crate) keep_running: bool,
     /// Output directory for the recording (run.mcap), plots and summary.
     #[arg(long, default_value = "out")]
     out: PathBuf,
@@ -94,6 +98,8 @@ fn param_str(node: &Ros1Node, key: &str) -> Result<Option<String>> {
 pub fn run(args: Ros1Args) -> Result<()> {
     let mut scenario = crate::load_scene(&args.search.scene)?;
     let mut opts = crate::options(&mut scenario, &args.search)?;
+    // A live bridge holds its robots on planning failures and retries; it never exits on them.
+    opts.on_planning_failure = planner::online::PlanningFailure::Hold;
     if !(args.max_time > 0.0) {
         bail!("--max-time must be positive");
     }
@@ -109,6 +115,7 @@ pub fn run(args: Ros1Args) -> Result<()> {
         bail!("--sync-wait must be a non-negative number of seconds");
     }
     opts.max_time = args.max_time;
+    opts.keep_running = args.keep_running;
     // A bad map file is a usage error: say so before contacting the master.
     let map_text = match &args.map {
         Some(p) => Some((
@@ -259,6 +266,8 @@ pub fn run(args: Ros1Args) -> Result<()> {
         crate::report_cmd::write_outputs(&scenario, &report, &args.out, &stats)?;
     summary["tasks"] = serde_json::to_value(link.tasks())?;
     summary["link"] = serde_json::to_value(link.stats())?;
+    // A long-running process reports how much memory it needed at most.
+    summary["peak_rss_kib"] = serde_json::json!(crate::report_cmd::peak_rss_kib());
     summary["node"] = serde_json::to_value(link.node().stats())?;
     write_summary(&args.out, &summary)?;
     // Let the last latched messages and the final status reach slow subscribers.

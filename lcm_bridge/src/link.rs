@@ -37,13 +37,13 @@ use std::time::{Duration, Instant};
 use nalgebra::{Point3, Vector3};
 pub use planner::bridge_common::Clock;
 use planner::bridge_common::{
-    DispatchSchedule, LoopRate, Step, StepKind, TrackedBody, check_positive, follow_release,
-    staleness_notices,
+    DispatchSchedule, LoopRate, NOTICE_SUMMARY_PERIOD, NoticeLimiter, Step, StepKind, TrackedBody,
+    check_positive, follow_release, staleness_notices,
 };
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::scene::Scenario;
-use planner::tracking::fresh_positions;
+use planner::tracking::{MotionLimit, TrackUpdate, fresh_positions};
 
 use crate::channels;
 use crate::mapping::{BodyMap, Role};
@@ -141,6 +141,11 @@ pub trait Bus {
     fn ended(&self) -> bool {
         false
     }
+    /// Datagrams or messages the bus itself dropped so far, by reason (malformed,
+    /// oversized…); summarised in the link's rate-limited notices.
+    fn drop_counts(&self) -> Vec<(&'static str, u64)> {
+        Vec::new()
+    }
 }
 
 /// Subscribes `lcm` to the channels an [`LcmLink`] reads.
@@ -169,6 +174,19 @@ impl Bus for Lcm {
     }
     fn publish(&mut self, channel: &str, data: &[u8]) -> Result<(), BridgeError> {
         Ok(Lcm::publish(self, channel, data)?)
+    }
+    fn drop_counts(&self) -> Vec<(&'static str, u64)> {
+        let s = self.stats();
+        vec![
+            ("malformed datagrams dropped", s.dropped_malformed),
+            ("datagrams dropped for size", s.dropped_oversized),
+            (
+                "messages dropped for a wrong fingerprint",
+                s.dropped_fingerprint,
+            ),
+            ("messages dropped on a full queue", s.dropped_queue_full),
+            ("incomplete fragment sets discarded", s.fragments_incomplete),
+        ]
     }
 }
 
@@ -245,6 +263,10 @@ pub struct LinkStats {
     pub statuses: u64,
     /// Loop steps.
     pub steps: u64,
+    /// Poses that jumped farther than their body can move (velocity estimate restarted).
+    pub jumps: u64,
+    /// Poses older than their body's last one (dropped).
+    pub out_of_order: u64,
 }
 
 enum Input {
@@ -301,6 +323,11 @@ pub struct LcmLink<B: Bus = Lcm> {
     loop_rate: LoopRate,
     stats: LinkStats,
     notifier: Option<Notifier>,
+    limiter: NoticeLimiter,
+    /// The bus's drop counters at the last step.
+    bus_drops: Vec<u64>,
+    /// Why planning fails and the robots are held, while it does.
+    holding: Option<String>,
     run_info: Option<RunInfo>,
     last_run_info: f64,
 }
@@ -373,6 +400,9 @@ impl<B: Bus> LcmLink<B> {
             loop_rate: LoopRate::default(),
             stats: LinkStats::default(),
             notifier: None,
+            limiter: NoticeLimiter::new(NOTICE_SUMMARY_PERIOD),
+            bus_drops: Vec::new(),
+            holding: None,
             run_info: None,
             last_run_info: f64::NEG_INFINITY,
         })
@@ -446,6 +476,30 @@ impl<B: Bus> LcmLink<B> {
         }
     }
 
+    /// A notice about input we do not control: shown once per reason and summary period,
+    /// counted otherwise.
+    fn notify_limited(&mut self, reason: &str, detail: &str) {
+        if let Some(line) = self.limiter.note(self.now, reason, detail) {
+            self.notify(&line);
+        }
+    }
+
+    /// Feeds what the bus dropped since the last step to the limiter, and shows the summary
+    /// of held-back notices once a period.
+    fn summarise_notices(&mut self) {
+        let counts = self.bus.drop_counts();
+        self.bus_drops.resize(counts.len(), 0);
+        for (i, (reason, n)) in counts.into_iter().enumerate() {
+            for _ in self.bus_drops[i]..n {
+                self.notify_limited(reason, "see the transport statistics in the summary");
+            }
+            self.bus_drops[i] = n;
+        }
+        for line in self.limiter.summary(self.now) {
+            self.notify(&line);
+        }
+    }
+
     fn mission_time(&self, utime: i64) -> f64 {
         match self.cfg.clock {
             Clock::Mocap => (utime - self.origin_utime.unwrap_or(utime)) as f64 * 1e-6,
@@ -476,8 +530,8 @@ impl<B: Bus> LcmLink<B> {
             Ok(i) => Some(i),
             Err(e) => {
                 self.stats.decode_errors += 1;
-                let msg = format!("dropped a message on {}: {e}", m.channel);
-                self.notify(&msg);
+                let reason = format!("dropped undecodable messages on {}", m.channel);
+                self.notify_limited(&reason, &e.to_string());
                 None
             }
         }
@@ -556,8 +610,8 @@ impl<B: Bus> LcmLink<B> {
                         }
                         Some(_) => {}
                         None => {
-                            let msg = format!("robot_status_t for unknown robot `{}`", s.robot);
-                            self.notify(&msg);
+                            let robot = format!("`{}`", s.robot);
+                            self.notify_limited("robot_status_t for an unknown robot", &robot);
                         }
                     }
                 }
@@ -565,14 +619,25 @@ impl<B: Bus> LcmLink<B> {
         }
     }
 
-    /// Non-finite and out-of-order samples are dropped.
+    /// Non-finite and out-of-order samples are dropped; a jump restarts the velocity.
     fn update_body(&mut self, b: usize, t: f64, mocap: Point3<f64>) {
-        self.bodies[b].track.update(
+        let limit = MotionLimit::for_role(&self.scenario, self.map.bodies[b].role);
+        let update = self.bodies[b].track.update_limited(
             t,
             mocap,
             &self.scenario.mocap_to_scene,
             self.cfg.stale_after,
+            limit,
         );
+        match update {
+            TrackUpdate::Jumped => {
+                self.stats.jumps += 1;
+                let label = self.map.bodies[b].label.clone();
+                self.notify_limited("pose jumps (velocity estimate restarted)", &label);
+            }
+            TrackUpdate::OutOfOrder => self.stats.out_of_order += 1,
+            TrackUpdate::Accepted | TrackUpdate::NonFinite => {}
+        }
     }
 
     fn fresh(&self, b: usize) -> bool {
@@ -907,6 +972,12 @@ impl<B: Bus> LcmLink<B> {
             body_names,
             staleness_s,
             stale,
+            planning: if self.holding.is_some() {
+                PlannerStatus::PLANNING_HOLDING
+            } else {
+                PlannerStatus::PLANNING_OK
+            },
+            planning_message: self.holding.clone().unwrap_or_default(),
         };
         self.bus
             .publish(channels::PLANNER_STATUS, &status.encode())?;
@@ -939,6 +1010,7 @@ impl<B: Bus> LcmLink<B> {
             self.bus.publish(channels::RUN_INFO, &data)?;
             self.last_run_info = time;
         }
+        self.summarise_notices();
         self.loop_rate.tick();
         self.stats.steps += 1;
         if self
@@ -1052,6 +1124,46 @@ impl<B: Bus> LcmLink<B> {
                 let msg = format!(
                     "robot {} failed at t = {time:.1} s",
                     self.scenario.robots[robot].name
+                );
+                self.notify(&msg);
+            }
+            RunEvent::Holding { time, reason } => {
+                self.holding = Some(reason.to_string());
+                let msg = format!(
+                    "t = {time:.1} s: planning failed, holding the robots and retrying every \
+                     step: {reason}"
+                );
+                self.notify(&msg);
+                self.publish_status()?;
+            }
+            RunEvent::Resumed { time, held_for } => {
+                self.holding = None;
+                let msg =
+                    format!("t = {time:.1} s: planning resumed after {held_for:.1} s of holding");
+                self.notify(&msg);
+            }
+            RunEvent::TargetAwaited {
+                time,
+                target,
+                subtasks,
+            } => {
+                let msg = format!(
+                    "t = {time:.1} s: target {} not observed yet; its {subtasks} subtask(s) wait",
+                    self.scenario.targets[target].name
+                );
+                self.notify(&msg);
+            }
+            RunEvent::TargetAcquired { .. } => {}
+            RunEvent::TargetJumped {
+                time,
+                target,
+                speed,
+                limit,
+            } => {
+                let msg = format!(
+                    "t = {time:.1} s: target {} jumped ({speed:.2} m/s, plausible at most \
+                     {limit:.2} m/s); its track restarts",
+                    self.scenario.targets[target].name
                 );
                 self.notify(&msg);
             }

@@ -175,8 +175,39 @@ pub fn build(
     map: &ObstacleMap,
     opts: &BuildOptions,
 ) -> Result<PlanningProblem, PlanError> {
+    build_for(
+        scenario,
+        mission,
+        mission.pending(),
+        robots,
+        forecasts,
+        map,
+        opts,
+    )
+}
+
+/// Builds the flat problem over `pending`, a subset of the mission's pending subtasks (the
+/// online loop leaves out subtasks that wait for a target's first observation). A predecessor
+/// outside `pending` that has not started must not precede any subtask of `pending`.
+pub fn build_for(
+    scenario: &Scenario,
+    mission: &Mission,
+    pending: Vec<usize>,
+    robots: &[RobotSnapshot],
+    forecasts: &[Forecast],
+    map: &ObstacleMap,
+    opts: &BuildOptions,
+) -> Result<PlanningProblem, PlanError> {
+    // Robot and subtask sets are bit masks: refuse before building one that overflows.
+    for (what, count, limit) in [
+        ("robots", scenario.robots.len(), gpu_rollouts::MAX_ROBOTS),
+        ("subtasks", pending.len(), gpu_rollouts::MAX_SUBTASKS),
+    ] {
+        if count > limit {
+            return Err(gpu_rollouts::ProblemError::TooLarge { what, count, limit }.into());
+        }
+    }
     let p = &scenario.params;
-    let pending = mission.pending();
     let index_of = |id: usize| pending.iter().position(|&x| x == id);
     let diag = (scenario.workspace.max - scenario.workspace.min).norm();
     let steps = forecasts

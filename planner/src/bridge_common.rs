@@ -268,6 +268,81 @@ pub fn staleness_notice(
     }
 }
 
+/// How often held-back notices are summarised, s of mission time.
+pub const NOTICE_SUMMARY_PERIOD: f64 = 10.0;
+
+/// Rate-limited notices for input the bridges do not control (malformed packets, unknown
+/// names): the first notice of each reason in a period is shown in full, the rest are counted
+/// and summarised once per period, so a flood of bad input gives two lines per reason every
+/// period, never a line per packet.
+#[derive(Debug, Clone)]
+pub struct NoticeLimiter {
+    period: f64,
+    period_start: Option<f64>,
+    /// Per reason: (shown this period, held back this period, the last held-back detail).
+    reasons: std::collections::BTreeMap<String, (bool, u64, String)>,
+    total: u64,
+}
+
+impl NoticeLimiter {
+    /// A limiter summarising every `period` seconds.
+    pub fn new(period: f64) -> NoticeLimiter {
+        NoticeLimiter {
+            period,
+            period_start: None,
+            reasons: Default::default(),
+            total: 0,
+        }
+    }
+
+    /// Records a notice under `reason` at `now` with its `detail`; returns the line to show
+    /// now (the first of its reason in this period), or `None` when it is held back.
+    pub fn note(&mut self, now: f64, reason: &str, detail: &str) -> Option<String> {
+        self.period_start.get_or_insert(now);
+        self.total += 1;
+        let entry = self
+            .reasons
+            .entry(reason.to_string())
+            .or_insert((false, 0, String::new()));
+        if entry.0 {
+            entry.1 += 1;
+            entry.2 = detail.to_string();
+            None
+        } else {
+            entry.0 = true;
+            Some(format!("{reason}: {detail}"))
+        }
+    }
+
+    /// Once `period` has passed since the period began: one line per reason with held-back
+    /// notices (how many, and the last one), and a new period. Empty otherwise.
+    pub fn summary(&mut self, now: f64) -> Vec<String> {
+        let Some(start) = self.period_start else {
+            return Vec::new();
+        };
+        if now - start < self.period - PERIOD_SLACK {
+            return Vec::new();
+        }
+        let span = now - start;
+        let lines = self
+            .reasons
+            .iter()
+            .filter(|(_, (_, held, _))| *held > 0)
+            .map(|(reason, (_, held, last))| {
+                format!("{reason}: {held} more in the last {span:.0} s (last: {last})")
+            })
+            .collect();
+        self.reasons.clear();
+        self.period_start = None;
+        lines
+    }
+
+    /// Notices recorded so far, shown or not.
+    pub fn total(&self) -> u64 {
+        self.total
+    }
+}
+
 /// Releases `task` into `shadow`, a copy of the mission the link keeps to know which mission
 /// subtasks belong to which task, and returns those subtasks' indices.
 pub fn follow_release(
@@ -464,6 +539,28 @@ mod tests {
         std::thread::sleep(std::time::Duration::from_millis(20));
         r.tick();
         assert!(r.hz() > 0.0 && r.hz() <= 50.0 + 1e-6, "{}", r.hz());
+    }
+
+    #[test]
+    fn floods_of_notices_are_summarised_per_period() {
+        let mut l = NoticeLimiter::new(10.0);
+        let shown: Vec<String> = (0..3000)
+            .filter_map(|i| l.note(i as f64 * 0.001, "decode error on X", &format!("#{i}")))
+            .collect();
+        assert_eq!(shown, vec!["decode error on X: #0"]);
+        assert_eq!(
+            l.note(1.0, "unknown robot", "Q").as_deref(),
+            Some("unknown robot: Q")
+        );
+        assert!(l.summary(5.0).is_empty(), "not before the period ends");
+        assert_eq!(
+            l.summary(10.0),
+            vec!["decode error on X: 2999 more in the last 10 s (last: #2999)"]
+        );
+        assert!(l.summary(30.0).is_empty(), "nothing held back since");
+        // A new period shows the first notice of a reason again.
+        assert!(l.note(31.0, "decode error on X", "again").is_some());
+        assert_eq!(l.total(), 3002);
     }
 
     #[test]

@@ -19,7 +19,7 @@ use nalgebra::Point2;
 use crate::batch::{self, BuildOptions, PlanningProblem, RobotSnapshot};
 use crate::mcts::{MctsParams, SearchResult};
 use crate::mission::{Mission, SubtaskStatus};
-use crate::predict::{Calibration, Forecast, Predictor, RegionRule, max_observed_speed};
+use crate::predict::{Calibration, Forecast, Predictor, RegionRule, max_observed_speed_over};
 use crate::scene::{Mobility, Scenario};
 use gpu_rollouts::{Assignment, Backend, ObstacleMap, PlanRequest};
 
@@ -81,6 +81,102 @@ pub struct Observation {
     /// Names of released tasks cancelled now: their pending subtasks are dropped from the plan
     /// (subtasks in progress finish), and the mission no longer waits for them.
     pub cancellations: Vec<String>,
+}
+
+/// An observation that does not fit the scene (a link's bug or a malformed recording).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ObservationError {
+    /// Not one position slot per robot or per target.
+    #[error(
+        "observation at t = {time} s has {got} {what} slots, but scene `{scene}` has {want} {what}s"
+    )]
+    Count {
+        /// Mission time.
+        time: f64,
+        /// `robot` or `target`.
+        what: &'static str,
+        /// Slots in the observation.
+        got: usize,
+        /// Robots or targets in the scene.
+        want: usize,
+        /// Scene name.
+        scene: String,
+    },
+    /// A position with a NaN or infinite coordinate.
+    #[error("observation at t = {time} s: {what} `{name}` has a non-finite position ({x}, {y})")]
+    NonFinite {
+        /// Mission time.
+        time: f64,
+        /// `robot` or `target`.
+        what: &'static str,
+        /// Its scene name.
+        name: String,
+        /// x coordinate.
+        x: f64,
+        /// y coordinate.
+        y: f64,
+    },
+    /// A robot failure naming no robot of the scene.
+    #[error(
+        "observation at t = {time} s: robot failure {index} names no robot (scene `{scene}` has {count})"
+    )]
+    FailureIndex {
+        /// Mission time.
+        time: f64,
+        /// The index given.
+        index: usize,
+        /// Robots in the scene.
+        count: usize,
+        /// Scene name.
+        scene: String,
+    },
+}
+
+impl Observation {
+    /// Checks that the observation at `time` fits `scenario`: one slot per robot and per
+    /// target, finite positions, failures naming robots of the scene.
+    pub fn check(&self, scenario: &Scenario, time: f64) -> Result<(), ObservationError> {
+        let count = |what, got, want| ObservationError::Count {
+            time,
+            what,
+            got,
+            want,
+            scene: scenario.name.clone(),
+        };
+        if self.robots.len() != scenario.robots.len() {
+            return Err(count("robot", self.robots.len(), scenario.robots.len()));
+        }
+        if self.targets.len() != scenario.targets.len() {
+            return Err(count("target", self.targets.len(), scenario.targets.len()));
+        }
+        let names = scenario
+            .robots
+            .iter()
+            .map(|r| ("robot", &r.name))
+            .chain(scenario.targets.iter().map(|t| ("target", &t.name)));
+        for ((what, name), p) in names.zip(self.robots.iter().chain(&self.targets)) {
+            if let Some(p) = p
+                && !(p.x.is_finite() && p.y.is_finite())
+            {
+                return Err(ObservationError::NonFinite {
+                    time,
+                    what,
+                    name: name.clone(),
+                    x: p.x,
+                    y: p.y,
+                });
+            }
+        }
+        if let Some(&index) = self.failures.iter().find(|&&n| n >= scenario.robots.len()) {
+            return Err(ObservationError::FailureIndex {
+                time,
+                index,
+                count: scenario.robots.len(),
+                scene: scenario.name.clone(),
+            });
+        }
+        Ok(())
+    }
 }
 
 /// A link failure.
@@ -153,6 +249,50 @@ pub enum RunEvent<'e> {
         time: f64,
         /// Robot index.
         robot: usize,
+    },
+    /// Planning failed (live runs, [`PlanningFailure::Hold`]): robots not performing a subtask
+    /// hold where they are and the loop tries again every step. Reported when holding starts
+    /// and whenever the reason changes.
+    Holding {
+        /// Mission time.
+        time: f64,
+        /// Why planning failed.
+        reason: &'e str,
+    },
+    /// Planning succeeded again after [`RunEvent::Holding`].
+    Resumed {
+        /// Mission time.
+        time: f64,
+        /// How long the robots were held, s.
+        held_for: f64,
+    },
+    /// A moving target's first real position arrived (until then its subtasks wait).
+    TargetAcquired {
+        /// Mission time.
+        time: f64,
+        /// Target index.
+        target: usize,
+    },
+    /// Subtasks wait because their target has not been observed yet (reported once per target).
+    TargetAwaited {
+        /// Mission time.
+        time: f64,
+        /// Target index.
+        target: usize,
+        /// Pending subtasks on it.
+        subtasks: usize,
+    },
+    /// A target moved faster than its plausible top speed allows (a mocap swap or a
+    /// teleport): its history, and so its velocity estimate, restart at the new position.
+    TargetJumped {
+        /// Mission time.
+        time: f64,
+        /// Target index.
+        target: usize,
+        /// The implied speed, m/s.
+        speed: f64,
+        /// The plausible top speed, m/s.
+        limit: f64,
     },
 }
 
@@ -325,6 +465,23 @@ pub enum ReplanReason {
     Degradation,
     /// Periodic replanning (the P10 baseline).
     Periodic,
+    /// A robot or target was observed for the first time (or again after a jump), so work
+    /// that waited for it can be planned.
+    Observed,
+    /// Planning succeeded again after a failure held the robots.
+    Recovery,
+}
+
+/// What the loop does when planning fails (an infeasible moment, a backend error).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PlanningFailure {
+    /// End the run with the error (simulated runs and experiments: a scene that cannot be
+    /// planned is worth a clear error).
+    #[default]
+    Stop,
+    /// Hold the robots that are not performing a subtask, report [`RunEvent::Holding`] and
+    /// retry every step; resume when planning succeeds (live bridges).
+    Hold,
 }
 
 /// One replanning event.
@@ -376,6 +533,11 @@ pub struct RunOptions {
     /// moving target's failure level follows its realised joint coverage during the run. None:
     /// fixed regions at the scene's δ.
     pub adaptive: Option<f64>,
+    /// What to do when planning fails.
+    pub on_planning_failure: PlanningFailure,
+    /// Keep stepping after the mission is done (waiting for tasks submitted at run time)
+    /// until `max_time`; otherwise the run ends when every task is done.
+    pub keep_running: bool,
 }
 
 impl RunOptions {
@@ -399,6 +561,8 @@ impl RunOptions {
             periodic: None,
             search: crate::baselines::SearchMethod::CpMcts,
             adaptive: None,
+            on_planning_failure: PlanningFailure::Stop,
+            keep_running: false,
         }
     }
 }
@@ -513,8 +677,22 @@ pub struct OnlinePlanner<'a> {
     /// Current plan: ordered (mission subtask, robots with actions).
     plan: Vec<(usize, Vec<(usize, String)>)>,
     eta_star: f64,
+    /// Per target: one position per step since its first real observation (or its last jump);
+    /// empty while a moving target has not been seen.
     histories: Vec<Vec<Point2<f64>>>,
+    /// Per target: the step of `histories[m][0]`.
+    history_origin: Vec<usize>,
+    /// Per target: the step and position of its last real observation.
+    last_seen: Vec<Option<(usize, Point2<f64>)>>,
+    /// Per target: whether waiting on it was reported.
+    awaited: Vec<bool>,
+    /// Per target: every known position per step, for the report's plots.
+    target_tracks: Vec<Vec<Point2<f64>>>,
     robot_pos: Vec<Point2<f64>>,
+    /// Per robot: whether a position was ever observed (unseen robots get no work).
+    robot_seen: Vec<bool>,
+    /// Since when, and why, planning has failed and the robots are held.
+    holding: Option<(f64, String)>,
     alive: Vec<bool>,
     released_tasks: Vec<bool>,
     fired_rules: Vec<bool>,
@@ -560,6 +738,8 @@ pub struct Progress {
     pub total: usize,
     /// Current η*.
     pub eta: f64,
+    /// Why the robots are held, while planning fails ([`PlanningFailure::Hold`]).
+    pub holding: Option<String>,
 }
 
 impl<'a> OnlinePlanner<'a> {
@@ -680,7 +860,13 @@ impl<'a> OnlinePlanner<'a> {
             plan: Vec::new(),
             eta_star: f64::INFINITY,
             histories: vec![Vec::new(); scenario.targets.len()],
+            history_origin: vec![0; scenario.targets.len()],
+            last_seen: vec![None; scenario.targets.len()],
+            awaited: vec![false; scenario.targets.len()],
+            target_tracks: vec![Vec::new(); scenario.targets.len()],
             robot_pos: scenario.robots.iter().map(|r| r.initial).collect(),
+            robot_seen: vec![false; n],
+            holding: None,
             alive: vec![true; n],
             released_tasks: vec![false; scenario.tasks.len()],
             fired_rules: vec![false; scenario.rules.len()],
@@ -732,7 +918,7 @@ impl<'a> OnlinePlanner<'a> {
                     origin,
                     path,
                     radius,
-                    max_speed: max_observed_speed(hist, dt).max(prior),
+                    max_speed: recent_top_speed(hist, dt).max(prior),
                 }
             })
             .collect()
@@ -742,7 +928,7 @@ impl<'a> OnlinePlanner<'a> {
         let dt = self.scenario.params.dt;
         let mut snaps: Vec<RobotSnapshot> = (0..self.scenario.robots.len())
             .map(|n| RobotSnapshot {
-                alive: self.alive[n],
+                alive: self.alive[n] && self.robot_seen[n],
                 free_at: t,
                 free_position: self.robot_pos[n],
             })
@@ -767,6 +953,62 @@ impl<'a> OnlinePlanner<'a> {
         snaps
     }
 
+    /// Whether target `m` is a moving target not observed yet (its subtasks wait).
+    fn unseen(&self, m: usize) -> bool {
+        !self.scenario.targets[m].is_static() && self.histories[m].is_empty()
+    }
+
+    /// The pending subtasks that can be planned now: not those on a target not observed yet,
+    /// nor those after them in the precedence order.
+    fn plannable(&self) -> Vec<usize> {
+        let pending = self.mission.pending();
+        let mut waiting: std::collections::BTreeSet<usize> = pending
+            .iter()
+            .copied()
+            .filter(|&id| self.unseen(self.mission.subtasks[id].target))
+            .collect();
+        loop {
+            let before = waiting.len();
+            for &id in &pending {
+                if !waiting.contains(&id)
+                    && self.mission.predecessors(id).any(|p| waiting.contains(&p))
+                {
+                    waiting.insert(id);
+                }
+            }
+            if waiting.len() == before {
+                break;
+            }
+        }
+        pending
+            .into_iter()
+            .filter(|id| !waiting.contains(id))
+            .collect()
+    }
+
+    /// Reports, once per target, that pending subtasks wait for its first observation.
+    fn report_awaited(&mut self, t: f64, link: &mut dyn Link) {
+        for m in 0..self.scenario.targets.len() {
+            if self.awaited[m] || !self.unseen(m) {
+                continue;
+            }
+            let subtasks = self
+                .mission
+                .pending()
+                .into_iter()
+                .filter(|&id| self.mission.subtasks[id].target == m)
+                .count();
+            if subtasks > 0 {
+                self.awaited[m] = true;
+                link.report(&RunEvent::TargetAwaited {
+                    time: t,
+                    target: m,
+                    subtasks,
+                });
+            }
+        }
+    }
+
     fn build(&mut self, t: f64, forecasts: &[Forecast]) -> Result<PlanningProblem, String> {
         self.search_counter += 1;
         let snaps = self.snapshots(t, forecasts);
@@ -776,9 +1018,10 @@ impl<'a> OnlinePlanner<'a> {
             use_regions: self.opts.use_regions,
             weighted: self.opts.weighted,
         };
-        batch::build(
+        batch::build_for(
             self.scenario,
             &self.mission,
+            self.plannable(),
             &snaps,
             forecasts,
             &self.map,
@@ -841,7 +1084,7 @@ impl<'a> OnlinePlanner<'a> {
         force: bool,
         link: &mut dyn Link,
     ) -> Result<(), String> {
-        if self.mission.pending().is_empty() {
+        if self.plannable().is_empty() {
             self.plan.clear();
             return Ok(());
         }
@@ -927,9 +1170,12 @@ impl<'a> OnlinePlanner<'a> {
         loop {
             let t = k as f64 * dt;
             let obs = link.observe(t).map_err(|e| e.to_string())?;
-            self.ingest(t, &obs);
+            obs.check(self.scenario, t).map_err(|e| e.to_string())?;
+            let newly_observed = self.ingest(t, &obs, link);
             let mut trigger: Option<ReplanReason> = if k == 0 {
                 Some(ReplanReason::Initial)
+            } else if newly_observed {
+                Some(ReplanReason::Observed)
             } else {
                 None
             };
@@ -945,9 +1191,28 @@ impl<'a> OnlinePlanner<'a> {
                 // P10: new tasks and failures wait for the next periodic replanning.
                 trigger = None;
             }
-            match trigger {
-                Some(reason) => self.replan(t, k, reason, true, link)?,
-                None => self.maybe_replan(t, k, link)?,
+            if self.holding.is_some() {
+                // Held after a planning failure: try again every step.
+                trigger = Some(ReplanReason::Recovery);
+            }
+            self.report_awaited(t, link);
+            let planned = match trigger {
+                Some(reason) => self.replan(t, k, reason, true, link),
+                None => self.maybe_replan(t, k, link),
+            };
+            match planned {
+                Ok(()) => {
+                    if let Some((since, _)) = self.holding.take() {
+                        link.report(&RunEvent::Resumed {
+                            time: t,
+                            held_for: t - since,
+                        });
+                    }
+                }
+                Err(e) => match self.opts.on_planning_failure {
+                    PlanningFailure::Stop => return Err(e),
+                    PlanningFailure::Hold => self.hold(t, e, link),
+                },
             }
             self.start_ready(t, link);
             let commands = self.commands(t);
@@ -962,10 +1227,12 @@ impl<'a> OnlinePlanner<'a> {
                     .count(),
                 total: self.mission.subtasks.len(),
                 eta: self.eta_star,
+                holding: self.holding.as_ref().map(|(_, why)| why.clone()),
             });
             let releases_left = self.released_tasks.iter().any(|r| !r)
                 || self.scenario.events.iter().any(|e| e.at > t);
-            if (self.mission.complete() && !releases_left) || t >= self.opts.max_time {
+            let done = self.mission.complete() && !releases_left && !self.opts.keep_running;
+            if done || t >= self.opts.max_time {
                 return Ok(self.report(t));
             }
             k += 1;
@@ -992,23 +1259,125 @@ impl<'a> OnlinePlanner<'a> {
     /// Observes t = 0, releases the static tasks and builds the flat problem of the first search.
     pub fn initial_problem(&mut self, link: &mut dyn Link) -> Result<PlanningProblem, String> {
         let obs = link.observe(0.0).map_err(|e| e.to_string())?;
-        self.ingest(0.0, &obs);
+        obs.check(self.scenario, 0.0).map_err(|e| e.to_string())?;
+        self.ingest(0.0, &obs, link);
         self.release(0.0, &obs, link)?;
         let forecasts = self.forecasts(0);
         self.build(0.0, &forecasts)
     }
 
-    fn ingest(&mut self, t: f64, obs: &Observation) {
+    /// Drops the plan and holds the robots after a planning failure; reports why when holding
+    /// starts or its reason changes.
+    fn hold(&mut self, t: f64, reason: String, link: &mut dyn Link) {
+        let unseen: Vec<&str> = (0..self.scenario.robots.len())
+            .filter(|&n| self.alive[n] && !self.robot_seen[n])
+            .map(|n| self.scenario.robots[n].name.as_str())
+            .collect();
+        let reason = if unseen.is_empty() {
+            reason
+        } else {
+            format!("{reason}; robots not observed yet: {}", unseen.join(", "))
+        };
+        self.plan.clear();
+        self.eta_star = f64::INFINITY;
+        let changed = self.holding.as_ref().is_none_or(|(_, why)| *why != reason);
+        if changed {
+            link.report(&RunEvent::Holding {
+                time: t,
+                reason: &reason,
+            });
+        }
+        let since = self.holding.as_ref().map_or(t, |(since, _)| *since);
+        self.holding = Some((since, reason));
+    }
+
+    /// Starts target `m`'s history afresh at step `k` with position `p` (first sighting or a
+    /// jump): predictions made before it are not checked against the new track.
+    fn restart_history(&mut self, m: usize, k: usize, p: Point2<f64>) {
+        self.histories[m] = vec![p];
+        self.history_origin[m] = k;
+        self.target_tracks[m].push(p);
+        self.pending_checks.retain(|c| c.target != m);
+    }
+
+    /// Takes the observation of step `t`: target histories (from the first real position on;
+    /// a stale target repeats its last position, filled in by interpolation once it is seen
+    /// again; a jump restarts its history), robot positions, events and coverage checks.
+    /// Returns whether a robot or target was seen for the first time (or jumped) after the
+    /// first step, so that work waiting for it can be planned.
+    fn ingest(&mut self, t: f64, obs: &Observation, link: &mut dyn Link) -> bool {
         let dt = self.scenario.params.dt;
-        for (m, p) in obs.targets.iter().enumerate().take(self.histories.len()) {
-            let p = p
-                .or_else(|| self.histories[m].last().copied())
-                .unwrap_or_else(|| self.scenario.targets[m].motion.start());
-            self.histories[m].push(p);
+        let k = (t / dt).round() as usize;
+        let mut newly = false;
+        for m in 0..self.histories.len() {
+            let observed = obs.targets.get(m).copied().flatten();
+            if self.scenario.targets[m].is_static() {
+                // A static target's position is the scene's: known, not invented.
+                let p = observed
+                    .or_else(|| self.histories[m].last().copied())
+                    .unwrap_or_else(|| self.scenario.targets[m].motion.start());
+                if self.histories[m].is_empty() {
+                    self.history_origin[m] = k;
+                }
+                self.histories[m].push(p);
+                self.target_tracks[m].push(p);
+                continue;
+            }
+            match (observed, self.last_seen[m]) {
+                (None, _) => {
+                    // Stale: hold the last known position (nothing while never seen).
+                    if let Some(&last) = self.histories[m].last() {
+                        self.histories[m].push(last);
+                        self.target_tracks[m].push(last);
+                    }
+                }
+                (Some(p), None) => {
+                    self.restart_history(m, k, p);
+                    link.report(&RunEvent::TargetAcquired { time: t, target: m });
+                    newly |= k > 0;
+                }
+                (Some(p), Some((k0, p0))) => {
+                    let gap = k.saturating_sub(k0).max(1);
+                    let elapsed = gap as f64 * dt;
+                    let distance = (p - p0).norm();
+                    let limit = crate::tracking::MotionLimit::for_role(
+                        self.scenario,
+                        crate::tracking::Role::Target(m),
+                    );
+                    if limit.is_jump(distance, elapsed) {
+                        self.restart_history(m, k, p);
+                        link.report(&RunEvent::TargetJumped {
+                            time: t,
+                            target: m,
+                            speed: distance / elapsed,
+                            limit: limit.speed,
+                        });
+                        newly = true;
+                    } else {
+                        // Steps k0+1 … k−1 repeated p0 while stale: interpolate them.
+                        let origin = self.history_origin[m];
+                        for j in 1..gap {
+                            let at = p0 + (p - p0) * (j as f64 / gap as f64);
+                            if let Some(h) = self.histories[m].get_mut(k0 + j - origin) {
+                                *h = at;
+                            }
+                        }
+                        self.histories[m].push(p);
+                        self.target_tracks[m].push(p);
+                    }
+                }
+            }
+            if observed.is_some() {
+                self.last_seen[m] = observed.map(|p| (k, p));
+            }
         }
         for (n, p) in obs.robots.iter().enumerate().take(self.robot_pos.len()) {
             if let Some(p) = p {
                 self.robot_pos[n] = *p;
+                if !self.robot_seen[n] {
+                    self.robot_seen[n] = true;
+                    newly |= k > 0;
+                }
             }
             self.robot_tracks[n].push(self.robot_pos[n]);
         }
@@ -1022,7 +1391,13 @@ impl<'a> OnlinePlanner<'a> {
             let m = p.target;
             for &(due, centre, radius) in &p.checks {
                 if due == k {
-                    let truth = self.histories[m][k.min(self.histories[m].len() - 1)];
+                    // The history may have restarted after a jump: no truth, no check.
+                    let Some(&truth) = k
+                        .checked_sub(self.history_origin[m])
+                        .and_then(|i| self.histories[m].get(i))
+                    else {
+                        continue;
+                    };
                     let inside = (truth - centre).norm() <= radius;
                     self.coverage[m].0 += usize::from(inside);
                     self.coverage[m].1 += 1;
@@ -1044,7 +1419,7 @@ impl<'a> OnlinePlanner<'a> {
             let horizon =
                 horizon_steps(self.scenario).min((COVERAGE_HORIZON / dt).round() as usize);
             for (m, f) in self.forecasts(k).iter().enumerate() {
-                if self.scenario.targets[m].is_static() {
+                if self.scenario.targets[m].is_static() || self.histories[m].is_empty() {
                     continue;
                 }
                 let checks = (1..=horizon)
@@ -1058,6 +1433,7 @@ impl<'a> OnlinePlanner<'a> {
                 });
             }
         }
+        newly
     }
 
     fn apply_failures(&mut self, t: f64, obs: &Observation, link: &mut dyn Link) -> bool {
@@ -1194,7 +1570,7 @@ impl<'a> OnlinePlanner<'a> {
     }
 
     fn maybe_replan(&mut self, t: f64, k: usize, link: &mut dyn Link) -> Result<(), String> {
-        if self.mission.pending().is_empty() {
+        if self.plannable().is_empty() {
             return Ok(());
         }
         if let Some(period) = self.opts.periodic {
@@ -1424,7 +1800,7 @@ impl<'a> OnlinePlanner<'a> {
                 })
                 .collect(),
             robot_tracks: self.robot_tracks.clone(),
-            target_tracks: self.histories.clone(),
+            target_tracks: self.target_tracks.clone(),
         }
     }
 }
@@ -1444,6 +1820,22 @@ impl OnlinePlanner<'_> {
             })
             .collect()
     }
+}
+
+/// v*, the target speed ζ compares robots with, looks this far back, s: a burst of speed (or
+/// of mocap noise) makes targets uncatchable for a while, not for the rest of the run.
+pub const TOP_SPEED_WINDOW: f64 = 60.0;
+/// …and measures speeds over this baseline, s (at least one step), so that a one-step bump
+/// of noise counts a fraction of itself.
+pub const TOP_SPEED_BASELINE: f64 = 1.0;
+
+/// The fastest speed in the last [`TOP_SPEED_WINDOW`] seconds of `history` (sampled at `dt`),
+/// measured over [`TOP_SPEED_BASELINE`].
+pub fn recent_top_speed(history: &[Point2<f64>], dt: f64) -> f64 {
+    let baseline = ((TOP_SPEED_BASELINE / dt).round() as usize).max(1);
+    let window = ((TOP_SPEED_WINDOW / dt).round() as usize).max(1) + baseline;
+    let recent = &history[history.len().saturating_sub(window + 1)..];
+    max_observed_speed_over(recent, dt, baseline)
 }
 
 /// Prediction horizon of a scene in steps.

@@ -20,8 +20,9 @@ use crate::scene::Scenario;
 const FRESH_SLACK: f64 = 1e-9;
 /// A sample this much older than the last one is out of order, s.
 const ORDER_SLACK: f64 = 1e-9;
-/// Samples closer than this do not update the velocity, s.
-const MIN_VELOCITY_DT: f64 = 1e-6;
+/// The velocity is measured over at least this long, s: at 100 Hz a few milliseconds of
+/// stamp jitter on consecutive samples would otherwise make it several times too large.
+pub const VELOCITY_BASELINE: f64 = 0.05;
 
 /// What [`BodyTrack::update`] did with a sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,6 +33,56 @@ pub enum TrackUpdate {
     OutOfOrder,
     /// The sample has a non-finite coordinate; the track is unchanged.
     NonFinite,
+    /// The sample is farther from the last one than the body's plausible top speed allows (a
+    /// mocap swap or a teleport): it is the new position, and the velocity restarts at zero.
+    Jumped,
+}
+
+/// A plausible top speed is this many times the fastest speed the scene gives a body.
+pub const JUMP_SPEED_FACTOR: f64 = 3.0;
+
+/// How far a body can plausibly move: faster motion between two samples is a jump (a mocap
+/// swap or a teleport), not motion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionLimit {
+    /// Top speed, m/s.
+    pub speed: f64,
+    /// Distance allowed on top of `speed` × elapsed time (mocap noise, stamp jitter), m.
+    pub tolerance: f64,
+}
+
+impl MotionLimit {
+    /// No limit: every sample is motion.
+    pub const NONE: MotionLimit = MotionLimit {
+        speed: f64::INFINITY,
+        tolerance: f64::INFINITY,
+    };
+
+    /// The limit of what `role` stands for in `scenario`: [`JUMP_SPEED_FACTOR`] times the
+    /// fastest speed the scene allows it (a robot type's max speed; a target route's speed
+    /// with its spread), with half a proximity threshold of tolerance. Static targets have
+    /// no limit.
+    pub fn for_role(scenario: &Scenario, role: Role) -> MotionLimit {
+        let tolerance = 0.5 * scenario.params.proximity;
+        let top = match role {
+            Role::Robot(n) => scenario.robot_type(n).max_speed,
+            Role::Target(m) => match &scenario.targets[m].motion {
+                crate::scene::Motion::Static { .. } => return MotionLimit::NONE,
+                crate::scene::Motion::Piecewise(r) | crate::scene::Motion::Smooth(r) => {
+                    r.speed * (1.0 + r.speed_spread)
+                }
+            },
+        };
+        MotionLimit {
+            speed: JUMP_SPEED_FACTOR * top,
+            tolerance,
+        }
+    }
+
+    /// Whether moving `distance` metres in `elapsed` seconds is a jump.
+    pub fn is_jump(&self, distance: f64, elapsed: f64) -> bool {
+        distance > self.speed * elapsed.max(0.0) + self.tolerance
+    }
 }
 
 /// The track of one mocap body: last scene-frame position, when it was seen and its velocity.
@@ -40,6 +91,8 @@ pub struct BodyTrack {
     pos: Option<Point3<f64>>,
     vel: Vector3<f64>,
     seen: f64,
+    /// The sample the velocity is measured from (time, scene-frame position).
+    anchor: Option<(f64, Point3<f64>)>,
 }
 
 impl BodyTrack {
@@ -58,24 +111,51 @@ impl BodyTrack {
         mocap_to_scene: &Isometry3<f64>,
         stale_after: f64,
     ) -> TrackUpdate {
+        self.update_limited(t, mocap, mocap_to_scene, stale_after, MotionLimit::NONE)
+    }
+
+    /// [`BodyTrack::update`] for a body that moves within `limit`: a sample farther from the
+    /// previous one (in the scene's plane) than the limit allows is a jump
+    /// ([`TrackUpdate::Jumped`]): taken as the new position with zero velocity, so that a
+    /// teleport never becomes a velocity.
+    pub fn update_limited(
+        &mut self,
+        t: f64,
+        mocap: Point3<f64>,
+        mocap_to_scene: &Isometry3<f64>,
+        stale_after: f64,
+        limit: MotionLimit,
+    ) -> TrackUpdate {
         if !(mocap.x.is_finite() && mocap.y.is_finite() && mocap.z.is_finite()) {
             return TrackUpdate::NonFinite;
         }
         let p = mocap_to_scene * mocap;
+        let mut outcome = TrackUpdate::Accepted;
         if let Some(prev) = self.pos {
             let dt = t - self.seen;
             if dt < -ORDER_SLACK {
                 return TrackUpdate::OutOfOrder;
             }
-            if dt > MIN_VELOCITY_DT && dt <= stale_after {
-                self.vel = (p - prev) / dt;
+            let planar = ((p.x - prev.x).powi(2) + (p.y - prev.y).powi(2)).sqrt();
+            if limit.is_jump(planar, dt) {
+                self.vel = Vector3::zeros();
+                self.anchor = Some((t, p));
+                outcome = TrackUpdate::Jumped;
             } else if dt > stale_after {
                 self.vel = Vector3::zeros();
+                self.anchor = Some((t, p));
+            } else if let Some((ta, pa)) = self.anchor
+                && t - ta >= VELOCITY_BASELINE - ORDER_SLACK
+            {
+                self.vel = (p - pa) / (t - ta);
+                self.anchor = Some((t, p));
             }
+        } else {
+            self.anchor = Some((t, p));
         }
         self.pos = Some(p);
         self.seen = t;
-        TrackUpdate::Accepted
+        outcome
     }
 
     /// The last accepted scene-frame position, if any.
@@ -240,6 +320,62 @@ mod tests {
         // a repeated stamp keeps the velocity
         b.update(0.5, Point3::new(1.0, 0.0, 0.0), &id(), 1.0);
         assert_eq!(b.velocity(), Vector3::new(2.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn a_jump_restarts_the_velocity_instead_of_becoming_one() {
+        let limit = MotionLimit {
+            speed: 2.0,
+            tolerance: 0.1,
+        };
+        let mut b = BodyTrack::new();
+        b.update_limited(0.0, Point3::new(0.0, 0.0, 0.0), &id(), 1.0, limit);
+        let ok = b.update_limited(0.5, Point3::new(0.5, 0.0, 0.0), &id(), 1.0, limit);
+        assert_eq!(
+            (ok, b.velocity()),
+            (TrackUpdate::Accepted, Vector3::new(1.0, 0.0, 0.0))
+        );
+        // 4 m in 0.5 s is 8 m/s > 2 m/s: a teleport.
+        let jump = b.update_limited(1.0, Point3::new(4.5, 0.0, 0.0), &id(), 1.0, limit);
+        assert_eq!(jump, TrackUpdate::Jumped);
+        assert_eq!(b.velocity(), Vector3::zeros());
+        assert_eq!(b.position(), Some(Point3::new(4.5, 0.0, 0.0)));
+        assert_eq!(
+            b.position_at(1.5, 1.0),
+            b.position(),
+            "no extrapolation of the jump"
+        );
+        // Within the tolerance, a sample at the same stamp is noise, not a jump.
+        let noise = b.update_limited(1.0, Point3::new(4.55, 0.0, 0.0), &id(), 1.0, limit);
+        assert_eq!(noise, TrackUpdate::Accepted);
+        // Limits come from the scene: 3× the fastest speed, half the proximity of tolerance.
+        let s = Scenario::load("lab").unwrap();
+        let ut = MotionLimit::for_role(&s, Role::Robot(0));
+        assert!((ut.speed - 0.75).abs() < 1e-12 && (ut.tolerance - 0.125).abs() < 1e-12);
+        let a1 = MotionLimit::for_role(&s, Role::Target(0));
+        assert!((a1.speed - 3.0 * 0.08 * 1.1).abs() < 1e-12, "{a1:?}");
+        assert_eq!(
+            MotionLimit::for_role(&s, Role::Target(2)),
+            MotionLimit::NONE
+        );
+        assert!(!MotionLimit::NONE.is_jump(1e9, 0.0));
+    }
+
+    #[test]
+    fn velocity_is_measured_over_a_baseline_so_stamp_jitter_stays_small() {
+        // 1 m/s sampled at 100 Hz with ±4 ms of stamp jitter.
+        let mut b = BodyTrack::new();
+        let mut worst: f64 = 0.0;
+        for k in 0..200 {
+            let truth = 0.01 * k as f64;
+            let jitter = if k % 2 == 0 { 0.004 } else { -0.004 };
+            b.update(truth + jitter, Point3::new(truth, 0.0, 0.0), &id(), 1.0);
+            if k > 10 {
+                worst = worst.max((b.velocity().x - 1.0).abs());
+            }
+        }
+        // Consecutive samples alone would read 0.01 m / 2 ms = 5 m/s.
+        assert!(worst < 0.2, "velocity error {worst}");
     }
 
     #[test]

@@ -145,3 +145,26 @@ fn replay_reproduces_the_recorded_decisions_and_catches_tampering() {
         assert!(text.contains("scene-1") && text.contains("<svg"), "{svg:?}");
     }
 }
+
+#[test]
+fn a_recording_whose_observations_do_not_fit_the_scene_is_refused_not_a_panic() {
+    let s = Scenario::load("scene-1").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("run.mcap");
+    record_run(&s, &path, Vec::new());
+    let mut rec = record::read(&path).unwrap();
+    // A malformed recording: one step's observation lost a target.
+    let (time, obs) = &mut rec.observations[6];
+    obs.targets.pop();
+    let time = *time;
+    let (result, _) = replay(&s, &rec);
+    let e = result.unwrap_err();
+    assert!(
+        e.contains(&format!("observation at t = {time} s"))
+            && e.contains(&format!(
+                "target slots, but scene `scene-1` has {} targets",
+                s.targets.len()
+            )),
+        "{e}"
+    );
+}

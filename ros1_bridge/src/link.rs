@@ -41,14 +41,14 @@ use std::time::{Duration, Instant};
 use nalgebra::{Point3, Vector3};
 pub use planner::bridge_common::Clock;
 use planner::bridge_common::{
-    DispatchSchedule, LoopRate, Step, StepKind, TrackedBody, check_positive, follow_release,
-    staleness_notices,
+    DispatchSchedule, LoopRate, NOTICE_SUMMARY_PERIOD, NoticeLimiter, Step, StepKind, TrackedBody,
+    check_positive, follow_release, staleness_notices,
 };
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::predict::Forecast;
 use planner::scene::Scenario;
-use planner::tracking::{TrackUpdate, fresh_positions};
+use planner::tracking::{MotionLimit, TrackUpdate, fresh_positions};
 
 use crate::mapping::{PoseType, Role, TopicMap};
 use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
@@ -293,6 +293,8 @@ pub struct LinkStats {
     pub unstamped: u64,
     /// Poses older than the body's last one.
     pub out_of_order: u64,
+    /// Poses that jumped farther than their body can move (velocity estimate restarted).
+    pub jumps: u64,
     /// Service calls and topic requests handled by the task API.
     pub requests: u64,
     /// Dispatches published.
@@ -354,6 +356,11 @@ pub struct Ros1Link {
     heartbeat: u64,
     stats: LinkStats,
     notifier: Notifier,
+    limiter: NoticeLimiter,
+    /// The node's counters of dropped input at the last step.
+    node_drops: Vec<u64>,
+    /// Why planning fails and the robots are held, while it does.
+    holding: Option<String>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -525,6 +532,9 @@ impl Ros1Link {
             heartbeat: 0,
             stats: LinkStats::default(),
             notifier,
+            limiter: NoticeLimiter::new(NOTICE_SUMMARY_PERIOD),
+            node_drops: Vec::new(),
+            holding: None,
         })
     }
 
@@ -577,6 +587,34 @@ impl Ros1Link {
         (self.notifier)(msg);
     }
 
+    /// A notice about input we do not control: shown once per reason and summary period,
+    /// counted otherwise.
+    fn notify_limited(&mut self, reason: &str, detail: &str) {
+        if let Some(line) = self.limiter.note(self.now, reason, detail) {
+            self.notify(&line);
+        }
+    }
+
+    /// Feeds what the node dropped since the last step to the limiter, and shows the summary
+    /// of held-back notices once a period.
+    fn summarise_notices(&mut self) {
+        let s = self.node.stats();
+        let counts = [
+            ("malformed message frames", s.malformed_frames),
+            ("outgoing messages dropped on a full queue", s.dropped_out),
+        ];
+        self.node_drops.resize(counts.len(), 0);
+        for (i, (reason, n)) in counts.into_iter().enumerate() {
+            for _ in self.node_drops[i]..n {
+                self.notify_limited(reason, "see the node statistics in the summary");
+            }
+            self.node_drops[i] = n;
+        }
+        for line in self.limiter.summary(self.now) {
+            self.notify(&line);
+        }
+    }
+
     fn stamp(&self) -> RosTime {
         match self.cfg.clock {
             Clock::Mocap => RosTime::from_nanos(
@@ -602,10 +640,8 @@ impl Ros1Link {
     fn handle(&mut self, m: Incoming) {
         let decode_err = |link: &mut Ros1Link, e: &dyn std::fmt::Display| {
             link.stats.decode_errors += 1;
-            link.notify(&format!(
-                "dropped a message on {} from {}: {e}",
-                m.topic, m.publisher
-            ));
+            let reason = format!("dropped undecodable messages on {}", m.topic);
+            link.notify_limited(&reason, &format!("from {}: {e}", m.publisher));
         };
         if m.topic == self.failure_topic || m.topic == self.release_topic {
             let s = match StringMsg::deserialize(&m.data) {
@@ -619,13 +655,18 @@ impl Ros1Link {
                         self.failures.push(n);
                     }
                     Some(_) => {}
-                    None => self.notify(&format!(
-                        "{}: unknown robot `{s}` (scene `{}`)",
-                        m.topic, self.scenario.name
-                    )),
+                    None => {
+                        let reason = format!("{}: unknown robots", m.topic);
+                        let detail = format!("`{s}` (scene `{}`)", self.scenario.name);
+                        self.notify_limited(&reason, &detail);
+                    }
                 }
-            } else if let Err(e) = lock(&self.api).submit(&s, 1) {
-                self.notify(&format!("{}: task not accepted: {e}", m.topic));
+            } else {
+                let submitted = lock(&self.api).submit(&s, 1);
+                if let Err(e) = submitted {
+                    let reason = format!("{}: tasks not accepted", m.topic);
+                    self.notify_limited(&reason, &e);
+                }
             }
             return;
         }
@@ -671,15 +712,22 @@ impl Ros1Link {
     }
 
     fn update_body(&mut self, b: usize, t: f64, mocap: Point3<f64>) {
-        let update = self.bodies[b].track.update(
+        let limit = MotionLimit::for_role(&self.scenario, self.map.bodies[b].role);
+        let update = self.bodies[b].track.update_limited(
             t,
             mocap,
             &self.scenario.mocap_to_scene,
             self.cfg.stale_after,
+            limit,
         );
         match update {
             TrackUpdate::NonFinite => return,
             TrackUpdate::OutOfOrder => self.stats.out_of_order += 1,
+            TrackUpdate::Jumped => {
+                self.stats.jumps += 1;
+                let label = self.map.bodies[b].label.clone();
+                self.notify_limited("pose jumps (velocity estimate restarted)", &label);
+            }
             TrackUpdate::Accepted => {}
         }
         // Any finite sample, in order or not, advances the mocap clock.
@@ -877,9 +925,16 @@ impl Ros1Link {
             value: v,
         };
         let mut status = vec![DiagnosticStatus {
-            level: DiagnosticStatus::OK,
+            level: if self.holding.is_some() {
+                DiagnosticStatus::WARN
+            } else {
+                DiagnosticStatus::OK
+            },
             name: format!("umbrella: planner ({})", self.node.name()),
-            message: format!("plan {} running on {}", self.plan_id, self.cfg.backend),
+            message: match &self.holding {
+                Some(why) => format!("planning failed, robots held, retrying: {why}"),
+                None => format!("plan {} running on {}", self.plan_id, self.cfg.backend),
+            },
             hardware_id: self.node.name().to_string(),
             values: vec![
                 kv("loop_rate_hz", format!("{:.3}", self.loop_rate.hz())),
@@ -892,6 +947,16 @@ impl Ros1Link {
                 kv("dispatches_sent", self.stats.dispatches.to_string()),
                 kv("goals_sent", self.stats.goals.to_string()),
                 kv("master_up", self.node.master_up().to_string()),
+                kv(
+                    "planning",
+                    if self.holding.is_some() {
+                        "holding"
+                    } else {
+                        "ok"
+                    }
+                    .into(),
+                ),
+                kv("planning_message", self.holding.clone().unwrap_or_default()),
             ],
         }];
         for (b, body) in self.map.bodies.iter().enumerate() {
@@ -970,6 +1035,7 @@ impl Ros1Link {
             self.stats.dispatches += 1;
         }
         self.flush_events();
+        self.summarise_notices();
         self.loop_rate.tick();
         self.stats.steps += 1;
         if self
@@ -1240,7 +1306,61 @@ impl Ros1Link {
                 ));
             }
             RunEvent::Forecasts { forecasts, .. } => self.publish_markers(forecasts),
+            RunEvent::Holding { time, reason } => {
+                self.holding = Some(reason.to_string());
+                self.notify(&format!(
+                    "t = {time:.1} s: planning failed, holding the robots and retrying every \
+                     step: {reason}"
+                ));
+                self.planner_event(TaskEvent::HOLDING, reason.to_string());
+                self.publish_status();
+            }
+            RunEvent::Resumed { time, held_for } => {
+                self.holding = None;
+                self.notify(&format!(
+                    "t = {time:.1} s: planning resumed after {held_for:.1} s of holding"
+                ));
+                self.planner_event(TaskEvent::RESUMED, format!("held for {held_for:.1} s"));
+            }
+            RunEvent::TargetAwaited {
+                time,
+                target,
+                subtasks,
+            } => {
+                let name = &self.scenario.targets[target].name;
+                self.notify(&format!(
+                    "t = {time:.1} s: target {name} not observed yet; its {subtasks} subtask(s) \
+                     wait"
+                ));
+                self.planner_event(TaskEvent::TARGET_AWAITED, name.clone());
+            }
+            RunEvent::TargetAcquired { .. } => {}
+            RunEvent::TargetJumped {
+                time,
+                target,
+                speed,
+                limit,
+            } => {
+                let name = &self.scenario.targets[target].name;
+                self.notify(&format!(
+                    "t = {time:.1} s: target {name} jumped ({speed:.2} m/s, plausible at most \
+                     {limit:.2} m/s); its track restarts"
+                ));
+                self.planner_event(TaskEvent::TARGET_JUMPED, name.clone());
+            }
         }
+    }
+
+    /// Publishes a planner-wide event (task id 0) on `~events`.
+    fn planner_event(&self, kind: u8, detail: String) {
+        self.event_pub.publish(&TaskEvent {
+            header: self.header(),
+            task_id: 0,
+            kind,
+            subtask_id: 0,
+            robot: String::new(),
+            detail,
+        });
     }
 
     fn scene_priority(&self, task: &str) -> i32 {

@@ -454,6 +454,14 @@ pub mod umbrella_msgs {
         pub const FAILED: u8 = 5;
         /// The task was replanned.
         pub const REPLANNED: u8 = 6;
+        /// Planning failed: the robots are held and the planner retries every step.
+        pub const HOLDING: u8 = 7;
+        /// Planning works again after [`TaskEvent::HOLDING`].
+        pub const RESUMED: u8 = 8;
+        /// A target is not observed yet; its subtasks wait.
+        pub const TARGET_AWAITED: u8 = 9;
+        /// A target's pose jumped (swap or teleport); its track restarts.
+        pub const TARGET_JUMPED: u8 = 10;
     }
 
     /// md5sum of service `umbrella_msgs/SubmitTask`.

@@ -23,12 +23,26 @@ CONFIG_JSON:
   pose_subscribers  connections each pose publisher waits for (the bridge, a recorder)
   first_wait, step_wait, retries, max_steps
 
+Optional faults, for the hostile-lab soak (seeded by `seed`):
+  mocap_hz   poses per second per body (default one per loop step); each step publishes
+             the poses from the previous step's time to its own
+  drop, duplicate   probability that a pose is not sent / sent twice
+  jitter_s   pose stamps move by up to this many seconds either way
+  vanish     [{"body": name, "from": s, "to": s}]: no poses for the body in that window
+  teleport   [{"target": name, "at": s, "waypoint": i}]: the UGV is carried to waypoint i
+  junk_every every this many steps, connect to the bridge's TCPROS and XML-RPC ports and send
+             garbage
+  pause_at   [s, ...]: print {"ev": "pause", "at": s} and wait until the file
+             `resume_file` + ".<i>" exists (the test restarts the master meanwhile)
+
 Prints JSON lines ("dispatch", "call", "event", "summary"), then DONE.
 """
 
 import json
 import math
 import os
+import random
+import socket
 import subprocess
 import sys
 import threading
@@ -138,6 +152,8 @@ def main():
                     kv = {v.key: v.value for v in s.values}
                     st["dispatches_sent"] = int(kv.get("dispatches_sent", 0))
                     st["goals_sent"] = int(kv.get("goals_sent", 0))
+                    if kv.get("planning", "ok") != "ok":
+                        st["holding_statuses"] = st.get("holding_statuses", 0) + 1
                     st["last_status"] = {"values": kv, "bodies": [
                         {"name": b.name, "level": b.level, "message": b.message,
                          "values": {v.key: v.value for v in b.values}}
@@ -193,21 +209,33 @@ def main():
         "list_tasks": rospy.ServiceProxy(node + "/list_tasks", ListTasks),
     }
 
+    prev = {}  # body name -> mocap position at the previous step (poses in between interpolate)
+
+    def position(n):
+        if n in robots:
+            return tuple(robots[n]["pos"])
+        return to_mocap(routes[n].pos[0], routes[n].pos[1], 0.0)
+
+    def pose_msg(b, cls, stamp, frac=1.0):
+        n = b["name"]
+        x, y, z = position(n)
+        if frac < 1.0 and n in prev:
+            px, py, pz = prev[n]
+            x, y, z = px + (x - px) * frac, py + (y - py) * frac, pz + (z - pz) * frac
+        m = cls()
+        m.header.stamp = stamp
+        m.header.frame_id = "world"
+        pose = m.pose.pose if cls is Odometry else m.pose
+        pose.position.x, pose.position.y, pose.position.z = x, y, z
+        pose.orientation.w = 1.0
+        return m
+
     def publish(k):
         stamp = rospy.Time.from_sec(cfg["t0"]) + rospy.Duration.from_sec(k * dt)
         for b, cls, p in pubs:
-            n = b["name"]
-            if n in robots:
-                x, y, z = robots[n]["pos"]
-            else:
-                x, y, z = to_mocap(routes[n].pos[0], routes[n].pos[1], 0.0)
-            m = cls()
-            m.header.stamp = stamp
-            m.header.frame_id = "world"
-            pose = m.pose.pose if cls is Odometry else m.pose
-            pose.position.x, pose.position.y, pose.position.z = x, y, z
-            pose.orientation.w = 1.0
-            p.publish(m)
+            if hidden(b["name"], k * dt):
+                continue
+            p.publish(pose_msg(b, cls, stamp))
         return stamp.to_nsec()
 
     def wait_step(stamp, seconds):
@@ -222,12 +250,66 @@ def main():
                     return False
                 lock.wait(left)
 
+    rng = random.Random(cfg.get("seed", 0))
+    per_step = max(1, int(round(cfg.get("mocap_hz", 1.0 / dt) * dt)))
+    vanish = cfg.get("vanish", [])
+    teleports = sorted(cfg.get("teleport", []), key=lambda e: e["at"])
+    pauses = sorted(cfg.get("pause_at", []))
+    faults = {"poses": 0, "dropped": 0, "duplicated": 0, "junk": 0, "teleports": 0, "pauses": 0}
+
+    def hidden(name, t):
+        return any(v["body"] == name and v["from"] <= t < v["to"] for v in vanish)
+
+    def stream(k):
+        """The poses between step k-1 and step k, with their faults."""
+        for j in range(1, per_step):
+            ts = (k - 1) * dt + j * dt / per_step
+            for b, cls, p in pubs:
+                n = b["name"]
+                if hidden(n, ts):
+                    continue
+                if rng.random() < cfg.get("drop", 0.0):
+                    faults["dropped"] += 1
+                    continue
+                jitter = rng.uniform(-1.0, 1.0) * cfg.get("jitter_s", 0.0)
+                stamp = rospy.Time.from_sec(cfg["t0"]) + rospy.Duration.from_sec(ts + jitter)
+                m = pose_msg(b, cls, stamp, j / per_step)
+                p.publish(m)
+                faults["poses"] += 1
+                if rng.random() < cfg.get("duplicate", 0.0):
+                    p.publish(m)
+                    faults["duplicated"] += 1
+
+    def junk():
+        """Garbage to the bridge's slave API and TCPROS server."""
+        import xmlrpc.client
+        try:
+            master = xmlrpc.client.ServerProxy(os.environ["ROS_MASTER_URI"])
+            code, _, uri = master.lookupNode("/umbrella_world", node)
+            if code != 1:
+                return
+            host, port = uri.split("//")[1].rstrip("/").split(":")
+            slave = xmlrpc.client.ServerProxy(uri)
+            code, _, proto = slave.requestTopic("/umbrella_world", node + "/plan", [["TCPROS"]])
+            targets = [(host, int(port), b"POST / HTTP/1.1\r\nContent-Length: 12\r\n\r\n<methodCall"),
+                       (proto[1], int(proto[2]), bytes(rng.randrange(256) for _ in range(64)))]
+            for h, p, data in targets:
+                with socket.create_connection((h, p), timeout=1.0) as c:
+                    c.sendall(data)
+                faults["junk"] += 1
+        except Exception as e:  # the bridge may be busy; never fatal for the world
+            out({"ev": "junk_error", "error": repr(e)})
+
     calls = sorted(cfg.get("calls", []), key=lambda c: c["at"])
     made = 0
     k = 0
     ended = False
     while k < cfg.get("max_steps", 100000) and not ended:
         wait = cfg.get("first_wait", 60.0) if k == 0 else cfg.get("step_wait", 2.0)
+        if k > 0 and per_step > 1:
+            stream(k)
+        if cfg.get("junk_every") and k > 0 and k % cfg["junk_every"] == 0:
+            junk()
         tries = 0
         while True:
             stamp = publish(k)
@@ -240,6 +322,27 @@ def main():
         if ended:
             break
         t = k * dt
+        while pauses and pauses[0] <= t + 1e-9:
+            pauses.pop(0)
+            out({"ev": "pause", "at": t})
+            resume = "%s.%d" % (cfg["resume_file"], faults["pauses"])
+            faults["pauses"] += 1
+            end = time.monotonic() + 120.0
+            while not os.path.exists(resume) and time.monotonic() < end:
+                time.sleep(0.05)
+        for b in cfg["bodies"]:
+            prev[b["name"]] = position(b["name"])
+        while teleports and teleports[0]["at"] <= t + 1e-9:
+            e = teleports.pop(0)
+            route = routes[e["target"]]
+            i = e["waypoint"]
+            if i == "farthest":
+                i = max(range(len(route.w)), key=lambda j: math.dist(route.w[j], route.pos))
+            route.pos = route.w[i % len(route.w)]
+            route.next = (i + 1) % len(route.w)
+            prev[e["target"]] = to_mocap(route.pos[0], route.pos[1], 0.0)  # carried: a jump
+            faults["teleports"] += 1
+            out({"ev": "teleport", "at": t, "target": e["target"]})
         while made < len(calls) and calls[made]["at"] <= t + 1e-9:
             c = calls[made]
             made += 1
@@ -281,7 +384,8 @@ def main():
         out({"ev": "summary", "steps": k, "dispatches": st["dispatches"], "goals": st["goals"],
              "dispatches_sent": st["dispatches_sent"], "goals_sent": st["goals_sent"],
              "plans": st["plans"], "markers": st["markers"], "marker_ns": st.get("marker_ns"),
-             "calls_made": made, "last_status": st["last_status"]})
+             "calls_made": made, "last_status": st["last_status"], "faults": faults,
+             "holding_statuses": st.get("holding_statuses", 0)})
     print("DONE", flush=True)
     rospy.signal_shutdown("done")
 

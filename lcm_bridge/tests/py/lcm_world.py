@@ -19,6 +19,20 @@ CONFIG_JSON (a JSON object):
   retries    re-sends of a frame before deciding the bridge is gone
   max_steps  stop after this many steps
 
+Optional faults, for the hostile-lab soak (all seeded by `seed`):
+  mocap_hz   frames per second (default one per loop step); each step publishes
+             the frames from the previous step's time to its own
+  drop       probability that a frame is not sent
+  duplicate  probability that a frame is sent twice
+  jitter_s   frame utimes are moved by up to this many seconds either way
+  vanish     [{"body": name, "from": s, "to": s}]: the body is left out of the
+             frames in that window (occluded, or carried out of the volume)
+  teleport   [{"target": name, "at": s, "waypoint": i}]: the UGV is carried to
+             waypoint i of its loop and drives on from there
+  garbage    per step: this many random-byte messages on OPTITRACK_FRAMES and
+             UMBRELLA_TASK_REQUEST and this many raw datagrams with a bad magic
+  failures   [{"robot": name, "at": s}]: robot_status_t STATE_FAILURE once
+
 Each step: publish an optitrack_frame_t (utime = t0 + k dt) with every mapped
 body, wait for the planner_status_t stamped with that utime (the bridge's
 "step done"), send the requests that are due, then move: each robot flies at
@@ -31,13 +45,17 @@ dispatch ("dispatch"), task reply ("reply") and release ("release"), then a
 
 import json
 import math
+import random
+import socket
 import sys
 import time
 import tomllib
+from urllib.parse import urlparse
 
 import lcm
 from optitrack import optitrack_frame_t, optitrack_rigid_body_t
-from umbrella import dispatch_t, planner_status_t, task_release_t, task_reply_t, task_request_t
+from umbrella import (dispatch_t, planner_status_t, robot_status_t, task_release_t, task_reply_t,
+                      task_request_t)
 
 
 def out(obj):
@@ -94,6 +112,21 @@ def main():
             routes[t["name"]] = Route(m["waypoints"], m["speed"])
     bodies = {int(k): v for k, v in cfg["bodies"].items()}
 
+    rng = random.Random(cfg.get("seed", 0))
+    steps_per_frame = max(1, int(round(cfg.get("mocap_hz", 1.0 / dt) * dt)))
+    vanish = cfg.get("vanish", [])
+    teleports = sorted(cfg.get("teleport", []), key=lambda e: e["at"])
+    failures = sorted(cfg.get("failures", []), key=lambda e: e["at"])
+    garbage = cfg.get("garbage", 0)
+    faults = {"dropped": 0, "duplicated": 0, "garbage": 0, "raw_garbage": 0, "teleports": 0,
+              "failures": 0, "frames": 0}
+    raw = None
+    if garbage:
+        u = urlparse(cfg["url"])
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+        raw_addr = (u.hostname, u.port)
+
     lc = lcm.LCM(cfg["url"])
     latest = {}          # robot -> dispatch_t
     state = {"status_utime": None, "dispatches": 0, "decode_errors": 0,
@@ -125,7 +158,10 @@ def main():
             return
         state["statuses"] += 1
         state["status_utime"] = st.utime
+        if st.planning != planner_status_t.PLANNING_OK:
+            state["holding_statuses"] = state.get("holding_statuses", 0) + 1
         state["last_status"] = {"backend": st.backend, "plan_id": st.plan_id,
+                                "planning": st.planning,
                                 "bodies": list(st.body_names), "stale": list(st.stale),
                                 "staleness": list(st.staleness_s),
                                 "loop_rate_hz": st.loop_rate_hz}
@@ -155,7 +191,12 @@ def main():
     lc.subscribe("UMBRELLA_TASK_REPLY", on_reply)
     lc.subscribe("UMBRELLA_TASK_RELEASE", on_release)
 
-    def frame(k, utime):
+    def hidden(name, t):
+        return any(v["body"] == name and v["from"] <= t < v["to"] for v in vanish)
+
+    prev = {}  # body name -> position at the previous step (frames in between interpolate)
+
+    def frame(k, utime, t=None, frac=1.0):
         f = optitrack_frame_t()
         f.utime = utime
         f.frame = k
@@ -173,6 +214,8 @@ def main():
         f.params = 0
         rbs = []
         for bid, name in sorted(bodies.items()):
+            if t is not None and hidden(name, t):
+                continue
             if name in robots:
                 x, y = robots[name]["pos"]
                 z = 1.0
@@ -181,6 +224,9 @@ def main():
                 z = 0.0
             else:
                 continue
+            if frac < 1.0 and name in prev:
+                px, py = prev[name]
+                x, y = px + (x - px) * frac, py + (y - py) * frac
             rb = optitrack_rigid_body_t()
             rb.id = bid
             rb.xyz = list(to_mocap(x, y, z))
@@ -210,11 +256,34 @@ def main():
     ended = False
     while k < cfg.get("max_steps", 100000) and not ended:
         utime = cfg["t0_utime"] + int(round(k * dt * 1e6))
-        data = frame(k, utime)
+        data = frame(k, utime, k * dt)
         wait = cfg.get("first_wait", 60.0) if k == 0 else cfg.get("step_wait", 1.0)
+        if k > 0 and steps_per_frame > 1:
+            # The mocap stream between the previous step and this one, with its faults.
+            for j in range(1, steps_per_frame):
+                ts = (k - 1) * dt + j * dt / steps_per_frame
+                if rng.random() < cfg.get("drop", 0.0):
+                    faults["dropped"] += 1
+                    continue
+                jitter = rng.uniform(-1.0, 1.0) * cfg.get("jitter_s", 0.0)
+                fu = cfg["t0_utime"] + int(round((ts + jitter) * 1e6))
+                fd = frame(k * steps_per_frame + j, fu, ts, j / steps_per_frame)
+                lc.publish("OPTITRACK_FRAMES", fd)
+                faults["frames"] += 1
+                if rng.random() < cfg.get("duplicate", 0.0):
+                    lc.publish("OPTITRACK_FRAMES", fd)
+                    faults["duplicated"] += 1
+        for _ in range(garbage):
+            junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 64)))
+            lc.publish(rng.choice(["OPTITRACK_FRAMES", "UMBRELLA_TASK_REQUEST"]), junk)
+            faults["garbage"] += 1
+            bad = b"XX02" + bytes(rng.randrange(256) for _ in range(rng.randrange(0, 40)))
+            raw.sendto(bad, raw_addr)
+            faults["raw_garbage"] += 1
         tries = 0
         while True:
             lc.publish("OPTITRACK_FRAMES", data)
+            faults["frames"] += 1
             if wait_status(utime, wait):
                 break
             tries += 1
@@ -224,6 +293,36 @@ def main():
         if ended:
             break
         t = k * dt
+        while failures and failures[0]["at"] <= t + 1e-9:
+            st = robot_status_t()
+            st.utime = utime
+            st.robot = failures[0]["robot"]
+            st.state = robot_status_t.STATE_FAILURE
+            st.plan_id = 0
+            st.seq = 0
+            st.step_done = False
+            st.position = list(robots[st.robot]["pos"]) + [1.0]
+            st.message = "soak: scripted failure"
+            lc.publish("UMBRELLA_ROBOT_STATUS_" + st.robot, st.encode())
+            out({"ev": "failure", "at": t, "robot": st.robot})
+            faults["failures"] += 1
+            robots[st.robot]["failed"] = True
+            failures.pop(0)
+        for name, r in robots.items():
+            prev[name] = r["pos"]
+        for name, route in routes.items():
+            prev[name] = route.pos
+        while teleports and teleports[0]["at"] <= t + 1e-9:
+            e = teleports.pop(0)
+            route = routes[e["target"]]
+            i = e["waypoint"]
+            if i == "farthest":
+                i = max(range(len(route.w)), key=lambda j: math.dist(route.w[j], route.pos))
+            route.pos = route.w[i % len(route.w)]
+            route.next = (i + 1) % len(route.w)
+            prev[e["target"]] = route.pos  # carried: a discontinuity, not fast motion
+            faults["teleports"] += 1
+            out({"ev": "teleport", "at": t, "target": e["target"]})
         while sent < len(requests) and requests[sent]["at"] <= t + 1e-9:
             r = requests[sent]
             req = task_request_t()
@@ -238,7 +337,7 @@ def main():
             sent += 1
         for name, r in robots.items():
             d = latest.get(name)
-            if d is None or d.kind not in (dispatch_t.KIND_GO_TO, dispatch_t.KIND_WAIT_FOR_GROUP,
+            if r.get("failed") or d is None or d.kind not in (dispatch_t.KIND_GO_TO, dispatch_t.KIND_WAIT_FOR_GROUP,
                                            dispatch_t.KIND_PERFORM):
                 continue
             x, y = r["pos"]
@@ -256,7 +355,8 @@ def main():
     out({"ev": "summary", "steps": k, "dispatches": state["dispatches"],
          "decode_errors": state["decode_errors"], "statuses": state["statuses"],
          "kinds": state["kinds"], "requests_sent": sent,
-         "last_status": state.get("last_status"),
+         "holding_statuses": state.get("holding_statuses", 0),
+         "last_status": state.get("last_status"), "faults": faults,
          "robots": {n: list(r["pos"]) for n, r in robots.items()}})
     print("DONE", flush=True)
 

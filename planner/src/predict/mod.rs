@@ -220,15 +220,40 @@ pub struct Forecast {
 
 /// Maximum speed seen along a history sampled at `dt`.
 pub fn max_observed_speed(history: &[Point2<f64>], dt: f64) -> f64 {
+    max_observed_speed_over(history, dt, 1)
+}
+
+/// Maximum speed seen along a history sampled at `dt`, each speed measured over `baseline`
+/// steps (displacement between samples `baseline` steps apart): a one-step mocap bump moves
+/// it by 1/`baseline` as much. A history shorter than the baseline uses its whole length.
+pub fn max_observed_speed_over(history: &[Point2<f64>], dt: f64, baseline: usize) -> f64 {
+    let span = baseline.max(1).min(history.len().saturating_sub(1));
+    if span == 0 {
+        return 0.0;
+    }
     history
-        .windows(2)
-        .map(|w| (w[1] - w[0]).norm() / dt)
+        .windows(span + 1)
+        .map(|w| (w[span] - w[0]).norm() / (span as f64 * dt))
         .fold(0.0, f64::max)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn speeds_over_a_baseline_damp_one_step_bumps() {
+        // 0.1 m per 0.5 s step with one 0.3 m bump.
+        let mut h: Vec<Point2<f64>> = (0..10).map(|k| Point2::new(0.1 * k as f64, 0.0)).collect();
+        for p in &mut h[5..] {
+            p.x += 0.2;
+        }
+        assert!((max_observed_speed(&h, 0.5) - 0.6).abs() < 1e-12);
+        assert!((max_observed_speed_over(&h, 0.5, 2) - 0.4).abs() < 1e-12);
+        assert!((max_observed_speed_over(&h, 0.5, 4) - 0.3).abs() < 1e-12);
+        assert_eq!(max_observed_speed_over(&h[..1], 0.5, 2), 0.0);
+        assert!((max_observed_speed_over(&h[..2], 0.5, 4) - 0.2).abs() < 1e-12);
+    }
 
     #[test]
     fn constant_velocity_extrapolates() {

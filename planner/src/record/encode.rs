@@ -293,6 +293,28 @@ pub(crate) fn event(ev: &RunEvent<'_>, names: &Names) -> Option<Value> {
         RunEvent::Failed { time, robot } => {
             json!({"kind": "failed", "time": time, "robot": names.robot(robot)})
         }
+        RunEvent::Holding { time, reason } => {
+            json!({"kind": "holding", "time": time, "reason": reason})
+        }
+        RunEvent::Resumed { time, held_for } => {
+            json!({"kind": "resumed", "time": time, "held_for": held_for})
+        }
+        RunEvent::TargetAcquired { time, target } => {
+            json!({"kind": "target-acquired", "time": time, "target": names.target(target)})
+        }
+        RunEvent::TargetAwaited {
+            time,
+            target,
+            subtasks,
+        } => json!({"kind": "target-awaited", "time": time, "target": names.target(target),
+            "subtasks": subtasks}),
+        RunEvent::TargetJumped {
+            time,
+            target,
+            speed,
+            limit,
+        } => json!({"kind": "target-jumped", "time": time, "target": names.target(target),
+            "speed": num(speed), "limit": num(limit)}),
     })
 }
 
@@ -354,6 +376,42 @@ pub(crate) fn log_line(ev: &RunEvent<'_>, names: &Names) -> Option<(u8, String)>
         RunEvent::Failed { time, robot } => (
             WARNING,
             format!("t={time:.0}s robot {} failed", names.robot(robot)),
+        ),
+        RunEvent::Holding { time, reason } => (
+            WARNING,
+            format!("t={time:.1}s planning failed, robots held, retrying every step: {reason}"),
+        ),
+        RunEvent::Resumed { time, held_for } => (
+            INFO,
+            format!("t={time:.1}s planning resumed after holding for {held_for:.1} s"),
+        ),
+        RunEvent::TargetAcquired { time, target } => (
+            INFO,
+            format!("t={time:.1}s target {} observed", names.target(target)),
+        ),
+        RunEvent::TargetAwaited {
+            time,
+            target,
+            subtasks,
+        } => (
+            WARNING,
+            format!(
+                "t={time:.1}s target {} not observed yet: its {subtasks} subtask(s) wait",
+                names.target(target)
+            ),
+        ),
+        RunEvent::TargetJumped {
+            time,
+            target,
+            speed,
+            limit,
+        } => (
+            WARNING,
+            format!(
+                "t={time:.1}s target {} jumped ({speed:.2} m/s > plausible {limit:.2} m/s): \
+                 its track restarts here",
+                names.target(target)
+            ),
         ),
     })
 }

@@ -282,11 +282,13 @@ pub fn dispatch() -> Value {
 }
 
 /// `umbrella.Event`: one thing the loop decided or saw, tagged by `kind` (released, rejected,
-/// replanned with the plan in force, started, completed, failed).
+/// replanned with the plan in force, started, completed, failed; holding and resumed around
+/// planning failures; target-acquired, target-awaited and target-jumped from tracking).
 pub fn event() -> Value {
     json!({"title": "umbrella.Event", "type": "object",
         "properties": {
-            "kind": {"enum": ["released", "rejected", "replanned", "started", "completed", "failed"]},
+            "kind": {"enum": ["released", "rejected", "replanned", "started", "completed", "failed",
+                "holding", "resumed", "target-acquired", "target-awaited", "target-jumped"]},
             "time": number()},
         "required": ["kind", "time"]})
 }

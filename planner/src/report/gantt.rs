@@ -71,6 +71,8 @@ pub(crate) fn draw<DB: DrawingBackend>(
             ReplanReason::NewTask => RGBColor(0, 150, 0),
             ReplanReason::RobotFailure => RGBColor(90, 90, 90),
             ReplanReason::Initial | ReplanReason::Periodic => RGBColor(0, 0, 200),
+            ReplanReason::Observed => RGBColor(0, 150, 150),
+            ReplanReason::Recovery => RGBColor(200, 0, 0),
         };
         let style = if r.adopted {
             colour.stroke_width(2)

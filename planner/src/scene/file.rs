@@ -466,6 +466,18 @@ fn convert_robots(
     let mut out: Vec<Robot> = Vec::new();
     for (i, r) in raw.into_iter().enumerate() {
         let r = r.into_inner();
+        if i >= gpu_rollouts::MAX_ROBOTS {
+            // Robot sets are bit masks from here on: refuse before any mask is built.
+            return Err(cx.err(
+                r.name.span(),
+                format!("robots[{i}]"),
+                format!(
+                    "a scene may have at most {} robots (robot masks are {} bits wide)",
+                    gpu_rollouts::MAX_ROBOTS,
+                    gpu_rollouts::MAX_ROBOTS
+                ),
+            ));
+        }
         if out.iter().any(|o| o.name == *r.name.get_ref()) {
             return Err(cx.err(
                 r.name.span(),

@@ -419,3 +419,36 @@ fn augment(
     }
     false
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn more_robots_than_a_mask_holds_are_refused_where_the_first_extra_one_is() {
+        let base = builtin_source("lab").unwrap();
+        let extra: String = (0..gpu_rollouts::MAX_ROBOTS)
+            .map(|i| {
+                format!("\n[[robots]]\nname = \"X{i}\"\ntype = \"Ut\"\nposition = [1.0, 1.0]\n")
+            })
+            .collect();
+        let text = format!("{base}{extra}");
+        let e = Scenario::from_toml_str(&text, "big.toml").unwrap_err();
+        let shown = e.to_string();
+        // lab has 4 robots: the 65th is X60.
+        assert!(
+            shown.contains("big.toml")
+                && shown.contains(&format!("robots[{}]", gpu_rollouts::MAX_ROBOTS))
+                && shown.contains("at most 64 robots"),
+            "{shown}"
+        );
+        // Exactly the limit still loads.
+        let fits: String = (0..gpu_rollouts::MAX_ROBOTS - 4)
+            .map(|i| {
+                format!("\n[[robots]]\nname = \"X{i}\"\ntype = \"Ut\"\nposition = [1.0, 1.0]\n")
+            })
+            .collect();
+        let s = Scenario::from_toml_str(&format!("{base}{fits}"), "fits.toml").unwrap();
+        assert_eq!(s.robots.len(), gpu_rollouts::MAX_ROBOTS);
+    }
+}

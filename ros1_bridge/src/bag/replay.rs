@@ -349,13 +349,21 @@ impl BagLink {
         &self.commands
     }
 
-    /// Non-finite and out-of-order samples are dropped.
+    /// Non-finite and out-of-order samples are dropped; a jump restarts the velocity.
     fn update(&mut self, b: usize, t: f64, mocap: Point3<f64>) {
-        self.bodies[b].update(
+        // Body index: robots, then targets.
+        let n_robots = self.scenario.robots.len();
+        let role = if b < n_robots {
+            Role::Robot(b)
+        } else {
+            Role::Target(b - n_robots)
+        };
+        self.bodies[b].update_limited(
             t,
             mocap,
             &self.scenario.mocap_to_scene,
             self.cfg.stale_after,
+            planner::tracking::MotionLimit::for_role(&self.scenario, role),
         );
     }
 
