@@ -324,8 +324,6 @@ pub struct LcmLink<B: Bus = Lcm> {
     stats: LinkStats,
     notifier: Option<Notifier>,
     limiter: NoticeLimiter,
-    /// The bus's drop counters at the last step.
-    bus_drops: Vec<u64>,
     /// Why planning fails and the robots are held, while it does.
     holding: Option<String>,
     run_info: Option<RunInfo>,
@@ -401,7 +399,6 @@ impl<B: Bus> LcmLink<B> {
             stats: LinkStats::default(),
             notifier: None,
             limiter: NoticeLimiter::new(NOTICE_SUMMARY_PERIOD),
-            bus_drops: Vec::new(),
             holding: None,
             run_info: None,
             last_run_info: f64::NEG_INFINITY,
@@ -488,14 +485,10 @@ impl<B: Bus> LcmLink<B> {
     /// of held-back notices once a period.
     fn summarise_notices(&mut self) {
         let counts = self.bus.drop_counts();
-        self.bus_drops.resize(counts.len(), 0);
-        for (i, (reason, n)) in counts.into_iter().enumerate() {
-            for _ in self.bus_drops[i]..n {
-                self.notify_limited(reason, "see the transport statistics in the summary");
-            }
-            self.bus_drops[i] = n;
-        }
-        for line in self.limiter.summary(self.now) {
+        let detail = "see the transport statistics in the summary";
+        let mut lines = self.limiter.note_counters(self.now, &counts, detail);
+        lines.extend(self.limiter.summary(self.now));
+        for line in lines {
             self.notify(&line);
         }
     }

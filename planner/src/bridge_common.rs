@@ -281,6 +281,8 @@ pub struct NoticeLimiter {
     period_start: Option<f64>,
     /// Per reason: (shown this period, held back this period, the last held-back detail).
     reasons: std::collections::BTreeMap<String, (bool, u64, String)>,
+    /// Counters fed with [`NoticeLimiter::note_counters`], as last seen.
+    counters: std::collections::BTreeMap<String, u64>,
     total: u64,
 }
 
@@ -291,6 +293,7 @@ impl NoticeLimiter {
             period,
             period_start: None,
             reasons: Default::default(),
+            counters: Default::default(),
             total: 0,
         }
     }
@@ -298,20 +301,48 @@ impl NoticeLimiter {
     /// Records a notice under `reason` at `now` with its `detail`; returns the line to show
     /// now (the first of its reason in this period), or `None` when it is held back.
     pub fn note(&mut self, now: f64, reason: &str, detail: &str) -> Option<String> {
+        self.note_many(now, reason, 1, detail)
+    }
+
+    /// Records `count` notices under `reason` at once (see [`NoticeLimiter::note`]).
+    fn note_many(&mut self, now: f64, reason: &str, count: u64, detail: &str) -> Option<String> {
+        if count == 0 {
+            return None;
+        }
         self.period_start.get_or_insert(now);
-        self.total += 1;
+        self.total += count;
         let entry = self
             .reasons
             .entry(reason.to_string())
             .or_insert((false, 0, String::new()));
-        if entry.0 {
-            entry.1 += 1;
+        let held = if entry.0 { count } else { count - 1 };
+        if held > 0 {
+            entry.1 += held;
             entry.2 = detail.to_string();
+        }
+        if entry.0 {
             None
         } else {
             entry.0 = true;
             Some(format!("{reason}: {detail}"))
         }
+    }
+
+    /// Records what each of `counters` (statistics that only grow, such as a transport's
+    /// drop counts, by reason) grew by since the last call, with `detail`; returns the lines
+    /// to show now.
+    pub fn note_counters(
+        &mut self,
+        now: f64,
+        counters: &[(&str, u64)],
+        detail: &str,
+    ) -> Vec<String> {
+        let mut lines = Vec::new();
+        for &(reason, value) in counters {
+            let last = self.counters.insert(reason.to_string(), value).unwrap_or(0);
+            lines.extend(self.note_many(now, reason, value.saturating_sub(last), detail));
+        }
+        lines
     }
 
     /// Once `period` has passed since the period began: one line per reason with held-back
@@ -561,6 +592,24 @@ mod tests {
         // A new period shows the first notice of a reason again.
         assert!(l.note(31.0, "decode error on X", "again").is_some());
         assert_eq!(l.total(), 3002);
+        // Growing counters count what they grew by.
+        let stats = "see the statistics";
+        assert_eq!(
+            l.note_counters(32.0, &[("bad datagrams", 5)], stats),
+            vec!["bad datagrams: see the statistics"]
+        );
+        assert!(
+            l.note_counters(33.0, &[("bad datagrams", 5)], stats)
+                .is_empty()
+        );
+        assert!(
+            l.note_counters(34.0, &[("bad datagrams", 12)], stats)
+                .is_empty()
+        );
+        assert_eq!(
+            l.summary(41.0),
+            vec!["bad datagrams: 11 more in the last 10 s (last: see the statistics)"]
+        );
     }
 
     #[test]

@@ -357,8 +357,6 @@ pub struct Ros1Link {
     stats: LinkStats,
     notifier: Notifier,
     limiter: NoticeLimiter,
-    /// The node's counters of dropped input at the last step.
-    node_drops: Vec<u64>,
     /// Why planning fails and the robots are held, while it does.
     holding: Option<String>,
 }
@@ -533,7 +531,6 @@ impl Ros1Link {
             stats: LinkStats::default(),
             notifier,
             limiter: NoticeLimiter::new(NOTICE_SUMMARY_PERIOD),
-            node_drops: Vec::new(),
             holding: None,
         })
     }
@@ -603,14 +600,10 @@ impl Ros1Link {
             ("malformed message frames", s.malformed_frames),
             ("outgoing messages dropped on a full queue", s.dropped_out),
         ];
-        self.node_drops.resize(counts.len(), 0);
-        for (i, (reason, n)) in counts.into_iter().enumerate() {
-            for _ in self.node_drops[i]..n {
-                self.notify_limited(reason, "see the node statistics in the summary");
-            }
-            self.node_drops[i] = n;
-        }
-        for line in self.limiter.summary(self.now) {
+        let detail = "see the node statistics in the summary";
+        let mut lines = self.limiter.note_counters(self.now, &counts, detail);
+        lines.extend(self.limiter.summary(self.now));
+        for line in lines {
             self.notify(&line);
         }
     }
