@@ -135,6 +135,17 @@ impl Lines {
         }
     }
 
+    /// Collects the remaining lines until stdout closes (or `limit` passes).
+    fn drain(&mut self, limit: Duration) {
+        let end = Instant::now() + limit;
+        while let Ok(l) = self
+            .rx
+            .recv_timeout(end.saturating_duration_since(Instant::now()))
+        {
+            self.seen.push(l);
+        }
+    }
+
     /// Waits for a line containing `marker`.
     fn until(&mut self, marker: &str, limit: Duration) -> bool {
         let end = Instant::now() + limit;
@@ -285,8 +296,8 @@ fn hostile_lab_soak_over_ros1_for_ten_simulated_minutes() {
         "the world never reached t = {RESTART_AT} s: {:?}",
         world.seen.last()
     );
+    // The reaper kills and waits for the old master, so its port is free.
     drop(master.take());
-    std::thread::sleep(Duration::from_millis(500));
     master = Some(rosmaster(port, &home));
     let end = Instant::now() + Duration::from_secs(30);
     while services(port).len() < 3 {
@@ -310,7 +321,7 @@ fn hostile_lab_soak_over_ros1_for_ten_simulated_minutes() {
         assert!(Instant::now() < end, "the bridge did not end");
         std::thread::sleep(Duration::from_millis(50));
     };
-    bridge.until("\u{0}", Duration::from_secs(2));
+    bridge.drain(Duration::from_secs(2));
     let wall = started.elapsed();
     let stderr = std::fs::read_to_string(&stderr_path).unwrap();
     assert!(status.success(), "bridge failed: {stderr}");

@@ -38,7 +38,7 @@ use nalgebra::{Point3, Vector3};
 pub use planner::bridge_common::Clock;
 use planner::bridge_common::{
     DispatchSchedule, LoopRate, NOTICE_SUMMARY_PERIOD, NoticeLimiter, Step, StepKind, TrackedBody,
-    check_positive, follow_release, staleness_notices,
+    check_positive, follow_release, staleness_notices, trouble_notice,
 };
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
@@ -1120,46 +1120,14 @@ impl<B: Bus> LcmLink<B> {
                 );
                 self.notify(&msg);
             }
-            RunEvent::Holding { time, reason } => {
+            RunEvent::Holding { reason, .. } => {
                 self.holding = Some(reason.to_string());
-                let msg = format!(
-                    "t = {time:.1} s: planning failed, holding the robots and retrying every \
-                     step: {reason}"
-                );
-                self.notify(&msg);
                 self.publish_status()?;
             }
-            RunEvent::Resumed { time, held_for } => {
-                self.holding = None;
-                let msg =
-                    format!("t = {time:.1} s: planning resumed after {held_for:.1} s of holding");
-                self.notify(&msg);
-            }
-            RunEvent::TargetAwaited {
-                time,
-                target,
-                subtasks,
-            } => {
-                let msg = format!(
-                    "t = {time:.1} s: target {} not observed yet; its {subtasks} subtask(s) wait",
-                    self.scenario.targets[target].name
-                );
-                self.notify(&msg);
-            }
-            RunEvent::TargetAcquired { .. } => {}
-            RunEvent::TargetJumped {
-                time,
-                target,
-                speed,
-                limit,
-            } => {
-                let msg = format!(
-                    "t = {time:.1} s: target {} jumped ({speed:.2} m/s, plausible at most \
-                     {limit:.2} m/s); its track restarts",
-                    self.scenario.targets[target].name
-                );
-                self.notify(&msg);
-            }
+            RunEvent::Resumed { .. } => self.holding = None,
+            RunEvent::TargetAwaited { .. }
+            | RunEvent::TargetAcquired { .. }
+            | RunEvent::TargetJumped { .. } => {}
             RunEvent::Forecasts { .. } => {}
         }
         Ok(())
@@ -1237,6 +1205,9 @@ impl<B: Bus> Link for LcmLink<B> {
     }
 
     fn report(&mut self, event: &RunEvent<'_>) {
+        if let Some(notice) = trouble_notice(&self.scenario, event) {
+            self.notify(&notice);
+        }
         if let Err(e) = self.on_event(event) {
             let msg = format!("cannot publish: {e}");
             self.notify(&msg);

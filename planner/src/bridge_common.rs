@@ -12,7 +12,7 @@ use std::time::Instant;
 use nalgebra::Point3;
 
 use crate::mission::Mission;
-use crate::online::Command;
+use crate::online::{Command, RunEvent};
 use crate::scene::Scenario;
 use crate::tracking::BodyTrack;
 
@@ -266,6 +266,40 @@ pub fn staleness_notice(
     } else {
         None
     }
+}
+
+/// The operator notice a bridge prints for what the loop reports about planning and
+/// tracking trouble ([`RunEvent::Holding`], `Resumed`, `TargetAwaited`, `TargetJumped`);
+/// `None` for every other event.
+pub fn trouble_notice(scenario: &Scenario, event: &RunEvent<'_>) -> Option<String> {
+    let target = |m: usize| &scenario.targets[m].name;
+    Some(match *event {
+        RunEvent::Holding { time, reason } => format!(
+            "t = {time:.1} s: planning failed, holding the robots and retrying every step: {reason}"
+        ),
+        RunEvent::Resumed { time, held_for } => {
+            format!("t = {time:.1} s: planning resumed after {held_for:.1} s of holding")
+        }
+        RunEvent::TargetAwaited {
+            time,
+            target: m,
+            subtasks,
+        } => format!(
+            "t = {time:.1} s: target {} not observed yet; its {subtasks} subtask(s) wait",
+            target(m)
+        ),
+        RunEvent::TargetJumped {
+            time,
+            target: m,
+            speed,
+            limit,
+        } => format!(
+            "t = {time:.1} s: target {} jumped ({speed:.2} m/s, plausible at most {limit:.2} \
+             m/s); its track restarts",
+            target(m)
+        ),
+        _ => return None,
+    })
 }
 
 /// How often held-back notices are summarised, s of mission time.
@@ -570,6 +604,37 @@ mod tests {
         std::thread::sleep(std::time::Duration::from_millis(20));
         r.tick();
         assert!(r.hz() > 0.0 && r.hz() <= 50.0 + 1e-6, "{}", r.hz());
+    }
+
+    #[test]
+    fn trouble_notices_say_when_and_what() {
+        let s = Scenario::load("lab").unwrap();
+        let holding = RunEvent::Holding {
+            time: 2.0,
+            reason: "infeasible",
+        };
+        assert_eq!(
+            trouble_notice(&s, &holding).as_deref(),
+            Some(
+                "t = 2.0 s: planning failed, holding the robots and retrying every step: infeasible"
+            )
+        );
+        let jumped = RunEvent::TargetJumped {
+            time: 260.0,
+            target: 0,
+            speed: 3.61,
+            limit: 0.26,
+        };
+        let n = trouble_notice(&s, &jumped).unwrap();
+        assert!(
+            n.contains("target a1 jumped (3.61 m/s") && n.contains("0.26 m/s"),
+            "{n}"
+        );
+        let failed = RunEvent::Failed {
+            time: 1.0,
+            robot: 0,
+        };
+        assert_eq!(trouble_notice(&s, &failed), None);
     }
 
     #[test]

@@ -42,7 +42,7 @@ use nalgebra::{Point3, Vector3};
 pub use planner::bridge_common::Clock;
 use planner::bridge_common::{
     DispatchSchedule, LoopRate, NOTICE_SUMMARY_PERIOD, NoticeLimiter, Step, StepKind, TrackedBody,
-    check_positive, follow_release, staleness_notices,
+    check_positive, follow_release, staleness_notices, trouble_notice,
 };
 use planner::mission::Mission;
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
@@ -1299,47 +1299,23 @@ impl Ros1Link {
                 ));
             }
             RunEvent::Forecasts { forecasts, .. } => self.publish_markers(forecasts),
-            RunEvent::Holding { time, reason } => {
+            RunEvent::Holding { reason, .. } => {
                 self.holding = Some(reason.to_string());
-                self.notify(&format!(
-                    "t = {time:.1} s: planning failed, holding the robots and retrying every \
-                     step: {reason}"
-                ));
                 self.planner_event(TaskEvent::HOLDING, reason.to_string());
                 self.publish_status();
             }
-            RunEvent::Resumed { time, held_for } => {
+            RunEvent::Resumed { held_for, .. } => {
                 self.holding = None;
-                self.notify(&format!(
-                    "t = {time:.1} s: planning resumed after {held_for:.1} s of holding"
-                ));
                 self.planner_event(TaskEvent::RESUMED, format!("held for {held_for:.1} s"));
             }
-            RunEvent::TargetAwaited {
-                time,
-                target,
-                subtasks,
-            } => {
-                let name = &self.scenario.targets[target].name;
-                self.notify(&format!(
-                    "t = {time:.1} s: target {name} not observed yet; its {subtasks} subtask(s) \
-                     wait"
-                ));
-                self.planner_event(TaskEvent::TARGET_AWAITED, name.clone());
+            RunEvent::TargetAwaited { target, .. } => {
+                let name = self.scenario.targets[target].name.clone();
+                self.planner_event(TaskEvent::TARGET_AWAITED, name);
             }
             RunEvent::TargetAcquired { .. } => {}
-            RunEvent::TargetJumped {
-                time,
-                target,
-                speed,
-                limit,
-            } => {
-                let name = &self.scenario.targets[target].name;
-                self.notify(&format!(
-                    "t = {time:.1} s: target {name} jumped ({speed:.2} m/s, plausible at most \
-                     {limit:.2} m/s); its track restarts"
-                ));
-                self.planner_event(TaskEvent::TARGET_JUMPED, name.clone());
+            RunEvent::TargetJumped { target, .. } => {
+                let name = self.scenario.targets[target].name.clone();
+                self.planner_event(TaskEvent::TARGET_JUMPED, name);
             }
         }
     }
@@ -1384,6 +1360,9 @@ impl Link for Ros1Link {
     }
 
     fn report(&mut self, event: &RunEvent<'_>) {
+        if let Some(notice) = trouble_notice(&self.scenario, event) {
+            self.notify(&notice);
+        }
         self.on_event(event);
     }
 }
