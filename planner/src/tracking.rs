@@ -66,11 +66,9 @@ impl MotionLimit {
         let tolerance = 0.5 * scenario.params.proximity;
         let top = match role {
             Role::Robot(n) => scenario.robot_type(n).max_speed,
-            Role::Target(m) => match &scenario.targets[m].motion {
-                crate::scene::Motion::Static { .. } => return MotionLimit::NONE,
-                crate::scene::Motion::Piecewise(r) | crate::scene::Motion::Smooth(r) => {
-                    r.speed * (1.0 + r.speed_spread)
-                }
+            Role::Target(m) => match scenario.targets[m].motion.speed_bounds() {
+                None => return MotionLimit::NONE,
+                Some((_, fastest)) => fastest,
             },
         };
         MotionLimit {

@@ -32,7 +32,7 @@ use rand::{RngExt, SeedableRng};
 
 use super::dataset::{DATASET_SIZE, DEFAULT_DATA_SEED, DataSet, Layout, Split, fnv1a};
 use super::{Calibration, PredictError, Predictor, check_history};
-use crate::scene::{Motion, Scenario};
+use crate::scene::Scenario;
 
 /// Features per history sample.
 pub const FEATURES: usize = 5;
@@ -111,10 +111,7 @@ pub struct Scaling {
 impl Scaling {
     fn for_target(scenario: &Scenario, m: usize) -> Option<Scaling> {
         let w = &scenario.workspace;
-        let speed = match &scenario.targets[m].motion {
-            Motion::Static { .. } => return None,
-            Motion::Piecewise(r) | Motion::Smooth(r) => r.speed * (1.0 + r.speed_spread),
-        };
+        let (_, speed) = scenario.targets[m].motion.speed_bounds()?;
         Some(Scaling {
             centre: [(w.min.x + w.max.x) / 2.0, (w.min.y + w.max.y) / 2.0],
             extent: ((w.max.x - w.min.x).max(w.max.y - w.min.y) / 2.0).max(1e-9),

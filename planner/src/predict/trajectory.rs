@@ -9,13 +9,23 @@
 //! goes straight between waypoints at constant speed (Scene-1); smooth motion follows a
 //! centripetal-free uniform Catmull–Rom curve through them at constant speed (Scene-2). After
 //! the goal the target rests there.
+//!
+//! Graph motion ([`Motion::Graph`]) walks a branching waypoint graph: the walk starts in the
+//! start region, at each node draws the next edge with probability proportional to its weight,
+//! goes straight to that node (perturbed by `waypoint_noise`, or drawn in the goal disc of
+//! `region_radius` when the node is terminal) at the trajectory's speed, pauses there with
+//! probability `pause_probability` for a duration drawn uniformly in `pause_duration`, and
+//! stops at a terminal node. Every drawn point stays inside the workspace; for ground targets
+//! a drawn point is kept only when both the leg to it and the way back to its nominal node
+//! avoid the obstacles, so when every redraw fails the walk can always fall back to the
+//! nominal graph, whose edges validation keeps out of the obstacles.
 
 use nalgebra::{Point2, Vector2};
 use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, Normal};
 
 use crate::geometry::segment_hits_polygon;
-use crate::scene::{Mobility, Motion, Route, Scenario, Target};
+use crate::scene::{Mobility, Motion, Route, RouteGraph, Scenario, Target, Workspace};
 
 /// One trajectory: positions at `k·dt`.
 pub type Trajectory = Vec<Point2<f64>>;
@@ -28,6 +38,7 @@ pub type TrajectoryRng = rand::rngs::Xoshiro256PlusPlus;
 pub struct TrajectoryModel {
     target: Target,
     obstacles: Vec<Vec<Point2<f64>>>,
+    workspace: Workspace,
     dt: f64,
     steps: usize,
     speed_factor: f64,
@@ -49,6 +60,7 @@ impl TrajectoryModel {
         TrajectoryModel {
             target,
             obstacles,
+            workspace: scenario.workspace,
             dt,
             steps,
             speed_factor: 1.0,
@@ -85,6 +97,10 @@ impl TrajectoryModel {
                 let pts = self.perturbed_waypoints(route, rng);
                 let speed = draw_speed(route, rng) * self.speed_factor;
                 self.walk(&polyline_arclength(&catmull_rom(&pts, 16)), speed)
+            }
+            Motion::Graph(graph) => {
+                let speed = draw_spread(graph.speed, graph.speed_spread, rng) * self.speed_factor;
+                self.walk_graph(graph, speed, rng)
             }
         }
     }
@@ -136,6 +152,110 @@ impl TrajectoryModel {
         out
     }
 
+    /// Draws a point near `nominal` (in a disc of `radius` when `radius` is given, else with
+    /// Gaussian `noise`) that lies in the workspace and is reachable from `from` and back to
+    /// `nominal` without entering an obstacle; `None` when no redraw succeeds.
+    fn draw_near(
+        &self,
+        from: Option<&Point2<f64>>,
+        nominal: &Point2<f64>,
+        radius: Option<f64>,
+        noise: Option<&Normal<f64>>,
+        rng: &mut TrajectoryRng,
+    ) -> Option<Point2<f64>> {
+        (0..8).find_map(|_| {
+            let candidate = match (radius, noise) {
+                (Some(r), _) => nominal + disc(rng, r),
+                (None, Some(n)) => nominal + Vector2::new(n.sample(rng), n.sample(rng)),
+                (None, None) => *nominal,
+            };
+            let ok = self.workspace.contains(&candidate)
+                && from.is_none_or(|f| !self.blocked(f, &candidate))
+                && !self.blocked(&candidate, nominal);
+            ok.then_some(candidate)
+        })
+    }
+
+    /// Keyframes `(time since appearance, position)` of one walk on `graph`, then positions.
+    fn walk_graph(&self, graph: &RouteGraph, speed: f64, rng: &mut TrajectoryRng) -> Trajectory {
+        let noise = if graph.waypoint_noise > 0.0 {
+            Normal::new(0.0, graph.waypoint_noise).ok()
+        } else {
+            None
+        };
+        let limit = self.steps as f64 * self.dt - self.target.appears_at.max(0.0);
+        let speed = speed.max(1e-9);
+        let mut node = graph.start;
+        let start_nominal = graph.nodes[node].position;
+        let mut here = self
+            .draw_near(None, &start_nominal, Some(graph.region_radius), None, rng)
+            .unwrap_or(start_nominal);
+        let mut t = 0.0;
+        let mut keys = vec![(0.0, here)];
+        let go = |keys: &mut Vec<(f64, Point2<f64>)>, t: &mut f64, to: Point2<f64>| {
+            let from = keys.last().map_or(to, |k| k.1);
+            *t += (to - from).norm() / speed;
+            keys.push((*t, to));
+        };
+        while t < limit {
+            let total: f64 = graph.outgoing(node).map(|e| e.weight).sum();
+            if !(total > 0.0) {
+                break;
+            }
+            let mut u = rng.random::<f64>() * total;
+            let mut next = None;
+            for e in graph.outgoing(node) {
+                next = Some(e.to);
+                if u < e.weight {
+                    break;
+                }
+                u -= e.weight;
+            }
+            let Some(next) = next else { break };
+            let nominal = graph.nodes[next].position;
+            let terminal = graph.is_terminal(next);
+            let radius = terminal.then_some(graph.region_radius);
+            match self.draw_near(Some(&here), &nominal, radius, noise.as_ref(), rng) {
+                Some(p) => go(&mut keys, &mut t, p),
+                None if !self.blocked(&here, &nominal) => go(&mut keys, &mut t, nominal),
+                None => {
+                    // Back to this node's nominal point (always clear), then along the edge.
+                    go(&mut keys, &mut t, graph.nodes[node].position);
+                    go(&mut keys, &mut t, nominal);
+                }
+            }
+            here = keys.last().map_or(nominal, |k| k.1);
+            node = next;
+            let pause: f64 = rng.random();
+            if !terminal && pause < graph.pause_probability {
+                let [lo, hi] = graph.pause_duration;
+                t += lo + (hi - lo) * rng.random::<f64>();
+                keys.push((t, here));
+            }
+        }
+        let mut seg = 0;
+        (0..self.steps)
+            .map(|k| {
+                let tau = (k as f64 * self.dt - self.target.appears_at).max(0.0);
+                while seg + 1 < keys.len() && keys[seg + 1].0 <= tau {
+                    seg += 1;
+                }
+                match keys.get(seg + 1) {
+                    None => keys[seg].1,
+                    Some(&(t1, p1)) => {
+                        let (t0, p0) = keys[seg];
+                        let f = if t1 > t0 {
+                            ((tau - t0) / (t1 - t0)).clamp(0.0, 1.0)
+                        } else {
+                            1.0
+                        };
+                        p0 + (p1 - p0) * f
+                    }
+                }
+            })
+            .collect()
+    }
+
     fn walk(&self, curve: &(Vec<Point2<f64>>, Vec<f64>), speed: f64) -> Trajectory {
         let (pts, cum) = curve;
         let total = *cum.last().unwrap_or(&0.0);
@@ -163,8 +283,13 @@ impl TrajectoryModel {
 }
 
 fn draw_speed(route: &Route, rng: &mut TrajectoryRng) -> f64 {
+    draw_spread(route.speed, route.speed_spread, rng)
+}
+
+/// A speed drawn uniformly in `speed·(1 ± spread)`.
+fn draw_spread(speed: f64, spread: f64, rng: &mut TrajectoryRng) -> f64 {
     let u: f64 = rng.random::<f64>() * 2.0 - 1.0;
-    route.speed * (1.0 + route.speed_spread * u)
+    speed * (1.0 + spread * u)
 }
 
 fn disc(rng: &mut TrajectoryRng, radius: f64) -> Vector2<f64> {

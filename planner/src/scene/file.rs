@@ -10,8 +10,9 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use super::{
-    Collaboration, Mobility, Motion, ObservationEvent, Obstacle, Params, ReactiveRule, Robot,
-    RobotType, Route, Scenario, Target, TaskSpec, Workspace, team_exists,
+    Collaboration, GraphEdge, GraphNode, Mobility, Motion, ObservationEvent, Obstacle, Params,
+    ReactiveRule, Robot, RobotType, Route, RouteGraph, Scenario, Target, TaskSpec, Workspace,
+    team_exists,
 };
 
 /// What went wrong while loading a scene.
@@ -206,25 +207,89 @@ struct RawTarget {
     motion: Spanned<RawMotion>,
 }
 
+/// Every field any motion model may have; `model` says which apply. (A flat struct rather than
+/// a tagged enum: serde buffers tagged enums, which loses the spans errors point at.)
 #[derive(Deserialize)]
-#[serde(tag = "model", rename_all = "lowercase", deny_unknown_fields)]
-enum RawMotion {
-    Static { position: Xy },
-    Piecewise(RawRoute),
-    Smooth(RawRoute),
+#[serde(deny_unknown_fields)]
+struct RawMotion {
+    model: Spanned<String>,
+    position: Option<Spanned<Xy>>,
+    waypoints: Option<Spanned<Vec<Xy>>>,
+    speed: Option<Spanned<f64>>,
+    speed_spread: Option<Spanned<f64>>,
+    waypoint_noise: Option<Spanned<f64>>,
+    region_radius: Option<Spanned<f64>>,
+    start: Option<Spanned<RawNodeRef>>,
+    nodes: Option<Spanned<Vec<Spanned<RawNode>>>>,
+    edges: Option<Spanned<Vec<Spanned<RawEdge>>>>,
+    pause_probability: Option<Spanned<f64>>,
+    pause_duration: Option<Spanned<[f64; 2]>>,
+}
+
+/// A graph node named in an edge or as the start: its name, or its 0-based index.
+#[derive(Deserialize)]
+#[serde(
+    untagged,
+    expecting = "a node name (string) or a 0-based node index (integer)"
+)]
+enum RawNodeRef {
+    Index(i64),
+    Name(String),
 }
 
 #[derive(Deserialize)]
-struct RawRoute {
-    waypoints: Vec<Xy>,
-    speed: f64,
-    #[serde(default)]
-    speed_spread: f64,
-    #[serde(default)]
-    waypoint_noise: f64,
-    #[serde(default)]
-    region_radius: f64,
+#[serde(deny_unknown_fields)]
+struct RawNode {
+    name: Option<Spanned<String>>,
+    position: Spanned<Xy>,
 }
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEdge {
+    from: Spanned<RawNodeRef>,
+    to: Spanned<RawNodeRef>,
+    weight: Option<Spanned<f64>>,
+}
+
+/// The motion models and the fields each one takes (`model` aside).
+const MODEL_FIELDS: [(&str, &[&str]); 4] = [
+    ("static", &["position"]),
+    (
+        "piecewise",
+        &[
+            "waypoints",
+            "speed",
+            "speed_spread",
+            "waypoint_noise",
+            "region_radius",
+        ],
+    ),
+    (
+        "smooth",
+        &[
+            "waypoints",
+            "speed",
+            "speed_spread",
+            "waypoint_noise",
+            "region_radius",
+        ],
+    ),
+    (
+        "graph",
+        &[
+            "nodes",
+            "edges",
+            "start",
+            "speed",
+            "speed_spread",
+            "waypoint_noise",
+            "region_radius",
+            "pause_probability",
+            "pause_duration",
+        ],
+    ),
+];
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -311,7 +376,7 @@ fn convert(raw: RawScene, cx: &Ctx) -> Result<Scenario, SceneError> {
     let obstacles = convert_obstacles(raw.obstacles, cx)?;
     let robot_types = convert_robot_types(raw.robot_types, cx)?;
     let robots = convert_robots(raw.robots, &robot_types, &workspace, cx)?;
-    let targets = convert_targets(raw.targets, &workspace, cx)?;
+    let targets = convert_targets(raw.targets, &workspace, &obstacles, cx)?;
     let collab_spans: Vec<Range<usize>> = raw
         .collaborations
         .iter()
@@ -517,6 +582,7 @@ fn convert_robots(
 fn convert_targets(
     raw: Vec<Spanned<RawTarget>>,
     ws: &Workspace,
+    obstacles: &[Obstacle],
     cx: &Ctx,
 ) -> Result<Vec<Target>, SceneError> {
     let mut out: Vec<Target> = Vec::new();
@@ -539,17 +605,14 @@ fn convert_targets(
         }
         let motion_span = t.motion.span();
         let field = format!("targets[{i}].motion");
-        let motion = match t.motion.into_inner() {
-            RawMotion::Static { position } => Motion::Static {
-                position: pt(position),
+        let place = Place {
+            ws,
+            obstacles: match t.mobility {
+                Mobility::Ground => obstacles,
+                Mobility::Air => &[],
             },
-            RawMotion::Piecewise(r) => {
-                Motion::Piecewise(convert_route(r, cx, motion_span.clone(), &field)?)
-            }
-            RawMotion::Smooth(r) => {
-                Motion::Smooth(convert_route(r, cx, motion_span.clone(), &field)?)
-            }
         };
+        let motion = convert_motion(t.motion.into_inner(), &place, cx, &field)?;
         if !ws.contains(&motion.start()) {
             return Err(cx.err(
                 motion_span,
@@ -568,36 +631,413 @@ fn convert_targets(
     Ok(out)
 }
 
-fn convert_route(
-    r: RawRoute,
+/// Where a target may be: the workspace, and the obstacles it must keep out of (none in the air).
+struct Place<'a> {
+    ws: &'a Workspace,
+    obstacles: &'a [Obstacle],
+}
+
+impl Place<'_> {
+    /// The obstacle that `p` lies in, if any.
+    fn obstacle_at(&self, p: &Point2<f64>) -> Option<&Obstacle> {
+        self.obstacles
+            .iter()
+            .find(|o| crate::geometry::point_in_polygon(p, &o.polygon))
+    }
+
+    /// The obstacle that the segment `ab` enters, if any (the midpoint test catches a segment
+    /// that runs through two vertices, which crosses no edge properly).
+    fn obstacle_on(&self, a: &Point2<f64>, b: &Point2<f64>) -> Option<&Obstacle> {
+        let mid = Point2::from((a.coords + b.coords) / 2.0);
+        self.obstacles.iter().find(|o| {
+            crate::geometry::segment_hits_polygon(a, b, &o.polygon)
+                || crate::geometry::point_in_polygon(&mid, &o.polygon)
+        })
+    }
+}
+
+fn convert_motion(
+    m: RawMotion,
+    place: &Place,
     cx: &Ctx,
-    span: Range<usize>,
     field: &str,
-) -> Result<Route, SceneError> {
-    if r.waypoints.len() < 2 {
+) -> Result<Motion, SceneError> {
+    let model = m.model.get_ref().as_str();
+    let Some((_, allowed)) = MODEL_FIELDS.iter().find(|(name, _)| *name == model) else {
+        let known: Vec<&str> = MODEL_FIELDS.iter().map(|(name, _)| *name).collect();
         return Err(cx.err(
-            span,
-            format!("{field}.waypoints"),
-            "a route needs at least 2 waypoints",
+            m.model.span(),
+            format!("{field}.model"),
+            format!(
+                "unknown motion model \"{model}\" (known: {})",
+                known.join(", ")
+            ),
         ));
+    };
+    let present: [(&str, Option<Range<usize>>); 11] = [
+        ("position", m.position.as_ref().map(Spanned::span)),
+        ("waypoints", m.waypoints.as_ref().map(Spanned::span)),
+        ("speed", m.speed.as_ref().map(Spanned::span)),
+        ("speed_spread", m.speed_spread.as_ref().map(Spanned::span)),
+        (
+            "waypoint_noise",
+            m.waypoint_noise.as_ref().map(Spanned::span),
+        ),
+        ("region_radius", m.region_radius.as_ref().map(Spanned::span)),
+        ("start", m.start.as_ref().map(Spanned::span)),
+        ("nodes", m.nodes.as_ref().map(Spanned::span)),
+        ("edges", m.edges.as_ref().map(Spanned::span)),
+        (
+            "pause_probability",
+            m.pause_probability.as_ref().map(Spanned::span),
+        ),
+        (
+            "pause_duration",
+            m.pause_duration.as_ref().map(Spanned::span),
+        ),
+    ];
+    for (name, span) in present {
+        if let Some(span) = span.filter(|_| !allowed.contains(&name)) {
+            return Err(cx.err(
+                span,
+                format!("{field}.{name}"),
+                format!(
+                    "not a field of motion model \"{model}\" (its fields: {})",
+                    allowed.join(", ")
+                ),
+            ));
+        }
     }
-    if !(r.speed > 0.0) {
-        return Err(cx.err(span, format!("{field}.speed"), "must be positive"));
+    let missing = |name: &str| {
+        cx.err(
+            m.model.span(),
+            format!("{field}.{name}"),
+            format!("required by motion model \"{model}\""),
+        )
+    };
+    let motion = match model {
+        "static" => {
+            let position = m.position.as_ref().ok_or_else(|| missing("position"))?;
+            Motion::Static {
+                position: pt(*position.get_ref()),
+            }
+        }
+        "piecewise" | "smooth" => {
+            let waypoints = m.waypoints.as_ref().ok_or_else(|| missing("waypoints"))?;
+            if waypoints.get_ref().len() < 2 {
+                return Err(cx.err(
+                    waypoints.span(),
+                    format!("{field}.waypoints"),
+                    "a route needs at least 2 waypoints",
+                ));
+            }
+            let speed = m.speed.as_ref().ok_or_else(|| missing("speed"))?;
+            let k = kinematics(&m, speed, cx, field)?;
+            let route = Route {
+                waypoints: waypoints.get_ref().iter().copied().map(pt).collect(),
+                speed: k.speed,
+                speed_spread: k.speed_spread,
+                waypoint_noise: k.waypoint_noise,
+                region_radius: k.region_radius,
+            };
+            if model == "piecewise" {
+                Motion::Piecewise(route)
+            } else {
+                Motion::Smooth(route)
+            }
+        }
+        _ => {
+            let speed = m.speed.as_ref().ok_or_else(|| missing("speed"))?;
+            let nodes = m.nodes.as_ref().ok_or_else(|| missing("nodes"))?;
+            let edges = m.edges.as_ref().ok_or_else(|| missing("edges"))?;
+            let k = kinematics(&m, speed, cx, field)?;
+            Motion::Graph(convert_graph(&m, nodes, edges, k, place, cx, field)?)
+        }
+    };
+    Ok(motion)
+}
+
+/// Speed, spread, noise and region radius, checked (shared by routes and graphs).
+struct Kinematics {
+    speed: f64,
+    speed_spread: f64,
+    waypoint_noise: f64,
+    region_radius: f64,
+}
+
+fn kinematics(
+    m: &RawMotion,
+    speed: &Spanned<f64>,
+    cx: &Ctx,
+    field: &str,
+) -> Result<Kinematics, SceneError> {
+    let value = |v: &Option<Spanned<f64>>| v.as_ref().map_or(0.0, |s| *s.get_ref());
+    let checks: [(&str, Option<Range<usize>>, bool, &str); 4] = [
+        (
+            "speed",
+            Some(speed.span()),
+            *speed.get_ref() > 0.0 && speed.get_ref().is_finite(),
+            "must be a positive finite number (m/s)",
+        ),
+        (
+            "speed_spread",
+            m.speed_spread.as_ref().map(Spanned::span),
+            (0.0..1.0).contains(&value(&m.speed_spread)),
+            "must be in [0, 1)",
+        ),
+        (
+            "waypoint_noise",
+            m.waypoint_noise.as_ref().map(Spanned::span),
+            value(&m.waypoint_noise) >= 0.0 && value(&m.waypoint_noise).is_finite(),
+            "must be a finite number >= 0 (m)",
+        ),
+        (
+            "region_radius",
+            m.region_radius.as_ref().map(Spanned::span),
+            value(&m.region_radius) >= 0.0 && value(&m.region_radius).is_finite(),
+            "must be a finite number >= 0 (m)",
+        ),
+    ];
+    for (name, span, ok, why) in checks {
+        if let (false, Some(span)) = (ok, span) {
+            return Err(cx.err(span, format!("{field}.{name}"), why));
+        }
     }
-    if !(0.0..1.0).contains(&r.speed_spread) || r.waypoint_noise < 0.0 || r.region_radius < 0.0 {
-        return Err(cx.err(
-            span,
-            field.to_string(),
-            "speed_spread must be in [0, 1); waypoint_noise and region_radius must be >= 0",
-        ));
-    }
-    Ok(Route {
-        waypoints: r.waypoints.into_iter().map(pt).collect(),
-        speed: r.speed,
-        speed_spread: r.speed_spread,
-        waypoint_noise: r.waypoint_noise,
-        region_radius: r.region_radius,
+    Ok(Kinematics {
+        speed: *speed.get_ref(),
+        speed_spread: value(&m.speed_spread),
+        waypoint_noise: value(&m.waypoint_noise),
+        region_radius: value(&m.region_radius),
     })
+}
+
+fn convert_graph(
+    m: &RawMotion,
+    raw_nodes: &Spanned<Vec<Spanned<RawNode>>>,
+    raw_edges: &Spanned<Vec<Spanned<RawEdge>>>,
+    k: Kinematics,
+    place: &Place,
+    cx: &Ctx,
+    field: &str,
+) -> Result<RouteGraph, SceneError> {
+    if raw_nodes.get_ref().is_empty() {
+        return Err(cx.err(
+            raw_nodes.span(),
+            format!("{field}.nodes"),
+            "a graph needs at least one node",
+        ));
+    }
+    let mut nodes: Vec<GraphNode> = Vec::new();
+    for (i, n) in raw_nodes.get_ref().iter().enumerate() {
+        let n = n.get_ref();
+        let name = n
+            .name
+            .as_ref()
+            .map_or(i.to_string(), |s| s.get_ref().clone());
+        let name_span = n.name.as_ref().map_or(n.position.span(), Spanned::span);
+        if name.is_empty() || nodes.iter().any(|o| o.name == name) {
+            return Err(cx.err(
+                name_span,
+                format!("{field}.nodes[{i}].name"),
+                format!(
+                    "node names must be unique and non-empty (\"{name}\"; an unnamed node is \
+                     named by its index)"
+                ),
+            ));
+        }
+        let position = pt(*n.position.get_ref());
+        let at = format!("{field}.nodes[{i}].position");
+        // NaN compares false, so it lies outside too.
+        if !place.ws.contains(&position) {
+            return Err(cx.err(n.position.span(), at, "outside the workspace"));
+        }
+        if let Some(o) = place.obstacle_at(&position) {
+            return Err(cx.err(
+                n.position.span(),
+                at,
+                format!(
+                    "inside obstacle \"{}\" (ground targets go around obstacles)",
+                    o.name
+                ),
+            ));
+        }
+        nodes.push(GraphNode { name, position });
+    }
+    let resolve = |r: &Spanned<RawNodeRef>, at: String| -> Result<usize, SceneError> {
+        match r.get_ref() {
+            RawNodeRef::Index(i) => usize::try_from(*i)
+                .ok()
+                .filter(|&i| i < nodes.len())
+                .ok_or_else(|| {
+                    cx.err(
+                        r.span(),
+                        at,
+                        format!(
+                            "node index {i} is out of range (the graph has {} nodes)",
+                            nodes.len()
+                        ),
+                    )
+                }),
+            RawNodeRef::Name(name) => nodes.iter().position(|n| n.name == *name).ok_or_else(|| {
+                let known: Vec<&str> = nodes.iter().map(|n| n.name.as_str()).collect();
+                cx.err(
+                    r.span(),
+                    at,
+                    format!("unknown node \"{name}\" (nodes: {})", known.join(", ")),
+                )
+            }),
+        }
+    };
+    if raw_edges.get_ref().is_empty() {
+        return Err(cx.err(
+            raw_edges.span(),
+            format!("{field}.edges"),
+            "a graph needs at least one edge",
+        ));
+    }
+    let mut edges: Vec<GraphEdge> = Vec::new();
+    for (j, e) in raw_edges.get_ref().iter().enumerate() {
+        let span = e.span();
+        let e = e.get_ref();
+        let at = format!("{field}.edges[{j}]");
+        let from = resolve(&e.from, format!("{at}.from"))?;
+        let to = resolve(&e.to, format!("{at}.to"))?;
+        let weight = e.weight.as_ref().map_or(1.0, |w| *w.get_ref());
+        if !(weight > 0.0 && weight.is_finite()) {
+            let wspan = e.weight.as_ref().map_or(span.clone(), Spanned::span);
+            return Err(cx.err(
+                wspan,
+                format!("{at}.weight"),
+                "must be a positive finite number (branch weights are normalised per node)",
+            ));
+        }
+        let (a, b) = (&nodes[from].name, &nodes[to].name);
+        if from == to {
+            return Err(cx.err(
+                span,
+                at,
+                format!("the edge loops on node \"{a}\" (use pause_probability for stops)"),
+            ));
+        }
+        if edges.iter().any(|o| o.from == from && o.to == to) {
+            return Err(cx.err(span, at, format!("duplicate edge \"{a}\" -> \"{b}\"")));
+        }
+        if let Some(o) = place.obstacle_on(&nodes[from].position, &nodes[to].position) {
+            return Err(cx.err(
+                span,
+                at,
+                format!(
+                    "the edge \"{a}\" -> \"{b}\" crosses obstacle \"{}\" (ground targets go \
+                     around obstacles: add a node beside it)",
+                    o.name
+                ),
+            ));
+        }
+        edges.push(GraphEdge { from, to, weight });
+    }
+    let start = match &m.start {
+        Some(r) => resolve(r, format!("{field}.start"))?,
+        None => 0,
+    };
+    let pause_probability = m.pause_probability.as_ref().map_or(0.0, |p| *p.get_ref());
+    if let Some(p) = m
+        .pause_probability
+        .as_ref()
+        .filter(|_| !(0.0..=1.0).contains(&pause_probability))
+    {
+        return Err(cx.err(
+            p.span(),
+            format!("{field}.pause_probability"),
+            "must be in [0, 1]",
+        ));
+    }
+    let pause_duration = m
+        .pause_duration
+        .as_ref()
+        .map_or([0.0, 0.0], |d| *d.get_ref());
+    if let Some(d) = &m.pause_duration {
+        let [lo, hi] = pause_duration;
+        if !(lo >= 0.0 && hi >= lo && hi.is_finite()) {
+            return Err(cx.err(
+                d.span(),
+                format!("{field}.pause_duration"),
+                "must be [min, max] seconds with 0 <= min <= max",
+            ));
+        }
+    }
+    let graph = RouteGraph {
+        nodes,
+        edges,
+        start,
+        speed: k.speed,
+        speed_spread: k.speed_spread,
+        waypoint_noise: k.waypoint_noise,
+        region_radius: k.region_radius,
+        pause_probability,
+        pause_duration,
+    };
+    check_reachability(&graph, raw_nodes, cx, field)?;
+    Ok(graph)
+}
+
+/// Every node is reachable from the start, and a terminal node from every node.
+fn check_reachability(
+    g: &RouteGraph,
+    raw_nodes: &Spanned<Vec<Spanned<RawNode>>>,
+    cx: &Ctx,
+    field: &str,
+) -> Result<(), SceneError> {
+    let n = g.nodes.len();
+    let closure = |seeds: Vec<usize>, forward: bool| {
+        let mut seen = vec![false; n];
+        let mut stack = seeds;
+        while let Some(v) = stack.pop() {
+            if std::mem::replace(&mut seen[v], true) {
+                continue;
+            }
+            for e in &g.edges {
+                let (a, b) = if forward {
+                    (e.from, e.to)
+                } else {
+                    (e.to, e.from)
+                };
+                if a == v && !seen[b] {
+                    stack.push(b);
+                }
+            }
+        }
+        seen
+    };
+    let reachable = closure(vec![g.start], true);
+    let terminals: Vec<usize> = (0..n).filter(|&v| g.is_terminal(v)).collect();
+    let stops = closure(terminals, false);
+    let node_err = |i: usize, message: String| {
+        cx.err(
+            raw_nodes.get_ref()[i].span(),
+            format!("{field}.nodes[{i}]"),
+            message,
+        )
+    };
+    if let Some(i) = (0..n).find(|&i| reachable[i] && !stops[i]) {
+        return Err(node_err(
+            i,
+            format!(
+                "no terminal node (one without outgoing edges) can be reached from node \"{}\": \
+                 the target would never stop",
+                g.nodes[i].name
+            ),
+        ));
+    }
+    if let Some(i) = (0..n).find(|&i| !reachable[i]) {
+        return Err(node_err(
+            i,
+            format!(
+                "node \"{}\" cannot be reached from the start node \"{}\"",
+                g.nodes[i].name, g.nodes[g.start].name
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn is_identifier(s: &str) -> bool {

@@ -7,9 +7,11 @@
 
 mod builtin;
 mod file;
+mod generate;
 
 pub use builtin::{BUILTIN_SCENES, builtin_names, builtin_source};
 pub use file::{SceneError, SceneErrorKind, validate_params};
+pub use generate::{GenerateError, GeneratedScene, GeneratorParams, generate};
 
 use nalgebra::{Isometry3, Point2};
 use serde::Serialize;
@@ -120,6 +122,10 @@ pub enum Motion {
     Piecewise(Route),
     /// Smooth motion through waypoints (Scene-2): a Catmull–Rom curve at constant speed.
     Smooth(Route),
+    /// A walk on a branching waypoint graph with stop-and-go: from the start node the target
+    /// draws each next edge by its weight, may pause at the nodes it reaches, and stops at a
+    /// terminal node (one without outgoing edges).
+    Graph(RouteGraph),
 }
 
 /// A nominal route: start region, waypoints, goal region, speed and noise.
@@ -137,13 +143,94 @@ pub struct Route {
     pub region_radius: f64,
 }
 
+/// A junction or end point of a [`RouteGraph`].
+#[derive(Debug, Clone, Serialize)]
+pub struct GraphNode {
+    /// Node name (its index as text when the scene file gave none).
+    pub name: String,
+    /// Nominal position in the scene frame.
+    pub position: Point2<f64>,
+}
+
+/// A directed edge of a [`RouteGraph`].
+#[derive(Debug, Clone, Serialize)]
+pub struct GraphEdge {
+    /// Index of the node it leaves, into [`RouteGraph::nodes`].
+    pub from: usize,
+    /// Index of the node it reaches.
+    pub to: usize,
+    /// Positive weight: at a junction each outgoing edge is taken with probability
+    /// weight / (sum of the junction's outgoing weights).
+    pub weight: f64,
+}
+
+/// A branching waypoint graph with stop-and-go (see [`Motion::Graph`]).
+///
+/// A validated graph has at least one edge, positive finite weights, every node reachable from
+/// `start`, and a terminal node (no outgoing edges) reachable from every node, so every walk
+/// ends with probability one.
+#[derive(Debug, Clone, Serialize)]
+pub struct RouteGraph {
+    /// Junction and end nodes.
+    pub nodes: Vec<GraphNode>,
+    /// Directed edges.
+    pub edges: Vec<GraphEdge>,
+    /// Index of the start node (the start region's centre).
+    pub start: usize,
+    /// Nominal speed in m/s while moving.
+    pub speed: f64,
+    /// Relative spread of the speed between trajectories (e.g. 0.1 = ±10 %).
+    pub speed_spread: f64,
+    /// Standard deviation (m) of the Gaussian noise added to each visited inner node.
+    pub waypoint_noise: f64,
+    /// Radius (m) of the start region and of the terminal nodes' goal regions.
+    pub region_radius: f64,
+    /// Probability of a pause at each node reached (terminal nodes excepted: the target stops
+    /// there anyway).
+    pub pause_probability: f64,
+    /// Range `[min, max]` (s) a pause's duration is drawn from uniformly.
+    pub pause_duration: [f64; 2],
+}
+
+impl RouteGraph {
+    /// The edges leaving node `node`, in file order.
+    pub fn outgoing(&self, node: usize) -> impl Iterator<Item = &GraphEdge> + '_ {
+        self.edges.iter().filter(move |e| e.from == node)
+    }
+
+    /// Whether `node` has no outgoing edge (the target stops there).
+    pub fn is_terminal(&self, node: usize) -> bool {
+        self.outgoing(node).next().is_none()
+    }
+
+    /// The probability that a walk at `edge.from` continues along edge index `edge`.
+    pub fn branch_probability(&self, edge: usize) -> f64 {
+        let e = &self.edges[edge];
+        let total: f64 = self.outgoing(e.from).map(|o| o.weight).sum();
+        if total > 0.0 { e.weight / total } else { 0.0 }
+    }
+}
+
 impl Motion {
     /// The nominal speed (0 for a static region).
     pub fn nominal_speed(&self) -> f64 {
         match self {
             Motion::Static { .. } => 0.0,
             Motion::Piecewise(r) | Motion::Smooth(r) => r.speed,
+            Motion::Graph(g) => g.speed,
         }
+    }
+
+    /// The range of moving speeds the model draws from, `(speed·(1 − spread), speed·(1 +
+    /// spread))` in m/s; `None` for a static region. (A graph walk also pauses: its speed is
+    /// then 0, below the range.)
+    pub fn speed_bounds(&self) -> Option<(f64, f64)> {
+        let (speed, spread) = match self {
+            Motion::Static { .. } => return None,
+            Motion::Piecewise(r) | Motion::Smooth(r) => (r.speed, r.speed_spread),
+            Motion::Graph(g) => (g.speed, g.speed_spread),
+        };
+        Some((speed * (1.0 - spread), speed * (1.0 + spread)))
     }
 
     /// The nominal initial position.
@@ -151,6 +238,17 @@ impl Motion {
         match self {
             Motion::Static { position } => *position,
             Motion::Piecewise(r) | Motion::Smooth(r) => r.waypoints[0],
+            Motion::Graph(g) => g.nodes[g.start].position,
+        }
+    }
+
+    /// Every nominal point of the model, mutably: the region's position, a route's waypoints
+    /// or a graph's nodes (to move a target as a whole).
+    pub fn nominal_points_mut(&mut self) -> Vec<&mut Point2<f64>> {
+        match self {
+            Motion::Static { position } => vec![position],
+            Motion::Piecewise(r) | Motion::Smooth(r) => r.waypoints.iter_mut().collect(),
+            Motion::Graph(g) => g.nodes.iter_mut().map(|n| &mut n.position).collect(),
         }
     }
 }
