@@ -55,7 +55,8 @@ struct Params {
     out_stride: u32,
     /// Always 0; see `xmul`.
     zero: u32,
-    pad0: u32,
+    /// `Execution`: 0 intercept, 1 rendezvous.
+    execution: u32,
     pad1: u32,
     pad2: u32,
 }
@@ -409,6 +410,20 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
     return max(max(free + max(d - prox, 0.0) / v, t_last), free);
 }
 
+/// `executed_arrival` (the device never holds plan tracks: the forecast is the track).
+fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
+    if P.execution == 0u {
+        return arrival(n, p, free, m, offset);
+    }
+    let r = robot(n);
+    let planned = arrival(n, p, free, m, vec2<f32>(0.0, 0.0));
+    let q = target_at(m, step_of(planned), vec2<f32>(0.0, 0.0));
+    // `arrival` left the obstacle distances from `p` prepared for a ground robot.
+    let with_source = r.ground && P.n_edges != 0u;
+    let reached = free + max(travel(with_source, p, q) - P.proximity, 0.0) / r.speed;
+    return arrival(n, q, reached, m, offset);
+}
+
 /// `start_time`.
 fn start_time(j: u32, latest_arrival: f32) -> f32 {
     let s = subtask(j);
@@ -437,7 +452,8 @@ fn start_time(j: u32, latest_arrival: f32) -> f32 {
     return start;
 }
 
-/// `apply`: `use_sample` selects the offsets of sample `sample`, otherwise the predicted paths.
+/// `apply` (the plan model on the predicted paths) or, with `use_sample`, `apply_executed`
+/// under the offsets of sample `sample`.
 fn apply(j: u32, g: u32, use_sample: bool, sample: u32) {
     let s = subtask(j);
     let m = s.target_index;
@@ -451,7 +467,11 @@ fn apply(j: u32, g: u32, use_sample: bool, sample: u32) {
     while !is_zero(rest) {
         let n = lowest(rest);
         rest = clear_lowest(rest);
-        latest = max(latest, arrival(n, st_position[n], st_free_at[n], m, offset));
+        if use_sample {
+            latest = max(latest, executed_arrival(n, st_position[n], st_free_at[n], m, offset));
+        } else {
+            latest = max(latest, arrival(n, st_position[n], st_free_at[n], m, offset));
+        }
     }
     let start = start_time(j, latest);
     let end = start + s.duration;

@@ -1,4 +1,5 @@
-//! `umbrella bench`: rollout throughput per backend and search quality with leaf batching.
+//! `umbrella bench`: rollout throughput per backend, search quality with leaf batching, and
+//! plan quality against the baselines (`bench quality`, in `quality_cmd`).
 
 use std::time::{Duration, Instant};
 
@@ -19,6 +20,9 @@ pub enum BenchCmd {
     Rollouts(RolloutArgs),
     /// η* of the t = 0 search at equal wall time, per leaf-batch size and seed.
     Search(SearchBenchArgs),
+    /// Plan quality against the baselines on generated layouts per uncertainty cell, with
+    /// paired bootstrap intervals (JSON and SVG under --out).
+    Quality(crate::quality_cmd::QualityArgs),
 }
 
 /// Options of `bench rollouts`.
@@ -78,6 +82,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Rollouts(args) => rollouts(args),
         BenchCmd::Search(args) => search(args),
+        BenchCmd::Quality(args) => crate::quality_cmd::run(args),
     }
 }
 

@@ -7,7 +7,8 @@ use clap::Args;
 use gpu_rollouts::CpuBackend;
 use indicatif::{ProgressBar, ProgressStyle};
 use planner::baselines::Method;
-use planner::experiments::{self, CompareOptions, Mode};
+use planner::experiments::{self, CompareOptions, Mode, ProtocolChoice};
+use planner::predict::shipped::PredictorChoice;
 use planner::scene::Scenario;
 use plotters::prelude::*;
 
@@ -40,6 +41,20 @@ pub struct CompareArgs {
     /// Base seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Sampled target trajectories per plan evaluation, z (overrides the scene's).
+    #[arg(long)]
+    z: Option<u32>,
+    #[command(flatten)]
+    planner: crate::options::PlannerArgs,
+    /// Replanning protocol in online mode: `paper` (Ours and its variants run Alg. 2 with the
+    /// degradation trigger; NTP, MILP and BnB replan only on events, as in the paper), `full`
+    /// (Alg. 2 for all) or `event-only` (events only, for all).
+    #[arg(long, default_value = "paper", value_parser = ["paper", "full", "event-only"])]
+    protocol: String,
+    /// Predictor of Ours, NU and Ours-P10 (default: lstm when weights are shipped for the
+    /// scene, else cv).
+    #[arg(long, value_parser = ["lstm", "gru", "cv"])]
+    predictor: Option<String>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -91,7 +106,11 @@ fn bar(len: u64, hidden: bool) -> Result<ProgressBar> {
 
 /// Runs `umbrella compare`.
 pub fn compare(args: CompareArgs) -> Result<()> {
-    let scenario = Scenario::load(&args.scene)?;
+    let mut scenario = Scenario::load(&args.scene)?;
+    if let Some(z) = args.z {
+        scenario.params.samples = z;
+    }
+    args.planner.apply_to_scene(&mut scenario)?;
     let requested = args
         .methods
         .iter()
@@ -116,16 +135,34 @@ pub fn compare(args: CompareArgs) -> Result<()> {
     } else {
         Mode::T0
     };
+    let mut run = experiments::search_options(
+        &scenario,
+        args.budget,
+        (args.iterations > 0).then_some(args.iterations),
+    );
+    args.planner.apply_to_options(&mut run)?;
+    let protocol = ProtocolChoice::parse(&args.protocol).ok_or_else(|| {
+        anyhow!(
+            "--protocol {}: expected paper, full or event-only",
+            args.protocol
+        )
+    })?;
+    let predictor = args
+        .predictor
+        .as_deref()
+        .map(|p| {
+            p.parse::<PredictorChoice>()
+                .map_err(|e| anyhow!("--predictor: {e}"))
+        })
+        .transpose()?;
     let opts = CompareOptions {
         methods: methods.clone(),
         samples: args.samples,
         mode,
         seed: args.seed,
-        run: experiments::search_options(
-            &scenario,
-            args.budget,
-            (args.iterations > 0).then_some(args.iterations),
-        ),
+        run,
+        protocol,
+        predictor,
     };
     let runs = methods
         .iter()
@@ -152,22 +189,27 @@ pub fn compare(args: CompareArgs) -> Result<()> {
         println!(
             "{}",
             serde_json::to_string_pretty(
-                &serde_json::json!({ "scene": scenario.name, "mode": args.mode, "samples": args.samples, "methods": rows, "skipped": skipped })
+                &serde_json::json!({ "scene": scenario.name, "mode": args.mode, "samples": args.samples, "protocol": protocol.name(), "region_rule": args.planner.region_rule, "execution": args.planner.execution, "z": scenario.params.samples, "methods": rows, "skipped": skipped })
             )?
         );
         return Ok(());
     }
     println!(
-        "{} ({} mode, {} samples): average makespan per method",
-        scenario.name, args.mode, args.samples
+        "{} ({} mode, {} samples, {} regions, z = {}): average makespan per method",
+        scenario.name, args.mode, args.samples, args.planner.region_rule, scenario.params.samples
     );
     println!(
-        "{:10} {:>9} {:>10} {:>10} {:>10} {:>9}",
+        "{:10} {:>9} {:>10} {:>10} {:>10} {:>9}  protocol",
         "method", "mean [s]", "var [s²]", "first [s]", "conv. [s]", "complete"
     );
     for r in &rows {
+        let protocol = if mode == Mode::Online {
+            r.protocol
+        } else {
+            "(plans once)"
+        };
         println!(
-            "{:10} {:9.2} {:10.2} {:10.3} {:10.3} {:>4}/{:<4}",
+            "{:10} {:9.2} {:10.2} {:10.3} {:10.3} {:>4}/{:<4}  {protocol}",
             r.name, r.mean, r.variance, r.first_solution_s, r.convergence_s, r.completed, r.samples
         );
     }

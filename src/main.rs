@@ -8,8 +8,10 @@ mod experiment_cmd;
 mod interrupt;
 mod loop_cmd;
 mod ltl_cmd;
+mod options;
 mod pace;
 mod predict_cmd;
+mod quality_cmd;
 mod replay_cmd;
 mod report_cmd;
 mod ros1_cmd;
@@ -90,6 +92,28 @@ enum SceneCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Generate a random layout from a seed (scene TOML on stdout, or into a file).
+    Generate(GenerateArgs),
+}
+
+/// Knobs of `umbrella scene generate` (see `planner::scene::generate`).
+#[derive(clap::Args)]
+struct GenerateArgs {
+    /// Seed of the layout.
+    #[arg(long)]
+    seed: u64,
+    /// Target speed as a fraction of the slowest capable robot's, in (0, 1).
+    #[arg(long, default_value_t = planner::scene::GeneratorParams::default().speed_fraction)]
+    speed_fraction: f64,
+    /// Waypoint noise σ on every visited graph node, m (>= 0).
+    #[arg(long, default_value_t = planner::scene::GeneratorParams::default().waypoint_noise)]
+    noise: f64,
+    /// Relative speed spread between trajectories, in [0, 1).
+    #[arg(long, default_value_t = planner::scene::GeneratorParams::default().speed_spread)]
+    spread: f64,
+    /// Write the TOML to this file instead of stdout.
+    #[arg(short = 'o', long)]
+    output: Option<PathBuf>,
 }
 
 /// Search options shared by `plan` and `run`.
@@ -108,37 +132,21 @@ struct SearchArgs {
     /// With a cap the plan does not depend on machine speed. 0 = time budget only.
     #[arg(long, default_value_t = 200)]
     iterations: usize,
-    /// Rollout random factor ε (overrides the scene's).
-    #[arg(long)]
-    epsilon: Option<f64>,
     /// Number of sampled target trajectories z (overrides the scene's).
     #[arg(long)]
     samples: Option<u32>,
-    /// CP failure probability δ (overrides the scene's).
-    #[arg(long)]
-    delta: Option<f64>,
-    /// UCT exploration factor Q (overrides the scene's).
-    #[arg(long)]
-    exploration: Option<f64>,
-    /// CVaR risk level α (overrides the scene's).
-    #[arg(long)]
-    alpha: Option<f64>,
-    /// Replanning trigger ratio γ (overrides the scene's).
-    #[arg(long)]
-    gamma: Option<f64>,
-    /// Disable the ζ filter (simulate every child).
-    #[arg(long)]
-    no_zeta: bool,
+    #[command(flatten)]
+    planner: options::PlannerArgs,
+    /// When to replan besides new tasks, failures and first sightings: `full` (Alg. 2, also
+    /// when the plan's metric degrades past (1+γ)·η*) or `event-only` (only those events).
+    #[arg(long, default_value = "full", value_parser = ["full", "event-only"])]
+    protocol: String,
     /// Rollout backend.
     #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu", "auto"])]
     backend: String,
     /// Target predictor (default: lstm when weights are shipped for the scene, else cv).
     #[arg(long, value_parser = ["lstm", "gru", "cv"])]
     predictor: Option<String>,
-    /// Adaptive conformal regions (ACI) with this step γ, e.g. 0.05: each moving target's
-    /// failure level follows its realised coverage during the run. Off: fixed regions at δ.
-    #[arg(long, value_name = "GAMMA")]
-    adaptive_cp: Option<f64>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -233,6 +241,33 @@ fn scene(action: SceneCmd) -> Result<()> {
                 print_scene(&s);
             }
         }
+        SceneCmd::Generate(args) => generate_scene(&args)?,
+    }
+    Ok(())
+}
+
+/// `umbrella scene generate`: a bad knob is an error naming its flag.
+fn generate_scene(args: &GenerateArgs) -> Result<()> {
+    use planner::scene::{GenerateError, GeneratorParams};
+    let params = GeneratorParams {
+        seed: args.seed,
+        speed_fraction: args.speed_fraction,
+        waypoint_noise: args.noise,
+        speed_spread: args.spread,
+    };
+    let generated = planner::scene::generate(&params).map_err(|e| {
+        let flag = match e {
+            GenerateError::SpeedFraction(_) => "--speed-fraction: ",
+            GenerateError::WaypointNoise(_) => "--noise: ",
+            GenerateError::SpeedSpread(_) => "--spread: ",
+            _ => "",
+        };
+        anyhow!("{flag}{e}")
+    })?;
+    match &args.output {
+        Some(path) => std::fs::write(path, &generated.toml)
+            .with_context(|| format!("cannot write {}", path.display()))?,
+        None => print!("{}", generated.toml),
     }
     Ok(())
 }
@@ -314,35 +349,15 @@ fn options(scenario: &mut Scenario, args: &SearchArgs) -> Result<RunOptions> {
     if let Some(b) = args.budget {
         scenario.params.budget = b;
     }
-    if let Some(e) = args.epsilon {
-        scenario.params.epsilon = e;
-    }
     if let Some(z) = args.samples {
         scenario.params.samples = z;
     }
-    let p = &mut scenario.params;
-    for (value, slot) in [
-        (args.delta, &mut p.delta),
-        (args.exploration, &mut p.exploration),
-        (args.alpha, &mut p.alpha),
-        (args.gamma, &mut p.gamma),
-    ] {
-        if let Some(v) = value {
-            *slot = v;
-        }
-    }
-    planner::scene::validate_params(&scenario.params)
-        .map_err(|(field, why)| anyhow!("--{field}: {why}"))?;
+    args.planner.apply_to_scene(scenario)?;
     let mut opts = RunOptions::for_scenario(scenario);
     opts.mcts.budget = Duration::from_secs_f64(scenario.params.budget);
     opts.mcts.max_iterations = (args.iterations > 0).then_some(args.iterations);
-    opts.mcts.zeta_filter = !args.no_zeta;
-    if let Some(gamma) = args.adaptive_cp {
-        if !(gamma > 0.0 && gamma < 1.0) {
-            bail!("--adaptive-cp {gamma}: the ACI step γ must lie in (0, 1), e.g. 0.05");
-        }
-        opts.adaptive = Some(gamma);
-    }
+    args.planner.apply_to_options(&mut opts)?;
+    opts.protocol = options::protocol(&args.protocol)?;
     Ok(opts)
 }
 

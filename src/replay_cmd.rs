@@ -74,6 +74,9 @@ pub fn run_metadata_for(
         "weighted": opts.weighted,
         "adaptive_cp": opts.adaptive,
         "max_time": opts.max_time,
+        "region_rule": format!("{:?}", opts.region_rule),
+        "protocol": opts.protocol.name(),
+        "execution": opts.execution.name(),
     });
     Ok(BTreeMap::from([
         (meta::SCENE.to_string(), scenario.name.clone()),

@@ -355,10 +355,8 @@ fn scene_1_and_scene_2_complete_online_with_replanning() {
             releases.contains(&50.0) && releases.contains(&90.0),
             "{scene}: releases at 50 and 90: {releases:?}"
         );
-        assert!(
-            !replan_times(&v, "degradation").is_empty(),
-            "{scene}: at least one degradation replan"
-        );
+        // Degradation replans happen only when the plan's own metric worsens, which these
+        // runs need not do (tested on scripted worlds in planner/tests/online_trigger.rs).
         assert!(v["average_makespan"].as_f64().expect("makespan") > 0.0);
         for key in ["completion_times", "gantt"] {
             assert!(!v[key].is_null(), "{key} present");
@@ -411,4 +409,44 @@ fn bad_run_arguments_are_clear_errors() {
         "no task or rule named `nope`",
     );
     assert_bad_input(&["plan", "--epsilon", "2"], "epsilon");
+}
+
+#[test]
+fn scene_generate_writes_a_scene_that_loads_and_refuses_bad_knobs() {
+    let out = umbrella(&["scene", "generate", "--seed", "3"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("model = \"graph\""), "{text}");
+    let file = tempfile::Builder::new()
+        .suffix(".toml")
+        .tempfile()
+        .expect("tempfile")
+        .into_temp_path();
+    let path = file.to_str().expect("path");
+    let o = umbrella(&["scene", "generate", "--seed", "3", "-o", path]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(path).expect("written"), text);
+    let shown = umbrella(&["scene", "show", path]);
+    assert!(shown.status.success(), "{}", stderr(&shown));
+    assert!(stdout(&shown).contains("generated-3"), "{}", stdout(&shown));
+
+    assert_bad_input(
+        &[
+            "scene",
+            "generate",
+            "--seed",
+            "3",
+            "--speed-fraction",
+            "1.5",
+        ],
+        "--speed-fraction",
+    );
+    assert_bad_input(
+        &["scene", "generate", "--seed", "3", "--noise=-5"],
+        "--noise",
+    );
+    assert_bad_input(
+        &["scene", "generate", "--seed", "3", "--spread", "1"],
+        "--spread",
+    );
 }

@@ -19,8 +19,8 @@ pub mod wgpu_backend;
 
 pub use geometry::ObstacleMap;
 pub use problem::{
-    Assignment, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, ProblemError, RobotState,
-    SubtaskSpec, TargetTrack,
+    Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, ProblemError,
+    RobotState, SubtaskSpec, TargetTrack,
 };
 pub use sim::PlanOutcome;
 pub use wgpu_backend::{

@@ -59,6 +59,40 @@ pub struct TargetTrack {
     pub max_speed: f32,
 }
 
+/// How robots reach their targets when a plan is executed: in every sampled world of Eval,
+/// and in the open-loop execution of a plan in a true world (one model for both, so that under
+/// a perfect predictor a plan's Eval value is its realised makespan).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Execution {
+    /// A robot knows only the forecast until it meets the target: it heads for the rendezvous
+    /// its plan predicts (where the forecast puts the target at the forecast interception
+    /// time), and from there intercepts the actual target. Prediction error costs travel.
+    #[default]
+    Rendezvous,
+    /// A robot intercepts the actual (sampled or true) target path optimally from where it is,
+    /// as if it knew that path's future: prediction error never costs travel (the model
+    /// before 2026-12).
+    Intercept,
+}
+
+impl Execution {
+    /// The name used in scene files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Execution::Rendezvous => "rendezvous",
+            Execution::Intercept => "intercept",
+        }
+    }
+
+    /// Parses [`Execution::name`].
+    pub fn parse(name: &str) -> Option<Execution> {
+        [Execution::Rendezvous, Execution::Intercept]
+            .into_iter()
+            .find(|e| e.name() == name)
+    }
+}
+
 /// One planning problem.
 #[derive(Debug, Clone, Serialize)]
 pub struct Problem {
@@ -88,6 +122,11 @@ pub struct Problem {
     pub alpha: f32,
     /// Rollout random factor ε.
     pub epsilon: f32,
+    /// How robots reach their targets in sampled worlds.
+    pub execution: Execution,
+    /// The forecast a plan's rendezvous points come from, when `targets` holds something else
+    /// (the true paths of an open-loop execution; CPU only). None: `targets` is the forecast.
+    pub plan_tracks: Option<Vec<TargetTrack>>,
 }
 
 /// One assignment step: subtask `subtask` to the group `group` (an index into `Problem::groups`).
@@ -229,6 +268,16 @@ impl Problem {
         {
             return Err(ProblemError::Inconsistent(
                 "sample offsets must be samples × targets".into(),
+            ));
+        }
+        if let Some(plan) = &self.plan_tracks
+            && (plan.len() != self.targets.len()
+                || plan
+                    .iter()
+                    .any(|t| t.path.is_empty() || t.radius.len() != t.path.len()))
+        {
+            return Err(ProblemError::Inconsistent(
+                "plan tracks must be one non-empty track per target".into(),
             ));
         }
         if !(self.alpha > 0.0 && self.alpha <= 1.0 && (0.0..=1.0).contains(&self.epsilon)) {

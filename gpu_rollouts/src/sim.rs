@@ -14,6 +14,17 @@
 //! already scheduled (≠). It lasts its duration; its robots are then free at the target's
 //! position at the end time.
 //!
+//! **Execution.** That is the *plan model*: the rollout, the greedy group choice and the
+//! nominal schedule use it on the predicted paths. When a plan is *executed* (in every sampled
+//! world of Eval, and in an open-loop execution in a true world) the problem's [`Execution`]
+//! decides how robots reach a moving target. Under `Rendezvous` (the default) a robot knows
+//! only the forecast: it heads for the rendezvous point of the plan model (the predicted
+//! position at the predicted arrival), reaching it `proximity` early, and from there meets
+//! the actual target by the arrival rule above, started at that point and time. Under
+//! `Intercept` it meets the actual target by the arrival rule from where it is, as if it knew
+//! that target's future. The same model runs in both places, so under a perfect forecast a
+//! plan's Eval value is its realised makespan.
+//!
 //! **Samples.** Sample `s` of target `m` is `Ŷ_m(h) + G_m(h)·o[s][m]` with one offset `o` per
 //! sample and target, uniform in the unit disc: each sampled path stays inside the conformal
 //! region at every step, and its deviation grows with the region. All plans share the offsets.
@@ -22,7 +33,9 @@
 //! CVaR_α by the fractional tail estimator.
 
 use crate::geometry::SourceDistances;
-use crate::problem::{Assignment, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, RobotState};
+use crate::problem::{
+    Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, RobotState, TargetTrack,
+};
 
 /// One round of the PCG hash (Jarzynski & Olano 2020): a good 32-bit mixer, cheap in WGSL.
 pub fn pcg_hash(x: u32) -> u32 {
@@ -100,7 +113,10 @@ impl SimState {
 
 /// Position of target `m` at step `h` (clamped to the track) for sample offset `offset`.
 pub fn target_at(problem: &Problem, m: usize, h: usize, offset: [f32; 2]) -> [f32; 2] {
-    let track = &problem.targets[m];
+    track_at(&problem.targets[m], h, offset)
+}
+
+fn track_at(track: &TargetTrack, h: usize, offset: [f32; 2]) -> [f32; 2] {
     let h = h.min(track.path.len() - 1);
     let (p, g) = (track.path[h], track.radius[h]);
     [p[0] + g * offset[0], p[1] + g * offset[1]]
@@ -140,17 +156,58 @@ pub fn arrival(
     offset: [f32; 2],
 ) -> f32 {
     let r = &problem.robots[n];
-    let steps = problem.steps();
-    let track = &problem.targets[m];
-    let (t0, dt, prox, v) = (problem.t0, problem.dt, problem.proximity, r.speed);
-    let first = ((free - t0) / dt).ceil().max(0.0) as usize;
     let src =
         (r.ground && !problem.obstacles.edges.is_empty()).then(|| problem.obstacles.from_source(p));
+    arrival_on(problem, &problem.targets[m], r, &src, p, free, offset)
+}
+
+/// When robot `n` (free at `free` at `p`) reaches target `m` in an executed world with sample
+/// `offset` (see the module notes on execution).
+pub fn executed_arrival(
+    problem: &Problem,
+    n: usize,
+    p: [f32; 2],
+    free: f32,
+    m: usize,
+    offset: [f32; 2],
+) -> f32 {
+    match problem.execution {
+        Execution::Intercept => arrival(problem, n, p, free, m, offset),
+        Execution::Rendezvous => {
+            let r = &problem.robots[n];
+            let src = (r.ground && !problem.obstacles.edges.is_empty())
+                .then(|| problem.obstacles.from_source(p));
+            let plan = problem
+                .plan_tracks
+                .as_ref()
+                .map_or(&problem.targets[m], |t| &t[m]);
+            let planned = arrival_on(problem, plan, r, &src, p, free, [0.0, 0.0]);
+            let q = track_at(plan, step_of(problem, planned), [0.0, 0.0]);
+            let reached =
+                free + (travel(problem, r, &src, p, q) - problem.proximity).max(0.0) / r.speed;
+            arrival(problem, n, q, reached, m, offset)
+        }
+    }
+}
+
+/// The arrival rule on `track` (`src`: obstacle distances from `p` for a ground robot).
+fn arrival_on(
+    problem: &Problem,
+    track: &TargetTrack,
+    r: &RobotState,
+    src: &Option<SourceDistances>,
+    p: [f32; 2],
+    free: f32,
+    offset: [f32; 2],
+) -> f32 {
+    let steps = track.path.len();
+    let (t0, dt, prox, v) = (problem.t0, problem.dt, problem.proximity, r.speed);
+    let first = ((free - t0) / dt).ceil().max(0.0) as usize;
     if first < steps {
         // Jump ahead: before this step the target cannot be within reach (it moves at most
         // `max_speed`), so no step is skipped that could have been the answer.
         let t_first = t0 + first as f32 * dt;
-        let d0 = crate::geometry::distance(p, target_at(problem, m, first, offset));
+        let d0 = crate::geometry::distance(p, track_at(track, first, offset));
         let gap = (d0 - prox - v * (t_first - free)) / (v + track.max_speed);
         let skip = if gap > dt {
             (gap / dt).floor() as usize - 1
@@ -159,17 +216,17 @@ pub fn arrival(
         };
         for h in first.saturating_add(skip)..steps {
             let t = t0 + h as f32 * dt;
-            let q = target_at(problem, m, h, offset);
+            let q = track_at(track, h, offset);
             let reach = v * (t - free) + prox;
-            if crate::geometry::distance(p, q) <= reach && travel(problem, r, &src, p, q) <= reach {
+            if crate::geometry::distance(p, q) <= reach && travel(problem, r, src, p, q) <= reach {
                 return t;
             }
         }
     }
     // Past the track the target rests at its last position.
     let last = steps.saturating_sub(1);
-    let q = target_at(problem, m, last, offset);
-    let d = travel(problem, r, &src, p, q);
+    let q = track_at(track, last, offset);
+    let d = travel(problem, r, src, p, q);
     let t_last = t0 + last as f32 * dt;
     (free + ((d - prox).max(0.0)) / v).max(t_last).max(free)
 }
@@ -203,19 +260,41 @@ fn start_time(problem: &Problem, state: &SimState, j: usize, latest_arrival: f32
     }
 }
 
-/// Schedules assignment `a` under sample `offset`, updating `state`.
+/// Schedules assignment `a` by the plan model under sample `offset`, updating `state`.
 pub fn apply(
     problem: &Problem,
     state: &mut SimState,
     a: Assignment,
     offset_of: &dyn Fn(usize) -> [f32; 2],
 ) {
+    schedule(problem, state, a, offset_of, arrival);
+}
+
+/// Schedules assignment `a` as executed (the problem's [`Execution`]) under sample `offset`.
+pub fn apply_executed(
+    problem: &Problem,
+    state: &mut SimState,
+    a: Assignment,
+    offset_of: &dyn Fn(usize) -> [f32; 2],
+) {
+    schedule(problem, state, a, offset_of, executed_arrival);
+}
+
+type ArrivalRule = fn(&Problem, usize, [f32; 2], f32, usize, [f32; 2]) -> f32;
+
+fn schedule(
+    problem: &Problem,
+    state: &mut SimState,
+    a: Assignment,
+    offset_of: &dyn Fn(usize) -> [f32; 2],
+    arrive: ArrivalRule,
+) {
     let j = a.subtask as usize;
     let m = problem.subtasks[j].target as usize;
     let offset = offset_of(m);
     let mut latest = problem.t0;
     for n in problem.group_members(a.group) {
-        latest = latest.max(arrival(
+        latest = latest.max(arrive(
             problem,
             n,
             state.position[n],
@@ -251,6 +330,16 @@ pub fn nominal_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState 
     let mut state = SimState::initial(problem);
     for &a in assigned {
         apply(problem, &mut state, a, &|_| [0.0, 0.0]);
+    }
+    state
+}
+
+/// Schedule of a plan as executed in the world `problem.targets` describes (no sample
+/// offset): with [`Problem::plan_tracks`] set to the forecast, an open-loop execution.
+pub fn executed_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState {
+    let mut state = SimState::initial(problem);
+    for &a in assigned {
+        apply_executed(problem, &mut state, a, &|_| [0.0, 0.0]);
     }
     state
 }
@@ -369,7 +458,7 @@ pub fn simulate_plan(problem: &Problem, plan: &PlanRequest) -> PlanOutcome {
         let mut state = SimState::initial(problem);
         let offsets = &problem.sample_offsets[s * targets..(s + 1) * targets];
         for &a in &assignment {
-            apply(problem, &mut state, a, &|m| offsets[m]);
+            apply_executed(problem, &mut state, a, &|m| offsets[m]);
         }
         losses.push(average_makespan(problem, &state));
     }

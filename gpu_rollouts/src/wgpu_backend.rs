@@ -696,7 +696,7 @@ impl FlatProblem {
             0, // in_stride
             0, // out_stride
             0, // zero
-            0,
+            u32::from(problem.execution == crate::problem::Execution::Rendezvous),
             0,
             0,
         ];
@@ -1496,6 +1496,8 @@ mod tests {
             samples: 1,
             alpha: 0.05,
             epsilon: 0.1,
+            execution: crate::problem::Execution::Rendezvous,
+            plan_tracks: None,
         };
         let f = FlatProblem::new(&p);
         let at = |k: usize| f.params[k] as usize;

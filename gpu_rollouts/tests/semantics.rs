@@ -56,6 +56,8 @@ fn problem(
         samples: 1,
         alpha: 1.0,
         epsilon: 0.0,
+        execution: gpu_rollouts::Execution::Intercept,
+        plan_tracks: None,
     }
 }
 

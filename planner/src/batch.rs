@@ -47,6 +47,8 @@ pub struct PlanningProblem {
     pub groups: Vec<Vec<(usize, String)>>,
     /// v*_m per target (max observed speed), for ζ.
     pub vstar: Vec<f32>,
+    /// Seed its sample offsets were drawn from ([`BuildOptions::seed`]).
+    pub seed: u64,
 }
 
 /// Obstacle map of a scene for ground travel (margin: a quarter of the proximity threshold).
@@ -164,6 +166,8 @@ pub struct BuildOptions {
     pub use_regions: bool,
     /// Weigh subtasks by their task's priority (weighted makespan) instead of equally.
     pub weighted: bool,
+    /// How robots reach their targets in the sampled worlds of Eval.
+    pub execution: gpu_rollouts::Execution,
 }
 
 /// Builds the flat problem over the mission's pending subtasks.
@@ -323,6 +327,8 @@ pub fn build_for(
         samples: p.samples,
         alpha: p.alpha as f32,
         epsilon: p.epsilon as f32,
+        execution: opts.execution,
+        plan_tracks: None,
     };
     problem.validate()?;
     Ok(PlanningProblem {
@@ -330,6 +336,7 @@ pub fn build_for(
         subtask_ids: pending,
         groups,
         vstar,
+        seed: opts.seed,
     })
 }
 

@@ -10,10 +10,11 @@ use nalgebra::Point2;
 use rayon::prelude::*;
 
 use crate::baselines::Method;
-use crate::online::{OnlinePlanner, RunOptions, SimWorld, horizon_steps};
+use crate::online::{OnlinePlanner, ReplanProtocol, RunOptions, SimWorld, horizon_steps};
+use crate::predict::shipped::PredictorChoice;
 use crate::predict::{Oracle, PredictError, Predictor, check_history};
 use crate::scene::Scenario;
-use gpu_rollouts::sim::{average_makespan, nominal_schedule};
+use gpu_rollouts::sim::{average_makespan, executed_schedule};
 use gpu_rollouts::{Backend, Problem, TargetTrack};
 
 /// Where the comparison plans.
@@ -78,6 +79,58 @@ pub struct MethodStats {
     pub completed: usize,
     /// Samples run.
     pub samples: usize,
+    /// Replanning protocol the method ran under (`full` or `event-only`; online mode only
+    /// replans, t0 mode plans once).
+    pub protocol: &'static str,
+}
+
+/// Which replanning protocol each method of a comparison runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ProtocolChoice {
+    /// The paper's: Ours and its variants run Alg. 2 (with the degradation trigger); the
+    /// static baselines NTP, MILP and BnB "simply replan when environmental changes occur"
+    /// (event-only).
+    #[default]
+    Paper,
+    /// Alg. 2 for every method.
+    Full,
+    /// Event-only for every method.
+    EventOnly,
+}
+
+impl ProtocolChoice {
+    /// The name used on the command line and in results.
+    pub fn name(self) -> &'static str {
+        match self {
+            ProtocolChoice::Paper => "paper",
+            ProtocolChoice::Full => "full",
+            ProtocolChoice::EventOnly => "event-only",
+        }
+    }
+
+    /// Parses [`ProtocolChoice::name`].
+    pub fn parse(name: &str) -> Option<ProtocolChoice> {
+        [
+            ProtocolChoice::Paper,
+            ProtocolChoice::Full,
+            ProtocolChoice::EventOnly,
+        ]
+        .into_iter()
+        .find(|p| p.name() == name)
+    }
+
+    /// The protocol `method` runs under this choice.
+    pub fn for_method(self, method: Method) -> ReplanProtocol {
+        match self {
+            ProtocolChoice::Full => ReplanProtocol::Full,
+            ProtocolChoice::EventOnly => ReplanProtocol::EventOnly,
+            ProtocolChoice::Paper => match method {
+                Method::Ntp | Method::Milp | Method::Bnb => ReplanProtocol::EventOnly,
+                _ => ReplanProtocol::Full,
+            },
+        }
+    }
 }
 
 /// Options of a comparison.
@@ -91,8 +144,13 @@ pub struct CompareOptions {
     pub mode: Mode,
     /// Base seed.
     pub seed: u64,
-    /// Search options for every method (budget, iterations…).
+    /// Search options for every method (budget, iterations, region rule…).
     pub run: RunOptions,
+    /// Replanning protocol per method (online mode).
+    pub protocol: ProtocolChoice,
+    /// Predictor of Ours, NU and Ours-P10 (None: the scene's default, see
+    /// [`crate::predict::shipped::select`]).
+    pub predictor: Option<PredictorChoice>,
 }
 
 /// A requested method this build cannot run, left out of a comparison.
@@ -136,11 +194,12 @@ pub enum PredictorSetup {
 pub fn configure(
     method: Method,
     scenario: &Scenario,
-    base: &RunOptions,
+    compare: &CompareOptions,
     truth: &[Vec<Point2<f64>>],
 ) -> Result<(RunOptions, PredictorSetup), String> {
-    use crate::predict::shipped::{PredictorChoice, select};
-    let mut opts = base.clone();
+    use crate::predict::shipped::select;
+    let mut opts = compare.run.clone();
+    opts.protocol = compare.protocol.for_method(method);
     opts.search = method.search();
     opts.use_regions = method.uses_regions();
     if method == Method::OursP10 {
@@ -158,7 +217,8 @@ pub fn configure(
             .map_err(|e| format!("Ours-G: {e}"))?,
         ),
         Method::Ours | Method::Nu | Method::OursP10 => PredictorSetup::Selected(
-            select(scenario, None, None).map_err(|e| format!("{}: {e}", method.name()))?,
+            select(scenario, compare.predictor, None)
+                .map_err(|e| format!("{}: {e}", method.name()))?,
         ),
     };
     Ok((opts, setup))
@@ -209,7 +269,74 @@ pub fn execute_open_loop(
         .collect();
     world.samples = 1;
     world.sample_offsets = vec![[0.0, 0.0]; world.targets.len()];
-    average_makespan(&world, &nominal_schedule(&world, assignment)) as f64
+    // Robots head for the rendezvous points of the forecast they planned on (unless the
+    // problem's execution is `Intercept`) and meet the true targets from there.
+    world.plan_tracks = Some(problem.targets.clone());
+    average_makespan(&world, &executed_schedule(&world, assignment)) as f64
+}
+
+/// One method planned once at t = 0 and executed open-loop in sampled worlds.
+#[derive(Debug, Clone)]
+pub struct T0Outcome {
+    /// The t = 0 problem (its subtask and group maps give the plan's meaning).
+    pub problem: crate::batch::PlanningProblem,
+    /// The t = 0 search.
+    pub search: crate::mcts::SearchResult,
+    /// Realised average makespan per world, in the order of the worlds given (None: skipped
+    /// after `stop`).
+    pub values: Vec<Option<f64>>,
+}
+
+/// Plans `method` once at t = 0 on the world `opts.seed` (the planning world: what the
+/// methods observe at t = 0, `steps` long) and executes the plan open-loop in each of
+/// `truths`.
+#[allow(clippy::too_many_arguments)]
+pub fn t0_outcome(
+    scenario: &Scenario,
+    backend: &dyn Backend,
+    method: Method,
+    opts: &CompareOptions,
+    steps: usize,
+    truths: &[Vec<Vec<Point2<f64>>>],
+    stop: &std::sync::atomic::AtomicBool,
+    tick: &(dyn Fn() + Sync),
+) -> Result<T0Outcome, String> {
+    use std::sync::atomic::Ordering;
+    let planning_world = crate::predict::world_trajectories(scenario, opts.seed, steps);
+    let (run_opts, setup) = configure(method, scenario, opts, &planning_world)?;
+    let mut link = SimWorld::new(scenario, opts.seed, steps, Vec::new());
+    let (pp, result) = planner(scenario, backend, setup, run_opts)?.initial_search(&mut link)?;
+    let values = truths
+        .par_iter()
+        .map(|truth| {
+            if stop.load(Ordering::Relaxed) {
+                return None;
+            }
+            let v = execute_open_loop(&pp.problem, truth, scenario.params.dt, &result.best);
+            tick();
+            Some(v)
+        })
+        .collect();
+    Ok(T0Outcome {
+        problem: pp,
+        search: result,
+        values,
+    })
+}
+
+/// The world trajectories of sample `i` of a comparison with base seed `seed`.
+pub fn sample_world(
+    scenario: &Scenario,
+    seed: u64,
+    i: usize,
+    steps: usize,
+) -> Vec<Vec<Point2<f64>>> {
+    crate::predict::world_trajectories(scenario, seed + 1 + i as u64, steps)
+}
+
+/// Steps of the worlds of a comparison (the mission time plus the prediction horizon).
+pub fn world_steps(scenario: &Scenario, run: &RunOptions) -> usize {
+    (run.max_time / scenario.params.dt) as usize + horizon_steps(scenario) + 2
 }
 
 /// Runs the comparison; `tick` is called once per finished sample (for progress bars). Once
@@ -223,9 +350,9 @@ pub fn compare(
     tick: &(dyn Fn() + Sync),
 ) -> Result<Vec<MethodStats>, String> {
     use std::sync::atomic::Ordering;
-    let steps = (opts.run.max_time / scenario.params.dt) as usize + horizon_steps(scenario) + 2;
+    let steps = world_steps(scenario, &opts.run);
     let truths: Vec<Vec<Vec<Point2<f64>>>> = (0..opts.samples)
-        .map(|i| crate::predict::world_trajectories(scenario, opts.seed + 1 + i as u64, steps))
+        .map(|i| sample_world(scenario, opts.seed, i, steps))
         .collect();
     let mut rows = Vec::new();
     for &method in &opts.methods {
@@ -236,24 +363,24 @@ pub fn compare(
             break;
         }
         // The t = 0 plan (also gives the solution times in online mode).
-        let planning_world = crate::predict::world_trajectories(scenario, opts.seed, steps);
-        let (run_opts, setup) = configure(method, scenario, &opts.run, &planning_world)?;
-        let mut link = SimWorld::new(scenario, opts.seed, steps, Vec::new());
-        let (pp, result) =
-            planner(scenario, backend, setup, run_opts)?.initial_search(&mut link)?;
+        let protocol = opts.protocol.for_method(method).name();
+        let planned = t0_outcome(
+            scenario,
+            backend,
+            method,
+            opts,
+            steps,
+            match opts.mode {
+                Mode::T0 => &truths,
+                Mode::Online => &[],
+            },
+            stop,
+            tick,
+        )?;
+        let result = planned.search;
         // Per sample: None when skipped after `stop`, Some(None) when incomplete.
         let values: Vec<Option<Option<f64>>> = match opts.mode {
-            Mode::T0 => truths
-                .par_iter()
-                .map(|truth| {
-                    if stop.load(Ordering::Relaxed) {
-                        return None;
-                    }
-                    let v = execute_open_loop(&pp.problem, truth, scenario.params.dt, &result.best);
-                    tick();
-                    Some(Some(v))
-                })
-                .collect(),
+            Mode::T0 => planned.values.into_iter().map(|v| v.map(Some)).collect(),
             Mode::Online => (0..opts.samples)
                 .into_par_iter()
                 .map(|i| {
@@ -261,7 +388,7 @@ pub fn compare(
                         return Ok(None);
                     }
                     let seed = opts.seed + 1 + i as u64;
-                    let out = online_sample(scenario, backend, method, &opts.run, seed, steps);
+                    let out = online_sample(scenario, backend, method, opts, seed, steps);
                     tick();
                     out.map(Some)
                 })
@@ -278,6 +405,7 @@ pub fn compare(
             convergence_s: result.last_improvement.as_secs_f64(),
             completed: done.len(),
             samples: values.len(),
+            protocol,
         });
     }
     Ok(rows)
@@ -288,12 +416,12 @@ fn online_sample(
     scenario: &Scenario,
     backend: &dyn Backend,
     method: Method,
-    base: &RunOptions,
+    compare: &CompareOptions,
     seed: u64,
     steps: usize,
 ) -> Result<Option<f64>, String> {
     let mut world = SimWorld::new(scenario, seed, steps, Vec::new());
-    let (opts, setup) = configure(method, scenario, base, world.truth())?;
+    let (opts, setup) = configure(method, scenario, compare, world.truth())?;
     let report = planner(scenario, backend, setup, opts)?.run(&mut world, &mut |_| {})?;
     Ok(
         (report.subtasks_completed == report.subtasks_total && report.trace_accepted)
@@ -378,12 +506,8 @@ pub fn scaled_scenario(
         if round > 0 {
             t.name = format!("{}{}", t.name, round + 1);
             let shift = nalgebra::Vector2::new(23.0 * round as f64, -31.0 * round as f64);
-            if let crate::scene::Motion::Piecewise(r) | crate::scene::Motion::Smooth(r) =
-                &mut t.motion
-            {
-                for w in &mut r.waypoints {
-                    *w = clamp_into(&s, *w + shift);
-                }
+            for w in t.motion.nominal_points_mut() {
+                *w = clamp_into(&s, *w + shift);
             }
         }
         t.appears_at = 0.0;

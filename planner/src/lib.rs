@@ -16,6 +16,7 @@ pub mod online;
 pub mod plan;
 pub mod poset;
 pub mod predict;
+pub mod quality;
 pub mod record;
 pub mod report;
 pub mod scene;

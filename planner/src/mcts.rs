@@ -693,6 +693,8 @@ mod tests {
             samples: 2,
             alpha: 0.5,
             epsilon: 0.0,
+            execution: gpu_rollouts::Execution::Rendezvous,
+            plan_tracks: None,
         }
     }
 
@@ -813,6 +815,8 @@ mod tests {
             samples: 2,
             alpha: 0.5,
             epsilon: 0.1,
+            execution: gpu_rollouts::Execution::Rendezvous,
+            plan_tracks: None,
         }
     }
 

@@ -307,7 +307,8 @@ pub trait Link {
 }
 
 /// The simulated world: true target trajectories from the scene's generative model, robots
-/// moving at max speed toward their commanded target (ground robots around obstacles).
+/// moving at max speed toward where their commanded target was at the start of the step
+/// (pursuit of what was observed; ground robots around obstacles).
 pub struct SimWorld {
     scenario: Scenario,
     truth: Vec<Vec<Point2<f64>>>,
@@ -424,7 +425,9 @@ impl Link for SimWorld {
                     continue;
                 }
                 if let Some(m) = self.commands[n].target() {
-                    let goal = self.target_at(m, time);
+                    // Toward where the target was seen at the start of the step: a robot
+                    // does not know where it will be.
+                    let goal = self.target_at(m, time - dt);
                     self.step_robot(n, goal, dt);
                 }
             }
@@ -470,6 +473,36 @@ pub enum ReplanReason {
     Observed,
     /// Planning succeeded again after a failure held the robots.
     Recovery,
+}
+
+/// When the loop replans, besides its first plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReplanProtocol {
+    /// Alg. 2: on environmental changes (new tasks, robot failures, first sightings) and when
+    /// the current plan's metric degrades, η*_t > (1 + γ)·η*.
+    #[default]
+    Full,
+    /// Only on environmental changes: how the paper's static baselines "simply replan when
+    /// environmental changes occur" (the default for NTP, MILP and BnB in comparisons).
+    EventOnly,
+}
+
+impl ReplanProtocol {
+    /// The name used on the command line and in results.
+    pub fn name(self) -> &'static str {
+        match self {
+            ReplanProtocol::Full => "full",
+            ReplanProtocol::EventOnly => "event-only",
+        }
+    }
+
+    /// Parses [`ReplanProtocol::name`].
+    pub fn parse(name: &str) -> Option<ReplanProtocol> {
+        [ReplanProtocol::Full, ReplanProtocol::EventOnly]
+            .into_iter()
+            .find(|p| p.name() == name)
+    }
 }
 
 /// What the loop does when planning fails (an infeasible moment, a backend error).
@@ -538,6 +571,11 @@ pub struct RunOptions {
     /// Keep stepping after the mission is done (waiting for tasks submitted at run time)
     /// until `max_time`; otherwise the run ends when every task is done.
     pub keep_running: bool,
+    /// Whether the degradation trigger runs (Alg. 2) or only events replan.
+    pub protocol: ReplanProtocol,
+    /// How robots reach moving targets in the sampled worlds of Eval (and in open-loop
+    /// executions of the experiments).
+    pub execution: gpu_rollouts::Execution,
 }
 
 impl RunOptions {
@@ -563,6 +601,8 @@ impl RunOptions {
             adaptive: None,
             on_planning_failure: PlanningFailure::Stop,
             keep_running: false,
+            protocol: ReplanProtocol::Full,
+            execution: gpu_rollouts::Execution::Rendezvous,
         }
     }
 }
@@ -676,7 +716,13 @@ pub struct OnlinePlanner<'a> {
     pub mission: Mission,
     /// Current plan: ordered (mission subtask, robots with actions).
     plan: Vec<(usize, Vec<(usize, String)>)>,
+    /// η* of the current plan over every subtask not done (those in progress as fixed terms;
+    /// see [`OnlinePlanner::whole_plan_value`]).
     eta_star: f64,
+    /// Seed of the sample offsets of the current plan's problem: the plan is re-evaluated on
+    /// the same offsets for its whole life (common random numbers), so η*_t moves only when
+    /// the forecasts or the execution do.
+    plan_seed: Option<u64>,
     /// Per target: one position per step since its first real observation (or its last jump);
     /// empty while a moving target has not been seen.
     histories: Vec<Vec<Point2<f64>>>,
@@ -859,6 +905,7 @@ impl<'a> OnlinePlanner<'a> {
             mission: Mission::default(),
             plan: Vec::new(),
             eta_star: f64::INFINITY,
+            plan_seed: None,
             histories: vec![Vec::new(); scenario.targets.len()],
             history_origin: vec![0; scenario.targets.len()],
             last_seen: vec![None; scenario.targets.len()],
@@ -908,12 +955,10 @@ impl<'a> OnlinePlanner<'a> {
                 };
                 // v*: the fastest speed seen so far, and never below the slowest speed the
                 // scene's motion model allows (the velocity known at t = 0, V_0 in the paper).
-                let prior = match &self.scenario.targets[m].motion {
-                    crate::scene::Motion::Static { .. } => 0.0,
-                    crate::scene::Motion::Piecewise(r) | crate::scene::Motion::Smooth(r) => {
-                        r.speed * (1.0 - r.speed_spread)
-                    }
-                };
+                let prior = self.scenario.targets[m]
+                    .motion
+                    .speed_bounds()
+                    .map_or(0.0, |b| b.0);
                 Forecast {
                     origin,
                     path,
@@ -1009,14 +1054,39 @@ impl<'a> OnlinePlanner<'a> {
         }
     }
 
+    /// Builds the problem at `t` on fresh sample offsets (a new plan will be searched).
     fn build(&mut self, t: f64, forecasts: &[Forecast]) -> Result<PlanningProblem, String> {
         self.search_counter += 1;
+        let seed = self.opts.mcts.seed ^ self.search_counter.wrapping_mul(0x9E37_79B9);
+        self.build_with_seed(t, forecasts, seed)
+    }
+
+    /// Builds the problem at `t` on the current plan's sample offsets when it has a plan
+    /// (common random numbers), else on fresh ones.
+    fn build_for_current(
+        &mut self,
+        t: f64,
+        forecasts: &[Forecast],
+    ) -> Result<PlanningProblem, String> {
+        match self.plan_seed {
+            Some(seed) if !self.plan.is_empty() => self.build_with_seed(t, forecasts, seed),
+            _ => self.build(t, forecasts),
+        }
+    }
+
+    fn build_with_seed(
+        &mut self,
+        t: f64,
+        forecasts: &[Forecast],
+        seed: u64,
+    ) -> Result<PlanningProblem, String> {
         let snaps = self.snapshots(t, forecasts);
         let opts = BuildOptions {
             t0: t,
-            seed: self.opts.mcts.seed ^ self.search_counter.wrapping_mul(0x9E37_79B9),
+            seed,
             use_regions: self.opts.use_regions,
             weighted: self.opts.weighted,
+            execution: self.opts.execution,
         };
         batch::build_for(
             self.scenario,
@@ -1049,7 +1119,8 @@ impl<'a> OnlinePlanner<'a> {
         (out.len() == pp.subtask_ids.len()).then_some(out)
     }
 
-    /// The current plan's (η*_t, mean) on `pp`.
+    /// The current plan's (η*_t, mean) on `pp`, over every subtask not done
+    /// ([`OnlinePlanner::whole_plan_value`]).
     fn evaluate(
         &self,
         pp: &PlanningProblem,
@@ -1059,10 +1130,57 @@ impl<'a> OnlinePlanner<'a> {
             .backend
             .run(&pp.problem, &[PlanRequest { assigned, seed: 0 }])
             .map_err(|e| e.to_string())?;
-        Ok((out[0].cvar as f64, out[0].mean as f64))
+        Ok((
+            self.whole_plan_value(pp, out[0].cvar as f64),
+            self.whole_plan_value(pp, out[0].mean as f64),
+        ))
+    }
+
+    /// Weight of a mission subtask in the objective (its task's priority when the run
+    /// optimises the weighted makespan).
+    fn weight_of(&self, id: usize) -> f64 {
+        if self.opts.weighted {
+            self.mission.tasks[self.mission.subtasks[id].task].priority
+        } else {
+            1.0
+        }
+    }
+
+    /// The subtasks in progress at `t` as fixed terms of the average makespan:
+    /// (Σ w·(end − t)⁺, Σ w).
+    fn in_progress_terms(&self, t: f64) -> (f64, f64) {
+        let (mut sum, mut weight) = (0.0, 0.0);
+        for (id, s) in self.mission.subtasks.iter().enumerate() {
+            if let SubtaskStatus::InProgress { start, .. } = &s.status {
+                if self.mission.tasks[s.task].cancelled {
+                    continue;
+                }
+                let end = start + self.scenario.collaborations[s.collaboration].duration;
+                let w = self.weight_of(id);
+                sum += w * (end - t).max(0.0);
+                weight += w;
+            }
+        }
+        (sum, weight)
+    }
+
+    /// Turns a value of `pp`'s objective (the weighted average over its pending subtasks of
+    /// `end − t`) into the same average over every subtask not done, those in progress
+    /// entering as fixed remaining terms. The map is affine and increasing, so it carries
+    /// CVaR and mean over exactly, and η* (which eq. (8) rescales over the subtasks not done)
+    /// and η*_t always average over the same set: a subtask that starts moves from the
+    /// pending terms to the fixed ones without changing the value.
+    fn whole_plan_value(&self, pp: &PlanningProblem, pending_value: f64) -> f64 {
+        let pending: f64 = pp.problem.subtasks.iter().map(|s| s.weight as f64).sum();
+        let (fixed, fixed_weight) = self.in_progress_terms(pp.problem.t0 as f64);
+        if pending + fixed_weight <= 0.0 {
+            return pending_value;
+        }
+        (pending * pending_value + fixed) / (pending + fixed_weight)
     }
 
     fn adopt(&mut self, pp: &PlanningProblem, result: &SearchResult) {
+        self.plan_seed = Some(pp.seed);
         self.plan = result
             .best
             .iter()
@@ -1073,7 +1191,7 @@ impl<'a> OnlinePlanner<'a> {
                 )
             })
             .collect();
-        self.eta_star = result.eta as f64;
+        self.eta_star = self.whole_plan_value(pp, result.eta as f64);
     }
 
     fn replan(
@@ -1132,19 +1250,19 @@ impl<'a> OnlinePlanner<'a> {
             &params,
         )
         .map_err(|e| e.to_string())?;
-        let adopted = force || (result.eta as f64) < eta_current;
+        let eta_new = self.whole_plan_value(pp, result.eta as f64);
+        let adopted = force || eta_new < eta_current;
         if adopted {
             self.adopt(pp, &result);
-        } else {
-            self.eta_star = eta_current;
         }
+        // Rejected: the current plan and its η* stay (Alg. 2); η* keeps decreasing with time.
         self.replans.push(ReplanEvent {
             time: t,
             reason,
             adopted,
             nodes: result.nodes,
-            eta_new: result.eta as f64,
-            mean_new: result.mean as f64,
+            eta_new,
+            mean_new: self.whole_plan_value(pp, result.mean as f64),
             eta_current,
             mean_current,
             pending: pp.subtask_ids.len(),
@@ -1186,7 +1304,7 @@ impl<'a> OnlinePlanner<'a> {
                 trigger = Some(ReplanReason::NewTask);
             }
             let completed = self.advance_execution(t, link);
-            self.update_eta(completed, dt, k);
+            self.update_eta(&completed, dt, k);
             if k > 0 && self.opts.periodic.is_some() {
                 // P10: new tasks and failures wait for the next periodic replanning.
                 trigger = None;
@@ -1520,9 +1638,9 @@ impl<'a> OnlinePlanner<'a> {
         Ok(any)
     }
 
-    /// Finishes subtasks whose duration elapsed; returns how many finished now.
-    fn advance_execution(&mut self, t: f64, link: &mut dyn Link) -> usize {
-        let mut completed = 0;
+    /// Finishes subtasks whose duration elapsed; returns those that finished now.
+    fn advance_execution(&mut self, t: f64, link: &mut dyn Link) -> Vec<usize> {
+        let mut completed = Vec::new();
         for (i, s) in self.mission.subtasks.iter_mut().enumerate() {
             if let SubtaskStatus::InProgress { start, robots, .. } = &s.status {
                 let end = start + self.scenario.collaborations[s.collaboration].duration;
@@ -1539,11 +1657,11 @@ impl<'a> OnlinePlanner<'a> {
                         end,
                         robots,
                     };
-                    completed += 1;
+                    completed.push(i);
                 }
             }
         }
-        if completed > 0 {
+        if !completed.is_empty() {
             self.plan
                 .retain(|(id, _)| self.mission.subtasks[*id].status == SubtaskStatus::Pending);
         }
@@ -1551,21 +1669,22 @@ impl<'a> OnlinePlanner<'a> {
     }
 
     /// η* −= dt each step; on completions, eq. (8) with Ω_ι already including Ω_c:
-    /// η ← η·r/(r − c), r the subtasks remaining before.
-    fn update_eta(&mut self, completed: usize, dt: f64, k: usize) {
+    /// η ← η·r/(r − c), r the (weight of the) subtasks counted before. The subtasks counted
+    /// are those η*_t averages over: in progress, or pending and plannable.
+    fn update_eta(&mut self, completed: &[usize], dt: f64, k: usize) {
         if k == 0 || !self.eta_star.is_finite() {
             return;
         }
         self.eta_star = (self.eta_star - dt).max(0.0);
-        let remaining_after = self
-            .mission
-            .subtasks
-            .iter()
-            .filter(|s| !matches!(s.status, SubtaskStatus::Done { .. }))
-            .count();
-        if completed > 0 && remaining_after > 0 {
-            let before = remaining_after + completed;
-            self.eta_star *= before as f64 / remaining_after as f64;
+        if completed.is_empty() {
+            return;
+        }
+        let in_progress = self.in_progress_terms(k as f64 * dt).1;
+        let plannable: f64 = self.plannable().iter().map(|&id| self.weight_of(id)).sum();
+        let after = in_progress + plannable;
+        let done: f64 = completed.iter().map(|&id| self.weight_of(id)).sum();
+        if after > 0.0 {
+            self.eta_star *= (after + done) / after;
         }
     }
 
@@ -1581,7 +1700,7 @@ impl<'a> OnlinePlanner<'a> {
             return Ok(());
         }
         let forecasts = self.forecasts(k);
-        let pp = self.build(t, &forecasts)?;
+        let pp = self.build_for_current(t, &forecasts)?;
         let Some(current) = self.current_assignments(&pp) else {
             return self.search_and_adopt(
                 t,
@@ -1593,6 +1712,9 @@ impl<'a> OnlinePlanner<'a> {
                 link,
             );
         };
+        if self.opts.protocol == ReplanProtocol::EventOnly {
+            return Ok(());
+        }
         let scored = self.evaluate(&pp, current)?;
         if scored.0 > (1.0 + self.scenario.params.gamma) * self.eta_star {
             // Search on the problem just evaluated: same forecasts, same samples as η*_t.

@@ -124,6 +124,8 @@ fn tiny() -> Problem {
         samples: 1,
         alpha: 1.0,
         epsilon: 0.0,
+        execution: gpu_rollouts::Execution::Rendezvous,
+        plan_tracks: None,
     }
 }
 

@@ -1,0 +1,357 @@
+//! `umbrella bench quality`: plan quality against the baselines on generated layouts, per
+//! uncertainty cell, with paired bootstrap intervals (see `planner::quality`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Result, anyhow, bail};
+use gpu_rollouts::CpuBackend;
+use indicatif::{ProgressBar, ProgressStyle};
+use planner::baselines::Method;
+use planner::experiments;
+use planner::quality::{self, Cell, CellReport, QualityOptions};
+use planner::scene::Scenario;
+use plotters::prelude::*;
+
+/// Options of `bench quality`.
+#[derive(clap::Args)]
+pub struct QualityArgs {
+    /// Generated layouts per cell.
+    #[arg(long, default_value_t = 20)]
+    layouts: usize,
+    /// Sampled worlds per layout.
+    #[arg(long, default_value_t = 100)]
+    worlds: usize,
+    /// First generator seed (layouts use this seed and the next ones, in every cell).
+    #[arg(long, default_value_t = 1000)]
+    layout_seed: u64,
+    /// Methods (comma-separated), the first compared with each other one. CS plans per
+    /// world (see --cs-worlds); MILP is skipped in builds without `--features milp`.
+    #[arg(long, value_delimiter = ',', default_value = "Ours,NTP,NU,BnB,MILP,CS")]
+    methods: Vec<String>,
+    /// Cells SPEED:NOISE:SPREAD (comma-separated), e.g. 0.6:40:0.25; default: speed
+    /// fractions 0.3, 0.6, 0.9 × (noise, spread) levels (10, 0.1), (40, 0.25), (80, 0.4).
+    #[arg(long, value_delimiter = ',')]
+    cells: Vec<String>,
+    /// Iterations per search (0 = time budget only).
+    #[arg(long, default_value_t = 200)]
+    iterations: usize,
+    /// Search budget per planning call, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    budget: f64,
+    /// Worlds per layout in which CS plans (it searches once per world).
+    #[arg(long, default_value_t = 10)]
+    cs_worlds: usize,
+    /// Bootstrap resamples per interval.
+    #[arg(long, default_value_t = 2000)]
+    bootstrap: usize,
+    /// Sampled target trajectories per plan evaluation, z (overrides the generated scene's).
+    #[arg(long)]
+    z: Option<u32>,
+    #[command(flatten)]
+    planner: crate::options::PlannerArgs,
+    /// Output directory for quality.json and quality.svg (rewritten after every cell).
+    #[arg(long, default_value = "out/quality")]
+    out: PathBuf,
+    /// Print the JSON report on stdout instead of the tables.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_cells(specs: &[String]) -> Result<Vec<Cell>> {
+    if specs.is_empty() {
+        return Ok(Cell::grid());
+    }
+    specs
+        .iter()
+        .enumerate()
+        .map(|(i, spec)| {
+            let parts: Vec<&str> = spec.split(':').collect();
+            let nums: Option<Vec<f64>> = parts.iter().map(|p| p.trim().parse().ok()).collect();
+            match nums.as_deref() {
+                Some([speed, noise, spread]) => Ok(Cell::new(i + 1, *speed, *noise, *spread)),
+                _ => bail!("--cells {spec}: expected SPEED:NOISE:SPREAD, e.g. 0.6:40:0.25"),
+            }
+        })
+        .collect()
+}
+
+/// Runs `bench quality`.
+pub fn run(args: QualityArgs) -> Result<()> {
+    let requested = args
+        .methods
+        .iter()
+        .map(|m| Method::parse(m).ok_or_else(|| anyhow!("--methods: unknown method `{m}`")))
+        .collect::<Result<Vec<_>>>()?;
+    let (methods, skipped) = experiments::available_methods(&requested);
+    for s in &skipped {
+        eprintln!("bench quality: skipping {}: {}", s.name, s.reason);
+    }
+    let cells = parse_cells(&args.cells)?;
+    if args.z == Some(0) {
+        bail!("--z must be at least 1");
+    }
+    // Check the overrides once, on a scene every build has, before hours of work.
+    let mut probe = Scenario::load("scene-1")?;
+    args.planner.apply_to_scene(&mut probe)?;
+    let mut probe_opts = experiments::search_options(&probe, args.budget, None);
+    args.planner.apply_to_options(&mut probe_opts)?;
+    let opts = QualityOptions {
+        layouts: args.layouts,
+        worlds: args.worlds,
+        layout_seed: args.layout_seed,
+        methods,
+        cs_worlds: args.cs_worlds.min(args.worlds),
+        bootstrap: args.bootstrap,
+        bootstrap_seed: args.layout_seed,
+    };
+    let prepare = |scenario: &mut Scenario| {
+        if let Some(z) = args.z {
+            scenario.params.samples = z;
+        }
+        // Validated above on scene-1; the generator emits parameters in the same ranges.
+        let _ = args.planner.apply_to_scene(scenario);
+        let mut run = experiments::search_options(
+            scenario,
+            args.budget,
+            (args.iterations > 0).then_some(args.iterations),
+        );
+        let _ = args.planner.apply_to_options(&mut run);
+        run
+    };
+    std::fs::create_dir_all(&args.out)?;
+    let bar = if args.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new((cells.len() * args.layouts) as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{msg:22} [{bar:30}] {pos}/{len} layouts ({eta})")
+            .map_err(|e| anyhow!("{e}"))?,
+    );
+    let stop = crate::interrupt::flag();
+    let mut reports: Vec<CellReport> = Vec::new();
+    for cell in &cells {
+        if crate::interrupt::requested() {
+            break;
+        }
+        bar.set_message(cell.name.clone());
+        let report = quality::run_cell(cell, &opts, &CpuBackend, &prepare, stop, &|| bar.inc(1))?;
+        reports.push(report);
+        write_outputs(&args, &reports)?;
+    }
+    bar.finish_and_clear();
+    if crate::interrupt::requested() {
+        eprintln!(
+            "interrupted: {} of {} cells finished (the last may be partial, see `complete`); \
+             results so far are in {}",
+            reports.len(),
+            cells.len(),
+            args.out.display()
+        );
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&json(&args, &reports))?);
+    } else {
+        print_tables(&reports);
+        println!(
+            "wrote {} and {}",
+            args.out.join("quality.json").display(),
+            args.out.join("quality.svg").display()
+        );
+    }
+    Ok(())
+}
+
+fn json(args: &QualityArgs, reports: &[CellReport]) -> serde_json::Value {
+    serde_json::json!({
+        "layouts": args.layouts,
+        "worlds": args.worlds,
+        "layout_seed": args.layout_seed,
+        "iterations": args.iterations,
+        "budget_s": args.budget,
+        "cs_worlds": args.cs_worlds,
+        "region_rule": args.planner.region_rule,
+        "mode": "t0",
+        "execution": args.planner.execution,
+        "protocol": "t0: each method plans once and executes open-loop",
+        "cells": reports,
+    })
+}
+
+fn write_outputs(args: &QualityArgs, reports: &[CellReport]) -> Result<()> {
+    std::fs::write(
+        args.out.join("quality.json"),
+        serde_json::to_string_pretty(&json(args, reports))?,
+    )?;
+    draw(reports, &args.out.join("quality.svg"))
+}
+
+fn print_tables(reports: &[CellReport]) {
+    for r in reports {
+        println!(
+            "\n{} (speed ×{}, noise {} m, spread {}): {} layouts{}{}",
+            r.cell.name,
+            r.cell.speed_fraction,
+            r.cell.waypoint_noise,
+            r.cell.speed_spread,
+            r.layouts,
+            if r.complete { "" } else { ", partial" },
+            if r.skipped.is_empty() {
+                String::new()
+            } else {
+                format!(", {} skipped", r.skipped.len())
+            }
+        );
+        println!(
+            "  {:8} {:>9} {:>10} {:>9} {:>7} {:>9} {:>8} {:>6}",
+            "method", "mean [s]", "var [s²]", "CVaR.05", "worlds", "last [s]", "nodes", "exh."
+        );
+        for m in &r.methods {
+            println!(
+                "  {:8} {:9.2} {:10.2} {:9.2} {:7} {:9.3} {:8.0} {:5.0}%",
+                m.name,
+                m.mean,
+                m.variance,
+                m.cvar05,
+                m.worlds,
+                m.last_improvement_s,
+                m.nodes,
+                100.0 * m.exhausted
+            );
+        }
+        let first = r.methods.first().map_or("", |m| m.name.as_str());
+        println!(
+            "  {first} − baseline: Δmean [s] (95 % CI)   Δvar [s²] (95 % CI)   reduction mean/var   plans differ"
+        );
+        for d in &r.differences {
+            println!(
+                "  {:8} {:7.2} [{:7.2}, {:7.2}]  {:8.2} [{:8.2}, {:8.2}]  {:6.1}% / {:6.1}%   {:4.0}%",
+                d.baseline,
+                d.mean.estimate,
+                d.mean.lo,
+                d.mean.hi,
+                d.variance.estimate,
+                d.variance.lo,
+                d.variance.hi,
+                d.mean_reduction_pct,
+                d.variance_reduction_pct,
+                100.0 * d.plans_differ
+            );
+        }
+    }
+}
+
+/// One plotted point: (uncertainty level, reduction %, lower and upper end of its interval).
+type Point = (f64, f64, f64, f64);
+
+/// Reduction of the mean and of the variance against NTP (with the mean's 95 % interval as
+/// error bars), against the uncertainty level, one line per speed fraction.
+fn draw(reports: &[CellReport], path: &Path) -> Result<()> {
+    let root = SVGBackend::new(path, (1000, 450)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let panels = root.split_evenly((1, 2));
+    let baseline = "NTP";
+    let mut speeds: Vec<f64> = reports.iter().map(|r| r.cell.speed_fraction).collect();
+    speeds.sort_by(f64::total_cmp);
+    speeds.dedup();
+    let max_level = reports
+        .iter()
+        .map(|r| r.cell.level)
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    for (panel, variance) in panels.iter().zip([false, true]) {
+        // (level, reduction %, lo %, hi %) per speed fraction.
+        let series: Vec<(f64, Vec<Point>)> = speeds
+            .iter()
+            .map(|&v| {
+                let pts = reports
+                    .iter()
+                    .filter(|r| r.cell.speed_fraction == v)
+                    .filter_map(|r| {
+                        let d = r.differences.iter().find(|d| d.baseline == baseline)?;
+                        let base = r.methods.iter().find(|m| m.name == baseline)?;
+                        let x = r.cell.level as f64;
+                        Some(if variance {
+                            let pct = |dv: f64| -100.0 * dv / base.variance.max(1e-12);
+                            (
+                                x,
+                                d.variance_reduction_pct,
+                                pct(d.variance.hi),
+                                pct(d.variance.lo),
+                            )
+                        } else {
+                            let pct = |dm: f64| -100.0 * dm / base.mean.max(1e-12);
+                            (x, d.mean_reduction_pct, pct(d.mean.hi), pct(d.mean.lo))
+                        })
+                    })
+                    .collect();
+                (v, pts)
+            })
+            .collect();
+        let (lo, hi) = series
+            .iter()
+            .flat_map(|(_, p)| p.iter().flat_map(|q| [q.2, q.3]))
+            .filter(|x| x.is_finite())
+            .fold((0.0f64, 0.0f64), |(a, b), x| (a.min(x), b.max(x)));
+        let pad = ((hi - lo) * 0.1).max(1.0);
+        let mut chart = ChartBuilder::on(panel)
+            .caption(
+                if variance {
+                    format!("variance reduction vs {baseline} [%]")
+                } else {
+                    format!("mean reduction vs {baseline} [%] (95 % CI)")
+                },
+                ("sans-serif", 16),
+            )
+            .margin(12)
+            .x_label_area_size(35)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.5..max_level as f64 + 0.5, (lo - pad)..(hi + pad))
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("uncertainty level (waypoint noise, speed spread)")
+            .x_labels(max_level)
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .draw_series(LineSeries::new(
+                [(0.5, 0.0), (max_level as f64 + 0.5, 0.0)],
+                BLACK.mix(0.4),
+            ))
+            .map_err(|e| anyhow!("{e}"))?;
+        for (i, (v, pts)) in series.iter().enumerate() {
+            let colour = Palette99::pick(i).to_rgba();
+            chart
+                .draw_series(LineSeries::new(
+                    pts.iter().map(|p| (p.0, p.1)),
+                    colour.stroke_width(2),
+                ))
+                .map_err(|e| anyhow!("{e}"))?
+                .label(format!("target speed ×{v}"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                });
+            if !variance {
+                chart
+                    .draw_series(
+                        pts.iter()
+                            .filter(|p| p.2.is_finite() && p.3.is_finite())
+                            .map(|p| {
+                                ErrorBar::new_vertical(p.0, p.2, p.1, p.3, colour.filled(), 8)
+                            }),
+                    )
+                    .map_err(|e| anyhow!("{e}"))?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    root.present().map_err(|e| anyhow!("{e}"))?;
+    Ok(())
+}
