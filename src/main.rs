@@ -519,6 +519,7 @@ fn summary_json(report: &RunReport, gantt: &std::path::Path) -> serde_json::Valu
     serde_json::json!({
         "scene": report.scene,
         "average_makespan": report.average_makespan,
+        "task_average_makespan": report.task_average_makespan,
         "subtasks_completed": report.subtasks_completed,
         "subtasks_total": report.subtasks_total,
         "trace_accepted": report.trace_accepted,
@@ -536,12 +537,14 @@ fn summary_json(report: &RunReport, gantt: &std::path::Path) -> serde_json::Valu
 
 fn print_report(report: &RunReport, gantt: &std::path::Path) {
     println!(
-        "{}: {}/{} subtasks done by t = {:.0} s, average makespan {:.1} s, trace {}",
+        "{}: {}/{} subtasks done by t = {:.0} s, average makespan {:.1} s over subtasks \
+         ({:.1} s over tasks), trace {}",
         report.scene,
         report.subtasks_completed,
         report.subtasks_total,
         report.end_time,
         report.average_makespan,
+        report.task_average_makespan,
         if report.trace_accepted {
             "accepted"
         } else {

@@ -227,3 +227,117 @@ fn scale_runs_a_scaled_scene() {
         assert!(r["subtasks"].as_u64().expect("subtasks") >= r["tasks"].as_u64().expect("tasks"));
     }
 }
+
+#[test]
+fn region_rule_and_replanning_protocol_reach_the_planner() {
+    // The union-bound rule gives other radii than the normalized one, so another η.
+    let eta = |rule: &str| {
+        json(&[
+            "plan",
+            "--scene",
+            "lab",
+            "--iterations",
+            "20",
+            "--region-rule",
+            rule,
+            "--json",
+        ])["eta"]
+            .as_f64()
+            .expect("eta")
+    };
+    assert_ne!(eta("normalized"), eta("union-bound"));
+    // The paper's protocol: Ours runs Alg. 2, the static baselines replan on events only.
+    let protocols = |choice: &str| {
+        let v = json(&[
+            "compare",
+            "--scene",
+            "lab",
+            "--samples",
+            "1",
+            "--methods",
+            "Ours,NTP",
+            "--mode",
+            "online",
+            "--iterations",
+            "10",
+            "--region-rule",
+            "union-bound",
+            "--protocol",
+            choice,
+            "--json",
+        ]);
+        assert_eq!(v["protocol"], choice);
+        assert_eq!(v["region_rule"], "union-bound");
+        v["methods"]
+            .as_array()
+            .expect("methods")
+            .iter()
+            .map(|m| m["protocol"].as_str().expect("protocol").to_string())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(protocols("paper"), ["full", "event-only"]);
+    assert_eq!(protocols("full"), ["full", "full"]);
+    let o = umbrella(&["compare", "--protocol", "sometimes"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn bench_quality_pairs_methods_on_generated_layouts() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_str().expect("utf-8 path");
+    let v = json(&[
+        "bench",
+        "quality",
+        "--layouts",
+        "2",
+        "--worlds",
+        "3",
+        "--cells",
+        "0.6:40:0.25",
+        "--methods",
+        "Ours,NTP,NU",
+        "--iterations",
+        "10",
+        "--bootstrap",
+        "200",
+        "--out",
+        out,
+        "--json",
+    ]);
+    let cell = &v["cells"][0];
+    assert_eq!(cell["layouts"], 2, "{cell}");
+    assert_eq!(cell["complete"], true);
+    assert_eq!(v["execution"], "rendezvous");
+    let names: Vec<&str> = cell["methods"]
+        .as_array()
+        .expect("methods")
+        .iter()
+        .map(|m| m["name"].as_str().expect("name"))
+        .collect();
+    assert_eq!(names, ["Ours", "NTP", "NU"]);
+    for m in cell["methods"].as_array().expect("methods") {
+        assert_eq!(m["worlds"], 6, "{m}");
+        let (mean, cvar) = (m["mean"].as_f64().unwrap(), m["cvar05"].as_f64().unwrap());
+        assert!(mean > 0.0 && cvar >= mean - 1e-9, "{m}");
+    }
+    for d in cell["differences"].as_array().expect("differences") {
+        assert_eq!(d["pairs"], 6, "{d}");
+        let (lo, est, hi) = (
+            d["mean"]["lo"].as_f64().unwrap(),
+            d["mean"]["estimate"].as_f64().unwrap(),
+            d["mean"]["hi"].as_f64().unwrap(),
+        );
+        assert!(lo <= est + 1e-9 && est <= hi + 1e-9, "{d}");
+        let differ = d["plans_differ"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&differ), "{d}");
+    }
+    assert!(dir.path().join("quality.svg").exists());
+    let saved: Value = serde_json::from_slice(
+        &std::fs::read(dir.path().join("quality.json")).expect("quality.json"),
+    )
+    .expect("JSON");
+    assert_eq!(saved["cells"], v["cells"]);
+    let bad = umbrella(&["bench", "quality", "--cells", "fast"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("SPEED:NOISE:SPREAD"));
+}

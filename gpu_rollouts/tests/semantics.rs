@@ -241,3 +241,71 @@ fn malformed_batches_are_rejected_with_a_reason() {
     };
     assert!(CpuBackend.run(&p, &[wrong_group]).is_err());
 }
+
+/// A target the forecast says stays at (100, 0) while it really moves up at 5 m/s.
+fn mispredicted() -> (Problem, TargetTrack) {
+    let mut p = problem(
+        vec![robot(0.0, 0.0, 10.0, false)],
+        vec![subtask(0, 0.0, (0, 1))],
+        vec![0b1],
+        vec![static_target(100.0, 0.0, 60)],
+    );
+    p.execution = gpu_rollouts::Execution::Rendezvous;
+    let truth = TargetTrack {
+        path: (0..60).map(|h| [100.0, 5.0 * h as f32]).collect(),
+        radius: vec![0.0; 60],
+        max_speed: 5.0,
+    };
+    (p, truth)
+}
+
+#[test]
+fn rendezvous_execution_pays_for_prediction_error_and_intercept_does_not() {
+    let (forecast, truth) = mispredicted();
+    // The world: true path, the forecast kept for the rendezvous point.
+    let mut world = forecast.clone();
+    world.targets = vec![truth];
+    world.plan_tracks = Some(forecast.targets.clone());
+    let plan = [a(0, 0)];
+    // Rendezvous: the plan meets the forecast at t = 10 (100 ≤ 10·t + 1), so the robot flies
+    // to (100, 0), within proximity at 9.9 s, and chases from there: 5·t ≤ 10·(t − 9.9) + 1
+    // first holds at t = 20.
+    assert_eq!(sim::executed_schedule(&world, &plan).start[0], 20.0);
+    // Intercept: the robot flies straight to where the target will be:
+    // √(100² + 25 t²) ≤ 10 t + 1 first holds at t = 12.
+    world.execution = gpu_rollouts::Execution::Intercept;
+    assert_eq!(sim::executed_schedule(&world, &plan).start[0], 12.0);
+    // The plan model itself (rollout, nominal schedule) meets the forecast at 10 s.
+    assert_eq!(nominal_schedule(&forecast, &plan).start[0], 10.0);
+}
+
+#[test]
+fn under_a_perfect_forecast_eval_is_the_realised_makespan() {
+    // Forecast = truth, no regions: Eval's samples, the nominal schedule and an executed
+    // world all agree, for both execution models.
+    let (_, truth) = mispredicted();
+    for execution in [
+        gpu_rollouts::Execution::Rendezvous,
+        gpu_rollouts::Execution::Intercept,
+    ] {
+        let mut p = problem(
+            vec![robot(0.0, 0.0, 10.0, false), robot(0.0, 50.0, 10.0, false)],
+            vec![subtask(0, 5.0, (0, 2)), subtask(1, 3.0, (2, 1))],
+            vec![0b01, 0b10, 0b11],
+            vec![truth.clone(), static_target(40.0, 60.0, 60)],
+        );
+        p.execution = execution;
+        let plan = PlanRequest {
+            assigned: vec![a(1, 2), a(0, 1)],
+            seed: 0,
+        };
+        let eval = CpuBackend.run(&p, std::slice::from_ref(&plan)).unwrap()[0].clone();
+        let mut world = p.clone();
+        world.plan_tracks = Some(p.targets.clone());
+        let realised =
+            sim::average_makespan(&world, &sim::executed_schedule(&world, &plan.assigned));
+        assert_eq!(eval.cvar, realised, "{execution:?}");
+        assert_eq!(eval.mean, realised, "{execution:?}");
+        assert_eq!(eval.nominal, realised, "{execution:?}");
+    }
+}

@@ -99,6 +99,41 @@ fn randomized_problems_match_the_cpu_reference() {
 }
 
 #[test]
+fn under_a_perfect_forecast_the_device_eval_is_the_realised_makespan() {
+    // No regions: every sample is the forecast, and the forecast is the world. The device's
+    // Eval must then equal the CPU's execution of the completed plan in that world, under
+    // both execution models.
+    let Some(gpu) = gpu() else { return };
+    for seed in 0..8u32 {
+        let mut problem = random_problem(seed, 4);
+        for t in &mut problem.targets {
+            t.radius.iter_mut().for_each(|r| *r = 0.0);
+        }
+        for execution in [
+            gpu_rollouts::Execution::Rendezvous,
+            gpu_rollouts::Execution::Intercept,
+        ] {
+            problem.execution = execution;
+            let plans = random_plans(&problem, seed, 6);
+            for o in gpu.run(&problem, &plans).expect("gpu") {
+                let mut world = problem.clone();
+                world.plan_tracks = Some(problem.targets.clone());
+                let realised = gpu_rollouts::sim::average_makespan(
+                    &world,
+                    &gpu_rollouts::sim::executed_schedule(&world, &o.assignment),
+                );
+                assert!(
+                    close(o.cvar, realised) && close(o.mean, realised),
+                    "problem {seed} {execution:?}: device Eval {} / {} vs realised {realised}",
+                    o.cvar,
+                    o.mean
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn oversize_batches_are_split_and_stay_in_order() {
     // Chunks of 7 plans through a ring of 2 slots: 100 plans take 15 dispatches, each slot
     // reused while the other is in flight.

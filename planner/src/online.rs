@@ -630,6 +630,10 @@ pub struct RunReport {
     /// Mean over subtasks of their completion time from mission start (weighted by priority
     /// when the run optimised the weighted makespan).
     pub average_makespan: f64,
+    /// The paper's T̄: mean over the tasks completed of their completion time from mission
+    /// start (the planner optimises the average over subtasks, `average_makespan`).
+    #[serde(default)]
+    pub task_average_makespan: f64,
     /// Subtasks done.
     pub subtasks_completed: usize,
     /// Subtasks released.
@@ -662,6 +666,15 @@ pub struct RunReport {
     /// Target positions per step (for plots).
     #[serde(skip)]
     pub target_tracks: Vec<Vec<Point2<f64>>>,
+}
+
+/// The mean of the task completion times (0 when none completed).
+pub fn task_average(completion_times: &std::collections::BTreeMap<String, f64>) -> f64 {
+    if completion_times.is_empty() {
+        0.0
+    } else {
+        completion_times.values().sum::<f64>() / completion_times.len() as f64
+    }
 }
 
 /// Builds the predictor's calibration for every target of a scene (normalised or union-bound
@@ -822,7 +835,9 @@ impl<'a> OnlinePlanner<'a> {
         }
     }
 
-    /// A planner with a given predictor, calibrated now.
+    /// A planner with a given predictor, calibrated now (a planner without regions, the NU
+    /// and static baselines, needs no calibration: its radii are zero, and so is the coverage
+    /// it reports).
     pub fn with_predictor(
         scenario: &'a Scenario,
         backend: &'a dyn Backend,
@@ -830,6 +845,20 @@ impl<'a> OnlinePlanner<'a> {
         opts: RunOptions,
     ) -> Result<Self, String> {
         let horizon = horizon_steps(scenario);
+        if !opts.use_regions && opts.adaptive.is_none() {
+            let layout = crate::predict::Layout::for_scenario(scenario);
+            let zero = (0..scenario.targets.len())
+                .map(|_| {
+                    Calibration::zero(
+                        opts.region_rule,
+                        scenario.params.delta,
+                        horizon,
+                        layout.times.clone(),
+                    )
+                })
+                .collect();
+            return OnlinePlanner::with_calibration(scenario, backend, predictor, zero, opts);
+        }
         let calibration = calibrate_scene(
             scenario,
             predictor.as_ref(),
@@ -1879,13 +1908,15 @@ impl<'a> OnlinePlanner<'a> {
                 weights += w;
             }
         }
-        let completion_times = (0..self.mission.tasks.len())
-            .filter_map(|k| {
-                self.mission
-                    .task_completion(k)
-                    .map(|c| (self.mission.tasks[k].name.clone(), c))
-            })
-            .collect();
+        let completion_times: std::collections::BTreeMap<String, f64> =
+            (0..self.mission.tasks.len())
+                .filter_map(|k| {
+                    self.mission
+                        .task_completion(k)
+                        .map(|c| (self.mission.tasks[k].name.clone(), c))
+                })
+                .collect();
+        let task_average_makespan = task_average(&completion_times);
         let trace: Vec<crate::poset::TraceEntry> = executed
             .iter()
             .map(|e| crate::poset::TraceEntry::new([e.proposition.clone()], e.start, e.end))
@@ -1902,6 +1933,7 @@ impl<'a> OnlinePlanner<'a> {
         RunReport {
             scene: self.scenario.name.clone(),
             average_makespan: if weights > 0.0 { sum / weights } else { 0.0 },
+            task_average_makespan,
             subtasks_completed: executed.len(),
             subtasks_total: self.mission.subtasks.len(),
             trace_accepted,

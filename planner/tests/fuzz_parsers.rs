@@ -348,6 +348,7 @@ fn report() -> RunReport {
     RunReport {
         scene: "lab".into(),
         average_makespan: 12.5,
+        task_average_makespan: 12.5,
         subtasks_completed: 1,
         subtasks_total: 2,
         trace_accepted: false,

@@ -472,10 +472,11 @@ fn decode_report(
                 .map(|t| (k.clone(), t))
                 .ok_or_else(|| format!("completion time of {k} is not a number"))
         })
-        .collect::<Result<_, String>>()?;
+        .collect::<Result<std::collections::BTreeMap<String, f64>, String>>()?;
     Ok(RunReport {
         scene: text(v, "scene")?,
         average_makespan: number(v, "average_makespan")?,
+        task_average_makespan: crate::online::task_average(&completion_times),
         subtasks_completed: count(v, "subtasks_completed")?,
         subtasks_total: count(v, "subtasks_total")?,
         trace_accepted: v["trace_accepted"]
