@@ -156,9 +156,20 @@ pub fn arrival(
     offset: [f32; 2],
 ) -> f32 {
     let r = &problem.robots[n];
-    let src =
-        (r.ground && !problem.obstacles.edges.is_empty()).then(|| problem.obstacles.from_source(p));
-    arrival_on(problem, &problem.targets[m], r, &src, p, free, offset)
+    arrival_on(
+        problem,
+        &problem.targets[m],
+        r,
+        &sources(problem, r, p),
+        p,
+        free,
+        offset,
+    )
+}
+
+/// Obstacle distances from `p` when robot `r` travels on the ground among obstacles.
+fn sources(problem: &Problem, r: &RobotState, p: [f32; 2]) -> Option<SourceDistances> {
+    (r.ground && !problem.obstacles.edges.is_empty()).then(|| problem.obstacles.from_source(p))
 }
 
 /// When robot `n` (free at `free` at `p`) reaches target `m` in an executed world with sample
@@ -175,8 +186,7 @@ pub fn executed_arrival(
         Execution::Intercept => arrival(problem, n, p, free, m, offset),
         Execution::Rendezvous => {
             let r = &problem.robots[n];
-            let src = (r.ground && !problem.obstacles.edges.is_empty())
-                .then(|| problem.obstacles.from_source(p));
+            let src = sources(problem, r, p);
             let plan = problem
                 .plan_tracks
                 .as_ref()
