@@ -247,7 +247,7 @@ pub fn execute_open_loop(
     let mut world = problem.clone();
     let steps = truth.iter().map(Vec::len).max().unwrap_or(1);
     let k0 = (problem.t0 as f64 / dt).round() as usize;
-    world.targets = truth
+    let true_tracks = truth
         .iter()
         .map(|tr| {
             let path: Vec<[f32; 2]> = (k0..steps.max(k0 + 1))
@@ -267,11 +267,11 @@ pub fn execute_open_loop(
             }
         })
         .collect();
-    world.samples = 1;
-    world.sample_offsets = vec![[0.0, 0.0]; world.targets.len()];
     // Robots head for the rendezvous points of the forecast they planned on (unless the
     // problem's execution is `Intercept`) and meet the true targets from there.
-    world.plan_tracks = Some(problem.targets.clone());
+    world.plan_tracks = Some(std::mem::replace(&mut world.targets, true_tracks));
+    world.samples = 1;
+    world.sample_offsets = vec![[0.0, 0.0]; world.targets.len()];
     average_makespan(&world, &executed_schedule(&world, assignment)) as f64
 }
 
@@ -324,6 +324,12 @@ pub fn t0_outcome(
     })
 }
 
+/// The seed of sampled world `i` of a comparison with base seed `seed` (the base seed itself
+/// is the planning world's).
+pub fn world_seed(seed: u64, i: usize) -> u64 {
+    seed + 1 + i as u64
+}
+
 /// The world trajectories of sample `i` of a comparison with base seed `seed`.
 pub fn sample_world(
     scenario: &Scenario,
@@ -331,7 +337,7 @@ pub fn sample_world(
     i: usize,
     steps: usize,
 ) -> Vec<Vec<Point2<f64>>> {
-    crate::predict::world_trajectories(scenario, seed + 1 + i as u64, steps)
+    crate::predict::world_trajectories(scenario, world_seed(seed, i), steps)
 }
 
 /// Steps of the worlds of a comparison (the mission time plus the prediction horizon).
@@ -387,7 +393,7 @@ pub fn compare(
                     if stop.load(Ordering::Relaxed) {
                         return Ok(None);
                     }
-                    let seed = opts.seed + 1 + i as u64;
+                    let seed = world_seed(opts.seed, i);
                     let out = online_sample(scenario, backend, method, opts, seed, steps);
                     tick();
                     out.map(Some)

@@ -1897,13 +1897,9 @@ impl<'a> OnlinePlanner<'a> {
             }
         }
         let (mut sum, mut weights) = (0.0, 0.0);
-        for s in &self.mission.subtasks {
+        for (id, s) in self.mission.subtasks.iter().enumerate() {
             if let SubtaskStatus::Done { end, .. } = s.status {
-                let w = if self.opts.weighted {
-                    self.mission.tasks[s.task].priority
-                } else {
-                    1.0
-                };
+                let w = self.weight_of(id);
                 sum += w * end;
                 weights += w;
             }

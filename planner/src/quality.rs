@@ -225,8 +225,7 @@ fn layout_run(outcome: &T0Outcome, robots: usize, run: &RunOptions) -> LayoutRun
     }
 }
 
-/// Runs every method on one generated layout; `prepare` turns the scene into run options
-/// (the user's planner overrides).
+/// Runs every method on one generated layout with the run options in `compare`.
 fn run_layout(
     scenario: &Scenario,
     backend: &dyn Backend,
@@ -250,7 +249,8 @@ fn run_layout(
             let mut first: Option<LayoutRun> = None;
             for (i, truth) in truths.iter().enumerate().take(opts.cs_worlds) {
                 let mut per_world = compare.clone();
-                per_world.seed = compare.seed + 1 + i as u64; // its planning world is world i
+                // Its planning world is world i.
+                per_world.seed = experiments::world_seed(compare.seed, i);
                 let out = experiments::t0_outcome(
                     scenario,
                     backend,
