@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# The whole test suite: installs what the tests talk to (idempotent), then runs every test of
-# the workspace with the MILP baseline. Usage: ./scripts/test.sh
-# (The default feature set builds a different dependency graph; building it here too doubled
-# the CI's build time and disk, so it is left to `cargo run --release`, which builds it.)
+# The whole test suite: installs what the tests talk to (idempotent), runs every test of the
+# workspace with the MILP baseline, then builds the default feature set (what the README's
+# `cargo run --release` builds, without MILP) and runs the CLI tests whose behaviour depends on
+# it. Usage: ./scripts/test.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install-test-deps.sh
 cargo test --workspace --all-targets --features milp
+# Default features: `compare` must skip MILP with a message saying how to build it.
+cargo test --workspace --test cli --test experiments_cli
