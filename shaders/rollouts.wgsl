@@ -191,19 +191,19 @@ fn sample_offset(s: u32, m: u32) -> vec2<f32> {
     return vec2<f32>(pf(b), pf(b + 1u));
 }
 
-// ---- geometry.rs -------------------------------------------------------------------------
+// ---- obstacle_map.rs ---------------------------------------------------------------------
 
 fn cross2(a: vec2<f32>, b: vec2<f32>) -> f32 {
     return xmul(a.x, b.y) - xmul(a.y, b.x);
 }
 
-/// `geometry::distance`.
+/// `obstacle_map::distance`.
 fn distance2(a: vec2<f32>, b: vec2<f32>) -> f32 {
     let d = vec2<f32>(a.x - b.x, a.y - b.y);
     return sqrt(xmul(d.x, d.x) + xmul(d.y, d.y));
 }
 
-/// `geometry::segments_cross`.
+/// `obstacle_map::segments_cross`.
 fn segments_cross(a: vec2<f32>, b: vec2<f32>, c: vec2<f32>, d: vec2<f32>) -> bool {
     let d1 = cross2(b - a, c - a);
     let d2 = cross2(b - a, d - a);

@@ -174,12 +174,12 @@ pub fn compare(args: CompareArgs) -> Result<()> {
         &scenario,
         &CpuBackend,
         &opts,
-        crate::interrupt::flag(),
+        crate::session::interrupt::flag(),
         &|| progress.inc(1),
     )
     .map_err(|e| anyhow!(e))?;
     progress.finish_and_clear();
-    if crate::interrupt::requested() {
+    if crate::session::interrupt::requested() {
         eprintln!(
             "interrupted: the rows below cover the samples finished before Ctrl-C (see \
              `complete`)"

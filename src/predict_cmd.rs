@@ -1,4 +1,5 @@
-//! `umbrella predict train|eval|plot|data|shift`, and the predictor choice of `plan`/`run`.
+//! `umbrella predict train|eval|plot|data|shift`: the target predictors, trained on the
+//! scene's generated data sets or on a ROS 1 bag's poses, and their conformal regions.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -6,22 +7,22 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Subcommand;
-use gpu_rollouts::Backend;
 use indicatif::{ProgressBar, ProgressStyle};
-use planner::online::{OnlinePlanner, RunOptions, SimWorld};
-use planner::plan::InitialPlan;
 use planner::predict::dataset::{DATASET_SIZE, DEFAULT_DATA_SEED};
 use planner::predict::eval::{
-    EvalOptions, evaluate_scene, score_table, shift_experiment, shift_times,
+    EvalOptions, SIGMA_SPLIT, evaluate_scene, score_table, shift_experiment, shift_times,
 };
-use planner::predict::shipped::{PredictorChoice, Selected, WEIGHTS_DIR, select, weights_path};
+use planner::predict::shipped::{Selected, WEIGHTS_DIR, select, weights_path};
 use planner::predict::{
-    Calibration, DataSet, Layout, PredictError, Predictor, RegionRule, RnnKind, Split,
-    TrainOptions,
+    Calibration, CalibrationSpec, DataSet, Layout, PredictError, Predictor, RegionRule, RnnKind,
+    ScoreTable, Split, TrainOptions,
     rnn::{RnnPredictor, ShippedCalibration, TrainProgress},
 };
 use planner::scene::{Scenario, builtin_names};
 use plotters::prelude::*;
+use ros1_bridge::bag::{ImportOptions, import_datasets};
+
+use crate::session::predictor_choice;
 
 #[derive(Subcommand)]
 pub enum PredictCmd {
@@ -159,16 +160,12 @@ pub struct ModelArgs {
     weights: Option<PathBuf>,
 }
 
-fn choice(name: &str) -> Result<PredictorChoice> {
-    name.parse().map_err(|e: String| anyhow!(e))
-}
-
 impl ModelArgs {
     fn load(&self) -> Result<(Scenario, Selected)> {
         let scenario = Scenario::load(&self.scene)?;
         let sel = select(
             &scenario,
-            Some(choice(&self.predictor)?),
+            Some(predictor_choice(&self.predictor)?),
             self.weights.as_deref(),
         )?;
         Ok((scenario, sel))
@@ -191,7 +188,7 @@ pub fn run(cmd: PredictCmd) -> Result<()> {
             stride,
             cal_fraction,
         } => {
-            let from_bag = from_bag.map(|bag| crate::bag_cmd::FromBag {
+            let from_bag = from_bag.map(|bag| FromBag {
                 bag,
                 topic_map,
                 import: ros1_bridge::bag::ImportOptions {
@@ -229,7 +226,7 @@ pub fn run(cmd: PredictCmd) -> Result<()> {
                         opts.trajectories = n;
                     }
                     match &from_bag {
-                        Some(f) => crate::bag_cmd::train_from_bag(&scenario, &opts, &out, f)?,
+                        Some(f) => train_from_bag(&scenario, &opts, &out, f)?,
                         None => train(&scenario, &opts, &out)?,
                     }
                 }
@@ -483,7 +480,7 @@ fn train(scenario: &Scenario, opts: &TrainOptions, out: &Path) -> Result<()> {
 /// Runs `train` (given the Ctrl-C flag and a progress callback) under a progress bar. Ctrl-C
 /// stops it at the next step with an error saying the weights under `out` were left as they
 /// were. Returns the model, when training started and how long it took (s).
-pub(crate) fn train_with_progress(
+fn train_with_progress(
     scenario: &Scenario,
     opts: &TrainOptions,
     out: &Path,
@@ -502,7 +499,7 @@ pub(crate) fn train_with_progress(
     // Weights are written only at the end, so an interrupted run leaves the previous files
     // intact.
     let started = Instant::now();
-    let trained = train(crate::interrupt::flag(), &mut |p| {
+    let trained = train(crate::session::interrupt::flag(), &mut |p| {
         bar.set_length(p.steps as u64);
         bar.set_position(p.step as u64);
         bar.set_prefix(format!(
@@ -533,7 +530,7 @@ pub(crate) fn train_with_progress(
 /// Stores the per-target normalised `calibration` (targets, calibration size) in `model`,
 /// saves it under `out` and says so; `source` names the training data (empty: the scene's
 /// own data sets).
-pub(crate) fn save_calibrated(
+fn save_calibrated(
     model: &mut RnnPredictor,
     scenario: &Scenario,
     opts: &TrainOptions,
@@ -559,73 +556,6 @@ pub(crate) fn save_calibrated(
         path.display()
     );
     Ok(())
-}
-
-/// Says which predictor a successful `plan`/`run` used: on stdout after the text output, on
-/// stderr with `--json` (stdout is the JSON document then).
-pub fn say(note: &str, json: bool) {
-    if json {
-        eprintln!("{note}");
-    } else {
-        println!("{note}");
-    }
-}
-
-/// The online planner of `plan`/`run` with the chosen predictor (default: the shipped LSTM
-/// when the scene has one, else constant velocity).
-pub fn online_planner<'a>(
-    scenario: &'a Scenario,
-    backend: &'a dyn Backend,
-    opts: RunOptions,
-    predictor: Option<&str>,
-) -> Result<OnlinePlanner<'a>> {
-    Ok(online_planner_noted(scenario, backend, opts, predictor)?.0)
-}
-
-/// [`online_planner`] and a line saying which predictor it uses (for [`say`]).
-pub fn online_planner_noted<'a>(
-    scenario: &'a Scenario,
-    backend: &'a dyn Backend,
-    opts: RunOptions,
-    predictor: Option<&str>,
-) -> Result<(OnlinePlanner<'a>, String)> {
-    let choice = predictor.map(choice).transpose()?;
-    let sel = select(scenario, choice, None)?;
-    let note = sel.description.clone();
-    let planner =
-        OnlinePlanner::with_selected(scenario, backend, sel, opts).map_err(|e| anyhow!(e))?;
-    Ok((planner, note))
-}
-
-/// `planner::plan::initial_plan` with the chosen predictor, and a line saying which.
-pub fn initial_plan(
-    scenario: &Scenario,
-    backend: &dyn Backend,
-    opts: &RunOptions,
-    predictor: Option<&str>,
-) -> Result<(InitialPlan, String)> {
-    let mut world = SimWorld::new(
-        scenario,
-        scenario.params.seed,
-        planner::online::horizon_steps(scenario) + 1,
-        Vec::new(),
-    );
-    let (mut planner, note) = online_planner_noted(scenario, backend, opts.clone(), predictor)?;
-    let (pp, result) = planner.initial_search(&mut world).map_err(|e| anyhow!(e))?;
-    let plan = InitialPlan {
-        scene: scenario.name.clone(),
-        eta: result.eta as f64,
-        mean: result.mean as f64,
-        nodes: result.nodes,
-        iterations: result.iterations,
-        simulations: result.simulations,
-        first_solution_s: result.first_solution.as_secs_f64(),
-        last_improvement_s: result.last_improvement.as_secs_f64(),
-        search_s: result.elapsed.as_secs_f64(),
-        respects_poset: planner::plan::respects_poset(&pp, &result),
-        robots: planner::plan::robot_plans(scenario, &pp, &result, &planner.mission),
-    };
-    Ok((plan, note))
 }
 
 const COLORS: [RGBColor; 4] = [
@@ -753,4 +683,87 @@ fn plot(
         .map_err(|e| anyhow!("{e}"))?;
     root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
+}
+
+/// Options of `predict train --from-bag`.
+pub struct FromBag {
+    /// The bag.
+    pub bag: PathBuf,
+    /// Topic map file.
+    pub topic_map: Option<PathBuf>,
+    /// How poses become trajectories.
+    pub import: ImportOptions,
+}
+
+/// `umbrella predict train --from-bag`: D_tra and D_cal of every moving target from the bag,
+/// then training and normalised-region calibration as `predict train` does on generated data.
+pub fn train_from_bag(
+    scenario: &Scenario,
+    opts: &TrainOptions,
+    out: &Path,
+    from: &FromBag,
+) -> Result<()> {
+    let map = crate::options::topic_map(from.topic_map.as_deref(), scenario)?;
+    let data = import_datasets(&from.bag, scenario, &map, &from.import)?;
+    let mut train_sets = vec![None; scenario.targets.len()];
+    for d in &data {
+        println!(
+            "{} target {}: {} poses on {} over {:.1} s → D_tra {} and D_cal {} trajectories of \
+             {} steps",
+            from.bag.display(),
+            d.train.target,
+            d.poses,
+            d.topic,
+            d.span_s,
+            d.train.trajectories.len(),
+            d.calibration.trajectories.len(),
+            d.train.trajectories[0].len()
+        );
+        train_sets[d.target] = Some(d.train.clone());
+    }
+    let (mut model, started, trained) =
+        train_with_progress(scenario, opts, out, |stop, progress| {
+            planner::predict::rnn::train_scene_on(scenario, opts, &train_sets, stop, progress)
+        })?;
+    let layout = Layout::for_scenario(scenario);
+    let delta = scenario.params.delta;
+    let spec = CalibrationSpec {
+        times: layout.times.clone(),
+        horizon: layout.horizon,
+        block: layout.block,
+    };
+    let mut targets = Vec::new();
+    let mut size = usize::MAX;
+    for m in 0..scenario.targets.len() {
+        let Some(d) = data.iter().find(|d| d.target == m) else {
+            targets.push(planner::predict::Calibration::zero(
+                RegionRule::Normalized,
+                delta,
+                layout.horizon,
+                layout.times.clone(),
+            ));
+            continue;
+        };
+        let sigma = &d.train.trajectories[..d.train.trajectories.len().min(SIGMA_SPLIT)];
+        let table = ScoreTable::fit(&model, m, &d.calibration.trajectories, sigma, &spec)?;
+        let k = table.size();
+        size = size.min(k);
+        if ((k + 1) as f64 * (1.0 - delta)).ceil() as usize > k {
+            eprintln!(
+                "warning: target {}: K = {k} calibration trajectories are too few for δ = {delta}: \
+                 its regions are unbounded (record longer or use a shorter --window)",
+                d.train.target
+            );
+        }
+        targets.push(table.calibration(RegionRule::Normalized, delta));
+    }
+    save_calibrated(
+        &mut model,
+        scenario,
+        opts,
+        out,
+        (targets, size),
+        (started, trained),
+        &format!(" on {}", from.bag.display()),
+    )
 }

@@ -1,91 +1,52 @@
 //! `umbrella replay FILE`: re-runs the online loop on a recording's observations (CPU backend,
-//! the recorded seed and search options) and checks that it takes the recorded decisions.
-//! Also the metadata `run` records so that a replay can rebuild the planner.
+//! the recorded configuration) and checks that it takes the recorded decisions. Reads
+//! `run.mcap` of any run or bridge, LCM logs of `bridge lcm`, and ROS 1 bags.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
-use clap::Parser;
 use gpu_rollouts::CpuBackend;
 use indicatif::{ProgressBar, ProgressStyle};
-use planner::online::{PlanningFailure, RunOptions};
+use lcm_bridge::{BodyMap, Clock};
+use planner::online::PlanningFailure;
 use planner::record::{RecordingLink, ReplayLink, ReplayOutcome, meta};
 use planner::scene::Scenario;
+use ros1_bridge::BagLink;
+use ros1_bridge::bag::{BagLinkConfig, BagReplayCheck, read_dispatch_steps, read_run_info};
+
+use crate::options::recorded::{RecordedCommand, RunConfig};
+use crate::options::{self, SearchArgs, same_file};
+use crate::session;
+use crate::session::outputs::{per_robot_steps, print_outcome, write_outputs, write_summary};
+use crate::session::recorded_loop::{
+    REPLAY_BAR, finish_recording, loop_progress_bar, recording_link, replay_message, run_recorded,
+};
 
 /// Arguments of `umbrella replay`.
 #[derive(clap::Args)]
 pub struct ReplayArgs {
     /// The recording (`run.mcap` of an earlier run, an LCM log, or a ROS 1 `.bag`).
-    pub(crate) file: PathBuf,
+    pub file: PathBuf,
     /// Output directory for the replay's own recording, plots and summary.
     #[arg(long, default_value = "out/replay")]
-    pub(crate) out: PathBuf,
+    pub out: PathBuf,
     /// Print the comparison as JSON.
     #[arg(long)]
-    pub(crate) json: bool,
+    pub json: bool,
     /// `.bag` only: the scene (needed when the bag has no UMBRELLA run info, e.g. from
     /// `rosbag record`; overrides the recorded scene otherwise).
     #[arg(long)]
-    pub(crate) scene: Option<String>,
+    pub scene: Option<String>,
     /// `.bag` only: topic map, the map file of `bridge ros1 --map` ([[body]] robot/target,
     /// name/topic, type); default: robots and moving targets on /vrpn_client_node/<name>/pose.
     #[arg(long)]
-    pub(crate) map: Option<PathBuf>,
+    pub map: Option<PathBuf>,
     /// `.bag` only: iterations per search (overrides the recorded run's; default 200).
     #[arg(long)]
-    pub(crate) iterations: Option<usize>,
+    pub iterations: Option<usize>,
     /// `.bag` only: seconds without a pose before a body is stale.
     #[arg(long, default_value_t = 1.0)]
-    pub(crate) stale_after: f64,
-}
-
-/// The `umbrella.run` metadata of a run: seed, arguments, the scene text and the effective
-/// search options.
-pub fn run_metadata(
-    scene_arg: &str,
-    scenario: &Scenario,
-    opts: &RunOptions,
-) -> Result<BTreeMap<String, String>> {
-    let scene_toml = match planner::scene::builtin_source(scene_arg) {
-        Some(text) => text.to_string(),
-        None => std::fs::read_to_string(scene_arg)
-            .with_context(|| format!("cannot re-read the scene file {scene_arg}"))?,
-    };
-    let mut argv: Vec<String> = std::env::args().skip(1).collect();
-    if argv.is_empty() {
-        argv.push("run".into()); // `umbrella` alone is `umbrella run` with the defaults
-    }
-    run_metadata_for(&scene_toml, &argv, scenario, opts)
-}
-
-/// [`run_metadata`] from the scene's text and the arguments that rebuild the run.
-pub fn run_metadata_for(
-    scene_toml: &str,
-    argv: &[String],
-    scenario: &Scenario,
-    opts: &RunOptions,
-) -> Result<BTreeMap<String, String>> {
-    let search = serde_json::json!({
-        "params": scenario.params,
-        "max_iterations": opts.mcts.max_iterations,
-        "budget_s": opts.mcts.budget.as_secs_f64(),
-        "zeta_filter": opts.mcts.zeta_filter,
-        "weighted": opts.weighted,
-        "adaptive_cp": opts.adaptive,
-        "max_time": opts.max_time,
-        "region_rule": format!("{:?}", opts.region_rule),
-        "protocol": opts.protocol.name(),
-        "execution": opts.execution.name(),
-    });
-    Ok(BTreeMap::from([
-        (meta::SCENE.to_string(), scenario.name.clone()),
-        (meta::SCENE_TOML.to_string(), scene_toml.to_string()),
-        (meta::SEED.to_string(), scenario.params.seed.to_string()),
-        (meta::SEARCH_SEED.to_string(), opts.mcts.seed.to_string()),
-        (meta::ARGV.to_string(), serde_json::to_string(argv)?),
-        (meta::SEARCH.to_string(), search.to_string()),
-    ]))
+    pub stale_after: f64,
 }
 
 /// Runs `umbrella replay`.
@@ -100,9 +61,9 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         bail!("--scene, --map and --iterations apply to .bag replays only");
     }
     match ext.as_str() {
-        "bag" => crate::bag_cmd::replay_bag(&args),
+        "bag" => replay_bag(&args),
         "mcap" => replay_mcap(&args),
-        "lcmlog" => crate::bridge_cmd::replay_lcmlog(&args.file, &args.out, args.json),
+        "lcmlog" => replay_lcmlog(&args.file, &args.out, args.json),
         other => bail!(
             "{}: unsupported recording format `{}` (replay reads .mcap, .lcmlog and .bag)",
             args.file.display(),
@@ -115,71 +76,53 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     }
 }
 
-pub(crate) fn same_file(a: &Path, b: &Path) -> bool {
-    match (a.canonicalize(), b.canonicalize()) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => false,
+/// The configuration a recording was made with: its recorded [`RunConfig`] (`config`), or
+/// for a version-1 recording, one rebuilt from its arguments (`argv`, a JSON list).
+fn recorded_config(
+    config: Option<&str>,
+    argv: Option<&str>,
+    scenario: &Scenario,
+    origin: &Path,
+) -> Result<RunConfig> {
+    let name = origin.display().to_string();
+    if let Some(text) = config.filter(|c| !c.is_empty()) {
+        return RunConfig::from_json(text, &name);
+    }
+    let Some(argv) = argv else {
+        bail!("{name}: the recording holds neither a run configuration nor its arguments");
+    };
+    let argv: Vec<String> = serde_json::from_str(argv)
+        .with_context(|| format!("{name}: the recorded `argv` is not a JSON list of strings"))?;
+    RunConfig::from_v1_argv(&argv, scenario)
+        .with_context(|| format!("{name}: cannot rebuild the run from its recorded arguments"))
+}
+
+/// Notes why a replay may take other decisions than the run it replays.
+fn note_differences(config: &RunConfig) {
+    if config.options.mcts.max_iterations.is_none() {
+        eprintln!(
+            "note: the recorded run had no iteration cap (--iterations 0): its searches stopped \
+             on wall time, so the replay may take other decisions"
+        );
+    }
+    if config.backend != "cpu" {
+        eprintln!(
+            "note: the run used --backend {}; the replay runs on the CPU backend",
+            config.backend
+        );
     }
 }
 
 fn replay_mcap(args: &ReplayArgs) -> Result<()> {
     let recording = planner::record::read(&args.file)?;
-    let argv: Vec<String> =
-        serde_json::from_str(recording.meta(meta::ARGV)?).with_context(|| {
-            format!(
-                "{}: the recorded `argv` is not a JSON list of strings",
-                args.file.display()
-            )
-        })?;
-    let cli =
-        crate::Cli::try_parse_from(std::iter::once("umbrella".to_string()).chain(argv.clone()))
-            .map_err(|e| {
-                anyhow!(
-                    "{}: cannot rebuild the run from its recorded arguments {argv:?}: {}",
-                    args.file.display(),
-                    e.to_string().lines().next().unwrap_or("")
-                )
-            })?;
-    // The search options, priorities and time limit of the recorded run.
-    // Bridges hold their robots on planning failures; `run` stops with the error.
-    let (search, priority, max_time, on_failure, keep_running) = match cli.command {
-        Some(crate::Command::Run(a)) => (
-            a.search,
-            a.priority,
-            a.max_time,
-            PlanningFailure::Stop,
-            false,
-        ),
-        Some(crate::Command::Bridge {
-            bus: crate::bridge_cmd::BridgeCmd::Lcm(a),
-        }) => (
-            a.search,
-            Vec::new(),
-            a.max_time,
-            PlanningFailure::Hold,
-            a.keep_running,
-        ),
-        Some(crate::Command::Bridge {
-            bus: crate::bridge_cmd::BridgeCmd::Ros1(a),
-        }) => (
-            a.search,
-            Vec::new(),
-            a.max_time,
-            PlanningFailure::Hold,
-            a.keep_running,
-        ),
-        _ => bail!(
-            "{}: the recording was not made by `umbrella run` or `umbrella bridge` (arguments \
-             {argv:?}); replay rebuilds those recordings",
-            args.file.display()
-        ),
-    };
     let mut scenario = recording.scenario()?;
-    let mut opts = crate::options(&mut scenario, &search)?;
-    opts.weighted = crate::apply_priorities(&mut scenario, &priority)?;
-    opts.max_time = max_time;
-    opts.on_planning_failure = on_failure;
-    opts.keep_running = keep_running;
+    let config = recorded_config(
+        recording.metadata.get(meta::CONFIG).map(String::as_str),
+        recording.metadata.get(meta::ARGV).map(String::as_str),
+        &scenario,
+        &args.file,
+    )?;
+    let opts = config.apply(&mut scenario)?;
     let recorded_seed = recording.meta(meta::SEED)?;
     if recorded_seed != scenario.params.seed.to_string() {
         bail!(
@@ -188,18 +131,7 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
             scenario.params.seed
         );
     }
-    if opts.mcts.max_iterations.is_none() {
-        eprintln!(
-            "note: the recorded run had no iteration cap (--iterations 0): its searches stopped \
-             on wall time, so the replay may take other decisions"
-        );
-    }
-    if search.backend != "cpu" {
-        eprintln!(
-            "note: the run used --backend {}; the replay runs on the CPU backend",
-            search.backend
-        );
-    }
+    note_differences(&config);
 
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
@@ -211,14 +143,11 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
         );
     }
     let backend = CpuBackend;
-    let (mut planner, predictor_note) = crate::predict_cmd::online_planner_noted(
-        &scenario,
-        &backend,
-        opts,
-        search.predictor.as_deref(),
-    )?;
+    let (mut planner, predictor_note) =
+        session::online_planner(&scenario, &backend, opts, config.predictor.as_deref())?;
     let mut metadata = recording.metadata.clone();
     metadata.insert("replay_of".into(), args.file.display().to_string());
+    metadata.insert(meta::CONFIG.into(), config.to_json());
     let replay = ReplayLink::new(&recording);
     let mut link = RecordingLink::create(replay, &out_file, &scenario, &metadata)?;
 
@@ -249,10 +178,10 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
     let (replay, stats) = finished;
     let outcome = replay.finish();
     if let Some(report) = &report {
-        crate::report_cmd::write_outputs(&scenario, report, &args.out, &stats)?;
+        write_outputs(&scenario, report, &args.out, &stats)?;
     }
-    print_outcome(args, &outcome)?;
-    crate::predict_cmd::say(&predictor_note, args.json);
+    print_comparison(args, &outcome)?;
+    session::say(&predictor_note, args.json);
     if !outcome.identical() || report.is_none() {
         bail!(
             "replay of {} diverged from the recording: {} difference(s) (first at t = {} s)",
@@ -264,7 +193,272 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
     Ok(())
 }
 
-fn print_outcome(args: &ReplayArgs, outcome: &ReplayOutcome) -> Result<()> {
+/// `umbrella replay FILE.bag`: see [`ReplayArgs`].
+fn replay_bag(args: &ReplayArgs) -> Result<()> {
+    let file = &args.file;
+    let info = read_run_info(file)?;
+    let field = |key: &str| info.as_ref().and_then(|i| i.get(key)).cloned();
+    let recorded_scene_toml = field(meta::SCENE_TOML).and_then(|v| v.as_str().map(str::to_string));
+    let (mut scenario, scene_toml) = match (&args.scene, &recorded_scene_toml) {
+        (Some(scene), _) => (options::load_scene(scene)?, options::scene_source(scene)?),
+        (None, Some(text)) => {
+            let origin = format!("{} (scene recorded in {})", file.display(), RUN_INFO);
+            (Scenario::from_toml_str(text, &origin)?, text.clone())
+        }
+        (None, None) => bail!(
+            "{}: the bag has no UMBRELLA run info ({RUN_INFO}); pass --scene NAME (and --map FILE \
+             when the poses are not on /vrpn_client_node/<name>/pose)",
+            file.display()
+        ),
+    };
+    let recorded_argv: Option<Vec<String>> =
+        field(meta::ARGV).and_then(|a| serde_json::from_value(a).ok());
+    // The recorded run's configuration (a bag of `umbrella run --bag`), else `run`'s defaults
+    // for the scene (a bag from `rosbag record`, or --scene given).
+    let recorded = match (&args.scene, info.is_some()) {
+        (None, true) => {
+            let config = field(meta::CONFIG).map(|c| c.to_string());
+            let argv = recorded_argv
+                .as_ref()
+                .map(|a| serde_json::json!(a).to_string());
+            Some(recorded_config(
+                config.as_deref(),
+                argv.as_deref(),
+                &scenario,
+                file,
+            )?)
+        }
+        _ => None,
+    };
+    let from_run = recorded
+        .as_ref()
+        .is_some_and(|c| matches!(c.command, RecordedCommand::Run { .. }));
+    let mut config = match recorded.filter(|_| from_run) {
+        Some(config) => config,
+        None => {
+            let search = SearchArgs::defaults(&scenario.name);
+            let mut opts = search.resolve(&mut scenario)?;
+            opts.max_time = 1000.0;
+            RunConfig::new(
+                RecordedCommand::Run {
+                    failures: Vec::new(),
+                },
+                &scenario,
+                &search,
+                Vec::new(),
+                &opts,
+            )
+        }
+    };
+    if let Some(n) = args.iterations {
+        config.options.mcts.max_iterations = (n > 0).then_some(n);
+    }
+    // Bag input is recorded lab data: hold on planning failures as the live bridge does.
+    config.options.on_planning_failure = PlanningFailure::Hold;
+    let mut opts = config.apply(&mut scenario)?;
+    let failures = config.failures(&scenario)?;
+    let map = options::topic_map(args.map.as_deref(), &scenario)?;
+    let cfg = BagLinkConfig {
+        stale_after: args.stale_after,
+        failures,
+        origin_ns: None,
+    };
+    if !(cfg.stale_after > 0.0 && cfg.stale_after.is_finite()) {
+        bail!("--stale-after must be a positive number of seconds");
+    }
+    let bag_link = BagLink::open(file, &scenario, &map, cfg)?;
+    for n in bag_link.notes() {
+        eprintln!("note: {n}");
+    }
+    opts.max_time = opts.max_time.min(bag_link.duration());
+    config.options.max_time = opts.max_time;
+    if from_run {
+        note_differences(&config);
+    }
+    let argv = recorded_argv.clone().unwrap_or_else(|| {
+        vec![
+            "run".into(),
+            "--scene".into(),
+            args.scene.clone().unwrap_or_default(),
+        ]
+    });
+    let mut metadata = session::run_metadata(&scene_toml, &argv, &scenario, &config)?;
+    metadata.insert("replay_of".into(), file.display().to_string());
+
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let out_bag = args.out.join("run.bag");
+    if same_file(&out_bag, file) {
+        bail!(
+            "--out {}: the replay would overwrite the bag it reads; choose another directory",
+            args.out.display()
+        );
+    }
+    let backend = gpu_rollouts::CpuBackend;
+    let (mut planner, predictor_note) =
+        session::online_planner(&scenario, &backend, opts, config.predictor.as_deref())?;
+    let samples = bag_link.sample_count();
+    let duration = bag_link.duration();
+    let bag_link = recording_link(bag_link, Some(&out_bag), &scenario, &metadata)?;
+    let bar = loop_progress_bar(args.json, REPLAY_BAR)?;
+    let (report, bag_link, stats) = run_recorded(
+        &mut planner,
+        bag_link,
+        &args.out,
+        &scenario,
+        &metadata,
+        &bar,
+        replay_message,
+    )?;
+    let replayed = bag_link
+        .recorder()
+        .map(|r| r.dispatch_steps().to_vec())
+        .unwrap_or_default();
+    let out_stats = finish_recording(bag_link)?;
+    let (recorded, recorded_count) = read_dispatch_steps(file)?;
+    let names: Vec<String> = scenario.robots.iter().map(|r| r.name.clone()).collect();
+    let check = BagReplayCheck::new(&names, &recorded, recorded_count, &replayed);
+
+    let (mut summary, gantt_path) = write_outputs(&scenario, &report, &args.out, &stats)?;
+    summary["replay_of"] = serde_json::json!(file.display().to_string());
+    summary["bag_input"] = serde_json::json!({
+        "poses": samples,
+        "duration_s": duration,
+        "run_info": info.is_some(),
+    });
+    summary["bag"] = serde_json::to_value(&out_stats)?;
+    summary["replay_check"] = serde_json::to_value(&check)?;
+    summary["identical"] = serde_json::json!(check.identical());
+    write_summary(&args.out, &summary)?;
+    print_outcome(args.json, &summary, &report, &gantt_path, || {
+        println!(
+            "replay of {}: {samples} poses over {duration:.1} s; {}",
+            file.display(),
+            if check.recorded_dispatches == 0 {
+                "no recorded dispatches to compare".to_string()
+            } else {
+                format!(
+                    "{} recorded dispatches; per robot (recorded/replayed steps): {} → {}",
+                    check.recorded_dispatches,
+                    per_robot_steps(&check.robots),
+                    if check.identical() {
+                        "identical"
+                    } else {
+                        "DIFFERENT"
+                    }
+                )
+            }
+        );
+        println!(
+            "replay recording: {}, bag: {}",
+            args.out.join("run.mcap").display(),
+            out_bag.display()
+        );
+    })?;
+    session::say(&predictor_note, args.json);
+    if from_run && recorded_count > 0 && args.iterations.is_none() && !check.identical() {
+        bail!(
+            "replay of {} diverged from the recorded dispatches ({} recorded)",
+            file.display(),
+            recorded_count
+        );
+    }
+    Ok(())
+}
+
+const RUN_INFO: &str = ros1_bridge::bag::RUN_INFO_TOPIC;
+
+/// `umbrella replay FILE.lcmlog`: rebuilds the bridge from the log's `umbrella.run_info_t` (scene,
+/// body map, arguments), runs the online loop offline on the log's mocap frames and task
+/// requests (mocap clock, CPU backend), writes the summary and Gantt chart to `out`, and fails
+/// when a mocap-clock run's dispatches differ from the logged ones.
+fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
+    let info = lcm_bridge::replay::read_run_info(file)?.ok_or_else(|| {
+        anyhow!(
+            "{}: no {} message; replay needs a log recorded while `umbrella bridge lcm` ran",
+            file.display(),
+            lcm_bridge::channels::RUN_INFO
+        )
+    })?;
+    let origin = format!(
+        "{} (scene `{}` recorded in the log)",
+        file.display(),
+        info.scene
+    );
+    let mut scenario = planner::scene::Scenario::from_toml_str(&info.scene_toml, &origin)?;
+    let config = recorded_config(Some(&info.config), Some(&info.argv), &scenario, file)?;
+    let RecordedCommand::BridgeLcm { lcm } = &config.command else {
+        bail!(
+            "{}: the log was not made by `umbrella bridge lcm` (arguments {})",
+            file.display(),
+            info.argv
+        );
+    };
+    let mut opts = config.apply(&mut scenario)?;
+    let duration = lcm_bridge::replay::log_duration(file)?;
+    opts.max_time = opts.max_time.min(duration);
+    let map = if info.map_toml.is_empty() {
+        BodyMap::default_for(&scenario)
+    } else {
+        BodyMap::from_toml_str(&info.map_toml, &origin, &scenario)?
+    };
+    let live_clock = lcm.clock.parse::<Clock>().map_err(anyhow::Error::msg)?;
+    if live_clock == Clock::Wall {
+        eprintln!(
+            "note: the run used the wall clock; the replay steps on the frames' utime, so its \
+             decisions may differ"
+        );
+    }
+    note_differences(&config);
+    let backend = gpu_rollouts::CpuBackend;
+    let cfg = lcm.link_config(gpu_rollouts::Backend::name(&backend))?;
+    let argv: Vec<String> = serde_json::from_str(&info.argv).unwrap_or_default();
+    let mut replayed = config.clone();
+    replayed.options.max_time = opts.max_time;
+    let mut metadata = session::run_metadata(&info.scene_toml, &argv, &scenario, &replayed)?;
+    metadata.insert("replay_of".into(), file.display().to_string());
+    let (mut planner, _) =
+        session::online_planner(&scenario, &backend, opts, config.predictor.as_deref())?;
+    let bar = loop_progress_bar(json, REPLAY_BAR)?;
+    // Before opening the log, as ever: `out` exists even when the log cannot be read.
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let log_link = lcm_bridge::LogLink::open(file, &scenario, map, cfg)?;
+    let (report, mut log_link, stats) = run_recorded(
+        &mut planner,
+        log_link,
+        out,
+        &scenario,
+        &metadata,
+        &bar,
+        replay_message,
+    )?;
+    log_link.finish(&report)?;
+    let check = log_link.compare();
+
+    let (mut summary, gantt_path) = write_outputs(&scenario, &report, out, &stats)?;
+    summary["replay_of"] = serde_json::json!(file.display().to_string());
+    summary["replay_check"] = serde_json::to_value(&check)?;
+    summary["identical"] = serde_json::json!(check.identical());
+    write_summary(out, &summary)?;
+    print_outcome(json, &summary, &report, &gantt_path, || {
+        println!(
+            "replay of {}: {} logged dispatches; per robot (logged/replayed steps): {}",
+            file.display(),
+            check.logged_dispatches,
+            per_robot_steps(&check.robots)
+        );
+    })?;
+    if live_clock == Clock::Mocap && !check.identical() {
+        bail!(
+            "replay of {} diverged from the logged dispatches ({} logged)",
+            file.display(),
+            check.logged_dispatches
+        );
+    }
+    Ok(())
+}
+
+fn print_comparison(args: &ReplayArgs, outcome: &ReplayOutcome) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(outcome)?);
         return Ok(());

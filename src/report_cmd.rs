@@ -1,12 +1,11 @@
-//! `umbrella report DIR`: regenerates the plots and the summary from `DIR/run.mcap`; and the
-//! output writer `run` and `replay` share (plots + `summary.json` with the recording's counts).
+//! `umbrella report DIR`: regenerates the plots and the summary from `DIR/run.mcap`.
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
-use planner::online::RunReport;
+use anyhow::Result;
 use planner::record::RecordStats;
-use planner::scene::Scenario;
+
+use crate::session::outputs::write_outputs;
 
 /// Arguments of `umbrella report`.
 #[derive(clap::Args)]
@@ -16,50 +15,6 @@ pub struct ReportArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
-}
-
-/// Writes `gantt.svg/png`, `trajectories.svg/png` and `summary.json` into `dir`; returns the
-/// summary and the Gantt chart's path.
-pub fn write_outputs(
-    scenario: &Scenario,
-    report: &RunReport,
-    dir: &Path,
-    recording: &RecordStats,
-) -> Result<(serde_json::Value, PathBuf)> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let files = planner::report::write_plots(scenario, report, dir)?;
-    let mut summary = crate::summary_json(report, &files.gantt_svg);
-    let recording_file = Path::new(&recording.path)
-        .file_name()
-        .map(|f| dir.join(f))
-        .unwrap_or_else(|| dir.join("run.mcap"));
-    if let Some(o) = summary.as_object_mut() {
-        o.insert("dt".into(), scenario.params.dt.into());
-        o.insert(
-            "gantt_png".into(),
-            files.gantt_png.display().to_string().into(),
-        );
-        o.insert(
-            "trajectories".into(),
-            files.trajectories_svg.display().to_string().into(),
-        );
-        o.insert(
-            "trajectories_png".into(),
-            files.trajectories_png.display().to_string().into(),
-        );
-        o.insert(
-            "recording".into(),
-            serde_json::json!({
-                "file": recording_file.display().to_string(),
-                "messages": recording.messages,
-                "total": recording.total,
-            }),
-        );
-    }
-    let path = dir.join("summary.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok((summary, files.gantt_svg))
 }
 
 /// Runs `umbrella report`.
@@ -98,14 +53,4 @@ pub fn run(args: ReportArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// This process's peak resident memory so far, KiB (`VmHWM` of /proc/self/status; `None`
-/// where there is no procfs).
-pub fn peak_rss_kib() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
 }

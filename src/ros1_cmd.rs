@@ -10,10 +10,14 @@ use ros1_bridge::mapping::{Convention, TopicMap};
 use ros1_bridge::node::xmlrpc::Value;
 use ros1_bridge::node::{NodeConfig, Ros1Node};
 
-use crate::SearchArgs;
-use crate::loop_cmd::{
-    RUN_BAR, bridge_message, loop_progress_bar, notice, print_outcome, print_task, run_recorded,
-    write_summary,
+use crate::options::recorded::{RecordedCommand, RunConfig};
+use crate::options::{self, SearchArgs};
+use crate::session;
+use crate::session::outputs::{
+    peak_rss_kib, print_outcome, print_task, write_outputs, write_summary,
+};
+use crate::session::recorded_loop::{
+    RUN_BAR, bridge_message, loop_progress_bar, notice, run_recorded,
 };
 
 /// `umbrella bridge ros1`. Settings left out on the command line are read from the node's
@@ -22,7 +26,7 @@ use crate::loop_cmd::{
 #[derive(clap::Args)]
 pub struct Ros1Args {
     #[command(flatten)]
-    pub(crate) search: SearchArgs,
+    pub search: SearchArgs,
     /// ROS master URI (default: $ROS_MASTER_URI, else http://localhost:11311/).
     #[arg(long)]
     master: Option<String>,
@@ -66,11 +70,11 @@ pub struct Ros1Args {
     master_timeout: f64,
     /// Stop the mission after this mission time, seconds.
     #[arg(long, default_value_t = 1000.0)]
-    pub(crate) max_time: f64,
+    pub max_time: f64,
     /// Stay up after every task is done, waiting for new tasks, until --max-time or Ctrl-C
     /// (default: end when the mission is done).
     #[arg(long)]
-    pub(crate) keep_running: bool,
+    pub keep_running: bool,
     /// Output directory for the recording (run.mcap), plots and summary.
     #[arg(long, default_value = "out")]
     out: PathBuf,
@@ -96,8 +100,8 @@ fn param_str(node: &Ros1Node, key: &str) -> Result<Option<String>> {
 
 /// Runs `umbrella bridge ros1`.
 pub fn run(args: Ros1Args) -> Result<()> {
-    let mut scenario = crate::load_scene(&args.search.scene)?;
-    let mut opts = crate::options(&mut scenario, &args.search)?;
+    let mut scenario = options::load_scene(&args.search.scene)?;
+    let mut opts = args.search.resolve(&mut scenario)?;
     // A live bridge holds its robots on planning failures and retries; it never exits on them.
     opts.on_planning_failure = planner::online::PlanningFailure::Hold;
     if !(args.max_time > 0.0) {
@@ -136,7 +140,7 @@ pub fn run(args: Ros1Args) -> Result<()> {
         TopicMap::from_toml_str(text, origin, &scenario, c)?;
     }
 
-    let backend = crate::backend(&args.search.backend);
+    let backend = options::backend(&args.search.backend);
     let bar = loop_progress_bar(args.search.json, RUN_BAR)?;
     let say: Arc<dyn Fn(&str) + Send + Sync> = {
         let bar = bar.clone();
@@ -212,7 +216,15 @@ pub fn run(args: Ros1Args) -> Result<()> {
         .map_err(|e| anyhow!("--{}", e.to_string().replace('_', "-")))?;
 
     let metadata = {
-        let mut m = crate::replay_cmd::run_metadata(&args.search.scene, &scenario, &opts)?;
+        let config = RunConfig::new(
+            RecordedCommand::BridgeRos1,
+            &scenario,
+            &args.search,
+            Vec::new(),
+            &opts,
+        );
+        let scene_toml = options::scene_source(&args.search.scene)?;
+        let mut m = session::run_metadata(&scene_toml, &session::argv(), &scenario, &config)?;
         m.insert("ros1_map".into(), map_toml.clone());
         m.insert("ros1_master".into(), node.master_uri().to_string());
         m
@@ -245,7 +257,7 @@ pub fn run(args: Ros1Args) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     ));
-    let mut planner = crate::predict_cmd::online_planner(
+    let (mut planner, _) = session::online_planner(
         &scenario,
         backend.as_ref(),
         opts,
@@ -262,12 +274,11 @@ pub fn run(args: Ros1Args) -> Result<()> {
     )?;
     link.finish(&report);
 
-    let (mut summary, gantt_path) =
-        crate::report_cmd::write_outputs(&scenario, &report, &args.out, &stats)?;
+    let (mut summary, gantt_path) = write_outputs(&scenario, &report, &args.out, &stats)?;
     summary["tasks"] = serde_json::to_value(link.tasks())?;
     summary["link"] = serde_json::to_value(link.stats())?;
     // A long-running process reports how much memory it needed at most.
-    summary["peak_rss_kib"] = serde_json::json!(crate::report_cmd::peak_rss_kib());
+    summary["peak_rss_kib"] = serde_json::json!(peak_rss_kib());
     summary["node"] = serde_json::to_value(link.node().stats())?;
     write_summary(&args.out, &summary)?;
     // Let the last latched messages and the final status reach slow subscribers.

@@ -112,7 +112,7 @@ fn run_records_every_channel_and_python_mcap_agrees_with_the_summary() {
 }
 
 #[test]
-fn replay_reproduces_a_recorded_run_and_fails_on_a_tampered_copy() {
+fn replay_reproduces_a_recorded_run_of_either_version_and_fails_on_a_tampered_copy() {
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("run");
     let summary = recorded_run(&run_dir, &["--fail", "U4@70"]);
@@ -159,6 +159,25 @@ fn replay_reproduces_a_recorded_run_and_fails_on_a_tampered_copy() {
         "{out}"
     );
     assert!(err.contains("diverged"), "{err}");
+
+    // The replay rebuilds the run from the recorded configuration, never from the arguments:
+    // arguments no command line accepts (a flag renamed since) change nothing…
+    // …and a version-1 recording, which has only its arguments, is rebuilt from those.
+    for (mode, name) in [("--foreign-argv", "foreign"), ("--as-version-1", "v1")] {
+        let copy = dir.path().join(format!("{name}.mcap"));
+        let o = python(&py.join("tamper_mcap.py"), &[&file, &copy, Path::new(mode)]);
+        assert!(o.status.success(), "{mode}: {}", text(&o.stderr));
+        let o = ok(&[
+            "replay",
+            copy.to_str().unwrap(),
+            "--out",
+            dir.path().join(format!("replay-{name}")).to_str().unwrap(),
+            "--json",
+        ]);
+        let again: Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(again["divergence_count"], 0, "{mode}: {again:#}");
+        assert_eq!(again["replans"], outcome["replans"], "{mode}");
+    }
 }
 
 #[test]

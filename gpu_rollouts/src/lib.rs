@@ -11,13 +11,13 @@
 //! semantics as wgpu compute shaders (`shaders/rollouts.wgsl`), and [`select_backend`] picks
 //! one from `cpu|gpu|auto` (environment override `UMBRELLA_BACKEND`).
 
-pub mod geometry;
+pub mod obstacle_map;
 pub mod problem;
 pub mod sim;
 pub mod testgen;
 pub mod wgpu_backend;
 
-pub use geometry::ObstacleMap;
+pub use obstacle_map::ObstacleMap;
 pub use problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, ProblemError,
     RobotState, SubtaskSpec, TargetTrack,
@@ -61,6 +61,24 @@ pub trait Backend: Send + Sync {
         problem: &Problem,
         plans: &[PlanRequest],
     ) -> Result<Vec<PlanOutcome>, BackendError>;
+}
+
+/// A shared backend is a backend (e.g. one GPU backend used by a search and read for its
+/// statistics).
+impl<B: Backend + ?Sized> Backend for std::sync::Arc<B> {
+    fn name(&self) -> String {
+        (**self).name()
+    }
+    fn preferred_leaf_batch(&self) -> usize {
+        (**self).preferred_leaf_batch()
+    }
+    fn run(
+        &self,
+        problem: &Problem,
+        plans: &[PlanRequest],
+    ) -> Result<Vec<PlanOutcome>, BackendError> {
+        (**self).run(problem, plans)
+    }
 }
 
 /// The reference backend: [`sim::simulate_plan`] in parallel over plans with rayon.

@@ -7,7 +7,7 @@
 
 use serde::Serialize;
 
-use crate::geometry::ObstacleMap;
+use crate::obstacle_map::ObstacleMap;
 
 /// Most subtasks one problem may hold (precedence and exclusion are 64-bit masks).
 pub const MAX_SUBTASKS: usize = 64;
@@ -257,10 +257,10 @@ impl Problem {
             ));
         }
         let v = self.obstacles.nodes.len();
-        if v > crate::geometry::MAX_NODES || self.obstacles.dist.len() != v * v {
+        if v > crate::obstacle_map::MAX_NODES || self.obstacles.dist.len() != v * v {
             return Err(ProblemError::Inconsistent(format!(
                 "obstacle graph: {v} nodes (at most {}) with a {v}×{v} distance table",
-                crate::geometry::MAX_NODES
+                crate::obstacle_map::MAX_NODES
             )));
         }
         if self.samples == 0

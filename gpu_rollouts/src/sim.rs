@@ -32,7 +32,7 @@
 //! **Metric.** Per sample, the weighted average over subtasks of `end − t0`; over samples,
 //! CVaR_α by the fractional tail estimator.
 
-use crate::geometry::SourceDistances;
+use crate::obstacle_map::SourceDistances;
 use crate::problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, RobotState, TargetTrack,
 };
@@ -142,7 +142,7 @@ fn travel(
 ) -> f32 {
     match from {
         Some(src) if r.ground => problem.obstacles.distance_from(src, q),
-        _ => crate::geometry::distance(p, q),
+        _ => crate::obstacle_map::distance(p, q),
     }
 }
 
@@ -217,7 +217,7 @@ fn arrival_on(
         // Jump ahead: before this step the target cannot be within reach (it moves at most
         // `max_speed`), so no step is skipped that could have been the answer.
         let t_first = t0 + first as f32 * dt;
-        let d0 = crate::geometry::distance(p, track_at(track, first, offset));
+        let d0 = crate::obstacle_map::distance(p, track_at(track, first, offset));
         let gap = (d0 - prox - v * (t_first - free)) / (v + track.max_speed);
         let skip = if gap > dt {
             (gap / dt).floor() as usize - 1
@@ -228,7 +228,9 @@ fn arrival_on(
             let t = t0 + h as f32 * dt;
             let q = track_at(track, h, offset);
             let reach = v * (t - free) + prox;
-            if crate::geometry::distance(p, q) <= reach && travel(problem, r, src, p, q) <= reach {
+            if crate::obstacle_map::distance(p, q) <= reach
+                && travel(problem, r, src, p, q) <= reach
+            {
                 return t;
             }
         }

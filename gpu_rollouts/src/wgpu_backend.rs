@@ -175,16 +175,6 @@ fn rank(t: wgpu::DeviceType) -> u8 {
     }
 }
 
-/// Names and types of every adapter wgpu sees (honours `WGPU_BACKEND`).
-pub fn list_adapters() -> Vec<wgpu::AdapterInfo> {
-    let instance =
-        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-    block_on(instance.enumerate_adapters(wgpu::Backends::all()))
-        .iter()
-        .map(|a| a.get_info())
-        .collect()
-}
-
 impl WgpuBackend {
     /// The best adapter (see [`WgpuOptions::adapter`]) with default options.
     pub fn new() -> Result<WgpuBackend, GpuInitError> {
@@ -1303,24 +1293,6 @@ pub struct Selected {
     pub gpu: Option<Arc<WgpuBackend>>,
 }
 
-struct Shared(Arc<WgpuBackend>);
-
-impl Backend for Shared {
-    fn name(&self) -> String {
-        self.0.name()
-    }
-    fn preferred_leaf_batch(&self) -> usize {
-        self.0.preferred_leaf_batch()
-    }
-    fn run(
-        &self,
-        problem: &Problem,
-        plans: &[PlanRequest],
-    ) -> Result<Vec<PlanOutcome>, BackendError> {
-        self.0.run(problem, plans)
-    }
-}
-
 /// Builds the backend for `requested` (the `--backend` value), honouring `UMBRELLA_BACKEND`.
 /// An unknown value (flag or variable) is an error; a missing GPU is not (CPU, with a note).
 pub fn select_backend(requested: &str) -> Result<Selected, String> {
@@ -1369,7 +1341,7 @@ pub fn select_backend(requested: &str) -> Result<Selected, String> {
                 let g = Arc::new(g);
                 push(format!("note: rollouts on the GPU: {}", g.adapter_name()));
                 Ok(Selected {
-                    backend: Box::new(Shared(g.clone())),
+                    backend: Box::new(g.clone()),
                     note,
                     gpu: Some(g),
                 })

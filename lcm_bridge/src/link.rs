@@ -118,7 +118,7 @@ pub enum BridgeError {
     Config(String),
     /// The planner failed.
     #[error("planner: {0}")]
-    Planner(String),
+    Planner(#[from] planner::online::OnlineError),
 }
 
 /// One message from a [`Bus`].

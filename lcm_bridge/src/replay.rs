@@ -16,7 +16,7 @@ use crate::link::{BridgeError, Bus, BusMessage, Clock, LcmLink, LinkConfig, is_i
 use crate::log::{LogReader, Resync};
 use crate::mapping::BodyMap;
 use crate::types::optitrack::OptitrackFrame;
-use crate::types::umbrella::{BodyPose, Dispatch, RunInfo};
+use crate::types::umbrella::{BodyPose, Dispatch, RunInfo, RunInfoV1};
 
 /// A [`Bus`] reading a log: input channels in log order, publications kept in memory.
 pub struct LogBus {
@@ -88,14 +88,27 @@ impl ReplayCheck {
     }
 }
 
-/// The first `umbrella.run_info_t` of a log (written by `umbrella bridge lcm`), if any.
+/// The first `umbrella.run_info_t` of a log (written by `umbrella bridge lcm`), if any. A log
+/// of an older bridge holds the version-1 layout (no `config`): it is read with `config`
+/// empty, and a replay rebuilds the run from `argv`.
 pub fn read_run_info(path: &Path) -> Result<Option<RunInfo>, BridgeError> {
     let mut reader = LogReader::open(path)?.with_resync(Resync::Scan);
     while let Ok(Some(e)) = reader.next_event() {
-        if e.channel == channels::RUN_INFO
-            && let Ok(info) = RunInfo::decode(&e.data)
-        {
+        if e.channel != channels::RUN_INFO {
+            continue;
+        }
+        if let Ok(info) = RunInfo::decode(&e.data) {
             return Ok(Some(info));
+        }
+        if let Ok(v1) = RunInfoV1::decode(&e.data) {
+            return Ok(Some(RunInfo {
+                utime: v1.utime,
+                scene: v1.scene,
+                scene_toml: v1.scene_toml,
+                map_toml: v1.map_toml,
+                argv: v1.argv,
+                config: String::new(),
+            }));
         }
     }
     Ok(None)
@@ -208,4 +221,47 @@ pub fn replay_log(
         .map_err(BridgeError::Planner)?;
     link.finish(&report)?;
     Ok((report, link.compare()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::log::LogWriter;
+
+    fn log_with(data: &[u8]) -> tempfile::TempPath {
+        let path = tempfile::NamedTempFile::new().unwrap().into_temp_path();
+        let mut w = LogWriter::create(&path).unwrap();
+        w.write_event(1, channels::RUN_INFO, data).unwrap();
+        w.flush().unwrap();
+        path
+    }
+
+    #[test]
+    fn run_info_of_either_layout_is_read() {
+        let v1 = RunInfoV1 {
+            utime: 1,
+            scene: "lab".into(),
+            scene_toml: "name = \"lab\"".into(),
+            map_toml: String::new(),
+            argv: "[\"bridge\",\"lcm\"]".into(),
+        };
+        // The two layouts differ on the wire (a member more changes the fingerprint).
+        assert_ne!(RunInfo::FINGERPRINT, RunInfoV1::FINGERPRINT);
+        let old = read_run_info(&log_with(&v1.encode())).unwrap().unwrap();
+        assert_eq!(
+            (old.scene.as_str(), old.argv.as_str()),
+            ("lab", v1.argv.as_str())
+        );
+        assert!(
+            old.config.is_empty(),
+            "a version-1 log has no configuration"
+        );
+        let v2 = RunInfo {
+            config: "{\"version\":2}".into(),
+            ..old
+        };
+        let new = read_run_info(&log_with(&v2.encode())).unwrap().unwrap();
+        assert_eq!(new, v2);
+        assert!(read_run_info(&log_with(b"garbage")).unwrap().is_none());
+    }
 }

@@ -87,7 +87,7 @@ fn fingerprints_match_official_lcm_gen() {
             .iter()
             .map(|t| (t.lcm_name.to_string(), t.fingerprint))
             .collect();
-        assert_eq!(ours.len(), 19, "expected 19 generated types");
+        assert_eq!(ours.len(), 20, "expected 20 generated types");
         for (name, fp) in &ours {
             assert_eq!(
                 official.get(name),

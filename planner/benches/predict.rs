@@ -2,7 +2,6 @@
 //! loop does per forecast), with a 100-step history and the scene's full horizon.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use planner::online::horizon_steps;
 use planner::predict::shipped::shipped_predictor;
 use planner::predict::{ConstantVelocity, Predictor, RnnKind, world_trajectories};
 use planner::scene::Scenario;
@@ -10,7 +9,7 @@ use planner::scene::Scenario;
 fn bench(c: &mut Criterion) {
     for scene in ["scene-1", "scene-2"] {
         let s = Scenario::load(scene).expect("scene");
-        let horizon = horizon_steps(&s);
+        let horizon = s.horizon_steps();
         let truth = world_trajectories(&s, 1, 101);
         let mut predictors: Vec<Box<dyn Predictor>> = vec![Box::new(ConstantVelocity::default())];
         for kind in [RnnKind::Lstm, RnnKind::Gru] {

@@ -5,12 +5,12 @@
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use gpu_rollouts::{Backend, CpuBackend, PlanRequest};
-use planner::online::{OnlinePlanner, RunOptions, SimWorld, horizon_steps};
+use planner::online::{OnlinePlanner, RunOptions, SimWorld};
 use planner::scene::Scenario;
 
 fn bench(c: &mut Criterion) {
     let scenario = Scenario::load("scene-1").expect("embedded scene");
-    let mut world = SimWorld::new(&scenario, 1, horizon_steps(&scenario) + 1, Vec::new());
+    let mut world = SimWorld::new(&scenario, 1, scenario.horizon_steps() + 1, Vec::new());
     let opts = RunOptions::for_scenario(&scenario);
     let mut planner = OnlinePlanner::new(&scenario, &CpuBackend, opts).expect("planner");
     let pp = planner.initial_problem(&mut world).expect("problem");

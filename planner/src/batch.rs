@@ -373,7 +373,7 @@ fn track(
     let dt = scenario.params.dt as f32;
     let mut max_speed = f.max_speed as f32;
     for h in 1..path.len() {
-        let dp = gpu_rollouts::geometry::distance(path[h - 1], path[h]);
+        let dp = gpu_rollouts::obstacle_map::distance(path[h - 1], path[h]);
         max_speed = max_speed.max((dp + (radius[h] - radius[h - 1]).abs()) / dt);
     }
     TargetTrack {

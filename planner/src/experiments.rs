@@ -10,7 +10,7 @@ use nalgebra::Point2;
 use rayon::prelude::*;
 
 use crate::baselines::Method;
-use crate::online::{OnlinePlanner, ReplanProtocol, RunOptions, SimWorld, horizon_steps};
+use crate::online::{OnlinePlanner, ReplanProtocol, RunOptions, SimWorld};
 use crate::predict::shipped::PredictorChoice;
 use crate::predict::{Oracle, PredictError, Predictor, check_history};
 use crate::scene::Scenario;
@@ -235,6 +235,7 @@ pub fn planner<'a>(
         PredictorSetup::Selected(s) => OnlinePlanner::with_selected(scenario, backend, s, opts),
         PredictorSetup::Plain(p) => OnlinePlanner::with_predictor(scenario, backend, p, opts),
     }
+    .map_err(|e| e.to_string())
 }
 
 /// The average makespan of executing `assignment` open-loop in the world `truth`.
@@ -258,7 +259,7 @@ pub fn execute_open_loop(
                 .collect();
             let max_speed = path
                 .windows(2)
-                .map(|w| gpu_rollouts::geometry::distance(w[0], w[1]) / dt as f32)
+                .map(|w| gpu_rollouts::obstacle_map::distance(w[0], w[1]) / dt as f32)
                 .fold(0.0, f32::max);
             TargetTrack {
                 radius: vec![0.0; path.len()],
@@ -305,7 +306,9 @@ pub fn t0_outcome(
     let planning_world = crate::predict::world_trajectories(scenario, opts.seed, steps);
     let (run_opts, setup) = configure(method, scenario, opts, &planning_world)?;
     let mut link = SimWorld::new(scenario, opts.seed, steps, Vec::new());
-    let (pp, result) = planner(scenario, backend, setup, run_opts)?.initial_search(&mut link)?;
+    let (pp, result) = planner(scenario, backend, setup, run_opts)?
+        .initial_search(&mut link)
+        .map_err(|e| e.to_string())?;
     let values = truths
         .par_iter()
         .map(|truth| {
@@ -342,7 +345,7 @@ pub fn sample_world(
 
 /// Steps of the worlds of a comparison (the mission time plus the prediction horizon).
 pub fn world_steps(scenario: &Scenario, run: &RunOptions) -> usize {
-    (run.max_time / scenario.params.dt) as usize + horizon_steps(scenario) + 2
+    (run.max_time / scenario.params.dt) as usize + scenario.horizon_steps() + 2
 }
 
 /// Runs the comparison; `tick` is called once per finished sample (for progress bars). Once
@@ -428,7 +431,9 @@ fn online_sample(
 ) -> Result<Option<f64>, String> {
     let mut world = SimWorld::new(scenario, seed, steps, Vec::new());
     let (opts, setup) = configure(method, scenario, compare, world.truth())?;
-    let report = planner(scenario, backend, setup, opts)?.run(&mut world, &mut |_| {})?;
+    let report = planner(scenario, backend, setup, opts)?
+        .run(&mut world, &mut |_| {})
+        .map_err(|e| e.to_string())?;
     Ok(
         (report.subtasks_completed == report.subtasks_total && report.trace_accepted)
             .then_some(report.average_makespan),
@@ -611,7 +616,7 @@ pub fn scale_point(
     let mut link = SimWorld::new(
         &scenario,
         scenario.params.seed,
-        horizon_steps(&scenario) + 1,
+        scenario.horizon_steps() + 1,
         Vec::new(),
     );
     let mut planner = OnlinePlanner::with_predictor(
@@ -619,8 +624,11 @@ pub fn scale_point(
         backend,
         Box::new(crate::predict::ConstantVelocity::default()),
         run.clone(),
-    )?;
-    let (pp, result) = planner.initial_search(&mut link)?;
+    )
+    .map_err(|e| e.to_string())?;
+    let (pp, result) = planner
+        .initial_search(&mut link)
+        .map_err(|e| e.to_string())?;
     Ok(ScaleRow {
         per_type,
         tasks,
@@ -662,14 +670,17 @@ pub fn convergence(
             s.params.epsilon = epsilon;
             let mut opts = run.clone();
             opts.mcts.zeta_filter = zeta;
-            let mut link = SimWorld::new(&s, s.params.seed, horizon_steps(&s) + 1, Vec::new());
+            let mut link = SimWorld::new(&s, s.params.seed, s.horizon_steps() + 1, Vec::new());
             let mut planner = OnlinePlanner::with_predictor(
                 &s,
                 backend,
                 Box::new(crate::predict::ConstantVelocity::default()),
                 opts,
-            )?;
-            let (_, result) = planner.initial_search(&mut link)?;
+            )
+            .map_err(|e| e.to_string())?;
+            let (_, result) = planner
+                .initial_search(&mut link)
+                .map_err(|e| e.to_string())?;
             curves.push(ConvergenceCurve {
                 epsilon,
                 zeta,

@@ -14,7 +14,7 @@ use gpu_rollouts::sim::{SimState, nominal_schedule};
 use gpu_rollouts::{Assignment, Backend, BackendError, PlanOutcome, PlanRequest, Problem};
 
 /// Search parameters.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MctsParams {
     /// Wall-clock budget t_b; the search is anytime and returns the best plan at the budget.
     pub budget: Duration,

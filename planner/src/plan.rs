@@ -1,13 +1,12 @@
 //! Plans as the paper writes them (eq. (2)): per-robot timed sequences `(t, action, target)`,
-//! and the one-shot initial plan of `umbrella plan`.
+//! and the one-shot initial plan of `umbrella plan` (made by
+//! [`crate::online::OnlinePlanner::initial_plan`]).
 
-use gpu_rollouts::Backend;
 use gpu_rollouts::sim::nominal_schedule;
 use serde::Serialize;
 
 use crate::batch::PlanningProblem;
 use crate::mcts::SearchResult;
-use crate::online::{OnlinePlanner, RunOptions, SimWorld};
 use crate::scene::Scenario;
 
 /// One step of a robot's local plan.
@@ -111,31 +110,26 @@ pub fn respects_poset(pp: &PlanningProblem, result: &SearchResult) -> bool {
     })
 }
 
-/// Plans once at t = 0 in the simulated world of `scenario`.
-pub fn initial_plan(
-    scenario: &Scenario,
-    backend: &dyn Backend,
-    opts: &RunOptions,
-) -> Result<InitialPlan, String> {
-    let mut world = SimWorld::new(
-        scenario,
-        scenario.params.seed,
-        crate::online::horizon_steps(scenario) + 1,
-        Vec::new(),
-    );
-    let mut planner = OnlinePlanner::new(scenario, backend, opts.clone())?;
-    let (pp, result) = planner.initial_search(&mut world)?;
-    Ok(InitialPlan {
-        scene: scenario.name.clone(),
-        eta: result.eta as f64,
-        mean: result.mean as f64,
-        nodes: result.nodes,
-        iterations: result.iterations,
-        simulations: result.simulations,
-        first_solution_s: result.first_solution.as_secs_f64(),
-        last_improvement_s: result.last_improvement.as_secs_f64(),
-        search_s: result.elapsed.as_secs_f64(),
-        respects_poset: respects_poset(&pp, &result),
-        robots: robot_plans(scenario, &pp, &result, &planner.mission),
-    })
+impl InitialPlan {
+    /// The plan of a t = 0 search: its figures, the poset check and the per-robot sequences.
+    pub fn from_search(
+        scenario: &Scenario,
+        pp: &PlanningProblem,
+        result: &SearchResult,
+        mission: &crate::mission::Mission,
+    ) -> InitialPlan {
+        InitialPlan {
+            scene: scenario.name.clone(),
+            eta: result.eta as f64,
+            mean: result.mean as f64,
+            nodes: result.nodes,
+            iterations: result.iterations,
+            simulations: result.simulations,
+            first_solution_s: result.first_solution.as_secs_f64(),
+            last_improvement_s: result.last_improvement.as_secs_f64(),
+            search_s: result.elapsed.as_secs_f64(),
+            respects_poset: respects_poset(pp, result),
+            robots: robot_plans(scenario, pp, result, mission),
+        }
+    }
 }

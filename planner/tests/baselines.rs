@@ -10,7 +10,7 @@ use gpu_rollouts::{
 use planner::baselines::{self, SearchMethod};
 use planner::experiments::Frozen;
 use planner::mcts::MctsParams;
-use planner::online::{OnlinePlanner, RunOptions, SimWorld, horizon_steps};
+use planner::online::{OnlinePlanner, RunOptions, SimWorld};
 use planner::scene::Scenario;
 
 fn params(iterations: usize) -> MctsParams {
@@ -36,7 +36,7 @@ fn every_baseline_plan_respects_the_poset() {
         let mut opts = RunOptions::for_scenario(&scenario);
         opts.use_regions = false;
         opts.calibration_size = 50;
-        let mut link = SimWorld::new(&scenario, 1, horizon_steps(&scenario) + 1, Vec::new());
+        let mut link = SimWorld::new(&scenario, 1, scenario.horizon_steps() + 1, Vec::new());
         let mut planner =
             OnlinePlanner::with_predictor(&scenario, &CpuBackend, Box::new(Frozen), opts)
                 .expect("planner");

@@ -305,7 +305,8 @@ fn a_plan_can_be_built_at_t0_on_generated_scenes() {
         let mut opts = RunOptions::for_scenario(&s);
         opts.mcts.max_iterations = Some(20);
         opts.calibration_size = 60;
-        let plan = planner::plan::initial_plan(&s, &CpuBackend, &opts)
+        let plan = planner::online::OnlinePlanner::new(&s, &CpuBackend, opts)
+            .and_then(|mut p| p.initial_plan())
             .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
         assert!(
             plan.eta.is_finite() && plan.respects_poset,

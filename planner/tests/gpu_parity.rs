@@ -15,7 +15,7 @@ use gpu_rollouts::testgen::random_plans;
 use gpu_rollouts::{Backend, CpuBackend, WgpuBackend};
 use planner::batch::PlanningProblem;
 use planner::mcts::{MctsParams, search_with_leaf_batch};
-use planner::online::{OnlinePlanner, RunOptions, SimWorld, horizon_steps};
+use planner::online::{OnlinePlanner, RunOptions, SimWorld};
 use planner::scene::{Scenario, builtin_names};
 
 const TOLERANCE: f32 = 1e-4;
@@ -33,7 +33,7 @@ fn gpu() -> Option<WgpuBackend> {
 
 fn initial_problem(name: &str, seed: u64) -> PlanningProblem {
     let scenario = Scenario::load(name).expect("embedded scene");
-    let mut world = SimWorld::new(&scenario, seed, horizon_steps(&scenario) + 1, Vec::new());
+    let mut world = SimWorld::new(&scenario, seed, scenario.horizon_steps() + 1, Vec::new());
     let mut opts = RunOptions::for_scenario(&scenario);
     opts.calibration_size = 200;
     let mut planner = OnlinePlanner::new(&scenario, &CpuBackend, opts).expect("planner");

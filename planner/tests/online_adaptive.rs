@@ -4,7 +4,7 @@
 //! δ_t, widens its regions, and realises a higher coverage; the mission still completes.
 
 use gpu_rollouts::CpuBackend;
-use planner::online::{OnlinePlanner, RunOptions, RunReport, SimWorld, horizon_steps};
+use planner::online::{OnlinePlanner, RunOptions, RunReport, SimWorld};
 use planner::predict::ConstantVelocity;
 use planner::scene::Scenario;
 
@@ -23,7 +23,7 @@ fn run(s: &Scenario, seed: u64, adaptive: Option<f64>, speed: f64) -> RunReport 
     let mut planner =
         OnlinePlanner::with_predictor(s, &backend, Box::new(ConstantVelocity::default()), opts)
             .expect("planner");
-    let steps = (MAX_TIME / s.params.dt) as usize + horizon_steps(s) + 2;
+    let steps = (MAX_TIME / s.params.dt) as usize + s.horizon_steps() + 2;
     let mut world = SimWorld::with_speed_factor(s, seed, steps, Vec::new(), speed);
     planner.run(&mut world, &mut |_| {}).expect("run")
 }

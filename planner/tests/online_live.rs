@@ -6,8 +6,8 @@
 use gpu_rollouts::CpuBackend;
 use nalgebra::Point2;
 use planner::online::{
-    Command, Link, LinkError, Observation, OnlinePlanner, PlanningFailure, RunEvent, RunOptions,
-    RunReport,
+    Command, Link, LinkError, Observation, OnlineError, OnlinePlanner, PlanningFailure, RunEvent,
+    RunOptions, RunReport,
 };
 use planner::scene::Scenario;
 
@@ -126,7 +126,7 @@ fn run(
     s: &Scenario,
     world: &mut ScriptedWorld,
     on_failure: PlanningFailure,
-) -> Result<RunReport, String> {
+) -> Result<RunReport, OnlineError> {
     let mut planner = OnlinePlanner::new(s, &CpuBackend, options(s, on_failure))?;
     planner.run(world, &mut |_| {})
 }
@@ -225,7 +225,9 @@ fn planning_failures_hold_the_robots_and_planning_resumes() {
     for &n in &trackers {
         stopped.robot_visible_from[n] = 15.0;
     }
-    let e = run(&s, &mut stopped, PlanningFailure::Stop).unwrap_err();
+    let e = run(&s, &mut stopped, PlanningFailure::Stop)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("infeasible") && e.contains("track"), "{e}");
 
     let mut held = ScriptedWorld::new(&s, script(spots));
@@ -308,6 +310,11 @@ fn observations_that_do_not_fit_the_scene_are_refused_with_what_and_when() {
         let mut planner =
             OnlinePlanner::new(&s, &CpuBackend, options(&s, PlanningFailure::Hold)).unwrap();
         let e = planner.run(&mut link, &mut |_| {}).unwrap_err();
+        assert!(
+            matches!(e, OnlineError::Observation(_)),
+            "a malformed observation is an observation error: {e:?}"
+        );
+        let e = e.to_string();
         assert!(e.contains(want) && e.contains("t = 1 s"), "{e}");
         assert_eq!(link.time, 1.0, "refused at the step it arrived");
     }
@@ -325,6 +332,8 @@ fn a_scene_built_in_code_with_more_robots_than_a_mask_holds_is_refused_not_a_pan
     }
     let starts: Vec<Point2<f64>> = s.targets.iter().map(|t| t.motion.start()).collect();
     let mut world = ScriptedWorld::new(&s, Box::new(move |m, _| Some(starts[m])));
-    let e = run(&s, &mut world, PlanningFailure::Stop).unwrap_err();
+    let e = run(&s, &mut world, PlanningFailure::Stop)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("robots: 65 exceeds the limit of 64"), "{e}");
 }

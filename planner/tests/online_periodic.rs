@@ -2,9 +2,7 @@
 //! next one, while the event-triggered loop replans at the failure itself.
 
 use gpu_rollouts::CpuBackend;
-use planner::online::{
-    OnlinePlanner, ReplanReason, RunOptions, RunReport, SimWorld, horizon_steps,
-};
+use planner::online::{OnlinePlanner, ReplanReason, RunOptions, RunReport, SimWorld};
 use planner::scene::Scenario;
 
 fn run(s: &Scenario, periodic: Option<f64>) -> RunReport {
@@ -12,7 +10,7 @@ fn run(s: &Scenario, periodic: Option<f64>) -> RunReport {
     opts.mcts.max_iterations = Some(30);
     opts.calibration_size = 100;
     opts.periodic = periodic;
-    let steps = (opts.max_time / s.params.dt) as usize + horizon_steps(s) + 2;
+    let steps = (opts.max_time / s.params.dt) as usize + s.horizon_steps() + 2;
     let gf4 = s.robot_index("Gf4").expect("scene-1 has Gf4");
     let mut world = SimWorld::new(s, 3, steps, vec![(gf4, 57.0)]);
     let mut planner = OnlinePlanner::new(s, &CpuBackend, opts).expect("planner");

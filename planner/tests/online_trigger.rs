@@ -5,7 +5,7 @@
 
 use gpu_rollouts::CpuBackend;
 use planner::online::{
-    OnlinePlanner, ReplanProtocol, ReplanReason, RunOptions, RunReport, SimWorld, horizon_steps,
+    OnlinePlanner, ReplanProtocol, ReplanReason, RunOptions, RunReport, SimWorld,
 };
 use planner::scene::Scenario;
 
@@ -108,7 +108,7 @@ fn run(scene: &str, world_speed: f64, protocol: ReplanProtocol) -> RunReport {
     opts.calibration_size = 100;
     opts.max_time = 400.0;
     opts.protocol = protocol;
-    let steps = (opts.max_time / s.params.dt) as usize + horizon_steps(&s) + 2;
+    let steps = (opts.max_time / s.params.dt) as usize + s.horizon_steps() + 2;
     let mut world = SimWorld::with_speed_factor(&s, 11, steps, Vec::new(), world_speed);
     let mut planner = OnlinePlanner::new(&s, &CpuBackend, opts).expect("planner");
     let report = planner.run(&mut world, &mut |_| {}).expect("run");

@@ -2,7 +2,8 @@
 //! radii equal to what calibration computes now, and clear errors for misfits.
 
 use gpu_rollouts::CpuBackend;
-use planner::online::{OnlinePlanner, RunOptions, calibrate_scene, horizon_steps};
+use planner::online::{OnlinePlanner, RunOptions};
+use planner::predict::calibrate_scene;
 use planner::predict::shipped::{PredictorChoice, select};
 use planner::predict::{ConstantVelocity, RegionRule, RnnKind};
 use planner::scene::Scenario;
@@ -32,7 +33,7 @@ fn shipped_radii_are_what_calibration_computes() {
         sel.predictor.as_ref(),
         RegionRule::Normalized,
         1000,
-        horizon_steps(&s),
+        s.horizon_steps(),
     )
     .expect("calibrates");
     for (a, b) in stored.iter().zip(&fresh) {
@@ -73,7 +74,8 @@ fn misfits_are_clear_errors_or_fall_back_to_cv() {
         opts.clone(),
     )
     .err()
-    .expect("rejects");
+    .expect("rejects")
+    .to_string();
     assert!(err.contains("expected 7 targets"), "{err}");
     assert!(OnlinePlanner::new(&s, &CpuBackend, opts).is_ok());
 }

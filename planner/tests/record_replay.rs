@@ -32,7 +32,7 @@ fn planner<'a>(s: &'a Scenario, backend: &'a CpuBackend) -> OnlinePlanner<'a> {
 
 fn record_run(s: &Scenario, path: &Path, failures: Vec<(usize, f64)>) -> RunReport {
     let backend = CpuBackend;
-    let steps = 400 + planner::online::horizon_steps(s) + 2;
+    let steps = 400 + s.horizon_steps() + 2;
     let world = SimWorld::new(s, s.params.seed, steps, failures);
     let meta = BTreeMap::from([(
         record::meta::SCENE_TOML.to_string(),
@@ -51,7 +51,10 @@ fn record_run(s: &Scenario, path: &Path, failures: Vec<(usize, f64)>) -> RunRepo
 fn replay(
     s: &Scenario,
     rec: &record::Recording,
-) -> (Result<RunReport, String>, record::ReplayOutcome) {
+) -> (
+    Result<RunReport, planner::online::OnlineError>,
+    record::ReplayOutcome,
+) {
     let backend = CpuBackend;
     let mut link = ReplayLink::new(rec);
     let result = planner(s, &backend).run(&mut link, &mut |_| {});
@@ -158,7 +161,7 @@ fn a_recording_whose_observations_do_not_fit_the_scene_is_refused_not_a_panic() 
     obs.targets.pop();
     let time = *time;
     let (result, _) = replay(&s, &rec);
-    let e = result.unwrap_err();
+    let e = result.unwrap_err().to_string();
     assert!(
         e.contains(&format!("observation at t = {time} s"))
             && e.contains(&format!(

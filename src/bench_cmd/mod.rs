@@ -1,5 +1,7 @@
 //! `umbrella bench`: rollout throughput per backend, search quality with leaf batching, and
-//! plan quality against the baselines (`bench quality`, in `quality_cmd`).
+//! plan quality against the baselines (`bench quality`, in [`quality`]).
+
+mod quality;
 
 use std::time::{Duration, Instant};
 
@@ -9,7 +11,7 @@ use gpu_rollouts::{Backend, CpuBackend, PlanRequest, WgpuBackend};
 use indicatif::{ProgressBar, ProgressStyle};
 use planner::batch::PlanningProblem;
 use planner::mcts::{MctsParams, search_with_leaf_batch};
-use planner::online::{OnlinePlanner, RunOptions, SimWorld, horizon_steps};
+use planner::online::{OnlinePlanner, RunOptions, SimWorld};
 use planner::scene::Scenario;
 
 /// Benchmarks.
@@ -22,7 +24,7 @@ pub enum BenchCmd {
     Search(SearchBenchArgs),
     /// Plan quality against the baselines on generated layouts per uncertainty cell, with
     /// paired bootstrap intervals (JSON and SVG under --out).
-    Quality(crate::quality_cmd::QualityArgs),
+    Quality(quality::QualityArgs),
 }
 
 /// Options of `bench rollouts`.
@@ -82,7 +84,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Rollouts(args) => rollouts(args),
         BenchCmd::Search(args) => search(args),
-        BenchCmd::Quality(args) => crate::quality_cmd::run(args),
+        BenchCmd::Quality(args) => quality::run(args),
     }
 }
 
@@ -95,9 +97,9 @@ fn problem_at_t0(scene: &str, seed: u64, z: Option<u32>) -> Result<PlanningProbl
         }
         scenario.params.samples = z;
     }
-    let mut world = SimWorld::new(&scenario, seed, horizon_steps(&scenario) + 1, Vec::new());
+    let mut world = SimWorld::new(&scenario, seed, scenario.horizon_steps() + 1, Vec::new());
     let opts = RunOptions::for_scenario(&scenario);
-    let mut planner = OnlinePlanner::new(&scenario, &CpuBackend, opts).map_err(|e| anyhow!(e))?;
+    let mut planner = OnlinePlanner::new(&scenario, &CpuBackend, opts)?;
     planner
         .initial_problem(&mut world)
         .map_err(|e| anyhow!("{scene}: {e}"))
@@ -113,27 +115,9 @@ fn bench_backend(name: &str) -> Result<BenchBackend> {
         "gpu" => {
             let g =
                 std::sync::Arc::new(WgpuBackend::new().map_err(|e| anyhow!("--backend gpu: {e}"))?);
-            Ok((Box::new(ArcBackend(g.clone())), Some(g)))
+            Ok((Box::new(g.clone()), Some(g)))
         }
         _ => Ok((Box::new(CpuBackend), None)),
-    }
-}
-
-struct ArcBackend(std::sync::Arc<WgpuBackend>);
-
-impl Backend for ArcBackend {
-    fn name(&self) -> String {
-        self.0.name()
-    }
-    fn preferred_leaf_batch(&self) -> usize {
-        self.0.preferred_leaf_batch()
-    }
-    fn run(
-        &self,
-        problem: &gpu_rollouts::Problem,
-        plans: &[PlanRequest],
-    ) -> Result<Vec<gpu_rollouts::PlanOutcome>, gpu_rollouts::BackendError> {
-        self.0.run(problem, plans)
     }
 }
 

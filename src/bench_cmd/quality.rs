@@ -128,10 +128,10 @@ pub fn run(args: QualityArgs) -> Result<()> {
         ProgressStyle::with_template("{msg:22} [{bar:30}] {pos}/{len} layouts ({eta})")
             .map_err(|e| anyhow!("{e}"))?,
     );
-    let stop = crate::interrupt::flag();
+    let stop = crate::session::interrupt::flag();
     let mut reports: Vec<CellReport> = Vec::new();
     for cell in &cells {
-        if crate::interrupt::requested() {
+        if crate::session::interrupt::requested() {
             break;
         }
         bar.set_message(cell.name.clone());
@@ -140,7 +140,7 @@ pub fn run(args: QualityArgs) -> Result<()> {
         write_outputs(&args, &reports)?;
     }
     bar.finish_and_clear();
-    if crate::interrupt::requested() {
+    if crate::session::interrupt::requested() {
         eprintln!(
             "interrupted: {} of {} cells finished (the last may be partial, see `complete`); \
              results so far are in {}",

@@ -1,7 +1,17 @@
-//! Planner parameters shared by every planning command (`plan`, `run`, the bridges, `compare`,
-//! `bench quality`) and how they resolve against a scene: one definition, one meaning.
+//! Argument types shared by the commands and how they resolve against a scene: one
+//! definition, one meaning. [`PlannerArgs`] are the planner overrides of every planning
+//! command (`plan`, `run`, the bridges, `compare`, `bench quality`); [`SearchArgs`] add the
+//! scene, seed, budget and backend of the commands that run the online loop. What they
+//! resolve to is recorded with every run ([`recorded::RunConfig`]), so a replay never needs
+//! the command line again.
 
-use anyhow::{Result, anyhow, bail};
+pub mod recorded;
+
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use gpu_rollouts::{Backend, CpuBackend};
 use planner::online::{ReplanProtocol, RunOptions};
 use planner::predict::RegionRule;
 use planner::scene::Scenario;
@@ -98,4 +108,189 @@ pub fn region_rule(name: &str) -> Result<RegionRule> {
 pub fn protocol(name: &str) -> Result<ReplanProtocol> {
     ReplanProtocol::parse(name)
         .ok_or_else(|| anyhow!("--protocol {name}: expected `full` or `event-only`"))
+}
+
+/// Search options shared by `plan`, `run` and the bridges.
+#[derive(clap::Args, Clone, Debug)]
+pub struct SearchArgs {
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "scene-1")]
+    pub scene: String,
+    /// Random seed (overrides the scene's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// CP-MCTS time budget per search, seconds (overrides the scene's t_b).
+    #[arg(long)]
+    pub budget: Option<f64>,
+    /// Iterations per search; the search stops at the budget or here, whichever is first.
+    /// With a cap the plan does not depend on machine speed. 0 = time budget only.
+    #[arg(long, default_value_t = 200)]
+    pub iterations: usize,
+    /// Number of sampled target trajectories z (overrides the scene's).
+    #[arg(long)]
+    pub samples: Option<u32>,
+    #[command(flatten)]
+    pub planner: PlannerArgs,
+    /// When to replan besides new tasks, failures and first sightings: `full` (Alg. 2, also
+    /// when the plan's metric degrades past (1+γ)·η*) or `event-only` (only those events).
+    #[arg(long, default_value = "full", value_parser = ["full", "event-only"])]
+    pub protocol: String,
+    /// Rollout backend.
+    #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu", "auto"])]
+    pub backend: String,
+    /// Target predictor (default: lstm when weights are shipped for the scene, else cv).
+    #[arg(long, value_parser = ["lstm", "gru", "cv"])]
+    pub predictor: Option<String>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl SearchArgs {
+    /// The arguments of `--scene SCENE` with every other flag at its default.
+    pub fn defaults(scene: &str) -> SearchArgs {
+        #[derive(clap::Parser)]
+        struct Only {
+            #[command(flatten)]
+            search: SearchArgs,
+        }
+        <Only as clap::Parser>::try_parse_from(["defaults", "--scene", scene])
+            .expect("the defaults always parse")
+            .search
+    }
+
+    /// Writes the overrides into `scenario.params` and resolves the run options (paper
+    /// defaults for the scene, then every flag given).
+    pub fn resolve(&self, scenario: &mut Scenario) -> Result<RunOptions> {
+        if let Some(seed) = self.seed {
+            scenario.params.seed = seed;
+        }
+        if let Some(b) = self.budget {
+            scenario.params.budget = b;
+        }
+        if let Some(z) = self.samples {
+            scenario.params.samples = z;
+        }
+        self.planner.apply_to_scene(scenario)?;
+        let mut opts = RunOptions::for_scenario(scenario);
+        opts.mcts.budget = Duration::from_secs_f64(scenario.params.budget);
+        opts.mcts.max_iterations = (self.iterations > 0).then_some(self.iterations);
+        self.planner.apply_to_options(&mut opts)?;
+        opts.protocol = protocol(&self.protocol)?;
+        Ok(opts)
+    }
+}
+
+/// Loads a scene by embedded name or TOML file.
+pub fn load_scene(name: &str) -> Result<Scenario> {
+    Ok(Scenario::load(name)?)
+}
+
+/// The TOML text of the scene `name` (embedded or a file), as recorded with a run.
+pub fn scene_source(name: &str) -> Result<String> {
+    match planner::scene::builtin_source(name) {
+        Some(text) => Ok(text.to_string()),
+        None => std::fs::read_to_string(name)
+            .with_context(|| format!("cannot re-read the scene file {name}")),
+    }
+}
+
+/// The rollout backend `cpu|gpu|auto`, overridden by UMBRELLA_BACKEND; a missing GPU falls
+/// back to the CPU with a warning.
+pub fn backend(name: &str) -> Box<dyn Backend> {
+    match gpu_rollouts::select_backend(name) {
+        Ok(selected) => {
+            if let Some(note) = selected.note {
+                eprintln!("{note}");
+            }
+            selected.backend
+        }
+        Err(e) => {
+            eprintln!("warning: {e}; using the CPU backend");
+            Box::new(CpuBackend)
+        }
+    }
+}
+
+/// Parses `--fail ROBOT@TIME` specs into (robot index, time).
+pub fn parse_failures(scenario: &Scenario, specs: &[String]) -> Result<Vec<(usize, f64)>> {
+    specs
+        .iter()
+        .map(|s| {
+            let (robot, at) = s
+                .split_once('@')
+                .ok_or_else(|| anyhow!("--fail {s}: expected ROBOT@TIME, e.g. Gf2@40"))?;
+            let n = scenario
+                .robot_index(robot)
+                .ok_or_else(|| anyhow!("--fail {s}: no robot named `{robot}`"))?;
+            let t: f64 = at
+                .parse()
+                .with_context(|| format!("--fail {s}: bad time `{at}`"))?;
+            Ok((n, t))
+        })
+        .collect()
+}
+
+/// Parses `--priority TASK=WEIGHT` specs (repeatable) into (task, weight).
+pub fn parse_priorities(specs: &[String]) -> Result<Vec<(String, f64)>> {
+    specs
+        .iter()
+        .map(|s| {
+            let (task, w) = s
+                .split_once('=')
+                .ok_or_else(|| anyhow!("--priority {s}: expected TASK=WEIGHT, e.g. mf-a=0.3"))?;
+            let w: f64 = w
+                .parse()
+                .with_context(|| format!("--priority {s}: bad weight"))?;
+            Ok((task.to_string(), w))
+        })
+        .collect()
+}
+
+/// Sets task and rule priorities; returns whether any was given (the run then optimises the
+/// weighted makespan).
+pub fn apply_priorities(scenario: &mut Scenario, priorities: &[(String, f64)]) -> Result<bool> {
+    for (task, w) in priorities {
+        if !(*w > 0.0) {
+            bail!("--priority {task}={w}: the weight must be positive");
+        }
+        let mut found = false;
+        for t in scenario.tasks.iter_mut().filter(|t| &t.name == task) {
+            t.priority = *w;
+            found = true;
+        }
+        for r in scenario.rules.iter_mut().filter(|r| &r.name == task) {
+            r.priority = *w;
+            found = true;
+        }
+        if !found {
+            bail!("--priority {task}={w}: no task or rule named `{task}`");
+        }
+    }
+    Ok(!priorities.is_empty())
+}
+
+/// The topic map of a bag replay or import: the file given, else every robot and moving
+/// target on /vrpn_client_node/<name>/pose.
+pub fn topic_map(
+    map: Option<&Path>,
+    scenario: &Scenario,
+) -> Result<ros1_bridge::mapping::TopicMap> {
+    use ros1_bridge::mapping::{Convention, TopicMap};
+    Ok(match map {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read the topic map {}", p.display()))?;
+            TopicMap::from_toml_str(&text, &p.display().to_string(), scenario, Convention::Vrpn)?
+        }
+        None => TopicMap::default_for(scenario, Convention::Vrpn),
+    })
+}
+
+/// Whether two paths name the same existing file (an output that would overwrite its input).
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
 }

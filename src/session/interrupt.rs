@@ -7,7 +7,7 @@
 use std::sync::Once;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use planner::online::{Command, Link, LinkError, Observation, RunEvent};
+use planner::online::Interruptible;
 
 static STOP: AtomicBool = AtomicBool::new(false);
 static INSTALL: Once = Once::new();
@@ -31,38 +31,7 @@ pub fn requested() -> bool {
     flag().load(Ordering::Relaxed)
 }
 
-/// A link that ends the online loop at its next step once Ctrl-C was pressed: the loop stops
-/// with an "interrupted" error and a recording around it keeps everything up to that step.
-pub struct Interruptible<L>(pub L);
-
-impl<L> Interruptible<L> {
-    /// Wraps `inner` (and installs the handler).
-    pub fn new(inner: L) -> Self {
-        flag();
-        Interruptible(inner)
-    }
-
-    fn check(&self) -> Result<(), LinkError> {
-        if requested() {
-            Err(LinkError("interrupted by Ctrl-C".into()))
-        } else {
-            Ok(())
-        }
-    }
-}
-
-impl<L: Link> Link for Interruptible<L> {
-    fn dispatch(&mut self, time: f64, commands: &[Command]) -> Result<(), LinkError> {
-        self.check()?;
-        self.0.dispatch(time, commands)
-    }
-
-    fn observe(&mut self, time: f64) -> Result<Observation, LinkError> {
-        self.check()?;
-        self.0.observe(time)
-    }
-
-    fn report(&mut self, event: &RunEvent<'_>) {
-        self.0.report(event);
-    }
+/// `inner`, ended cleanly at its next step once Ctrl-C was pressed (installs the handler).
+pub fn interruptible<L>(inner: L) -> Interruptible<L> {
+    Interruptible::new(inner, flag())
 }

@@ -1,15 +1,17 @@
-//! Glue shared by the commands that drive the online loop (`umbrella run`, `umbrella bridge …`,
-//! `umbrella replay` of logs and bags): the progress bar, the recorded run and the summary file.
+//! The online loop as every command runs it (`umbrella run`, `umbrella bridge …`, `umbrella
+//! replay`): recorded to `run.mcap` (and optionally a ROS 1 bag), under a progress bar, ended
+//! cleanly by Ctrl-C.
 
 use std::collections::BTreeMap;
-use std::fmt::{Debug, Display};
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow};
 use indicatif::{ProgressBar, ProgressStyle};
 use planner::online::{Link, OnlinePlanner, Progress, RunReport};
-use planner::record::{RecordStats, RecordingLink};
+use planner::record::{RecordStats, RecordingLink, meta};
 use planner::scene::Scenario;
+use ros1_bridge::bag::{BagRecordOptions, BagStats};
+use ros1_bridge::{BagRecorder, BagRecordingLink};
 
 /// The progress bar of a run (simulated or live).
 pub const RUN_BAR: &str = "{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done";
@@ -52,7 +54,7 @@ pub fn run_recorded<L: Link>(
 ) -> Result<(RunReport, L, RecordStats)> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     // Ctrl-C ends the loop at the next step; the recording keeps what happened until then.
-    let inner = crate::interrupt::Interruptible::new(inner);
+    let inner = super::interrupt::interruptible(inner);
     let mut recording = RecordingLink::create(inner, &out.join("run.mcap"), scenario, metadata)?;
     let result = planner.run(&mut recording, &mut |p| {
         bar.set_length(p.total as u64);
@@ -69,49 +71,7 @@ pub fn run_recorded<L: Link>(
         }
     };
     let (inner, stats) = recording.finish(Some(&report))?;
-    Ok((report, inner.0, stats))
-}
-
-/// Writes `summary` to `out/summary.json`.
-pub fn write_summary(out: &Path, summary: &serde_json::Value) -> Result<()> {
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(summary)?,
-    )?;
-    Ok(())
-}
-
-/// Prints `summary` as JSON with `--json`, else the run report (with the Gantt chart's path
-/// `gantt`) followed by what `human` prints.
-pub fn print_outcome(
-    json: bool,
-    summary: &serde_json::Value,
-    report: &RunReport,
-    gantt: &Path,
-    human: impl FnOnce(),
-) -> Result<()> {
-    if json {
-        println!("{}", serde_json::to_string_pretty(summary)?);
-    } else {
-        crate::print_report(report, gantt);
-        human();
-    }
-    Ok(())
-}
-
-/// Prints one line of a bridge's task table: id, name, state and the detail, if any.
-pub fn print_task(id: impl Display, name: &str, state: &dyn Debug, message: &str) {
-    println!(
-        "  task id {:3} {:10} {:?}{}",
-        id,
-        name,
-        state,
-        if message.is_empty() {
-            String::new()
-        } else {
-            format!(": {message}")
-        }
-    );
+    Ok((report, inner.into_inner(), stats))
 }
 
 /// The bar text of a bridge run: mission time and η*.
@@ -124,12 +84,47 @@ pub fn replay_message(p: &Progress) -> String {
     format!("{:5.1} s", p.time)
 }
 
-/// A replay check's per-robot comparison, `NAME recorded/replayed` with ` DIFFERS` where the
-/// steps differ, joined by commas.
-pub fn per_robot_steps(robots: &[(String, usize, usize, bool)]) -> String {
-    robots
+/// The run metadata (`run_metadata`'s map) as run-info JSON fields: `argv` and `search` as
+/// JSON, the rest as strings.
+fn info_fields(metadata: &BTreeMap<String, String>) -> Vec<(String, serde_json::Value)> {
+    metadata
         .iter()
-        .map(|(r, a, b, same)| format!("{r} {a}/{b}{}", if *same { "" } else { " DIFFERS" }))
-        .collect::<Vec<_>>()
-        .join(", ")
+        .map(|(k, v)| {
+            let value = if k == meta::ARGV || k == meta::SEARCH || k == meta::CONFIG {
+                serde_json::from_str(v).unwrap_or_else(|_| v.clone().into())
+            } else {
+                v.clone().into()
+            };
+            (k.clone(), value)
+        })
+        .collect()
+}
+
+/// `inner`, also recording into the bag at `bag` when given (`umbrella run --bag`).
+pub fn recording_link<L: Link>(
+    inner: L,
+    bag: Option<&Path>,
+    scenario: &Scenario,
+    metadata: &BTreeMap<String, String>,
+) -> Result<BagRecordingLink<L>> {
+    let recorder = bag
+        .map(|path| {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create {}", dir.display()))?;
+            }
+            let opts = BagRecordOptions {
+                metadata: info_fields(metadata),
+                ..BagRecordOptions::default()
+            };
+            BagRecorder::create(path, scenario, opts)
+                .with_context(|| format!("cannot create the bag {}", path.display()))
+        })
+        .transpose()?;
+    Ok(BagRecordingLink::maybe(inner, recorder))
+}
+
+/// Closes the bag of [`recording_link`], if any.
+pub fn finish_recording<L: Link>(link: BagRecordingLink<L>) -> Result<Option<BagStats>> {
+    Ok(link.finish()?.1)
 }

@@ -1,10 +1,16 @@
 #!/usr/bin/env python3
 """Copies an `umbrella run` recording, changing one thing a replay must notice.
 
-Usage: tamper_mcap.py IN.mcap OUT.mcap
+Usage: tamper_mcap.py IN.mcap OUT.mcap [--as-version-1 | --foreign-argv]
 
 The copy's first `replanned` event claims 7 more tree nodes than the search explored; every
 other record is copied unchanged (metadata included), with the official Python `mcap` writer.
+
+With --as-version-1 no message changes: the copy's run metadata loses its `config` (the
+resolved options), as recordings of version 1 had only the arguments (`argv`).
+
+With --foreign-argv no message changes either: the recorded arguments become ones no version
+of the command line accepts, as if a flag had been renamed since the recording.
 """
 
 import json
@@ -16,12 +22,24 @@ from mcap.writer import CompressionType, Writer
 
 def main():
     src, dst = sys.argv[1], sys.argv[2]
+    as_v1 = "--as-version-1" in sys.argv[3:]
+    foreign = "--foreign-argv" in sys.argv[3:]
+    edit_metadata = as_v1 or foreign
     with open(src, "rb") as f, open(dst, "wb") as out:
         reader = make_reader(f)
         writer = Writer(out, compression=CompressionType.NONE)
         writer.start(profile="", library="tamper_mcap.py")
         for m in reader.iter_metadata():
-            writer.add_metadata(m.name, m.metadata)
+            metadata = dict(m.metadata)
+            if edit_metadata and m.name == "umbrella.run":
+                if "config" not in metadata or "argv" not in metadata:
+                    print("FAIL: no config/argv metadata to edit", file=sys.stderr)
+                    sys.exit(1)
+                if as_v1:
+                    del metadata["config"]
+                else:
+                    metadata["argv"] = json.dumps(["run", "--a-flag-renamed-since", "1"])
+            writer.add_metadata(m.name, metadata)
         schema_ids, channel_ids = {}, {}
         info = reader.get_summary()
         for sid, s in info.schemas.items():
@@ -33,7 +51,7 @@ def main():
         changed = False
         for _schema, channel, message in reader.iter_messages(log_time_order=False):
             data = message.data
-            if not changed and channel.topic == "/umbrella/event":
+            if not edit_metadata and not changed and channel.topic == "/umbrella/event":
                 value = json.loads(data)
                 if value["kind"] == "replanned":
                     value["nodes"] += 7
@@ -44,7 +62,7 @@ def main():
                 message.sequence,
             )
         writer.finish()
-    if not changed:
+    if not edit_metadata and not changed:
         print("FAIL: no replanned event to tamper with", file=sys.stderr)
         sys.exit(1)
 

@@ -330,12 +330,6 @@ impl Lcm {
         s
     }
 
-    /// Largest datagram to send (default 65,507). Smaller values force
-    /// fragmentation earlier; for tests and for paths with a small MTU.
-    pub fn set_max_datagram(&mut self, bytes: usize) {
-        self.max_datagram = bytes.clamp(256, MAX_DATAGRAM_SIZE);
-    }
-
     /// Publish raw bytes on `channel` (≤ 63 bytes, no NUL).
     pub fn publish(&mut self, channel: &str, data: &[u8]) -> Result<(), LcmError> {
         packet::check_channel(channel).map_err(|source| LcmError::Publish {

@@ -32,7 +32,7 @@ fn travel(problem: &Problem, n: usize, from: [f32; 2], to: [f32; 2]) -> f64 {
             .obstacles
             .distance_from(&problem.obstacles.from_source(from), to)
     } else {
-        gpu_rollouts::geometry::distance(from, to)
+        gpu_rollouts::obstacle_map::distance(from, to)
     };
     ((d - problem.proximity).max(0.0) / r.speed) as f64
 }

@@ -29,7 +29,7 @@ pub const MILP_UNAVAILABLE: &str = "the MILP baseline needs HiGHS: build with `-
      (needs cmake and libclang-dev)";
 
 /// Which assignment search a planner runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SearchMethod {
     /// CP-MCTS (ours).
@@ -147,11 +147,6 @@ impl Method {
     /// Whether Eval uses the CP regions.
     pub fn uses_regions(self) -> bool {
         matches!(self, Method::Ours | Method::OursG | Method::OursP10)
-    }
-
-    /// Whether the method sees targets frozen at their last observed position.
-    pub fn static_targets(self) -> bool {
-        matches!(self, Method::Ntp | Method::Milp | Method::Bnb)
     }
 
     /// Why this build cannot run the method (`None`: it can); only MILP can be missing.

@@ -72,7 +72,7 @@ impl Layout {
     /// The layout of `scenario`.
     pub fn for_scenario(scenario: &Scenario) -> Layout {
         let dt = scenario.params.dt;
-        let horizon = crate::online::horizon_steps(scenario);
+        let horizon = scenario.horizon_steps();
         let steps_of = |s: f64| ((s / dt).round() as usize).max(1);
         let max_history = steps_of(PREDICTION_RANGE_S) + 1;
         let mut times: Vec<usize> = (0..horizon).step_by(steps_of(GRID_FINE_S)).collect();

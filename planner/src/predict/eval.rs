@@ -8,7 +8,9 @@
 //! lowest per-time coverage.
 
 use super::dataset::{DATASET_SIZE, DEFAULT_DATA_SEED, DataSet, Layout, Split};
-use super::{AdaptiveRegions, CalibrationSpec, PredictError, Predictor, RegionRule, ScoreTable};
+use super::{
+    AdaptiveRegions, Calibration, CalibrationSpec, PredictError, Predictor, RegionRule, ScoreTable,
+};
 use crate::scene::Scenario;
 
 /// Size of the σ split of normalised regions (the first trajectories of D_tra).
@@ -251,4 +253,44 @@ pub fn shift_experiment(
         final_delta: aci.delta_now(),
         checks: count,
     })
+}
+
+/// Builds the predictor's calibration for every target of a scene (normalised or union-bound
+/// regions at the scene's δ on `size` trajectories of D_cal, σ fitted on D_tra, on the
+/// [`super::Layout`] grid of prediction times; static targets get zero radii).
+pub fn calibrate_scene(
+    scenario: &Scenario,
+    predictor: &dyn Predictor,
+    rule: RegionRule,
+    size: usize,
+    horizon: usize,
+) -> Result<Vec<Calibration>, super::PredictError> {
+    let layout = super::Layout::for_scenario(scenario);
+    if horizon != layout.horizon {
+        return Err(super::PredictError::Model(format!(
+            "calibration horizon {horizon} differs from the scene's {}",
+            layout.horizon
+        )));
+    }
+    (0..scenario.targets.len())
+        .map(|m| {
+            if scenario.targets[m].is_static() {
+                return Ok(Calibration::zero(
+                    rule,
+                    scenario.params.delta,
+                    horizon,
+                    layout.times.clone(),
+                ));
+            }
+            super::eval::score_table(
+                scenario,
+                predictor,
+                m,
+                size,
+                super::dataset::DEFAULT_DATA_SEED,
+                &layout.times,
+            )
+            .map(|t| t.calibration(rule, scenario.params.delta))
+        })
+        .collect()
 }

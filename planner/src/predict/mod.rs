@@ -13,6 +13,7 @@ pub mod trajectory;
 pub use adaptive::AdaptiveRegions;
 pub use conformal::{Calibration, CalibrationSpec, RegionRule, ScoreTable};
 pub use dataset::{DataSet, Layout, Split};
+pub use eval::calibrate_scene;
 pub use rnn::{RnnConfig, RnnKind, RnnPredictor, TrainOptions, TrainProgress};
 pub use trajectory::{Trajectory, TrajectoryModel, world_trajectories};
 

@@ -107,10 +107,14 @@ pub mod meta {
     pub const SEED: &str = "seed";
     /// The search seed (CP-MCTS).
     pub const SEARCH_SEED: &str = "search_seed";
-    /// The command-line arguments after the program name, as a JSON array of strings.
+    /// The command-line arguments after the program name, as a JSON array of strings (for
+    /// people; version-1 recordings, which have no [`CONFIG`], are replayed from it).
     pub const ARGV: &str = "argv";
-    /// The effective search options, as a JSON object (for people; replay uses `argv`).
+    /// The effective search options, as a JSON object (for people).
     pub const SEARCH: &str = "search";
+    /// The run's resolved options as versioned JSON (the CLI's `RunConfig`): what replay
+    /// rebuilds the run from.
+    pub const CONFIG: &str = "config";
     /// Robot names in index order, JSON array.
     pub const ROBOTS: &str = "robots";
     /// Target names in index order, JSON array.

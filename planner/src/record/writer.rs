@@ -555,15 +555,6 @@ impl<L: Link> RecordingLink<L> {
 }
 
 impl<L: Link, W: Write + Seek> RecordingLink<L, W> {
-    /// Wraps `inner` with an existing recorder.
-    pub fn with_recorder(inner: L, recorder: Recorder<W>) -> Self {
-        RecordingLink {
-            inner,
-            recorder,
-            error: None,
-        }
-    }
-
     /// The wrapped link.
     pub fn inner(&self) -> &L {
         &self.inner

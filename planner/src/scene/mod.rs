@@ -323,7 +323,7 @@ pub struct ObservationEvent {
 
 /// Planner and simulation parameters (paper defaults; every one can be set in the scene file
 /// and overridden on the command line).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct Params {
     /// Time step Δt of prediction and simulation, seconds.
     pub dt: f64,
@@ -406,6 +406,11 @@ impl Scenario {
             })
     }
 
+    /// The prediction horizon H in steps of dt (at least one).
+    pub fn horizon_steps(&self) -> usize {
+        ((self.params.horizon / self.params.dt).round() as usize).max(1)
+    }
+
     /// Looks up a robot by name.
     pub fn robot_index(&self, name: &str) -> Option<usize> {
         self.robots.iter().position(|r| r.name == name)
@@ -414,11 +419,6 @@ impl Scenario {
     /// Looks up a target by name.
     pub fn target_index(&self, name: &str) -> Option<usize> {
         self.targets.iter().position(|t| t.name == name)
-    }
-
-    /// Looks up a collaboration by name.
-    pub fn collaboration_index(&self, name: &str) -> Option<usize> {
-        self.collaborations.iter().position(|c| c.name == name)
     }
 
     /// The type of robot `robot`.
@@ -451,19 +451,6 @@ impl Scenario {
             })
             .collect();
         out.sort();
-        out
-    }
-
-    /// Observation propositions used by reactive rules and events (e.g. `poacher`).
-    pub fn observation_propositions(&self) -> Vec<String> {
-        let mut out: Vec<String> = self
-            .rules
-            .iter()
-            .flat_map(|r| r.when.iter().cloned())
-            .chain(self.events.iter().flat_map(|e| e.observe.iter().cloned()))
-            .collect();
-        out.sort();
-        out.dedup();
         out
     }
 }

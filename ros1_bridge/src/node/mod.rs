@@ -642,17 +642,6 @@ impl Ros1Node {
         })
     }
 
-    /// Sets a parameter (used by tests and for publishing the node's effective settings).
-    pub fn set_param(&self, key: &str, value: Value) -> Result<(), NodeError> {
-        let key = self.resolve(key)?;
-        self.inner
-            .master_call(
-                "setParam",
-                vec![self.inner.cfg.name.clone().into(), key.into(), value],
-            )
-            .map(|_| ())
-    }
-
     /// Unregisters everything from the master and closes every connection.
     pub fn shutdown(&self) {
         if self.inner.shutdown.swap(true, Ordering::Relaxed) {

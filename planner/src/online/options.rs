@@ -1,0 +1,162 @@
+//! Options of an online run and the vocabulary of its replanning decisions.
+
+use std::time::Duration;
+
+use crate::mcts::MctsParams;
+use crate::predict::RegionRule;
+use crate::scene::Scenario;
+
+/// Why a replanning happened.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReplanReason {
+    /// The initial plan at t = 0.
+    Initial,
+    /// New tasks were released.
+    NewTask,
+    /// A robot failed.
+    RobotFailure,
+    /// η*_t exceeded (1+γ)η*.
+    Degradation,
+    /// Periodic replanning (the P10 baseline).
+    Periodic,
+    /// A robot or target was observed for the first time (or again after a jump), so work
+    /// that waited for it can be planned.
+    Observed,
+    /// Planning succeeded again after a failure held the robots.
+    Recovery,
+}
+
+/// When the loop replans, besides its first plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReplanProtocol {
+    /// Alg. 2: on environmental changes (new tasks, robot failures, first sightings) and when
+    /// the current plan's metric degrades, η*_t > (1 + γ)·η*.
+    #[default]
+    Full,
+    /// Only on environmental changes: how the paper's static baselines "simply replan when
+    /// environmental changes occur" (the default for NTP, MILP and BnB in comparisons).
+    EventOnly,
+}
+
+impl ReplanProtocol {
+    /// The name used on the command line and in results.
+    pub fn name(self) -> &'static str {
+        match self {
+            ReplanProtocol::Full => "full",
+            ReplanProtocol::EventOnly => "event-only",
+        }
+    }
+
+    /// Parses [`ReplanProtocol::name`].
+    pub fn parse(name: &str) -> Option<ReplanProtocol> {
+        [ReplanProtocol::Full, ReplanProtocol::EventOnly]
+            .into_iter()
+            .find(|p| p.name() == name)
+    }
+}
+
+/// What the loop does when planning fails (an infeasible moment, a backend error).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlanningFailure {
+    /// End the run with the error (simulated runs and experiments: a scene that cannot be
+    /// planned is worth a clear error).
+    #[default]
+    Stop,
+    /// Hold the robots that are not performing a subtask, report [`RunEvent::Holding`] and
+    /// retry every step; resume when planning succeeds (live bridges).
+    Hold,
+}
+
+/// One replanning event.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ReplanEvent {
+    /// Mission time, s.
+    pub time: f64,
+    /// Why.
+    pub reason: ReplanReason,
+    /// Whether the new plan was adopted.
+    pub adopted: bool,
+    /// Tree nodes explored.
+    pub nodes: usize,
+    /// η of the new plan.
+    pub eta_new: f64,
+    /// Mean sampled average makespan of the new plan, s.
+    pub mean_new: f64,
+    /// η*_t of the current plan before replanning (∞ when there was none).
+    pub eta_current: f64,
+    /// Mean sampled average makespan of the current plan before replanning (∞ when none).
+    pub mean_current: f64,
+    /// Pending subtasks at that time.
+    pub pending: usize,
+    /// Search wall time, s.
+    pub search_s: f64,
+}
+
+/// Options of an online run, fully resolved (recordings store them so that a replay rebuilds
+/// the run without the command line that made it).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunOptions {
+    /// Search parameters (budget, iterations, Q, seed…).
+    pub mcts: MctsParams,
+    /// Stop after this mission time, s.
+    pub max_time: f64,
+    /// Region rule for conformal radii.
+    pub region_rule: RegionRule,
+    /// Calibration trajectories per target.
+    pub calibration_size: usize,
+    /// Use CP regions in Eval (false: the NU baseline).
+    pub use_regions: bool,
+    /// Optimise the weighted makespan with task priorities.
+    pub weighted: bool,
+    /// Replan every this many seconds instead of event-triggered (P10 baseline), if set: new
+    /// tasks and robot failures are planned for at the next period, not when they happen.
+    pub periodic: Option<f64>,
+    /// The assignment search (CP-MCTS, or a baseline's).
+    pub search: crate::baselines::SearchMethod,
+    /// Adaptive conformal inference with this step γ (see [`crate::predict::adaptive`]): each
+    /// moving target's failure level follows its realised joint coverage during the run. None:
+    /// fixed regions at the scene's δ.
+    pub adaptive: Option<f64>,
+    /// What to do when planning fails.
+    pub on_planning_failure: PlanningFailure,
+    /// Keep stepping after the mission is done (waiting for tasks submitted at run time)
+    /// until `max_time`; otherwise the run ends when every task is done.
+    pub keep_running: bool,
+    /// Whether the degradation trigger runs (Alg. 2) or only events replan.
+    pub protocol: ReplanProtocol,
+    /// How robots reach moving targets in the sampled worlds of Eval (and in open-loop
+    /// executions of the experiments).
+    pub execution: gpu_rollouts::Execution,
+}
+
+impl RunOptions {
+    /// Paper defaults for `scenario`.
+    pub fn for_scenario(scenario: &Scenario) -> RunOptions {
+        let p = &scenario.params;
+        RunOptions {
+            mcts: MctsParams {
+                budget: Duration::from_secs_f64(p.budget),
+                max_iterations: None,
+                exploration: p.exploration,
+                zeta_filter: true,
+                extra_rollouts: 0,
+                seed: p.seed,
+            },
+            max_time: 1000.0,
+            region_rule: RegionRule::Normalized,
+            calibration_size: 1000,
+            use_regions: true,
+            weighted: false,
+            periodic: None,
+            search: crate::baselines::SearchMethod::CpMcts,
+            adaptive: None,
+            on_planning_failure: PlanningFailure::Stop,
+            keep_running: false,
+            protocol: ReplanProtocol::Full,
+            execution: gpu_rollouts::Execution::Rendezvous,
+        }
+    }
+}

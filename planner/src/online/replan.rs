@@ -1,0 +1,430 @@
+//! Planning inside the loop: forecasts and robot snapshots become a flat problem, the current
+//! plan is re-evaluated on it (η*_t), and a search replaces the plan when Alg. 2 says so.
+
+use super::{
+    Link, OnlineError, OnlinePlanner, ReplanEvent, ReplanProtocol, ReplanReason, RunEvent,
+    recent_top_speed,
+};
+use crate::batch::{self, BuildOptions, PlanningProblem, RobotSnapshot};
+use crate::mcts::SearchResult;
+use crate::mission::SubtaskStatus;
+use crate::predict::Forecast;
+use gpu_rollouts::{Assignment, PlanRequest};
+
+impl OnlinePlanner<'_> {
+    /// Forecasts of every target at step `k` from the histories.
+    pub(super) fn forecasts(&self, k: usize) -> Vec<Forecast> {
+        let horizon = self.scenario.horizon_steps();
+        let dt = self.scenario.params.dt;
+        (0..self.scenario.targets.len())
+            .map(|m| {
+                let hist = &self.histories[m];
+                let origin = hist
+                    .last()
+                    .copied()
+                    .unwrap_or_else(|| self.scenario.targets[m].motion.start());
+                let path = self
+                    .predictor
+                    .predict(m, hist, horizon)
+                    .unwrap_or_else(|_| vec![origin; horizon]);
+                let radius = if self.scenario.targets[m].is_static() {
+                    vec![0.0; horizon]
+                } else if let Some(aci) = self.coverage.adaptive(m) {
+                    aci.planning_radii_at(k)
+                } else {
+                    self.calibration[m].radii_at(k).to_vec()
+                };
+                // v*: the fastest speed seen so far, and never below the slowest speed the
+                // scene's motion model allows (the velocity known at t = 0, V_0 in the paper).
+                let prior = self.scenario.targets[m]
+                    .motion
+                    .speed_bounds()
+                    .map_or(0.0, |b| b.0);
+                Forecast {
+                    origin,
+                    path,
+                    radius,
+                    max_speed: recent_top_speed(hist, dt).max(prior),
+                }
+            })
+            .collect()
+    }
+
+    pub(super) fn snapshots(&self, t: f64, forecasts: &[Forecast]) -> Vec<RobotSnapshot> {
+        let dt = self.scenario.params.dt;
+        let mut snaps: Vec<RobotSnapshot> = (0..self.scenario.robots.len())
+            .map(|n| RobotSnapshot {
+                alive: self.alive[n] && self.robot_seen[n],
+                free_at: t,
+                free_position: self.robot_pos[n],
+            })
+            .collect();
+        for s in &self.mission.subtasks {
+            if let SubtaskStatus::InProgress { start, robots, .. } = &s.status {
+                let end = start + self.scenario.collaborations[s.collaboration].duration;
+                let h = ((end - t) / dt).round().max(1.0) as usize;
+                let f = &forecasts[s.target];
+                let pos = f
+                    .path
+                    .get(h - 1)
+                    .or(f.path.last())
+                    .copied()
+                    .unwrap_or(f.origin);
+                for &n in robots {
+                    snaps[n].free_at = end;
+                    snaps[n].free_position = pos;
+                }
+            }
+        }
+        snaps
+    }
+
+    /// Whether target `m` is a moving target not observed yet (its subtasks wait).
+    pub(super) fn unseen(&self, m: usize) -> bool {
+        !self.scenario.targets[m].is_static() && self.histories[m].is_empty()
+    }
+
+    /// The pending subtasks that can be planned now: not those on a target not observed yet,
+    /// nor those after them in the precedence order.
+    pub(super) fn plannable(&self) -> Vec<usize> {
+        let pending = self.mission.pending();
+        let mut waiting: std::collections::BTreeSet<usize> = pending
+            .iter()
+            .copied()
+            .filter(|&id| self.unseen(self.mission.subtasks[id].target))
+            .collect();
+        loop {
+            let before = waiting.len();
+            for &id in &pending {
+                if !waiting.contains(&id)
+                    && self.mission.predecessors(id).any(|p| waiting.contains(&p))
+                {
+                    waiting.insert(id);
+                }
+            }
+            if waiting.len() == before {
+                break;
+            }
+        }
+        pending
+            .into_iter()
+            .filter(|id| !waiting.contains(id))
+            .collect()
+    }
+
+    /// Reports, once per target, that pending subtasks wait for its first observation.
+    pub(super) fn report_awaited(&mut self, t: f64, link: &mut dyn Link) {
+        for m in 0..self.scenario.targets.len() {
+            if self.awaited[m] || !self.unseen(m) {
+                continue;
+            }
+            let subtasks = self
+                .mission
+                .pending()
+                .into_iter()
+                .filter(|&id| self.mission.subtasks[id].target == m)
+                .count();
+            if subtasks > 0 {
+                self.awaited[m] = true;
+                link.report(&RunEvent::TargetAwaited {
+                    time: t,
+                    target: m,
+                    subtasks,
+                });
+            }
+        }
+    }
+
+    /// Builds the problem at `t` on fresh sample offsets (a new plan will be searched).
+    pub(super) fn build(
+        &mut self,
+        t: f64,
+        forecasts: &[Forecast],
+    ) -> Result<PlanningProblem, OnlineError> {
+        self.search_counter += 1;
+        let seed = self.opts.mcts.seed ^ self.search_counter.wrapping_mul(0x9E37_79B9);
+        self.build_with_seed(t, forecasts, seed)
+    }
+
+    /// Builds the problem at `t` on the current plan's sample offsets when it has a plan
+    /// (common random numbers), else on fresh ones.
+    pub(super) fn build_for_current(
+        &mut self,
+        t: f64,
+        forecasts: &[Forecast],
+    ) -> Result<PlanningProblem, OnlineError> {
+        match self.plan_seed {
+            Some(seed) if !self.plan.is_empty() => self.build_with_seed(t, forecasts, seed),
+            _ => self.build(t, forecasts),
+        }
+    }
+
+    pub(super) fn build_with_seed(
+        &mut self,
+        t: f64,
+        forecasts: &[Forecast],
+        seed: u64,
+    ) -> Result<PlanningProblem, OnlineError> {
+        let snaps = self.snapshots(t, forecasts);
+        let opts = BuildOptions {
+            t0: t,
+            seed,
+            use_regions: self.opts.use_regions,
+            weighted: self.opts.weighted,
+            execution: self.opts.execution,
+        };
+        batch::build_for(
+            self.scenario,
+            &self.mission,
+            self.plannable(),
+            &snaps,
+            forecasts,
+            &self.map,
+            &opts,
+        )
+        .map_err(OnlineError::from)
+    }
+
+    /// The current plan as assignments of `pp`, if every step is still feasible.
+    pub(super) fn current_assignments(&self, pp: &PlanningProblem) -> Option<Vec<Assignment>> {
+        let mut out = Vec::new();
+        for (id, group) in &self.plan {
+            let Some(j) = pp.subtask_ids.iter().position(|x| x == id) else {
+                continue; // started or done since
+            };
+            let s = &pp.problem.subtasks[j];
+            let mask = group.iter().fold(0u64, |m, (n, _)| m | (1 << n));
+            let g = (s.group_start..s.group_start + s.group_count)
+                .find(|&g| pp.problem.groups[g as usize] == mask)?;
+            out.push(Assignment {
+                subtask: j as u16,
+                group: g,
+            });
+        }
+        (out.len() == pp.subtask_ids.len()).then_some(out)
+    }
+
+    /// The current plan's (η*_t, mean) on `pp`, over every subtask not done
+    /// ([`OnlinePlanner::whole_plan_value`]).
+    pub(super) fn evaluate(
+        &self,
+        pp: &PlanningProblem,
+        assigned: Vec<Assignment>,
+    ) -> Result<(f64, f64), OnlineError> {
+        let out = self
+            .backend
+            .run(&pp.problem, &[PlanRequest { assigned, seed: 0 }])?;
+        Ok((
+            self.whole_plan_value(pp, out[0].cvar as f64),
+            self.whole_plan_value(pp, out[0].mean as f64),
+        ))
+    }
+
+    /// Weight of a mission subtask in the objective (its task's priority when the run
+    /// optimises the weighted makespan).
+    pub(super) fn weight_of(&self, id: usize) -> f64 {
+        if self.opts.weighted {
+            self.mission.tasks[self.mission.subtasks[id].task].priority
+        } else {
+            1.0
+        }
+    }
+
+    /// The subtasks in progress at `t` as fixed terms of the average makespan:
+    /// (Σ w·(end − t)⁺, Σ w).
+    pub(super) fn in_progress_terms(&self, t: f64) -> (f64, f64) {
+        let (mut sum, mut weight) = (0.0, 0.0);
+        for (id, s) in self.mission.subtasks.iter().enumerate() {
+            if let SubtaskStatus::InProgress { start, .. } = &s.status {
+                if self.mission.tasks[s.task].cancelled {
+                    continue;
+                }
+                let end = start + self.scenario.collaborations[s.collaboration].duration;
+                let w = self.weight_of(id);
+                sum += w * (end - t).max(0.0);
+                weight += w;
+            }
+        }
+        (sum, weight)
+    }
+
+    /// Turns a value of `pp`'s objective (the weighted average over its pending subtasks of
+    /// `end − t`) into the same average over every subtask not done, those in progress
+    /// entering as fixed remaining terms. The map is affine and increasing, so it carries
+    /// CVaR and mean over exactly, and η* (which eq. (8) rescales over the subtasks not done)
+    /// and η*_t always average over the same set: a subtask that starts moves from the
+    /// pending terms to the fixed ones without changing the value.
+    pub(super) fn whole_plan_value(&self, pp: &PlanningProblem, pending_value: f64) -> f64 {
+        let pending: f64 = pp.problem.subtasks.iter().map(|s| s.weight as f64).sum();
+        let (fixed, fixed_weight) = self.in_progress_terms(pp.problem.t0 as f64);
+        if pending + fixed_weight <= 0.0 {
+            return pending_value;
+        }
+        (pending * pending_value + fixed) / (pending + fixed_weight)
+    }
+
+    pub(super) fn adopt(&mut self, pp: &PlanningProblem, result: &SearchResult) {
+        self.plan_seed = Some(pp.seed);
+        self.plan = result
+            .best
+            .iter()
+            .map(|a| {
+                (
+                    pp.subtask_ids[a.subtask as usize],
+                    pp.groups[a.group as usize].clone(),
+                )
+            })
+            .collect();
+        self.eta_star = self.whole_plan_value(pp, result.eta as f64);
+    }
+
+    pub(super) fn replan(
+        &mut self,
+        t: f64,
+        k: usize,
+        reason: ReplanReason,
+        force: bool,
+        link: &mut dyn Link,
+    ) -> Result<(), OnlineError> {
+        if self.plannable().is_empty() {
+            self.plan.clear();
+            return Ok(());
+        }
+        let forecasts = self.forecasts(k);
+        let pp = self.build(t, &forecasts)?;
+        let current = self.current_assignments(&pp);
+        let scored_current = match &current {
+            Some(a) => self.evaluate(&pp, a.clone())?,
+            None => (f64::INFINITY, f64::INFINITY),
+        };
+        self.search_and_adopt(
+            t,
+            reason,
+            force || current.is_none(),
+            &pp,
+            &forecasts,
+            scored_current,
+            link,
+        )
+    }
+
+    /// Searches on `pp` and adopts the result when `force`d or better than the current plan's
+    /// η*_t on the same problem (`current` = its (η*_t, mean), ∞ when there is none).
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn search_and_adopt(
+        &mut self,
+        t: f64,
+        reason: ReplanReason,
+        force: bool,
+        pp: &PlanningProblem,
+        forecasts: &[Forecast],
+        current: (f64, f64),
+        link: &mut dyn Link,
+    ) -> Result<(), OnlineError> {
+        let (eta_current, mean_current) = current;
+        link.report(&RunEvent::Forecasts { time: t, forecasts });
+        let mut params = self.opts.mcts.clone();
+        params.seed ^= self.search_counter;
+        let started = std::time::Instant::now();
+        let result = crate::baselines::search(
+            self.opts.search,
+            &pp.problem,
+            &pp.vstar,
+            self.backend,
+            &params,
+        )?;
+        let eta_new = self.whole_plan_value(pp, result.eta as f64);
+        let adopted = force || eta_new < eta_current;
+        if adopted {
+            self.adopt(pp, &result);
+        }
+        // Rejected: the current plan and its η* stay (Alg. 2); η* keeps decreasing with time.
+        self.replans.push(ReplanEvent {
+            time: t,
+            reason,
+            adopted,
+            nodes: result.nodes,
+            eta_new,
+            mean_new: self.whole_plan_value(pp, result.mean as f64),
+            eta_current,
+            mean_current,
+            pending: pp.subtask_ids.len(),
+            search_s: started.elapsed().as_secs_f64(),
+        });
+        if let Some(event) = self.replans.last() {
+            link.report(&RunEvent::Replanned {
+                event,
+                plan: &self.plan,
+            });
+        }
+        Ok(())
+    }
+
+    pub(super) fn maybe_replan(
+        &mut self,
+        t: f64,
+        k: usize,
+        link: &mut dyn Link,
+    ) -> Result<(), OnlineError> {
+        if self.plannable().is_empty() {
+            return Ok(());
+        }
+        if let Some(period) = self.opts.periodic {
+            if t - self.last_periodic >= period - 1e-9 {
+                self.last_periodic = t;
+                return self.replan(t, k, ReplanReason::Periodic, false, link);
+            }
+            return Ok(());
+        }
+        let forecasts = self.forecasts(k);
+        let pp = self.build_for_current(t, &forecasts)?;
+        let Some(current) = self.current_assignments(&pp) else {
+            return self.search_and_adopt(
+                t,
+                ReplanReason::RobotFailure,
+                true,
+                &pp,
+                &forecasts,
+                (f64::INFINITY, f64::INFINITY),
+                link,
+            );
+        };
+        if self.opts.protocol == ReplanProtocol::EventOnly {
+            return Ok(());
+        }
+        let scored = self.evaluate(&pp, current)?;
+        if scored.0 > (1.0 + self.scenario.params.gamma) * self.eta_star {
+            // Search on the problem just evaluated: same forecasts, same samples as η*_t.
+            self.search_and_adopt(
+                t,
+                ReplanReason::Degradation,
+                false,
+                &pp,
+                &forecasts,
+                scored,
+                link,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// η* −= dt each step; on completions, eq. (8) with Ω_ι already including Ω_c:
+    /// η ← η·r/(r − c), r the (weight of the) subtasks counted before. The subtasks counted
+    /// are those η*_t averages over: in progress, or pending and plannable.
+    pub(super) fn update_eta(&mut self, completed: &[usize], dt: f64, k: usize) {
+        if k == 0 || !self.eta_star.is_finite() {
+            return;
+        }
+        self.eta_star = (self.eta_star - dt).max(0.0);
+        if completed.is_empty() {
+            return;
+        }
+        let in_progress = self.in_progress_terms(k as f64 * dt).1;
+        let plannable: f64 = self.plannable().iter().map(|&id| self.weight_of(id)).sum();
+        let after = in_progress + plannable;
+        let done: f64 = completed.iter().map(|&id| self.weight_of(id)).sum();
+        if after > 0.0 {
+            self.eta_star *= (after + done) / after;
+        }
+    }
+}

@@ -1,0 +1,102 @@
+//! What every command that plans shares once its options are resolved: building the planner
+//! with its predictor, the metadata recorded with a run, the recorded loop with its progress
+//! bar, Ctrl-C, and the outputs (plots, summary, report) a run leaves behind.
+
+pub mod interrupt;
+pub mod outputs;
+pub mod recorded_loop;
+
+use std::collections::BTreeMap;
+
+use anyhow::{Result, anyhow};
+use gpu_rollouts::Backend;
+use planner::online::{OnlinePlanner, RunOptions};
+use planner::plan::InitialPlan;
+use planner::predict::shipped::{PredictorChoice, select};
+use planner::record::meta;
+use planner::scene::Scenario;
+
+use crate::options::recorded::RunConfig;
+
+/// Parses a `--predictor` name.
+pub fn predictor_choice(name: &str) -> Result<PredictorChoice> {
+    name.parse().map_err(|e: String| anyhow!(e))
+}
+
+/// Says which predictor a successful `plan`/`run` used: on stdout after the text output, on
+/// stderr with `--json` (stdout is the JSON document then).
+pub fn say(note: &str, json: bool) {
+    if json {
+        eprintln!("{note}");
+    } else {
+        println!("{note}");
+    }
+}
+
+/// The online planner with the chosen predictor (default: the shipped LSTM when the scene has
+/// one, else constant velocity) and a line saying which predictor it uses (for [`say`]).
+pub fn online_planner<'a>(
+    scenario: &'a Scenario,
+    backend: &'a dyn Backend,
+    opts: RunOptions,
+    predictor: Option<&str>,
+) -> Result<(OnlinePlanner<'a>, String)> {
+    let choice = predictor.map(predictor_choice).transpose()?;
+    let sel = select(scenario, choice, None)?;
+    let note = sel.description.clone();
+    let planner = OnlinePlanner::with_selected(scenario, backend, sel, opts)?;
+    Ok((planner, note))
+}
+
+/// The t = 0 plan of `umbrella plan` with the chosen predictor, and a line saying which.
+pub fn initial_plan(
+    scenario: &Scenario,
+    backend: &dyn Backend,
+    opts: &RunOptions,
+    predictor: Option<&str>,
+) -> Result<(InitialPlan, String)> {
+    let (mut planner, note) = online_planner(scenario, backend, opts.clone(), predictor)?;
+    Ok((planner.initial_plan()?, note))
+}
+
+/// The arguments this process was started with (after the program name), as recorded for
+/// people; `umbrella` alone is `umbrella run` with the defaults.
+pub fn argv() -> Vec<String> {
+    let mut argv: Vec<String> = std::env::args().skip(1).collect();
+    if argv.is_empty() {
+        argv.push("run".into());
+    }
+    argv
+}
+
+/// The `umbrella.run` metadata of a run: the scene's text, seeds, the arguments (for people),
+/// the effective search options (for people) and the resolved configuration (for replay).
+pub fn run_metadata(
+    scene_toml: &str,
+    argv: &[String],
+    scenario: &Scenario,
+    config: &RunConfig,
+) -> Result<BTreeMap<String, String>> {
+    let opts = &config.options;
+    let search = serde_json::json!({
+        "params": scenario.params,
+        "max_iterations": opts.mcts.max_iterations,
+        "budget_s": opts.mcts.budget.as_secs_f64(),
+        "zeta_filter": opts.mcts.zeta_filter,
+        "weighted": opts.weighted,
+        "adaptive_cp": opts.adaptive,
+        "max_time": opts.max_time,
+        "region_rule": format!("{:?}", opts.region_rule),
+        "protocol": opts.protocol.name(),
+        "execution": opts.execution.name(),
+    });
+    Ok(BTreeMap::from([
+        (meta::SCENE.to_string(), scenario.name.clone()),
+        (meta::SCENE_TOML.to_string(), scene_toml.to_string()),
+        (meta::SEED.to_string(), scenario.params.seed.to_string()),
+        (meta::SEARCH_SEED.to_string(), opts.mcts.seed.to_string()),
+        (meta::ARGV.to_string(), serde_json::to_string(argv)?),
+        (meta::SEARCH.to_string(), search.to_string()),
+        (meta::CONFIG.to_string(), config.to_json()),
+    ]))
+}
