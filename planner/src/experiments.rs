@@ -182,6 +182,28 @@ pub fn available_methods(methods: &[Method]) -> (Vec<Method>, Vec<SkippedMethod>
     (run, skipped)
 }
 
+/// Why an experiment could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// A method's predictor could not be chosen or loaded (e.g. no GRU weights for Ours-G).
+    #[error("{method}: {source}")]
+    Predictor {
+        /// The method's name.
+        method: &'static str,
+        /// Why.
+        source: crate::predict::PredictError,
+    },
+    /// Building a planner or running it failed.
+    #[error(transparent)]
+    Online(#[from] crate::online::OnlineError),
+    /// A scaled scene needs a robot of every type to copy.
+    #[error("no robot of type {0} to copy")]
+    NoRobotOfType(String),
+    /// A scaled scene needs moving targets to copy.
+    #[error("the base scene needs moving targets")]
+    NoMovingTargets,
+}
+
 /// How a method predicts: a shipped predictor (with its stored calibration) or a plain one.
 pub enum PredictorSetup {
     /// A shipped/selected predictor.
@@ -196,7 +218,7 @@ pub fn configure(
     scenario: &Scenario,
     compare: &CompareOptions,
     truth: &[Vec<Point2<f64>>],
-) -> Result<(RunOptions, PredictorSetup), String> {
+) -> Result<(RunOptions, PredictorSetup), ExperimentError> {
     use crate::predict::shipped::select;
     let mut opts = compare.run.clone();
     opts.protocol = compare.protocol.for_method(method);
@@ -214,12 +236,19 @@ pub fn configure(
                 Some(PredictorChoice::Rnn(crate::predict::rnn::RnnKind::Gru)),
                 None,
             )
-            .map_err(|e| format!("Ours-G: {e}"))?,
+            .map_err(|source| ExperimentError::Predictor {
+                method: Method::OursG.name(),
+                source,
+            })?,
         ),
-        Method::Ours | Method::Nu | Method::OursP10 => PredictorSetup::Selected(
-            select(scenario, compare.predictor, None)
-                .map_err(|e| format!("{}: {e}", method.name()))?,
-        ),
+        Method::Ours | Method::Nu | Method::OursP10 => {
+            PredictorSetup::Selected(select(scenario, compare.predictor, None).map_err(
+                |source| ExperimentError::Predictor {
+                    method: method.name(),
+                    source,
+                },
+            )?)
+        }
     };
     Ok((opts, setup))
 }
@@ -230,12 +259,12 @@ pub fn planner<'a>(
     backend: &'a dyn Backend,
     setup: PredictorSetup,
     opts: RunOptions,
-) -> Result<OnlinePlanner<'a>, String> {
+) -> Result<OnlinePlanner<'a>, ExperimentError> {
     match setup {
         PredictorSetup::Selected(s) => OnlinePlanner::with_selected(scenario, backend, s, opts),
         PredictorSetup::Plain(p) => OnlinePlanner::with_predictor(scenario, backend, p, opts),
     }
-    .map_err(|e| e.to_string())
+    .map_err(ExperimentError::from)
 }
 
 /// The average makespan of executing `assignment` open-loop in the world `truth`.
@@ -301,14 +330,12 @@ pub fn t0_outcome(
     truths: &[Vec<Vec<Point2<f64>>>],
     stop: &std::sync::atomic::AtomicBool,
     tick: &(dyn Fn() + Sync),
-) -> Result<T0Outcome, String> {
+) -> Result<T0Outcome, ExperimentError> {
     use std::sync::atomic::Ordering;
     let planning_world = crate::predict::world_trajectories(scenario, opts.seed, steps);
     let (run_opts, setup) = configure(method, scenario, opts, &planning_world)?;
     let mut link = SimWorld::new(scenario, opts.seed, steps, Vec::new());
-    let (pp, result) = planner(scenario, backend, setup, run_opts)?
-        .initial_search(&mut link)
-        .map_err(|e| e.to_string())?;
+    let (pp, result) = planner(scenario, backend, setup, run_opts)?.initial_search(&mut link)?;
     let values = truths
         .par_iter()
         .map(|truth| {
@@ -357,7 +384,7 @@ pub fn compare(
     opts: &CompareOptions,
     stop: &std::sync::atomic::AtomicBool,
     tick: &(dyn Fn() + Sync),
-) -> Result<Vec<MethodStats>, String> {
+) -> Result<Vec<MethodStats>, ExperimentError> {
     use std::sync::atomic::Ordering;
     let steps = world_steps(scenario, &opts.run);
     let truths: Vec<Vec<Vec<Point2<f64>>>> = (0..opts.samples)
@@ -401,7 +428,7 @@ pub fn compare(
                     tick();
                     out.map(Some)
                 })
-                .collect::<Result<Vec<_>, String>>()?,
+                .collect::<Result<Vec<_>, ExperimentError>>()?,
         };
         let values: Vec<Option<f64>> = values.into_iter().flatten().collect();
         let done: Vec<f64> = values.iter().flatten().copied().collect();
@@ -428,12 +455,10 @@ fn online_sample(
     compare: &CompareOptions,
     seed: u64,
     steps: usize,
-) -> Result<Option<f64>, String> {
+) -> Result<Option<f64>, ExperimentError> {
     let mut world = SimWorld::new(scenario, seed, steps, Vec::new());
     let (opts, setup) = configure(method, scenario, compare, world.truth())?;
-    let report = planner(scenario, backend, setup, opts)?
-        .run(&mut world, &mut |_| {})
-        .map_err(|e| e.to_string())?;
+    let report = planner(scenario, backend, setup, opts)?.run(&mut world, &mut |_| {})?;
     Ok(
         (report.subtasks_completed == report.subtasks_total && report.trace_accepted)
             .then_some(report.average_makespan),
@@ -471,7 +496,7 @@ pub fn scaled_scenario(
     tasks: usize,
     targets: usize,
     seed: u64,
-) -> Result<Scenario, String> {
+) -> Result<Scenario, ExperimentError> {
     let mut s = base.clone();
     s.name = format!("{}-x{per_type}-F{tasks}-M{targets}", base.name);
     s.rules.clear();
@@ -488,7 +513,7 @@ pub fn scaled_scenario(
         let anchor = anchors
             .first()
             .copied()
-            .ok_or_else(|| format!("no robot of type {} to copy", ty.name))?;
+            .ok_or_else(|| ExperimentError::NoRobotOfType(ty.name.clone()))?;
         for k in 0..per_type {
             let offset = nalgebra::Vector2::new((k % 4) as f64 * 12.0, (k / 4) as f64 * 12.0);
             let p = anchor + offset;
@@ -508,7 +533,7 @@ pub fn scaled_scenario(
         .cloned()
         .collect();
     if animals.is_empty() || targets == 0 {
-        return Err("the base scene needs moving targets".into());
+        return Err(ExperimentError::NoMovingTargets);
     }
     let mut new_targets = Vec::new();
     for k in 0..targets {
@@ -611,7 +636,7 @@ pub fn scale_point(
     tasks: usize,
     targets: usize,
     run: &RunOptions,
-) -> Result<ScaleRow, String> {
+) -> Result<ScaleRow, ExperimentError> {
     let scenario = scaled_scenario(base, per_type, tasks, targets, run.mcts.seed)?;
     let mut link = SimWorld::new(
         &scenario,
@@ -624,11 +649,8 @@ pub fn scale_point(
         backend,
         Box::new(crate::predict::ConstantVelocity::default()),
         run.clone(),
-    )
-    .map_err(|e| e.to_string())?;
-    let (pp, result) = planner
-        .initial_search(&mut link)
-        .map_err(|e| e.to_string())?;
+    )?;
+    let (pp, result) = planner.initial_search(&mut link)?;
     Ok(ScaleRow {
         per_type,
         tasks,
@@ -662,7 +684,7 @@ pub fn convergence(
     backend: &dyn Backend,
     run: &RunOptions,
     epsilons: &[f64],
-) -> Result<Vec<ConvergenceCurve>, String> {
+) -> Result<Vec<ConvergenceCurve>, ExperimentError> {
     let mut curves = Vec::new();
     for &zeta in &[true, false] {
         for &epsilon in epsilons {
@@ -676,11 +698,8 @@ pub fn convergence(
                 backend,
                 Box::new(crate::predict::ConstantVelocity::default()),
                 opts,
-            )
-            .map_err(|e| e.to_string())?;
-            let (_, result) = planner
-                .initial_search(&mut link)
-                .map_err(|e| e.to_string())?;
+            )?;
+            let (_, result) = planner.initial_search(&mut link)?;
             curves.push(ConvergenceCurve {
                 epsilon,
                 zeta,

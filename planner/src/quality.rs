@@ -90,6 +90,12 @@ pub enum QualityError {
     /// The options cannot run.
     #[error("quality benchmark: {0}")]
     Options(String),
+    /// A layout's run failed (skipped layouts record this as their reason).
+    #[error(transparent)]
+    Experiment(#[from] experiments::ExperimentError),
+    /// Stopped while a layout was running.
+    #[error("interrupted")]
+    Interrupted,
 }
 
 /// A point estimate with a 95 % bootstrap interval.
@@ -232,7 +238,7 @@ fn run_layout(
     opts: &QualityOptions,
     compare: &CompareOptions,
     stop: &AtomicBool,
-) -> Result<Vec<LayoutRun>, String> {
+) -> Result<Vec<LayoutRun>, QualityError> {
     let steps = experiments::world_steps(scenario, &compare.run);
     let truths: Vec<_> = (0..opts.worlds)
         .map(|i| experiments::sample_world(scenario, compare.seed, i, steps))
@@ -241,7 +247,7 @@ fn run_layout(
     let mut runs = Vec::new();
     for &method in &opts.methods {
         if stop.load(Ordering::Relaxed) {
-            return Err("interrupted".into());
+            return Err(QualityError::Interrupted);
         }
         if method == Method::Cs {
             // Clairvoyant: plans in each world knowing that world's future.
@@ -266,7 +272,9 @@ fn run_layout(
                     first = Some(layout_run(&out, robots, &compare.run));
                 }
             }
-            let mut run = first.ok_or("CS needs at least one world")?;
+            let mut run = first.ok_or_else(|| {
+                QualityError::Options("CS needs at least one world (--cs-worlds)".into())
+            })?;
             run.values = values;
             runs.push(run);
             continue;
@@ -359,7 +367,10 @@ pub fn run_cell(
                 complete = false;
                 break;
             }
-            Err(reason) => skipped.push(SkippedLayout { seed, reason }),
+            Err(reason) => skipped.push(SkippedLayout {
+                seed,
+                reason: reason.to_string(),
+            }),
         }
         tick();
     }
