@@ -191,7 +191,7 @@ fn lab_over_lcm_with_python_world_client_and_replay() {
     let task = |name: &str| tasks.iter().find(|t| t["name"] == name).unwrap().clone();
     // Scene tasks take ids 1-4 at t = 0 (s-s3 takes 7 at 80 s): the submissions are 5 and 6.
     for t in ["s-s1", "s-s2", "ti-a1", "ti-a2", "s-s3", "lcm-5"] {
-        assert_eq!(task(t)["state"], "done", "{t}: {summary:#}");
+        assert_eq!(task(t)["state"], "completed", "{t}: {summary:#}");
     }
     let bad = task("lcm-6");
     assert_eq!(bad["state"], "rejected");

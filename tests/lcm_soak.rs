@@ -172,7 +172,7 @@ fn hostile_lab_soak_over_lcm_for_ten_simulated_minutes() {
     assert_eq!(summary["trace_accepted"], true, "{summary:#}");
     assert_eq!(summary["subtasks_completed"], summary["subtasks_total"]);
     let tasks = summary["tasks"].as_array().unwrap();
-    let done = tasks.iter().filter(|t| t["state"] == "done").count();
+    let done = tasks.iter().filter(|t| t["state"] == "completed").count();
     let rejected: Vec<&Value> = tasks.iter().filter(|t| t["state"] == "rejected").collect();
     assert_eq!(done + rejected.len(), tasks.len(), "{tasks:#?}");
     assert_eq!(

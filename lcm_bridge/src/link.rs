@@ -31,22 +31,19 @@
 //!   publishes a frame, waits for the `planner_status_t` stamped with that frame's `utime` and
 //!   then moves runs the loop in lock-step, as fast as both sides go. For tests and replay.
 
-use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Point3, Vector3};
 pub use planner::bridge_common::Clock;
-use planner::bridge_common::{
-    DispatchSchedule, LoopRate, NOTICE_SUMMARY_PERIOD, NoticeLimiter, Step, StepKind, TrackedBody,
-    check_positive, follow_release, staleness_notices, trouble_notice,
-};
-use planner::mission::Mission;
+use planner::bridge_common::link_core::{BodyInfo, BridgeCore};
+pub use planner::bridge_common::tasks::{TaskEntry, TaskState};
+use planner::bridge_common::tasks::{TaskRequestError, Transition};
+use planner::bridge_common::{Step, StepKind, check_positive};
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::scene::Scenario;
-use planner::tracking::{MotionLimit, TrackUpdate, fresh_positions};
 
 use crate::channels;
-use crate::mapping::{BodyMap, Role};
+use crate::mapping::BodyMap;
 use crate::types::optitrack::OptitrackFrame;
 use crate::types::umbrella::{
     BodyPose, Dispatch, PlanStep, PlanSummary, PlannerStatus, RobotStatus, RunInfo, TaskRelease,
@@ -96,8 +93,8 @@ impl LinkConfig {
             ("stale_after", self.stale_after),
             ("dispatch_period", self.dispatch_period),
             ("status_period", self.status_period),
-        ])
-        .map_err(BridgeError::Config)
+        ])?;
+        Ok(())
     }
 }
 
@@ -116,6 +113,9 @@ pub enum BridgeError {
     /// A bad setting.
     #[error("{0}")]
     Config(String),
+    /// A setting that must be positive is not.
+    #[error(transparent)]
+    Setting(#[from] planner::bridge_common::SettingError),
     /// The planner failed.
     #[error("planner: {0}")]
     Planner(#[from] planner::online::OnlineError),
@@ -190,58 +190,15 @@ impl Bus for Lcm {
     }
 }
 
-/// A task's state in the task API.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TaskState {
-    /// Submitted, not yet seen by the planner.
-    Queued,
-    /// In the mission, nothing started.
-    Accepted,
-    /// Not accepted (bad formula, bad request).
-    Rejected,
-    /// A subtask has started.
-    Running,
-    /// Every subtask is done.
-    Done,
-    /// Cancelled, or unfinished when the run ended.
-    Failed,
-}
-
-impl TaskState {
-    fn code(self) -> i8 {
-        match self {
-            TaskState::Queued | TaskState::Accepted => TaskReply::STATUS_ACCEPTED,
-            TaskState::Rejected => TaskReply::STATUS_REJECTED,
-            TaskState::Running => TaskReply::STATUS_RUNNING,
-            TaskState::Done => TaskReply::STATUS_DONE,
-            TaskState::Failed => TaskReply::STATUS_FAILED,
-        }
+/// The `task_reply_t` status of a task in `state`.
+fn reply_status(state: TaskState) -> i8 {
+    match state {
+        TaskState::Submitted | TaskState::Pending => TaskReply::STATUS_ACCEPTED,
+        TaskState::Rejected => TaskReply::STATUS_REJECTED,
+        TaskState::Active => TaskReply::STATUS_RUNNING,
+        TaskState::Completed => TaskReply::STATUS_DONE,
+        TaskState::Cancelled | TaskState::Failed => TaskReply::STATUS_FAILED,
     }
-}
-
-/// A task known to the task API: every task of the mission (scene tasks, rules, submissions)
-/// and every rejected submission.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct TaskEntry {
-    /// Task id (the bus's handle).
-    pub id: i64,
-    /// Name in the mission (`lcm-<id>` for submissions).
-    pub name: String,
-    /// Formula text.
-    pub formula: String,
-    /// State.
-    pub state: TaskState,
-    /// Detail: the parse error of a rejected task, why a task failed.
-    pub message: String,
-    /// The submitting request, for tasks submitted over the bus.
-    pub request_id: Option<i64>,
-    /// Priority (`task_request_t.priority`; the scene's weight, rounded, for scene tasks).
-    pub priority: i32,
-    #[serde(skip)]
-    subtasks: Vec<usize>,
-    #[serde(skip)]
-    done: Vec<usize>,
 }
 
 /// Counters of an [`LcmLink`].
@@ -296,36 +253,18 @@ pub type Notifier = Box<dyn FnMut(&str) + Send>;
 
 /// The planner's link over an LCM [`Bus`]. See the module docs.
 pub struct LcmLink<B: Bus = Lcm> {
-    scenario: Scenario,
+    core: BridgeCore,
     map: BodyMap,
     cfg: LinkConfig,
     bus: B,
-    bodies: Vec<TrackedBody>,
     origin_utime: Option<i64>,
     origin_wall: Option<Instant>,
     latest_mocap: f64,
     lookahead: Option<Input>,
     ended: bool,
-    now: f64,
-    submissions: Vec<(String, String, f64)>,
-    cancellations: Vec<String>,
-    failures: Vec<usize>,
-    failed: Vec<bool>,
     replies: Vec<Reply>,
-    tasks: Vec<TaskEntry>,
-    next_id: i64,
-    shadow: Mission,
-    groups: HashMap<usize, Vec<usize>>,
-    plan_id: i64,
-    eta: f64,
-    out: Vec<DispatchSchedule>,
     last_status: f64,
-    loop_rate: LoopRate,
     stats: LinkStats,
-    notifier: Option<Notifier>,
-    limiter: NoticeLimiter,
-    /// Why planning fails and the robots are held, while it does.
-    holding: Option<String>,
     run_info: Option<RunInfo>,
     last_run_info: f64,
 }
@@ -369,10 +308,16 @@ impl<B: Bus> LcmLink<B> {
                 )));
             }
         }
-        let n = scenario.robots.len();
+        let bodies = map
+            .bodies
+            .iter()
+            .map(|b| BodyInfo {
+                role: b.role,
+                describe: format!("body {} ({})", b.describe(), b.label),
+            })
+            .collect();
         Ok(LcmLink {
-            bodies: vec![TrackedBody::default(); map.bodies.len()],
-            scenario: scenario.clone(),
+            core: BridgeCore::new(scenario, bodies, cfg.stale_after, "lcm"),
             map,
             cfg,
             bus,
@@ -381,25 +326,9 @@ impl<B: Bus> LcmLink<B> {
             latest_mocap: f64::NEG_INFINITY,
             lookahead: None,
             ended: false,
-            now: 0.0,
-            submissions: Vec::new(),
-            cancellations: Vec::new(),
-            failures: Vec::new(),
-            failed: vec![false; n],
             replies: Vec::new(),
-            tasks: Vec::new(),
-            next_id: 1,
-            shadow: Mission::default(),
-            groups: HashMap::new(),
-            plan_id: 0,
-            eta: f64::INFINITY,
-            out: vec![DispatchSchedule::default(); n],
             last_status: f64::NEG_INFINITY,
-            loop_rate: LoopRate::default(),
             stats: LinkStats::default(),
-            notifier: None,
-            limiter: NoticeLimiter::new(NOTICE_SUMMARY_PERIOD),
-            holding: None,
             run_info: None,
             last_run_info: f64::NEG_INFINITY,
         })
@@ -413,17 +342,22 @@ impl<B: Bus> LcmLink<B> {
 
     /// Sets where notices go (default: nowhere).
     pub fn set_notifier(&mut self, notifier: Notifier) {
-        self.notifier = Some(notifier);
+        self.core.set_notice_sink(notifier);
     }
 
     /// The tasks known to the task API.
-    pub fn tasks(&self) -> &[TaskEntry] {
-        &self.tasks
+    pub fn tasks(&self) -> Vec<TaskEntry> {
+        self.core.tasks().tasks().to_vec()
     }
 
     /// Counters.
-    pub fn stats(&self) -> &LinkStats {
-        &self.stats
+    pub fn stats(&self) -> LinkStats {
+        let (jumps, out_of_order) = self.core.track_counts();
+        LinkStats {
+            jumps,
+            out_of_order,
+            ..self.stats.clone()
+        }
     }
 
     /// The bus.
@@ -433,7 +367,7 @@ impl<B: Bus> LcmLink<B> {
 
     /// The scene.
     pub fn scenario(&self) -> &Scenario {
-        &self.scenario
+        self.core.scenario()
     }
 
     /// The body map.
@@ -443,54 +377,26 @@ impl<B: Bus> LcmLink<B> {
 
     /// The estimated scene-frame position and velocity of body `b` (map index), if seen.
     pub fn body_state(&self, b: usize) -> Option<(Point3<f64>, Vector3<f64>)> {
-        self.bodies.get(b)?.track.state()
+        self.core.body_state(b)
     }
 
     /// Ends the run: tasks not finished fail, and a last status goes out.
     pub fn finish(&mut self, report: &RunReport) -> Result<(), BridgeError> {
-        for i in 0..self.tasks.len() {
-            if matches!(
-                self.tasks[i].state,
-                TaskState::Queued | TaskState::Accepted | TaskState::Running
-            ) {
-                self.set_state(
-                    i,
-                    TaskState::Failed,
-                    format!(
-                        "unfinished when the run ended at t = {:.1} s",
-                        report.end_time
-                    ),
-                );
-            }
-        }
+        self.core.finish(report.end_time);
         self.flush_replies()?;
         self.publish_status()
     }
 
     fn notify(&mut self, msg: &str) {
-        if let Some(n) = &mut self.notifier {
-            n(msg);
-        }
+        self.core.notify(msg);
     }
 
-    /// A notice about input we do not control: shown once per reason and summary period,
-    /// counted otherwise.
-    fn notify_limited(&mut self, reason: &str, detail: &str) {
-        if let Some(line) = self.limiter.note(self.now, reason, detail) {
-            self.notify(&line);
-        }
-    }
-
-    /// Feeds what the bus dropped since the last step to the limiter, and shows the summary
-    /// of held-back notices once a period.
+    /// Feeds what the bus dropped since the last step to the core's limiter, and shows the
+    /// summary of held-back notices once a period.
     fn summarise_notices(&mut self) {
         let counts = self.bus.drop_counts();
         let detail = "see the transport statistics in the summary";
-        let mut lines = self.limiter.note_counters(self.now, &counts, detail);
-        lines.extend(self.limiter.summary(self.now));
-        for line in lines {
-            self.notify(&line);
-        }
+        self.core.summarise_notices(&counts, detail);
     }
 
     fn mission_time(&self, utime: i64) -> f64 {
@@ -502,7 +408,7 @@ impl<B: Bus> LcmLink<B> {
 
     fn stamp(&self) -> i64 {
         match self.cfg.clock {
-            Clock::Mocap => self.origin_utime.unwrap_or(0) + (self.now * 1e6).round() as i64,
+            Clock::Mocap => self.origin_utime.unwrap_or(0) + (self.core.now() * 1e6).round() as i64,
             Clock::Wall => now_utime(),
         }
     }
@@ -524,7 +430,7 @@ impl<B: Bus> LcmLink<B> {
             Err(e) => {
                 self.stats.decode_errors += 1;
                 let reason = format!("dropped undecodable messages on {}", m.channel);
-                self.notify_limited(&reason, &e.to_string());
+                self.core.notify_limited(&reason, &e.to_string());
                 None
             }
         }
@@ -595,142 +501,73 @@ impl<B: Bus> LcmLink<B> {
             }
             Input::Request(r) => self.request(r),
             Input::Status(s) => {
-                if s.state == RobotStatus::STATE_FAILURE {
-                    match self.scenario.robot_index(&s.robot) {
-                        Some(n) if !self.failed[n] => {
-                            self.failed[n] = true;
-                            self.failures.push(n);
-                        }
-                        Some(_) => {}
-                        None => {
-                            let robot = format!("`{}`", s.robot);
-                            self.notify_limited("robot_status_t for an unknown robot", &robot);
-                        }
-                    }
+                if s.state == RobotStatus::STATE_FAILURE && self.core.fail_robot(&s.robot).is_err()
+                {
+                    let robot = format!("`{}`", s.robot);
+                    self.core
+                        .notify_limited("robot_status_t for an unknown robot", &robot);
                 }
             }
         }
     }
 
-    /// Non-finite and out-of-order samples are dropped; a jump restarts the velocity.
     fn update_body(&mut self, b: usize, t: f64, mocap: Point3<f64>) {
-        let limit = MotionLimit::for_role(&self.scenario, self.map.bodies[b].role);
-        let update = self.bodies[b].track.update_limited(
-            t,
-            mocap,
-            &self.scenario.mocap_to_scene,
-            self.cfg.stale_after,
-            limit,
-        );
-        match update {
-            TrackUpdate::Jumped => {
-                self.stats.jumps += 1;
-                let label = self.map.bodies[b].label.clone();
-                self.notify_limited("pose jumps (velocity estimate restarted)", &label);
-            }
-            TrackUpdate::OutOfOrder => self.stats.out_of_order += 1,
-            TrackUpdate::Accepted | TrackUpdate::NonFinite => {}
-        }
-    }
-
-    fn fresh(&self, b: usize) -> bool {
-        self.bodies[b]
-            .track
-            .is_fresh(self.now, self.cfg.stale_after)
-    }
-
-    /// Body `b`'s position brought to the current step time with its velocity.
-    fn position_now(&self, b: usize) -> Option<Point3<f64>> {
-        self.bodies[b]
-            .track
-            .position_at(self.now, self.cfg.stale_after)
-    }
-
-    fn role_position(&self, role: Role) -> Option<Point3<f64>> {
-        self.map.of(role).and_then(|b| self.position_now(b))
+        self.core.update_body(b, t, mocap);
     }
 
     fn request(&mut self, r: TaskRequest) {
         self.stats.requests += 1;
-        let reply = |task_id: i64, status: i8, message: String| TaskReply {
-            utime: 0,
-            request_id: r.request_id,
-            task_id,
-            status,
-            message,
+        let reply = |task_id: i64, status: i8, message: String| {
+            Reply::Now(TaskReply {
+                utime: 0,
+                request_id: r.request_id,
+                task_id,
+                status,
+                message,
+            })
         };
         match r.op {
             TaskRequest::OP_SUBMIT => {
-                if r.formula.trim().is_empty() {
-                    self.replies.push(Reply::Now(reply(
-                        -1,
-                        TaskReply::STATUS_REJECTED,
-                        "empty formula".into(),
-                    )));
-                    return;
+                let submitted = self.core.tasks().submit(
+                    &r.formula,
+                    r.priority,
+                    Some(r.task_id),
+                    Some(r.request_id),
+                );
+                self.collect_transitions();
+                match submitted {
+                    Ok(_) => {}
+                    Err(TaskRequestError::Invalid { id, source }) => {
+                        let msg = source.to_string();
+                        self.replies
+                            .push(reply(id, TaskReply::STATUS_REJECTED, msg));
+                    }
+                    Err(e) => {
+                        self.replies
+                            .push(reply(-1, TaskReply::STATUS_REJECTED, e.to_string()));
+                    }
                 }
-                if r.task_id > 0 && self.tasks.iter().any(|t| t.id == r.task_id) {
-                    self.replies.push(Reply::Now(reply(
-                        -1,
-                        TaskReply::STATUS_REJECTED,
-                        format!("task id {} is already in use", r.task_id),
-                    )));
-                    return;
-                }
-                let id = if r.task_id > 0 {
-                    r.task_id
-                } else {
-                    self.next_id
-                };
-                self.next_id = self.next_id.max(id + 1);
-                let name = format!("lcm-{id}");
-                let weight = if r.priority > 0 {
-                    r.priority as f64
-                } else {
-                    1.0
-                };
-                self.submissions
-                    .push((name.clone(), r.formula.clone(), weight));
-                self.tasks.push(TaskEntry {
-                    id,
-                    name,
-                    formula: r.formula,
-                    state: TaskState::Queued,
-                    message: String::new(),
-                    request_id: Some(r.request_id),
-                    priority: r.priority,
-                    subtasks: Vec::new(),
-                    done: Vec::new(),
-                });
             }
             TaskRequest::OP_CANCEL => {
-                let Some(i) = self.tasks.iter().position(|t| t.id == r.task_id) else {
-                    self.replies.push(Reply::Now(reply(
-                        -1,
-                        TaskReply::STATUS_REJECTED,
-                        format!("no task with id {}", r.task_id),
-                    )));
-                    return;
-                };
-                let t = &self.tasks[i];
-                match t.state {
-                    TaskState::Queued | TaskState::Accepted | TaskState::Running => {
-                        self.cancellations.push(t.name.clone());
-                        let msg = format!("cancelled by request {}", r.request_id);
-                        self.set_state(i, TaskState::Failed, msg.clone());
-                        if self.tasks[i].request_id != Some(r.request_id) {
-                            self.replies.push(Reply::Now(reply(
-                                r.task_id,
-                                TaskReply::STATUS_FAILED,
-                                msg,
-                            )));
-                        }
-                    }
-                    s => {
-                        let msg =
-                            format!("not cancelled: the task is already {s:?}").to_lowercase();
+                let msg = format!("cancelled by request {}", r.request_id);
+                let cancelled = self.core.tasks().cancel(r.task_id, &msg);
+                let submitter = self.core.tasks().get(r.task_id).and_then(|t| t.request_id);
+                self.collect_transitions();
+                match cancelled {
+                    // The submitter hears it from the transition; another canceller here.
+                    Ok(()) if submitter != Some(r.request_id) => {
                         self.replies
-                            .push(Reply::Now(reply(r.task_id, s.code(), msg)));
+                            .push(reply(r.task_id, TaskReply::STATUS_FAILED, msg));
+                    }
+                    Ok(()) => {}
+                    Err(e @ TaskRequestError::NotOpen { state, .. }) => {
+                        let msg = format!("not cancelled: {e}");
+                        self.replies
+                            .push(reply(r.task_id, reply_status(state), msg));
+                    }
+                    Err(e) => {
+                        self.replies
+                            .push(reply(-1, TaskReply::STATUS_REJECTED, e.to_string()));
                     }
                 }
             }
@@ -738,30 +575,32 @@ impl<B: Bus> LcmLink<B> {
                 request_id: r.request_id,
                 task_id: r.task_id,
             }),
-            op => self.replies.push(Reply::Now(reply(
+            op => self.replies.push(reply(
                 -1,
                 TaskReply::STATUS_REJECTED,
                 format!("unknown op {op} (expected OP_SUBMIT, OP_CANCEL or OP_QUERY)"),
-            ))),
+            )),
         }
     }
 
-    /// Changes task `i`'s state; tasks submitted over the bus hear about it.
-    fn set_state(&mut self, i: usize, state: TaskState, message: String) {
-        let t = &mut self.tasks[i];
-        if t.state == state {
-            return;
-        }
-        t.state = state;
-        t.message = message;
-        if let Some(request_id) = t.request_id {
-            self.replies.push(Reply::Now(TaskReply {
-                utime: 0,
-                request_id,
-                task_id: t.id,
-                status: state.code(),
-                message: t.message.clone(),
-            }));
+    /// Turns the task table's changes into replies: a task submitted over the bus hears
+    /// every change of its state after it entered.
+    fn collect_transitions(&mut self) {
+        let transitions: Vec<Transition> = self.core.tasks().take_transitions();
+        let tasks = self.core.tasks();
+        for tr in transitions {
+            let Some(request_id) = tasks.tasks()[tr.task].request_id else {
+                continue;
+            };
+            if tr.from.is_some() {
+                self.replies.push(Reply::Now(TaskReply {
+                    utime: 0,
+                    request_id,
+                    task_id: tr.id,
+                    status: reply_status(tr.to),
+                    message: tr.message,
+                }));
+            }
         }
     }
 
@@ -773,17 +612,13 @@ impl<B: Bus> LcmLink<B> {
                 Reply::Query {
                     request_id,
                     task_id,
-                } => match self.tasks.iter().find(|t| t.id == task_id) {
+                } => match self.core.tasks().get(task_id) {
                     Some(t) => TaskReply {
                         utime: 0,
                         request_id,
                         task_id,
-                        status: t.state.code(),
-                        message: if t.message.is_empty() {
-                            format!("{:?}", t.state).to_lowercase()
-                        } else {
-                            t.message.clone()
-                        },
+                        status: reply_status(t.state),
+                        message: t.message.clone(),
                     },
                     None => TaskReply {
                         utime: 0,
@@ -800,14 +635,8 @@ impl<B: Bus> LcmLink<B> {
         Ok(())
     }
 
-    fn task_of_subtask(&self, subtask: usize) -> Option<usize> {
-        self.tasks
-            .iter()
-            .position(|t| t.subtasks.contains(&subtask))
-    }
-
     fn wait_mocap(&mut self, t: f64) -> Result<(), BridgeError> {
-        let tolerance = 0.5 * self.scenario.params.dt;
+        let tolerance = 0.5 * self.core.scenario().params.dt;
         let mut idle_since = Instant::now();
         loop {
             if self.latest_mocap >= t - tolerance - 1e-9 {
@@ -878,55 +707,13 @@ impl<B: Bus> LcmLink<B> {
         }
     }
 
-    fn observation(&mut self) -> Observation {
-        let map = &self.map;
-        let notices = staleness_notices(&mut self.bodies, self.now, self.cfg.stale_after, |b| {
-            let body = &map.bodies[b];
-            (
-                format!("body {} ({})", body.describe(), body.label),
-                matches!(body.role, Role::Robot(_)),
-            )
-        });
-        for n in notices {
-            self.notify(&n);
-        }
-        let (robots, targets) = fresh_positions(
-            &self.scenario,
-            |role| self.map.of(role).map(|b| &self.bodies[b].track),
-            self.now,
-            self.cfg.stale_after,
-        );
-        Observation {
-            robots,
-            targets,
-            events: Vec::new(),
-            failures: std::mem::take(&mut self.failures),
-            submissions: std::mem::take(&mut self.submissions),
-            cancellations: std::mem::take(&mut self.cancellations),
-        }
-    }
-
-    /// Robot `n`'s step for `command` (held while its body is stale).
-    fn step_for(&self, n: usize, command: &Command) -> Step {
-        let robot = &self.scenario.robots[n];
-        let here = self
-            .role_position(Role::Robot(n))
-            .unwrap_or_else(|| Point3::new(robot.initial.x, robot.initial.y, 0.0));
-        let held = self.map.of(Role::Robot(n)).is_some_and(|b| !self.fresh(b));
-        Step::for_command(command, held, here, |m| {
-            self.role_position(Role::Target(m)).unwrap_or_else(|| {
-                let p = self.scenario.targets[m].motion.start();
-                Point3::new(p.x, p.y, 0.0)
-            })
-        })
-    }
-
     fn dispatch_for(&self, n: usize, step: &Step, seq: i32) -> Dispatch {
-        let group = step.group_names(&self.scenario, &self.groups, n);
+        let group = self.core.group_names(step, n);
+        let scenario = self.core.scenario();
         Dispatch {
             utime: self.stamp(),
-            robot: self.scenario.robots[n].name.clone(),
-            plan_id: self.plan_id,
+            robot: scenario.robots[n].name.clone(),
+            plan_id: self.core.plan().0 as i64,
             seq,
             kind: match step.kind {
                 StepKind::Hold => Dispatch::KIND_HOLD,
@@ -937,7 +724,7 @@ impl<B: Bus> LcmLink<B> {
             },
             target: step
                 .target
-                .map(|m| self.scenario.targets[m].name.clone())
+                .map(|m| scenario.targets[m].name.clone())
                 .unwrap_or_default(),
             action: step.action.clone(),
             goal: [step.goal.x, step.goal.y, step.goal.z],
@@ -949,44 +736,51 @@ impl<B: Bus> LcmLink<B> {
 
     fn publish_status(&mut self) -> Result<(), BridgeError> {
         let body_names: Vec<String> = self.map.bodies.iter().map(|b| b.label.clone()).collect();
-        let staleness_s: Vec<f64> = self
-            .bodies
-            .iter()
-            .map(|s| s.track.age(self.now).map_or(-1.0, |age| age.max(0.0)))
+        let now = self.core.now();
+        let bodies = 0..self.core.body_count();
+        let staleness_s: Vec<f64> = bodies
+            .clone()
+            .map(|b| {
+                let age = self.core.body(b).track.age(now);
+                age.map_or(-1.0, |age| age.max(0.0))
+            })
             .collect();
-        let stale = (0..self.bodies.len()).map(|b| !self.fresh(b)).collect();
+        let stale = bodies.map(|b| !self.core.fresh(b)).collect();
+        let (plan_id, eta, _) = self.core.plan();
+        let holding = self.core.holding();
         let status = PlannerStatus {
             utime: self.stamp(),
-            loop_rate_hz: self.loop_rate.hz(),
+            loop_rate_hz: self.core.loop_hz(),
             backend: self.cfg.backend.clone(),
-            plan_id: self.plan_id,
-            eta: self.eta,
+            plan_id: plan_id as i64,
+            eta,
             num_bodies: body_names.len() as i32,
             body_names,
             staleness_s,
             stale,
-            planning: if self.holding.is_some() {
+            planning: if holding.is_some() {
                 PlannerStatus::PLANNING_HOLDING
             } else {
                 PlannerStatus::PLANNING_OK
             },
-            planning_message: self.holding.clone().unwrap_or_default(),
+            planning_message: holding.unwrap_or_default().to_string(),
         };
         self.bus
             .publish(channels::PLANNER_STATUS, &status.encode())?;
         self.stats.statuses += 1;
-        self.last_status = self.now;
+        self.last_status = now;
         Ok(())
     }
 
     fn dispatch_all(&mut self, time: f64, commands: &[Command]) -> Result<(), BridgeError> {
-        self.now = time;
-        for (n, c) in commands.iter().enumerate().take(self.scenario.robots.len()) {
-            let step = self.step_for(n, c);
-            if !self.out[n].due(&step, time, self.cfg.dispatch_period) {
+        self.core.set_now(time);
+        let robots = self.core.scenario().robots.len();
+        for (n, c) in commands.iter().enumerate().take(robots) {
+            let step = self.core.step_for(n, c);
+            let Some(seq) = self.core.dispatch_due(n, &step, self.cfg.dispatch_period) else {
                 continue;
-            }
-            let d = self.dispatch_for(n, &step, self.out[n].seq());
+            };
+            let d = self.dispatch_for(n, &step, seq);
             let channel = channels::dispatch(&d.robot).unwrap_or_default();
             self.bus.publish(&channel, &d.encode())?;
             self.stats.dispatches += 1;
@@ -1004,7 +798,7 @@ impl<B: Bus> LcmLink<B> {
             self.last_run_info = time;
         }
         self.summarise_notices();
-        self.loop_rate.tick();
+        self.core.tick();
         self.stats.steps += 1;
         if self
             .cfg
@@ -1017,124 +811,36 @@ impl<B: Bus> LcmLink<B> {
     }
 
     fn on_event(&mut self, event: &RunEvent<'_>) -> Result<(), BridgeError> {
+        self.core.on_event(event);
+        self.collect_transitions();
         match *event {
             RunEvent::Released {
                 time,
                 task,
                 formula,
             } => {
-                // A submission (possibly cancelled in the same step) or a task seen first now.
-                let i = match self.tasks.iter().position(|t| {
-                    t.name == task
-                        && t.request_id.is_some()
-                        && t.subtasks.is_empty()
-                        && matches!(t.state, TaskState::Queued | TaskState::Failed)
-                }) {
-                    Some(i) => i,
-                    None => {
-                        let id = self.next_id;
-                        self.next_id += 1;
-                        let priority = self.scene_priority(task);
-                        self.tasks.push(TaskEntry {
-                            id,
-                            name: task.to_string(),
-                            formula: formula.to_string(),
-                            state: TaskState::Queued,
-                            message: String::new(),
-                            request_id: None,
-                            priority,
-                            subtasks: Vec::new(),
-                            done: Vec::new(),
-                        });
-                        self.tasks.len() - 1
-                    }
+                let (task_id, priority) = {
+                    let tasks = self.core.tasks();
+                    let t = tasks.tasks().iter().rev().find(|t| t.name == task);
+                    t.map_or((-1, 1), |t| (t.id, t.priority))
                 };
-                match follow_release(&mut self.shadow, &self.scenario, task, formula, time) {
-                    Ok(subtasks) => self.tasks[i].subtasks = subtasks,
-                    Err(msg) => self.notify(&msg),
-                }
-                if self.tasks[i].state == TaskState::Queued {
-                    self.set_state(i, TaskState::Accepted, "accepted".into());
-                }
-                let priority = self.tasks[i].priority;
                 let release = TaskRelease {
                     utime: self.stamp(),
-                    task_id: self.tasks[i].id,
+                    task_id,
                     name: task.to_string(),
                     formula: formula.to_string(),
                     release_time: time,
                     priority,
-                    reactive: self.scenario.rules.iter().any(|r| r.name == task),
+                    reactive: self.core.scenario().rules.iter().any(|r| r.name == task),
                 };
                 self.bus
                     .publish(channels::TASK_RELEASE, &release.encode())?;
             }
-            RunEvent::Rejected { task, error, .. } => {
-                if let Some(i) = self
-                    .tasks
-                    .iter()
-                    .position(|t| t.name == task && t.state == TaskState::Queued)
-                {
-                    self.set_state(i, TaskState::Rejected, error.to_string());
-                }
-            }
-            RunEvent::Replanned { event, plan } => {
-                if event.adopted {
-                    self.plan_id += 1;
-                    self.eta = event.eta_new;
-                } else {
-                    self.eta = event.eta_current;
-                }
-                for (s, g) in plan {
-                    self.groups.insert(*s, g.iter().map(|(r, _)| *r).collect());
-                }
-                self.publish_plan(plan, event.search_s)?;
-            }
-            RunEvent::Started {
-                subtask, robots, ..
-            } => {
-                self.groups.insert(subtask, robots.to_vec());
-                if let Some(i) = self.task_of_subtask(subtask)
-                    && self.tasks[i].state == TaskState::Accepted
-                {
-                    self.set_state(i, TaskState::Running, "running".into());
-                }
-            }
-            RunEvent::Completed { subtask, .. } => {
-                if let Some(i) = self.task_of_subtask(subtask) {
-                    let t = &mut self.tasks[i];
-                    if !t.done.contains(&subtask) {
-                        t.done.push(subtask);
-                    }
-                    if t.done.len() == t.subtasks.len()
-                        && matches!(t.state, TaskState::Accepted | TaskState::Running)
-                    {
-                        self.set_state(i, TaskState::Done, "done".into());
-                    }
-                }
-            }
-            RunEvent::Failed { robot, time } => {
-                let msg = format!(
-                    "robot {} failed at t = {time:.1} s",
-                    self.scenario.robots[robot].name
-                );
-                self.notify(&msg);
-            }
-            RunEvent::Holding { reason, .. } => {
-                self.holding = Some(reason.to_string());
-                self.publish_status()?;
-            }
-            RunEvent::Resumed { .. } => self.holding = None,
-            RunEvent::TargetAwaited { .. }
-            | RunEvent::TargetAcquired { .. }
-            | RunEvent::TargetJumped { .. } => {}
-            RunEvent::Forecasts { .. } => {}
+            RunEvent::Replanned { event, plan } => self.publish_plan(plan, event.search_s)?,
+            RunEvent::Holding { .. } => self.publish_status()?,
+            _ => {}
         }
         Ok(())
-    }
-
-    fn scene_priority(&self, task: &str) -> i32 {
-        self.scenario.task_priority(task).unwrap_or(1.0).round() as i32
     }
 
     fn publish_plan(
@@ -1142,23 +848,20 @@ impl<B: Bus> LcmLink<B> {
         plan: &[(usize, Vec<(usize, String)>)],
         search_time: f64,
     ) -> Result<(), BridgeError> {
-        let robots: Vec<String> = self
-            .scenario
-            .robots
-            .iter()
-            .map(|r| r.name.clone())
-            .collect();
+        let scenario = self.core.scenario();
+        let robots: Vec<String> = scenario.robots.iter().map(|r| r.name.clone()).collect();
+        let tasks = self.core.tasks();
         let mut steps = Vec::new();
         let mut per = Vec::new();
         for n in 0..robots.len() {
             let before = steps.len();
             for (s, g) in plan {
                 if let Some((_, action)) = g.iter().find(|(r, _)| *r == n) {
-                    let target = self
-                        .shadow
+                    let target = tasks
+                        .mission()
                         .subtasks
                         .get(*s)
-                        .map(|st| self.scenario.targets[st.target].name.clone())
+                        .map(|st| scenario.targets[st.target].name.clone())
                         .unwrap_or_default();
                     steps.push(PlanStep {
                         subtask_id: *s as i32,
@@ -1172,10 +875,12 @@ impl<B: Bus> LcmLink<B> {
             }
             per.push((steps.len() - before) as i32);
         }
+        drop(tasks);
+        let (plan_id, eta, _) = self.core.plan();
         let summary = PlanSummary {
             utime: self.stamp(),
-            plan_id: self.plan_id,
-            eta: self.eta,
+            plan_id: plan_id as i64,
+            eta,
             search_time,
             num_robots: robots.len() as i32,
             robots,
@@ -1200,14 +905,11 @@ impl<B: Bus> Link for LcmLink<B> {
             Clock::Wall => self.wait_wall(time),
         }
         .map_err(|e| LinkError(e.to_string()))?;
-        self.now = time;
-        Ok(self.observation())
+        self.core.set_now(time);
+        Ok(self.core.observation())
     }
 
     fn report(&mut self, event: &RunEvent<'_>) {
-        if let Some(notice) = trouble_notice(&self.scenario, event) {
-            self.notify(&notice);
-        }
         if let Err(e) = self.on_event(event) {
             let msg = format!("cannot publish: {e}");
             self.notify(&msg);

@@ -345,14 +345,12 @@ fn task_api_submits_cancels_queries_and_rejects() {
             req(5, 9, 0, "", 0),
         ],
     );
+    // The formula that does not parse is rejected at once and never reaches the loop.
     assert_eq!(
         o.submissions,
-        vec![
-            ("lcm-1".to_string(), "F scout_s1".to_string(), 3.0),
-            ("lcm-42".to_string(), "F (scout_s2".to_string(), 1.0),
-        ]
+        vec![("lcm-1".to_string(), "F scout_s1".to_string(), 3.0)]
     );
-    // The planner accepts one and rejects the other.
+    // The planner's own check gives the same error (and a late rejection changes nothing).
     let mut mission = planner::mission::Mission::default();
     mission
         .release(&s, "lcm-1", "F scout_s1", 0.0, 3.0)
@@ -663,11 +661,11 @@ fn lab_mission_over_the_bus_with_submission_rejection_and_cancellation() {
     );
     let state = |name: &str| link.tasks().iter().find(|t| t.name == name).unwrap().state;
     use lcm_bridge::link::TaskState;
-    assert_eq!(state("lcm-5"), TaskState::Done);
+    assert_eq!(state("lcm-5"), TaskState::Completed);
     assert_eq!(state("lcm-6"), TaskState::Rejected);
-    assert_eq!(state("lcm-77"), TaskState::Failed);
+    assert_eq!(state("lcm-77"), TaskState::Cancelled);
     for t in ["s-s1", "s-s2", "ti-a1", "ti-a2", "s-s3"] {
-        assert_eq!(state(t), TaskState::Done, "{t}");
+        assert_eq!(state(t), TaskState::Completed, "{t}");
     }
     let mut replies = Vec::new();
     while let Some(m) = client.recv_timeout(Duration::from_millis(5)).unwrap() {

@@ -1,17 +1,21 @@
-//! What the middleware links (`lcm_bridge::LcmLink`, `ros1_bridge::Ros1Link`) share besides
-//! body tracking ([`crate::tracking`]): the loop's time base, the check of their settings,
-//! the step each robot is sent, when a dispatch is (re)published, the loop-rate meter,
-//! staleness notices, and following a released task's subtasks.
+//! What the middleware links (`lcm_bridge::LcmLink`, `ros1_bridge::Ros1Link`) share: the
+//! bridge core ([`link_core::BridgeCore`]: bodies, failures, dispatch schedules, the plan in
+//! force, notices), the task table with its one state machine ([`tasks::TaskTable`]), and
+//! their parts: the loop's time base, the check of their settings, the step each robot is
+//! sent, when a dispatch is (re)published, the loop-rate meter, staleness notices.
 //!
-//! Each bridge keeps its own wire types: a [`Step`] is mapped onto the bridge's dispatch
-//! message, with its own constants for [`StepKind`].
+//! Each bridge keeps only its bus: decoding, publishing and its sync policy. A [`Step`] is
+//! mapped onto the bridge's dispatch message, with its own constants for [`StepKind`]; a
+//! [`tasks::Transition`] onto its task reply or event.
+
+pub mod link_core;
+pub mod tasks;
 
 use std::collections::HashMap;
 use std::time::Instant;
 
 use nalgebra::Point3;
 
-use crate::mission::Mission;
 use crate::online::{Command, RunEvent};
 use crate::scene::Scenario;
 use crate::tracking::BodyTrack;
@@ -29,14 +33,19 @@ pub enum Clock {
     Mocap,
 }
 
+/// A clock name that is neither `wall` nor `mocap`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("clock `{0}`: expected `wall` or `mocap`")]
+pub struct UnknownClock(pub String);
+
 impl std::str::FromStr for Clock {
-    type Err = String;
+    type Err = UnknownClock;
     /// `wall`, or `mocap` (alias `sim`).
-    fn from_str(s: &str) -> Result<Clock, String> {
+    fn from_str(s: &str) -> Result<Clock, UnknownClock> {
         match s {
             "wall" => Ok(Clock::Wall),
             "mocap" | "sim" => Ok(Clock::Mocap),
-            _ => Err(format!("clock `{s}`: expected `wall` or `mocap`")),
+            _ => Err(UnknownClock(s.to_string())),
         }
     }
 }
@@ -52,10 +61,23 @@ impl Clock {
     }
 }
 
+/// A bridge setting that must be a positive, finite number and is not.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{name} must be a positive number, not {value}")]
+pub struct SettingError {
+    /// The setting's name.
+    pub name: String,
+    /// Its value.
+    pub value: f64,
+}
+
 /// Checks that every named setting is a positive, finite number, naming the first bad one.
-pub fn check_positive(settings: &[(&str, f64)]) -> Result<(), String> {
+pub fn check_positive(settings: &[(&str, f64)]) -> Result<(), SettingError> {
     match settings.iter().find(|(_, v)| !(*v > 0.0 && v.is_finite())) {
-        Some((name, v)) => Err(format!("{name} must be a positive number, not {v}")),
+        Some((name, v)) => Err(SettingError {
+            name: name.to_string(),
+            value: *v,
+        }),
         None => Ok(()),
     }
 }
@@ -408,23 +430,6 @@ impl NoticeLimiter {
     }
 }
 
-/// Releases `task` into `shadow`, a copy of the mission the link keeps to know which mission
-/// subtasks belong to which task, and returns those subtasks' indices.
-pub fn follow_release(
-    shadow: &mut Mission,
-    scenario: &Scenario,
-    task: &str,
-    formula: &str,
-    time: f64,
-) -> Result<Vec<usize>, String> {
-    let k = shadow
-        .release(scenario, task, formula, time, 1.0)
-        .map_err(|e| format!("task `{task}`: cannot follow its subtasks: {e}"))?;
-    Ok((0..shadow.subtasks.len())
-        .filter(|&s| shadow.subtasks[s].task == k)
-        .collect())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -434,7 +439,13 @@ mod tests {
         assert_eq!("wall".parse::<Clock>(), Ok(Clock::Wall));
         assert_eq!("mocap".parse::<Clock>(), Ok(Clock::Mocap));
         assert_eq!("sim".parse::<Clock>(), Ok(Clock::Mocap));
-        assert!("gps".parse::<Clock>().unwrap_err().contains("`gps`"));
+        assert!(
+            "gps"
+                .parse::<Clock>()
+                .unwrap_err()
+                .to_string()
+                .contains("`gps`")
+        );
         assert!(Clock::Mocap.status_due(1.0, 1.0, 5.0));
         assert!(!Clock::Wall.status_due(1.0, 0.5, 1.0));
         assert!(Clock::Wall.status_due(1.5, 0.5, 1.0));
@@ -444,12 +455,13 @@ mod tests {
     fn settings_must_be_positive_and_the_bad_one_is_named() {
         assert!(check_positive(&[("a", 1.0), ("b", 0.5)]).is_ok());
         let e = check_positive(&[("a", 1.0), ("stale_after", 0.0), ("c", -1.0)]).unwrap_err();
-        assert!(e.contains("stale_after") && e.contains('0'), "{e}");
+        assert_eq!((e.name.as_str(), e.value), ("stale_after", 0.0));
         assert!(
-            check_positive(&[("x", f64::NAN)])
-                .unwrap_err()
-                .contains('x')
+            e.to_string()
+                .contains("stale_after must be a positive number"),
+            "{e}"
         );
+        assert_eq!(check_positive(&[("x", f64::NAN)]).unwrap_err().name, "x");
     }
 
     #[test]
@@ -675,17 +687,5 @@ mod tests {
             l.summary(41.0),
             vec!["bad datagrams: 11 more in the last 10 s (last: see the statistics)"]
         );
-    }
-
-    #[test]
-    fn a_released_task_is_followed_to_its_subtasks() {
-        let scenario = Scenario::load("scene-1").unwrap();
-        let mut shadow = Mission::default();
-        let t = &scenario.tasks[0];
-        let subtasks = follow_release(&mut shadow, &scenario, &t.name, &t.formula, 0.0).unwrap();
-        assert!(!subtasks.is_empty());
-        assert!(subtasks.iter().all(|&s| shadow.subtasks[s].task == 0));
-        let e = follow_release(&mut shadow, &scenario, "bad", "F (", 0.0).unwrap_err();
-        assert!(e.contains("task `bad`"), "{e}");
     }
 }

@@ -33,22 +33,22 @@
 //!   in lock-step, faster than real time. Its `dispatches_sent`/`goals_sent` values say how
 //!   many messages the simulator should have received by then.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Point3, Vector3};
 pub use planner::bridge_common::Clock;
-use planner::bridge_common::{
-    DispatchSchedule, LoopRate, NOTICE_SUMMARY_PERIOD, NoticeLimiter, Step, StepKind, TrackedBody,
-    check_positive, follow_release, staleness_notices, trouble_notice,
-};
-use planner::mission::Mission;
+use planner::bridge_common::link_core::{BodyInfo, BridgeCore, lock};
+pub use planner::bridge_common::tasks::{TaskEntry, TaskState};
+use planner::bridge_common::tasks::{TaskTable, Transition};
+use planner::bridge_common::{Step, StepKind, check_positive};
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::predict::Forecast;
 use planner::scene::Scenario;
-use planner::tracking::{MotionLimit, TrackUpdate, fresh_positions};
+use planner::tracking::TrackUpdate;
 
 use crate::mapping::{PoseType, Role, TopicMap};
 use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
@@ -109,10 +109,9 @@ impl LinkConfig {
             ("dispatch_period", self.dispatch_period),
             ("status_period", self.status_period),
             ("stream_hz", self.stream_hz),
-        ])
-        .map_err(LinkSetupError::Config)?;
+        ])?;
         if self.frame_id.trim().is_empty() {
-            return Err(LinkSetupError::Config("frame_id must not be empty".into()));
+            return Err(LinkSetupError::EmptyFrameId);
         }
         Ok(())
     }
@@ -124,162 +123,25 @@ pub enum LinkSetupError {
     /// The node failed (master, names).
     #[error(transparent)]
     Node(#[from] NodeError),
-    /// A bad setting.
-    #[error("{0}")]
-    Config(String),
+    /// A setting that must be positive is not.
+    #[error(transparent)]
+    Setting(#[from] planner::bridge_common::SettingError),
+    /// The frame id is blank.
+    #[error("frame_id must not be empty")]
+    EmptyFrameId,
 }
 
-/// A task's state in the task API (the `states` of `ListTasks`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TaskState {
-    /// Released or submitted, nothing started.
-    Pending,
-    /// A subtask has started.
-    Active,
-    /// Every subtask is done.
-    Completed,
-    /// Cancelled through `~cancel_task`.
-    Cancelled,
-    /// Unfinished when the run ended.
-    Failed,
-    /// A submission that was not accepted (its parse error is the message).
-    Rejected,
-}
-
-impl TaskState {
-    fn as_str(self) -> &'static str {
-        match self {
-            TaskState::Pending => "pending",
-            TaskState::Active => "active",
-            TaskState::Completed => "completed",
-            TaskState::Cancelled => "cancelled",
-            TaskState::Failed => "failed",
-            TaskState::Rejected => "rejected",
-        }
-    }
-}
-
-/// A task known to the task API.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct TaskEntry {
-    /// Id.
-    pub id: u32,
-    /// Name in the mission (`ros-<id>` for submissions).
-    pub name: String,
-    /// Formula.
-    pub formula: String,
-    /// Priority.
-    pub priority: i32,
-    /// State.
-    pub state: TaskState,
-    /// Detail (the parse error of a rejected submission).
-    pub message: String,
-    /// Whether it came through the task API.
-    pub submitted: bool,
-    #[serde(skip)]
-    subtasks: Vec<usize>,
-    #[serde(skip)]
-    done: Vec<usize>,
-}
-
-/// The task table, shared with the service threads.
-struct TaskApi {
-    scenario: Scenario,
-    tasks: Vec<TaskEntry>,
-    next_id: u32,
-    submissions: Vec<(String, String, f64)>,
-    cancellations: Vec<String>,
-    events: Vec<(u32, u8, String)>,
-    requests: u64,
-}
-
-impl TaskApi {
-    /// An empty task table for `scenario` (ids start at 1).
-    fn new(scenario: &Scenario) -> TaskApi {
-        TaskApi {
-            scenario: scenario.clone(),
-            tasks: Vec::new(),
-            next_id: 1,
-            submissions: Vec::new(),
-            cancellations: Vec::new(),
-            events: Vec::new(),
-            requests: 0,
-        }
-    }
-
-    fn submit(&mut self, formula: &str, priority: i32) -> Result<u32, String> {
-        self.requests += 1;
-        if formula.trim().is_empty() {
-            return Err("empty formula".into());
-        }
-        let id = self.next_id;
-        let name = format!("ros-{id}");
-        let weight = if priority > 0 { priority as f64 } else { 1.0 };
-        // The same check the loop makes when it releases the task, so that the caller hears
-        // the parse error now.
-        if let Err(e) = Mission::default().release(&self.scenario, &name, formula, 0.0, weight) {
-            let msg = e.to_string();
-            self.next_id += 1;
-            self.tasks.push(TaskEntry {
-                id,
-                name,
-                formula: formula.into(),
-                priority,
-                state: TaskState::Rejected,
-                message: msg.clone(),
-                submitted: true,
-                subtasks: Vec::new(),
-                done: Vec::new(),
-            });
-            self.events.push((id, TaskEvent::FAILED, msg.clone()));
-            return Err(msg);
-        }
-        self.next_id += 1;
-        self.submissions
-            .push((name.clone(), formula.into(), weight));
-        self.tasks.push(TaskEntry {
-            id,
-            name,
-            formula: formula.into(),
-            priority,
-            state: TaskState::Pending,
-            message: "submitted".into(),
-            submitted: true,
-            subtasks: Vec::new(),
-            done: Vec::new(),
-        });
-        self.events.push((id, TaskEvent::SUBMITTED, formula.into()));
-        Ok(id)
-    }
-
-    fn cancel(&mut self, id: u32) -> Result<(), String> {
-        self.requests += 1;
-        let Some(t) = self.tasks.iter_mut().find(|t| t.id == id) else {
-            return Err(format!("no task with id {id}"));
-        };
-        match t.state {
-            TaskState::Pending | TaskState::Active => {
-                t.state = TaskState::Cancelled;
-                t.message = "cancelled through ~cancel_task".into();
-                self.cancellations.push(t.name.clone());
-                self.events.push((id, TaskEvent::CANCELLED, String::new()));
-                Ok(())
-            }
-            s => Err(format!("task {id} is already {}", s.as_str())),
-        }
-    }
-
-    fn set_state(&mut self, i: usize, state: TaskState, kind: u8, message: &str) {
-        let t = &mut self.tasks[i];
-        if t.state == state {
-            return;
-        }
-        t.state = state;
-        t.message = message.into();
-        let id = t.id;
-        self.events.push((id, kind, message.into()));
-    }
+/// The `~events` kind announcing `transition`, or `None` for a change the topic does not
+/// carry (a submission entering the mission).
+fn event_kind(transition: &Transition) -> Option<u8> {
+    Some(match (transition.from, transition.to) {
+        (None, TaskState::Submitted | TaskState::Pending) => TaskEvent::SUBMITTED,
+        (Some(_), TaskState::Submitted | TaskState::Pending) => return None,
+        (_, TaskState::Active) => TaskEvent::STARTED,
+        (_, TaskState::Completed) => TaskEvent::COMPLETED,
+        (_, TaskState::Cancelled) => TaskEvent::CANCELLED,
+        (_, TaskState::Failed | TaskState::Rejected) => TaskEvent::FAILED,
+    })
 }
 
 /// Counters of a [`Ros1Link`].
@@ -321,7 +183,7 @@ const RELEASE_TOPIC: &str = "~task_release";
 
 /// The planner's link over a [`Ros1Node`]. See the module docs.
 pub struct Ros1Link {
-    scenario: Scenario,
+    core: BridgeCore,
     map: TopicMap,
     cfg: LinkConfig,
     node: Ros1Node,
@@ -334,35 +196,16 @@ pub struct Ros1Link {
     diag_pub: Publisher<DiagnosticArray>,
     failure_topic: String,
     release_topic: String,
-    api: Arc<Mutex<TaskApi>>,
-    bodies: Vec<TrackedBody>,
+    /// Service calls and topic requests handled by the task API (counted on service threads).
+    requests: Arc<AtomicU64>,
     future: VecDeque<Sample>,
     origin_ns: Option<u64>,
     origin_wall: Option<Instant>,
     latest_mocap: f64,
-    now: f64,
-    failures: Vec<usize>,
-    failed: Vec<bool>,
-    shadow: Mission,
-    groups: HashMap<usize, Vec<usize>>,
-    plan_id: u32,
-    eta: f64,
-    /// Mean sampled average makespan of the plan in force.
-    mean: f64,
-    out: Vec<DispatchSchedule>,
     streamed: Arc<Mutex<Vec<Option<PoseStamped>>>>,
     last_status: f64,
-    loop_rate: LoopRate,
     heartbeat: u64,
     stats: LinkStats,
-    notifier: Notifier,
-    limiter: NoticeLimiter,
-    /// Why planning fails and the robots are held, while it does.
-    holding: Option<String>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 fn service<Req: crate::RosWire, Resp: crate::RosWire>(
@@ -405,48 +248,72 @@ impl Ros1Link {
         let event_pub = node.advertise::<TaskEvent>("~events", true)?;
         let marker_pub = node.advertise::<MarkerArray>("~markers", true)?;
         let diag_pub = node.advertise::<DiagnosticArray>("/diagnostics", false)?;
-        let api = Arc::new(Mutex::new(TaskApi::new(scenario)));
-        let a = api.clone();
+        let bodies = map
+            .bodies
+            .iter()
+            .map(|b| BodyInfo {
+                role: b.role,
+                describe: format!("{} ({})", b.topic, b.label),
+            })
+            .collect();
+        let mut core = BridgeCore::new(scenario, bodies, cfg.stale_after, "ros");
+        let sink = notifier.clone();
+        core.set_notice_sink(Box::new(move |msg| sink(msg)));
+        let requests = Arc::new(AtomicU64::new(0));
+        let served = |table: &Arc<Mutex<TaskTable>>| {
+            let count = requests.clone();
+            let table = table.clone();
+            move || {
+                count.fetch_add(1, Ordering::Relaxed);
+                table.clone()
+            }
+        };
+        let table = served(&core.task_table());
         node.advertise_service(
             "~submit_task",
             "umbrella_msgs/SubmitTask",
             umbrella_msgs::SUBMIT_TASK_SRV_MD5,
             service(
                 "umbrella_msgs/SubmitTaskRequest",
-                move |r: srvs::SubmitTaskRequest| match lock(&a).submit(&r.formula, r.priority) {
+                move |r: srvs::SubmitTaskRequest| match lock(&table())
+                    .submit(&r.formula, r.priority, None, None)
+                {
                     Ok(id) => srvs::SubmitTaskResponse {
                         accepted: true,
-                        task_id: id,
+                        task_id: id as u32,
                         error: String::new(),
                     },
-                    Err(error) => srvs::SubmitTaskResponse {
+                    Err(e) => srvs::SubmitTaskResponse {
                         accepted: false,
                         task_id: 0,
-                        error,
+                        error: e.to_string(),
                     },
                 },
             ),
         )?;
-        let a = api.clone();
+        let table = served(&core.task_table());
         node.advertise_service(
             "~cancel_task",
             "umbrella_msgs/CancelTask",
             umbrella_msgs::CANCEL_TASK_SRV_MD5,
             service(
                 "umbrella_msgs/CancelTaskRequest",
-                move |r: srvs::CancelTaskRequest| match lock(&a).cancel(r.task_id) {
-                    Ok(()) => srvs::CancelTaskResponse {
-                        cancelled: true,
-                        error: String::new(),
-                    },
-                    Err(error) => srvs::CancelTaskResponse {
-                        cancelled: false,
-                        error,
-                    },
+                move |r: srvs::CancelTaskRequest| {
+                    let reason = "cancelled through ~cancel_task";
+                    match lock(&table()).cancel(i64::from(r.task_id), reason) {
+                        Ok(()) => srvs::CancelTaskResponse {
+                            cancelled: true,
+                            error: String::new(),
+                        },
+                        Err(e) => srvs::CancelTaskResponse {
+                            cancelled: false,
+                            error: e.to_string(),
+                        },
+                    }
                 },
             ),
         )?;
-        let a = api.clone();
+        let table = served(&core.task_table());
         node.advertise_service(
             "~list_tasks",
             "umbrella_msgs/ListTasks",
@@ -454,11 +321,11 @@ impl Ros1Link {
             service(
                 "umbrella_msgs/ListTasksRequest",
                 move |_: srvs::ListTasksRequest| {
-                    let mut api = lock(&a);
-                    api.requests += 1;
-                    let t = &api.tasks;
+                    let table = table();
+                    let tasks = lock(&table);
+                    let t = tasks.tasks();
                     srvs::ListTasksResponse {
-                        task_ids: t.iter().map(|t| t.id).collect(),
+                        task_ids: t.iter().map(|t| t.id as u32).collect(),
                         formulas: t.iter().map(|t| t.formula.clone()).collect(),
                         priorities: t.iter().map(|t| t.priority).collect(),
                         states: t.iter().map(|t| t.state.as_str().to_string()).collect(),
@@ -496,8 +363,7 @@ impl Ros1Link {
             });
         }
         Ok(Ros1Link {
-            bodies: vec![TrackedBody::default(); map.bodies.len()],
-            scenario: scenario.clone(),
+            core,
             map,
             cfg,
             node,
@@ -510,28 +376,15 @@ impl Ros1Link {
             diag_pub,
             failure_topic,
             release_topic,
-            api,
+            requests,
             future: VecDeque::new(),
             origin_ns: None,
             origin_wall: None,
             latest_mocap: f64::NEG_INFINITY,
-            now: 0.0,
-            failures: Vec::new(),
-            failed: vec![false; n],
-            shadow: Mission::default(),
-            groups: HashMap::new(),
-            plan_id: 0,
-            eta: f64::INFINITY,
-            mean: f64::INFINITY,
-            out: vec![DispatchSchedule::default(); n],
             streamed,
             last_status: f64::NEG_INFINITY,
-            loop_rate: LoopRate::default(),
             heartbeat: 0,
             stats: LinkStats::default(),
-            notifier,
-            limiter: NoticeLimiter::new(NOTICE_SUMMARY_PERIOD),
-            holding: None,
         })
     }
 
@@ -547,71 +400,56 @@ impl Ros1Link {
 
     /// Counters.
     pub fn stats(&self) -> LinkStats {
-        let mut s = self.stats.clone();
-        s.requests = lock(&self.api).requests;
-        s
+        let (jumps, out_of_order) = self.core.track_counts();
+        LinkStats {
+            jumps,
+            out_of_order,
+            requests: self.requests.load(Ordering::Relaxed),
+            ..self.stats.clone()
+        }
     }
 
     /// The tasks known to the task API.
     pub fn tasks(&self) -> Vec<TaskEntry> {
-        lock(&self.api).tasks.clone()
+        self.core.tasks().tasks().to_vec()
     }
 
     /// The estimated scene-frame position and velocity of body `b`, if seen.
     pub fn body_state(&self, b: usize) -> Option<(Point3<f64>, Vector3<f64>)> {
-        self.bodies.get(b)?.track.state()
+        self.core.body_state(b)
     }
 
     /// Ends the run: unfinished tasks fail; a last status goes out.
     pub fn finish(&mut self, report: &RunReport) {
-        {
-            let mut api = lock(&self.api);
-            for i in 0..api.tasks.len() {
-                if matches!(api.tasks[i].state, TaskState::Pending | TaskState::Active) {
-                    let msg = format!(
-                        "unfinished when the run ended at t = {:.1} s",
-                        report.end_time
-                    );
-                    api.set_state(i, TaskState::Failed, TaskEvent::FAILED, &msg);
-                }
-            }
-        }
+        self.core.finish(report.end_time);
         self.flush_events();
         self.publish_status();
     }
 
-    fn notify(&self, msg: &str) {
-        (self.notifier)(msg);
+    fn notify(&mut self, msg: &str) {
+        self.core.notify(msg);
     }
 
-    /// A notice about input we do not control: shown once per reason and summary period,
-    /// counted otherwise.
     fn notify_limited(&mut self, reason: &str, detail: &str) {
-        if let Some(line) = self.limiter.note(self.now, reason, detail) {
-            self.notify(&line);
-        }
+        self.core.notify_limited(reason, detail);
     }
 
-    /// Feeds what the node dropped since the last step to the limiter, and shows the summary
-    /// of held-back notices once a period.
+    /// Feeds what the node dropped since the last step to the core's limiter, and shows the
+    /// summary of held-back notices once a period.
     fn summarise_notices(&mut self) {
         let s = self.node.stats();
         let counts = [
             ("malformed message frames", s.malformed_frames),
             ("outgoing messages dropped on a full queue", s.dropped_out),
         ];
-        let detail = "see the node statistics in the summary";
-        let mut lines = self.limiter.note_counters(self.now, &counts, detail);
-        lines.extend(self.limiter.summary(self.now));
-        for line in lines {
-            self.notify(&line);
-        }
+        self.core
+            .summarise_notices(&counts, "see the node statistics in the summary");
     }
 
     fn stamp(&self) -> RosTime {
         match self.cfg.clock {
             Clock::Mocap => RosTime::from_nanos(
-                self.origin_ns.unwrap_or(0) + (self.now.max(0.0) * 1e9).round() as u64,
+                self.origin_ns.unwrap_or(0) + (self.core.now().max(0.0) * 1e9).round() as u64,
             ),
             Clock::Wall => wall_stamp(),
         }
@@ -642,23 +480,17 @@ impl Ros1Link {
                 Err(e) => return decode_err(self, &e),
             };
             if m.topic == self.failure_topic {
-                match self.scenario.robot_index(s.trim()) {
-                    Some(n) if !self.failed[n] => {
-                        self.failed[n] = true;
-                        self.failures.push(n);
-                    }
-                    Some(_) => {}
-                    None => {
-                        let reason = format!("{}: unknown robots", m.topic);
-                        let detail = format!("`{s}` (scene `{}`)", self.scenario.name);
-                        self.notify_limited(&reason, &detail);
-                    }
+                if self.core.fail_robot(s.trim()).is_err() {
+                    let reason = format!("{}: unknown robots", m.topic);
+                    let detail = format!("`{s}` (scene `{}`)", self.core.scenario().name);
+                    self.notify_limited(&reason, &detail);
                 }
             } else {
-                let submitted = lock(&self.api).submit(&s, 1);
+                self.requests.fetch_add(1, Ordering::Relaxed);
+                let submitted = self.core.tasks().submit(&s, 1, None, None);
                 if let Err(e) = submitted {
                     let reason = format!("{}: tasks not accepted", m.topic);
-                    self.notify_limited(&reason, &e);
+                    self.notify_limited(&reason, &e.to_string());
                 }
             }
             return;
@@ -697,7 +529,8 @@ impl Ros1Link {
         };
         self.stats.poses += 1;
         let p = Point3::new(pos.x, pos.y, pos.z);
-        if self.cfg.clock == Clock::Mocap && t > self.now + 0.5 * self.scenario.params.dt + 1e-9 {
+        let tolerance = 0.5 * self.core.scenario().params.dt;
+        if self.cfg.clock == Clock::Mocap && t > self.core.now() + tolerance + 1e-9 {
             self.future.push_back(Sample { body: b, t, p });
         } else {
             self.update_body(b, t, p);
@@ -705,44 +538,13 @@ impl Ros1Link {
     }
 
     fn update_body(&mut self, b: usize, t: f64, mocap: Point3<f64>) {
-        let limit = MotionLimit::for_role(&self.scenario, self.map.bodies[b].role);
-        let update = self.bodies[b].track.update_limited(
-            t,
-            mocap,
-            &self.scenario.mocap_to_scene,
-            self.cfg.stale_after,
-            limit,
-        );
-        match update {
-            TrackUpdate::NonFinite => return,
-            TrackUpdate::OutOfOrder => self.stats.out_of_order += 1,
-            TrackUpdate::Jumped => {
-                self.stats.jumps += 1;
-                let label = self.map.bodies[b].label.clone();
-                self.notify_limited("pose jumps (velocity estimate restarted)", &label);
-            }
-            TrackUpdate::Accepted => {}
+        if self.core.update_body(b, t, mocap) == TrackUpdate::NonFinite {
+            return;
         }
         // Any finite sample, in order or not, advances the mocap clock.
         if self.cfg.clock == Clock::Mocap {
             self.latest_mocap = self.latest_mocap.max(t);
         }
-    }
-
-    fn fresh(&self, b: usize) -> bool {
-        self.bodies[b]
-            .track
-            .is_fresh(self.now, self.cfg.stale_after)
-    }
-
-    fn position_now(&self, b: usize) -> Option<Point3<f64>> {
-        self.bodies[b]
-            .track
-            .position_at(self.now, self.cfg.stale_after)
-    }
-
-    fn role_position(&self, role: Role) -> Option<Point3<f64>> {
-        self.map.of(role).and_then(|b| self.position_now(b))
     }
 
     fn recv(&mut self, wait: Duration) -> Result<bool, LinkError> {
@@ -759,8 +561,8 @@ impl Ros1Link {
     }
 
     fn wait_mocap(&mut self, t: f64) -> Result<(), LinkError> {
-        let tol = 0.5 * self.scenario.params.dt;
-        self.now = t;
+        let tol = 0.5 * self.core.scenario().params.dt;
+        self.core.set_now(t);
         // Samples that arrived early for this step.
         let mut later = VecDeque::new();
         while let Some(s) = self.future.pop_front() {
@@ -772,8 +574,10 @@ impl Ros1Link {
         }
         self.future = later;
         let reached = |link: &Ros1Link| {
-            link.bodies.iter().all(|s| {
-                s.track
+            (0..link.core.body_count()).all(|b| {
+                link.core
+                    .body(b)
+                    .track
                     .last_seen()
                     .is_some_and(|seen| seen >= t - tol - 1e-9)
             })
@@ -820,50 +624,15 @@ impl Ros1Link {
                         break;
                     }
                 }
-                self.now = t;
+                self.core.set_now(t);
                 return Ok(());
             }
             self.recv(left)?;
         }
     }
 
-    fn observation(&mut self) -> Observation {
-        let map = &self.map;
-        let notices = staleness_notices(&mut self.bodies, self.now, self.cfg.stale_after, |b| {
-            let body = &map.bodies[b];
-            (
-                format!("{} ({})", body.topic, body.label),
-                matches!(body.role, Role::Robot(_)),
-            )
-        });
-        for n in notices {
-            self.notify(&n);
-        }
-        let (robots, targets) = fresh_positions(
-            &self.scenario,
-            |role| self.map.of(role).map(|b| &self.bodies[b].track),
-            self.now,
-            self.cfg.stale_after,
-        );
-        let (submissions, cancellations) = {
-            let mut api = lock(&self.api);
-            (
-                std::mem::take(&mut api.submissions),
-                std::mem::take(&mut api.cancellations),
-            )
-        };
-        Observation {
-            robots,
-            targets,
-            events: Vec::new(),
-            failures: std::mem::take(&mut self.failures),
-            submissions,
-            cancellations,
-        }
-    }
-
     fn to_mocap(&self, p: Point3<f64>) -> Point {
-        let q = self.scenario.mocap_to_scene.inverse() * p;
+        let q = self.core.scenario().mocap_to_scene.inverse() * p;
         Point {
             x: q.x,
             y: q.y,
@@ -871,28 +640,11 @@ impl Ros1Link {
         }
     }
 
-    /// Robot `n`'s step for `command` (held while its body is stale). Goals on a target keep
-    /// the robot's own altitude: a UAV goes over the target, not onto it.
-    fn step_for(&self, n: usize, command: &Command) -> Step {
-        let robot = &self.scenario.robots[n];
-        let here = self
-            .role_position(Role::Robot(n))
-            .unwrap_or_else(|| Point3::new(robot.initial.x, robot.initial.y, 0.0));
-        let held = self.map.of(Role::Robot(n)).is_some_and(|b| !self.fresh(b));
-        Step::for_command(command, held, here, |m| {
-            let p = self.role_position(Role::Target(m)).unwrap_or_else(|| {
-                let p = self.scenario.targets[m].motion.start();
-                Point3::new(p.x, p.y, 0.0)
-            });
-            Point3::new(p.x, p.y, here.z)
-        })
-    }
-
     fn dispatch_for(&self, n: usize, step: &Step) -> Dispatch {
         Dispatch {
             header: self.header(),
-            robot: self.scenario.robots[n].name.clone(),
-            plan_id: self.plan_id,
+            robot: self.core.scenario().robots[n].name.clone(),
+            plan_id: self.core.plan().0,
             kind: match step.kind {
                 StepKind::Hold => Dispatch::HOLD,
                 StepKind::Idle => Dispatch::IDLE,
@@ -902,11 +654,11 @@ impl Ros1Link {
             },
             target: step
                 .target
-                .map(|m| self.scenario.targets[m].name.clone())
+                .map(|m| self.core.scenario().targets[m].name.clone())
                 .unwrap_or_default(),
             action: step.action.clone(),
             goal: self.to_mocap(step.goal),
-            group: step.group_names(&self.scenario, &self.groups, n),
+            group: self.core.group_names(step, n),
             subtask_id: step.subtask.map_or(u32::MAX, |s| s as u32),
         }
     }
@@ -917,24 +669,27 @@ impl Ros1Link {
             key: k.into(),
             value: v,
         };
+        let (plan_id, eta, _) = self.core.plan();
+        let holding = self.core.holding().map(str::to_string);
+        let now = self.core.now();
         let mut status = vec![DiagnosticStatus {
-            level: if self.holding.is_some() {
+            level: if holding.is_some() {
                 DiagnosticStatus::WARN
             } else {
                 DiagnosticStatus::OK
             },
             name: format!("umbrella: planner ({})", self.node.name()),
-            message: match &self.holding {
+            message: match &holding {
                 Some(why) => format!("planning failed, robots held, retrying: {why}"),
-                None => format!("plan {} running on {}", self.plan_id, self.cfg.backend),
+                None => format!("plan {plan_id} running on {}", self.cfg.backend),
             },
             hardware_id: self.node.name().to_string(),
             values: vec![
-                kv("loop_rate_hz", format!("{:.3}", self.loop_rate.hz())),
+                kv("loop_rate_hz", format!("{:.3}", self.core.loop_hz())),
                 kv("backend", self.cfg.backend.clone()),
-                kv("plan_id", self.plan_id.to_string()),
-                kv("eta", format!("{:.3}", self.eta)),
-                kv("mission_time", format!("{:.3}", self.now)),
+                kv("plan_id", plan_id.to_string()),
+                kv("eta", format!("{eta:.3}")),
+                kv("mission_time", format!("{now:.3}")),
                 kv("heartbeat", self.heartbeat.to_string()),
                 kv("steps", self.stats.steps.to_string()),
                 kv("dispatches_sent", self.stats.dispatches.to_string()),
@@ -942,20 +697,15 @@ impl Ros1Link {
                 kv("master_up", self.node.master_up().to_string()),
                 kv(
                     "planning",
-                    if self.holding.is_some() {
-                        "holding"
-                    } else {
-                        "ok"
-                    }
-                    .into(),
+                    if holding.is_some() { "holding" } else { "ok" }.into(),
                 ),
-                kv("planning_message", self.holding.clone().unwrap_or_default()),
+                kv("planning_message", holding.clone().unwrap_or_default()),
             ],
         }];
         for (b, body) in self.map.bodies.iter().enumerate() {
-            let s = &self.bodies[b];
-            let fresh = self.fresh(b);
-            let staleness = s.track.age(self.now).map_or(-1.0, |age| age.max(0.0));
+            let s = self.core.body(b);
+            let fresh = self.core.fresh(b);
+            let staleness = s.track.age(now).map_or(-1.0, |age| age.max(0.0));
             status.push(DiagnosticStatus {
                 level: if fresh {
                     DiagnosticStatus::OK
@@ -984,28 +734,37 @@ impl Ros1Link {
         };
         self.diag_pub.publish(&msg);
         self.stats.statuses += 1;
-        self.last_status = self.now;
+        self.last_status = now;
     }
 
+    /// Announces the task table's changes on `~events`.
     fn flush_events(&mut self) {
-        let events = std::mem::take(&mut lock(&self.api).events);
-        for (task_id, kind, detail) in events {
+        let transitions = self.core.tasks().take_transitions();
+        for tr in transitions {
+            let Some(kind) = event_kind(&tr) else {
+                continue;
+            };
             self.event_pub.publish(&TaskEvent {
                 header: self.header(),
-                task_id,
+                task_id: tr.id as u32,
                 kind,
                 subtask_id: 0,
                 robot: String::new(),
-                detail,
+                detail: tr.message,
             });
         }
     }
 
     fn dispatch_all(&mut self, time: f64, commands: &[Command]) {
-        self.now = time;
-        for (n, c) in commands.iter().enumerate().take(self.scenario.robots.len()) {
-            let step = self.step_for(n, c);
-            if !self.out[n].due(&step, time, self.cfg.dispatch_period) {
+        self.core.set_now(time);
+        let robots = self.core.scenario().robots.len();
+        for (n, c) in commands.iter().enumerate().take(robots) {
+            let step = self.core.step_for(n, c);
+            if self
+                .core
+                .dispatch_due(n, &step, self.cfg.dispatch_period)
+                .is_none()
+            {
                 continue;
             }
             let d = self.dispatch_for(n, &step);
@@ -1029,7 +788,7 @@ impl Ros1Link {
         }
         self.flush_events();
         self.summarise_notices();
-        self.loop_rate.tick();
+        self.core.tick();
         self.stats.steps += 1;
         if self
             .cfg
@@ -1058,8 +817,8 @@ impl Ros1Link {
             position: p,
             orientation: Quaternion::IDENTITY,
         };
-        for (m, t) in self.scenario.targets.iter().enumerate() {
-            let here = self.role_position(Role::Target(m)).unwrap_or_else(|| {
+        for (m, t) in self.core.scenario().targets.iter().enumerate() {
+            let here = self.core.role_position(Role::Target(m)).unwrap_or_else(|| {
                 let p = t.motion.start();
                 Point3::new(p.x, p.y, 0.0)
             });
@@ -1143,76 +902,18 @@ impl Ros1Link {
     }
 
     fn on_event(&mut self, event: &RunEvent<'_>) {
+        self.core.on_event(event);
         match *event {
-            RunEvent::Released {
-                time,
-                task,
-                formula,
-            } => {
-                let mut api = lock(&self.api);
-                let i = match api.tasks.iter().position(|t| {
-                    t.name == task
-                        && t.submitted
-                        && t.subtasks.is_empty()
-                        && t.state != TaskState::Rejected
-                }) {
-                    Some(i) => i,
-                    None => {
-                        let id = api.next_id;
-                        api.next_id += 1;
-                        let priority = self.scene_priority(task);
-                        api.tasks.push(TaskEntry {
-                            id,
-                            name: task.into(),
-                            formula: formula.into(),
-                            priority,
-                            state: TaskState::Pending,
-                            message: "released".into(),
-                            submitted: false,
-                            subtasks: Vec::new(),
-                            done: Vec::new(),
-                        });
-                        api.events.push((id, TaskEvent::SUBMITTED, formula.into()));
-                        api.tasks.len() - 1
-                    }
-                };
-                match follow_release(&mut self.shadow, &self.scenario, task, formula, time) {
-                    Ok(subtasks) => api.tasks[i].subtasks = subtasks,
-                    Err(msg) => {
-                        drop(api);
-                        self.notify(&msg);
-                    }
-                }
-            }
-            RunEvent::Rejected { task, error, .. } => {
-                let mut api = lock(&self.api);
-                if let Some(i) = api.tasks.iter().position(|t| t.name == task) {
-                    api.set_state(i, TaskState::Rejected, TaskEvent::FAILED, error);
-                }
-            }
             RunEvent::Replanned { event, plan } => {
-                if event.adopted {
-                    self.plan_id += 1;
-                    self.eta = event.eta_new;
-                    self.mean = event.mean_new;
-                } else {
-                    self.eta = event.eta_current;
-                    self.mean = event.mean_current;
-                }
-                for (s, g) in plan {
-                    self.groups.insert(*s, g.iter().map(|(r, _)| *r).collect());
-                }
-                let api = lock(&self.api);
-                let mut task_ids: Vec<u32> = plan
-                    .iter()
-                    .filter_map(|(s, _)| {
-                        api.tasks
-                            .iter()
-                            .find(|t| t.subtasks.contains(s))
-                            .map(|t| t.id)
-                    })
-                    .collect();
-                drop(api);
+                // Task changes so far go out before the plan that follows them.
+                self.flush_events();
+                let (plan_id, eta, mean) = self.core.plan();
+                let mut task_ids: Vec<u32> = {
+                    let tasks = self.core.tasks();
+                    plan.iter()
+                        .filter_map(|(s, _)| tasks.task_of_subtask(*s).map(|t| t.id as u32))
+                        .collect()
+                };
                 task_ids.sort_unstable();
                 task_ids.dedup();
                 let mut robots: Vec<usize> = plan
@@ -1221,44 +922,28 @@ impl Ros1Link {
                     .collect();
                 robots.sort_unstable();
                 robots.dedup();
+                let scenario = self.core.scenario();
                 let summary = PlanSummary {
                     header: self.header(),
-                    plan_id: self.plan_id,
+                    plan_id,
                     planner: "cp-mcts".into(),
                     task_ids,
                     subtask_count: plan.len() as u32,
                     robots: robots
                         .iter()
-                        .map(|&r| self.scenario.robots[r].name.clone())
+                        .map(|&r| scenario.robots[r].name.clone())
                         .collect(),
-                    alpha: self.scenario.params.alpha,
-                    cvar_makespan: self.eta,
-                    mean_makespan: self.mean,
-                    samples: self.scenario.params.samples,
+                    alpha: scenario.params.alpha,
+                    cvar_makespan: eta,
+                    mean_makespan: mean,
+                    samples: scenario.params.samples,
                     planning_time: event.search_s,
                 };
                 self.plan_pub.publish(&summary);
-                if event.adopted && self.plan_id > 1 {
-                    let mut api = lock(&self.api);
-                    let ids: Vec<u32> = summary.task_ids.clone();
-                    for id in ids {
-                        api.events.push((
-                            id,
-                            TaskEvent::REPLANNED,
-                            format!("plan {}", self.plan_id),
-                        ));
+                if event.adopted && plan_id > 1 {
+                    for &id in &summary.task_ids {
+                        self.task_event(id, TaskEvent::REPLANNED, format!("plan {plan_id}"));
                     }
-                }
-            }
-            RunEvent::Started {
-                subtask, robots, ..
-            } => {
-                self.groups.insert(subtask, robots.to_vec());
-                let mut api = lock(&self.api);
-                if let Some(i) = api.tasks.iter().position(|t| t.subtasks.contains(&subtask))
-                    && api.tasks[i].state == TaskState::Pending
-                {
-                    api.set_state(i, TaskState::Active, TaskEvent::STARTED, "started");
                 }
             }
             RunEvent::Completed {
@@ -1267,64 +952,53 @@ impl Ros1Link {
                 robots,
                 ..
             } => {
+                let scenario = self.core.scenario();
                 let names: Vec<String> = robots
                     .iter()
-                    .map(|&r| self.scenario.robots[r].name.clone())
+                    .map(|&r| scenario.robots[r].name.clone())
                     .collect();
-                let mut api = lock(&self.api);
-                if let Some(i) = api.tasks.iter().position(|t| t.subtasks.contains(&subtask)) {
-                    let id = api.tasks[i].id;
-                    let t = &mut api.tasks[i];
-                    if !t.done.contains(&subtask) {
-                        t.done.push(subtask);
-                    }
-                    let all = t.done.len() == t.subtasks.len();
+                let task = self.core.tasks().task_of_subtask(subtask).map(|t| t.id);
+                if let Some(id) = task {
                     self.event_pub.publish(&TaskEvent {
                         header: self.header(),
-                        task_id: id,
+                        task_id: id as u32,
                         kind: TaskEvent::SUBTASK_DONE,
                         subtask_id: subtask as u32,
                         robot: names.join(","),
                         detail: proposition.into(),
                     });
-                    if all && matches!(api.tasks[i].state, TaskState::Pending | TaskState::Active) {
-                        api.set_state(i, TaskState::Completed, TaskEvent::COMPLETED, "completed");
-                    }
                 }
-            }
-            RunEvent::Failed { robot, time } => {
-                self.notify(&format!(
-                    "robot {} failed at t = {time:.1} s",
-                    self.scenario.robots[robot].name
-                ));
             }
             RunEvent::Forecasts { forecasts, .. } => self.publish_markers(forecasts),
             RunEvent::Holding { reason, .. } => {
-                self.holding = Some(reason.to_string());
                 self.planner_event(TaskEvent::HOLDING, reason.to_string());
                 self.publish_status();
             }
             RunEvent::Resumed { held_for, .. } => {
-                self.holding = None;
                 self.planner_event(TaskEvent::RESUMED, format!("held for {held_for:.1} s"));
             }
             RunEvent::TargetAwaited { target, .. } => {
-                let name = self.scenario.targets[target].name.clone();
+                let name = self.core.scenario().targets[target].name.clone();
                 self.planner_event(TaskEvent::TARGET_AWAITED, name);
             }
-            RunEvent::TargetAcquired { .. } => {}
             RunEvent::TargetJumped { target, .. } => {
-                let name = self.scenario.targets[target].name.clone();
+                let name = self.core.scenario().targets[target].name.clone();
                 self.planner_event(TaskEvent::TARGET_JUMPED, name);
             }
+            RunEvent::Released { .. }
+            | RunEvent::Rejected { .. }
+            | RunEvent::Started { .. }
+            | RunEvent::Failed { .. }
+            | RunEvent::TargetAcquired { .. } => {}
         }
+        self.flush_events();
     }
 
-    /// Publishes a planner-wide event (task id 0) on `~events`.
-    fn planner_event(&self, kind: u8, detail: String) {
+    /// Publishes `kind` for task `id` on `~events`.
+    fn task_event(&self, id: u32, kind: u8, detail: String) {
         self.event_pub.publish(&TaskEvent {
             header: self.header(),
-            task_id: 0,
+            task_id: id,
             kind,
             subtask_id: 0,
             robot: String::new(),
@@ -1332,8 +1006,9 @@ impl Ros1Link {
         });
     }
 
-    fn scene_priority(&self, task: &str) -> i32 {
-        self.scenario.task_priority(task).unwrap_or(1.0).round() as i32
+    /// Publishes a planner-wide event (task id 0) on `~events`.
+    fn planner_event(&self, kind: u8, detail: String) {
+        self.task_event(0, kind, detail);
     }
 }
 
@@ -1355,14 +1030,11 @@ impl Link for Ros1Link {
             Clock::Mocap => self.wait_mocap(time)?,
             Clock::Wall => self.wait_wall(time)?,
         }
-        self.now = time;
-        Ok(self.observation())
+        self.core.set_now(time);
+        Ok(self.core.observation())
     }
 
     fn report(&mut self, event: &RunEvent<'_>) {
-        if let Some(notice) = trouble_notice(&self.scenario, event) {
-            self.notify(&notice);
-        }
         self.on_event(event);
     }
 }
@@ -1371,46 +1043,42 @@ impl Link for Ros1Link {
 mod tests {
     use super::*;
 
-    fn api() -> TaskApi {
-        TaskApi::new(&Scenario::load("lab").unwrap())
-    }
-
     #[test]
-    fn submissions_are_checked_at_once_and_cancellable() {
-        let mut a = api();
-        assert_eq!(a.submit("F scout_s1", 3), Ok(1));
+    fn task_changes_map_onto_event_kinds() {
+        let mut t = TaskTable::new(&Scenario::load("lab").unwrap(), "ros");
+        assert_eq!(t.submit("F scout_s1", 3, None, None), Ok(1));
+        let e = t.submit("F (scout_s1 & ", 0, None, None).unwrap_err();
+        assert!(e.to_string().contains("ros-2") && e.to_string().contains("column"));
+        t.released("ros-1", "F scout_s1", 0.0);
+        t.cancel(1, "cancelled through ~cancel_task").unwrap();
         assert_eq!(
-            a.submissions,
-            vec![("ros-1".into(), "F scout_s1".into(), 3.0)]
+            t.cancel(1, "again").unwrap_err().to_string(),
+            "task 1 is already cancelled"
         );
-        let e = a.submit("F (scout_s1 & ", 0).unwrap_err();
-        assert!(e.contains("ros-2") && e.contains("column"), "{e}");
-        assert_eq!(a.tasks[1].state, TaskState::Rejected);
-        let e = a.submit("F photo_nowhere", 0).unwrap_err();
-        assert!(e.contains("photo_nowhere"), "{e}");
-        assert_eq!(a.submit("  ", 0).unwrap_err(), "empty formula");
+        let events: Vec<(i64, Option<u8>, String)> = t
+            .take_transitions()
+            .iter()
+            .map(|tr| (tr.id, event_kind(tr), tr.message.clone()))
+            .collect();
         assert_eq!(
-            a.submissions.len(),
-            1,
-            "rejected submissions never reach the loop"
+            events[0],
+            (1, Some(TaskEvent::SUBMITTED), "F scout_s1".into())
         );
-
-        assert_eq!(a.cancel(9).unwrap_err(), "no task with id 9");
-        assert_eq!(a.cancel(1), Ok(()));
-        assert_eq!(a.cancellations, vec!["ros-1".to_string()]);
-        assert_eq!(a.cancel(1).unwrap_err(), "task 1 is already cancelled");
-        assert_eq!(a.cancel(2).unwrap_err(), "task 2 is already rejected");
-        let kinds: Vec<u8> = a.events.iter().map(|e| e.1).collect();
+        assert_eq!((events[1].0, events[1].1), (2, Some(TaskEvent::FAILED)));
         assert_eq!(
-            kinds,
-            [
-                TaskEvent::SUBMITTED,
-                TaskEvent::FAILED,
-                TaskEvent::FAILED,
-                TaskEvent::CANCELLED
-            ]
+            events[2],
+            (1, None, "accepted".into()),
+            "entering the mission is quiet"
         );
-        assert_eq!(a.requests, 8);
+        assert_eq!(
+            events[3],
+            (
+                1,
+                Some(TaskEvent::CANCELLED),
+                "cancelled through ~cancel_task".into()
+            )
+        );
+        assert_eq!(events.len(), 4);
     }
 
     #[test]
@@ -1430,7 +1098,13 @@ mod tests {
     #[test]
     fn clock_and_config_are_checked() {
         assert_eq!("mocap".parse::<Clock>(), Ok(Clock::Mocap));
-        assert!("gps".parse::<Clock>().unwrap_err().contains("`gps`"));
+        assert!(
+            "gps"
+                .parse::<Clock>()
+                .unwrap_err()
+                .to_string()
+                .contains("`gps`")
+        );
         let cfg = LinkConfig {
             stale_after: 0.0,
             ..LinkConfig::default()
