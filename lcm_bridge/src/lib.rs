@@ -19,10 +19,13 @@ pub mod channels;
 pub mod codec;
 pub mod fragments;
 pub mod fuzzing;
+#[cfg(feature = "link")]
 pub mod link;
 pub mod log;
+#[cfg(feature = "link")]
 pub mod mapping;
 pub mod packet;
+#[cfg(feature = "link")]
 pub mod replay;
 pub mod transport;
 pub mod url;
@@ -51,9 +54,12 @@ pub mod types {
 }
 
 pub use codec::{DecodeError, EncodeError, LcmMessage};
+#[cfg(feature = "link")]
 pub use link::{BridgeError, Clock, LcmLink, LinkConfig};
 pub use log::{LogError, LogEvent, LogReader, LogWriter, Resync};
+#[cfg(feature = "link")]
 pub use mapping::BodyMap;
+#[cfg(feature = "link")]
 pub use replay::{LogLink, replay_log};
 pub use transport::{ChannelFilter, Lcm, LcmError, Message, Stats, Subscription};
 pub use url::{DEFAULT_URL, ProviderUrl, UdpmConfig};

@@ -233,7 +233,7 @@ pub fn configure(
         Method::OursG => PredictorSetup::Selected(
             select(
                 scenario,
-                Some(PredictorChoice::Rnn(crate::predict::rnn::RnnKind::Gru)),
+                Some(PredictorChoice::Rnn(crate::predict::RnnKind::Gru)),
                 None,
             )
             .map_err(|source| ExperimentError::Predictor {

@@ -18,6 +18,7 @@ pub mod poset;
 pub mod predict;
 pub mod quality;
 pub mod record;
+#[cfg(feature = "plots")]
 pub mod report;
 pub mod scene;
 pub mod tasks;

@@ -51,7 +51,9 @@
 
 pub mod bag;
 pub mod fuzzing;
+#[cfg(feature = "link")]
 pub mod link;
+#[cfg(feature = "link")]
 pub mod mapping;
 pub mod msgs;
 pub mod msgspec;
@@ -68,6 +70,7 @@ pub use bag::{
     BagError, BagMessage, BagReader, BagWriter, Connection, ConnectionId, PoseSample,
     PoseTimeSource, read_pose_samples, read_pose_samples_with,
 };
+#[cfg(feature = "link")]
 pub use bag::{BagLink, BagRecorder, BagRecordingLink};
 pub use msgspec::{MsgRegistry, MsgSpecError};
 pub use wire::{RosDecodeError, RosDuration, RosMessage, RosTime, RosWire};

@@ -6,6 +6,7 @@ pub mod adaptive;
 pub mod conformal;
 pub mod dataset;
 pub mod eval;
+#[cfg(feature = "rnn")]
 pub mod rnn;
 pub mod shipped;
 pub mod trajectory;
@@ -14,10 +15,44 @@ pub use adaptive::AdaptiveRegions;
 pub use conformal::{Calibration, CalibrationSpec, RegionRule, ScoreTable};
 pub use dataset::{DataSet, Layout, Split};
 pub use eval::calibrate_scene;
-pub use rnn::{RnnConfig, RnnKind, RnnPredictor, TrainOptions, TrainProgress};
+#[cfg(feature = "rnn")]
+pub use rnn::{RnnConfig, RnnPredictor, TrainOptions, TrainProgress};
 pub use trajectory::{Trajectory, TrajectoryModel, world_trajectories};
 
 use nalgebra::Point2;
+
+/// Which recurrent cell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RnnKind {
+    /// Long short-term memory.
+    Lstm,
+    /// Gated recurrent unit.
+    Gru,
+}
+
+impl RnnKind {
+    /// `lstm` or `gru`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            RnnKind::Lstm => "lstm",
+            RnnKind::Gru => "gru",
+        }
+    }
+}
+
+/// Radii calibrated with the weights (normalised rule at the scene's δ on its D_cal).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShippedCalibration {
+    /// The rule.
+    pub rule: RegionRule,
+    /// δ.
+    pub delta: f64,
+    /// Calibration trajectories K.
+    pub size: usize,
+    /// One calibration per target (static targets: zero radii).
+    pub targets: Vec<Calibration>,
+}
 
 /// Why a prediction could not be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

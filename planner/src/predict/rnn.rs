@@ -32,35 +32,17 @@ use rand::{RngExt, SeedableRng};
 
 use super::dataset::{DATASET_SIZE, DEFAULT_DATA_SEED, DataSet, Layout, Split, fnv1a};
 use super::{Calibration, PredictError, Predictor, check_history};
+pub use super::{RnnKind, ShippedCalibration};
 use crate::scene::Scenario;
 
 /// Features per history sample.
 pub const FEATURES: usize = 5;
 
-/// Which recurrent cell.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RnnKind {
-    /// Long short-term memory.
-    Lstm,
-    /// Gated recurrent unit.
-    Gru,
-}
-
-impl RnnKind {
-    /// `lstm` or `gru`.
-    pub fn name(&self) -> &'static str {
-        match self {
-            RnnKind::Lstm => "lstm",
-            RnnKind::Gru => "gru",
-        }
-    }
-
-    fn gates(&self) -> usize {
-        match self {
-            RnnKind::Lstm => 4,
-            RnnKind::Gru => 3,
-        }
+/// Gates per cell: 4 for an LSTM, 3 for a GRU.
+fn gates(kind: RnnKind) -> usize {
+    match kind {
+        RnnKind::Lstm => 4,
+        RnnKind::Gru => 3,
     }
 }
 
@@ -196,7 +178,7 @@ impl TargetNet {
 
 /// Names and shapes of one target network's tensors (without the `<target>/` prefix).
 fn tensor_shapes(cfg: &RnnConfig) -> Vec<(String, Vec<usize>)> {
-    let g = cfg.kind.gates() * cfg.hidden;
+    let g = gates(cfg.kind) * cfg.hidden;
     vec![
         ("rnn.weight_ih_l0".into(), vec![g, FEATURES]),
         ("rnn.weight_hh_l0".into(), vec![g, cfg.hidden]),
@@ -284,19 +266,6 @@ impl std::fmt::Debug for RnnPredictor {
             .field("targets", &self.names)
             .finish_non_exhaustive()
     }
-}
-
-/// Radii calibrated with the weights (normalised rule at the scene's δ on its D_cal).
-#[derive(Debug, Clone, PartialEq)]
-pub struct ShippedCalibration {
-    /// The rule.
-    pub rule: super::RegionRule,
-    /// δ.
-    pub delta: f64,
-    /// Calibration trajectories K.
-    pub size: usize,
-    /// One calibration per target (static targets: zero radii).
-    pub targets: Vec<Calibration>,
 }
 
 fn model_err(e: candle_core::Error) -> PredictError {

@@ -7,13 +7,17 @@
 
 use std::path::{Path, PathBuf};
 
+#[cfg(feature = "rnn")]
 use super::rnn::RnnPredictor;
-use super::{Calibration, ConstantVelocity, PredictError, Predictor, RegionRule, RnnKind};
+use super::{
+    Calibration, ConstantVelocity, PredictError, Predictor, RegionRule, RnnKind, ShippedCalibration,
+};
 use crate::scene::Scenario;
 
 /// Where the weights live, relative to the repository root.
 pub const WEIGHTS_DIR: &str = "planner/weights";
 
+#[cfg(feature = "rnn")]
 macro_rules! shipped {
     ($($scene:literal),* $(,)?) => {
         &[$(
@@ -24,6 +28,7 @@ macro_rules! shipped {
 }
 
 /// `(scene, kind, safetensors bytes)` of every shipped model.
+#[cfg(feature = "rnn")]
 pub const SHIPPED: &[(&str, RnnKind, &[u8])] = shipped!("scene-1", "scene-2", "city", "lab");
 
 /// The path of a weights file under `dir`.
@@ -33,6 +38,7 @@ pub fn weights_path(dir: &Path, scene: &str, kind: RnnKind) -> PathBuf {
 
 /// The shipped model of `kind` for `scenario`: `None` when nothing is shipped under its name,
 /// an error when the shipped weights do not fit it (a modified scene with the same name).
+#[cfg(feature = "rnn")]
 pub fn shipped_predictor(
     scenario: &Scenario,
     kind: RnnKind,
@@ -76,7 +82,7 @@ pub struct Selected {
     pub predictor: Box<dyn Predictor>,
     /// One line saying which predictor and why, for the user.
     pub description: String,
-    stored: Option<super::rnn::ShippedCalibration>,
+    stored: Option<ShippedCalibration>,
 }
 
 impl std::fmt::Debug for Selected {
@@ -120,6 +126,31 @@ pub fn select(
         Some(PredictorChoice::Rnn(k)) => k,
         None => RnnKind::Lstm,
     };
+    #[cfg(not(feature = "rnn"))]
+    {
+        let _ = (scenario, weights_dir);
+        match choice {
+            None => Ok(cv("; this build has no recurrent networks")),
+            Some(_) => Err(PredictError::Model(format!(
+                "{} predictor: this build has no recurrent networks (build the planner with \
+                 its `rnn` feature, on by default)",
+                kind.name()
+            ))),
+        }
+    }
+    #[cfg(feature = "rnn")]
+    select_rnn(scenario, choice, kind, weights_dir, cv)
+}
+
+/// [`select`] for a recurrent `kind` (`choice` as given to it, `cv` its fallback).
+#[cfg(feature = "rnn")]
+fn select_rnn(
+    scenario: &Scenario,
+    choice: Option<PredictorChoice>,
+    kind: RnnKind,
+    weights_dir: Option<&Path>,
+    cv: impl Fn(&str) -> Selected,
+) -> Result<Selected, PredictError> {
     let (loaded, source) = match weights_dir {
         Some(dir) => {
             let path = weights_path(dir, &scenario.name, kind);

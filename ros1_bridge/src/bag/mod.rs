@@ -17,10 +17,13 @@
 //! Each chunk is followed by one index data record per connection with messages in it; the index
 //! section at `index_pos` holds every connection record then one chunk info record per chunk.
 
+#[cfg(feature = "link")]
 mod import;
 mod poses;
 mod reader;
+#[cfg(feature = "link")]
 mod recording;
+#[cfg(feature = "link")]
 mod replay;
 mod writer;
 
@@ -30,11 +33,14 @@ pub use poses::{PoseSample, PoseTimeSource, read_pose_samples, read_pose_samples
 pub use reader::{BagMessage, BagReader, ChunkSummary, Messages};
 pub use writer::{BagWriter, ConnectionId, DEFAULT_CHUNK_THRESHOLD};
 
+#[cfg(feature = "link")]
 pub use import::{ImportOptions, TargetData, import_datasets};
+#[cfg(feature = "link")]
 pub use recording::{
     BAG_EPOCH, BagRecordOptions, BagRecorder, BagRecordingLink, BagStats, DispatchStep,
     RUN_INFO_FORMAT, RUN_INFO_TOPIC, StringMsg, TopicNames, VRPN_POSE_TOPIC, step_of, topic_for,
 };
+#[cfg(feature = "link")]
 pub use replay::{
     BagLink, BagLinkConfig, BagReplayCheck, BagRunError, read_dispatch_steps, read_run_info,
 };
