@@ -3,6 +3,7 @@
 
 #[allow(dead_code)]
 #[path = "src/msgspec.rs"]
+#[allow(unreachable_pub)] // the library's public API, compiled into the build script too
 mod msgspec;
 
 use std::fmt::Write as _;

@@ -14,7 +14,7 @@ use plotters::prelude::*;
 
 /// Options of `umbrella compare`.
 #[derive(Args)]
-pub struct CompareArgs {
+pub(crate) struct CompareArgs {
     /// Scene name or TOML file.
     #[arg(long, default_value = "scene-1")]
     scene: String,
@@ -62,7 +62,7 @@ pub struct CompareArgs {
 
 /// Options of `umbrella scale`.
 #[derive(Args)]
-pub struct ScaleArgs {
+pub(crate) struct ScaleArgs {
     /// Base scene.
     #[arg(long, default_value = "scene-1")]
     scene: String,
@@ -79,7 +79,7 @@ pub struct ScaleArgs {
 
 /// Options of `umbrella convergence`.
 #[derive(Args)]
-pub struct ConvergenceArgs {
+pub(crate) struct ConvergenceArgs {
     /// Scene name or TOML file.
     #[arg(long, default_value = "scene-1")]
     scene: String,
@@ -105,7 +105,7 @@ fn bar(len: u64, hidden: bool) -> Result<ProgressBar> {
 }
 
 /// Runs `umbrella compare`.
-pub fn compare(args: CompareArgs) -> Result<()> {
+pub(crate) fn compare(args: CompareArgs) -> Result<()> {
     let mut scenario = Scenario::load(&args.scene)?;
     if let Some(z) = args.z {
         scenario.params.samples = z;
@@ -217,7 +217,7 @@ pub fn compare(args: CompareArgs) -> Result<()> {
 }
 
 /// Runs `umbrella scale`.
-pub fn scale(args: ScaleArgs) -> Result<()> {
+pub(crate) fn scale(args: ScaleArgs) -> Result<()> {
     let base = Scenario::load(&args.scene)?;
     let run = experiments::search_options(&base, args.budget, None);
     let robots = args.robots.unwrap_or_else(|| vec![4, 8, 12]);
@@ -274,7 +274,7 @@ pub fn scale(args: ScaleArgs) -> Result<()> {
 }
 
 /// Runs `umbrella convergence`.
-pub fn convergence(args: ConvergenceArgs) -> Result<()> {
+pub(crate) fn convergence(args: ConvergenceArgs) -> Result<()> {
     let scenario = Scenario::load(&args.scene)?;
     let run = experiments::search_options(&scenario, args.budget, None);
     let curves = experiments::convergence(&scenario, &CpuBackend, &run, &[0.0, 0.3, 0.6, 1.0])

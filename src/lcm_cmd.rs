@@ -19,7 +19,7 @@ use crate::session::recorded_loop::{
 
 /// `umbrella bridge lcm`.
 #[derive(clap::Args)]
-pub struct LcmArgs {
+pub(crate) struct LcmArgs {
     #[command(flatten)]
     pub search: SearchArgs,
     /// LCM URL, e.g. udpm://239.255.76.67:7667?ttl=0 (default: $LCM_DEFAULT_URL, else that).
@@ -60,7 +60,7 @@ pub struct LcmArgs {
 
 impl LcmArgs {
     /// The link settings a replay of this bridge's log needs.
-    pub fn settings(&self) -> LcmSettings {
+    pub(crate) fn settings(&self) -> LcmSettings {
         LcmSettings {
             clock: self.clock.clone(),
             stale_after: self.stale_after,
@@ -72,7 +72,7 @@ impl LcmArgs {
 }
 
 /// Runs `umbrella bridge lcm`.
-pub fn run(args: LcmArgs) -> Result<()> {
+pub(crate) fn run(args: LcmArgs) -> Result<()> {
     if !(args.max_time > 0.0) {
         bail!("--max-time must be positive");
     }

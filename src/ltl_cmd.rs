@@ -9,7 +9,7 @@ use planner::poset::RPoset;
 use planner::scene::Scenario;
 
 #[derive(Subcommand)]
-pub enum LtlCmd {
+pub(crate) enum LtlCmd {
     /// Show the NNF, the automaton and the R-poset of a formula.
     Show {
         /// The sc-LTL formula, e.g. 'F (monitor_a & !film_a & F film_a)'.
@@ -47,7 +47,7 @@ fn parse(formula: &str, scene: &Option<String>) -> Result<ltl::CoSafe> {
     }
 }
 
-pub fn run(cmd: LtlCmd) -> Result<()> {
+pub(crate) fn run(cmd: LtlCmd) -> Result<()> {
     match cmd {
         LtlCmd::Show {
             formula,

@@ -25,7 +25,7 @@ use ros1_bridge::bag::{ImportOptions, import_datasets};
 use crate::session::predictor_choice;
 
 #[derive(Subcommand)]
-pub enum PredictCmd {
+pub(crate) enum PredictCmd {
     /// Train LSTM and GRU predictors for every moving target of a scene on D_tra, calibrate
     /// normalised radii at the scene's δ on D_cal, and write `<out>/<scene>/<kind>.safetensors`.
     Train {
@@ -147,7 +147,7 @@ pub enum PredictCmd {
 
 /// Scene and predictor options.
 #[derive(clap::Args)]
-pub struct ModelArgs {
+pub(crate) struct ModelArgs {
     /// Scene name or TOML file.
     #[arg(long, default_value = "scene-1")]
     scene: String,
@@ -172,7 +172,7 @@ impl ModelArgs {
     }
 }
 
-pub fn run(cmd: PredictCmd) -> Result<()> {
+pub(crate) fn run(cmd: PredictCmd) -> Result<()> {
     match cmd {
         PredictCmd::Train {
             scene,
@@ -686,7 +686,7 @@ fn plot(
 }
 
 /// Options of `predict train --from-bag`.
-pub struct FromBag {
+pub(crate) struct FromBag {
     /// The bag.
     pub bag: PathBuf,
     /// Topic map file.
@@ -697,7 +697,7 @@ pub struct FromBag {
 
 /// `umbrella predict train --from-bag`: D_tra and D_cal of every moving target from the bag,
 /// then training and normalised-region calibration as `predict train` does on generated data.
-pub fn train_from_bag(
+pub(crate) fn train_from_bag(
     scenario: &Scenario,
     opts: &TrainOptions,
     out: &Path,

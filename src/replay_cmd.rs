@@ -24,7 +24,7 @@ use crate::session::recorded_loop::{
 
 /// Arguments of `umbrella replay`.
 #[derive(clap::Args)]
-pub struct ReplayArgs {
+pub(crate) struct ReplayArgs {
     /// The recording (`run.mcap` of an earlier run, an LCM log, or a ROS 1 `.bag`).
     pub file: PathBuf,
     /// Output directory for the replay's own recording, plots and summary.
@@ -50,7 +50,7 @@ pub struct ReplayArgs {
 }
 
 /// Runs `umbrella replay`.
-pub fn run(args: ReplayArgs) -> Result<()> {
+pub(crate) fn run(args: ReplayArgs) -> Result<()> {
     let ext = args
         .file
         .extension()

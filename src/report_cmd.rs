@@ -9,7 +9,7 @@ use crate::session::outputs::write_outputs;
 
 /// Arguments of `umbrella report`.
 #[derive(clap::Args)]
-pub struct ReportArgs {
+pub(crate) struct ReportArgs {
     /// Run directory holding `run.mcap` (or the .mcap file itself); outputs go beside it.
     dir: PathBuf,
     /// Print the summary as JSON.
@@ -18,7 +18,7 @@ pub struct ReportArgs {
 }
 
 /// Runs `umbrella report`.
-pub fn run(args: ReportArgs) -> Result<()> {
+pub(crate) fn run(args: ReportArgs) -> Result<()> {
     let (dir, file) = if args.dir.extension().is_some_and(|e| e == "mcap") {
         let dir = args
             .dir

@@ -24,7 +24,7 @@ use crate::session::recorded_loop::{
 /// private parameters (`~clock`, `~stale_after`, …, `~map` as TOML text) when set, else the
 /// defaults apply.
 #[derive(clap::Args)]
-pub struct Ros1Args {
+pub(crate) struct Ros1Args {
     #[command(flatten)]
     pub search: SearchArgs,
     /// ROS master URI (default: $ROS_MASTER_URI, else http://localhost:11311/).
@@ -99,7 +99,7 @@ fn param_str(node: &Ros1Node, key: &str) -> Result<Option<String>> {
 }
 
 /// Runs `umbrella bridge ros1`.
-pub fn run(args: Ros1Args) -> Result<()> {
+pub(crate) fn run(args: Ros1Args) -> Result<()> {
     let mut scenario = options::load_scene(&args.search.scene)?;
     let mut opts = args.search.resolve(&mut scenario)?;
     // A live bridge holds its robots on planning failures and retries; it never exits on them.

@@ -11,13 +11,13 @@ use crate::options::{self, SearchArgs};
 use crate::session::{self, outputs, recorded_loop};
 
 #[derive(clap::Args)]
-pub struct PlanArgs {
+pub(crate) struct PlanArgs {
     #[command(flatten)]
     pub search: SearchArgs,
 }
 
 #[derive(clap::Args)]
-pub struct RunArgs {
+pub(crate) struct RunArgs {
     #[command(flatten)]
     pub search: SearchArgs,
     /// Robot failure ROBOT@T (repeatable), e.g. --fail Gf2@40.
@@ -48,7 +48,7 @@ pub struct RunArgs {
 }
 
 /// Runs `umbrella plan`.
-pub fn plan(args: PlanArgs) -> Result<()> {
+pub(crate) fn plan(args: PlanArgs) -> Result<()> {
     let mut scenario = options::load_scene(&args.search.scene)?;
     let opts = args.search.resolve(&mut scenario)?;
     let backend = options::backend(&args.search.backend);
@@ -91,7 +91,7 @@ pub fn plan(args: PlanArgs) -> Result<()> {
 }
 
 /// Runs `umbrella run`.
-pub fn run(args: RunArgs) -> Result<()> {
+pub(crate) fn run(args: RunArgs) -> Result<()> {
     let mut scenario = options::load_scene(&args.search.scene)?;
     let mut opts = args.search.resolve(&mut scenario)?;
     let failures = options::parse_failures(&scenario, &args.fail)?;

@@ -9,7 +9,7 @@ use planner::scene::{Scenario, builtin_names};
 use crate::options::load_scene;
 
 #[derive(Subcommand)]
-pub enum SceneCmd {
+pub(crate) enum SceneCmd {
     /// List the embedded scenes.
     List,
     /// Show a scene (embedded name or TOML file).
@@ -26,7 +26,7 @@ pub enum SceneCmd {
 
 /// Knobs of `umbrella scene generate` (see `planner::scene::generate`).
 #[derive(clap::Args)]
-pub struct GenerateArgs {
+pub(crate) struct GenerateArgs {
     /// Seed of the layout.
     #[arg(long)]
     seed: u64,
@@ -45,7 +45,7 @@ pub struct GenerateArgs {
 }
 
 /// Runs a `scene` subcommand.
-pub fn run(action: SceneCmd) -> Result<()> {
+pub(crate) fn run(action: SceneCmd) -> Result<()> {
     match action {
         SceneCmd::List => {
             for name in builtin_names() {

@@ -24,7 +24,7 @@ const KEYWORDS: &[&str] = &[
 ];
 
 /// Rust identifier for an LCM member name.
-pub fn rust_field(name: &str) -> String {
+pub(crate) fn rust_field(name: &str) -> String {
     match name {
         "self" | "Self" | "super" | "crate" | "_" => format!("{name}_"),
         n if KEYWORDS.contains(&n) => format!("r#{n}"),
@@ -33,7 +33,7 @@ pub fn rust_field(name: &str) -> String {
 }
 
 /// Rust type name for an LCM struct name (`optitrack_frame_t` → `OptitrackFrame`).
-pub fn rust_type_name(name: &str) -> String {
+pub(crate) fn rust_type_name(name: &str) -> String {
     let base = name
         .strip_suffix("_t")
         .filter(|b| !b.is_empty())
@@ -56,12 +56,12 @@ pub fn rust_type_name(name: &str) -> String {
 }
 
 /// Rust module name for an LCM package (empty: the types module itself).
-pub fn rust_module(package: &str) -> String {
+pub(crate) fn rust_module(package: &str) -> String {
     package.replace('.', "_")
 }
 
 /// Absolute Rust path of a generated type.
-pub fn rust_path(t: &TypeName) -> String {
+pub(crate) fn rust_path(t: &TypeName) -> String {
     if t.package.is_empty() {
         format!("crate::types::{}", rust_type_name(&t.name))
     } else {
@@ -147,7 +147,7 @@ fn field_label(s: &Struct, m: &Member) -> String {
 }
 
 /// Generate the whole module text.
-pub fn emit_rust(schema: &Schema) -> Result<String, SchemaError> {
+pub(crate) fn emit_rust(schema: &Schema) -> Result<String, SchemaError> {
     // Detect Rust name collisions inside one package.
     let mut by_pkg: BTreeMap<&str, Vec<&Struct>> = BTreeMap::new();
     for s in schema.structs.values() {

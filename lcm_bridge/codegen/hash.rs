@@ -10,12 +10,12 @@
 use super::{MemberType, Struct};
 
 /// One absorption step on the signed 64-bit state.
-pub fn hash_update(v: i64, c: i8) -> i64 {
+pub(crate) fn hash_update(v: i64, c: i8) -> i64 {
     (v.wrapping_shl(8) ^ (v >> 55)).wrapping_add(c as i64)
 }
 
 /// Absorb a string: its length (as a C `char`) then each byte (signed).
-pub fn hash_string(mut v: i64, s: &str) -> i64 {
+pub(crate) fn hash_string(mut v: i64, s: &str) -> i64 {
     v = hash_update(v, s.len() as i8);
     for b in s.bytes() {
         v = hash_update(v, b as i8);
@@ -24,7 +24,7 @@ pub fn hash_string(mut v: i64, s: &str) -> i64 {
 }
 
 /// The non-recursive hash of one struct.
-pub fn base_hash(s: &Struct) -> u64 {
+pub(crate) fn base_hash(s: &Struct) -> u64 {
     let mut v: i64 = 0x12345678;
     for m in &s.members {
         v = hash_string(v, &m.name);

@@ -12,33 +12,33 @@
 //! recursive fingerprint exactly as `lcm-gen` does, and [`emit::emit_rust`]
 //! writes the Rust module.
 
-pub mod emit;
-pub mod hash;
-pub mod parse;
+pub(crate) mod emit;
+pub(crate) mod hash;
+pub(crate) mod parse;
 
-pub use parse::parse_file;
+pub(crate) use parse::parse_file;
 
 use std::collections::{BTreeMap, HashSet};
 use std::fmt;
 
 /// The primitive LCM types, in the spelling `lcm-gen` hashes.
-pub const PRIMITIVES: &[&str] = &[
+pub(crate) const PRIMITIVES: &[&str] = &[
     "int8_t", "int16_t", "int32_t", "int64_t", "byte", "float", "double", "string", "boolean",
 ];
 
 /// True for the names `lcm-gen` treats as primitive types.
-pub fn is_primitive(name: &str) -> bool {
+pub(crate) fn is_primitive(name: &str) -> bool {
     PRIMITIVES.contains(&name)
 }
 
 /// True for the primitive types that may size a variable-length array.
-pub fn is_integer(name: &str) -> bool {
+pub(crate) fn is_integer(name: &str) -> bool {
     matches!(name, "int8_t" | "int16_t" | "int32_t" | "int64_t")
 }
 
 /// A fully qualified LCM type name (`package.name`, package may be empty).
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub struct TypeName {
+pub(crate) struct TypeName {
     /// Package (`umbrella`), empty when the file declared none.
     pub package: String,
     /// Short name (`dispatch_t`).
@@ -57,7 +57,7 @@ impl fmt::Display for TypeName {
 
 /// The type of a member: a primitive or a reference to a struct.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum MemberType {
+pub(crate) enum MemberType {
     /// One of [`PRIMITIVES`].
     Primitive(String),
     /// Another struct, by qualified name.
@@ -66,7 +66,7 @@ pub enum MemberType {
 
 /// One array dimension.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Dim {
+pub(crate) enum Dim {
     /// Fixed size; `text` is the size exactly as written (it is hashed).
     Const {
         /// Parsed size.
@@ -80,7 +80,7 @@ pub enum Dim {
 
 impl Dim {
     /// The mode `lcm-gen` hashes: 0 for a constant size, 1 for a variable one.
-    pub fn mode(&self) -> i8 {
+    pub(crate) fn mode(&self) -> i8 {
         match self {
             Dim::Const { .. } => 0,
             Dim::Var(_) => 1,
@@ -88,7 +88,7 @@ impl Dim {
     }
 
     /// The size string `lcm-gen` hashes.
-    pub fn size_text(&self) -> &str {
+    pub(crate) fn size_text(&self) -> &str {
         match self {
             Dim::Const { text, .. } => text,
             Dim::Var(name) => name,
@@ -98,7 +98,7 @@ impl Dim {
 
 /// One data member of a struct.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Member {
+pub(crate) struct Member {
     /// Member name as written.
     pub name: String,
     /// Element type.
@@ -113,7 +113,7 @@ pub struct Member {
 
 /// A constant declared in a struct (`const int8_t KIND_GO_TO = 1;`).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Constant {
+pub(crate) struct Constant {
     /// Constant name.
     pub name: String,
     /// Primitive type (integers, float or double).
@@ -128,7 +128,7 @@ pub struct Constant {
 
 /// One parsed struct.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Struct {
+pub(crate) struct Struct {
     /// Qualified name.
     pub name: TypeName,
     /// Data members in declaration (= wire) order.
@@ -145,7 +145,7 @@ pub struct Struct {
 
 /// A validation error over the set of parsed structs.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SchemaError {
+pub(crate) struct SchemaError {
     /// File of the offending struct.
     pub file: String,
     /// Line of the offending declaration.
@@ -164,7 +164,7 @@ impl std::error::Error for SchemaError {}
 
 /// All structs of a generation run, validated and indexed by name.
 #[derive(Debug, Clone)]
-pub struct Schema {
+pub(crate) struct Schema {
     /// Structs by qualified name (sorted: output is deterministic).
     pub structs: BTreeMap<TypeName, Struct>,
 }
@@ -174,7 +174,7 @@ impl Schema {
     /// references, array sizes that name an earlier integer member, constant
     /// types and ranges, and no type that contains itself through anything
     /// other than a variable-length array (which would have infinite size).
-    pub fn new(structs: Vec<Struct>) -> Result<Schema, SchemaError> {
+    pub(crate) fn new(structs: Vec<Struct>) -> Result<Schema, SchemaError> {
         let mut map = BTreeMap::new();
         for s in structs {
             if let Some(prev) = map.get(&s.name) {
@@ -310,7 +310,7 @@ impl Schema {
     /// The recursive fingerprint `lcm-gen` puts in front of every top-level
     /// message: `F(T) = rotl1(base(T) + Σ F(child))` over the struct-typed
     /// members, a type already on the path contributing 0.
-    pub fn fingerprint(&self, t: &TypeName) -> u64 {
+    pub(crate) fn fingerprint(&self, t: &TypeName) -> u64 {
         self.fingerprint_with_parents(t, &mut Vec::new())
     }
 
@@ -336,7 +336,7 @@ impl Schema {
     /// used by decoders to reject array sizes the input cannot hold before
     /// allocating. Variable-length arrays count as empty; a type reached again
     /// through recursion counts as 0.
-    pub fn min_size(&self, t: &TypeName) -> u64 {
+    pub(crate) fn min_size(&self, t: &TypeName) -> u64 {
         self.min_size_inner(t, &mut Vec::new())
     }
 
@@ -358,7 +358,7 @@ impl Schema {
     }
 
     /// Smallest encoded size of one element of the given member type.
-    pub fn elem_min_size(&self, ty: &MemberType) -> u64 {
+    pub(crate) fn elem_min_size(&self, ty: &MemberType) -> u64 {
         self.elem_min_size_inner(ty, &mut Vec::new())
     }
 
@@ -372,7 +372,7 @@ impl Schema {
 
 /// Minimum encoded size of a value with the given dims (outermost first)
 /// whose elements have minimum size `elem`.
-pub fn dims_min_size(dims: &[Dim], elem: u64) -> u64 {
+pub(crate) fn dims_min_size(dims: &[Dim], elem: u64) -> u64 {
     let mut total = elem;
     for d in dims {
         match d {
@@ -384,7 +384,7 @@ pub fn dims_min_size(dims: &[Dim], elem: u64) -> u64 {
 }
 
 /// Wire size of a primitive; for `string` the minimum (length + NUL).
-pub fn primitive_size(p: &str) -> u64 {
+pub(crate) fn primitive_size(p: &str) -> u64 {
     match p {
         "int8_t" | "byte" | "boolean" => 1,
         "int16_t" => 2,
@@ -397,7 +397,7 @@ pub fn primitive_size(p: &str) -> u64 {
 
 /// Parse an integer literal as `lcm-gen` accepts it (decimal or `0x` hex,
 /// optional sign).
-pub fn parse_int_literal(text: &str) -> Option<i128> {
+pub(crate) fn parse_int_literal(text: &str) -> Option<i128> {
     let (neg, body) = match text.strip_prefix('-') {
         Some(rest) => (true, rest),
         None => (false, text.strip_prefix('+').unwrap_or(text)),

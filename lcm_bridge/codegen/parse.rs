@@ -18,7 +18,7 @@ use std::fmt;
 
 /// A syntax error with its position.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ParseError {
+pub(crate) struct ParseError {
     /// File being parsed.
     pub file: String,
     /// 1-based line.
@@ -440,7 +440,7 @@ fn show(t: &Tok) -> String {
 }
 
 /// Parse one `.lcm` source. `file` is used in error messages only.
-pub fn parse_file(src: &str, file: &str) -> Result<Vec<Struct>, ParseError> {
+pub(crate) fn parse_file(src: &str, file: &str) -> Result<Vec<Struct>, ParseError> {
     let (toks, comments) = tokenize(src, file)?;
     let mut p = Parser {
         toks,

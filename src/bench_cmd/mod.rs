@@ -16,7 +16,7 @@ use planner::scene::Scenario;
 
 /// Benchmarks.
 #[derive(Subcommand)]
-pub enum BenchCmd {
+pub(crate) enum BenchCmd {
     /// Simulations per second (ε-greedy rollout + z-sample evaluation + CVaR) on a scene's
     /// problem at t = 0, with the backend's kernel time against wall time.
     Rollouts(RolloutArgs),
@@ -29,7 +29,7 @@ pub enum BenchCmd {
 
 /// Options of `bench rollouts`.
 #[derive(clap::Args)]
-pub struct RolloutArgs {
+pub(crate) struct RolloutArgs {
     /// Scene name or TOML file.
     #[arg(long, default_value = "scene-1")]
     scene: String,
@@ -55,7 +55,7 @@ pub struct RolloutArgs {
 
 /// Options of `bench search`.
 #[derive(clap::Args)]
-pub struct SearchBenchArgs {
+pub(crate) struct SearchBenchArgs {
     /// Scene name or TOML file.
     #[arg(long, default_value = "scene-1")]
     scene: String,
@@ -80,7 +80,7 @@ pub struct SearchBenchArgs {
 }
 
 /// Runs a `bench` subcommand.
-pub fn run(cmd: BenchCmd) -> Result<()> {
+pub(crate) fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Rollouts(args) => rollouts(args),
         BenchCmd::Search(args) => search(args),

@@ -14,7 +14,7 @@ use plotters::prelude::*;
 
 /// Options of `bench quality`.
 #[derive(clap::Args)]
-pub struct QualityArgs {
+pub(crate) struct QualityArgs {
     /// Generated layouts per cell.
     #[arg(long, default_value_t = 20)]
     layouts: usize,
@@ -76,7 +76,7 @@ fn parse_cells(specs: &[String]) -> Result<Vec<Cell>> {
 }
 
 /// Runs `bench quality`.
-pub fn run(args: QualityArgs) -> Result<()> {
+pub(super) fn run(args: QualityArgs) -> Result<()> {
     let requested = args
         .methods
         .iter()

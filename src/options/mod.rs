@@ -5,7 +5,7 @@
 //! resolve to is recorded with every run ([`recorded::RunConfig`]), so a replay never needs
 //! the command line again.
 
-pub mod recorded;
+pub(crate) mod recorded;
 
 use std::path::Path;
 use std::time::Duration;
@@ -20,7 +20,7 @@ use planner::scene::Scenario;
 /// number of samples z is not here: `compare`'s `--samples` counts worlds, so each command
 /// names z itself (`--samples` on `plan`/`run`, `--z` on `compare`).
 #[derive(clap::Args, Clone, Debug, Default)]
-pub struct PlannerArgs {
+pub(crate) struct PlannerArgs {
     /// Rollout random factor ε (overrides the scene's).
     #[arg(long)]
     pub epsilon: Option<f64>,
@@ -56,7 +56,7 @@ pub struct PlannerArgs {
 
 impl PlannerArgs {
     /// Writes the scene-level overrides into `scenario.params` and validates them.
-    pub fn apply_to_scene(&self, scenario: &mut Scenario) -> Result<()> {
+    pub(crate) fn apply_to_scene(&self, scenario: &mut Scenario) -> Result<()> {
         if let Some(e) = self.epsilon {
             scenario.params.epsilon = e;
         }
@@ -76,7 +76,7 @@ impl PlannerArgs {
     }
 
     /// Writes the run-level overrides (ζ filter, region rule, ACI) into `opts`.
-    pub fn apply_to_options(&self, opts: &mut RunOptions) -> Result<()> {
+    pub(crate) fn apply_to_options(&self, opts: &mut RunOptions) -> Result<()> {
         opts.mcts.zeta_filter = !self.no_zeta;
         opts.region_rule = region_rule(&self.region_rule)?;
         opts.execution = gpu_rollouts::Execution::parse(&self.execution).ok_or_else(|| {
@@ -96,7 +96,7 @@ impl PlannerArgs {
 }
 
 /// Parses a `--region-rule` value.
-pub fn region_rule(name: &str) -> Result<RegionRule> {
+pub(crate) fn region_rule(name: &str) -> Result<RegionRule> {
     match name {
         "normalized" => Ok(RegionRule::Normalized),
         "union-bound" => Ok(RegionRule::UnionBound),
@@ -105,14 +105,14 @@ pub fn region_rule(name: &str) -> Result<RegionRule> {
 }
 
 /// Parses a `--protocol` value of `plan`, `run` and the bridges.
-pub fn protocol(name: &str) -> Result<ReplanProtocol> {
+pub(crate) fn protocol(name: &str) -> Result<ReplanProtocol> {
     ReplanProtocol::parse(name)
         .ok_or_else(|| anyhow!("--protocol {name}: expected `full` or `event-only`"))
 }
 
 /// Search options shared by `plan`, `run` and the bridges.
 #[derive(clap::Args, Clone, Debug)]
-pub struct SearchArgs {
+pub(crate) struct SearchArgs {
     /// Scene name or TOML file.
     #[arg(long, default_value = "scene-1")]
     pub scene: String,
@@ -148,7 +148,7 @@ pub struct SearchArgs {
 
 impl SearchArgs {
     /// The arguments of `--scene SCENE` with every other flag at its default.
-    pub fn defaults(scene: &str) -> SearchArgs {
+    pub(crate) fn defaults(scene: &str) -> SearchArgs {
         #[derive(clap::Parser)]
         struct Only {
             #[command(flatten)]
@@ -161,7 +161,7 @@ impl SearchArgs {
 
     /// Writes the overrides into `scenario.params` and resolves the run options (paper
     /// defaults for the scene, then every flag given).
-    pub fn resolve(&self, scenario: &mut Scenario) -> Result<RunOptions> {
+    pub(crate) fn resolve(&self, scenario: &mut Scenario) -> Result<RunOptions> {
         if let Some(seed) = self.seed {
             scenario.params.seed = seed;
         }
@@ -182,12 +182,12 @@ impl SearchArgs {
 }
 
 /// Loads a scene by embedded name or TOML file.
-pub fn load_scene(name: &str) -> Result<Scenario> {
+pub(crate) fn load_scene(name: &str) -> Result<Scenario> {
     Ok(Scenario::load(name)?)
 }
 
 /// The TOML text of the scene `name` (embedded or a file), as recorded with a run.
-pub fn scene_source(name: &str) -> Result<String> {
+pub(crate) fn scene_source(name: &str) -> Result<String> {
     match planner::scene::builtin_source(name) {
         Some(text) => Ok(text.to_string()),
         None => std::fs::read_to_string(name)
@@ -197,7 +197,7 @@ pub fn scene_source(name: &str) -> Result<String> {
 
 /// The rollout backend `cpu|gpu|auto`, overridden by UMBRELLA_BACKEND; a missing GPU falls
 /// back to the CPU with a warning.
-pub fn backend(name: &str) -> Box<dyn Backend> {
+pub(crate) fn backend(name: &str) -> Box<dyn Backend> {
     match gpu_rollouts::select_backend(name) {
         Ok(selected) => {
             if let Some(note) = selected.note {
@@ -213,7 +213,7 @@ pub fn backend(name: &str) -> Box<dyn Backend> {
 }
 
 /// Parses `--fail ROBOT@TIME` specs into (robot index, time).
-pub fn parse_failures(scenario: &Scenario, specs: &[String]) -> Result<Vec<(usize, f64)>> {
+pub(crate) fn parse_failures(scenario: &Scenario, specs: &[String]) -> Result<Vec<(usize, f64)>> {
     specs
         .iter()
         .map(|s| {
@@ -232,7 +232,7 @@ pub fn parse_failures(scenario: &Scenario, specs: &[String]) -> Result<Vec<(usiz
 }
 
 /// Parses `--priority TASK=WEIGHT` specs (repeatable) into (task, weight).
-pub fn parse_priorities(specs: &[String]) -> Result<Vec<(String, f64)>> {
+pub(crate) fn parse_priorities(specs: &[String]) -> Result<Vec<(String, f64)>> {
     specs
         .iter()
         .map(|s| {
@@ -249,7 +249,10 @@ pub fn parse_priorities(specs: &[String]) -> Result<Vec<(String, f64)>> {
 
 /// Sets task and rule priorities; returns whether any was given (the run then optimises the
 /// weighted makespan).
-pub fn apply_priorities(scenario: &mut Scenario, priorities: &[(String, f64)]) -> Result<bool> {
+pub(crate) fn apply_priorities(
+    scenario: &mut Scenario,
+    priorities: &[(String, f64)],
+) -> Result<bool> {
     for (task, w) in priorities {
         if !(*w > 0.0) {
             bail!("--priority {task}={w}: the weight must be positive");
@@ -272,7 +275,7 @@ pub fn apply_priorities(scenario: &mut Scenario, priorities: &[(String, f64)]) -
 
 /// The topic map of a bag replay or import: the file given, else every robot and moving
 /// target on /vrpn_client_node/<name>/pose.
-pub fn topic_map(
+pub(crate) fn topic_map(
     map: Option<&Path>,
     scenario: &Scenario,
 ) -> Result<ros1_bridge::mapping::TopicMap> {
@@ -288,7 +291,7 @@ pub fn topic_map(
 }
 
 /// Whether two paths name the same existing file (an output that would overwrite its input).
-pub fn same_file(a: &Path, b: &Path) -> bool {
+pub(crate) fn same_file(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {
         (Ok(a), Ok(b)) => a == b,
         _ => false,

@@ -20,11 +20,11 @@ use serde::{Deserialize, Serialize};
 use super::{PlannerArgs, SearchArgs, apply_priorities, parse_failures, parse_priorities};
 
 /// The version of [`RunConfig`] this build writes (and the newest it reads).
-pub const RUN_CONFIG_VERSION: u32 = 2;
+pub(crate) const RUN_CONFIG_VERSION: u32 = 2;
 
 /// A run's resolved options: everything a replay needs besides the scene text.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunConfig {
+pub(crate) struct RunConfig {
     /// [`RUN_CONFIG_VERSION`] when written.
     pub version: u32,
     /// The command and its own settings.
@@ -46,7 +46,7 @@ pub struct RunConfig {
 /// The command that made a recording, with the settings only it has.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
-pub enum RecordedCommand {
+pub(crate) enum RecordedCommand {
     /// `umbrella run`: the simulated world.
     Run {
         /// Scheduled robot failures (robot name, time s).
@@ -64,7 +64,7 @@ pub enum RecordedCommand {
 
 /// The settings of an LCM link that a replay of its log needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LcmSettings {
+pub(crate) struct LcmSettings {
     /// `wall` or `mocap`.
     pub clock: String,
     /// Seconds without a pose before a body is stale.
@@ -79,7 +79,7 @@ pub struct LcmSettings {
 
 impl LcmSettings {
     /// The LCM link configuration, reporting `backend`; names the bad setting as its flag.
-    pub fn link_config(&self, backend: String) -> Result<lcm_bridge::LinkConfig> {
+    pub(crate) fn link_config(&self, backend: String) -> Result<lcm_bridge::LinkConfig> {
         if !(self.idle_timeout > 0.0 && self.idle_timeout.is_finite()) {
             bail!("--idle-timeout must be a positive number of seconds");
         }
@@ -101,7 +101,7 @@ impl LcmSettings {
 impl RunConfig {
     /// The configuration of a run of `command` on `scenario` (its parameters already carry the
     /// overrides) with `options`.
-    pub fn new(
+    pub(crate) fn new(
         command: RecordedCommand,
         scenario: &Scenario,
         search: &SearchArgs,
@@ -121,7 +121,7 @@ impl RunConfig {
 
     /// Reads a configuration written by this or an earlier version; `origin` names the
     /// recording in errors.
-    pub fn from_json(text: &str, origin: &str) -> Result<RunConfig> {
+    pub(crate) fn from_json(text: &str, origin: &str) -> Result<RunConfig> {
         let value: serde_json::Value = serde_json::from_str(text)
             .with_context(|| format!("{origin}: the recorded run configuration is not JSON"))?;
         let version = value
@@ -139,13 +139,13 @@ impl RunConfig {
     }
 
     /// The configuration as recorded (JSON).
-    pub fn to_json(&self) -> String {
+    pub(crate) fn to_json(&self) -> String {
         serde_json::to_string(self).expect("a run configuration always serialises")
     }
 
     /// Applies the recorded parameters and priorities to `scenario` (the scene as recorded)
     /// and gives back the run options.
-    pub fn apply(&self, scenario: &mut Scenario) -> Result<RunOptions> {
+    pub(crate) fn apply(&self, scenario: &mut Scenario) -> Result<RunOptions> {
         planner::scene::validate_params(&self.params)
             .map_err(|(field, why)| anyhow!("recorded parameter `{field}`: {why}"))?;
         scenario.params = self.params.clone();
@@ -156,7 +156,7 @@ impl RunConfig {
     }
 
     /// The recorded failures of a `run`, as robot indices of `scenario`.
-    pub fn failures(&self, scenario: &Scenario) -> Result<Vec<(usize, f64)>> {
+    pub(crate) fn failures(&self, scenario: &Scenario) -> Result<Vec<(usize, f64)>> {
         match &self.command {
             RecordedCommand::Run { failures } => failures
                 .iter()
@@ -174,7 +174,7 @@ impl RunConfig {
     /// Rebuilds the configuration of a version-1 recording from its arguments (`argv`
     /// without the program name) on `scenario`, the scene as recorded, with version 1's
     /// defaults for every flag not given.
-    pub fn from_v1_argv(argv: &[String], scenario: &Scenario) -> Result<RunConfig> {
+    pub(crate) fn from_v1_argv(argv: &[String], scenario: &Scenario) -> Result<RunConfig> {
         let parsed = V1Args::parse(argv)?;
         let mut scenario = scenario.clone();
         let search = parsed.search_args()?;
@@ -221,7 +221,7 @@ impl RunConfig {
 }
 
 /// Version 1's flags that take a value, for `run`, `bridge lcm` and `bridge ros1`.
-pub const V1_VALUE_FLAGS: &[&str] = &[
+pub(crate) const V1_VALUE_FLAGS: &[&str] = &[
     // search
     "scene",
     "seed",

@@ -13,7 +13,7 @@ static STOP: AtomicBool = AtomicBool::new(false);
 static INSTALL: Once = Once::new();
 
 /// The flag long work polls (installs the Ctrl-C handler on first use).
-pub fn flag() -> &'static AtomicBool {
+pub(crate) fn flag() -> &'static AtomicBool {
     INSTALL.call_once(|| {
         let _ = ctrlc::set_handler(|| {
             if STOP.swap(true, Ordering::SeqCst) {
@@ -27,11 +27,11 @@ pub fn flag() -> &'static AtomicBool {
 }
 
 /// Whether Ctrl-C was pressed.
-pub fn requested() -> bool {
+pub(crate) fn requested() -> bool {
     flag().load(Ordering::Relaxed)
 }
 
 /// `inner`, ended cleanly at its next step once Ctrl-C was pressed (installs the handler).
-pub fn interruptible<L>(inner: L) -> Interruptible<L> {
+pub(crate) fn interruptible<L>(inner: L) -> Interruptible<L> {
     Interruptible::new(inner, flag())
 }

@@ -2,9 +2,9 @@
 //! with its predictor, the metadata recorded with a run, the recorded loop with its progress
 //! bar, Ctrl-C, and the outputs (plots, summary, report) a run leaves behind.
 
-pub mod interrupt;
-pub mod outputs;
-pub mod recorded_loop;
+pub(crate) mod interrupt;
+pub(crate) mod outputs;
+pub(crate) mod recorded_loop;
 
 use std::collections::BTreeMap;
 
@@ -19,13 +19,13 @@ use planner::scene::Scenario;
 use crate::options::recorded::RunConfig;
 
 /// Parses a `--predictor` name.
-pub fn predictor_choice(name: &str) -> Result<PredictorChoice> {
+pub(crate) fn predictor_choice(name: &str) -> Result<PredictorChoice> {
     name.parse().map_err(|e: String| anyhow!(e))
 }
 
 /// Says which predictor a successful `plan`/`run` used: on stdout after the text output, on
 /// stderr with `--json` (stdout is the JSON document then).
-pub fn say(note: &str, json: bool) {
+pub(crate) fn say(note: &str, json: bool) {
     if json {
         eprintln!("{note}");
     } else {
@@ -35,7 +35,7 @@ pub fn say(note: &str, json: bool) {
 
 /// The online planner with the chosen predictor (default: the shipped LSTM when the scene has
 /// one, else constant velocity) and a line saying which predictor it uses (for [`say`]).
-pub fn online_planner<'a>(
+pub(crate) fn online_planner<'a>(
     scenario: &'a Scenario,
     backend: &'a dyn Backend,
     opts: RunOptions,
@@ -49,7 +49,7 @@ pub fn online_planner<'a>(
 }
 
 /// The t = 0 plan of `umbrella plan` with the chosen predictor, and a line saying which.
-pub fn initial_plan(
+pub(crate) fn initial_plan(
     scenario: &Scenario,
     backend: &dyn Backend,
     opts: &RunOptions,
@@ -61,7 +61,7 @@ pub fn initial_plan(
 
 /// The arguments this process was started with (after the program name), as recorded for
 /// people; `umbrella` alone is `umbrella run` with the defaults.
-pub fn argv() -> Vec<String> {
+pub(crate) fn argv() -> Vec<String> {
     let mut argv: Vec<String> = std::env::args().skip(1).collect();
     if argv.is_empty() {
         argv.push("run".into());
@@ -71,7 +71,7 @@ pub fn argv() -> Vec<String> {
 
 /// The `umbrella.run` metadata of a run: the scene's text, seeds, the arguments (for people),
 /// the effective search options (for people) and the resolved configuration (for replay).
-pub fn run_metadata(
+pub(crate) fn run_metadata(
     scene_toml: &str,
     argv: &[String],
     scenario: &Scenario,

@@ -10,7 +10,7 @@ use planner::scene::Scenario;
 
 /// Writes `gantt.svg/png`, `trajectories.svg/png` and `summary.json` into `dir`; returns the
 /// summary and the Gantt chart's path.
-pub fn write_outputs(
+pub(crate) fn write_outputs(
     scenario: &Scenario,
     report: &RunReport,
     dir: &Path,
@@ -53,7 +53,7 @@ pub fn write_outputs(
 }
 
 /// The summary JSON of a run report (`gantt`: the Gantt chart's path).
-pub fn summary_json(report: &RunReport, gantt: &Path) -> serde_json::Value {
+pub(crate) fn summary_json(report: &RunReport, gantt: &Path) -> serde_json::Value {
     serde_json::json!({
         "scene": report.scene,
         "average_makespan": report.average_makespan,
@@ -74,7 +74,7 @@ pub fn summary_json(report: &RunReport, gantt: &Path) -> serde_json::Value {
 }
 
 /// Prints the run report: completion, replans, task times, failures and the Gantt chart.
-pub fn print_report(report: &RunReport, gantt: &Path) {
+pub(crate) fn print_report(report: &RunReport, gantt: &Path) {
     println!(
         "{}: {}/{} subtasks done by t = {:.0} s, average makespan {:.1} s over subtasks \
          ({:.1} s over tasks), trace {}",
@@ -125,7 +125,7 @@ pub fn print_report(report: &RunReport, gantt: &Path) {
 }
 
 /// Writes `summary` to `out/summary.json`.
-pub fn write_summary(out: &Path, summary: &serde_json::Value) -> Result<()> {
+pub(crate) fn write_summary(out: &Path, summary: &serde_json::Value) -> Result<()> {
     std::fs::write(
         out.join("summary.json"),
         serde_json::to_string_pretty(summary)?,
@@ -135,7 +135,7 @@ pub fn write_summary(out: &Path, summary: &serde_json::Value) -> Result<()> {
 
 /// Prints `summary` as JSON with `--json`, else the run report (with the Gantt chart's path
 /// `gantt`) followed by what `human` prints.
-pub fn print_outcome(
+pub(crate) fn print_outcome(
     json: bool,
     summary: &serde_json::Value,
     report: &RunReport,
@@ -152,7 +152,7 @@ pub fn print_outcome(
 }
 
 /// Prints one line of a bridge's task table: id, name, state and the detail, if any.
-pub fn print_task(id: impl Display, name: &str, state: &dyn Debug, message: &str) {
+pub(crate) fn print_task(id: impl Display, name: &str, state: &dyn Debug, message: &str) {
     println!(
         "  task id {:3} {:10} {:?}{}",
         id,
@@ -168,7 +168,7 @@ pub fn print_task(id: impl Display, name: &str, state: &dyn Debug, message: &str
 
 /// A replay check's per-robot comparison, `NAME recorded/replayed` with ` DIFFERS` where the
 /// steps differ, joined by commas.
-pub fn per_robot_steps(robots: &[(String, usize, usize, bool)]) -> String {
+pub(crate) fn per_robot_steps(robots: &[(String, usize, usize, bool)]) -> String {
     robots
         .iter()
         .map(|(r, a, b, same)| format!("{r} {a}/{b}{}", if *same { "" } else { " DIFFERS" }))
@@ -178,7 +178,7 @@ pub fn per_robot_steps(robots: &[(String, usize, usize, bool)]) -> String {
 
 /// This process's peak resident memory so far, KiB (`VmHWM` of /proc/self/status; `None`
 /// where there is no procfs).
-pub fn peak_rss_kib() -> Option<u64> {
+pub(crate) fn peak_rss_kib() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     status
         .lines()

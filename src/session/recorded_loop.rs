@@ -14,13 +14,13 @@ use ros1_bridge::bag::{BagRecordOptions, BagStats};
 use ros1_bridge::{BagRecorder, BagRecordingLink};
 
 /// The progress bar of a run (simulated or live).
-pub const RUN_BAR: &str = "{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done";
+pub(crate) const RUN_BAR: &str = "{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done";
 /// The progress bar of a replay.
-pub const REPLAY_BAR: &str = "{spinner} replay t = {msg} [{bar:30}] {pos}/{len} subtasks";
+pub(crate) const REPLAY_BAR: &str = "{spinner} replay t = {msg} [{bar:30}] {pos}/{len} subtasks";
 
 /// A progress bar for the online loop in the style `template` (see [`RUN_BAR`],
 /// [`REPLAY_BAR`]); hidden with `--json`.
-pub fn loop_progress_bar(json: bool, template: &str) -> Result<ProgressBar> {
+pub(crate) fn loop_progress_bar(json: bool, template: &str) -> Result<ProgressBar> {
     let bar = if json {
         ProgressBar::hidden()
     } else {
@@ -31,7 +31,7 @@ pub fn loop_progress_bar(json: bool, template: &str) -> Result<ProgressBar> {
 }
 
 /// Prints a notice above `bar` on a terminal, else (and with `--json`) to stderr.
-pub fn notice(bar: &ProgressBar, message: &str) {
+pub(crate) fn notice(bar: &ProgressBar, message: &str) {
     if bar.is_hidden() {
         eprintln!("{message}");
     } else {
@@ -43,7 +43,7 @@ pub fn notice(bar: &ProgressBar, message: &str) {
 /// on `bar` with `message` as its text. When the loop fails or Ctrl-C stops it, what was
 /// recorded is kept (the file is valid up to that step) and the loop's error is returned. Gives back the report, the
 /// inner link and the recording's statistics.
-pub fn run_recorded<L: Link>(
+pub(crate) fn run_recorded<L: Link>(
     planner: &mut OnlinePlanner<'_>,
     inner: L,
     out: &Path,
@@ -75,12 +75,12 @@ pub fn run_recorded<L: Link>(
 }
 
 /// The bar text of a bridge run: mission time and η*.
-pub fn bridge_message(p: &Progress) -> String {
+pub(crate) fn bridge_message(p: &Progress) -> String {
     format!("{:5.1} s, η* = {:.1} s", p.time, p.eta)
 }
 
 /// The bar text of a replay: mission time.
-pub fn replay_message(p: &Progress) -> String {
+pub(crate) fn replay_message(p: &Progress) -> String {
     format!("{:5.1} s", p.time)
 }
 
@@ -101,7 +101,7 @@ fn info_fields(metadata: &BTreeMap<String, String>) -> Vec<(String, serde_json::
 }
 
 /// `inner`, also recording into the bag at `bag` when given (`umbrella run --bag`).
-pub fn recording_link<L: Link>(
+pub(crate) fn recording_link<L: Link>(
     inner: L,
     bag: Option<&Path>,
     scenario: &Scenario,
@@ -125,6 +125,6 @@ pub fn recording_link<L: Link>(
 }
 
 /// Closes the bag of [`recording_link`], if any.
-pub fn finish_recording<L: Link>(link: BagRecordingLink<L>) -> Result<Option<BagStats>> {
+pub(crate) fn finish_recording<L: Link>(link: BagRecordingLink<L>) -> Result<Option<BagStats>> {
     Ok(link.finish()?.1)
 }

@@ -16,18 +16,19 @@ use std::time::{Duration, Instant};
 use test_support::require_peer;
 
 /// Python packages generated from `lcm/`.
-pub const PACKAGES: &[&str] = &["umbrella", "optitrack", "umbrella_test"];
+pub(crate) const PACKAGES: &[&str] = &["umbrella", "optitrack", "umbrella_test"];
 
 /// How to install the official lcm-gen.
-pub const INSTALL_LCM_GEN: &str =
+pub(crate) const INSTALL_LCM_GEN: &str =
     "apt-get install liblcm-bin, or pip install lcm (scripts/install-test-deps.sh)";
 
 /// How to install the official lcm-logger.
-pub const INSTALL_LCM_LOGGER: &str = "apt-get install liblcm-bin (scripts/install-test-deps.sh)";
+pub(crate) const INSTALL_LCM_LOGGER: &str =
+    "apt-get install liblcm-bin (scripts/install-test-deps.sh)";
 
 /// The lcm_bridge crate's directory (this module is also used by the workspace root's tests,
 /// through `#[path]`).
-pub fn manifest_dir() -> PathBuf {
+pub(crate) fn manifest_dir() -> PathBuf {
     let m = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     if m.join("lcm").is_dir() {
         m
@@ -36,7 +37,7 @@ pub fn manifest_dir() -> PathBuf {
     }
 }
 
-pub fn lcm_files() -> Vec<PathBuf> {
+pub(crate) fn lcm_files() -> Vec<PathBuf> {
     fn walk(d: &Path, out: &mut Vec<PathBuf>) {
         let mut es: Vec<_> = std::fs::read_dir(d)
             .unwrap()
@@ -64,7 +65,7 @@ fn works(cmd: &mut Command) -> bool {
 }
 
 /// A python3 that imports `lcm`.
-pub fn python() -> Option<&'static str> {
+pub(crate) fn python() -> Option<&'static str> {
     static PY: OnceLock<Option<String>> = OnceLock::new();
     let p = PY.get_or_init(|| {
         ["python3", "python"]
@@ -81,7 +82,7 @@ pub fn python() -> Option<&'static str> {
 
 /// Every distinct official lcm-gen found (by version, newest first): the one
 /// on PATH and Debian's.
-pub fn lcm_gens() -> Vec<String> {
+pub(crate) fn lcm_gens() -> Vec<String> {
     let mut found: Vec<(String, String)> = Vec::new();
     for cand in ["lcm-gen", "/usr/bin/lcm-gen"] {
         let Ok(o) = Command::new(cand).arg("--version").output() else {
@@ -106,7 +107,7 @@ pub fn lcm_gens() -> Vec<String> {
 }
 
 /// Run `lcm-gen -p` (binary `generator`) over our .lcm files into a fresh dir.
-pub fn generate_python(generator: &str) -> tempfile::TempDir {
+pub(crate) fn generate_python(generator: &str) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(generator)
         .arg("-p")
@@ -124,7 +125,7 @@ pub fn generate_python(generator: &str) -> tempfile::TempDir {
 }
 
 /// Python types generated once per test binary by the newest official lcm-gen.
-pub fn python_types() -> Option<&'static Path> {
+pub(crate) fn python_types() -> Option<&'static Path> {
     static DIR: OnceLock<Option<tempfile::TempDir>> = OnceLock::new();
     let d = DIR.get_or_init(|| {
         let gens = lcm_gens();
@@ -138,12 +139,12 @@ pub fn python_types() -> Option<&'static Path> {
     )
 }
 
-pub fn peer_script() -> PathBuf {
+pub(crate) fn peer_script() -> PathBuf {
     manifest_dir().join("tests/py/lcm_peer.py")
 }
 
 /// `python3 lcm_peer.py ARGS... PACKAGES...` with the generated types on PYTHONPATH.
-pub fn peer_command(py: &str, types: &Path, args: &[&str]) -> Command {
+pub(crate) fn peer_command(py: &str, types: &Path, args: &[&str]) -> Command {
     let mut c = Command::new(py);
     c.arg(peer_script())
         .args(args)
@@ -154,7 +155,7 @@ pub fn peer_command(py: &str, types: &Path, args: &[&str]) -> Command {
 }
 
 /// Run a peer command to completion, feeding `stdin`; returns JSON lines.
-pub fn run_peer(mut cmd: Command, stdin: &str) -> Vec<serde_json::Value> {
+pub(crate) fn run_peer(mut cmd: Command, stdin: &str) -> Vec<serde_json::Value> {
     let mut child = cmd
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -182,14 +183,14 @@ pub fn run_peer(mut cmd: Command, stdin: &str) -> Vec<serde_json::Value> {
 }
 
 /// A child process whose stdout lines arrive on a channel; killed on drop.
-pub struct Peer {
+pub(crate) struct Peer {
     pub child: Child,
     pub lines: Receiver<String>,
     stderr: std::sync::Arc<std::sync::Mutex<String>>,
 }
 
 impl Peer {
-    pub fn spawn(mut cmd: Command) -> Peer {
+    pub(crate) fn spawn(mut cmd: Command) -> Peer {
         let mut child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
@@ -225,12 +226,12 @@ impl Peer {
     }
 
     /// Next stdout line, waiting at most `t`.
-    pub fn line(&self, t: Duration) -> Option<String> {
+    pub(crate) fn line(&self, t: Duration) -> Option<String> {
         self.lines.recv_timeout(t).ok()
     }
 
     /// Read lines until `marker`; returns the JSON lines before it.
-    pub fn until(&self, marker: &str, t: Duration) -> Vec<serde_json::Value> {
+    pub(crate) fn until(&self, marker: &str, t: Duration) -> Vec<serde_json::Value> {
         let end = Instant::now() + t;
         let mut v = Vec::new();
         loop {
@@ -247,7 +248,7 @@ impl Peer {
         }
     }
 
-    pub fn stderr(&self) -> String {
+    pub(crate) fn stderr(&self) -> String {
         self.stderr.lock().unwrap().clone()
     }
 }
@@ -261,7 +262,7 @@ impl Drop for Peer {
 
 /// A port no other test in this run uses (random base per process, then
 /// consecutive).
-pub fn unique_port() -> u16 {
+pub(crate) fn unique_port() -> u16 {
     use std::sync::atomic::{AtomicU16, Ordering};
     static NEXT: AtomicU16 = AtomicU16::new(0);
     static BASE: OnceLock<u16> = OnceLock::new();
@@ -277,13 +278,13 @@ pub fn unique_port() -> u16 {
 }
 
 /// The udpm URL for a test port (ttl=0: this host only).
-pub fn udpm_url(port: u16) -> String {
+pub(crate) fn udpm_url(port: u16) -> String {
     format!("udpm://239.255.76.67:{port}?ttl=0&recv_buf_size=2097152")
 }
 
 /// Check that multicast loopback works on `url`: fail under CI with the fix,
 /// else print a skip.
-pub fn multicast_ok(url: &str) -> Option<()> {
+pub(crate) fn multicast_ok(url: &str) -> Option<()> {
     let probe = || -> Result<bool, String> {
         let mut lcm = Lcm::new(url).map_err(|e| e.to_string())?;
         lcm.subscribe("MULTICAST_PROBE")
@@ -314,11 +315,11 @@ pub fn multicast_ok(url: &str) -> Option<()> {
     )
 }
 
-pub fn hex(b: &[u8]) -> String {
+pub(crate) fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
 }
 
-pub fn unhex(s: &str) -> Vec<u8> {
+pub(crate) fn unhex(s: &str) -> Vec<u8> {
     (0..s.len())
         .step_by(2)
         .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())

@@ -42,7 +42,7 @@ fn target_position(problem: &Problem, j: usize) -> [f32; 2] {
 }
 
 /// Solves the MILP within the budget.
-pub fn solve(
+pub(super) fn solve(
     problem: &Problem,
     backend: &dyn Backend,
     params: &MctsParams,

@@ -16,14 +16,14 @@ pub(crate) struct Names {
 }
 
 impl Names {
-    pub fn robot(&self, n: usize) -> String {
+    pub(super) fn robot(&self, n: usize) -> String {
         self.robots
             .get(n)
             .cloned()
             .unwrap_or_else(|| format!("robot#{n}"))
     }
 
-    pub fn target(&self, m: usize) -> String {
+    pub(super) fn target(&self, m: usize) -> String {
         self.targets
             .get(m)
             .cloned()

@@ -121,7 +121,7 @@ pub enum GenerateError {
 }
 
 /// Smallest and largest number of subtasks of a generated mission.
-pub const SUBTASKS: std::ops::RangeInclusive<usize> = 8..=24;
+pub(super) const SUBTASKS: std::ops::RangeInclusive<usize> = 8..=24;
 
 /// Robot types: name, top speed (m/s), mobility, actions (as in the embedded scenes).
 const ROBOT_TYPES: [(&str, f64, &str, &[&str]); 3] = [
@@ -188,7 +188,7 @@ pub fn generate(params: &GeneratorParams) -> Result<GeneratedScene, GenerateErro
 
 /// The number of subtasks of the whole mission: every task, and the response of every rule
 /// whose observations the scene's events make (the way the online planner releases them).
-pub fn count_subtasks(scenario: &Scenario) -> Result<usize, TaskError> {
+pub(super) fn count_subtasks(scenario: &Scenario) -> Result<usize, TaskError> {
     let mut mission = Mission::default();
     for t in &scenario.tasks {
         mission.release(scenario, &t.name, &t.formula, t.release, t.priority)?;

@@ -16,7 +16,7 @@ use crate::wire::{RosMessage, RosTime};
 pub const DEFAULT_CHUNK_THRESHOLD: usize = 768 * 1024;
 
 /// Largest serialized message the writer accepts (a chunk's size must fit in a u32).
-pub const MAX_MESSAGE_LEN: usize = u32::MAX as usize - 64 * 1024;
+pub(super) const MAX_MESSAGE_LEN: usize = u32::MAX as usize - 64 * 1024;
 
 /// Handle of a connection added to a [`BagWriter`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]

@@ -21,13 +21,13 @@ use ros1_bridge::{BagWriter, RosMessage, RosTime};
 use serde_json::{Value, json};
 
 /// How to install every ROS 1 peer of these tests.
-pub const INSTALL_ROS1_PEERS: &str =
+pub(crate) const INSTALL_ROS1_PEERS: &str =
     "bash ros1_bridge/scripts/install-test-peers.sh (or scripts/install-test-deps.sh)";
 
 /// Returns `peer`, or reports it missing (`test_support::require_peer`: fails under CI, prints
 /// "skipped: ..." otherwise) with the ROS 1 install instructions.
 #[track_caller]
-pub fn require<T>(peer: Option<T>, what: &str) -> Option<T> {
+pub(crate) fn require<T>(peer: Option<T>, what: &str) -> Option<T> {
     test_support::require_peer(peer, what, INSTALL_ROS1_PEERS)
 }
 
@@ -42,12 +42,12 @@ fn bridge_dir() -> PathBuf {
 }
 
 /// `ros1_bridge/tests/py`.
-pub fn py_dir() -> PathBuf {
+pub(crate) fn py_dir() -> PathBuf {
     bridge_dir().join("tests/py")
 }
 
 /// `ros1_bridge/msg`.
-pub fn msg_dir() -> PathBuf {
+pub(crate) fn msg_dir() -> PathBuf {
     bridge_dir().join("msg")
 }
 
@@ -61,7 +61,7 @@ fn probe(python: &str, script: &str) -> bool {
 }
 
 /// Debian's Python with genmsg/genpy/rosbag/geometry_msgs/nav_msgs (`ROS_PYTHON` overrides).
-pub fn ros_python() -> Option<String> {
+pub(crate) fn ros_python() -> Option<String> {
     static P: OnceLock<Option<String>> = OnceLock::new();
     P.get_or_init(|| {
         let py = std::env::var("ROS_PYTHON").unwrap_or_else(|_| "/usr/bin/python3".into());
@@ -72,7 +72,7 @@ pub fn ros_python() -> Option<String> {
 
 /// A Python with PyPI `rosbags` (`ROSBAGS_PYTHON` overrides; else `python3`, then
 /// `/usr/bin/python3`).
-pub fn rosbags_python() -> Option<String> {
+pub(crate) fn rosbags_python() -> Option<String> {
     static P: OnceLock<Option<String>> = OnceLock::new();
     P.get_or_init(|| {
         let candidates = match std::env::var("ROSBAGS_PYTHON") {
@@ -87,7 +87,7 @@ pub fn rosbags_python() -> Option<String> {
 }
 
 /// The `rosbag` command-line tool.
-pub fn rosbag_cli() -> Option<String> {
+pub(crate) fn rosbag_cli() -> Option<String> {
     static P: OnceLock<Option<String>> = OnceLock::new();
     P.get_or_init(|| {
         Command::new("rosbag")
@@ -100,7 +100,7 @@ pub fn rosbag_cli() -> Option<String> {
 }
 
 /// Kills (by pid) and reaps a child a test started, when dropped.
-pub struct Reaper(pub Child);
+pub(crate) struct Reaper(pub Child);
 impl Drop for Reaper {
     fn drop(&mut self) {
         if let Ok(None) = self.0.try_wait() {
@@ -111,7 +111,7 @@ impl Drop for Reaper {
 }
 
 /// A TCP port free right now (for a rosmaster).
-pub fn free_port() -> u16 {
+pub(crate) fn free_port() -> u16 {
     TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -120,13 +120,13 @@ pub fn free_port() -> u16 {
 }
 
 /// ros_comm's C++ recorder (`rosbag record`; `ROSBAG_RECORD` overrides the path).
-pub fn recorder() -> Option<String> {
+pub(crate) fn recorder() -> Option<String> {
     let p = std::env::var("ROSBAG_RECORD").unwrap_or_else(|_| "/usr/lib/rosbag/record".into());
     Path::new(&p).exists().then_some(p)
 }
 
 /// `cmd` talking to the master on `port`, with its ROS home (and logs) in `home`.
-pub fn ros_env<'a>(cmd: &'a mut Command, home: &Path, port: u16) -> &'a mut Command {
+pub(crate) fn ros_env<'a>(cmd: &'a mut Command, home: &Path, port: u16) -> &'a mut Command {
     cmd.env("ROS_MASTER_URI", format!("http://127.0.0.1:{port}"))
         .env("ROS_IP", "127.0.0.1")
         .env_remove("ROS_HOSTNAME")
@@ -136,7 +136,7 @@ pub fn ros_env<'a>(cmd: &'a mut Command, home: &Path, port: u16) -> &'a mut Comm
 
 /// Starts `rosmaster --core` (the binary `master`) on a free port with its ROS home in `home`,
 /// and waits (at most 15 s) until it accepts connections.
-pub fn start_rosmaster(master: &str, home: &Path) -> (Reaper, u16) {
+pub(crate) fn start_rosmaster(master: &str, home: &Path) -> (Reaper, u16) {
     let port = free_port();
     let reaper = Reaper(
         ros_env(&mut Command::new(master), home, port)
@@ -158,7 +158,7 @@ pub fn start_rosmaster(master: &str, home: &Path) -> (Reaper, u16) {
 }
 
 /// Run a command, panic with its stderr on failure, return stdout.
-pub fn run(cmd: &mut Command) -> String {
+pub(crate) fn run(cmd: &mut Command) -> String {
     let out = cmd
         .output()
         .unwrap_or_else(|e| panic!("running {cmd:?}: {e}"));
@@ -173,44 +173,44 @@ pub fn run(cmd: &mut Command) -> String {
 }
 
 /// Run a Python oracle script and parse its JSON output.
-pub fn oracle(python: &str, script: &str, args: &[&str]) -> Value {
+pub(crate) fn oracle(python: &str, script: &str, args: &[&str]) -> Value {
     let stdout = run(Command::new(python).arg(py_dir().join(script)).args(args));
     serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("{script} {args:?}: bad JSON: {e}"))
 }
 
-pub fn time_json(t: RosTime) -> Value {
+pub(crate) fn time_json(t: RosTime) -> Value {
     json!({"secs": t.sec, "nsecs": t.nsec})
 }
 
-pub fn header_json(h: &Header) -> Value {
+pub(crate) fn header_json(h: &Header) -> Value {
     json!({"seq": h.seq, "stamp": time_json(h.stamp), "frame_id": h.frame_id})
 }
 
-pub fn point_json(p: &Point) -> Value {
+pub(crate) fn point_json(p: &Point) -> Value {
     json!({"x": p.x, "y": p.y, "z": p.z})
 }
 
-pub fn vector3_json(p: &Vector3) -> Value {
+pub(crate) fn vector3_json(p: &Vector3) -> Value {
     json!({"x": p.x, "y": p.y, "z": p.z})
 }
 
-pub fn quat_json(q: &Quaternion) -> Value {
+pub(crate) fn quat_json(q: &Quaternion) -> Value {
     json!({"x": q.x, "y": q.y, "z": q.z, "w": q.w})
 }
 
-pub fn pose_json(p: &Pose) -> Value {
+pub(crate) fn pose_json(p: &Pose) -> Value {
     json!({"position": point_json(&p.position), "orientation": quat_json(&p.orientation)})
 }
 
-pub fn twist_json(t: &Twist) -> Value {
+pub(crate) fn twist_json(t: &Twist) -> Value {
     json!({"linear": vector3_json(&t.linear), "angular": vector3_json(&t.angular)})
 }
 
-pub fn pose_stamped_json(m: &PoseStamped) -> Value {
+pub(crate) fn pose_stamped_json(m: &PoseStamped) -> Value {
     json!({"header": header_json(&m.header), "pose": pose_json(&m.pose)})
 }
 
-pub fn odometry_json(m: &Odometry) -> Value {
+pub(crate) fn odometry_json(m: &Odometry) -> Value {
     json!({
         "header": header_json(&m.header),
         "child_frame_id": m.child_frame_id,
@@ -219,7 +219,7 @@ pub fn odometry_json(m: &Odometry) -> Value {
     })
 }
 
-pub fn dispatch_json(m: &Dispatch) -> Value {
+pub(crate) fn dispatch_json(m: &Dispatch) -> Value {
     json!({
         "header": header_json(&m.header), "robot": m.robot, "plan_id": m.plan_id, "kind": m.kind,
         "target": m.target, "action": m.action, "goal": point_json(&m.goal), "group": m.group,
@@ -228,7 +228,7 @@ pub fn dispatch_json(m: &Dispatch) -> Value {
 }
 
 /// Decode a bag message with our typed decoder and view it as JSON.
-pub fn decoded_json(m: &BagMessage) -> Value {
+pub(crate) fn decoded_json(m: &BagMessage) -> Value {
     match m.msg_type() {
         "geometry_msgs/PoseStamped" => pose_stamped_json(&m.decode().unwrap()),
         "nav_msgs/Odometry" => odometry_json(&m.decode().unwrap()),
@@ -242,12 +242,12 @@ pub fn decoded_json(m: &BagMessage) -> Value {
 }
 
 /// A message entry as the oracles print them: topic, type, t_ns, msg.
-pub fn entry(topic: &str, ty: &str, t: RosTime, msg: Value) -> Value {
+pub(crate) fn entry(topic: &str, ty: &str, t: RosTime, msg: Value) -> Value {
     json!({"topic": topic, "type": ty, "t_ns": t.as_nanos(), "msg": msg})
 }
 
 /// Our reader's view of a bag: sorted entries.
-pub fn our_entries(path: &Path) -> Vec<Value> {
+pub(crate) fn our_entries(path: &Path) -> Vec<Value> {
     let reader = ros1_bridge::BagReader::open(path).unwrap();
     let mut v: Vec<Value> = reader
         .messages()
@@ -261,14 +261,14 @@ pub fn our_entries(path: &Path) -> Vec<Value> {
 }
 
 /// Sort entries by (t_ns, topic).
-pub fn sort_entries(v: &mut [Value]) {
+pub(crate) fn sort_entries(v: &mut [Value]) {
     v.sort_by(|a, b| {
         (a["t_ns"].as_u64(), a["topic"].as_str()).cmp(&(b["t_ns"].as_u64(), b["topic"].as_str()))
     });
 }
 
 /// Compare two JSON values; numbers within a relative 1e-12 (JSON float printing differs).
-pub fn assert_json_close(a: &Value, b: &Value, at: &str) {
+pub(crate) fn assert_json_close(a: &Value, b: &Value, at: &str) {
     match (a, b) {
         (Value::Number(x), Value::Number(y)) => {
             if let (Some(x), Some(y)) = (x.as_u64(), y.as_u64()) {
@@ -302,7 +302,7 @@ pub fn assert_json_close(a: &Value, b: &Value, at: &str) {
 }
 
 /// Compare message lists entry by entry (both sorted by time, then topic).
-pub fn assert_same_messages(ours: &[Value], theirs: &[Value], what: &str) {
+pub(crate) fn assert_same_messages(ours: &[Value], theirs: &[Value], what: &str) {
     assert_eq!(ours.len(), theirs.len(), "{what}: message count");
     for (i, (a, b)) in ours.iter().zip(theirs).enumerate() {
         assert_json_close(a, b, &format!("{what}: message {i}"));
@@ -310,14 +310,14 @@ pub fn assert_same_messages(ours: &[Value], theirs: &[Value], what: &str) {
 }
 
 /// Topics of the sample bag.
-pub const UAV1: &str = "/vrpn_client_node/uav1/pose";
-pub const UAV2: &str = "/vrpn_client_node/uav2/pose";
-pub const UGV: &str = "/ugv1/odom";
-pub const DISPATCH: &str = "/umbrella/dispatch";
+pub(crate) const UAV1: &str = "/vrpn_client_node/uav1/pose";
+pub(crate) const UAV2: &str = "/vrpn_client_node/uav2/pose";
+pub(crate) const UGV: &str = "/ugv1/odom";
+pub(crate) const DISPATCH: &str = "/umbrella/dispatch";
 
 /// Write the sample bag (PoseStamped on two topics, Odometry, Dispatch; several chunks) and
 /// return what was written as sorted entries.
-pub fn write_sample_bag(path: &Path, n: u32, chunk_threshold: usize) -> Vec<Value> {
+pub(crate) fn write_sample_bag(path: &Path, n: u32, chunk_threshold: usize) -> Vec<Value> {
     let mut w = BagWriter::create(path)
         .unwrap()
         .with_chunk_threshold(chunk_threshold);
