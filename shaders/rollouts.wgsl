@@ -28,38 +28,8 @@
 // * `outs`:  per plan `out_stride` words: cvar, mean, nominal, packed completed assignment.
 // A packed assignment is `subtask | group << 6`.
 
-struct Params {
-    t0: f32,
-    dt: f32,
-    proximity: f32,
-    alpha: f32,
-    epsilon: f32,
-    n_robots: u32,
-    n_subtasks: u32,
-    n_targets: u32,
-    steps: u32,
-    n_nodes: u32,
-    n_edges: u32,
-    samples: u32,
-    off_robots: u32,
-    off_subtasks: u32,
-    off_groups: u32,
-    off_tracks: u32,
-    off_max_speed: u32,
-    off_edges: u32,
-    off_nodes: u32,
-    off_dist: u32,
-    off_offsets: u32,
-    n_plans: u32,
-    in_stride: u32,
-    out_stride: u32,
-    /// Always 0; see `xmul`.
-    zero: u32,
-    /// `Execution`: 0 intercept, 1 rendezvous.
-    execution: u32,
-    pad1: u32,
-    pad2: u32,
-}
+// `Params` and the record sizes (`ROBOT_WORDS`, …) are declared by the host
+// (gpu_rollouts/src/layout.rs), which puts them before this file.
 
 @group(0) @binding(0) var<uniform> P: Params;
 @group(0) @binding(1) var<storage, read> prob: array<u32>;
@@ -147,7 +117,7 @@ struct Robot {
 }
 
 fn robot(n: u32) -> Robot {
-    let b = P.off_robots + n * 5u;
+    let b = P.off_robots + n * ROBOT_WORDS;
     return Robot(vec2<f32>(pf(b), pf(b + 1u)), pf(b + 2u), pf(b + 3u), prob[b + 4u] != 0u);
 }
 
@@ -163,7 +133,7 @@ struct Subtask {
 }
 
 fn subtask(j: u32) -> Subtask {
-    let b = P.off_subtasks + j * 10u;
+    let b = P.off_subtasks + j * SUBTASK_WORDS;
     return Subtask(
         prob[b],
         pf(b + 1u),
@@ -177,17 +147,17 @@ fn subtask(j: u32) -> Subtask {
 }
 
 fn group(g: u32) -> vec2<u32> {
-    let b = P.off_groups + g * 2u;
+    let b = P.off_groups + g * GROUP_WORDS;
     return vec2<u32>(prob[b], prob[b + 1u]);
 }
 
 fn node(u: u32) -> vec2<f32> {
-    let b = P.off_nodes + u * 2u;
+    let b = P.off_nodes + u * NODE_WORDS;
     return vec2<f32>(pf(b), pf(b + 1u));
 }
 
 fn sample_offset(s: u32, m: u32) -> vec2<f32> {
-    let b = P.off_offsets + (s * P.n_targets + m) * 2u;
+    let b = P.off_offsets + (s * P.n_targets + m) * OFFSET_WORDS;
     return vec2<f32>(pf(b), pf(b + 1u));
 }
 
@@ -216,7 +186,7 @@ fn segments_cross(a: vec2<f32>, b: vec2<f32>, c: vec2<f32>, d: vec2<f32>) -> boo
 fn visible(a: vec2<f32>, b: vec2<f32>) -> bool {
     var clear = true;
     for (var e = 0u; clear && e < P.n_edges; e++) {
-        let o = P.off_edges + e * 4u;
+        let o = P.off_edges + e * EDGE_WORDS;
         clear = !segments_cross(a, b, vec2<f32>(pf(o), pf(o + 1u)), vec2<f32>(pf(o + 2u), pf(o + 3u)));
     }
     return clear;
@@ -335,7 +305,7 @@ fn round_away(x: f32) -> f32 {
 /// `target_at`.
 fn target_at(m: u32, h: u32, offset: vec2<f32>) -> vec2<f32> {
     let hh = min(h, P.steps - 1u);
-    let b = P.off_tracks + (m * P.steps + hh) * 3u;
+    let b = P.off_tracks + (m * P.steps + hh) * TRACK_WORDS;
     let g = pf(b + 2u);
     return vec2<f32>(pf(b) + xmul(g, offset.x), pf(b + 1u) + xmul(g, offset.y));
 }
@@ -493,7 +463,7 @@ fn average_makespan() -> f32 {
     var sum = 0.0;
     var weights = 0.0;
     for (var j = 0u; j < P.n_subtasks; j++) {
-        let w = pf(P.off_subtasks + j * 10u + 2u);
+        let w = pf(P.off_subtasks + j * SUBTASK_WORDS + 2u);
         sum = sum + xmul(w, st_end[j] - P.t0);
         weights = weights + w;
     }

@@ -115,6 +115,6 @@ fn main() {
     };
     if let Err(e) = result {
         eprintln!("error: {}", format!("{e:#}").replace('\n', " "));
-        std::process::exit(2);
+        std::process::exit(session::exit::exit_code(&e));
     }
 }

@@ -183,12 +183,13 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
     print_comparison(args, &outcome)?;
     session::say(&predictor_note, args.json);
     if !outcome.identical() || report.is_none() {
-        bail!(
+        return Err(session::exit::RunFailed(format!(
             "replay of {} diverged from the recording: {} difference(s) (first at t = {} s)",
             args.file.display(),
             outcome.divergence_count.max(1),
             outcome.divergences.first().map_or(f64::NAN, |d| d.time)
-        );
+        ))
+        .into());
     }
     Ok(())
 }
@@ -357,11 +358,12 @@ fn replay_bag(args: &ReplayArgs) -> Result<()> {
     })?;
     session::say(&predictor_note, args.json);
     if from_run && recorded_count > 0 && args.iterations.is_none() && !check.identical() {
-        bail!(
+        return Err(session::exit::RunFailed(format!(
             "replay of {} diverged from the recorded dispatches ({} recorded)",
             file.display(),
             recorded_count
-        );
+        ))
+        .into());
     }
     Ok(())
 }
@@ -449,11 +451,12 @@ fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
         );
     })?;
     if live_clock == Clock::Mocap && !check.identical() {
-        bail!(
+        return Err(session::exit::RunFailed(format!(
             "replay of {} diverged from the logged dispatches ({} logged)",
             file.display(),
             check.logged_dispatches
-        );
+        ))
+        .into());
     }
     Ok(())
 }

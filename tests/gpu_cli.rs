@@ -173,7 +173,7 @@ fn without_an_adapter_gpu_falls_back_to_the_cpu_with_a_message() {
         &["bench", "rollouts", "--backend", "gpu", "--batch", "1"],
         &[("WGPU_BACKEND", "dx12")],
     );
-    assert_eq!(o.status.code(), Some(2));
+    assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("no GPU adapter"), "{}", stderr(&o));
 }
 

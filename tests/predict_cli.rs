@@ -230,7 +230,7 @@ fn ctrl_c_stops_training_cleanly_and_leaves_the_weights_alone() {
         std::thread::sleep(std::time::Duration::from_millis(100));
     };
     let err = stderr(&out);
-    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(out.status.code(), Some(130), "{err}");
     assert!(err.contains("interrupted"), "{err}");
     assert_eq!(std::fs::read(&weights).unwrap(), b"previous weights");
 }

@@ -152,7 +152,11 @@ fn replay_reproduces_a_recorded_run_of_either_version_and_fails_on_a_tampered_co
         "--out",
         dir.path().join("replay2").to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2), "a divergence exits non-zero");
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "a divergence is a failure at run time"
+    );
     let (out, err) = (text(&o.stdout), text(&o.stderr));
     assert!(
         out.contains("1 DIFFERENCES") && out.contains("event differs in nodes"),
@@ -311,7 +315,7 @@ fn ctrl_c_ends_a_run_cleanly_and_keeps_the_recording() {
     assert!(kill.success());
     let out = child.wait_with_output().expect("exits");
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(out.status.code(), Some(130), "{err}");
     assert!(err.contains("interrupted by Ctrl-C"), "{err}");
     // The recording holds the steps before the interruption and is a readable MCAP file.
     let bytes = std::fs::read(dir.path().join("run.mcap")).expect("run.mcap is kept");

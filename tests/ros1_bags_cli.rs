@@ -265,7 +265,7 @@ fn run_bag_passes_ros_tools_reads_in_rosbags_and_replays_identically() {
         "--out",
         dir.path().join("replay3").to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("DIFFERS"), "{}", text(&o));
     assert!(
         text(&o).contains("diverged from the recorded dispatches"),

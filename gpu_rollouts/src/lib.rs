@@ -11,6 +11,7 @@
 //! semantics as wgpu compute shaders (`shaders/rollouts.wgsl`), and [`select_backend`] picks
 //! one from `cpu|gpu|auto` (environment override `UMBRELLA_BACKEND`).
 
+pub mod layout;
 pub mod obstacle_map;
 pub mod problem;
 pub mod sim;
@@ -24,8 +25,8 @@ pub use problem::{
 };
 pub use sim::PlanOutcome;
 pub use wgpu_backend::{
-    ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Kernels, Selected, WgpuBackend,
-    WgpuOptions, select_backend,
+    ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Kernels, Selected, UnknownBackend,
+    WgpuBackend, WgpuOptions, select_backend,
 };
 
 use rayon::prelude::*;

@@ -51,13 +51,18 @@ pub enum Convention {
     Optitrack,
 }
 
+/// A topic convention that is neither `vrpn` nor `optitrack`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("convention `{0}`: expected `vrpn` or `optitrack`")]
+pub struct UnknownConvention(pub String);
+
 impl std::str::FromStr for Convention {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownConvention;
+    fn from_str(s: &str) -> Result<Self, UnknownConvention> {
         match s {
             "vrpn" => Ok(Convention::Vrpn),
             "optitrack" | "mocap_optitrack" => Ok(Convention::Optitrack),
-            _ => Err(format!("convention `{s}`: expected `vrpn` or `optitrack`")),
+            _ => Err(UnknownConvention(s.to_string())),
         }
     }
 }
@@ -199,7 +204,9 @@ impl TopicMap {
         let raw: RawMap =
             toml::from_str(text).map_err(|e| err(None, e.to_string().trim().replace('\n', " ")))?;
         let convention = match &raw.convention {
-            Some(c) => c.parse().map_err(|e| err(None, e))?,
+            Some(c) => c
+                .parse::<Convention>()
+                .map_err(|e| err(None, e.to_string()))?,
             None => convention,
         };
         let mut bodies: Vec<Body> = Vec::new();

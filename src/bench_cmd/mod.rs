@@ -5,7 +5,7 @@ mod quality;
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use clap::Subcommand;
 use gpu_rollouts::{Backend, CpuBackend, PlanRequest, WgpuBackend};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -113,8 +113,7 @@ type BenchBackend = (Box<dyn Backend>, Option<std::sync::Arc<WgpuBackend>>);
 fn bench_backend(name: &str) -> Result<BenchBackend> {
     match name {
         "gpu" => {
-            let g =
-                std::sync::Arc::new(WgpuBackend::new().map_err(|e| anyhow!("--backend gpu: {e}"))?);
+            let g = std::sync::Arc::new(WgpuBackend::new().context("--backend gpu")?);
             Ok((Box::new(g.clone()), Some(g)))
         }
         _ => Ok((Box::new(CpuBackend), None)),

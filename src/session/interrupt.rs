@@ -26,6 +26,11 @@ pub(crate) fn flag() -> &'static AtomicBool {
     &STOP
 }
 
+/// Whether Ctrl-C was pressed, without installing the handler.
+pub(crate) fn was_pressed() -> bool {
+    STOP.load(Ordering::Relaxed)
+}
+
 /// Whether Ctrl-C was pressed.
 pub(crate) fn requested() -> bool {
     flag().load(Ordering::Relaxed)

@@ -2,13 +2,14 @@
 //! with its predictor, the metadata recorded with a run, the recorded loop with its progress
 //! bar, Ctrl-C, and the outputs (plots, summary, report) a run leaves behind.
 
+pub(crate) mod exit;
 pub(crate) mod interrupt;
 pub(crate) mod outputs;
 pub(crate) mod recorded_loop;
 
 use std::collections::BTreeMap;
 
-use anyhow::{Result, anyhow};
+use anyhow::Result;
 use gpu_rollouts::Backend;
 use planner::online::{OnlinePlanner, RunOptions};
 use planner::plan::InitialPlan;
@@ -20,7 +21,7 @@ use crate::options::recorded::RunConfig;
 
 /// Parses a `--predictor` name.
 pub(crate) fn predictor_choice(name: &str) -> Result<PredictorChoice> {
-    name.parse().map_err(|e: String| anyhow!(e))
+    Ok(name.parse::<PredictorChoice>()?)
 }
 
 /// Says which predictor a successful `plan`/`run` used: on stdout after the text output, on

@@ -61,17 +61,20 @@ pub enum PredictorChoice {
     Rnn(RnnKind),
 }
 
-impl std::str::FromStr for PredictorChoice {
-    type Err = String;
+/// A predictor name that is not `lstm`, `gru` or `cv`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown predictor `{0}` (expected lstm, gru or cv)")]
+pub struct UnknownPredictor(pub String);
 
-    fn from_str(s: &str) -> Result<Self, String> {
+impl std::str::FromStr for PredictorChoice {
+    type Err = UnknownPredictor;
+
+    fn from_str(s: &str) -> Result<Self, UnknownPredictor> {
         match s {
             "cv" => Ok(PredictorChoice::Cv),
             "lstm" => Ok(PredictorChoice::Rnn(RnnKind::Lstm)),
             "gru" => Ok(PredictorChoice::Rnn(RnnKind::Gru)),
-            other => Err(format!(
-                "unknown predictor `{other}` (expected lstm, gru or cv)"
-            )),
+            other => Err(UnknownPredictor(other.to_string())),
         }
     }
 }
