@@ -1,10 +1,14 @@
 //! Computes md5sums and full definitions of the embedded ROS 1 message types at build time, so
-//! that `RosMessage::MD5` and `RosMessage::DEFINITION` are constants derived from the `.msg` text.
+//! that `RosMessage::MD5` and `RosMessage::DEFINITION` are constants derived from the `.msg` text,
+//! and generates their Rust structs (`build_types.rs`), so that the types cannot drift from the
+//! definitions either.
 
 #[allow(dead_code)]
 #[path = "src/msgspec.rs"]
 #[allow(unreachable_pub)] // the library's public API, compiled into the build script too
 mod msgspec;
+
+mod build_types;
 
 use std::fmt::Write as _;
 use std::fs;
@@ -47,6 +51,7 @@ fn main() {
     let msg_root = manifest.join("msg");
     println!("cargo:rerun-if-changed=msg");
     println!("cargo:rerun-if-changed=src/msgspec.rs");
+    println!("cargo:rerun-if-changed=build_types.rs");
 
     let mut msgs = collect(&msg_root.join("upstream"), "msg", "msg");
     msgs.extend(collect(&msg_root, "msg", "msg"));
@@ -113,6 +118,14 @@ fn main() {
             "/// md5sum of service `{full}`.\npub const {c}_MD5: &str = {md5:?};\n"
         );
     }
-    let dest = PathBuf::from(std::env::var("OUT_DIR").unwrap()).join("generated_msgs.rs");
-    fs::write(&dest, out).unwrap();
+    let out_dir = PathBuf::from(std::env::var("OUT_DIR").unwrap());
+    fs::write(out_dir.join("generated_msgs.rs"), out).unwrap();
+    let names = |list: &[(String, String, PathBuf)]| -> Vec<(String, String)> {
+        list.iter()
+            .map(|(p, n, _)| (p.clone(), n.clone()))
+            .collect()
+    };
+    for (file, text) in build_types::emit(&reg, &names(&msgs), &names(&srvs), const_name) {
+        fs::write(out_dir.join(file), text).unwrap();
+    }
 }

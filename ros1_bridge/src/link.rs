@@ -802,7 +802,7 @@ impl Ros1Link {
     fn publish_markers(&mut self, forecasts: &[Forecast]) {
         let mut markers = vec![Marker {
             header: self.header(),
-            action: Marker::DELETEALL,
+            action: i32::from(Marker::DELETEALL),
             ..Default::default()
         }];
         let color = |r, g, b, a| ColorRGBA { r, g, b, a };
@@ -826,9 +826,9 @@ impl Ros1Link {
             add(Marker {
                 ns: "targets".into(),
                 type_: if t.is_static() {
-                    Marker::CUBE
+                    i32::from(Marker::CUBE)
                 } else {
-                    Marker::SPHERE
+                    i32::from(Marker::SPHERE)
                 },
                 pose: pose_at(at),
                 scale: RosVector3 {
@@ -845,7 +845,7 @@ impl Ros1Link {
             });
             add(Marker {
                 ns: "labels".into(),
-                type_: Marker::TEXT_VIEW_FACING,
+                type_: i32::from(Marker::TEXT_VIEW_FACING),
                 pose: pose_at(Point {
                     z: at.z + 0.3,
                     ..at
@@ -869,7 +869,7 @@ impl Ros1Link {
                 .collect();
             add(Marker {
                 ns: "predictions".into(),
-                type_: Marker::LINE_STRIP,
+                type_: i32::from(Marker::LINE_STRIP),
                 pose: pose_at(Point::default()),
                 scale: RosVector3 {
                     x: 0.03,
@@ -886,7 +886,7 @@ impl Ros1Link {
                 }
                 add(Marker {
                     ns: "cp_regions".into(),
-                    type_: Marker::CYLINDER,
+                    type_: i32::from(Marker::CYLINDER),
                     pose: pose_at(self.to_mocap(Point3::new(p.x, p.y, 0.0))),
                     scale: RosVector3 {
                         x: 2.0 * r,
@@ -1079,6 +1079,30 @@ mod tests {
             )
         );
         assert_eq!(events.len(), 4);
+    }
+
+    #[test]
+    fn generated_types_carry_the_definitions_constants() {
+        use crate::msgs::umbrella_msgs::DispatchKind;
+        // Values as written in the .msg files.
+        assert_eq!((TaskEvent::SUBMITTED, TaskEvent::TARGET_JUMPED), (0, 10));
+        assert_eq!(
+            (Marker::SPHERE, Marker::TEXT_VIEW_FACING, Marker::DELETEALL),
+            (2, 9, 3)
+        );
+        assert_eq!((DiagnosticStatus::OK, DiagnosticStatus::STALE), (0, 3));
+        for raw in 0..=Dispatch::IDLE {
+            assert_eq!(DispatchKind::try_from(raw).map(|k| k as u8), Ok(raw));
+        }
+        assert_eq!(
+            DispatchKind::try_from(Dispatch::IDLE + 1),
+            Err(Dispatch::IDLE + 1)
+        );
+        let odom = crate::msgs::nav_msgs::Odometry::default();
+        assert_eq!(
+            odom.pose.covariance, [0.0; 36],
+            "a 36-element array defaults to zeros"
+        );
     }
 
     #[test]
