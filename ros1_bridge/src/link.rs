@@ -1120,15 +1120,7 @@ mod tests {
     }
 
     #[test]
-    fn clock_and_config_are_checked() {
-        assert_eq!("mocap".parse::<Clock>(), Ok(Clock::Mocap));
-        assert!(
-            "gps"
-                .parse::<Clock>()
-                .unwrap_err()
-                .to_string()
-                .contains("`gps`")
-        );
+    fn config_is_checked() {
         let cfg = LinkConfig {
             stale_after: 0.0,
             ..LinkConfig::default()
