@@ -7,7 +7,9 @@ use clap::Args;
 use gpu_rollouts::CpuBackend;
 use indicatif::{ProgressBar, ProgressStyle};
 use planner::baselines::Method;
-use planner::experiments::{self, CompareOptions, Mode, ProtocolChoice};
+use planner::experiments::{
+    self, CompareOptions, MethodStats, MethodValues, Mode, ProtocolChoice, Shard, SkippedMethod,
+};
 use planner::predict::shipped::PredictorChoice;
 use planner::scene::Scenario;
 use plotters::prelude::*;
@@ -58,6 +60,73 @@ pub(crate) struct CompareArgs {
     /// Print JSON.
     #[arg(long)]
     json: bool,
+    /// Run only part K of N of the sampled worlds (the worlds i with i mod N = K - 1) and
+    /// write the part to `--partial`; `umbrella merge` combines the N parts into the result
+    /// of the whole comparison.
+    #[arg(long, requires = "partial")]
+    shard: Option<Shard>,
+    /// Where a `--shard` run writes its part (JSON).
+    #[arg(long, requires = "shard")]
+    partial: Option<PathBuf>,
+}
+
+/// Options of `umbrella merge`.
+#[derive(Args)]
+pub(crate) struct MergeArgs {
+    /// The parts written by `compare --shard K/N --partial FILE`, one per K, in any order.
+    #[arg(required = true)]
+    parts: Vec<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What a comparison's output says besides its rows.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct CompareHeader {
+    scene: String,
+    mode: String,
+    samples: usize,
+    protocol: String,
+    region_rule: String,
+    execution: String,
+    z: u32,
+    skipped: Vec<SkippedMethod>,
+}
+
+/// A part of a sharded comparison, as `compare --shard` writes it.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct ComparePart {
+    /// Always `compare`.
+    umbrella_part: String,
+    /// Format version.
+    version: u32,
+    shard: Shard,
+    /// The command line without `--shard`, `--partial` and `--json`: every part of one
+    /// comparison must have been run with the same.
+    settings: Vec<String>,
+    header: CompareHeader,
+    methods: Vec<MethodValues>,
+}
+
+/// The version of [`ComparePart`] this build writes and reads.
+const PART_VERSION: u32 = 1;
+
+/// The arguments that decide a comparison's result (what every part must share).
+fn compare_settings() -> Vec<String> {
+    let mut out = Vec::new();
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--shard" | "--partial" => {
+                args.next();
+            }
+            "--json" => {}
+            _ if a.starts_with("--shard=") || a.starts_with("--partial=") => {}
+            _ => out.push(a),
+        }
+    }
+    out
 }
 
 /// Options of `umbrella scale`.
@@ -155,6 +224,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
                 .map_err(|e| anyhow!("--predictor: {e}"))
         })
         .transpose()?;
+    let shard = args.shard.unwrap_or(Shard::WHOLE);
     let opts = CompareOptions {
         methods: methods.clone(),
         samples: args.samples,
@@ -163,14 +233,16 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
         run,
         protocol,
         predictor,
+        shard,
     };
     let runs = methods
         .iter()
         .filter(|m| mode == Mode::Online || !m.online_only())
         .count();
-    let progress = bar((runs * args.samples) as u64, args.json)?;
+    let worlds = (0..args.samples).filter(|&i| shard.owns(i)).count();
+    let progress = bar((runs * worlds) as u64, args.json)?;
     progress.set_message(args.mode.clone());
-    let rows = experiments::compare(
+    let values = experiments::compare_values(
         &scenario,
         &CpuBackend,
         &opts,
@@ -185,35 +257,151 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
              `complete`)"
         );
     }
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(
-                &serde_json::json!({ "scene": scenario.name, "mode": args.mode, "samples": args.samples, "protocol": protocol.name(), "region_rule": args.planner.region_rule, "execution": args.planner.execution, "z": scenario.params.samples, "methods": rows, "skipped": skipped })
-            )?
+    let header = CompareHeader {
+        scene: scenario.name.clone(),
+        mode: args.mode.clone(),
+        samples: args.samples,
+        protocol: protocol.name().to_string(),
+        region_rule: args.planner.region_rule.clone(),
+        execution: args.planner.execution.clone(),
+        z: scenario.params.samples,
+        skipped,
+    };
+    if let Some(path) = &args.partial {
+        let part = ComparePart {
+            umbrella_part: "compare".into(),
+            version: PART_VERSION,
+            shard,
+            settings: compare_settings(),
+            header,
+            methods: values,
+        };
+        std::fs::write(path, serde_json::to_string_pretty(&part)?)
+            .map_err(|e| anyhow!("--partial {}: {e}", path.display()))?;
+        eprintln!(
+            "compare: part {shard} ({worlds} of {} worlds) written to {}; combine the parts \
+             with `umbrella merge`",
+            args.samples,
+            path.display()
         );
         return Ok(());
     }
+    let rows: Vec<MethodStats> = values.iter().map(MethodValues::stats).collect();
+    print_comparison(&header, &rows, args.json)
+}
+
+/// Prints a comparison's rows (a table, or JSON with its header).
+fn print_comparison(header: &CompareHeader, rows: &[MethodStats], json: bool) -> Result<()> {
+    if json {
+        let mut out = serde_json::to_value(header)?;
+        out["methods"] = serde_json::to_value(rows)?;
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    let online = header.mode == "online";
     println!(
         "{} ({} mode, {} samples, {} regions, z = {}): average makespan per method",
-        scenario.name, args.mode, args.samples, args.planner.region_rule, scenario.params.samples
+        header.scene, header.mode, header.samples, header.region_rule, header.z
     );
     println!(
         "{:10} {:>9} {:>10} {:>10} {:>10} {:>9}  protocol",
         "method", "mean [s]", "var [s²]", "first [s]", "conv. [s]", "complete"
     );
-    for r in &rows {
-        let protocol = if mode == Mode::Online {
-            r.protocol
-        } else {
-            "(plans once)"
-        };
+    for r in rows {
+        let protocol = if online { r.protocol } else { "(plans once)" };
         println!(
             "{:10} {:9.2} {:10.2} {:10.3} {:10.3} {:>4}/{:<4}  {protocol}",
             r.name, r.mean, r.variance, r.first_solution_s, r.convergence_s, r.completed, r.samples
         );
     }
     Ok(())
+}
+
+/// Runs `umbrella merge`: the parts of a sharded comparison, combined into what the whole
+/// comparison prints.
+pub(crate) fn merge(args: MergeArgs) -> Result<()> {
+    let mut parts: Vec<(PathBuf, ComparePart)> = Vec::new();
+    for path in &args.parts {
+        let text = std::fs::read_to_string(path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        let part: ComparePart = serde_json::from_str(&text).map_err(|e| {
+            anyhow!(
+                "{}: not a part written by `compare --shard` ({e})",
+                path.display()
+            )
+        })?;
+        if part.umbrella_part != "compare" || part.version != PART_VERSION {
+            bail!(
+                "{}: a `{}` part of version {}; this build merges `compare` parts of version \
+                 {PART_VERSION}",
+                path.display(),
+                part.umbrella_part,
+                part.version
+            );
+        }
+        parts.push((path.clone(), part));
+    }
+    let (first_path, first) = &parts[0];
+    let count = first.shard.count;
+    let mut seen = vec![None::<&PathBuf>; count];
+    for (path, part) in &parts {
+        let same = part.settings == first.settings
+            && part.header == first.header
+            && part.shard.count == count
+            && part.methods.len() == first.methods.len()
+            && part
+                .methods
+                .iter()
+                .zip(&first.methods)
+                .all(|(a, b)| a.name == b.name);
+        if !same {
+            bail!(
+                "{} and {} are parts of different comparisons (settings `{}` against `{}`)",
+                first_path.display(),
+                path.display(),
+                first.settings.join(" "),
+                part.settings.join(" ")
+            );
+        }
+        if let Some(other) = seen[part.shard.index].replace(path) {
+            bail!(
+                "part {} is given twice: {} and {}",
+                part.shard,
+                other.display(),
+                path.display()
+            );
+        }
+    }
+    let missing: Vec<String> = (0..count)
+        .filter(|&k| seen[k].is_none())
+        .map(|k| format!("{}/{count}", k + 1))
+        .collect();
+    if !missing.is_empty() {
+        bail!("missing parts: {}", missing.join(", "));
+    }
+    // Method by method, the worlds of every part; the t = 0 search times are part 1's (each
+    // part repeats the same search).
+    let rows: Vec<MethodStats> = (0..first.methods.len())
+        .map(|m| {
+            let by_index = |k: usize| {
+                parts
+                    .iter()
+                    .find(|(_, p)| p.shard.index == k)
+                    .map(|(_, p)| &p.methods[m])
+            };
+            let base = by_index(0).expect("every part is present");
+            let mut merged = MethodValues {
+                values: Vec::new(),
+                ..base.clone()
+            };
+            for k in 0..count {
+                merged
+                    .values
+                    .extend(by_index(k).expect("every part is present").values.iter());
+            }
+            merged.stats()
+        })
+        .collect();
+    print_comparison(&first.header, &rows, args.json)
 }
 
 /// Runs `umbrella scale`.

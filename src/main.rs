@@ -54,6 +54,9 @@ enum Command {
     Report(report_cmd::ReportArgs),
     /// Compare CP-MCTS with the baselines (Table I).
     Compare(experiment_cmd::CompareArgs),
+    /// Combine the parts of a sharded comparison (`compare --shard K/N --partial FILE`) into
+    /// what the whole comparison prints.
+    Merge(experiment_cmd::MergeArgs),
     /// Scalability study: solution times vs robots, tasks and targets (Table II).
     Scale(experiment_cmd::ScaleArgs),
     /// Convergence of the t = 0 search for several ε, with and without ζ (Fig. 3).
@@ -102,6 +105,7 @@ fn main() {
         Some(Command::Replay(args)) => replay_cmd::run(args),
         Some(Command::Report(args)) => report_cmd::run(args),
         Some(Command::Compare(args)) => experiment_cmd::compare(args),
+        Some(Command::Merge(args)) => experiment_cmd::merge(args),
         Some(Command::Scale(args)) => experiment_cmd::scale(args),
         Some(Command::Convergence(args)) => experiment_cmd::convergence(args),
         Some(Command::Bridge {

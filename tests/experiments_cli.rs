@@ -341,3 +341,94 @@ fn bench_quality_pairs_methods_on_generated_layouts() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("SPEED:NOISE:SPREAD"));
 }
+
+#[test]
+fn sharded_comparisons_merge_into_the_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = [
+        "compare",
+        "--scene",
+        "lab",
+        "--samples",
+        "7",
+        "--methods",
+        "Ours,NTP",
+        "--iterations",
+        "20",
+    ];
+    let with = |extra: &[&str]| -> Vec<String> {
+        base.iter()
+            .chain(extra)
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>()
+    };
+    let whole = json(
+        &with(&["--json"])
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    let part = |k: usize, n: usize| {
+        let path = dir.path().join(format!("part-{k}-of-{n}.json"));
+        let shard = format!("{k}/{n}");
+        let args = with(&["--shard", &shard, "--partial", path.to_str().unwrap()]);
+        let o = umbrella(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        path.to_str().unwrap().to_string()
+    };
+    let parts: Vec<String> = (1..=3).map(|k| part(k, 3)).collect();
+    // Any order of the parts gives the whole comparison's numbers, to the bit.
+    let merged = json(&["merge", &parts[2], &parts[0], &parts[1], "--json"]);
+    let deterministic = |v: &Value| -> Vec<Value> {
+        v["methods"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| {
+                serde_json::json!([
+                    m["name"],
+                    m["mean"],
+                    m["variance"],
+                    m["completed"],
+                    m["samples"],
+                    m["protocol"]
+                ])
+            })
+            .collect()
+    };
+    assert_eq!(deterministic(&merged), deterministic(&whole));
+    assert_eq!(merged["samples"], 7);
+    assert_eq!(merged["scene"], whole["scene"]);
+    assert_eq!(whole["methods"][0]["samples"], 7);
+
+    // A missing part, a part given twice and a part of another comparison are refused.
+    let o = umbrella(&["merge", &parts[0], &parts[1]]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("missing parts: 3/3"));
+    let o = umbrella(&["merge", &parts[0], &parts[1], &parts[1]]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("given twice"));
+    let other = dir.path().join("other.json");
+    let args = [
+        "compare",
+        "--scene",
+        "lab",
+        "--samples",
+        "7",
+        "--methods",
+        "Ours,NTP",
+        "--iterations",
+        "20",
+        "--seed",
+        "9",
+        "--shard",
+        "3/3",
+        "--partial",
+        other.to_str().unwrap(),
+    ];
+    assert!(umbrella(&args).status.success());
+    let o = umbrella(&["merge", &parts[0], &parts[1], other.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("different comparisons"));
+    let o = umbrella(&["compare", "--shard", "4/3", "--partial", "x.json"]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("expected K/N"));
+}

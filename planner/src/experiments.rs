@@ -151,10 +151,109 @@ pub struct CompareOptions {
     /// Predictor of Ours, NU and Ours-P10 (None: the scene's default, see
     /// [`crate::predict::shipped::select`]).
     pub predictor: Option<PredictorChoice>,
+    /// Which of the sampled worlds this process runs ([`Shard::WHOLE`]: all).
+    pub shard: Shard,
+}
+
+/// Which part of a sweep one process runs: the items `i` with `i mod count = index`. Items
+/// keep their own seeds ([`world_seed`]), so the parts of a sweep, merged, are the sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Shard {
+    /// This part, from 0.
+    pub index: usize,
+    /// How many parts.
+    pub count: usize,
+}
+
+/// A `--shard` value that is not `K/N` with 1 ≤ K ≤ N.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("shard `{0}`: expected K/N with 1 <= K <= N, e.g. 2/8")]
+pub struct ShardError(pub String);
+
+impl Shard {
+    /// The whole sweep.
+    pub const WHOLE: Shard = Shard { index: 0, count: 1 };
+
+    /// Whether item `i` is in this part.
+    pub fn owns(self, i: usize) -> bool {
+        i % self.count == self.index
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = ShardError;
+    /// `K/N`, K counted from 1 (as in a job array's task id).
+    fn from_str(s: &str) -> Result<Shard, ShardError> {
+        let bad = || ShardError(s.to_string());
+        let (k, n) = s.split_once('/').ok_or_else(bad)?;
+        let k: usize = k.trim().parse().map_err(|_| bad())?;
+        let n: usize = n.trim().parse().map_err(|_| bad())?;
+        if k == 0 || k > n {
+            return Err(bad());
+        }
+        Ok(Shard {
+            index: k - 1,
+            count: n,
+        })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index + 1, self.count)
+    }
+}
+
+/// One method's raw results in a comparison: its t = 0 search and the realised average
+/// makespan of each sampled world it ran. What [`MethodStats`] summarises, and what the
+/// parts of a sharded comparison hold.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MethodValues {
+    /// Method name.
+    pub name: String,
+    /// Replanning protocol (see [`MethodStats::protocol`]).
+    pub protocol: String,
+    /// Time to the first solution of the t = 0 search, s.
+    pub first_solution_s: f64,
+    /// Time of the last improvement of the t = 0 search, s.
+    pub convergence_s: f64,
+    /// `(world index, average makespan)`, in world order; `None` when a subtask was left
+    /// undone. Worlds skipped after Ctrl-C are absent.
+    pub values: Vec<(usize, Option<f64>)>,
+}
+
+impl MethodValues {
+    /// The row of Table I these values give (worlds in index order, as one process runs
+    /// them, so a merged sweep gives the same numbers to the bit).
+    pub fn stats(&self) -> MethodStats {
+        let mut values = self.values.clone();
+        values.sort_by_key(|(i, _)| *i);
+        let done: Vec<f64> = values.iter().filter_map(|(_, v)| *v).collect();
+        let (mean, variance) = mean_variance(&done);
+        MethodStats {
+            name: self.name.clone(),
+            mean,
+            variance,
+            first_solution_s: self.first_solution_s,
+            convergence_s: self.convergence_s,
+            completed: done.len(),
+            samples: values.len(),
+            protocol: protocol_name(&self.protocol),
+        }
+    }
+}
+
+/// The static name of a protocol written by [`ProtocolChoice::for_method`].
+fn protocol_name(name: &str) -> &'static str {
+    [ReplanProtocol::Full, ReplanProtocol::EventOnly]
+        .into_iter()
+        .map(|p| p.name())
+        .find(|n| *n == name)
+        .unwrap_or("unknown")
 }
 
 /// A requested method this build cannot run, left out of a comparison.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct SkippedMethod {
     /// Method name.
     pub name: String,
@@ -385,11 +484,31 @@ pub fn compare(
     stop: &std::sync::atomic::AtomicBool,
     tick: &(dyn Fn() + Sync),
 ) -> Result<Vec<MethodStats>, ExperimentError> {
+    Ok(compare_values(scenario, backend, opts, stop, tick)?
+        .iter()
+        .map(MethodValues::stats)
+        .collect())
+}
+
+/// [`compare`] without the summary: every method's raw values over the worlds of
+/// `opts.shard`.
+pub fn compare_values(
+    scenario: &Scenario,
+    backend: &dyn Backend,
+    opts: &CompareOptions,
+    stop: &std::sync::atomic::AtomicBool,
+    tick: &(dyn Fn() + Sync),
+) -> Result<Vec<MethodValues>, ExperimentError> {
     use std::sync::atomic::Ordering;
     let steps = world_steps(scenario, &opts.run);
-    let truths: Vec<Vec<Vec<Point2<f64>>>> = (0..opts.samples)
-        .map(|i| sample_world(scenario, opts.seed, i, steps))
-        .collect();
+    let worlds: Vec<usize> = (0..opts.samples).filter(|&i| opts.shard.owns(i)).collect();
+    let truths: Vec<Vec<Vec<Point2<f64>>>> = match opts.mode {
+        Mode::T0 => worlds
+            .iter()
+            .map(|&i| sample_world(scenario, opts.seed, i, steps))
+            .collect(),
+        Mode::Online => Vec::new(),
+    };
     let mut rows = Vec::new();
     for &method in &opts.methods {
         if opts.mode == Mode::T0 && method.online_only() {
@@ -400,26 +519,14 @@ pub fn compare(
         }
         // The t = 0 plan (also gives the solution times in online mode).
         let protocol = opts.protocol.for_method(method).name();
-        let planned = t0_outcome(
-            scenario,
-            backend,
-            method,
-            opts,
-            steps,
-            match opts.mode {
-                Mode::T0 => &truths,
-                Mode::Online => &[],
-            },
-            stop,
-            tick,
-        )?;
+        let planned = t0_outcome(scenario, backend, method, opts, steps, &truths, stop, tick)?;
         let result = planned.search;
-        // Per sample: None when skipped after `stop`, Some(None) when incomplete.
+        // Per world: None when skipped after `stop`, Some(None) when incomplete.
         let values: Vec<Option<Option<f64>>> = match opts.mode {
             Mode::T0 => planned.values.into_iter().map(|v| v.map(Some)).collect(),
-            Mode::Online => (0..opts.samples)
-                .into_par_iter()
-                .map(|i| {
+            Mode::Online => worlds
+                .par_iter()
+                .map(|&i| {
                     if stop.load(Ordering::Relaxed) {
                         return Ok(None);
                     }
@@ -430,18 +537,16 @@ pub fn compare(
                 })
                 .collect::<Result<Vec<_>, ExperimentError>>()?,
         };
-        let values: Vec<Option<f64>> = values.into_iter().flatten().collect();
-        let done: Vec<f64> = values.iter().flatten().copied().collect();
-        let (mean, variance) = mean_variance(&done);
-        rows.push(MethodStats {
+        rows.push(MethodValues {
             name: method.name().to_string(),
-            mean,
-            variance,
+            protocol: protocol.to_string(),
             first_solution_s: result.first_solution.as_secs_f64(),
             convergence_s: result.last_improvement.as_secs_f64(),
-            completed: done.len(),
-            samples: values.len(),
-            protocol,
+            values: worlds
+                .iter()
+                .zip(values)
+                .filter_map(|(&i, v)| v.map(|v| (i, v)))
+                .collect(),
         });
     }
     Ok(rows)

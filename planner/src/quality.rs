@@ -360,6 +360,7 @@ pub fn run_cell(
             run,
             protocol: Default::default(),
             predictor: None,
+            shard: crate::experiments::Shard::WHOLE,
         };
         match run_layout(&scenario, backend, opts, &compare, stop) {
             Ok(runs) => per_layout.push(runs),
