@@ -70,17 +70,6 @@ pub(crate) struct CompareArgs {
     partial: Option<PathBuf>,
 }
 
-/// Options of `umbrella merge`.
-#[derive(Args)]
-pub(crate) struct MergeArgs {
-    /// The parts written by `compare --shard K/N --partial FILE`, one per K, in any order.
-    #[arg(required = true)]
-    parts: Vec<PathBuf>,
-    /// Print JSON.
-    #[arg(long)]
-    json: bool,
-}
-
 /// What a comparison's output says besides its rows.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 struct CompareHeader {
@@ -97,36 +86,8 @@ struct CompareHeader {
 /// A part of a sharded comparison, as `compare --shard` writes it.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct ComparePart {
-    /// Always `compare`.
-    umbrella_part: String,
-    /// Format version.
-    version: u32,
-    shard: Shard,
-    /// The command line without `--shard`, `--partial` and `--json`: every part of one
-    /// comparison must have been run with the same.
-    settings: Vec<String>,
     header: CompareHeader,
     methods: Vec<MethodValues>,
-}
-
-/// The version of [`ComparePart`] this build writes and reads.
-const PART_VERSION: u32 = 1;
-
-/// The arguments that decide a comparison's result (what every part must share).
-fn compare_settings() -> Vec<String> {
-    let mut out = Vec::new();
-    let mut args = std::env::args().skip(1);
-    while let Some(a) = args.next() {
-        match a.as_str() {
-            "--shard" | "--partial" => {
-                args.next();
-            }
-            "--json" => {}
-            _ if a.starts_with("--shard=") || a.starts_with("--partial=") => {}
-            _ => out.push(a),
-        }
-    }
-    out
 }
 
 /// Options of `umbrella scale`.
@@ -144,6 +105,20 @@ pub(crate) struct ScaleArgs {
     /// Only these robots-per-type counts (comma-separated); default 4,8,12.
     #[arg(long, value_delimiter = ',')]
     robots: Option<Vec<usize>>,
+    /// Run only part K of N of the configurations (the i-th with i mod N = K - 1) and write
+    /// them to `--partial`; `umbrella merge` combines the parts into the whole table.
+    #[arg(long, requires = "partial")]
+    shard: Option<Shard>,
+    /// Where a `--shard` run writes its part (JSON).
+    #[arg(long, requires = "shard")]
+    partial: Option<PathBuf>,
+}
+
+/// A part of a sharded `scale`: `(configuration index, row)`.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ScalePart {
+    budget_s: f64,
+    rows: Vec<(usize, experiments::ScaleRow)>,
 }
 
 /// Options of `umbrella convergence`.
@@ -269,22 +244,10 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
     };
     if let Some(path) = &args.partial {
         let part = ComparePart {
-            umbrella_part: "compare".into(),
-            version: PART_VERSION,
-            shard,
-            settings: compare_settings(),
             header,
             methods: values,
         };
-        std::fs::write(path, serde_json::to_string_pretty(&part)?)
-            .map_err(|e| anyhow!("--partial {}: {e}", path.display()))?;
-        eprintln!(
-            "compare: part {shard} ({worlds} of {} worlds) written to {}; combine the parts \
-             with `umbrella merge`",
-            args.samples,
-            path.display()
-        );
-        return Ok(());
+        return crate::session::parts::write(path, "compare", shard, &part);
     }
     let rows: Vec<MethodStats> = values.iter().map(MethodValues::stats).collect();
     print_comparison(&header, &rows, args.json)
@@ -317,86 +280,22 @@ fn print_comparison(header: &CompareHeader, rows: &[MethodStats], json: bool) ->
     Ok(())
 }
 
-/// Runs `umbrella merge`: the parts of a sharded comparison, combined into what the whole
-/// comparison prints.
-pub(crate) fn merge(args: MergeArgs) -> Result<()> {
-    let mut parts: Vec<(PathBuf, ComparePart)> = Vec::new();
-    for path in &args.parts {
-        let text = std::fs::read_to_string(path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-        let part: ComparePart = serde_json::from_str(&text).map_err(|e| {
-            anyhow!(
-                "{}: not a part written by `compare --shard` ({e})",
-                path.display()
-            )
-        })?;
-        if part.umbrella_part != "compare" || part.version != PART_VERSION {
-            bail!(
-                "{}: a `{}` part of version {}; this build merges `compare` parts of version \
-                 {PART_VERSION}",
-                path.display(),
-                part.umbrella_part,
-                part.version
-            );
-        }
-        parts.push((path.clone(), part));
-    }
-    let (first_path, first) = &parts[0];
-    let count = first.shard.count;
-    let mut seen = vec![None::<&PathBuf>; count];
-    for (path, part) in &parts {
-        let same = part.settings == first.settings
-            && part.header == first.header
-            && part.shard.count == count
-            && part.methods.len() == first.methods.len()
-            && part
-                .methods
-                .iter()
-                .zip(&first.methods)
-                .all(|(a, b)| a.name == b.name);
-        if !same {
-            bail!(
-                "{} and {} are parts of different comparisons (settings `{}` against `{}`)",
-                first_path.display(),
-                path.display(),
-                first.settings.join(" "),
-                part.settings.join(" ")
-            );
-        }
-        if let Some(other) = seen[part.shard.index].replace(path) {
-            bail!(
-                "part {} is given twice: {} and {}",
-                part.shard,
-                other.display(),
-                path.display()
-            );
-        }
-    }
-    let missing: Vec<String> = (0..count)
-        .filter(|&k| seen[k].is_none())
-        .map(|k| format!("{}/{count}", k + 1))
-        .collect();
-    if !missing.is_empty() {
-        bail!("missing parts: {}", missing.join(", "));
-    }
-    // Method by method, the worlds of every part; the t = 0 search times are part 1's (each
-    // part repeats the same search).
-    let rows: Vec<MethodStats> = (0..first.methods.len())
-        .map(|m| {
-            let by_index = |k: usize| {
-                parts
-                    .iter()
-                    .find(|(_, p)| p.shard.index == k)
-                    .map(|(_, p)| &p.methods[m])
-            };
-            let base = by_index(0).expect("every part is present");
+/// `umbrella merge` of `compare` parts: prints what the whole comparison prints (the t = 0
+/// search times are part 1's: every part repeats the same search).
+pub(crate) fn merge_compare(args: crate::options::MergeArgs) -> Result<()> {
+    let parts: Vec<ComparePart> = crate::session::parts::read_all(&args.parts, "compare")?;
+    let first = &parts[0];
+    let rows: Vec<MethodStats> = first
+        .methods
+        .iter()
+        .enumerate()
+        .map(|(m, base)| {
             let mut merged = MethodValues {
                 values: Vec::new(),
                 ..base.clone()
             };
-            for k in 0..count {
-                merged
-                    .values
-                    .extend(by_index(k).expect("every part is present").values.iter());
+            for part in &parts {
+                merged.values.extend(part.methods[m].values.iter());
             }
             merged.stats()
         })
@@ -418,28 +317,56 @@ pub(crate) fn scale(args: ScaleArgs) -> Result<()> {
             points.push((k, 16, m));
         }
     }
-    let progress = bar(points.len() as u64, args.json)?;
+    let shard = args.shard.unwrap_or(Shard::WHOLE);
+    let mine: Vec<(usize, (usize, usize, usize))> = points
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| shard.owns(*i))
+        .collect();
+    let progress = bar(mine.len() as u64, args.json)?;
     progress.set_message("scale");
     let mut rows = Vec::new();
-    for (k, f, m) in points {
-        rows.push(
-            experiments::scale_point(&base, &CpuBackend, k, f, m, &run).map_err(|e| anyhow!(e))?,
-        );
+    for (i, (k, f, m)) in mine {
+        let row = experiments::scale_point(&base, &CpuBackend, k, f, m, &run);
+        rows.push((i, row.map_err(|e| anyhow!(e))?));
         progress.inc(1);
     }
     progress.finish_and_clear();
-    if args.json {
+    let part = ScalePart {
+        budget_s: args.budget,
+        rows,
+    };
+    match &args.partial {
+        Some(path) => crate::session::parts::write(path, "scale", shard, &part),
+        None => print_scale(part, args.json),
+    }
+}
+
+/// `umbrella merge` of `scale` parts: the whole table, in configuration order.
+pub(crate) fn merge_scale(args: crate::options::MergeArgs) -> Result<()> {
+    let parts: Vec<ScalePart> = crate::session::parts::read_all(&args.parts, "scale")?;
+    let budget_s = parts[0].budget_s;
+    let mut rows: Vec<(usize, experiments::ScaleRow)> =
+        parts.into_iter().flat_map(|p| p.rows).collect();
+    rows.sort_by_key(|(i, _)| *i);
+    print_scale(ScalePart { budget_s, rows }, args.json)
+}
+
+/// Prints Table II (a table, or JSON).
+fn print_scale(part: ScalePart, json: bool) -> Result<()> {
+    let rows: Vec<experiments::ScaleRow> = part.rows.into_iter().map(|(_, r)| r).collect();
+    if json {
         println!(
             "{}",
             serde_json::to_string_pretty(
-                &serde_json::json!({ "budget_s": args.budget, "rows": rows })
+                &serde_json::json!({ "budget_s": part.budget_s, "rows": rows })
             )?
         );
         return Ok(());
     }
     println!(
         "Table II: time to first solution, convergence (last improvement of η* by > 0.5 % within {} s)",
-        args.budget
+        part.budget_s
     );
     println!(
         "{:>14} {:>3} {:>3} {:>9} {:>10} {:>10} {:>8} {:>8}",

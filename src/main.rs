@@ -56,7 +56,7 @@ enum Command {
     Compare(experiment_cmd::CompareArgs),
     /// Combine the parts of a sharded comparison (`compare --shard K/N --partial FILE`) into
     /// what the whole comparison prints.
-    Merge(experiment_cmd::MergeArgs),
+    Merge(options::MergeArgs),
     /// Scalability study: solution times vs robots, tasks and targets (Table II).
     Scale(experiment_cmd::ScaleArgs),
     /// Convergence of the t = 0 search for several ε, with and without ζ (Fig. 3).
@@ -105,7 +105,12 @@ fn main() {
         Some(Command::Replay(args)) => replay_cmd::run(args),
         Some(Command::Report(args)) => report_cmd::run(args),
         Some(Command::Compare(args)) => experiment_cmd::compare(args),
-        Some(Command::Merge(args)) => experiment_cmd::merge(args),
+        Some(Command::Merge(args)) => match session::parts::kind(&args.parts[0]) {
+            Ok(kind) if kind == "quality" => bench_cmd::merge_quality(args),
+            Ok(kind) if kind == "scale" => experiment_cmd::merge_scale(args),
+            Ok(_) => experiment_cmd::merge_compare(args),
+            Err(e) => Err(e),
+        },
         Some(Command::Scale(args)) => experiment_cmd::scale(args),
         Some(Command::Convergence(args)) => experiment_cmd::convergence(args),
         Some(Command::Bridge {

@@ -226,6 +226,37 @@ fn scale_runs_a_scaled_scene() {
         );
         assert!(r["subtasks"].as_u64().expect("subtasks") >= r["tasks"].as_u64().expect("tasks"));
     }
+    // Two parts, merged: every configuration once, in the whole table's order.
+    let dir = tempfile::tempdir().unwrap();
+    let parts: Vec<String> = (1..=2)
+        .map(|k| {
+            let path = dir.path().join(format!("s{k}.json"));
+            let shard = format!("{k}/2");
+            let a = [
+                "scale",
+                "--robots",
+                "4",
+                "--budget",
+                "0.3",
+                "--shard",
+                &shard,
+                "--partial",
+                path.to_str().unwrap(),
+            ];
+            assert!(umbrella(&a).status.success());
+            path.to_str().unwrap().to_string()
+        })
+        .collect();
+    let merged = json(&["merge", &parts[0], &parts[1], "--json"]);
+    let shape = |v: &Value| -> Vec<Value> {
+        v["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| serde_json::json!([r["per_type"], r["tasks"], r["targets"], r["subtasks"]]))
+            .collect()
+    };
+    assert_eq!(shape(&merged), shape(&v));
 }
 
 #[test]
@@ -337,6 +368,58 @@ fn bench_quality_pairs_methods_on_generated_layouts() {
     )
     .expect("JSON");
     assert_eq!(saved["cells"], v["cells"]);
+
+    // The benchmark in two parts (layout 0, layout 1), merged: the same cells, bootstrap
+    // intervals included (the search times are wall-clock and left out of the check).
+    let args = [
+        "bench",
+        "quality",
+        "--layouts",
+        "2",
+        "--worlds",
+        "3",
+        "--cells",
+        "0.6:40:0.25",
+        "--methods",
+        "Ours,NTP,NU",
+        "--iterations",
+        "10",
+        "--bootstrap",
+        "200",
+    ];
+    let parts: Vec<String> = (1..=2)
+        .map(|k| {
+            let path = dir.path().join(format!("q{k}.json"));
+            let shard = format!("{k}/2");
+            let mut a: Vec<&str> = args.to_vec();
+            a.extend(["--shard", &shard, "--partial", path.to_str().unwrap()]);
+            let o = umbrella(&a);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            path.to_str().unwrap().to_string()
+        })
+        .collect();
+    let merged_dir = dir.path().join("merged");
+    let merged = json(&[
+        "merge",
+        &parts[1],
+        &parts[0],
+        "--out",
+        merged_dir.to_str().unwrap(),
+        "--json",
+    ]);
+    let strip = |v: &Value| {
+        let mut cells = v["cells"].clone();
+        for c in cells.as_array_mut().unwrap() {
+            for m in c["methods"].as_array_mut().unwrap() {
+                for key in ["first_solution_s", "last_improvement_s", "exhausted"] {
+                    m.as_object_mut().unwrap().remove(key);
+                }
+            }
+        }
+        cells
+    };
+    assert_eq!(strip(&merged), strip(&v));
+    assert!(merged_dir.join("quality.svg").exists());
     let bad = umbrella(&["bench", "quality", "--cells", "fast"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("SPEED:NOISE:SPREAD"));
@@ -428,7 +511,7 @@ fn sharded_comparisons_merge_into_the_whole() {
     assert!(umbrella(&args).status.success());
     let o = umbrella(&["merge", &parts[0], &parts[1], other.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("different comparisons"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("different sweeps"));
     let o = umbrella(&["compare", "--shard", "4/3", "--partial", "x.json"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("expected K/N"));
 }

@@ -713,7 +713,7 @@ fn clamp_into(s: &Scenario, p: Point2<f64>) -> Point2<f64> {
 }
 
 /// One row of Table II.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct ScaleRow {
     /// Robots per type (Gf, Gs, U).
     pub per_type: usize,

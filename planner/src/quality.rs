@@ -16,13 +16,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use rand::{RngExt, SeedableRng};
 
 use crate::baselines::Method;
-use crate::experiments::{self, CompareOptions, Mode, T0Outcome};
+use crate::experiments::{self, CompareOptions, Mode, Shard, T0Outcome};
 use crate::online::RunOptions;
 use crate::scene::{GeneratorParams, Scenario};
 use gpu_rollouts::Backend;
 
 /// One point of the uncertainty sweep.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Cell {
     /// Short name, e.g. `v0.6-n40-s0.25`.
     pub name: String,
@@ -165,7 +165,7 @@ pub struct PairedDifference {
 }
 
 /// A layout that could not be run, and why.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct SkippedLayout {
     /// Generator seed.
     pub seed: u64,
@@ -190,8 +190,9 @@ pub struct CellReport {
     pub differences: Vec<PairedDifference>,
 }
 
-/// What one method did on one layout.
-struct LayoutRun {
+/// What one method did on one layout (the raw results a cell's report summarises).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct LayoutRun {
     /// Realised value per world (`None` where the method did not run that world).
     values: Vec<Option<f64>>,
     /// Per-robot sequences of mission subtasks of the t = 0 plan (CS: of world 0).
@@ -305,6 +306,51 @@ pub fn run_cell(
     stop: &AtomicBool,
     tick: &dyn Fn(),
 ) -> Result<CellReport, QualityError> {
+    let runs = run_cell_part(cell, opts, backend, prepare, Shard::WHOLE, stop, tick)?;
+    Ok(summarise_cell(&runs, opts))
+}
+
+/// The raw results of a cell's layouts (or of the layouts of one shard of it): what
+/// [`summarise_cell`] turns into a [`CellReport`]. The parts of a sharded cell, merged with
+/// [`CellRuns::merge`], summarise to the whole cell's report.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct CellRuns {
+    /// The cell.
+    pub cell: Cell,
+    /// `(layout index, one run per method)` of every layout that ran, in layout order.
+    pub layouts: Vec<(usize, Vec<LayoutRun>)>,
+    /// `(layout index, why)` of the layouts left out.
+    pub skipped: Vec<(usize, SkippedLayout)>,
+    /// Whether every layout asked for ran (false after Ctrl-C).
+    pub complete: bool,
+}
+
+impl CellRuns {
+    /// The parts of one cell, in any order, as one.
+    pub fn merge(parts: Vec<CellRuns>) -> Option<CellRuns> {
+        let mut parts = parts.into_iter();
+        let mut all = parts.next()?;
+        for p in parts {
+            all.layouts.extend(p.layouts);
+            all.skipped.extend(p.skipped);
+            all.complete &= p.complete;
+        }
+        all.layouts.sort_by_key(|(l, _)| *l);
+        all.skipped.sort_by_key(|(l, _)| *l);
+        Some(all)
+    }
+}
+
+/// Runs the layouts of `cell` that `shard` owns (see [`run_cell`]).
+pub fn run_cell_part(
+    cell: &Cell,
+    opts: &QualityOptions,
+    backend: &dyn Backend,
+    prepare: &dyn Fn(&mut Scenario) -> RunOptions,
+    shard: Shard,
+    stop: &AtomicBool,
+    tick: &dyn Fn(),
+) -> Result<CellRuns, QualityError> {
     if opts.methods.len() < 2 {
         return Err(QualityError::Options(
             "name at least two methods (the first is compared with the rest)".into(),
@@ -324,10 +370,10 @@ pub fn run_cell(
             "Ours-P10 replans periodically and has no t = 0 plan to compare".into(),
         ));
     }
-    let mut per_layout: Vec<Vec<LayoutRun>> = Vec::new();
+    let mut per_layout: Vec<(usize, Vec<LayoutRun>)> = Vec::new();
     let mut skipped = Vec::new();
     let mut complete = true;
-    for l in 0..opts.layouts {
+    for l in (0..opts.layouts).filter(|&l| shard.owns(l)) {
         if stop.load(Ordering::Relaxed) {
             complete = false;
             break;
@@ -342,10 +388,8 @@ pub fn run_cell(
         let mut scenario = match crate::scene::generate(&params) {
             Ok(g) => g.scenario,
             Err(e) => {
-                skipped.push(SkippedLayout {
-                    seed,
-                    reason: e.to_string(),
-                });
+                let reason = e.to_string();
+                skipped.push((l, SkippedLayout { seed, reason }));
                 tick();
                 continue;
             }
@@ -360,21 +404,33 @@ pub fn run_cell(
             run,
             protocol: Default::default(),
             predictor: None,
-            shard: crate::experiments::Shard::WHOLE,
+            shard: Shard::WHOLE,
         };
         match run_layout(&scenario, backend, opts, &compare, stop) {
-            Ok(runs) => per_layout.push(runs),
+            Ok(runs) => per_layout.push((l, runs)),
             Err(_) if stop.load(Ordering::Relaxed) => {
                 complete = false;
                 break;
             }
-            Err(reason) => skipped.push(SkippedLayout {
-                seed,
-                reason: reason.to_string(),
-            }),
+            Err(reason) => {
+                let reason = reason.to_string();
+                skipped.push((l, SkippedLayout { seed, reason }));
+            }
         }
         tick();
     }
+    Ok(CellRuns {
+        cell: cell.clone(),
+        layouts: per_layout,
+        skipped,
+        complete,
+    })
+}
+
+/// The report of a cell from its runs: per-method summaries and the paired differences of
+/// the first method against each other one (bootstrap seeded by `opts.bootstrap_seed`).
+pub fn summarise_cell(runs: &CellRuns, opts: &QualityOptions) -> CellReport {
+    let per_layout: Vec<&Vec<LayoutRun>> = runs.layouts.iter().map(|(_, r)| r).collect();
     let methods = opts
         .methods
         .iter()
@@ -392,14 +448,14 @@ pub fn run_cell(
             )
         })
         .collect();
-    Ok(CellReport {
-        cell: cell.clone(),
+    CellReport {
+        cell: runs.cell.clone(),
         layouts: per_layout.len(),
-        complete,
-        skipped,
+        complete: runs.complete,
+        skipped: runs.skipped.iter().map(|(_, s)| s.clone()).collect(),
         methods,
         differences,
-    })
+    }
 }
 
 fn values(run: &LayoutRun) -> Vec<f64> {

@@ -3,6 +3,8 @@
 
 mod quality;
 
+pub(crate) use quality::merge as merge_quality;
+
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -24,7 +26,7 @@ pub(crate) enum BenchCmd {
     Search(SearchBenchArgs),
     /// Plan quality against the baselines on generated layouts per uncertainty cell, with
     /// paired bootstrap intervals (JSON and SVG under --out).
-    Quality(quality::QualityArgs),
+    Quality(Box<quality::QualityArgs>),
 }
 
 /// Options of `bench rollouts`.
@@ -84,7 +86,7 @@ pub(crate) fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Rollouts(args) => rollouts(args),
         BenchCmd::Search(args) => search(args),
-        BenchCmd::Quality(args) => quality::run(args),
+        BenchCmd::Quality(args) => quality::run(*args),
     }
 }
 

@@ -8,7 +8,8 @@ use gpu_rollouts::CpuBackend;
 use indicatif::{ProgressBar, ProgressStyle};
 use planner::baselines::Method;
 use planner::experiments;
-use planner::quality::{self, Cell, CellReport, QualityOptions};
+use planner::experiments::Shard;
+use planner::quality::{self, Cell, CellReport, CellRuns, QualityOptions};
 use planner::scene::Scenario;
 use plotters::prelude::*;
 
@@ -55,6 +56,25 @@ pub(crate) struct QualityArgs {
     /// Print the JSON report on stdout instead of the tables.
     #[arg(long)]
     json: bool,
+    /// Run only part K of N of the layouts of every cell (the layouts l with l mod N = K - 1)
+    /// and write the raw results to `--partial`; `umbrella merge` combines the N parts into
+    /// the whole benchmark's report.
+    #[arg(long, requires = "partial")]
+    shard: Option<Shard>,
+    /// Where a `--shard` run writes its part (JSON).
+    #[arg(long, requires = "shard")]
+    partial: Option<PathBuf>,
+}
+
+/// A part of a sharded benchmark: the raw runs of its layouts in every cell, and what the
+/// report needs besides.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct QualityPart {
+    header: serde_json::Value,
+    methods: Vec<String>,
+    bootstrap: usize,
+    bootstrap_seed: u64,
+    cells: Vec<CellRuns>,
 }
 
 fn parse_cells(specs: &[String]) -> Result<Vec<Cell>> {
@@ -118,17 +138,42 @@ pub(super) fn run(args: QualityArgs) -> Result<()> {
         let _ = args.planner.apply_to_options(&mut run);
         run
     };
-    std::fs::create_dir_all(&args.out)?;
+    let shard = args.shard.unwrap_or(Shard::WHOLE);
+    let layouts = (0..args.layouts).filter(|&l| shard.owns(l)).count();
     let bar = if args.json {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new((cells.len() * args.layouts) as u64)
+        ProgressBar::new((cells.len() * layouts) as u64)
     };
     bar.set_style(
         ProgressStyle::with_template("{msg:22} [{bar:30}] {pos}/{len} layouts ({eta})")
             .map_err(|e| anyhow!("{e}"))?,
     );
     let stop = crate::session::interrupt::flag();
+    if let Some(path) = &args.partial {
+        let mut runs = Vec::new();
+        for cell in &cells {
+            if crate::session::interrupt::requested() {
+                break;
+            }
+            bar.set_message(cell.name.clone());
+            let tick = || bar.inc(1);
+            let part =
+                quality::run_cell_part(cell, &opts, &CpuBackend, &prepare, shard, stop, &tick);
+            runs.push(part?);
+        }
+        bar.finish_and_clear();
+        let part = QualityPart {
+            header: header(&args),
+            methods: opts.methods.iter().map(|m| m.name().to_string()).collect(),
+            bootstrap: opts.bootstrap,
+            bootstrap_seed: opts.bootstrap_seed,
+            cells: runs,
+        };
+        return crate::session::parts::write(path, "quality", shard, &part);
+    }
+    std::fs::create_dir_all(&args.out)?;
+    let header = header(&args);
     let mut reports: Vec<CellReport> = Vec::new();
     for cell in &cells {
         if crate::session::interrupt::requested() {
@@ -137,7 +182,7 @@ pub(super) fn run(args: QualityArgs) -> Result<()> {
         bar.set_message(cell.name.clone());
         let report = quality::run_cell(cell, &opts, &CpuBackend, &prepare, stop, &|| bar.inc(1))?;
         reports.push(report);
-        write_outputs(&args, &reports)?;
+        write_outputs(&args.out, &header, &reports)?;
     }
     bar.finish_and_clear();
     if crate::session::interrupt::requested() {
@@ -149,20 +194,59 @@ pub(super) fn run(args: QualityArgs) -> Result<()> {
             args.out.display()
         );
     }
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&json(&args, &reports))?);
+    show(&args.out, &header, &reports, args.json)
+}
+
+/// Prints the report (JSON or tables) written to `out`.
+fn show(out: &Path, header: &serde_json::Value, reports: &[CellReport], json: bool) -> Result<()> {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report_json(header, reports))?
+        );
     } else {
-        print_tables(&reports);
+        print_tables(reports);
         println!(
             "wrote {} and {}",
-            args.out.join("quality.json").display(),
-            args.out.join("quality.svg").display()
+            out.join("quality.json").display(),
+            out.join("quality.svg").display()
         );
     }
     Ok(())
 }
 
-fn json(args: &QualityArgs, reports: &[CellReport]) -> serde_json::Value {
+/// `umbrella merge` of `bench quality` parts: writes and prints what the whole benchmark
+/// writes and prints.
+pub(crate) fn merge(args: crate::options::MergeArgs) -> Result<()> {
+    let parts: Vec<QualityPart> = crate::session::parts::read_all(&args.parts, "quality")?;
+    let first = &parts[0];
+    let methods = first
+        .methods
+        .iter()
+        .map(|m| Method::parse(m).ok_or_else(|| anyhow!("part: unknown method `{m}`")))
+        .collect::<Result<Vec<_>>>()?;
+    let opts = QualityOptions {
+        layouts: 0,
+        worlds: 0,
+        layout_seed: 0,
+        methods,
+        cs_worlds: 0,
+        bootstrap: first.bootstrap,
+        bootstrap_seed: first.bootstrap_seed,
+    };
+    // A part stopped by Ctrl-C may hold fewer cells; the merged report has those all hold.
+    let cells = parts.iter().map(|p| p.cells.len()).min().unwrap_or(0);
+    let reports: Vec<CellReport> = (0..cells)
+        .filter_map(|c| CellRuns::merge(parts.iter().map(|p| p.cells[c].clone()).collect()))
+        .map(|runs| quality::summarise_cell(&runs, &opts))
+        .collect();
+    std::fs::create_dir_all(&args.out)?;
+    write_outputs(&args.out, &first.header, &reports)?;
+    show(&args.out, &first.header, &reports, args.json)
+}
+
+/// The report's settings (everything but the cells).
+fn header(args: &QualityArgs) -> serde_json::Value {
     serde_json::json!({
         "layouts": args.layouts,
         "worlds": args.worlds,
@@ -174,16 +258,22 @@ fn json(args: &QualityArgs, reports: &[CellReport]) -> serde_json::Value {
         "mode": "t0",
         "execution": args.planner.execution,
         "protocol": "t0: each method plans once and executes open-loop",
-        "cells": reports,
     })
 }
 
-fn write_outputs(args: &QualityArgs, reports: &[CellReport]) -> Result<()> {
+/// The whole report: the settings with the cells.
+fn report_json(header: &serde_json::Value, reports: &[CellReport]) -> serde_json::Value {
+    let mut v = header.clone();
+    v["cells"] = serde_json::to_value(reports).unwrap_or_default();
+    v
+}
+
+fn write_outputs(out: &Path, header: &serde_json::Value, reports: &[CellReport]) -> Result<()> {
     std::fs::write(
-        args.out.join("quality.json"),
-        serde_json::to_string_pretty(&json(args, reports))?,
+        out.join("quality.json"),
+        serde_json::to_string_pretty(&report_json(header, reports))?,
     )?;
-    draw(reports, &args.out.join("quality.svg"))
+    draw(reports, &out.join("quality.svg"))
 }
 
 fn print_tables(reports: &[CellReport]) {

@@ -7,7 +7,7 @@
 
 pub(crate) mod recorded;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -296,4 +296,19 @@ pub(crate) fn same_file(a: &Path, b: &Path) -> bool {
         (Ok(a), Ok(b)) => a == b,
         _ => false,
     }
+}
+
+/// Options of `umbrella merge`.
+#[derive(clap::Args)]
+pub(crate) struct MergeArgs {
+    /// The parts written by `compare`, `scale` or `bench quality` with `--shard K/N
+    /// --partial FILE`, one per K, in any order.
+    #[arg(required = true)]
+    pub(crate) parts: Vec<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    pub(crate) json: bool,
+    /// `bench quality` parts: where quality.json and quality.svg go.
+    #[arg(long, default_value = "out/quality")]
+    pub(crate) out: PathBuf,
 }

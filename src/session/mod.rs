@@ -5,6 +5,7 @@
 pub(crate) mod exit;
 pub(crate) mod interrupt;
 pub(crate) mod outputs;
+pub(crate) mod parts;
 pub(crate) mod recorded_loop;
 
 use std::collections::BTreeMap;
