@@ -53,8 +53,8 @@ pub(crate) struct CompareArgs {
     /// (Alg. 2 for all) or `event-only` (events only, for all).
     #[arg(long, default_value = "paper", value_parser = ["paper", "full", "event-only"])]
     protocol: String,
-    /// Predictor of Ours, NU and Ours-P10 (default: lstm when weights are shipped for the
-    /// scene, else cv).
+    /// Predictor of Ours, NU and Ours-P10 (default: lstm, shipped or trained once for the
+    /// scene and cached; Ours-G's GRU likewise).
     #[arg(long, value_parser = ["lstm", "gru", "cv"])]
     predictor: Option<String>,
     /// Print JSON.
@@ -200,6 +200,19 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
         })
         .transpose()?;
     let shard = args.shard.unwrap_or(Shard::WHOLE);
+    // The recurrent predictors the methods need, trained once and cached for scenes without
+    // shipped weights.
+    let mut kinds = Vec::new();
+    if methods
+        .iter()
+        .any(|m| matches!(m, Method::Ours | Method::Nu | Method::OursP10))
+    {
+        kinds.extend(crate::session::predictor_cache::kinds_of(predictor));
+    }
+    if methods.contains(&Method::OursG) {
+        kinds.push(planner::predict::RnnKind::Gru);
+    }
+    let weights = crate::session::predictor_cache::weights_for(&scenario, &kinds, args.json)?;
     let opts = CompareOptions {
         methods: methods.clone(),
         samples: args.samples,
@@ -209,6 +222,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
         protocol,
         predictor,
         shard,
+        weights,
     };
     let runs = methods
         .iter()

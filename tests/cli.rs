@@ -317,9 +317,16 @@ fn zero_budget_returns_the_first_solution() {
 #[test]
 fn infeasible_scene_is_rejected_before_the_search() {
     // Make every UAV slower than the UGVs: no group may track them (Remark 1).
+    // (Constant velocity: the check needs no trained network, and this changed lab has none.)
     let p = scene_with("speed = 0.08,", "speed = 0.5,");
     assert_bad_input(
-        &["plan", "--scene", p.to_str().expect("path")],
+        &[
+            "plan",
+            "--scene",
+            p.to_str().expect("path"),
+            "--predictor",
+            "cv",
+        ],
         "infeasible",
     );
 }

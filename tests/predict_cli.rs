@@ -147,6 +147,103 @@ fn plan_says_which_predictor_it_uses() {
 }
 
 #[test]
+fn a_scene_without_shipped_weights_trains_its_predictor_once_and_caches_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("park.toml");
+    ok(&[
+        "scene",
+        "generate",
+        "--seed",
+        "7",
+        "-o",
+        scene.to_str().unwrap(),
+    ]);
+    let cache = dir.path().join("cache");
+    let plan = |extra: &[&str]| {
+        let mut args = vec![
+            "plan",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--iterations",
+            "10",
+            "--json",
+        ];
+        args.extend(extra);
+        let o = Command::new(env!("CARGO_BIN_EXE_umbrella"))
+            .args(&args)
+            .env("UMBRELLA_CACHE_DIR", &cache)
+            .env("UMBRELLA_TRAINING", "tiny")
+            .output()
+            .expect("runs");
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: Value = serde_json::from_slice(&o.stdout).expect("JSON");
+        assert!(v["eta"].as_f64().is_some_and(f64::is_finite), "{v}");
+        stderr(&o)
+    };
+    let first = plan(&[]);
+    assert!(
+        first.contains("no weights are shipped for scene `generated-7`"),
+        "{first}"
+    );
+    assert!(
+        first.contains("predictor: trained lstm for `generated-7` in"),
+        "{first}"
+    );
+    assert!(first.contains("predictor: lstm ("), "{first}");
+    let cached: Vec<_> = walk(&cache);
+    assert_eq!(cached.len(), 1, "{cached:?}");
+    assert!(
+        cached[0].ends_with("generated-7/lstm.safetensors"),
+        "{cached:?}"
+    );
+    let again = plan(&[]);
+    assert!(
+        !again.contains("training"),
+        "the second run loads the cache: {again}"
+    );
+    assert!(again.contains("calibrated radii loaded"), "{again}");
+    let cv = plan(&["--predictor", "cv"]);
+    assert!(
+        !cv.contains("training") && cv.contains("predictor: cv"),
+        "{cv}"
+    );
+    // Ours-G needs the GRU too: compare trains it and runs (it was an error before).
+    let o = Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .args([
+            "compare",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--samples",
+            "2",
+        ])
+        .args(["--methods", "Ours,Ours-G", "--iterations", "10", "--json"])
+        .env("UMBRELLA_CACHE_DIR", &cache)
+        .env("UMBRELLA_TRAINING", "tiny")
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("trained gru"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("trained lstm"), "{}", stderr(&o));
+    assert_eq!(walk(&cache).len(), 2);
+}
+
+/// Every file under `dir`.
+fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                out.extend(walk(&p));
+            } else {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+#[test]
 fn run_with_adaptive_regions_reports_the_adapted_levels() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().to_str().unwrap();

@@ -153,6 +153,9 @@ pub struct CompareOptions {
     pub predictor: Option<PredictorChoice>,
     /// Which of the sampled worlds this process runs ([`Shard::WHOLE`]: all).
     pub shard: Shard,
+    /// Where the recurrent predictors' weights are (`<dir>/<scene>/<kind>.safetensors`);
+    /// `None`: the shipped ones.
+    pub weights: Option<std::path::PathBuf>,
 }
 
 /// Which part of a sweep one process runs: the items `i` with `i mod count = index`. Items
@@ -333,7 +336,7 @@ pub fn configure(
             select(
                 scenario,
                 Some(PredictorChoice::Rnn(crate::predict::RnnKind::Gru)),
-                None,
+                compare.weights.as_deref(),
             )
             .map_err(|source| ExperimentError::Predictor {
                 method: Method::OursG.name(),
@@ -341,7 +344,8 @@ pub fn configure(
             })?,
         ),
         Method::Ours | Method::Nu | Method::OursP10 => {
-            PredictorSetup::Selected(select(scenario, compare.predictor, None).map_err(
+            let weights = compare.weights.as_deref();
+            PredictorSetup::Selected(select(scenario, compare.predictor, weights).map_err(
                 |source| ExperimentError::Predictor {
                     method: method.name(),
                     source,

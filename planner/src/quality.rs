@@ -405,6 +405,8 @@ pub fn run_cell_part(
             protocol: Default::default(),
             predictor: None,
             shard: Shard::WHOLE,
+            // Generated layouts are many and used once: their predictors are not trained.
+            weights: None,
         };
         match run_layout(&scenario, backend, opts, &compare, stop) {
             Ok(runs) => per_layout.push((l, runs)),

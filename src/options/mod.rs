@@ -138,7 +138,8 @@ pub(crate) struct SearchArgs {
     /// Rollout backend.
     #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu", "auto"])]
     pub backend: String,
-    /// Target predictor (default: lstm when weights are shipped for the scene, else cv).
+    /// Target predictor (default: lstm: shipped for the embedded scenes, else trained once for
+    /// the scene and cached).
     #[arg(long, value_parser = ["lstm", "gru", "cv"])]
     pub predictor: Option<String>,
     /// Print JSON.

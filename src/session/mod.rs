@@ -6,6 +6,7 @@ pub(crate) mod exit;
 pub(crate) mod interrupt;
 pub(crate) mod outputs;
 pub(crate) mod parts;
+pub(crate) mod predictor_cache;
 pub(crate) mod recorded_loop;
 
 use std::collections::BTreeMap;
@@ -35,8 +36,9 @@ pub(crate) fn say(note: &str, json: bool) {
     }
 }
 
-/// The online planner with the chosen predictor (default: the shipped LSTM when the scene has
-/// one, else constant velocity) and a line saying which predictor it uses (for [`say`]).
+/// The online planner with the chosen predictor (default: the LSTM, shipped or trained once
+/// and cached for scenes without shipped weights; see [`predictor_cache`]) and a line saying
+/// which predictor it uses (for [`say`]).
 pub(crate) fn online_planner<'a>(
     scenario: &'a Scenario,
     backend: &'a dyn Backend,
@@ -44,7 +46,9 @@ pub(crate) fn online_planner<'a>(
     predictor: Option<&str>,
 ) -> Result<(OnlinePlanner<'a>, String)> {
     let choice = predictor.map(predictor_choice).transpose()?;
-    let sel = select(scenario, choice, None)?;
+    let kinds = predictor_cache::kinds_of(choice);
+    let weights = predictor_cache::weights_for(scenario, &kinds, false)?;
+    let sel = select(scenario, choice, weights.as_deref())?;
     let note = sel.description.clone();
     let planner = OnlinePlanner::with_selected(scenario, backend, sel, opts)?;
     Ok((planner, note))
