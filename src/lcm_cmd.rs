@@ -120,6 +120,7 @@ pub(crate) fn run(args: LcmArgs) -> Result<()> {
         backend.as_ref(),
         opts,
         args.search.predictor.as_deref(),
+        args.search.weights.as_deref(),
     )?;
 
     let bar = loop_progress_bar(args.search.json, RUN_BAR)?;

@@ -38,6 +38,11 @@ pub(crate) enum PredictCmd {
         /// Output directory.
         #[arg(long, default_value = WEIGHTS_DIR)]
         out: PathBuf,
+        /// Write into the predictor cache entry that `run`, `plan`, the bridges and `compare`
+        /// read for this scene (instead of --out): e.g. a network trained on a bag of the
+        /// lab's own trajectories.
+        #[arg(long, conflicts_with = "out")]
+        cache: bool,
         /// Training seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -178,6 +183,7 @@ pub(crate) fn run(cmd: PredictCmd) -> Result<()> {
             scene,
             kind,
             out,
+            cache,
             seed,
             epochs,
             hidden,
@@ -213,6 +219,11 @@ pub(crate) fn run(cmd: PredictCmd) -> Result<()> {
             };
             for name in &scenes {
                 let scenario = Scenario::load(name)?;
+                let out = if cache {
+                    crate::session::predictor_cache::cache_entry(&scenario)?
+                } else {
+                    out.clone()
+                };
                 for &k in &kinds {
                     let mut opts = TrainOptions::shipped(k);
                     opts.seed = seed;

@@ -143,8 +143,13 @@ fn replay_mcap(args: &ReplayArgs) -> Result<()> {
         );
     }
     let backend = CpuBackend;
-    let (mut planner, predictor_note) =
-        session::online_planner(&scenario, &backend, opts, config.predictor.as_deref())?;
+    let (mut planner, predictor_note) = session::online_planner(
+        &scenario,
+        &backend,
+        opts,
+        config.predictor.as_deref(),
+        config.weights.as_deref(),
+    )?;
     let mut metadata = recording.metadata.clone();
     metadata.insert("replay_of".into(), args.file.display().to_string());
     metadata.insert(meta::CONFIG.into(), config.to_json());
@@ -296,8 +301,13 @@ fn replay_bag(args: &ReplayArgs) -> Result<()> {
         );
     }
     let backend = gpu_rollouts::CpuBackend;
-    let (mut planner, predictor_note) =
-        session::online_planner(&scenario, &backend, opts, config.predictor.as_deref())?;
+    let (mut planner, predictor_note) = session::online_planner(
+        &scenario,
+        &backend,
+        opts,
+        config.predictor.as_deref(),
+        config.weights.as_deref(),
+    )?;
     let samples = bag_link.sample_count();
     let duration = bag_link.duration();
     let bag_link = recording_link(bag_link, Some(&out_bag), &scenario, &metadata)?;
@@ -419,8 +429,13 @@ fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
     replayed.options.max_time = opts.max_time;
     let mut metadata = session::run_metadata(&info.scene_toml, &argv, &scenario, &replayed)?;
     metadata.insert("replay_of".into(), file.display().to_string());
-    let (mut planner, _) =
-        session::online_planner(&scenario, &backend, opts, config.predictor.as_deref())?;
+    let (mut planner, _) = session::online_planner(
+        &scenario,
+        &backend,
+        opts,
+        config.predictor.as_deref(),
+        config.weights.as_deref(),
+    )?;
     let bar = loop_progress_bar(json, REPLAY_BAR)?;
     // Before opening the log, as ever: `out` exists even when the log cannot be read.
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;

@@ -262,6 +262,7 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
         backend.as_ref(),
         opts,
         args.search.predictor.as_deref(),
+        args.search.weights.as_deref(),
     )?;
     let (report, mut link, stats) = run_recorded(
         &mut planner,

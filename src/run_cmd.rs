@@ -57,6 +57,7 @@ pub(crate) fn plan(args: PlanArgs) -> Result<()> {
         backend.as_ref(),
         &opts,
         args.search.predictor.as_deref(),
+        args.search.weights.as_deref(),
     )?;
     if args.search.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
@@ -133,6 +134,7 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
         backend.as_ref(),
         opts,
         args.search.predictor.as_deref(),
+        args.search.weights.as_deref(),
     )?;
 
     let bar = recorded_loop::loop_progress_bar(args.search.json, recorded_loop::RUN_BAR)?;

@@ -225,6 +225,20 @@ fn a_scene_without_shipped_weights_trains_its_predictor_once_and_caches_it() {
     assert!(stderr(&o).contains("trained gru"), "{}", stderr(&o));
     assert!(!stderr(&o).contains("trained lstm"), "{}", stderr(&o));
     assert_eq!(walk(&cache).len(), 2);
+    // --weights wins over the cache: an empty directory has no network to load.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = umbrella(&[
+        "plan",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--predictor",
+        "lstm",
+        "--weights",
+        empty.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("empty"), "{}", stderr(&o));
 }
 
 /// Every file under `dir`.

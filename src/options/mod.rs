@@ -142,6 +142,10 @@ pub(crate) struct SearchArgs {
     /// the scene and cached).
     #[arg(long, value_parser = ["lstm", "gru", "cv"])]
     pub predictor: Option<String>,
+    /// Load the predictor's weights from this directory (`<dir>/<scene>/<kind>.safetensors`,
+    /// as `predict train --out` writes them) instead of the shipped or cached ones.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,

@@ -37,6 +37,9 @@ pub(crate) struct RunConfig {
     /// The predictor asked for (`None`: the scene's default).
     #[serde(default)]
     pub predictor: Option<String>,
+    /// The `--weights` directory given (`None`: shipped or cached weights).
+    #[serde(default)]
+    pub weights: Option<std::path::PathBuf>,
     /// The rollout backend asked for (replays run on the CPU).
     pub backend: String,
     /// The planner's options.
@@ -114,6 +117,7 @@ impl RunConfig {
             params: scenario.params.clone(),
             priorities,
             predictor: search.predictor.clone(),
+            weights: search.weights.clone(),
             backend: search.backend.clone(),
             options: options.clone(),
         }
@@ -214,6 +218,7 @@ impl RunConfig {
             params: scenario.params.clone(),
             priorities,
             predictor: search.predictor.clone(),
+            weights: None,
             backend: search.backend.clone(),
             options,
         })
@@ -375,6 +380,8 @@ impl V1Args {
             protocol: text("protocol", "full"),
             backend: text("backend", "cpu"),
             predictor: self.one("predictor").map(str::to_string),
+            // Version 1 had no --weights.
+            weights: None,
             json: self.switch("json"),
         })
     }

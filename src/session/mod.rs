@@ -11,6 +11,8 @@ pub(crate) mod recorded_loop;
 
 use std::collections::BTreeMap;
 
+use std::path::Path;
+
 use anyhow::Result;
 use gpu_rollouts::Backend;
 use planner::online::{OnlinePlanner, RunOptions};
@@ -44,10 +46,13 @@ pub(crate) fn online_planner<'a>(
     backend: &'a dyn Backend,
     opts: RunOptions,
     predictor: Option<&str>,
+    weights: Option<&Path>,
 ) -> Result<(OnlinePlanner<'a>, String)> {
     let choice = predictor.map(predictor_choice).transpose()?;
-    let kinds = predictor_cache::kinds_of(choice);
-    let weights = predictor_cache::weights_for(scenario, &kinds, false)?;
+    let weights = match weights {
+        Some(dir) => Some(dir.to_path_buf()),
+        None => predictor_cache::weights_for(scenario, &predictor_cache::kinds_of(choice), false)?,
+    };
     let sel = select(scenario, choice, weights.as_deref())?;
     let note = sel.description.clone();
     let planner = OnlinePlanner::with_selected(scenario, backend, sel, opts)?;
@@ -60,8 +65,9 @@ pub(crate) fn initial_plan(
     backend: &dyn Backend,
     opts: &RunOptions,
     predictor: Option<&str>,
+    weights: Option<&Path>,
 ) -> Result<(InitialPlan, String)> {
-    let (mut planner, note) = online_planner(scenario, backend, opts.clone(), predictor)?;
+    let (mut planner, note) = online_planner(scenario, backend, opts.clone(), predictor, weights)?;
     Ok((planner.initial_plan()?, note))
 }
 

@@ -6,8 +6,9 @@
 //!
 //! Where: `$UMBRELLA_CACHE_DIR`, else the platform's cache directory (`~/.cache/umbrella` on
 //! Linux), under `predictors/<key>/<scene>/<kind>.safetensors`, the layout `--weights DIR`
-//! reads. `UMBRELLA_TRAINING=tiny` trains a tiny network instead (seconds; for tests and quick
-//! looks), cached under its own key.
+//! reads (`--weights` skips the cache). `predict train --cache` fills the entry a scene's runs
+//! read, e.g. from a bag. `UMBRELLA_TRAINING=tiny` trains a tiny network instead (seconds; for
+//! tests and quick looks), cached under its own key.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -72,6 +73,11 @@ fn cache_dir(scenario: &Scenario, opts: &TrainOptions) -> Result<PathBuf> {
         .join(format!("{:016x}", fnv1a(&what))))
 }
 
+/// The cache entry (a `--weights` directory) that runs of `scenario` read.
+pub(crate) fn cache_entry(scenario: &Scenario) -> Result<PathBuf> {
+    cache_dir(scenario, &training(RnnKind::Lstm)?)
+}
+
 /// The kinds of network `choice` needs for `scenario`, if any has to come from the cache:
 /// none for `cv`, for a scene without moving targets, or when shipped weights fit the scene.
 fn needs_training(scenario: &Scenario, kind: RnnKind) -> bool {
@@ -92,10 +98,10 @@ pub(crate) fn weights_for(
         .copied()
         .filter(|&k| needs_training(scenario, k))
         .collect();
-    let Some(&first) = kinds.first() else {
+    if kinds.is_empty() {
         return Ok(None);
-    };
-    let dir = cache_dir(scenario, &training(first)?)?;
+    }
+    let dir = cache_entry(scenario)?;
     for kind in kinds {
         let path = weights_path(&dir, &scenario.name, kind);
         if path.exists() {
