@@ -8,6 +8,7 @@ APT_PACKAGES=(
   ros-core python3-rosbag python3-rospy python3-rostopic  # ROS 1: rosmaster, rospy, rostopic, rosbag
   python3-genpy python3-genmsg python3-geometry-msgs python3-nav-msgs ros-geometry-msgs ros-nav-msgs ros-std-msgs
   python3-visualization-msgs python3-diagnostic-msgs                  # rospy peer of bridge ros1 (markers, /diagnostics)
+  python3-actionlib python3-move-base-msgs                            # rospy move_base action server (bridge ros1 outputs)
   liblcm-bin                                              # official LCM: lcm-gen, lcm-logger
   mesa-vulkan-drivers libvulkan1                          # lavapipe Vulkan device for wgpu
   lbt                                                     # LTL -> Büchi translator, test oracle

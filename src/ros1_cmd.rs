@@ -56,7 +56,8 @@ pub(crate) struct Ros1Args {
     /// Frame id of goals and dispatches (the mocap frame). Default `world`.
     #[arg(long)]
     frame_id: Option<String>,
-    /// Goal re-send rate for robots marked `stream = true` in the map, Hz. Default 10.
+    /// Goal re-send rate for robots marked `stream = true` or `output = "mavros"` in the map,
+    /// Hz. Default 10.
     #[arg(long)]
     stream_hz: Option<f64>,
     /// Mocap clock: once one body reached a step, wait this long for the others, seconds.

@@ -50,9 +50,11 @@ use planner::predict::Forecast;
 use planner::scene::Scenario;
 use planner::tracking::TrackUpdate;
 
-use crate::mapping::{PoseType, Role, TopicMap};
+use crate::mapping::{GoalOutput, PoseType, Role, TopicMap};
+use crate::msgs::actionlib_msgs::{GoalID, GoalStatus};
 use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::msgs::geometry_msgs::{Point, Pose, PoseStamped, Quaternion, Vector3 as RosVector3};
+use crate::msgs::move_base_msgs::{MoveBaseActionGoal, MoveBaseActionResult, MoveBaseGoal};
 use crate::msgs::nav_msgs::Odometry;
 use crate::msgs::std_msgs::Header;
 use crate::msgs::std_msgs_extra::{ColorRGBA, StringMsg};
@@ -163,10 +165,31 @@ pub struct LinkStats {
     pub dispatches: u64,
     /// Goals published (streaming excluded).
     pub goals: u64,
+    /// `move_base` goals the server reported reached.
+    pub goals_reached: u64,
+    /// `move_base` goals the server aborted or rejected (each failed its robot).
+    pub goals_failed: u64,
     /// `/diagnostics` messages published.
     pub statuses: u64,
     /// Loop steps.
     pub steps: u64,
+}
+
+/// Where one robot's goals go (see [`GoalOutput`]).
+enum GoalOut {
+    /// `PoseStamped` on a topic (streamed for MAVROS).
+    Pose(Publisher<PoseStamped>),
+    /// The `move_base` action.
+    Action {
+        goal: Publisher<MoveBaseActionGoal>,
+        cancel: Publisher<GoalID>,
+        /// The resolved `<ns>/result` topic.
+        result_topic: String,
+        /// The id of the goal in force.
+        current: Option<String>,
+        /// Goals sent so far (for unique ids).
+        sent: u64,
+    },
 }
 
 struct Sample {
@@ -188,7 +211,8 @@ pub struct Ros1Link {
     cfg: LinkConfig,
     node: Ros1Node,
     rx: Receiver<Incoming>,
-    goal_pubs: Vec<Publisher<PoseStamped>>,
+    /// Per robot, where its goals go.
+    outputs: Vec<GoalOut>,
     dispatch_pubs: Vec<Publisher<Dispatch>>,
     plan_pub: Publisher<PlanSummary>,
     event_pub: Publisher<TaskEvent>,
@@ -238,10 +262,22 @@ impl Ros1Link {
         }
         let failure_topic = node.subscribe::<StringMsg>(FAILURE_TOPIC)?;
         let release_topic = node.subscribe::<StringMsg>(RELEASE_TOPIC)?;
-        let mut goal_pubs = Vec::new();
+        let mut outputs = Vec::new();
         let mut dispatch_pubs = Vec::new();
         for r in &map.robots {
-            goal_pubs.push(node.advertise::<PoseStamped>(&r.goal_topic, false)?);
+            outputs.push(match &r.output {
+                GoalOutput::Pose | GoalOutput::Mavros => {
+                    GoalOut::Pose(node.advertise::<PoseStamped>(&r.goal_topic, false)?)
+                }
+                GoalOutput::MoveBase(ns) => GoalOut::Action {
+                    goal: node.advertise::<MoveBaseActionGoal>(&format!("{ns}/goal"), false)?,
+                    cancel: node.advertise::<GoalID>(&format!("{ns}/cancel"), false)?,
+                    result_topic: node
+                        .subscribe::<MoveBaseActionResult>(&format!("{ns}/result"))?,
+                    current: None,
+                    sent: 0,
+                },
+            });
             dispatch_pubs.push(node.advertise::<Dispatch>(&r.dispatch_topic, false)?);
         }
         let plan_pub = node.advertise::<PlanSummary>("~plan", true)?;
@@ -339,8 +375,11 @@ impl Ros1Link {
             let pubs: Vec<Option<Publisher<PoseStamped>>> = map
                 .robots
                 .iter()
-                .zip(&goal_pubs)
-                .map(|(r, p)| r.stream.then(|| p.clone()))
+                .zip(&outputs)
+                .map(|(r, out)| match out {
+                    GoalOut::Pose(p) if r.stream => Some(p.clone()),
+                    _ => None,
+                })
                 .collect();
             let goals = Arc::downgrade(&streamed);
             let period = Duration::from_secs_f64(1.0 / cfg.stream_hz);
@@ -368,7 +407,7 @@ impl Ros1Link {
             cfg,
             node,
             rx,
-            goal_pubs,
+            outputs,
             dispatch_pubs,
             plan_pub,
             event_pub,
@@ -495,6 +534,15 @@ impl Ros1Link {
             }
             return;
         }
+        if let Some(n) = self.outputs.iter().position(
+            |o| matches!(o, GoalOut::Action { result_topic, .. } if *result_topic == m.topic),
+        ) {
+            match MoveBaseActionResult::deserialize(&m.data) {
+                Ok(r) => self.action_result(n, &r.status),
+                Err(e) => decode_err(self, &e),
+            }
+            return;
+        }
         let Some(b) = self.map.by_topic(&m.topic) else {
             return;
         };
@@ -535,6 +583,42 @@ impl Ros1Link {
         } else {
             self.update_body(b, t, p);
         }
+    }
+
+    /// A `move_base` result for robot `n`: the server aborting or rejecting the goal in force
+    /// fails the robot (the loop replans without it, as for a reported failure).
+    fn action_result(&mut self, n: usize, status: &GoalStatus) {
+        let GoalOut::Action { current, .. } = &mut self.outputs[n] else {
+            return;
+        };
+        if current.as_deref() != Some(status.goal_id.id.as_str()) {
+            return; // a goal we replaced since
+        }
+        if !matches!(status.status, GoalStatus::ABORTED | GoalStatus::REJECTED) {
+            if status.status == GoalStatus::SUCCEEDED {
+                self.stats.goals_reached += 1;
+            }
+            return;
+        }
+        *current = None;
+        self.stats.goals_failed += 1;
+        let robot = self.core.scenario().robots[n].name.clone();
+        let how = if status.status == GoalStatus::ABORTED {
+            "aborted"
+        } else {
+            "rejected"
+        };
+        let _ = self.core.fail_robot(&robot);
+        self.notify(&format!(
+            "move_base {how} the goal {} of robot {robot} ({}): it cannot reach its goal; \
+             replanning without it",
+            status.goal_id.id,
+            if status.text.is_empty() {
+                "no reason given"
+            } else {
+                &status.text
+            }
+        ));
     }
 
     fn update_body(&mut self, b: usize, t: f64, mocap: Point3<f64>) {
@@ -775,12 +859,43 @@ impl Ros1Link {
                     orientation: Quaternion::IDENTITY,
                 },
             };
-            if self.map.robots[n].stream {
-                let mut streamed = lock(&self.streamed);
-                streamed[n] = Some(g.clone());
-                self.goal_pubs[n].publish(&g);
-            } else {
-                self.goal_pubs[n].publish(&g);
+            let robot = &self.core.scenario().robots[n].name;
+            match &mut self.outputs[n] {
+                GoalOut::Pose(p) if self.map.robots[n].stream => {
+                    let mut streamed = lock(&self.streamed);
+                    streamed[n] = Some(g.clone());
+                    p.publish(&g);
+                }
+                GoalOut::Pose(p) => p.publish(&g),
+                GoalOut::Action {
+                    goal,
+                    cancel,
+                    current,
+                    sent,
+                    ..
+                } => {
+                    if matches!(step.kind, StepKind::Hold | StepKind::Idle) {
+                        // Nothing to reach: stop the goal in progress.
+                        if let Some(id) = current.take() {
+                            cancel.publish(&GoalID {
+                                stamp: g.header.stamp,
+                                id,
+                            });
+                        }
+                    } else {
+                        *sent += 1;
+                        let id = format!("umbrella/{robot}/{sent}");
+                        goal.publish(&MoveBaseActionGoal {
+                            header: g.header.clone(),
+                            goal_id: GoalID {
+                                stamp: g.header.stamp,
+                                id: id.clone(),
+                            },
+                            goal: MoveBaseGoal { target_pose: g },
+                        });
+                        *current = Some(id);
+                    }
+                }
             }
             self.stats.goals += 1;
             self.dispatch_pubs[n].publish(&d);

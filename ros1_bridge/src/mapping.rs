@@ -91,15 +91,32 @@ pub struct Body {
     pub label: String,
 }
 
+/// How a robot's goals reach its stack.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum GoalOutput {
+    /// `geometry_msgs/PoseStamped` on the goal topic (`move_base_simple/goal`): nothing
+    /// comes back.
+    #[default]
+    Pose,
+    /// The `move_base` action under this namespace (`<ns>/goal`, `<ns>/cancel`, `<ns>/result`):
+    /// a goal the server aborts or rejects fails the robot, and the loop replans.
+    MoveBase(String),
+    /// A MAVROS setpoint stream (`PoseStamped` on the goal topic, by default
+    /// `/<robot>/mavros/setpoint_position/local`, re-sent at `stream_hz`).
+    Mavros,
+}
+
 /// Where one robot's outputs go.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotTopics {
-    /// `geometry_msgs/PoseStamped` goals.
+    /// `geometry_msgs/PoseStamped` goals (outputs `pose` and `mavros`).
     pub goal_topic: String,
     /// `umbrella_msgs/Dispatch`.
     pub dispatch_topic: String,
     /// Re-send the goal continuously.
     pub stream: bool,
+    /// How goals reach the robot.
+    pub output: GoalOutput,
 }
 
 /// The topic map.
@@ -152,6 +169,10 @@ struct RawRobot {
     dispatch_topic: Option<String>,
     #[serde(default)]
     stream: bool,
+    /// `pose` (default), `move_base` or `mavros`.
+    output: Option<String>,
+    /// `move_base`: the action's namespace (default `/<robot>/move_base`).
+    action: Option<String>,
 }
 
 fn valid_topic(t: &str) -> bool {
@@ -166,6 +187,7 @@ fn default_robots(scenario: &Scenario) -> Vec<RobotTopics> {
             goal_topic: format!("/{}/move_base_simple/goal", r.name),
             dispatch_topic: format!("/{}/umbrella/dispatch", r.name),
             stream: false,
+            output: GoalOutput::Pose,
         })
         .collect()
 }
@@ -262,7 +284,10 @@ impl TopicMap {
                     scenario.name, r.name
                 ))
             })?;
-            for t in [&r.goal_topic, &r.dispatch_topic].into_iter().flatten() {
+            for t in [&r.goal_topic, &r.dispatch_topic, &r.action]
+                .into_iter()
+                .flatten()
+            {
                 if !valid_topic(t) {
                     return Err(e(format!("`{t}` is not a valid global topic name")));
                 }
@@ -275,6 +300,34 @@ impl TopicMap {
                 robots[n].dispatch_topic = resolve(t);
             }
             robots[n].stream = r.stream;
+            match r.output.as_deref() {
+                None | Some("pose") => {
+                    if r.action.is_some() {
+                        return Err(e("`action` needs output = \"move_base\"".into()));
+                    }
+                }
+                Some("move_base") => {
+                    let ns = r
+                        .action
+                        .as_deref()
+                        .map_or_else(|| format!("/{}/move_base", r.name), resolve);
+                    robots[n].output = GoalOutput::MoveBase(ns);
+                }
+                Some("mavros") => {
+                    if r.goal_topic.is_none() {
+                        robots[n].goal_topic =
+                            format!("/{}/mavros/setpoint_position/local", r.name);
+                    }
+                    // PX4 and ArduPilot leave offboard/guided mode without a steady stream.
+                    robots[n].stream = true;
+                    robots[n].output = GoalOutput::Mavros;
+                }
+                Some(other) => {
+                    return Err(e(format!(
+                        "output `{other}`: expected `pose`, `move_base` or `mavros`"
+                    )));
+                }
+            }
         }
         Ok(TopicMap { bodies, robots })
     }
@@ -296,6 +349,24 @@ mod tests {
 
     fn lab() -> Scenario {
         Scenario::load("lab").unwrap()
+    }
+
+    #[test]
+    fn outputs_are_chosen_per_robot_and_bad_ones_named() {
+        let s = lab();
+        let text = "[[robot]]\nname = \"Ut2\"\noutput = \"move_base\"\naction = \"/base2\"\n\
+                    [[robot]]\nname = \"Ui2\"\noutput = \"mavros\"\n";
+        let m = TopicMap::from_toml_str(text, "m.toml", &s, Convention::Vrpn).unwrap();
+        assert_eq!(m.robots[0].output, GoalOutput::Pose, "the default");
+        assert_eq!(m.robots[1].output, GoalOutput::MoveBase("/base2".into()));
+        assert_eq!(m.robots[3].output, GoalOutput::Mavros);
+        assert_eq!(m.robots[3].goal_topic, "/Ui2/mavros/setpoint_position/local");
+        let bad = "[[robot]]\nname = \"Ut1\"\noutput = \"px4\"\n";
+        let e = TopicMap::from_toml_str(bad, "m.toml", &s, Convention::Vrpn).unwrap_err();
+        assert!(e.to_string().contains("robot #1") && e.to_string().contains("`px4`"), "{e}");
+        let bad = "[[robot]]\nname = \"Ut1\"\naction = \"/b\"\n";
+        let e = TopicMap::from_toml_str(bad, "m.toml", &s, Convention::Vrpn).unwrap_err();
+        assert!(e.to_string().contains("move_base"), "{e}");
     }
 
     #[test]

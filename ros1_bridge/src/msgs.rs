@@ -137,6 +137,18 @@ pub mod std_msgs_extra {
     pub use super::std_msgs::{ColorRGBA, StringMsg};
 }
 
+/// `actionlib_msgs` types (the action protocol's goal ids and states).
+pub mod actionlib_msgs {
+    use super::*;
+    generated_types!("ros_types_actionlib_msgs.rs");
+}
+
+/// `move_base_msgs` types (the `move_base` action a ROS 1 ground robot is driven with).
+pub mod move_base_msgs {
+    use super::*;
+    generated_types!("ros_types_move_base_msgs.rs");
+}
+
 /// `visualization_msgs` types (rviz markers).
 pub mod visualization_msgs {
     use super::*;

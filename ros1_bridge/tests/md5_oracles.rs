@@ -6,9 +6,13 @@ mod common;
 use std::collections::BTreeMap;
 
 use common::{msg_dir, oracle, require, ros_python, rosbags_python};
+use ros1_bridge::msgs::actionlib_msgs::{GoalID, GoalStatus, GoalStatusArray};
 use ros1_bridge::msgs::geometry_msgs::{
     Point, Pose, PoseStamped, PoseWithCovariance, Quaternion, Twist, TwistStamped,
     TwistWithCovariance, Vector3,
+};
+use ros1_bridge::msgs::move_base_msgs::{
+    MoveBaseActionFeedback, MoveBaseActionGoal, MoveBaseActionResult, MoveBaseGoal, MoveBaseResult,
 };
 use ros1_bridge::msgs::nav_msgs::Odometry;
 use ros1_bridge::msgs::std_msgs::Header;
@@ -33,7 +37,15 @@ fn standard_types() -> Vec<(&'static str, &'static str, &'static str)> {
         TwistStamped,
         PoseWithCovariance,
         TwistWithCovariance,
-        Odometry
+        Odometry,
+        GoalID,
+        GoalStatus,
+        GoalStatusArray,
+        MoveBaseGoal,
+        MoveBaseActionGoal,
+        MoveBaseResult,
+        MoveBaseActionResult,
+        MoveBaseActionFeedback
     )
 }
 
@@ -47,6 +59,14 @@ fn well_known_md5s_without_peers() {
     assert_eq!(PoseStamped::MD5, "d3812c3cbc69362b77dc0b19b345f8f5");
     assert_eq!(Twist::MD5, "9f195f881246fdfa2798d1d3eebca84a");
     assert_eq!(Odometry::MD5, "cd5e73d190d741a2f92e81eda573aca7");
+    // printed by Debian's python3-move-base-msgs 1.14.1 and python3-actionlib-msgs 1.13.1
+    assert_eq!(GoalStatus::MD5, "d388f9b87b3c471f784434d671988d4a");
+    assert_eq!(MoveBaseActionGoal::MD5, "660d6895a1b9a16dce51fbdd9a64a56b");
+    assert_eq!(
+        MoveBaseActionResult::MD5,
+        "1eb06eeff08fa7ea874431638cb52332"
+    );
+    assert_eq!(MoveBaseResult::MD5, "d41d8cd98f00b204e9800998ecf8427e");
     // and the registry agrees with the build-time constants
     let reg = embedded_registry();
     for (ty, md5, def) in standard_types() {
