@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs, idempotently, what the test suite talks to: the real peers (ROS 1 master and rospy,
 # official LCM tools, Mesa lavapipe for wgpu, lbt as an LTL oracle) and the Python readers
-# (lcm, mcap, rosbags). Safe to run again: already-present packages are skipped.
+# (lcm, mcap, rosbags) and a websocket client for the Foxglove live view. Safe to run again: already-present packages are skipped.
 set -euo pipefail
 
 APT_PACKAGES=(
@@ -14,7 +14,7 @@ APT_PACKAGES=(
   lbt                                                     # LTL -> Büchi translator, test oracle
   cmake libclang-dev                                      # build HiGHS for the MILP baseline (--features milp)
 )
-PIP_PACKAGES=(lcm mcap mcap-ros1-support rosbags jsonschema)
+PIP_PACKAGES=(lcm mcap mcap-ros1-support rosbags jsonschema websockets)
 
 missing=()
 for p in "${APT_PACKAGES[@]}"; do

@@ -8,13 +8,13 @@ use lcm_bridge::{BodyMap, LcmLink};
 use planner::online::PlanningFailure;
 
 use crate::options::recorded::{LcmSettings, RecordedCommand, RunConfig};
-use crate::options::{self, SearchArgs};
+use crate::options::{self, LiveViewArgs, SearchArgs};
 use crate::session;
 use crate::session::outputs::{
     peak_rss_kib, print_outcome, print_task, write_outputs, write_summary,
 };
 use crate::session::recorded_loop::{
-    RUN_BAR, bridge_message, loop_progress_bar, notice, run_recorded,
+    RUN_BAR, RecordTo, bridge_message, loop_progress_bar, notice, run_recorded,
 };
 
 /// `umbrella bridge lcm`.
@@ -22,6 +22,8 @@ use crate::session::recorded_loop::{
 pub(crate) struct LcmArgs {
     #[command(flatten)]
     pub search: SearchArgs,
+    #[command(flatten)]
+    pub live: LiveViewArgs,
     /// LCM URL, e.g. udpm://239.255.76.67:7667?ttl=0 (default: $LCM_DEFAULT_URL, else that).
     #[arg(long, default_value = "")]
     url: String,
@@ -146,9 +148,12 @@ pub(crate) fn run(args: LcmArgs) -> Result<()> {
     let (report, mut link, stats) = run_recorded(
         &mut planner,
         link,
-        &args.out,
         &scenario,
-        &metadata,
+        RecordTo {
+            dir: &args.out,
+            metadata: &metadata,
+            foxglove: args.live.foxglove.as_deref(),
+        },
         &bar,
         bridge_message,
     )?;

@@ -19,7 +19,8 @@ use crate::options::{self, SearchArgs, same_file};
 use crate::session;
 use crate::session::outputs::{per_robot_steps, print_outcome, write_outputs, write_summary};
 use crate::session::recorded_loop::{
-    REPLAY_BAR, finish_recording, loop_progress_bar, recording_link, replay_message, run_recorded,
+    REPLAY_BAR, RecordTo, finish_recording, loop_progress_bar, recording_link, replay_message,
+    run_recorded,
 };
 
 /// Arguments of `umbrella replay`.
@@ -315,9 +316,12 @@ fn replay_bag(args: &ReplayArgs) -> Result<()> {
     let (report, bag_link, stats) = run_recorded(
         &mut planner,
         bag_link,
-        &args.out,
         &scenario,
-        &metadata,
+        RecordTo {
+            dir: &args.out,
+            metadata: &metadata,
+            foxglove: None,
+        },
         &bar,
         replay_message,
     )?;
@@ -443,9 +447,12 @@ fn replay_lcmlog(file: &Path, out: &Path, json: bool) -> Result<()> {
     let (report, mut log_link, stats) = run_recorded(
         &mut planner,
         log_link,
-        out,
         &scenario,
-        &metadata,
+        RecordTo {
+            dir: out,
+            metadata: &metadata,
+            foxglove: None,
+        },
         &bar,
         replay_message,
     )?;

@@ -11,13 +11,13 @@ use ros1_bridge::node::xmlrpc::Value;
 use ros1_bridge::node::{NodeConfig, Ros1Node};
 
 use crate::options::recorded::{RecordedCommand, RunConfig};
-use crate::options::{self, SearchArgs};
+use crate::options::{self, LiveViewArgs, SearchArgs};
 use crate::session;
 use crate::session::outputs::{
     peak_rss_kib, print_outcome, print_task, write_outputs, write_summary,
 };
 use crate::session::recorded_loop::{
-    RUN_BAR, bridge_message, loop_progress_bar, notice, run_recorded,
+    RUN_BAR, RecordTo, bridge_message, loop_progress_bar, notice, run_recorded,
 };
 
 /// `umbrella bridge ros1`. Settings left out on the command line are read from the node's
@@ -27,6 +27,8 @@ use crate::session::recorded_loop::{
 pub(crate) struct Ros1Args {
     #[command(flatten)]
     pub search: SearchArgs,
+    #[command(flatten)]
+    pub live: LiveViewArgs,
     /// ROS master URI (default: $ROS_MASTER_URI, else http://localhost:11311/).
     #[arg(long)]
     master: Option<String>,
@@ -268,9 +270,12 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
     let (report, mut link, stats) = run_recorded(
         &mut planner,
         link,
-        &args.out,
         &scenario,
-        &metadata,
+        RecordTo {
+            dir: &args.out,
+            metadata: &metadata,
+            foxglove: args.live.foxglove.as_deref(),
+        },
         &bar,
         bridge_message,
     )?;

@@ -7,7 +7,7 @@ use anyhow::{Result, anyhow, bail};
 use planner::online::{Paced, SimWorld};
 
 use crate::options::recorded::{RecordedCommand, RunConfig};
-use crate::options::{self, SearchArgs};
+use crate::options::{self, LiveViewArgs, SearchArgs};
 use crate::session::{self, outputs, recorded_loop};
 
 #[derive(clap::Args)]
@@ -20,6 +20,8 @@ pub(crate) struct PlanArgs {
 pub(crate) struct RunArgs {
     #[command(flatten)]
     pub search: SearchArgs,
+    #[command(flatten)]
+    pub live: LiveViewArgs,
     /// Robot failure ROBOT@T (repeatable), e.g. --fail Gf2@40.
     #[arg(long = "fail")]
     fail: Vec<String>,
@@ -141,9 +143,12 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
     let (report, world, stats) = recorded_loop::run_recorded(
         &mut planner,
         world,
-        &args.out,
         &scenario,
-        &metadata,
+        recorded_loop::RecordTo {
+            dir: &args.out,
+            metadata: &metadata,
+            foxglove: args.live.foxglove.as_deref(),
+        },
         &bar,
         |p| format!("{:5.0} s, η* = {:.1} s", p.time, p.eta),
     )?;

@@ -132,6 +132,8 @@ fn lab_over_lcm_with_python_world_client_and_replay() {
         .args(["--idle-timeout", "60", "--max-time", "400", "--json"])
         .arg("--out")
         .arg(&out)
+        // The live view on a free port (its protocol is tested in record_cli).
+        .args(["--foxglove", ":0"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -177,6 +179,7 @@ fn lab_over_lcm_with_python_world_client_and_replay() {
     let output = bridge.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "bridge failed: {stderr}");
+    assert!(stderr.contains("live view: ws://127.0.0.1:"), "{stderr}");
     let summary: Value = serde_json::from_slice(&output.stdout)
         .unwrap_or_else(|e| panic!("bridge JSON: {e}; stderr: {stderr}"));
     let lines = world.until("DONE", Duration::from_secs(30));

@@ -327,3 +327,149 @@ fn ctrl_c_ends_a_run_cleanly_and_keeps_the_recording() {
         "closed with a footer"
     );
 }
+
+fn python_foxglove_client() -> Option<PathBuf> {
+    let found = Command::new("python3")
+        .args([
+            "-c",
+            "import websockets.sync.client, jsonschema, mcap.reader",
+        ])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    test_support::require_peer(
+        found.then(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/foxglove_client.py")),
+        "python3 with the PyPI `websockets`, `jsonschema` and `mcap` packages",
+        "pip install websockets jsonschema mcap (scripts/install-test-deps.sh)",
+    )
+}
+
+#[test]
+fn foxglove_live_view_serves_the_recordings_channels_to_a_websocket_client() {
+    let Some(client) = python_foxglove_client() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // At 20× real time scene-1's mission (about 160 s) lasts about 8 s: time for the client to
+    // connect and watch most of it. Port 0: a free port, printed on stderr.
+    let mut run = Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .args([
+            "run",
+            "--iterations",
+            "40",
+            "--predictor",
+            "cv",
+            "--pace",
+            "20",
+        ])
+        .args(["--foxglove", ":0", "--json", "--out"])
+        .arg(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawns");
+    let stderr = run.stderr.take().unwrap();
+    let (url_tx, url_rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if let Some(rest) = line.strip_prefix("live view: ") {
+                let url = rest.split_whitespace().next().unwrap_or("").to_string();
+                let _ = url_tx.send(url);
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    let url = url_rx
+        .recv_timeout(std::time::Duration::from_secs(120))
+        .expect("the run prints the live view's URL");
+    assert!(
+        url.starts_with("ws://127.0.0.1:"),
+        "binds to localhost: {url}"
+    );
+    let live = dir.path().join("live.json");
+    let listened = Command::new("python3")
+        .arg(&client)
+        .arg("listen")
+        .arg(&url)
+        .arg(&live)
+        .output()
+        .expect("python3 runs");
+    let out = run.wait_with_output().expect("the run exits");
+    let err = reader.join().unwrap();
+    assert!(out.status.success(), "run failed: {err}");
+    assert!(
+        listened.status.success(),
+        "client failed: {}{}",
+        text(&listened.stdout),
+        text(&listened.stderr)
+    );
+    let seen: Value = serde_json::from_slice(&std::fs::read(&live).unwrap()).unwrap();
+    assert_eq!(seen["errors"], serde_json::json!([]), "{seen}");
+    let info = &seen["server_info"];
+    assert!(info["name"].as_str().unwrap().contains("scene-1"), "{info}");
+    assert!(
+        info["capabilities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c == "time"),
+        "{info}"
+    );
+    // The server's clock is mission time, moving forward.
+    let times = &seen["times"];
+    assert_eq!(times["monotonic"], true, "{times}");
+    assert!(times["count"].as_u64().unwrap() > 10, "{times}");
+    assert!(times["last"].as_u64().unwrap() > 10_000_000_000, "{times}");
+    // Robots, targets, forecasts, the plan and the scene map arrive live; the robots' poses
+    // hold every robot of the scene.
+    for topic in [
+        "/robots",
+        "/targets",
+        "/forecasts",
+        "/scene",
+        "/umbrella/plan",
+        "/map",
+    ] {
+        assert!(
+            seen["seen"][topic]["count"].as_u64().unwrap_or(0) > 0,
+            "no {topic} live: {seen}"
+        );
+    }
+    // The static map is sent again every 2 s of wall time (for viewers that join late).
+    assert!(
+        seen["seen"]["/map"]["count"].as_u64().unwrap() >= 2,
+        "{seen}"
+    );
+    let scene = ok(&["scene", "show", "scene-1", "--json"]);
+    let scene: Value = serde_json::from_slice(&scene.stdout).expect("scene JSON");
+    let robots = scene["robots"].as_array().expect("robots").len();
+    assert_eq!(seen["seen"]["/robots"]["first_robots"], robots);
+    // The same channels as run.mcap, and every live message is one the recording holds.
+    let checked = Command::new("python3")
+        .arg(&client)
+        .arg("check")
+        .arg(&live)
+        .arg(dir.path().join("run.mcap"))
+        .output()
+        .expect("python3 runs");
+    assert!(checked.status.success(), "{}", text(&checked.stderr));
+    let verdict: Value = serde_json::from_slice(&checked.stdout).unwrap();
+    assert_eq!(verdict["problems"], serde_json::json!([]), "{verdict}");
+    let advertised = verdict["advertised_topics"].as_array().unwrap();
+    for topic in verdict["recorded_topics"].as_array().unwrap() {
+        assert!(
+            advertised.contains(topic),
+            "{topic} is not advertised: {verdict}"
+        );
+    }
+    eprintln!(
+        "live view rates per mission second: {}",
+        seen["rates_per_mission_s"]
+    );
+}

@@ -311,7 +311,9 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
                 "60",
             ])
             .args(["--max-time", "400", "--json", "--out"])
-            .arg(&out);
+            .arg(&out)
+            // The live view on a free port (its protocol is tested in record_cli).
+            .args(["--foxglove", ":0"]);
         ros_env(&mut c, port, &home);
         c
     });
@@ -443,6 +445,7 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
 
     // Settings: the private parameter was read (stale_after 2), CLI flags applied.
     assert!(stderr.contains("stale after 2 s"), "{stderr}");
+    assert!(stderr.contains("live view: ws://127.0.0.1:"), "{stderr}");
 
     // Every task done, the submitted one included; the trace is accepted.
     assert_eq!(summary["trace_accepted"], true, "{summary:#}");

@@ -110,6 +110,16 @@ pub(crate) fn protocol(name: &str) -> Result<ReplanProtocol> {
         .ok_or_else(|| anyhow!("--protocol {name}: expected `full` or `event-only`"))
 }
 
+/// `--foxglove [ADDR]` of `run` and the bridges: serve the run live to Foxglove.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub(crate) struct LiveViewArgs {
+    /// Serve the run live over the Foxglove WebSocket protocol (the channels of run.mcap) on
+    /// ADDR: HOST, HOST:PORT or :PORT (default 127.0.0.1:8765; port 0 picks a free one). Open
+    /// it in Foxglove with "Open connection".
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub foxglove: Option<String>,
+}
+
 /// Search options shared by `plan`, `run` and the bridges.
 #[derive(clap::Args, Clone, Debug)]
 pub(crate) struct SearchArgs {

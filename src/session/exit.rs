@@ -32,6 +32,7 @@ pub(crate) fn exit_code(error: &anyhow::Error) -> i32 {
             || cause.is::<lcm_bridge::LcmError>()
             || cause.is::<ros1_bridge::node::NodeError>()
             || cause.is::<planner::online::LinkError>()
+            || cause.is::<foxglove::FoxgloveError>()
             || cause.downcast_ref::<OnlineError>().is_some_and(|e| {
                 matches!(
                     e,

@@ -4,6 +4,7 @@
 
 pub(crate) mod exit;
 pub(crate) mod interrupt;
+pub(crate) mod live_view;
 pub(crate) mod outputs;
 pub(crate) mod parts;
 pub(crate) mod predictor_cache;

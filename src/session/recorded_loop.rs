@@ -13,6 +13,8 @@ use planner::scene::Scenario;
 use ros1_bridge::bag::{BagRecordOptions, BagStats};
 use ros1_bridge::{BagRecorder, BagRecordingLink};
 
+use super::live_view::LiveView;
+
 /// The progress bar of a run (simulated or live).
 pub(crate) const RUN_BAR: &str = "{spinner} t = {msg} [{bar:30}] {pos}/{len} subtasks done";
 /// The progress bar of a replay.
@@ -39,23 +41,46 @@ pub(crate) fn notice(bar: &ProgressBar, message: &str) {
     }
 }
 
-/// Runs the mission on `inner`, recorded to `out/run.mcap` (`out` is created), showing progress
-/// on `bar` with `message` as its text. When the loop fails or Ctrl-C stops it, what was
-/// recorded is kept (the file is valid up to that step) and the loop's error is returned. Gives back the report, the
-/// inner link and the recording's statistics.
+/// Where a run is recorded: `dir/run.mcap` (`dir` is created) with `metadata`, and with
+/// `foxglove` (an address, see [`LiveView`]) also served live to Foxglove.
+pub(crate) struct RecordTo<'a> {
+    /// The output directory.
+    pub dir: &'a Path,
+    /// The run's metadata (see `session::run_metadata`).
+    pub metadata: &'a BTreeMap<String, String>,
+    /// `--foxglove`'s address, if given.
+    pub foxglove: Option<&'a str>,
+}
+
+/// Runs the mission on `inner`, recorded as `to` says, showing progress on `bar` with
+/// `message` as its text. When the loop fails or Ctrl-C stops it, what was recorded is kept
+/// (the file is valid up to that step) and the loop's error is returned. Gives back the
+/// report, the inner link and the recording's statistics.
 pub(crate) fn run_recorded<L: Link>(
     planner: &mut OnlinePlanner<'_>,
     inner: L,
-    out: &Path,
     scenario: &Scenario,
-    metadata: &BTreeMap<String, String>,
+    to: RecordTo<'_>,
     bar: &ProgressBar,
     message: impl Fn(&Progress) -> String,
 ) -> Result<(RunReport, L, RecordStats)> {
+    let RecordTo {
+        dir: out,
+        metadata,
+        foxglove,
+    } = to;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     // Ctrl-C ends the loop at the next step; the recording keeps what happened until then.
     let inner = super::interrupt::interruptible(inner);
     let mut recording = RecordingLink::create(inner, &out.join("run.mcap"), scenario, metadata)?;
+    if let Some(addr) = foxglove {
+        let (view, url) = LiveView::start(addr, &scenario.name)?;
+        notice(
+            bar,
+            &format!("live view: {url} (Foxglove: Open connection → Foxglove WebSocket)"),
+        );
+        recording.recorder().set_live(Box::new(view));
+    }
     let result = planner.run(&mut recording, &mut |p| {
         bar.set_length(p.total as u64);
         bar.set_position(p.done as u64);

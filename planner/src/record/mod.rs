@@ -35,7 +35,7 @@ mod writer;
 
 pub use reader::{Recording, read, read_lenient};
 pub use replay::{Divergence, ReplayLink, ReplayOutcome};
-pub use writer::{RecordStats, Recorder, RecordingLink};
+pub use writer::{LiveSink, RecordStats, Recorder, RecordingLink};
 
 use std::time::Duration;
 

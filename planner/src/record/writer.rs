@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
@@ -39,10 +39,29 @@ struct Look {
     failed: Vec<bool>,
 }
 
+/// A second destination for everything a [`Recorder`] writes (a live viewer): the same
+/// channels, JSON schemas and JSON messages as `run.mcap`.
+pub trait LiveSink: Send {
+    /// The recording's channels: `(topic, schema name, JSON schema)`.
+    fn channels(&mut self, channels: &[(&'static str, &'static str, String)]);
+    /// One message on `topic`, stamped `log_time` (ns of mission time).
+    fn message(&mut self, topic: &'static str, log_time: u64, data: &[u8]);
+}
+
+/// How often the static scene map is sent again to a live sink (viewers that join late get it).
+const LIVE_MAP_PERIOD: Duration = Duration::from_secs(2);
+
 /// Streams a run into an MCAP file. Use it through [`RecordingLink`], or call its methods
 /// directly from a loop of your own.
 pub struct Recorder<W: Write + Seek> {
     mcap: Option<Writer<W>>,
+    /// A live viewer fed the same messages, if any.
+    live: Option<Box<dyn LiveSink>>,
+    /// `(topic, schema name, JSON schema)` of every channel.
+    schemas: Vec<(&'static str, &'static str, String)>,
+    /// The static map message, re-sent to the live sink every [`LIVE_MAP_PERIOD`].
+    map_message: Option<(u64, Vec<u8>)>,
+    last_map_sent: Instant,
     path: String,
     channels: BTreeMap<&'static str, u16>,
     counts: BTreeMap<&'static str, u64>,
@@ -176,6 +195,7 @@ impl<W: Write + Seek> Recorder<W> {
         })
         .map_err(werr)?;
         let mut channels = BTreeMap::new();
+        let mut schemas = Vec::new();
         for (topic, schema_name) in topics::ALL {
             let schema = match schema_name {
                 "foxglove.SceneUpdate" => schema::scene_update(),
@@ -191,6 +211,7 @@ impl<W: Write + Seek> Recorder<W> {
             let sid = mcap
                 .add_schema(schema_name, "jsonschema", schema.to_string().as_bytes())
                 .map_err(werr)?;
+            schemas.push((topic, schema_name, schema.to_string()));
             let cid = mcap
                 .add_channel(sid, topic, "json", &BTreeMap::new())
                 .map_err(werr)?;
@@ -210,6 +231,10 @@ impl<W: Write + Seek> Recorder<W> {
         };
         let mut rec = Recorder {
             mcap: Some(mcap),
+            live: None,
+            schemas,
+            map_message: None,
+            last_map_sent: Instant::now(),
             path: path.to_string(),
             counts: channels.keys().map(|t| (*t, 0)).collect(),
             channels,
@@ -257,10 +282,32 @@ impl<W: Write + Seek> Recorder<W> {
             source,
         })?;
         *self.counts.entry(topic).or_insert(0) += 1;
+        if topic == topics::MAP {
+            self.map_message = Some((ns, data.clone()));
+        }
+        if let Some(live) = &mut self.live {
+            live.message(topic, ns, &data);
+            if self.last_map_sent.elapsed() >= LIVE_MAP_PERIOD
+                && let Some((t, map)) = &self.map_message
+            {
+                live.message(topics::MAP, *t, map);
+                self.last_map_sent = Instant::now();
+            }
+        }
         if self.last_flush.elapsed() >= FLUSH_INTERVAL {
             self.flush()?;
         }
         Ok(())
+    }
+
+    /// Also sends everything from now on to `live` (the channels and the scene map at once).
+    pub fn set_live(&mut self, mut live: Box<dyn LiveSink>) {
+        live.channels(&self.schemas);
+        if let Some((t, map)) = &self.map_message {
+            live.message(topics::MAP, *t, map);
+        }
+        self.last_map_sent = Instant::now();
+        self.live = Some(live);
     }
 
     /// Closes the current chunk and flushes it to the file: everything written so far
