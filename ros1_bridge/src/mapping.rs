@@ -360,10 +360,16 @@ mod tests {
         assert_eq!(m.robots[0].output, GoalOutput::Pose, "the default");
         assert_eq!(m.robots[1].output, GoalOutput::MoveBase("/base2".into()));
         assert_eq!(m.robots[3].output, GoalOutput::Mavros);
-        assert_eq!(m.robots[3].goal_topic, "/Ui2/mavros/setpoint_position/local");
+        assert_eq!(
+            m.robots[3].goal_topic,
+            "/Ui2/mavros/setpoint_position/local"
+        );
         let bad = "[[robot]]\nname = \"Ut1\"\noutput = \"px4\"\n";
         let e = TopicMap::from_toml_str(bad, "m.toml", &s, Convention::Vrpn).unwrap_err();
-        assert!(e.to_string().contains("robot #1") && e.to_string().contains("`px4`"), "{e}");
+        assert!(
+            e.to_string().contains("robot #1") && e.to_string().contains("`px4`"),
+            "{e}"
+        );
         let bad = "[[robot]]\nname = \"Ut1\"\naction = \"/b\"\n";
         let e = TopicMap::from_toml_str(bad, "m.toml", &s, Convention::Vrpn).unwrap_err();
         assert!(e.to_string().contains("move_base"), "{e}");
