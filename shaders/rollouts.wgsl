@@ -15,20 +15,22 @@
 //               go to workgroup memory, are ranked by counting, and lane 0 sums the CVaR tail
 //               and the mean in the same order as the CPU.
 //
-// 64-bit masks (subtasks, robots) are `vec2<u32>` (low word, high word).
+// 64-bit subtask masks are `vec2<u32>` (low word, high word); a robot group is a list of
+// robot indices.
 //
 // Buffers (all words are u32; f32 values are stored as their bits):
 // * `prob`: the problem, in segments whose word offsets are in `P` (see `wgpu_backend.rs`,
 //           `FlatProblem`): robots (x, y, speed, free_at, ground) · subtasks (target,
 //           duration, weight, earliest, pred.lo, pred.hi, excl.lo, excl.hi, group_start,
-//           group_count) · groups (lo, hi) · tracks (x, y, radius per target and step) ·
+//           group_count) · groups (first, count) · group members (robot indices) · tracks (x, y, radius per target and step) ·
 //           max_speed per target · obstacle edges (x0, y0, x1, y1) · nodes (x, y) ·
 //           all-pairs node distances · sample offsets (x, y per sample and target).
 // * `plans`: per plan `in_stride` words: seed, prefix length, packed prefix assignments.
 // * `outs`:  per plan `out_stride` words: cvar, mean, nominal, packed completed assignment.
 // A packed assignment is `subtask | group << 6`.
 
-// `Params` and the record sizes (`ROBOT_WORDS`, …) are declared by the host
+// `Params`, the record sizes (`ROBOT_WORDS`, …) and the limits (`MAX_ROBOTS`, …) are declared
+// by the host
 // (gpu_rollouts/src/layout.rs), which puts them before this file.
 
 @group(0) @binding(0) var<uniform> P: Params;
@@ -38,9 +40,6 @@
 /// Losses per plan and sample, then the same sorted (only the single-lane kernels use it).
 @group(0) @binding(4) var<storage, read_write> scratch: array<f32>;
 
-const MAX_ROBOTS: u32 = 64u;
-const MAX_SUBTASKS: u32 = 64u;
-const MAX_NODES: u32 = 64u;
 /// Most samples z the evaluate kernel holds in workgroup memory.
 const MAX_SAMPLES: u32 = 1024u;
 const LANES: u32 = 64u;
@@ -58,6 +57,19 @@ fn pf(i: u32) -> f32 {
 /// product that feeds a sum or a difference goes through here.
 fn xmul(a: f32, b: f32) -> f32 {
     return bitcast<f32>(bitcast<u32>(a * b) ^ P.zero);
+}
+
+/// Rust's `x as u32`: NaN and negatives give 0, values from 2^32 up give u32::MAX. A plain
+/// `u32(x)` may reach the driver as SPIR-V's OpConvertFToU, undefined out of range; every
+/// float-to-index conversion goes through here, so the kernels agree with the CPU there too.
+fn to_u32(x: f32) -> u32 {
+    if !(x > 0.0) {
+        return 0u;
+    }
+    if x >= 4294967296.0 {
+        return 0xffffffffu;
+    }
+    return u32(x);
 }
 
 // ---- masks -------------------------------------------------------------------------------
@@ -146,9 +158,10 @@ fn subtask(j: u32) -> Subtask {
     );
 }
 
+/// Where group `g`'s robot indices start in `prob`, and how many there are.
 fn group(g: u32) -> vec2<u32> {
     let b = P.off_groups + g * GROUP_WORDS;
-    return vec2<u32>(prob[b], prob[b + 1u]);
+    return vec2<u32>(P.off_members + prob[b], prob[b + 1u]);
 }
 
 fn node(u: u32) -> vec2<f32> {
@@ -269,7 +282,7 @@ fn rng_next_f32() -> f32 {
 }
 
 fn rng_below(n: u32) -> u32 {
-    return min(u32(rng_next_f32() * f32(n)), n - 1u);
+    return min(to_u32(rng_next_f32() * f32(n)), n - 1u);
 }
 
 // `SimState` of this invocation.
@@ -316,7 +329,7 @@ fn step_of(t: f32) -> u32 {
     if h <= 0.0 {
         return 0u;
     }
-    return min(u32(h), max(P.steps, 1u) - 1u);
+    return min(to_u32(h), max(P.steps, 1u) - 1u);
 }
 
 /// `travel`: obstacle-aware for ground robots when a source was prepared.
@@ -335,7 +348,7 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
     let dt = P.dt;
     let prox = P.proximity;
     let v = r.speed;
-    let first = u32(max(ceil((free - t0) / dt), 0.0));
+    let first = to_u32(ceil((free - t0) / dt));
     let with_source = r.ground && P.n_edges != 0u;
     if with_source {
         from_source(p);
@@ -346,7 +359,7 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
         let gap = (d0 - prox - xmul(v, t_first - free)) / (v + pf(P.off_max_speed + m));
         var skip = 0u;
         if gap > dt {
-            skip = u32(floor(gap / dt)) - 1u;
+            skip = to_u32(floor(gap / dt)) - 1u;
         }
         // `first.saturating_add(skip)`.
         var h0 = steps;
@@ -433,10 +446,8 @@ fn apply(j: u32, g: u32, use_sample: bool, sample: u32) {
     }
     let members = group(g);
     var latest = P.t0;
-    var rest = members;
-    while !is_zero(rest) {
-        let n = lowest(rest);
-        rest = clear_lowest(rest);
+    for (var k = 0u; k < members.y; k++) {
+        let n = prob[members.x + k];
         if use_sample {
             latest = max(latest, executed_arrival(n, st_position[n], st_free_at[n], m, offset));
         } else {
@@ -446,10 +457,8 @@ fn apply(j: u32, g: u32, use_sample: bool, sample: u32) {
     let start = start_time(j, latest);
     let end = start + s.duration;
     let at_end = target_at(m, step_of(end), offset);
-    rest = members;
-    while !is_zero(rest) {
-        let n = lowest(rest);
-        rest = clear_lowest(rest);
+    for (var k = 0u; k < members.y; k++) {
+        let n = prob[members.x + k];
         st_position[n] = at_end;
         st_free_at[n] = end;
     }
@@ -473,26 +482,28 @@ fn average_makespan() -> f32 {
     return 0.0;
 }
 
-// Arrival cache of `earliest_group`.
+// Arrival cache of `earliest_group`: `arrivals[n]` holds robot n's arrival when
+// `arrival_call[n]` is the current call's number.
 var<private> arrivals: array<f32, MAX_ROBOTS>;
+var<private> arrival_call: array<u32, MAX_ROBOTS>;
+var<private> earliest_calls: u32;
 
 /// `earliest_group`.
 fn earliest_group(j: u32) -> u32 {
     let s = subtask(j);
     let m = s.target_index;
-    var known = vec2<u32>(0u, 0u);
+    earliest_calls = earliest_calls + 1u;
     var best_start = 0.0;
     var best_group = s.group_start;
     var found = false;
     for (var g = s.group_start; g < s.group_start + s.group_count; g++) {
         var latest = P.t0;
-        var rest = group(g);
-        while !is_zero(rest) {
-            let n = lowest(rest);
-            rest = clear_lowest(rest);
-            if !has(known, n) {
+        let members = group(g);
+        for (var k = 0u; k < members.y; k++) {
+            let n = prob[members.x + k];
+            if arrival_call[n] != earliest_calls {
                 arrivals[n] = arrival(n, st_position[n], st_free_at[n], m, vec2<f32>(0.0, 0.0));
-                known = known | bit(n);
+                arrival_call[n] = earliest_calls;
             }
             latest = max(latest, arrivals[n]);
         }
@@ -622,7 +633,7 @@ fn evaluate(
         }
         let mean = total / f32(max(z, 1u));
         let k = max(P.alpha * f32(z), 0x1p-126f);
-        let whole = min(u32(floor(k)), z);
+        let whole = min(to_u32(floor(k)), z);
         var sum = 0.0;
         for (var i = 0u; i < whole; i++) {
             sum = sum + sorted[i];
@@ -685,7 +696,7 @@ fn reduce_single(@builtin(workgroup_id) wid: vec3<u32>) {
     }
     let mean = total / f32(max(z, 1u));
     let k = max(P.alpha * f32(z), 0x1p-126f);
-    let whole = min(u32(floor(k)), z);
+    let whole = min(to_u32(floor(k)), z);
     var sum = 0.0;
     for (var i = 0u; i < whole; i++) {
         sum = sum + scratch[sorted_base + i];

@@ -457,3 +457,43 @@ fn scene_generate_writes_a_scene_that_loads_and_refuses_bad_knobs() {
         "--spread",
     );
 }
+
+#[test]
+fn a_scene_with_96_robots_plans_and_uses_robots_past_the_64th() {
+    // Scene-1 with 84 more robots along the park's south and north edges (32 per type).
+    let mut text = planner::scene::builtin_source("scene-1")
+        .unwrap()
+        .to_string();
+    for (k, ty) in ["Gf", "Gs", "U"]
+        .iter()
+        .flat_map(|t| std::iter::repeat_n(t, 28))
+        .enumerate()
+    {
+        let (x, y) = (40.0 + 20.0 * (k % 36) as f64, [20.0, 40.0, 760.0][k / 36]);
+        text.push_str(&format!(
+            "\n[[robots]]\nname = \"{ty}x{k}\"\ntype = \"{ty}\"\nposition = [{x:.1}, {y:.1}]\n"
+        ));
+    }
+    let file = tempfile::Builder::new().suffix(".toml").tempfile().unwrap();
+    std::fs::write(file.path(), text).unwrap();
+    let scene = file.path().to_str().unwrap();
+    let args = [
+        "plan",
+        "--scene",
+        scene,
+        "--iterations",
+        "10",
+        "--predictor",
+        "cv",
+    ];
+    let plan = json(&[&args[..], &["--json"]].concat());
+    assert_eq!(plan["respects_poset"], true, "{plan}");
+    let robots = plan["robots"].as_array().expect("robots");
+    assert_eq!(robots.len(), 96);
+    // Robots past index 64 (the added ones come after scene-1's 12) take part in the plan.
+    let busy_late = robots[64..]
+        .iter()
+        .filter(|r| !r["steps"].as_array().unwrap().is_empty())
+        .count();
+    assert!(busy_late > 0, "no robot past the 64th is used: {plan}");
+}

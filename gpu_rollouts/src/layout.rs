@@ -52,8 +52,10 @@ uniform! {
         off_robots: u32,
         /// Offset of the subtask records ([`SUBTASK_WORDS`] each).
         off_subtasks: u32,
-        /// Offset of the group masks ([`GROUP_WORDS`] each).
+        /// Offset of the group records ([`GROUP_WORDS`] each).
         off_groups: u32,
+        /// Offset of the group members (robot indices; each group's are ascending).
+        off_members: u32,
         /// Offset of the track points ([`TRACK_WORDS`] each, per target and step).
         off_tracks: u32,
         /// Offset of the per-target top speeds.
@@ -77,8 +79,6 @@ uniform! {
         /// `Execution`: 0 intercept, 1 rendezvous.
         execution: u32,
         /// Padding to a multiple of 16 bytes.
-        pad1: u32,
-        /// Padding to a multiple of 16 bytes.
         pad2: u32,
     }
 }
@@ -88,7 +88,7 @@ pub const ROBOT_WORDS: usize = 5;
 /// Words of a subtask record: `target, duration, weight, earliest_start, pred.lo, pred.hi,
 /// excl.lo, excl.hi, group_start, group_count`.
 pub const SUBTASK_WORDS: usize = 10;
-/// Words of a group mask: `lo, hi`.
+/// Words of a group record: `first, count` (its robots are `members[first..first + count]`).
 pub const GROUP_WORDS: usize = 2;
 /// Words of a track point: `x, y, radius`.
 pub const TRACK_WORDS: usize = 3;
@@ -110,7 +110,15 @@ const RECORD_WORDS: &[(&str, usize)] = &[
     ("OFFSET_WORDS", OFFSET_WORDS),
 ];
 
-/// The WGSL declarations of [`Params`] and the record sizes, generated from this module.
+/// The problem's size limits as the WGSL names them (they size the kernels' per-thread arrays).
+const LIMITS: &[(&str, usize)] = &[
+    ("MAX_ROBOTS", crate::problem::MAX_ROBOTS),
+    ("MAX_SUBTASKS", crate::problem::MAX_SUBTASKS),
+    ("MAX_NODES", crate::obstacle_map::MAX_NODES),
+];
+
+/// The WGSL declarations of [`Params`], the record sizes and the size limits, generated from
+/// this module.
 pub fn wgsl_prelude() -> String {
     let mut s = String::from(
         "// Generated from gpu_rollouts/src/layout.rs at start-up: do not declare these here.\n\
@@ -120,8 +128,8 @@ pub fn wgsl_prelude() -> String {
         s.push_str(&format!("    {name}: {ty},\n"));
     }
     s.push_str("}\n");
-    for (name, words) in RECORD_WORDS {
-        s.push_str(&format!("const {name}: u32 = {words}u;\n"));
+    for (name, value) in RECORD_WORDS.iter().chain(LIMITS) {
+        s.push_str(&format!("const {name}: u32 = {value}u;\n"));
     }
     s
 }
@@ -161,5 +169,6 @@ mod tests {
         assert!(wgsl.contains("struct Params {\n    t0: f32,\n    dt: f32,"));
         assert!(wgsl.contains("    pad2: u32,\n}\n"));
         assert!(wgsl.contains("const SUBTASK_WORDS: u32 = 10u;"));
+        assert!(wgsl.contains("const MAX_ROBOTS: u32 = 256u;"));
     }
 }

@@ -21,7 +21,7 @@ pub mod wgpu_backend;
 pub use obstacle_map::ObstacleMap;
 pub use problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, ProblemError,
-    RobotState, SubtaskSpec, TargetTrack,
+    RobotState, SubtaskSpec, TargetTrack, group_of,
 };
 pub use sim::PlanOutcome;
 pub use wgpu_backend::{

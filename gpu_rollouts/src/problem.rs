@@ -11,8 +11,8 @@ use crate::obstacle_map::ObstacleMap;
 
 /// Most subtasks one problem may hold (precedence and exclusion are 64-bit masks).
 pub const MAX_SUBTASKS: usize = 64;
-/// Most robots one problem may hold (group membership is a 64-bit mask).
-pub const MAX_ROBOTS: usize = 64;
+/// Most robots one problem may hold (the kernels keep per-robot state in arrays of this size).
+pub const MAX_ROBOTS: usize = 256;
 
 /// A robot's state at the planning time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -106,8 +106,8 @@ pub struct Problem {
     pub robots: Vec<RobotState>,
     /// Subtasks.
     pub subtasks: Vec<SubtaskSpec>,
-    /// Feasible robot groups, each a bitset of robots, grouped per subtask.
-    pub groups: Vec<u64>,
+    /// Feasible robot groups, grouped per subtask: each the indices of its robots, ascending.
+    pub groups: Vec<Vec<u32>>,
     /// Target tracks (all with the same number of steps).
     pub targets: Vec<TargetTrack>,
     /// Obstacles for ground travel.
@@ -176,6 +176,15 @@ pub enum ProblemError {
     },
 }
 
+/// The [`Problem::groups`] entry of a group of `robots` (indices, in any order, repeats
+/// allowed): ascending, each once.
+pub fn group_of(robots: impl IntoIterator<Item = usize>) -> Vec<u32> {
+    let mut members: Vec<u32> = robots.into_iter().map(|n| n as u32).collect();
+    members.sort_unstable();
+    members.dedup();
+    members
+}
+
 impl Problem {
     /// Number of steps in every target track.
     pub fn steps(&self) -> usize {
@@ -184,8 +193,7 @@ impl Problem {
 
     /// Robots of group `g` as indices.
     pub fn group_members(&self, g: u32) -> impl Iterator<Item = usize> + '_ {
-        let mask = self.groups[g as usize];
-        (0..self.robots.len()).filter(move |n| mask & (1u64 << n) != 0)
+        self.groups[g as usize].iter().map(|&n| n as usize)
     }
 
     /// Checks sizes and indices so that backends can index without checks.
@@ -218,11 +226,6 @@ impl Problem {
         } else {
             (1u64 << self.subtasks.len()) - 1
         };
-        let robot_mask = if self.robots.len() == 64 {
-            u64::MAX
-        } else {
-            (1u64 << self.robots.len()) - 1
-        };
         for (j, s) in self.subtasks.iter().enumerate() {
             if s.target as usize >= self.targets.len() {
                 return Err(ProblemError::Inconsistent(format!(
@@ -251,10 +254,14 @@ impl Problem {
                 )));
             }
         }
-        if self.groups.iter().any(|g| *g == 0 || g & !robot_mask != 0) {
-            return Err(ProblemError::Inconsistent(
-                "a group names no or unknown robots".into(),
-            ));
+        let robots = self.robots.len() as u32;
+        for (g, members) in self.groups.iter().enumerate() {
+            let ascending = members.windows(2).all(|w| w[0] < w[1]);
+            if members.is_empty() || !ascending || members.iter().any(|&n| n >= robots) {
+                return Err(ProblemError::Inconsistent(format!(
+                    "group {g} must name robots below {robots} once each, ascending: {members:?}"
+                )));
+            }
         }
         let v = self.obstacles.nodes.len();
         if v > crate::obstacle_map::MAX_NODES || self.obstacles.dist.len() != v * v {

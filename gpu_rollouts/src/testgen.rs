@@ -87,12 +87,11 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
         let count = 1 + r.below(4);
         let start = groups.len() as u32;
         for _ in 0..count {
-            let mut mask = 0u64;
             let size = 1 + r.below(2.min(n_robots as u32));
-            for _ in 0..size {
-                mask |= 1 << r.below(n_robots as u32);
-            }
-            groups.push(mask);
+            let mut members: Vec<u32> = (0..size).map(|_| r.below(n_robots as u32)).collect();
+            members.sort_unstable();
+            members.dedup();
+            groups.push(members);
         }
         let mut predecessors = 0u64;
         for i in 0..j {
@@ -162,6 +161,51 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
         },
         plan_tracks: None,
     }
+}
+
+/// A random problem beyond 64 robots (65–200): the robots of [`random_problem`]'s shapes, one
+/// two-robot subtask whose groups are every pair among 12 robots spread over the whole index
+/// range (66 groups), and the other subtasks' groups drawn over all robots. It exercises the
+/// kernels' per-robot arrays past 64 and subtasks with many groups.
+pub fn wide_problem(seed: u32, samples: u32) -> Problem {
+    let mut p = random_problem(seed, samples);
+    let mut r = Rng(Stream::new(seed ^ 0x9e37_79b9));
+    let n_robots = 65 + r.below(136) as usize;
+    p.robots = (0..n_robots)
+        .map(|_| RobotState {
+            speed: r.range(1.0, 6.0),
+            ground: r.f() < 0.5,
+            position: [r.range(0.0, 200.0), r.range(0.0, 200.0)],
+            free_at: if r.f() < 0.3 { r.range(0.0, 20.0) } else { 0.0 },
+        })
+        .collect();
+    let stride = (n_robots / 12) as u32;
+    let mut pool: Vec<u32> = (0..12).map(|k| k * stride + r.below(stride)).collect();
+    // The last robot is always in the pool: indices past 64 take part in every problem.
+    pool[11] = n_robots as u32 - 1;
+    p.groups.clear();
+    for j in 0..p.subtasks.len() {
+        let start = p.groups.len() as u32;
+        if j == 0 {
+            for a in 0..pool.len() {
+                for b in a + 1..pool.len() {
+                    p.groups.push(vec![pool[a], pool[b]]);
+                }
+            }
+        } else {
+            for _ in 0..1 + r.below(4) {
+                let mut members: Vec<u32> = (0..1 + r.below(2))
+                    .map(|_| r.below(n_robots as u32))
+                    .collect();
+                members.sort_unstable();
+                members.dedup();
+                p.groups.push(members);
+            }
+        }
+        p.subtasks[j].group_start = start;
+        p.subtasks[j].group_count = p.groups.len() as u32 - start;
+    }
+    p
 }
 
 /// Random plans: prefixes in a valid (precedence-respecting) order, random groups and seeds.

@@ -143,6 +143,8 @@ pub struct WgpuBackend {
     failure: Arc<Mutex<Option<String>>>,
     stats: Mutex<GpuStats>,
     warned: Mutex<bool>,
+    /// Fingerprint of the last problem whose first results were checked against the CPU.
+    checked: Mutex<Option<u64>>,
     self_check: String,
 }
 
@@ -279,6 +281,7 @@ impl WgpuBackend {
             failure,
             stats: Mutex::new(GpuStats::default()),
             warned: Mutex::new(false),
+            checked: Mutex::new(None),
             self_check,
         })
     }
@@ -400,6 +403,48 @@ impl WgpuBackend {
             .cpu_plans += plans as u64;
     }
 
+    /// On the first batch of every new problem, the first plans' results against the CPU
+    /// reference (assignments equal, values within [`SPOT_CHECK_TOLERANCE`]): a kernel that is
+    /// wrong on this problem's shape is caught before its plans steer a search.
+    fn spot_check(
+        &self,
+        problem: &Problem,
+        plans: &[PlanRequest],
+        outcomes: &[PlanOutcome],
+    ) -> Result<(), String> {
+        use std::hash::{Hash, Hasher};
+        let flat = FlatProblem::new(problem);
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        flat.words.hash(&mut h);
+        bytemuck::bytes_of(&flat.params).hash(&mut h);
+        let key = h.finish();
+        let mut checked = self.checked.lock().unwrap_or_else(|e| e.into_inner());
+        if *checked == Some(key) {
+            return Ok(());
+        }
+        let n = plans.len().min(SPOT_CHECK_PLANS);
+        let want = CpuBackend
+            .run(problem, &plans[..n])
+            .map_err(|e| format!("the CPU reference failed: {e}"))?;
+        let close =
+            |a: f32, b: f32| (a - b).abs() <= SPOT_CHECK_TOLERANCE * a.abs().max(b.abs()).max(1.0);
+        for (i, (w, g)) in want.iter().zip(outcomes).enumerate() {
+            let same = w.assignment == g.assignment
+                && close(w.cvar, g.cvar)
+                && close(w.mean, g.mean)
+                && close(w.nominal, g.nominal);
+            if !same {
+                return Err(format!(
+                    "the device's result for plan {i} differs from the CPU reference on this \
+                     problem (cvar {} vs {})",
+                    g.cvar, w.cvar
+                ));
+            }
+        }
+        *checked = Some(key);
+        Ok(())
+    }
+
     fn warn_once(&self, message: &str) {
         let mut warned = self.warned.lock().unwrap_or_else(|e| e.into_inner());
         if !*warned {
@@ -408,6 +453,11 @@ impl WgpuBackend {
         }
     }
 }
+
+/// Plans of a new problem's first batch checked against the CPU reference.
+const SPOT_CHECK_PLANS: usize = 2;
+/// Relative tolerance of that check (f32 rounding on hardware; lavapipe is bit-identical).
+const SPOT_CHECK_TOLERANCE: f32 = 1e-4;
 
 /// Problems in the start-up self-check (odd seeds use a cluttered obstacle map).
 const SELF_CHECK_PROBLEMS: u32 = 4;
@@ -569,6 +619,14 @@ impl Backend for WgpuBackend {
             }
             None => None,
         };
+        // A result that is not a complete plan extending its request is a device fault.
+        let result = result.map(|r| {
+            r.and_then(|(outcomes, ns, chunks)| {
+                complete_plans(problem, plans, &outcomes)?;
+                self.spot_check(problem, plans, &outcomes)?;
+                Ok((outcomes, ns, chunks))
+            })
+        });
         match result {
             Some(Ok((outcomes, _, _))) => Ok(outcomes),
             Some(Err(message)) => {
@@ -595,11 +653,38 @@ impl Backend for WgpuBackend {
     }
 }
 
+/// Checks that every outcome completes its request: the request's steps first, then every
+/// other subtask once, in an order and with groups the problem allows.
+fn complete_plans(
+    problem: &Problem,
+    plans: &[PlanRequest],
+    outcomes: &[PlanOutcome],
+) -> Result<(), String> {
+    for (i, (plan, outcome)) in plans.iter().zip(outcomes).enumerate() {
+        let done = PlanRequest {
+            assigned: outcome.assignment.clone(),
+            seed: plan.seed,
+        };
+        let complete = done.assigned.len() == problem.subtasks.len()
+            && done.assigned.starts_with(&plan.assigned)
+            && problem.validate_plan(i, &done).is_ok();
+        if !complete {
+            return Err(format!(
+                "the device returned an incomplete or invalid plan for request {i} \
+                 ({} subtasks, {} steps given)",
+                problem.subtasks.len(),
+                plan.assigned.len()
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// The problem as the kernels read it: one array of 32-bit words plus the uniform header.
 ///
 /// Segments (offsets in words are in the header): robots `x, y, speed, free_at, ground` ·
 /// subtasks `target, duration, weight, earliest_start, pred.lo, pred.hi, excl.lo, excl.hi,
-/// group_start, group_count` · groups `lo, hi` · tracks `x, y, radius` per target and step ·
+/// group_start, group_count` · groups `first, count` · group members (robot indices) · tracks `x, y, radius` per target and step ·
 /// `max_speed` per target · edges `x0, y0, x1, y1` · nodes `x, y` · node distances (row-major)
 /// · sample offsets `x, y` per sample and target.
 #[derive(Debug, Clone, PartialEq)]
@@ -643,9 +728,15 @@ impl FlatProblem {
             w.extend(record);
         }
         let off_groups = w.len();
+        let mut first = 0;
         for g in &problem.groups {
-            let record: [u32; GROUP_WORDS] = [*g as u32, (*g >> 32) as u32];
+            let record: [u32; GROUP_WORDS] = [first, g.len() as u32];
             w.extend(record);
+            first += g.len() as u32;
+        }
+        let off_members = w.len();
+        for g in &problem.groups {
+            w.extend(g);
         }
         let off_tracks = w.len();
         for t in &problem.targets {
@@ -692,6 +783,7 @@ impl FlatProblem {
             off_robots: u(off_robots),
             off_subtasks: u(off_subtasks),
             off_groups: u(off_groups),
+            off_members: u(off_members),
             off_tracks: u(off_tracks),
             off_max_speed: u(off_max_speed),
             off_edges: u(off_edges),
@@ -1487,7 +1579,7 @@ mod tests {
                 group_start: 0,
                 group_count: 1,
             }],
-            groups: vec![1 | (1 << 33)],
+            groups: vec![vec![0, 33]],
             targets: vec![TargetTrack {
                 path: vec![[8.0, 9.0]; 3],
                 radius: vec![0.25; 3],
@@ -1515,8 +1607,13 @@ mod tests {
         );
         assert_eq!(
             f.words[at(q.off_groups)..at(q.off_groups) + 2],
-            [1, 2],
-            "group mask words"
+            [0, 2],
+            "group record: first member, count"
+        );
+        assert_eq!(
+            f.words[at(q.off_members)..at(q.off_members) + 2],
+            [0, 33],
+            "group members"
         );
         assert_eq!(
             f32::from_bits(f.words[at(q.off_tracks) + 3 * 2 + 2]),

@@ -36,6 +36,12 @@ fn subtask(target: u32, duration: f32, groups: (u32, u32)) -> SubtaskSpec {
     }
 }
 
+/// The robots of a group written as a bit mask (bit n: robot n).
+fn members(mask: u64) -> Vec<u32> {
+    (0..64).filter(|n| mask >> n & 1 == 1).collect()
+}
+
+/// A problem with groups written as bit masks.
 fn problem(
     robots: Vec<RobotState>,
     subtasks: Vec<SubtaskSpec>,
@@ -49,7 +55,7 @@ fn problem(
         proximity: 1.0,
         robots,
         subtasks,
-        groups,
+        groups: groups.into_iter().map(members).collect(),
         targets,
         obstacles: ObstacleMap::default(),
         sample_offsets: vec![[0.0, 0.0]; m],

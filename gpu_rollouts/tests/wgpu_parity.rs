@@ -9,7 +9,7 @@
 
 use std::sync::OnceLock;
 
-use gpu_rollouts::testgen::{Rng, cluttered_map, random_plans, random_problem};
+use gpu_rollouts::testgen::{Rng, cluttered_map, random_plans, random_problem, wide_problem};
 use gpu_rollouts::{
     ArrivalQuery, Assignment, Backend, CpuBackend, PlanOutcome, PlanRequest, WgpuBackend,
     WgpuOptions,
@@ -93,6 +93,39 @@ fn randomized_problems_match_the_cpu_reference() {
     }
     eprintln!(
         "{exact}/{total} plans bit-identical on {}",
+        gpu.adapter_name()
+    );
+    assert_eq!(gpu.failure(), None);
+}
+
+#[test]
+fn problems_beyond_64_robots_with_many_groups_match_the_cpu_reference() {
+    let Some(gpu) = gpu() else { return };
+    let (mut total, mut exact) = (0, 0);
+    for seed in 0..6u32 {
+        let samples = [16u32, 100][seed as usize % 2];
+        let mut problem = wide_problem(seed, samples);
+        if seed % 2 == 1 {
+            problem.obstacles = cluttered_map(seed);
+        }
+        problem.validate().expect("generator makes valid problems");
+        assert!(problem.robots.len() > 64, "{} robots", problem.robots.len());
+        assert!(
+            problem.subtasks[0].group_count >= 60,
+            "{} groups",
+            problem.subtasks[0].group_count
+        );
+        // Some groups hold robots past index 64 (the old masks' high word and beyond).
+        assert!(problem.groups.iter().flatten().any(|&n| n >= 64));
+        let plans = random_plans(&problem, seed, 16);
+        let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
+        let g = gpu.run(&problem, &plans).expect("gpu");
+        let (t, e) = assert_parity(&format!("wide problem {seed}"), &cpu, &g);
+        total += t;
+        exact += e;
+    }
+    eprintln!(
+        "{exact}/{total} wide plans bit-identical on {}",
         gpu.adapter_name()
     );
     assert_eq!(gpu.failure(), None);

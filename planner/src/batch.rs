@@ -202,7 +202,8 @@ pub fn build_for(
     map: &ObstacleMap,
     opts: &BuildOptions,
 ) -> Result<PlanningProblem, PlanError> {
-    // Robot and subtask sets are bit masks: refuse before building one that overflows.
+    // Subtask sets are bit masks and the kernels size per-robot state to a limit: refuse
+    // before building a problem past either.
     for (what, count, limit) in [
         ("robots", scenario.robots.len(), gpu_rollouts::MAX_ROBOTS),
         ("subtasks", pending.len(), gpu_rollouts::MAX_SUBTASKS),
@@ -227,7 +228,7 @@ pub fn build_for(
         .collect();
 
     let mut groups: Vec<Vec<(usize, String)>> = Vec::new();
-    let mut masks: Vec<u64> = Vec::new();
+    let mut masks: Vec<Vec<u32>> = Vec::new();
     let mut subtasks = Vec::with_capacity(pending.len());
     for &id in &pending {
         let st = &mission.subtasks[id];
@@ -255,7 +256,7 @@ pub fn build_for(
         }
         let group_start = groups.len() as u32;
         for g in &found {
-            masks.push(g.iter().fold(0u64, |m, (n, _)| m | (1u64 << n)));
+            masks.push(gpu_rollouts::group_of(g.iter().map(|(n, _)| *n)));
         }
         let group_count = found.len() as u32;
         groups.extend(found);

@@ -682,7 +682,7 @@ mod tests {
                 },
             ],
             subtasks: vec![spec(0), spec(0b01)],
-            groups: vec![0b01, 0b10],
+            groups: vec![vec![0], vec![1]],
             targets: vec![TargetTrack {
                 path,
                 radius: vec![1.0; steps],
@@ -808,7 +808,7 @@ mod tests {
             proximity: 1.0,
             robots: vec![robot(0.0), robot(40.0), robot(80.0)],
             subtasks: vec![spec(0), spec(1), spec(0), spec(1)],
-            groups: vec![0b001, 0b010, 0b100],
+            groups: vec![vec![0], vec![1], vec![2]],
             targets: vec![track(10.0), track(70.0)],
             obstacles: ObstacleMap::default(),
             sample_offsets: vec![[0.3, 0.0], [-0.3, 0.2], [0.0, -0.5], [0.1, 0.1]],

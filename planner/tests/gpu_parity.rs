@@ -32,11 +32,36 @@ fn gpu() -> Option<WgpuBackend> {
 }
 
 fn initial_problem(name: &str, seed: u64) -> PlanningProblem {
-    let scenario = Scenario::load(name).expect("embedded scene");
-    let mut world = SimWorld::new(&scenario, seed, scenario.horizon_steps() + 1, Vec::new());
-    let mut opts = RunOptions::for_scenario(&scenario);
+    problem_of(&Scenario::load(name).expect("embedded scene"), seed)
+}
+
+/// Scene-1 with 84 more robots (32 of each type, 96 in all) along the park's edges.
+fn wide_scene_1() -> Scenario {
+    wide_scene_n(28)
+}
+
+fn wide_scene_n(per_type: usize) -> Scenario {
+    let mut text = planner::scene::builtin_source("scene-1")
+        .unwrap()
+        .to_string();
+    for (k, ty) in ["Gf", "Gs", "U"]
+        .iter()
+        .flat_map(|t| std::iter::repeat_n(t, per_type))
+        .enumerate()
+    {
+        let (x, y) = (40.0 + 20.0 * (k % 36) as f64, [20.0, 40.0, 760.0][k / 36]);
+        text.push_str(&format!(
+            "\n[[robots]]\nname = \"{ty}x{k}\"\ntype = \"{ty}\"\nposition = [{x:.1}, {y:.1}]\n"
+        ));
+    }
+    Scenario::from_toml_str(&text, "wide-scene-1.toml").expect("96 robots load")
+}
+
+fn problem_of(scenario: &Scenario, seed: u64) -> PlanningProblem {
+    let mut world = SimWorld::new(scenario, seed, scenario.horizon_steps() + 1, Vec::new());
+    let mut opts = RunOptions::for_scenario(scenario);
     opts.calibration_size = 200;
-    let mut planner = OnlinePlanner::new(&scenario, &CpuBackend, opts).expect("planner");
+    let mut planner = OnlinePlanner::new(scenario, &CpuBackend, opts).expect("planner");
     planner
         .initial_problem(&mut world)
         .expect("problem at t = 0")
@@ -119,4 +144,42 @@ fn a_leaf_batched_search_finds_the_same_plan_on_both_backends() {
         on_cpu.eta,
         on_gpu.eta
     );
+}
+
+#[test]
+fn with_96_robots_the_gpu_backend_answers_as_the_cpu_by_its_kernels_or_its_fallback() {
+    let Some(gpu) = gpu() else { return };
+    let scenario = wide_scene_1();
+    assert_eq!(scenario.robots.len(), 96);
+    let pp = problem_of(&scenario, 5);
+    // Some feasible groups hold robots past index 64, and some subtasks have thousands.
+    assert!(pp.problem.groups.iter().flatten().any(|&n| n >= 64));
+    assert!(pp.problem.subtasks.iter().any(|s| s.group_count > 4000));
+    let plans = random_plans(&pp.problem, 96, 32);
+    let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
+    let g = gpu.run(&pp.problem, &plans).expect("gpu");
+    assert_eq!(cpu, g, "the backend's answers equal the CPU's");
+    // Today the kernels' rollouts stop early on this problem (see the ignored test below): the
+    // backend must then have caught it and finished on the CPU.
+    if let Some(why) = gpu.failure() {
+        assert!(why.contains("incomplete or invalid plan"), "{why}");
+        eprintln!("fell back to the CPU: {why}");
+    }
+}
+
+/// Known to fail on lavapipe (found 2026-12-21, also before robots went past 64): on scene-1
+/// with 12 more robots (24 in all; more groups per subtask) the kernels' greedy rollouts stop
+/// after a few picks, leaving subtasks unscheduled, while every randomized parity problem
+/// matches. `WgpuBackend::run` catches such results and finishes on the CPU. Run with
+/// `--ignored` to see it.
+#[test]
+#[ignore = "open: the rollout kernel stops early on scene-1 with 24+ robots (lavapipe)"]
+fn the_kernels_alone_match_the_cpu_on_scene_1_with_24_robots() {
+    let Some(gpu) = gpu() else { return };
+    let pp = problem_of(&wide_scene_n(4), 5);
+    let plans = random_plans(&pp.problem, 96, 32);
+    let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
+    let g = gpu.run(&pp.problem, &plans).expect("gpu");
+    assert_eq!(cpu, g);
+    assert_eq!(gpu.failure(), None, "the kernels' own results");
 }

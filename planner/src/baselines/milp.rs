@@ -52,7 +52,7 @@ pub(super) fn solve(
         .map_err(gpu_rollouts::BackendError::from)?;
     let started = Instant::now();
     let (jn, rn) = (problem.subtasks.len(), problem.robots.len());
-    let members = |g: usize| (0..rn).filter(move |n| problem.groups[g] & (1 << n) != 0);
+    let members = |g: usize| problem.group_members(g as u32);
 
     // Big-M: longer than any schedule this problem can have.
     let mut big_m = 0.0f64;

@@ -193,9 +193,9 @@ impl OnlinePlanner<'_> {
                 continue; // started or done since
             };
             let s = &pp.problem.subtasks[j];
-            let mask = group.iter().fold(0u64, |m, (n, _)| m | (1 << n));
+            let members = gpu_rollouts::group_of(group.iter().map(|(n, _)| *n));
             let g = (s.group_start..s.group_start + s.group_count)
-                .find(|&g| pp.problem.groups[g as usize] == mask)?;
+                .find(|&g| pp.problem.groups[g as usize] == members)?;
             out.push(Assignment {
                 subtask: j as u16,
                 group: g,

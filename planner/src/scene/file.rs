@@ -532,13 +532,12 @@ fn convert_robots(
     for (i, r) in raw.into_iter().enumerate() {
         let r = r.into_inner();
         if i >= gpu_rollouts::MAX_ROBOTS {
-            // Robot sets are bit masks from here on: refuse before any mask is built.
+            // The rollout kernels size per-robot state to this limit: refuse before planning.
             return Err(cx.err(
                 r.name.span(),
                 format!("robots[{i}]"),
                 format!(
-                    "a scene may have at most {} robots (robot masks are {} bits wide)",
-                    gpu_rollouts::MAX_ROBOTS,
+                    "a scene may have at most {} robots (the rollout kernels' per-robot state)",
                     gpu_rollouts::MAX_ROBOTS
                 ),
             ));

@@ -510,7 +510,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn more_robots_than_a_mask_holds_are_refused_where_the_first_extra_one_is() {
+    fn more_robots_than_the_planner_holds_are_refused_where_the_first_extra_one_is() {
         let base = builtin_source("lab").unwrap();
         let extra: String = (0..gpu_rollouts::MAX_ROBOTS)
             .map(|i| {
@@ -520,11 +520,11 @@ mod tests {
         let text = format!("{base}{extra}");
         let e = Scenario::from_toml_str(&text, "big.toml").unwrap_err();
         let shown = e.to_string();
-        // lab has 4 robots: the 65th is X60.
+        // lab has 4 robots: the 257th is X252.
         assert!(
             shown.contains("big.toml")
                 && shown.contains(&format!("robots[{}]", gpu_rollouts::MAX_ROBOTS))
-                && shown.contains("at most 64 robots"),
+                && shown.contains("at most 256 robots"),
             "{shown}"
         );
         // Exactly the limit still loads.
