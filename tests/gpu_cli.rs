@@ -96,6 +96,43 @@ fn an_online_run_on_the_gpu_completes_with_the_trace_accepted() {
 }
 
 #[test]
+fn plan_gives_the_same_plan_on_both_backends_for_the_same_leaf_batch() {
+    let bad = umbrella(&["plan", "--leaf-batch", "0"], &[]);
+    assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+    assert!(stderr(&bad).contains("--leaf-batch must be at least 1"));
+    if !have_gpu() {
+        return;
+    }
+    let plan = |backend: &str| {
+        let args = [
+            "plan",
+            "--scene",
+            "scene-2",
+            "--iterations",
+            "40",
+            "--leaf-batch",
+            "8",
+            "--predictor",
+            "cv",
+            "--json",
+            "--backend",
+            backend,
+        ];
+        let o = umbrella(&args, &[]);
+        assert!(o.status.success(), "{backend}: {}", stderr(&o));
+        serde_json::from_slice::<Value>(&o.stdout).expect("plan JSON")
+    };
+    let (cpu, gpu) = (plan("cpu"), plan("gpu"));
+    assert_eq!(
+        cpu["robots"], gpu["robots"],
+        "same seed, cap and leaf batch: same plan"
+    );
+    assert_eq!(cpu["nodes"], gpu["nodes"]);
+    let (a, b) = (cpu["eta"].as_f64().unwrap(), gpu["eta"].as_f64().unwrap());
+    assert!((a - b).abs() <= 1e-4 * a.abs().max(1.0), "η {a} vs {b}");
+}
+
+#[test]
 fn the_rollout_benchmark_reports_its_json_keys_on_both_backends() {
     if !have_gpu() {
         return;

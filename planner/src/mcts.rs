@@ -28,6 +28,11 @@ pub struct MctsParams {
     pub extra_rollouts: usize,
     /// Seed of the rollout randomness.
     pub seed: u64,
+    /// Leaves expanded per backend batch (see [`search_with_leaf_batch`]); None: the backend's
+    /// preference (1 on the CPU, 16 on a software GPU, 256 on a GPU). The same seed, cap and
+    /// leaf batch give the same plan on every backend.
+    #[serde(default)]
+    pub leaf_batch: Option<usize>,
 }
 
 impl Default for MctsParams {
@@ -39,6 +44,7 @@ impl Default for MctsParams {
             zeta_filter: true,
             extra_rollouts: 0,
             seed: 0,
+            leaf_batch: None,
         }
     }
 }
@@ -318,9 +324,9 @@ impl Tree {
 
 /// Runs CP-MCTS on `problem` with v*_m per target in `vstar`.
 ///
-/// Leaves are batched as the backend prefers ([`Backend::preferred_leaf_batch`]): the CPU
-/// backend runs the classic one-leaf-per-iteration search, a GPU backend several leaves per
-/// batch (see [`search_with_leaf_batch`]).
+/// Leaves are batched as `params.leaf_batch` says, else as the backend prefers
+/// ([`Backend::preferred_leaf_batch`]): the CPU backend runs the classic one-leaf-per-iteration
+/// search, a GPU backend several leaves per batch (see [`search_with_leaf_batch`]).
 pub fn search(
     problem: &Problem,
     vstar: &[f32],
@@ -332,7 +338,9 @@ pub fn search(
         vstar,
         backend,
         params,
-        backend.preferred_leaf_batch(),
+        params
+            .leaf_batch
+            .unwrap_or_else(|| backend.preferred_leaf_batch()),
     )
 }
 

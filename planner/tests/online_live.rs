@@ -321,7 +321,7 @@ fn observations_that_do_not_fit_the_scene_are_refused_with_what_and_when() {
 }
 
 #[test]
-fn a_scene_built_in_code_with_more_robots_than_a_mask_holds_is_refused_not_a_panic() {
+fn a_scene_built_in_code_with_more_robots_than_the_planner_holds_is_refused_not_a_panic() {
     // Scene files are checked when they load; a scenario built in code reaches the planner.
     let mut s = lab();
     let template = s.robots[0].clone();
@@ -335,5 +335,12 @@ fn a_scene_built_in_code_with_more_robots_than_a_mask_holds_is_refused_not_a_pan
     let e = run(&s, &mut world, PlanningFailure::Stop)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("robots: 65 exceeds the limit of 64"), "{e}");
+    let limit = gpu_rollouts::MAX_ROBOTS;
+    assert!(
+        e.contains(&format!(
+            "robots: {} exceeds the limit of {limit}",
+            limit + 1
+        )),
+        "{e}"
+    );
 }

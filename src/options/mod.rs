@@ -136,6 +136,11 @@ pub(crate) struct SearchArgs {
     /// With a cap the plan does not depend on machine speed. 0 = time budget only.
     #[arg(long, default_value_t = 200)]
     pub iterations: usize,
+    /// Leaves per rollout batch of the search (default: the backend's, 1 on the CPU, 16 on
+    /// lavapipe, 256 on a GPU). The same seed, --iterations and --leaf-batch give the same
+    /// plan on every backend.
+    #[arg(long, value_name = "N")]
+    pub leaf_batch: Option<usize>,
     /// Number of sampled target trajectories z (overrides the scene's).
     #[arg(long)]
     pub samples: Option<u32>,
@@ -190,6 +195,10 @@ impl SearchArgs {
         let mut opts = RunOptions::for_scenario(scenario);
         opts.mcts.budget = Duration::from_secs_f64(scenario.params.budget);
         opts.mcts.max_iterations = (self.iterations > 0).then_some(self.iterations);
+        if self.leaf_batch == Some(0) {
+            bail!("--leaf-batch must be at least 1");
+        }
+        opts.mcts.leaf_batch = self.leaf_batch;
         self.planner.apply_to_options(&mut opts)?;
         opts.protocol = protocol(&self.protocol)?;
         Ok(opts)

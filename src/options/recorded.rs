@@ -365,6 +365,8 @@ impl V1Args {
             seed: self.parsed("seed")?,
             budget: self.parsed("budget")?,
             iterations: self.parsed("iterations")?.unwrap_or(200),
+            // Version 1 had no --leaf-batch (its replays searched one leaf at a time).
+            leaf_batch: None,
             samples: self.parsed("samples")?,
             planner: PlannerArgs {
                 epsilon: self.parsed("epsilon")?,

@@ -144,6 +144,7 @@ impl RunOptions {
                 zeta_filter: true,
                 extra_rollouts: 0,
                 seed: p.seed,
+                leaf_batch: None,
             },
             max_time: 1000.0,
             region_rule: RegionRule::Normalized,
