@@ -345,3 +345,61 @@ fn ctrl_c_stops_training_cleanly_and_leaves_the_weights_alone() {
     assert!(err.contains("interrupted"), "{err}");
     assert_eq!(std::fs::read(&weights).unwrap(), b"previous weights");
 }
+
+#[test]
+fn a_target_without_a_motion_model_is_predicted_by_cv_and_said_once() {
+    // The lab with a2's route unknown: only where it starts and its top speed.
+    let lab = planner::scene::builtin_source("lab").unwrap();
+    let route = lab
+        .lines()
+        .filter(|l| l.starts_with("motion = { model = \"piecewise\""))
+        .nth(1)
+        .expect("a2's route");
+    let text = lab
+        .replacen("name = \"lab\"", "name = \"lab-unknown\"", 1)
+        .replacen(
+            route,
+            "motion = { model = \"unknown\", position = [3.8, 3.0], speed = 0.1 }",
+            1,
+        );
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("lab-unknown.toml");
+    std::fs::write(&scene, text).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .args([
+            "plan",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--iterations",
+            "10",
+        ])
+        .env("UMBRELLA_CACHE_DIR", dir.path().join("cache"))
+        .env("UMBRELLA_TRAINING", "tiny")
+        .output()
+        .expect("runs");
+    let all = format!("{}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
+    assert!(o.status.success(), "{all}");
+    // a1 still gets a trained LSTM; a2 falls back to CV, and the run says so once.
+    assert!(
+        all.contains("predictor: trained lstm for `lab-unknown`"),
+        "{all}"
+    );
+    let said = "constant velocity with worst-case regions for a2 (no motion model in the scene)";
+    assert_eq!(all.matches(said).count(), 1, "{all}");
+    // A model named `unknown` without its top speed is refused where it is written.
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        std::fs::read_to_string(&scene)
+            .unwrap()
+            .replace(", speed = 0.1 }", " }"),
+    )
+    .unwrap();
+    let o = umbrella(&["plan", "--scene", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("bad.toml") && e.contains("motion.speed") && e.contains("unknown"),
+        "{e}"
+    );
+}

@@ -37,6 +37,16 @@ fn square(cx: f32, cy: f32, h: f32) -> Vec<[f32; 2]> {
     ]
 }
 
+/// A robot with a random speed, mobility, position in the 200 m square and free time.
+fn random_robot(r: &mut Rng) -> RobotState {
+    RobotState {
+        speed: r.range(1.0, 6.0),
+        ground: r.f() < 0.5,
+        position: [r.range(0.0, 200.0), r.range(0.0, 200.0)],
+        free_at: if r.f() < 0.3 { r.range(0.0, 20.0) } else { 0.0 },
+    }
+}
+
 /// A random problem: moving targets with growing radii, ground robots and UAVs, a random
 /// precedence DAG, exclusions, several groups per subtask, obstacles and z samples.
 pub fn random_problem(seed: u32, samples: u32) -> Problem {
@@ -46,14 +56,7 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
     let n_subtasks = 1 + r.below(12) as usize;
     let steps = 80 + r.below(200) as usize;
     let dt = [0.5f32, 1.0, 2.0][r.below(3) as usize];
-    let robots: Vec<RobotState> = (0..n_robots)
-        .map(|_| RobotState {
-            speed: r.range(1.0, 6.0),
-            ground: r.f() < 0.5,
-            position: [r.range(0.0, 200.0), r.range(0.0, 200.0)],
-            free_at: if r.f() < 0.3 { r.range(0.0, 20.0) } else { 0.0 },
-        })
-        .collect();
+    let robots: Vec<RobotState> = (0..n_robots).map(|_| random_robot(&mut r)).collect();
     let targets: Vec<TargetTrack> = (0..n_targets)
         .map(|_| {
             let speed = if r.f() < 0.3 { 0.0 } else { r.range(0.2, 2.0) };
@@ -171,14 +174,7 @@ pub fn wide_problem(seed: u32, samples: u32) -> Problem {
     let mut p = random_problem(seed, samples);
     let mut r = Rng(Stream::new(seed ^ 0x9e37_79b9));
     let n_robots = 65 + r.below(136) as usize;
-    p.robots = (0..n_robots)
-        .map(|_| RobotState {
-            speed: r.range(1.0, 6.0),
-            ground: r.f() < 0.5,
-            position: [r.range(0.0, 200.0), r.range(0.0, 200.0)],
-            free_at: if r.f() < 0.3 { r.range(0.0, 20.0) } else { 0.0 },
-        })
-        .collect();
+    p.robots = (0..n_robots).map(|_| random_robot(&mut r)).collect();
     let stride = (n_robots / 12) as u32;
     let mut pool: Vec<u32> = (0..12).map(|k| k * stride + r.below(stride)).collect();
     // The last robot is always in the pool: indices past 64 take part in every problem.

@@ -238,7 +238,11 @@ impl<'a> OnlinePlanner<'a> {
                 let layout = crate::predict::Layout::for_scenario(scenario);
                 (0..scenario.targets.len())
                     .map(|m| {
-                        if scenario.targets[m].is_static() {
+                        // Static targets need no regions; those without a motion model
+                        // keep their worst-case ones (there is nothing to calibrate on).
+                        if scenario.targets[m].is_static()
+                            || scenario.targets[m].has_unknown_motion()
+                        {
                             return Ok(None);
                         }
                         crate::predict::eval::score_table(

@@ -260,6 +260,31 @@ impl Calibration {
         }
     }
 
+    /// The worst-case regions of a target without a motion model that moves at most
+    /// `max_speed` (m/s) and is predicted by constant velocity over `dt`-second steps: the
+    /// target is within `v·h·dt` of its last position and the forecast (a velocity estimate
+    /// no faster than the target) within as much again, so `radii[k][h-1] = 2·v·h·dt` covers
+    /// it always. Nothing is calibrated: there are no trajectories to calibrate on.
+    pub fn reachable(
+        rule: RegionRule,
+        delta: f64,
+        horizon: usize,
+        times: Vec<usize>,
+        max_speed: f64,
+        dt: f64,
+    ) -> Calibration {
+        let radii: Vec<f64> = (1..=horizon)
+            .map(|h| 2.0 * max_speed * h as f64 * dt)
+            .collect();
+        Calibration {
+            rule,
+            delta,
+            horizon,
+            radii: vec![radii; times.len()],
+            times,
+        }
+    }
+
     /// Calibrates target `target` of `predictor` on `cal` (D_cal); the normalised rule fits
     /// `σ_h` on `sigma_split`, a split disjoint from `cal`.
     pub fn fit(
@@ -303,6 +328,42 @@ fn fit_sigma(rows: &[Vec<f64>], horizon: usize) -> Vec<f64> {
 mod tests {
     use super::*;
     use crate::predict::ConstantVelocity;
+
+    #[test]
+    fn worst_case_regions_cover_any_path_no_faster_than_the_top_speed() {
+        let (v, dt, horizon) = (1.5, 0.5, 12);
+        let cal = Calibration::reachable(RegionRule::Normalized, 0.05, horizon, vec![0, 4], v, dt);
+        let radii = cal.radii_at(7).to_vec();
+        assert_eq!(radii.len(), horizon);
+        assert!((radii[0] - 2.0 * v * dt).abs() < 1e-12);
+        // Paths that turn and change speed at random (a fixed LCG), never faster than v.
+        let mut state = 7u64;
+        let mut unit = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..200 {
+            let mut path = vec![Point2::new(0.0, 0.0)];
+            for _ in 0..(10 + horizon) {
+                let (a, r) = (unit() * std::f64::consts::TAU, unit() * v * dt);
+                let last = path[path.len() - 1];
+                path.push(last + nalgebra::Vector2::new(a.cos(), a.sin()) * r);
+            }
+            let (seen, future) = path.split_at(10);
+            let forecast = ConstantVelocity::default()
+                .predict(0, seen, horizon)
+                .unwrap();
+            for (h, (p, q)) in forecast.iter().zip(future).enumerate() {
+                assert!(
+                    (p - q).norm() <= radii[h] + 1e-9,
+                    "step {h}: {}",
+                    (p - q).norm()
+                );
+            }
+        }
+    }
 
     #[test]
     fn quantile_rank_rule() {

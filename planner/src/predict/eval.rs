@@ -173,8 +173,9 @@ pub fn evaluate_scene(
     opts: &EvalOptions,
     progress: &mut dyn FnMut(&str),
 ) -> Result<Vec<TargetEval>, PredictError> {
+    // Targets without a motion model have no ground truth to evaluate against.
     (0..scenario.targets.len())
-        .filter(|&m| !scenario.targets[m].is_static())
+        .filter(|&m| !scenario.targets[m].is_static() && !scenario.targets[m].has_unknown_motion())
         .map(|m| {
             progress(&scenario.targets[m].name);
             evaluate_target(scenario, predictor, m, opts)
@@ -280,6 +281,16 @@ pub fn calibrate_scene(
                     scenario.params.delta,
                     horizon,
                     layout.times.clone(),
+                ));
+            }
+            if let crate::scene::Motion::Unknown { max_speed, .. } = scenario.targets[m].motion {
+                return Ok(Calibration::reachable(
+                    rule,
+                    scenario.params.delta,
+                    horizon,
+                    layout.times.clone(),
+                    max_speed,
+                    scenario.params.dt,
                 ));
             }
             super::eval::score_table(

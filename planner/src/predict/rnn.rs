@@ -547,12 +547,14 @@ fn train_scene_with(
         max_history: layout.max_history,
         dt: layout.dt,
     };
+    // Targets with a motion model to learn from (one without is predicted by CV).
     let moving: Vec<usize> = (0..scenario.targets.len())
-        .filter(|&m| !scenario.targets[m].is_static())
+        .filter(|&m| !scenario.targets[m].is_static() && !scenario.targets[m].has_unknown_motion())
         .collect();
     let mut nets = Vec::with_capacity(scenario.targets.len());
     for m in 0..scenario.targets.len() {
-        let Some(scaling) = Scaling::for_target(scenario, m) else {
+        let scaling = Scaling::for_target(scenario, m).filter(|_| moving.contains(&m));
+        let Some(scaling) = scaling else {
             nets.push(None);
             continue;
         };

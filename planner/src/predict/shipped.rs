@@ -114,7 +114,83 @@ impl Selected {
 
 /// Chooses the predictor of `scenario`: `choice` (default: `lstm` when shipped weights fit the
 /// scene, else `cv`), loading weights from `weights_dir` when given, else the shipped copies.
+/// Targets the scene gives no motion model are predicted by constant velocity whatever the
+/// choice, and the description says so.
 pub fn select(
+    scenario: &Scenario,
+    choice: Option<PredictorChoice>,
+    weights_dir: Option<&Path>,
+) -> Result<Selected, PredictError> {
+    let mut selected = select_for_models(scenario, choice, weights_dir)?;
+    let no_model: Vec<bool> = scenario
+        .targets
+        .iter()
+        .map(|t| t.has_unknown_motion())
+        .collect();
+    if no_model.iter().any(|&u| u) {
+        let names: Vec<&str> = scenario
+            .targets
+            .iter()
+            .filter(|t| t.has_unknown_motion())
+            .map(|t| t.name.as_str())
+            .collect();
+        selected.description.push_str(&format!(
+            "; constant velocity with worst-case regions for {} (no motion model in the scene)",
+            names.join(", ")
+        ));
+        selected.predictor = Box::new(ModelessAsCv {
+            main: selected.predictor,
+            cv: ConstantVelocity::default(),
+            no_model,
+        });
+    }
+    Ok(selected)
+}
+
+/// A predictor that hands targets without a motion model to constant velocity.
+struct ModelessAsCv {
+    main: Box<dyn Predictor>,
+    cv: ConstantVelocity,
+    no_model: Vec<bool>,
+}
+
+impl ModelessAsCv {
+    fn for_target(&self, target: usize) -> &dyn Predictor {
+        if self.no_model.get(target).copied().unwrap_or(false) {
+            &self.cv
+        } else {
+            self.main.as_ref()
+        }
+    }
+}
+
+impl Predictor for ModelessAsCv {
+    fn name(&self) -> &str {
+        self.main.name()
+    }
+
+    fn predict(
+        &self,
+        target: usize,
+        history: &[nalgebra::Point2<f64>],
+        horizon: usize,
+    ) -> Result<Vec<nalgebra::Point2<f64>>, PredictError> {
+        self.for_target(target).predict(target, history, horizon)
+    }
+
+    fn predict_batch(
+        &self,
+        target: usize,
+        histories: &[&[nalgebra::Point2<f64>]],
+        horizon: usize,
+    ) -> Result<Vec<Vec<nalgebra::Point2<f64>>>, PredictError> {
+        self.for_target(target)
+            .predict_batch(target, histories, horizon)
+    }
+}
+
+/// [`select`] for the targets with a motion model.
+fn select_for_models(
     scenario: &Scenario,
     choice: Option<PredictorChoice>,
     weights_dir: Option<&Path>,

@@ -87,7 +87,10 @@ impl TrajectoryModel {
     /// Draws one trajectory.
     pub fn sample(&self, rng: &mut TrajectoryRng) -> Trajectory {
         match &self.target.motion {
-            Motion::Static { position } => vec![*position; self.steps],
+            // Without a model the simulated world holds the target where it is expected.
+            Motion::Static { position } | Motion::Unknown { position, .. } => {
+                vec![*position; self.steps]
+            }
             Motion::Piecewise(route) => {
                 let pts = self.perturbed_waypoints(route, rng);
                 let speed = draw_speed(route, rng) * self.speed_factor;

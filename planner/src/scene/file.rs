@@ -253,8 +253,9 @@ struct RawEdge {
 }
 
 /// The motion models and the fields each one takes (`model` aside).
-const MODEL_FIELDS: [(&str, &[&str]); 4] = [
+const MODEL_FIELDS: [(&str, &[&str]); 5] = [
     ("static", &["position"]),
+    ("unknown", &["position", "speed"]),
     (
         "piecewise",
         &[
@@ -719,6 +720,14 @@ fn convert_motion(
             let position = m.position.as_ref().ok_or_else(|| missing("position"))?;
             Motion::Static {
                 position: pt(*position.get_ref()),
+            }
+        }
+        "unknown" => {
+            let position = m.position.as_ref().ok_or_else(|| missing("position"))?;
+            let speed = m.speed.as_ref().ok_or_else(|| missing("speed"))?;
+            Motion::Unknown {
+                position: pt(*position.get_ref()),
+                max_speed: kinematics(&m, speed, cx, field)?.speed,
             }
         }
         "piecewise" | "smooth" => {

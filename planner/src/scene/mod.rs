@@ -126,6 +126,16 @@ pub enum Motion {
     /// draws each next edge by its weight, may pause at the nodes it reaches, and stops at a
     /// terminal node (one without outgoing edges).
     Graph(RouteGraph),
+    /// No model: the route is not known (a live lab), only where the target is expected first
+    /// and how fast it may move. It is predicted by constant velocity with worst-case regions
+    /// (the disc it can reach at its top speed), never trained on; the simulated world and its
+    /// data sets hold it at `position`.
+    Unknown {
+        /// Where it is expected first.
+        position: Point2<f64>,
+        /// Its top speed, m/s.
+        max_speed: f64,
+    },
 }
 
 /// A nominal route: start region, waypoints, goal region, speed and noise.
@@ -218,6 +228,7 @@ impl Motion {
             Motion::Static { .. } => 0.0,
             Motion::Piecewise(r) | Motion::Smooth(r) => r.speed,
             Motion::Graph(g) => g.speed,
+            Motion::Unknown { max_speed, .. } => *max_speed,
         }
     }
 
@@ -229,6 +240,7 @@ impl Motion {
             Motion::Static { .. } => return None,
             Motion::Piecewise(r) | Motion::Smooth(r) => (r.speed, r.speed_spread),
             Motion::Graph(g) => (g.speed, g.speed_spread),
+            Motion::Unknown { max_speed, .. } => return Some((0.0, *max_speed)),
         };
         Some((speed * (1.0 - spread), speed * (1.0 + spread)))
     }
@@ -236,7 +248,7 @@ impl Motion {
     /// The nominal initial position.
     pub fn start(&self) -> Point2<f64> {
         match self {
-            Motion::Static { position } => *position,
+            Motion::Static { position } | Motion::Unknown { position, .. } => *position,
             Motion::Piecewise(r) | Motion::Smooth(r) => r.waypoints[0],
             Motion::Graph(g) => g.nodes[g.start].position,
         }
@@ -246,7 +258,7 @@ impl Motion {
     /// or a graph's nodes (to move a target as a whole).
     pub fn nominal_points_mut(&mut self) -> Vec<&mut Point2<f64>> {
         match self {
-            Motion::Static { position } => vec![position],
+            Motion::Static { position } | Motion::Unknown { position, .. } => vec![position],
             Motion::Piecewise(r) | Motion::Smooth(r) => r.waypoints.iter_mut().collect(),
             Motion::Graph(g) => g.nodes.iter_mut().map(|n| &mut n.position).collect(),
         }
@@ -272,6 +284,11 @@ impl Target {
     /// Whether this target is a static region.
     pub fn is_static(&self) -> bool {
         matches!(self.motion, Motion::Static { .. })
+    }
+
+    /// Whether the scene gives no motion model for this target ([`Motion::Unknown`]).
+    pub fn has_unknown_motion(&self) -> bool {
+        matches!(self.motion, Motion::Unknown { .. })
     }
 }
 
