@@ -72,6 +72,30 @@ fn to_u32(x: f32) -> u32 {
     return u32(x);
 }
 
+// ---- the loop limit of software adapters ------------------------------------------------
+//
+// Mesa's llvmpipe (lavapipe) ends every loop of an invocation once the invocation has run
+// 65535 loop iterations in all (`LP_MAX_TGSI_LOOP_ITERATIONS`, a guard against hangs), and
+// the kernel goes on with what it had: a rollout stops picking, a ranking stops counting. The
+// limit never recovers, so a short loop run last tells whether it was reached: with
+// `P.limit_probe` set (software adapters) every invocation ends with a loop of that many
+// iterations (a uniform bound, so that no compiler unrolls it), and one cut short writes NaN
+// into its result. The host runs such batches on the CPU.
+
+/// Whether this invocation reached the adapter's loop limit (see above).
+fn cut_short() -> bool {
+    if P.limit_probe == 0u {
+        return false;
+    }
+    var ran = 0u;
+    for (var i = 0u; i < P.limit_probe; i++) {
+        ran = ran + 1u;
+    }
+    return ran < P.limit_probe;
+}
+
+const NAN_BITS: u32 = 0x7fc00000u;
+
 // ---- masks -------------------------------------------------------------------------------
 
 fn bit(j: u32) -> vec2<u32> {
@@ -591,10 +615,15 @@ fn rollout_plan(plan: u32) {
         }
     }
     outs[ob + 2u] = bitcast<u32>(average_makespan());
+    if cut_short() {
+        outs[ob + 2u] = NAN_BITS;
+    }
 }
 
 var<workgroup> losses: array<f32, MAX_SAMPLES>;
 var<workgroup> sorted: array<f32, MAX_SAMPLES>;
+/// Set when any lane of the workgroup reached the adapter's loop limit.
+var<workgroup> lanes_over: atomic<u32>;
 
 /// The z-sample evaluation of `simulate_plan` and `cvar`, one workgroup per plan.
 @compute @workgroup_size(64)
@@ -625,6 +654,9 @@ fn evaluate(
         }
         sorted[rank] = l;
     }
+    if cut_short() {
+        atomicMax(&lanes_over, 1u);
+    }
     workgroupBarrier();
     if lane == 0u {
         var total = 0.0;
@@ -643,6 +675,10 @@ fn evaluate(
         }
         outs[ob] = bitcast<u32>(sum / k);
         outs[ob + 1u] = bitcast<u32>(mean);
+        if cut_short() || atomicLoad(&lanes_over) != 0u {
+            outs[ob] = NAN_BITS;
+            outs[ob + 1u] = NAN_BITS;
+        }
     }
 }
 
@@ -665,7 +701,11 @@ fn evaluate_single(@builtin(workgroup_id) wid: vec3<u32>) {
     if plan >= P.n_plans || s >= P.samples {
         return;
     }
-    scratch[plan * P.samples + s] = sample_loss(plan * P.out_stride, s);
+    var loss = sample_loss(plan * P.out_stride, s);
+    if cut_short() {
+        loss = bitcast<f32>(NAN_BITS);
+    }
+    scratch[plan * P.samples + s] = loss;
 }
 
 /// `evaluate` for software adapters, second half: per plan, ranks the losses by counting,
@@ -707,6 +747,10 @@ fn reduce_single(@builtin(workgroup_id) wid: vec3<u32>) {
     let ob = plan * P.out_stride;
     outs[ob] = bitcast<u32>(sum / k);
     outs[ob + 1u] = bitcast<u32>(mean);
+    if cut_short() || mean != mean {
+        outs[ob] = NAN_BITS;
+        outs[ob + 1u] = NAN_BITS;
+    }
 }
 
 /// Test probe (not used by the backend's batches): per query `robot, x, y, free, target,

@@ -78,8 +78,9 @@ uniform! {
         zero: u32,
         /// `Execution`: 0 intercept, 1 rendezvous.
         execution: u32,
-        /// Padding to a multiple of 16 bytes.
-        pad2: u32,
+        /// Iterations of the loop-limit probe that ends every invocation (2 on software
+        /// adapters, 0: none; see `cut_short` in the WGSL).
+        limit_probe: u32,
     }
 }
 
@@ -167,7 +168,7 @@ mod tests {
     fn the_prelude_declares_every_field_and_record_size() {
         let wgsl = wgsl_prelude();
         assert!(wgsl.contains("struct Params {\n    t0: f32,\n    dt: f32,"));
-        assert!(wgsl.contains("    pad2: u32,\n}\n"));
+        assert!(wgsl.contains("    limit_probe: u32,\n}\n"));
         assert!(wgsl.contains("const SUBTASK_WORDS: u32 = 10u;"));
         assert!(wgsl.contains("const MAX_ROBOTS: u32 = 256u;"));
     }

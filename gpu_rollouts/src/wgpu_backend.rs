@@ -131,8 +131,12 @@ pub struct GpuStats {
     pub gpu_ms: Option<f64>,
     /// Wall time of the device batches (upload, dispatch, readback), ms.
     pub wall_ms: f64,
-    /// Plans that ran on the CPU instead (unsupported problem or device failure).
+    /// Plans that ran on the CPU instead (unsupported problem, device failure, or a batch
+    /// past a software adapter's loop limit).
     pub cpu_plans: u64,
+    /// Batches whose device results a software adapter's loop limit cut short (rerun on the
+    /// CPU).
+    pub cut_short_batches: u64,
 }
 
 /// The compute-shader backend (wgpu 30).
@@ -261,7 +265,8 @@ impl WgpuBackend {
             Kernels::SingleLane => true,
         };
         let check = options.self_check;
-        let mut gpu = Gpu::new(device, queue, timestamps, single, options);
+        let software = info.device_type == wgpu::DeviceType::Cpu;
+        let mut gpu = Gpu::new(device, queue, timestamps, single, software, options);
         let (usable, self_check) = if check {
             checked_kernels(&mut gpu, &failure)
         } else {
@@ -304,6 +309,12 @@ impl WgpuBackend {
     /// The adapter's name and graphics API, e.g. `llvmpipe (LLVM 19.1.7, 256 bits) (Vulkan)`.
     pub fn adapter_name(&self) -> &str {
         &self.adapter
+    }
+
+    /// Whether the adapter is a software rasteriser (Mesa's lavapipe): its loop limit sends
+    /// long rollouts to the CPU (see `cut_short` in the WGSL).
+    pub fn is_software(&self) -> bool {
+        self.adapter_info.device_type == wgpu::DeviceType::Cpu
     }
 
     /// wgpu's description of the adapter.
@@ -619,6 +630,26 @@ impl Backend for WgpuBackend {
             }
             None => None,
         };
+        // A software adapter's loop limit cut some invocation short (the kernels wrote NaN):
+        // this batch runs on the CPU, the device stays for the next.
+        if let Some(Ok((outcomes, _, _))) = &result
+            && outcomes
+                .iter()
+                .any(|o| !(o.cvar.is_finite() && o.mean.is_finite() && o.nominal.is_finite()))
+        {
+            drop(guard);
+            self.warn_once(&format!(
+                "GPU `{}` is a software adapter whose loop limit ({LLVMPIPE_LOOP_LIMIT} \
+                 iterations per invocation) these plans exceed; they run on the CPU backend",
+                self.adapter
+            ));
+            self.note_cpu(plans.len());
+            self.stats
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .cut_short_batches += 1;
+            return CpuBackend.run(problem, plans);
+        }
         // A result that is not a complete plan extending its request is a device fault.
         let result = result.map(|r| {
             r.and_then(|(outcomes, ns, chunks)| {
@@ -881,7 +912,17 @@ struct Gpu {
     problem_words: Vec<u32>,
     problem_buffer: Option<wgpu::Buffer>,
     slots: Vec<Option<Slot>>,
+    /// `Params::limit_probe` of every dispatch: [`SOFTWARE_LIMIT_PROBE`] on a software
+    /// adapter, 0 (none) on a GPU.
+    limit_probe: u32,
 }
+
+/// Mesa llvmpipe's limit on the loop iterations of one invocation, all loops together
+/// (`LP_MAX_TGSI_LOOP_ITERATIONS`): past it every loop exits at once.
+const LLVMPIPE_LOOP_LIMIT: u32 = 65_535;
+/// Iterations of the probe loop that tells the kernels, on software adapters, whether that
+/// limit was reached (see `cut_short` in the WGSL).
+const SOFTWARE_LIMIT_PROBE: u32 = 2;
 
 fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
@@ -902,6 +943,7 @@ impl Gpu {
         queue: wgpu::Queue,
         timestamps: bool,
         single_lane: bool,
+        software: bool,
         options: WgpuOptions,
     ) -> Gpu {
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -969,6 +1011,7 @@ impl Gpu {
             problem_words: Vec::new(),
             problem_buffer: None,
             slots: (0..ring).map(|_| None).collect(),
+            limit_probe: if software { SOFTWARE_LIMIT_PROBE } else { 0 },
         }
     }
 
@@ -1144,6 +1187,7 @@ impl Gpu {
             n_plans: count as u32,
             in_stride: in_stride as u32,
             out_stride: out_stride as u32,
+            limit_probe: self.limit_probe,
             ..flat.params
         };
         self.queue

@@ -147,7 +147,7 @@ fn a_leaf_batched_search_finds_the_same_plan_on_both_backends() {
 }
 
 #[test]
-fn with_96_robots_the_gpu_backend_answers_as_the_cpu_by_its_kernels_or_its_fallback() {
+fn with_96_robots_the_gpu_backend_answers_as_the_cpu() {
     let Some(gpu) = gpu() else { return };
     let scenario = wide_scene_1();
     assert_eq!(scenario.robots.len(), 96);
@@ -159,27 +159,38 @@ fn with_96_robots_the_gpu_backend_answers_as_the_cpu_by_its_kernels_or_its_fallb
     let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
     let g = gpu.run(&pp.problem, &plans).expect("gpu");
     assert_eq!(cpu, g, "the backend's answers equal the CPU's");
-    // Today the kernels' rollouts stop early on this problem (see the ignored test below): the
-    // backend must then have caught it and finished on the CPU.
-    if let Some(why) = gpu.failure() {
-        assert!(why.contains("incomplete or invalid plan"), "{why}");
-        eprintln!("fell back to the CPU: {why}");
-    }
+    assert_eq!(gpu.failure(), None, "{:?}", gpu.failure());
 }
 
-/// Known to fail on lavapipe (found 2026-12-21, also before robots went past 64): on scene-1
-/// with 12 more robots (24 in all; more groups per subtask) the kernels' greedy rollouts stop
-/// after a few picks, leaving subtasks unscheduled, while every randomized parity problem
-/// matches. `WgpuBackend::run` catches such results and finishes on the CPU. Run with
-/// `--ignored` to see it.
+/// On lavapipe, scene-1 with 24 robots takes the rollout kernel past llvmpipe's limit of 65535
+/// loop iterations per invocation (every loop then ends at once and the rollout stops picking).
+/// The kernels see it (a probe loop at their end cannot finish) and the backend runs those
+/// batches on the CPU, keeping the device for the rest.
 #[test]
-#[ignore = "open: the rollout kernel stops early on scene-1 with 24+ robots (lavapipe)"]
-fn the_kernels_alone_match_the_cpu_on_scene_1_with_24_robots() {
+fn past_a_software_adapters_loop_limit_batches_run_on_the_cpu_with_the_same_results() {
     let Some(gpu) = gpu() else { return };
+    let software = gpu.is_software();
     let pp = problem_of(&wide_scene_n(4), 5);
     let plans = random_plans(&pp.problem, 96, 32);
     let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
+    let _ = gpu.take_stats();
     let g = gpu.run(&pp.problem, &plans).expect("gpu");
     assert_eq!(cpu, g);
-    assert_eq!(gpu.failure(), None, "the kernels' own results");
+    assert_eq!(gpu.failure(), None, "the device is kept");
+    let stats = gpu.take_stats();
+    if software {
+        assert!(stats.cut_short_batches > 0, "{stats:?}");
+    }
+    // A small problem after it runs on the device again.
+    let small = initial_problem("scene-1", 1);
+    let plans = random_plans(&small.problem, 7, 8);
+    assert_eq!(
+        CpuBackend.run(&small.problem, &plans).unwrap(),
+        gpu.run(&small.problem, &plans).unwrap()
+    );
+    assert_eq!(
+        gpu.take_stats().cpu_plans,
+        0,
+        "the small batch ran on the device"
+    );
 }
