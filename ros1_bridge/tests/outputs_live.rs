@@ -224,8 +224,12 @@ fn move_base_goals_are_followed_and_an_aborted_one_fails_its_robot() {
     );
     let stats = link.stats();
     assert!(stats.goals_reached >= 1, "{stats:?}");
-    // (A goal already on its way when the failure was seen may be aborted too.)
-    assert!((1..=2).contains(&stats.goals_failed), "{stats:?}");
+    // Every aborted result is counted: goals already on their way (re-sent each step) when the
+    // first abort was seen are aborted too, however many the timing let through.
+    assert!(
+        stats.goals_failed >= 1 && stats.goals_failed < stats.goals,
+        "{stats:?}"
+    );
     let notices = notices.lock().unwrap();
     assert!(
         notices
