@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# The GPU check for a machine with a GPU (it also runs on Mesa lavapipe): the wgpu parity tests,
+# the same plan on both backends for one seed, cap and leaf batch, and the rollout benchmark
+# on both backends, written as one JSON report.
+#
+#   scripts/gpu-check.sh [REPORT.json]      (default out/gpu-check.json)
+#   PROFILE=dev scripts/gpu-check.sh        (a debug build: quicker to build, slower to run)
+#   GPU_CHECK_Z="50" GPU_CHECK_BATCH=64 …   (a lighter benchmark, e.g. on lavapipe)
+#
+# Meant to take under 5 minutes once built on a GPU workstation; heavy sweeps stay in
+# `umbrella bench`. Exits non-zero when a parity test fails or the plans differ.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+report="${1:-out/gpu-check.json}"
+profile="${PROFILE:-release}"
+dir=$([ "$profile" = dev ] && echo debug || echo "$profile")
+bin="target/$dir/umbrella"
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+mkdir -p "$(dirname "$report")"
+
+echo "building ($profile)…"
+cargo build --profile "$profile" --bin umbrella --quiet
+
+# Parity tests: each "name": {"passed": bool, "seconds": s}.
+tests=""
+failed=0
+for t in "gpu_rollouts:wgpu_parity" "planner:gpu_parity"; do
+  pkg=${t%%:*}
+  name=${t##*:}
+  echo "test $pkg/$name…"
+  start=$(date +%s)
+  if CI=true cargo test --profile "$profile" --quiet -p "$pkg" --test "$name" >"$work/$name.log" 2>&1; then
+    passed=true
+  else
+    passed=false
+    failed=1
+    tail -n 30 "$work/$name.log" >&2
+  fi
+  tests+="${tests:+, }\"$pkg/$name\": {\"passed\": $passed, \"seconds\": $(($(date +%s) - start))}"
+done
+
+# One search on each backend with the same seed, cap and leaf batch: the same plan.
+for b in cpu gpu; do
+  "$bin" plan --scene scene-1 --iterations 200 --leaf-batch 16 --predictor cv \
+    --backend "$b" --json >"$work/plan-$b.json" 2>"$work/plan-$b.err"
+done
+# The plans (robots' steps), η and node counts must agree; the timings may not.
+plans_equal=$(python3 - "$work/plan-cpu.json" "$work/plan-gpu.json" <<'PY'
+import json, sys
+a, b = (json.load(open(p)) for p in sys.argv[1:3])
+same = a["robots"] == b["robots"] and a["nodes"] == b["nodes"] \
+    and abs(a["eta"] - b["eta"]) <= 1e-4 * max(abs(a["eta"]), 1.0)
+print("true" if same else "false")
+PY
+)
+[ "$plans_equal" = true ] || failed=1
+
+# Rollout throughput, both backends: one JSON object per (backend, z, batch).
+bench=""
+for b in cpu gpu; do
+  for z in ${GPU_CHECK_Z:-50 1000}; do
+    echo "bench rollouts --backend $b --z $z…"
+    while IFS= read -r line; do
+      bench+="${bench:+, }$line"
+    done < <("$bin" bench rollouts --backend "$b" --z "$z" --batch "${GPU_CHECK_BATCH:-1024,4096}" --repeat 3 --json \
+      2>>"$work/bench.err")
+  done
+done
+
+adapter=$(grep -o '"adapter":"[^"]*","backend":"gpu"' <<<"$bench" | head -n 1 | cut -d'"' -f4)
+notes=$(grep -h "warning\|note" "$work"/*.err 2>/dev/null | sort -u | sed 's/\\/\\\\/g; s/"/\\"/g' \
+  | awk '{printf "%s\"%s\"", (NR > 1 ? ", " : ""), $0}')
+cat >"$report" <<EOF
+{
+  "adapter": "${adapter}",
+  "profile": "${profile}",
+  "date": "$(date -u +%Y-%m-%dT%H:%M:%SZ)",
+  "commit": "$(git rev-parse --short HEAD 2>/dev/null || echo unknown)",
+  "tests": {${tests}},
+  "plans_equal_for_seed_cap_and_leaf_batch": ${plans_equal},
+  "bench_rollouts": [${bench}],
+  "notes": [${notes}]
+}
+EOF
+echo "report: $report"
+exit "$failed"
