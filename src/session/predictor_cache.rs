@@ -81,10 +81,7 @@ pub(crate) fn cache_entry(scenario: &Scenario) -> Result<PathBuf> {
 /// The kinds of network `choice` needs for `scenario`, if any has to come from the cache:
 /// none for `cv`, for a scene without moving targets, or when shipped weights fit the scene.
 fn needs_training(scenario: &Scenario, kind: RnnKind) -> bool {
-    scenario
-        .targets
-        .iter()
-        .any(|t| !t.is_static() && !t.has_unknown_motion())
+    scenario.targets.iter().any(|t| t.moves_by_model())
         && select(scenario, Some(PredictorChoice::Rnn(kind)), None).is_err()
 }
 

@@ -240,9 +240,7 @@ impl<'a> OnlinePlanner<'a> {
                     .map(|m| {
                         // Static targets need no regions; those without a motion model
                         // keep their worst-case ones (there is nothing to calibrate on).
-                        if scenario.targets[m].is_static()
-                            || scenario.targets[m].has_unknown_motion()
-                        {
+                        if !scenario.targets[m].moves_by_model() {
                             return Ok(None);
                         }
                         crate::predict::eval::score_table(

@@ -175,7 +175,7 @@ pub fn evaluate_scene(
 ) -> Result<Vec<TargetEval>, PredictError> {
     // Targets without a motion model have no ground truth to evaluate against.
     (0..scenario.targets.len())
-        .filter(|&m| !scenario.targets[m].is_static() && !scenario.targets[m].has_unknown_motion())
+        .filter(|&m| scenario.targets[m].moves_by_model())
         .map(|m| {
             progress(&scenario.targets[m].name);
             evaluate_target(scenario, predictor, m, opts)

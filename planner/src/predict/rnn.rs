@@ -549,7 +549,7 @@ fn train_scene_with(
     };
     // Targets with a motion model to learn from (one without is predicted by CV).
     let moving: Vec<usize> = (0..scenario.targets.len())
-        .filter(|&m| !scenario.targets[m].is_static() && !scenario.targets[m].has_unknown_motion())
+        .filter(|&m| scenario.targets[m].moves_by_model())
         .collect();
     let mut nets = Vec::with_capacity(scenario.targets.len());
     for m in 0..scenario.targets.len() {

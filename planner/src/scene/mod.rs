@@ -290,6 +290,12 @@ impl Target {
     pub fn has_unknown_motion(&self) -> bool {
         matches!(self.motion, Motion::Unknown { .. })
     }
+
+    /// Whether this target moves by a motion model the scene gives (neither static nor
+    /// unknown): the targets predictors are trained, evaluated and calibrated on.
+    pub fn moves_by_model(&self) -> bool {
+        !self.is_static() && !self.has_unknown_motion()
+    }
 }
 
 /// A collaboration `C_k = [a_1, …, a_ℓ]` with duration `ρ(C_k)`.
