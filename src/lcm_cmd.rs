@@ -94,11 +94,7 @@ pub(crate) fn run(args: LcmArgs) -> Result<()> {
     };
     let scene_toml = options::scene_source(&args.search.scene)?;
     let backend = options::backend(&args.search.backend);
-    // The leaf batch the search will use, recorded so that a replay (on the CPU) searches
-    // alike.
-    opts.mcts
-        .leaf_batch
-        .get_or_insert(backend.preferred_leaf_batch());
+    session::pin_leaf_batch(&mut opts, backend.as_ref());
     let settings = args.settings();
     let cfg = settings.link_config(backend.name())?;
     let clock = cfg.clock;

@@ -144,11 +144,7 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
     }
 
     let backend = options::backend(&args.search.backend);
-    // The leaf batch the search will use, recorded so that a replay (on the CPU) searches
-    // alike.
-    opts.mcts
-        .leaf_batch
-        .get_or_insert(backend.preferred_leaf_batch());
+    session::pin_leaf_batch(&mut opts, backend.as_ref());
     let bar = loop_progress_bar(args.search.json, RUN_BAR)?;
     let say: Arc<dyn Fn(&str) + Send + Sync> = {
         let bar = bar.clone();

@@ -102,11 +102,7 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
     opts.weighted = options::apply_priorities(&mut scenario, &priorities)?;
     opts.max_time = args.max_time;
     let backend = options::backend(&args.search.backend);
-    // The leaf batch the search will use, recorded so that a replay (on the CPU) searches
-    // alike.
-    opts.mcts
-        .leaf_batch
-        .get_or_insert(backend.preferred_leaf_batch());
+    session::pin_leaf_batch(&mut opts, backend.as_ref());
     let steps = (args.max_time / scenario.params.dt) as usize + scenario.horizon_steps() + 2;
     if !(args.world_speed > 0.0 && args.world_speed.is_finite()) {
         bail!(

@@ -24,6 +24,15 @@ use planner::scene::Scenario;
 
 use crate::options::recorded::RunConfig;
 
+/// Fixes the leaf batch of `opts`'s search to the one it will use on `backend` (unless
+/// `--leaf-batch` chose it), so that the recorded options make a replay, which runs on the
+/// CPU, search alike.
+pub(crate) fn pin_leaf_batch(opts: &mut RunOptions, backend: &dyn Backend) {
+    opts.mcts
+        .leaf_batch
+        .get_or_insert(backend.preferred_leaf_batch());
+}
+
 /// Parses a `--predictor` name.
 pub(crate) fn predictor_choice(name: &str) -> Result<PredictorChoice> {
     Ok(name.parse::<PredictorChoice>()?)
