@@ -147,8 +147,6 @@ pub struct WgpuBackend {
     failure: Arc<Mutex<Option<String>>>,
     stats: Mutex<GpuStats>,
     warned: Mutex<bool>,
-    /// Fingerprint of the last problem whose first results were checked against the CPU.
-    checked: Mutex<Option<u64>>,
     self_check: String,
 }
 
@@ -286,7 +284,6 @@ impl WgpuBackend {
             failure,
             stats: Mutex::new(GpuStats::default()),
             warned: Mutex::new(false),
-            checked: Mutex::new(None),
             self_check,
         })
     }
@@ -414,48 +411,6 @@ impl WgpuBackend {
             .cpu_plans += plans as u64;
     }
 
-    /// On the first batch of every new problem, the first plans' results against the CPU
-    /// reference (assignments equal, values within [`SPOT_CHECK_TOLERANCE`]): a kernel that is
-    /// wrong on this problem's shape is caught before its plans steer a search.
-    fn spot_check(
-        &self,
-        problem: &Problem,
-        plans: &[PlanRequest],
-        outcomes: &[PlanOutcome],
-    ) -> Result<(), String> {
-        use std::hash::{Hash, Hasher};
-        let flat = FlatProblem::new(problem);
-        let mut h = std::collections::hash_map::DefaultHasher::new();
-        flat.words.hash(&mut h);
-        bytemuck::bytes_of(&flat.params).hash(&mut h);
-        let key = h.finish();
-        let mut checked = self.checked.lock().unwrap_or_else(|e| e.into_inner());
-        if *checked == Some(key) {
-            return Ok(());
-        }
-        let n = plans.len().min(SPOT_CHECK_PLANS);
-        let want = CpuBackend
-            .run(problem, &plans[..n])
-            .map_err(|e| format!("the CPU reference failed: {e}"))?;
-        let close =
-            |a: f32, b: f32| (a - b).abs() <= SPOT_CHECK_TOLERANCE * a.abs().max(b.abs()).max(1.0);
-        for (i, (w, g)) in want.iter().zip(outcomes).enumerate() {
-            let same = w.assignment == g.assignment
-                && close(w.cvar, g.cvar)
-                && close(w.mean, g.mean)
-                && close(w.nominal, g.nominal);
-            if !same {
-                return Err(format!(
-                    "the device's result for plan {i} differs from the CPU reference on this \
-                     problem (cvar {} vs {})",
-                    g.cvar, w.cvar
-                ));
-            }
-        }
-        *checked = Some(key);
-        Ok(())
-    }
-
     fn warn_once(&self, message: &str) {
         let mut warned = self.warned.lock().unwrap_or_else(|e| e.into_inner());
         if !*warned {
@@ -463,6 +418,36 @@ impl WgpuBackend {
             *warned = true;
         }
     }
+}
+
+/// The first plans' results against the CPU reference (assignments equal, values within
+/// [`SPOT_CHECK_TOLERANCE`]), run on the first batch of every new problem: a kernel that is
+/// wrong on this problem's shape is caught before its plans steer a search.
+fn spot_check(
+    problem: &Problem,
+    plans: &[PlanRequest],
+    outcomes: &[PlanOutcome],
+) -> Result<(), String> {
+    let n = plans.len().min(SPOT_CHECK_PLANS);
+    let want = CpuBackend
+        .run(problem, &plans[..n])
+        .map_err(|e| format!("the CPU reference failed: {e}"))?;
+    let close =
+        |a: f32, b: f32| (a - b).abs() <= SPOT_CHECK_TOLERANCE * a.abs().max(b.abs()).max(1.0);
+    for (i, (w, g)) in want.iter().zip(outcomes).enumerate() {
+        let same = w.assignment == g.assignment
+            && close(w.cvar, g.cvar)
+            && close(w.mean, g.mean)
+            && close(w.nominal, g.nominal);
+        if !same {
+            return Err(format!(
+                "the device's result for plan {i} differs from the CPU reference on this \
+                 problem (cvar {} vs {})",
+                g.cvar, w.cvar
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Plans of a new problem's first batch checked against the CPU reference.
@@ -654,7 +639,12 @@ impl Backend for WgpuBackend {
         let result = result.map(|r| {
             r.and_then(|(outcomes, ns, chunks)| {
                 complete_plans(problem, plans, &outcomes)?;
-                self.spot_check(problem, plans, &outcomes)?;
+                if let Some(gpu) = guard.as_mut()
+                    && gpu.checked != Some(gpu.current)
+                {
+                    spot_check(problem, plans, &outcomes)?;
+                    gpu.checked = Some(gpu.current);
+                }
                 Ok((outcomes, ns, chunks))
             })
         });
@@ -912,6 +902,11 @@ struct Gpu {
     problem_words: Vec<u32>,
     problem_buffer: Option<wgpu::Buffer>,
     slots: Vec<Option<Slot>>,
+    /// The uniform of the problem the last batch ran (see `Gpu::run`).
+    current: Params,
+    /// The uniform of the uploaded problem once its first results passed [`spot_check`]
+    /// (None since each upload): a changed problem or setting is checked again.
+    checked: Option<Params>,
     /// `Params::limit_probe` of every dispatch: [`SOFTWARE_LIMIT_PROBE`] on a software
     /// adapter, 0 (none) on a GPU.
     limit_probe: u32,
@@ -1011,6 +1006,8 @@ impl Gpu {
             problem_words: Vec::new(),
             problem_buffer: None,
             slots: (0..ring).map(|_| None).collect(),
+            current: Params::default(),
+            checked: None,
             limit_probe: if software { SOFTWARE_LIMIT_PROBE } else { 0 },
         }
     }
@@ -1065,6 +1062,7 @@ impl Gpu {
         self.queue
             .write_buffer(buffer, 0, bytemuck::cast_slice(&flat.words));
         self.problem_words.clone_from(&flat.words);
+        self.checked = None;
         Ok(())
     }
 
@@ -1348,6 +1346,7 @@ impl Gpu {
         }
         let flat = FlatProblem::new(problem);
         self.ensure_problem(&flat)?;
+        self.current = flat.params;
         let n = problem.subtasks.len();
         let (in_stride, out_stride) = (IN_HEADER + n, OUT_HEADER + n);
         let cap = self.chunk_capacity(in_stride, out_stride, problem.samples as usize);
