@@ -208,10 +208,11 @@ impl<W: Write + Seek> Recorder<W> {
                 "umbrella.Forecast" => schema::forecast(),
                 _ => schema::run_report(),
             };
+            let schema = schema.to_string();
             let sid = mcap
-                .add_schema(schema_name, "jsonschema", schema.to_string().as_bytes())
+                .add_schema(schema_name, "jsonschema", schema.as_bytes())
                 .map_err(werr)?;
-            schemas.push((topic, schema_name, schema.to_string()));
+            schemas.push((topic, schema_name, schema));
             let cid = mcap
                 .add_channel(sid, topic, "json", &BTreeMap::new())
                 .map_err(werr)?;
