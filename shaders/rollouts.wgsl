@@ -212,6 +212,13 @@ fn distance2(a: vec2<f32>, b: vec2<f32>) -> f32 {
 
 /// `obstacle_map::segments_cross`.
 fn segments_cross(a: vec2<f32>, b: vec2<f32>, c: vec2<f32>, d: vec2<f32>) -> bool {
+    let lo_ab = min(a, b);
+    let hi_ab = max(a, b);
+    let lo_cd = min(c, d);
+    let hi_cd = max(c, d);
+    if any(hi_ab < lo_cd) || any(hi_cd < lo_ab) {
+        return false;
+    }
     let d1 = cross2(b - a, c - a);
     let d2 = cross2(b - a, d - a);
     let d3 = cross2(d - c, a - c);
@@ -229,14 +236,21 @@ fn visible(a: vec2<f32>, b: vec2<f32>) -> bool {
     return clear;
 }
 
-// `SourceDistances` of the arrival being computed.
+// `PathsFrom` of the arrival being computed: the node distances are built on first need.
 var<private> src_point: vec2<f32>;
+var<private> src_ready: bool;
 var<private> src_to_node: array<f32, MAX_NODES>;
 
-/// `ObstacleMap::from_source`.
+/// `ObstacleMap::paths_from`: remembers the start point only.
 fn from_source(p: vec2<f32>) {
-    let v = P.n_nodes;
     src_point = p;
+    src_ready = false;
+}
+
+/// `ObstacleMap::from_source` for the remembered start point.
+fn build_source() {
+    let v = P.n_nodes;
+    let p = src_point;
     for (var w = 0u; w < MAX_NODES; w++) {
         src_to_node[w] = FAR;
     }
@@ -250,6 +264,7 @@ fn from_source(p: vec2<f32>) {
             }
         }
     }
+    src_ready = true;
 }
 
 /// `ObstacleMap::distance_from`.
@@ -259,6 +274,9 @@ fn distance_from(q: vec2<f32>) -> f32 {
     }
     if visible(src_point, q) {
         return distance2(src_point, q);
+    }
+    if !src_ready {
+        build_source();
     }
     var best = FAR;
     var fallback = FAR;

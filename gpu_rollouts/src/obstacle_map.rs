@@ -41,8 +41,17 @@ pub fn distance(a: [f32; 2], b: [f32; 2]) -> f32 {
     norm(sub(a, b))
 }
 
-/// Whether segments `ab` and `cd` cross properly (touching does not count).
+/// Whether segments `ab` and `cd` cross properly (touching does not count). Segments whose
+/// bounding boxes do not overlap are rejected before any orientation test (the shader does
+/// the same, so both backends agree even where rounding would blur the orientations).
 pub fn segments_cross(a: [f32; 2], b: [f32; 2], c: [f32; 2], d: [f32; 2]) -> bool {
+    if a[0].max(b[0]) < c[0].min(d[0])
+        || c[0].max(d[0]) < a[0].min(b[0])
+        || a[1].max(b[1]) < c[1].min(d[1])
+        || c[1].max(d[1]) < a[1].min(b[1])
+    {
+        return false;
+    }
     let d1 = cross(sub(b, a), sub(c, a));
     let d2 = cross(sub(b, a), sub(d, a));
     let d3 = cross(sub(d, c), sub(a, c));
@@ -140,10 +149,28 @@ impl ObstacleMap {
         if self.edges.is_empty() || self.visible(from.source, q) {
             return distance(from.source, q);
         }
+        self.around(from.source, &from.to_node, q)
+    }
+
+    /// Ground travel distances from `p`, computed lazily: [`PathsFrom::distance`] gives what
+    /// `distance_from(&from_source(p), q)` gives, but builds the node distances only at the
+    /// first query the straight segment does not answer.
+    pub fn paths_from(&self, p: [f32; 2]) -> PathsFrom<'_> {
+        PathsFrom {
+            map: self,
+            source: p,
+            to_node: std::cell::OnceCell::new(),
+        }
+    }
+
+    /// The best path from `source` to `q` through graph nodes (`to_node`: distances from
+    /// `source` to each node), when the straight segment is blocked: the smallest
+    /// `to_node[w] + |w q|` over nodes `w` that see `q`, else over all nodes.
+    fn around(&self, source: [f32; 2], to_node: &[f32; MAX_NODES], q: [f32; 2]) -> f32 {
         let mut best = FAR;
         let mut fallback = FAR;
         for (w, &node) in self.nodes.iter().enumerate().take(MAX_NODES) {
-            let total = from.to_node[w] + distance(node, q);
+            let total = to_node[w] + distance(node, q);
             if total < fallback {
                 fallback = total;
             }
@@ -156,8 +183,77 @@ impl ObstacleMap {
         } else if fallback < FAR {
             fallback
         } else {
-            distance(from.source, q)
+            distance(source, q)
         }
+    }
+
+    /// Whether `around(source, to_node, q) <= reach`, testing the visibility of as few nodes
+    /// as it can: only nodes whose path is short enough, and the others only when none of
+    /// those sees `q`.
+    fn around_within(
+        &self,
+        source: [f32; 2],
+        to_node: &[f32; MAX_NODES],
+        q: [f32; 2],
+        reach: f32,
+    ) -> bool {
+        let count = self.nodes.len().min(MAX_NODES);
+        let mut total = [FAR; MAX_NODES];
+        let (mut short, mut finite) = (0usize, false);
+        for (w, &node) in self.nodes.iter().enumerate().take(count) {
+            total[w] = to_node[w] + distance(node, q);
+            finite |= total[w] < FAR;
+            short += usize::from(total[w] < FAR && total[w] <= reach);
+        }
+        if !finite {
+            return distance(source, q) <= reach;
+        }
+        if short == 0 {
+            return false; // every path through a node is longer than reach
+        }
+        let sees = |w: usize| self.visible(self.nodes[w], q);
+        if (0..count).any(|w| total[w] < FAR && total[w] <= reach && sees(w)) {
+            return true;
+        }
+        // No short path's last leg is clear: the distance is the best clear one (too long),
+        // or, when no node sees `q` at all, the shortest through any node (short enough).
+        !(0..count).any(|w| total[w] < FAR && total[w] > reach && sees(w))
+    }
+}
+
+/// Ground travel distances from one start point, with the node distances built on first need
+/// (see [`ObstacleMap::paths_from`]).
+#[derive(Debug, Clone)]
+pub struct PathsFrom<'a> {
+    map: &'a ObstacleMap,
+    source: [f32; 2],
+    to_node: std::cell::OnceCell<[f32; MAX_NODES]>,
+}
+
+impl PathsFrom<'_> {
+    /// Ground travel distance from the start point to `q`.
+    pub fn distance(&self, q: [f32; 2]) -> f32 {
+        let map = self.map;
+        if map.edges.is_empty() || map.visible(self.source, q) {
+            return distance(self.source, q);
+        }
+        let to_node = self
+            .to_node
+            .get_or_init(|| map.from_source(self.source).to_node);
+        map.around(self.source, to_node, q)
+    }
+
+    /// Whether [`PathsFrom::distance`] to `q` is at most `reach` (the same answer, often
+    /// without finding the distance itself).
+    pub fn within(&self, q: [f32; 2], reach: f32) -> bool {
+        let map = self.map;
+        if map.edges.is_empty() || map.visible(self.source, q) {
+            return distance(self.source, q) <= reach;
+        }
+        let to_node = self
+            .to_node
+            .get_or_init(|| map.from_source(self.source).to_node);
+        map.around_within(self.source, to_node, q, reach)
     }
 }
 
@@ -202,6 +298,54 @@ mod tests {
             2.0 * ((40.0 - c) * (40.0 - c) + (10.0 + c) * (10.0 + c)).sqrt() + 20.0 + 2.0 * c;
         assert!(d > 100.5, "went through the obstacle: {d}");
         assert!((d - around).abs() < 0.05, "expected {around}, got {d}");
+    }
+
+    /// The distance with every node's visibility tested, from eager source distances.
+    fn around_every_node(map: &ObstacleMap, src: &SourceDistances, q: [f32; 2]) -> f32 {
+        if map.visible(src.source, q) {
+            return distance(src.source, q);
+        }
+        let (mut best, mut fallback) = (FAR, FAR);
+        for (w, &node) in map.nodes.iter().enumerate() {
+            let total = src.to_node[w] + distance(node, q);
+            fallback = fallback.min(total);
+            if total < best && map.visible(node, q) {
+                best = total;
+            }
+        }
+        if best < FAR {
+            best
+        } else if fallback < FAR {
+            fallback
+        } else {
+            distance(src.source, q)
+        }
+    }
+
+    #[test]
+    fn lazy_distances_and_reach_tests_equal_testing_every_node() {
+        let mut blocked = 0;
+        for seed in 0..20 {
+            let map = crate::testgen::cluttered_map(seed);
+            let mut r = crate::testgen::Rng::new(seed + 100);
+            for _ in 0..40 {
+                let p = [r.range(0.0, 200.0), r.range(0.0, 200.0)];
+                let eager = map.from_source(p);
+                let lazy = map.paths_from(p);
+                for _ in 0..10 {
+                    let q = [r.range(0.0, 200.0), r.range(0.0, 200.0)];
+                    let want = around_every_node(&map, &eager, q);
+                    assert_eq!(map.distance_from(&eager, q).to_bits(), want.to_bits());
+                    assert_eq!(lazy.distance(q).to_bits(), want.to_bits(), "{p:?} → {q:?}");
+                    // Reaches just below, at and above the distance, and far off.
+                    for reach in [want * 0.999, want, want * 1.001, want * 0.5, want * 2.0] {
+                        assert_eq!(lazy.within(q, reach), want <= reach, "{p:?} → {q:?}");
+                    }
+                    blocked += usize::from(!map.visible(p, q));
+                }
+            }
+        }
+        assert!(blocked > 500, "too few blocked segments to test: {blocked}");
     }
 
     #[test]

@@ -32,7 +32,7 @@
 //! **Metric.** Per sample, the weighted average over subtasks of `end − t0`; over samples,
 //! CVaR_α by the fractional tail estimator.
 
-use crate::obstacle_map::SourceDistances;
+use crate::obstacle_map::PathsFrom;
 use crate::problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, RobotState, TargetTrack,
 };
@@ -123,7 +123,7 @@ fn track_at(track: &TargetTrack, h: usize, offset: [f32; 2]) -> [f32; 2] {
 }
 
 /// The step index nearest to time `t`, clamped to the track.
-fn step_of(problem: &Problem, t: f32) -> usize {
+pub fn step_of(problem: &Problem, t: f32) -> usize {
     let h = ((t - problem.t0) / problem.dt).round();
     if h <= 0.0 {
         0
@@ -133,16 +133,18 @@ fn step_of(problem: &Problem, t: f32) -> usize {
 }
 
 /// Travel distance for robot `r` from `from` to `q` (obstacle-aware for ground robots).
-fn travel(
-    problem: &Problem,
-    r: &RobotState,
-    from: &Option<SourceDistances>,
-    p: [f32; 2],
-    q: [f32; 2],
-) -> f32 {
+fn travel(r: &RobotState, from: &Option<PathsFrom>, p: [f32; 2], q: [f32; 2]) -> f32 {
     match from {
-        Some(src) if r.ground => problem.obstacles.distance_from(src, q),
+        Some(paths) if r.ground => paths.distance(q),
         _ => crate::obstacle_map::distance(p, q),
+    }
+}
+
+/// Whether `travel` to `q` is at most `reach`, once the straight distance is known to be.
+fn travel_within(r: &RobotState, from: &Option<PathsFrom>, q: [f32; 2], reach: f32) -> bool {
+    match from {
+        Some(paths) if r.ground => paths.within(q, reach),
+        _ => true,
     }
 }
 
@@ -167,9 +169,10 @@ pub fn arrival(
     )
 }
 
-/// Obstacle distances from `p` when robot `r` travels on the ground among obstacles.
-fn sources(problem: &Problem, r: &RobotState, p: [f32; 2]) -> Option<SourceDistances> {
-    (r.ground && !problem.obstacles.edges.is_empty()).then(|| problem.obstacles.from_source(p))
+/// Obstacle distances from `p` (built lazily, on the first blocked segment) when robot `r`
+/// travels on the ground among obstacles.
+fn sources<'a>(problem: &'a Problem, r: &RobotState, p: [f32; 2]) -> Option<PathsFrom<'a>> {
+    (r.ground && !problem.obstacles.edges.is_empty()).then(|| problem.obstacles.paths_from(p))
 }
 
 /// When robot `n` (free at `free` at `p`) reaches target `m` in an executed world with sample
@@ -193,8 +196,7 @@ pub fn executed_arrival(
                 .map_or(&problem.targets[m], |t| &t[m]);
             let planned = arrival_on(problem, plan, r, &src, p, free, [0.0, 0.0]);
             let q = track_at(plan, step_of(problem, planned), [0.0, 0.0]);
-            let reached =
-                free + (travel(problem, r, &src, p, q) - problem.proximity).max(0.0) / r.speed;
+            let reached = free + (travel(r, &src, p, q) - problem.proximity).max(0.0) / r.speed;
             arrival(problem, n, q, reached, m, offset)
         }
     }
@@ -205,7 +207,7 @@ fn arrival_on(
     problem: &Problem,
     track: &TargetTrack,
     r: &RobotState,
-    src: &Option<SourceDistances>,
+    src: &Option<PathsFrom>,
     p: [f32; 2],
     free: f32,
     offset: [f32; 2],
@@ -228,9 +230,7 @@ fn arrival_on(
             let t = t0 + h as f32 * dt;
             let q = track_at(track, h, offset);
             let reach = v * (t - free) + prox;
-            if crate::obstacle_map::distance(p, q) <= reach
-                && travel(problem, r, src, p, q) <= reach
-            {
+            if crate::obstacle_map::distance(p, q) <= reach && travel_within(r, src, q, reach) {
                 return t;
             }
         }
@@ -238,13 +238,14 @@ fn arrival_on(
     // Past the track the target rests at its last position.
     let last = steps.saturating_sub(1);
     let q = track_at(track, last, offset);
-    let d = travel(problem, r, src, p, q);
+    let d = travel(r, src, p, q);
     let t_last = t0 + last as f32 * dt;
     (free + ((d - prox).max(0.0)) / v).max(t_last).max(free)
 }
 
-/// Start time of subtask `j` by `group` given arrivals, precedence and exclusion.
-fn start_time(problem: &Problem, state: &SimState, j: usize, latest_arrival: f32) -> f32 {
+/// Start time of subtask `j` once its group's last robot arrives at `latest_arrival`, given
+/// precedence and exclusion against what `state` has scheduled.
+pub fn start_time(problem: &Problem, state: &SimState, j: usize, latest_arrival: f32) -> f32 {
     let s = &problem.subtasks[j];
     let mut start = s.earliest_start.max(latest_arrival);
     let mut preds = s.predecessors;
