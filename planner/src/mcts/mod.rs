@@ -8,6 +8,8 @@
 //! ζ = ∞, Remark 1, are never simulated), simulates all kept children in one backend batch
 //! (plus optional extra rollouts each), and backpropagates `ξ = 2 − η/η*`.
 
+mod expand;
+
 use std::time::{Duration, Instant};
 
 use gpu_rollouts::sim::{SimState, nominal_schedule};
@@ -427,37 +429,18 @@ impl<'a> Search<'a> {
 
     /// Expansion of `leaf` (whose assignment is `assigned`): per ready subtask the kept
     /// children `(edge, ζ)`; marks the leaf expanded, and dead when nothing is kept.
-    fn expand(&mut self, leaf: usize, assigned: &mut Vec<Assignment>) -> Vec<(Assignment, f32)> {
+    fn expand(&mut self, leaf: usize, assigned: &[Assignment]) -> Vec<(Assignment, f32)> {
         let problem = self.problem;
         let parent_state = nominal_schedule(problem, assigned);
         let mut kept: Vec<(Assignment, f32)> = Vec::new();
-        for j in ready_subtasks(problem, parent_state.scheduled) {
-            let s = &problem.subtasks[j];
-            let mut best_child: Option<(Assignment, f32)> = None;
-            for g in s.group_start..s.group_start + s.group_count {
-                let a = Assignment {
-                    subtask: j as u16,
-                    group: g,
-                };
-                let mut state = parent_state.clone();
-                gpu_rollouts::sim::apply(problem, &mut state, a, &|_| [0.0, 0.0]);
-                // The child's assignment is the parent's plus `a`: extend in place, no copy.
-                assigned.push(a);
-                let z = zeta(problem, self.vstar, assigned, &state);
-                assigned.pop();
-                if !z.is_finite() {
-                    continue; // Remark 1: never simulated
-                }
-                if self.params.zeta_filter {
-                    if best_child.is_none_or(|b| z < b.1) {
-                        best_child = Some((a, z));
-                    }
-                } else {
-                    kept.push((a, z));
-                }
-            }
-            kept.extend(best_child);
-        }
+        expand::scored_children(
+            problem,
+            self.vstar,
+            assigned,
+            &parent_state,
+            self.params.zeta_filter,
+            &mut kept,
+        );
         self.tree.nodes[leaf].expanded = true;
         if kept.is_empty() {
             self.tree.nodes[leaf].dead = true;
@@ -552,8 +535,8 @@ impl<'a> Search<'a> {
                 break; // the whole tree is exhausted
             };
             self.iterations += 1;
-            let mut assigned = self.tree.path(leaf);
-            let kept = self.expand(leaf, &mut assigned);
+            let assigned = self.tree.path(leaf);
+            let kept = self.expand(leaf, &assigned);
             if kept.is_empty() {
                 if self.tree.nodes[0].dead {
                     break;
@@ -601,8 +584,8 @@ impl<'a> Search<'a> {
             let mut expanded = Vec::with_capacity(leaves.len());
             let mut requests = Vec::new();
             for &leaf in &leaves {
-                let mut assigned = self.tree.path(leaf);
-                let kept = self.expand(leaf, &mut assigned);
+                let assigned = self.tree.path(leaf);
+                let kept = self.expand(leaf, &assigned);
                 let first = requests.len();
                 self.requests(&assigned, &kept, &mut requests);
                 expanded.push((leaf, assigned.len(), kept, first..requests.len()));
