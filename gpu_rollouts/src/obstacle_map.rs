@@ -22,6 +22,10 @@ pub struct ObstacleMap {
     pub nodes: Vec<[f32; 2]>,
     /// Row-major `nodes × nodes` shortest distances through the graph (`FAR` if unreachable).
     pub dist: Vec<f32>,
+    /// Per polygon, the bounding box `[min x, min y, max x, max y]` of its edges and the range
+    /// of its edges in `edges`: a segment clear of the box crosses none of them.
+    #[serde(skip)]
+    pub boxes: Vec<([f32; 4], std::ops::Range<usize>)>,
 }
 
 fn sub(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
@@ -65,8 +69,20 @@ impl ObstacleMap {
     pub fn new(polygons: &[Vec<[f32; 2]>], margin: f32) -> ObstacleMap {
         let mut edges = Vec::new();
         let mut nodes = Vec::new();
+        let mut boxes = Vec::new();
         for poly in polygons.iter().filter(|p| p.len() >= 3) {
             let n = poly.len();
+            let first_edge = edges.len();
+            let mut bbox = [f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
+            for v in poly {
+                bbox = [
+                    bbox[0].min(v[0]),
+                    bbox[1].min(v[1]),
+                    bbox[2].max(v[0]),
+                    bbox[3].max(v[1]),
+                ];
+            }
+            boxes.push((bbox, first_edge..first_edge + n));
             let area: f32 = (0..n).map(|i| cross(poly[i], poly[(i + 1) % n])).sum();
             for i in 0..n {
                 let (prev, v, next) = (poly[(i + n - 1) % n], poly[i], poly[(i + 1) % n]);
@@ -86,17 +102,29 @@ impl ObstacleMap {
             edges,
             nodes,
             dist: Vec::new(),
+            boxes,
         };
         map.dist = map.all_pairs();
         map
     }
 
     /// Whether the straight segment `ab` crosses no obstacle edge.
+    ///
+    /// Polygons whose box the segment's box misses are skipped whole: [`segments_cross`]
+    /// would reject each of their edges on its own box anyway, so the answer is the same.
     pub fn visible(&self, a: [f32; 2], b: [f32; 2]) -> bool {
-        !self
-            .edges
-            .iter()
-            .any(|e| segments_cross(a, b, [e[0], e[1]], [e[2], e[3]]))
+        let crosses = |e: &[f32; 4]| segments_cross(a, b, [e[0], e[1]], [e[2], e[3]]);
+        if self.boxes.is_empty() {
+            return !self.edges.iter().any(crosses);
+        }
+        let (lo, hi) = ([a[0].min(b[0]), a[1].min(b[1])], [a[0].max(b[0]), a[1].max(b[1])]);
+        !self.boxes.iter().any(|(bbox, range)| {
+            hi[0] >= bbox[0]
+                && lo[0] <= bbox[2]
+                && hi[1] >= bbox[1]
+                && lo[1] <= bbox[3]
+                && self.edges[range.clone()].iter().any(crosses)
+        })
     }
 
     fn all_pairs(&self) -> Vec<f32> {
@@ -160,6 +188,7 @@ impl ObstacleMap {
             map: self,
             source: p,
             to_node: std::cell::OnceCell::new(),
+            last: std::cell::Cell::new(None),
         }
     }
 
@@ -228,6 +257,9 @@ pub struct PathsFrom<'a> {
     map: &'a ObstacleMap,
     source: [f32; 2],
     to_node: std::cell::OnceCell<[f32; MAX_NODES]>,
+    /// The last point [`PathsFrom::within`] was asked about, with its distance once a second
+    /// query for the same point (a target at rest) made it worth finding.
+    last: std::cell::Cell<Option<([f32; 2], Option<f32>)>>,
 }
 
 impl PathsFrom<'_> {
@@ -246,6 +278,14 @@ impl PathsFrom<'_> {
     /// Whether [`PathsFrom::distance`] to `q` is at most `reach` (the same answer, often
     /// without finding the distance itself).
     pub fn within(&self, q: [f32; 2], reach: f32) -> bool {
+        if let Some((seen, known)) = self.last.get()
+            && seen == q
+        {
+            let d = known.unwrap_or_else(|| self.distance(q));
+            self.last.set(Some((q, Some(d))));
+            return d <= reach;
+        }
+        self.last.set(Some((q, None)));
         let map = self.map;
         if map.edges.is_empty() || map.visible(self.source, q) {
             return distance(self.source, q) <= reach;
@@ -338,7 +378,8 @@ mod tests {
                     assert_eq!(map.distance_from(&eager, q).to_bits(), want.to_bits());
                     assert_eq!(lazy.distance(q).to_bits(), want.to_bits(), "{p:?} → {q:?}");
                     // Reaches just below, at and above the distance, and far off.
-                    for reach in [want * 0.999, want, want * 1.001, want * 0.5, want * 2.0] {
+                    // Asked again and again about one point, as for a target at rest.
+                    for reach in [want * 0.5, want * 0.999, want, want * 1.001, want * 2.0] {
                         assert_eq!(lazy.within(q, reach), want <= reach, "{p:?} → {q:?}");
                     }
                     blocked += usize::from(!map.visible(p, q));
@@ -346,6 +387,26 @@ mod tests {
             }
         }
         assert!(blocked > 500, "too few blocked segments to test: {blocked}");
+    }
+
+    #[test]
+    fn skipping_polygons_by_their_box_changes_no_visibility() {
+        let mut blocked = 0;
+        for seed in 0..20 {
+            let map = crate::testgen::cluttered_map(seed);
+            let mut r = crate::testgen::Rng::new(seed + 7);
+            for _ in 0..500 {
+                let a = [r.range(0.0, 200.0), r.range(0.0, 200.0)];
+                let b = [r.range(0.0, 200.0), r.range(0.0, 200.0)];
+                let every_edge = !map
+                    .edges
+                    .iter()
+                    .any(|e| segments_cross(a, b, [e[0], e[1]], [e[2], e[3]]));
+                assert_eq!(map.visible(a, b), every_edge, "{a:?} → {b:?}");
+                blocked += usize::from(!every_edge);
+            }
+        }
+        assert!(blocked > 1000, "too few blocked segments: {blocked}");
     }
 
     #[test]
