@@ -82,6 +82,19 @@ impl<B: Backend + ?Sized> Backend for std::sync::Arc<B> {
     }
 }
 
+/// The longest prefix of assignments common to every plan of `plans` (at least one).
+fn common_prefix(plans: &[PlanRequest]) -> &[Assignment] {
+    let first = &plans[0].assigned;
+    let len = plans[1..].iter().fold(first.len(), |len, p| {
+        first[..len]
+            .iter()
+            .zip(&p.assigned)
+            .take_while(|(a, b)| a == b)
+            .count()
+    });
+    &first[..len]
+}
+
 /// The reference backend: [`sim::simulate_plan`] in parallel over plans with rayon.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CpuBackend;
@@ -100,9 +113,25 @@ impl Backend for CpuBackend {
         for (i, p) in plans.iter().enumerate() {
             problem.validate_plan(i, p)?;
         }
-        Ok(plans
+        // Plans that extend one node of a search share its assignment: its schedules are
+        // built once per run of such plans, and each plan is simulated from there.
+        let runs: Vec<&[PlanRequest]> = plans
+            .chunk_by(|a, b| {
+                a.assigned.split_last().map(|x| x.1) == b.assigned.split_last().map(|x| x.1)
+            })
+            .collect();
+        let prefixes: Vec<sim::PrefixStates> = runs
+            .iter()
+            .map(|run| sim::PrefixStates::new(problem, common_prefix(run)))
+            .collect();
+        let jobs: Vec<(&PlanRequest, &sim::PrefixStates)> = runs
+            .iter()
+            .zip(&prefixes)
+            .flat_map(|(run, prefix)| run.iter().map(move |p| (p, prefix)))
+            .collect();
+        Ok(jobs
             .par_iter()
-            .map(|p| sim::simulate_plan(problem, p))
+            .map(|(p, prefix)| sim::simulate_plan_after(problem, p, prefix))
             .collect())
     }
 }

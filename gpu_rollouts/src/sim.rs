@@ -32,6 +32,8 @@
 //! **Metric.** Per sample, the weighted average over subtasks of `end − t0`; over samples,
 //! CVaR_α by the fractional tail estimator.
 
+use rayon::prelude::*;
+
 use crate::obstacle_map::PathsFrom;
 use crate::problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, RobotState, TargetTrack,
@@ -362,8 +364,14 @@ pub fn executed_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState
 /// otherwise the group that can start it earliest on the predicted paths is taken (the first
 /// one on ties).
 pub fn rollout(problem: &Problem, plan: &PlanRequest) -> Vec<Assignment> {
-    let mut rng = Stream::new(plan.seed);
     let mut state = nominal_schedule(problem, &plan.assigned);
+    rollout_from(problem, plan, &mut state)
+}
+
+/// [`rollout`] from `state`, the nominal schedule of `plan.assigned`; leaves `state` the
+/// nominal schedule of the completed assignment.
+fn rollout_from(problem: &Problem, plan: &PlanRequest, state: &mut SimState) -> Vec<Assignment> {
+    let mut rng = Stream::new(plan.seed);
     let mut out = plan.assigned.clone();
     let all = if problem.subtasks.len() == 64 {
         u64::MAX
@@ -385,13 +393,13 @@ pub fn rollout(problem: &Problem, plan: &PlanRequest) -> Vec<Assignment> {
         let group = if rng.next_f32() < problem.epsilon {
             s.group_start + rng.below(s.group_count)
         } else {
-            earliest_group(problem, &state, j)
+            earliest_group(problem, state, j)
         };
         let a = Assignment {
             subtask: j as u16,
             group,
         };
-        apply(problem, &mut state, a, &|_| [0.0, 0.0]);
+        apply(problem, state, a, &|_| [0.0, 0.0]);
         out.push(a);
     }
     out
@@ -462,21 +470,80 @@ pub struct PlanOutcome {
     pub nominal: f32,
 }
 
+/// The schedules after a prefix of assignments that several plans share: the nominal one and
+/// one per sample, as executed. Simulating those plans from here gives exactly what
+/// simulating each from the start gives, without replaying the prefix for each.
+#[derive(Debug, Clone)]
+pub struct PrefixStates {
+    /// Assignments in the prefix.
+    len: usize,
+    nominal: SimState,
+    samples: Vec<SimState>,
+}
+
+impl PrefixStates {
+    /// The schedules after `prefix`.
+    pub fn new(problem: &Problem, prefix: &[Assignment]) -> PrefixStates {
+        let targets = problem.targets.len();
+        let samples = (0..problem.samples as usize)
+            .into_par_iter()
+            .map(|s| {
+                let mut state = SimState::initial(problem);
+                let offsets = &problem.sample_offsets[s * targets..(s + 1) * targets];
+                for &a in prefix {
+                    apply_executed(problem, &mut state, a, &|m| offsets[m]);
+                }
+                state
+            })
+            .collect();
+        PrefixStates {
+            len: prefix.len(),
+            nominal: nominal_schedule(problem, prefix),
+            samples,
+        }
+    }
+
+    /// Assignments in the prefix.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether the prefix is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
 /// Rollout + z-sample evaluation + CVaR for one plan: the unit of work of every backend.
 pub fn simulate_plan(problem: &Problem, plan: &PlanRequest) -> PlanOutcome {
-    let assignment = rollout(problem, plan);
+    simulate_plan_after(problem, plan, &PrefixStates::new(problem, &[]))
+}
+
+/// [`simulate_plan`] for a plan whose assignment starts with the prefix of `prefix` (the
+/// caller guarantees it).
+pub fn simulate_plan_after(
+    problem: &Problem,
+    plan: &PlanRequest,
+    prefix: &PrefixStates,
+) -> PlanOutcome {
+    let mut nominal_state = prefix.nominal.clone();
+    for &a in &plan.assigned[prefix.len..] {
+        apply(problem, &mut nominal_state, a, &|_| [0.0, 0.0]);
+    }
+    let assignment = rollout_from(problem, plan, &mut nominal_state);
     let targets = problem.targets.len();
     let mut losses = Vec::with_capacity(problem.samples as usize);
-    for s in 0..problem.samples as usize {
-        let mut state = SimState::initial(problem);
+    for (s, start) in prefix.samples.iter().enumerate() {
+        let mut state = start.clone();
         let offsets = &problem.sample_offsets[s * targets..(s + 1) * targets];
-        for &a in &assignment {
+        for &a in &assignment[prefix.len..] {
             apply_executed(problem, &mut state, a, &|m| offsets[m]);
         }
         losses.push(average_makespan(problem, &state));
     }
     let mean = losses.iter().sum::<f32>() / losses.len().max(1) as f32;
-    let nominal = average_makespan(problem, &nominal_schedule(problem, &assignment));
+    // The rollout left the nominal schedule of the whole assignment.
+    let nominal = average_makespan(problem, &nominal_state);
     let cvar = cvar(&mut losses, problem.alpha);
     PlanOutcome {
         assignment,
