@@ -135,3 +135,54 @@ impl Backend for CpuBackend {
             .collect())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The children of one node, as a search sends them: the node's assignment plus one edge.
+    fn children_of(problem: &Problem, parent: &PlanRequest) -> Vec<PlanRequest> {
+        let scheduled = parent.assigned.iter().fold(0u64, |m, a| m | 1 << a.subtask);
+        problem
+            .subtasks
+            .iter()
+            .enumerate()
+            .filter(|(j, s)| scheduled & (1 << j) == 0 && s.predecessors & !scheduled == 0)
+            .flat_map(|(j, s)| (s.group_start..s.group_start + s.group_count).map(move |g| (j, g)))
+            .enumerate()
+            .map(|(i, (j, group))| {
+                let mut assigned = parent.assigned.clone();
+                assigned.push(Assignment {
+                    subtask: j as u16,
+                    group,
+                });
+                PlanRequest {
+                    assigned,
+                    seed: parent.seed.wrapping_add(i as u32),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn plans_sharing_a_node_give_what_each_gives_alone() {
+        let mut shared = 0;
+        for seed in 0..12u32 {
+            let problem = testgen::random_problem(seed, 8);
+            let mut batch = Vec::new();
+            for parent in testgen::random_plans(&problem, seed, 4) {
+                let children = children_of(&problem, &parent);
+                shared += children.len().saturating_sub(1);
+                batch.extend(children);
+                batch.push(parent); // a run of one
+            }
+            let alone: Vec<PlanOutcome> = batch
+                .iter()
+                .map(|p| sim::simulate_plan(&problem, p))
+                .collect();
+            let together = CpuBackend.run(&problem, &batch).expect("valid batch");
+            assert_eq!(together, alone, "seed {seed}");
+        }
+        assert!(shared > 50, "too few plans shared a node: {shared}");
+    }
+}
