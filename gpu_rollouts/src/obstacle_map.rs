@@ -73,7 +73,12 @@ impl ObstacleMap {
         for poly in polygons.iter().filter(|p| p.len() >= 3) {
             let n = poly.len();
             let first_edge = edges.len();
-            let mut bbox = [f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
+            let mut bbox = [
+                f32::INFINITY,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::NEG_INFINITY,
+            ];
             for v in poly {
                 bbox = [
                     bbox[0].min(v[0]),
@@ -117,7 +122,10 @@ impl ObstacleMap {
         if self.boxes.is_empty() {
             return !self.edges.iter().any(crosses);
         }
-        let (lo, hi) = ([a[0].min(b[0]), a[1].min(b[1])], [a[0].max(b[0]), a[1].max(b[1])]);
+        let (lo, hi) = (
+            [a[0].min(b[0]), a[1].min(b[1])],
+            [a[0].max(b[0]), a[1].max(b[1])],
+        );
         !self.boxes.iter().any(|(bbox, range)| {
             hi[0] >= bbox[0]
                 && lo[0] <= bbox[2]
