@@ -39,6 +39,10 @@ pub(crate) struct PlannerArgs {
     /// Disable the ζ filter (simulate every child).
     #[arg(long)]
     pub no_zeta: bool,
+    /// Give every partial assignment its own search node, even when another one schedules
+    /// alike (the search as first written; by default such transpositions share a node).
+    #[arg(long)]
+    pub no_transpositions: bool,
     /// Conformal region rule: `normalized` (one score over the horizon, the default) or
     /// `union-bound` (the paper's eq. (5): δ/H per step).
     #[arg(long, default_value = "normalized", value_parser = ["normalized", "union-bound"])]
@@ -78,6 +82,7 @@ impl PlannerArgs {
     /// Writes the run-level overrides (ζ filter, region rule, ACI) into `opts`.
     pub(crate) fn apply_to_options(&self, opts: &mut RunOptions) -> Result<()> {
         opts.mcts.zeta_filter = !self.no_zeta;
+        opts.mcts.transpositions = !self.no_transpositions;
         opts.region_rule = region_rule(&self.region_rule)?;
         opts.execution = gpu_rollouts::Execution::parse(&self.execution).ok_or_else(|| {
             anyhow!(

@@ -375,6 +375,8 @@ impl V1Args {
                 alpha: self.parsed("alpha")?,
                 gamma: self.parsed("gamma")?,
                 no_zeta: self.switch("no-zeta"),
+                // Version 1 searched without transpositions.
+                no_transpositions: true,
                 region_rule: text("region-rule", "normalized"),
                 adaptive_cp: self.parsed("adaptive-cp")?,
                 execution: text("execution", "rendezvous"),

@@ -105,6 +105,7 @@ pub(crate) fn run_metadata(
         "max_iterations": opts.mcts.max_iterations,
         "budget_s": opts.mcts.budget.as_secs_f64(),
         "zeta_filter": opts.mcts.zeta_filter,
+        "transpositions": opts.mcts.transpositions,
         "weighted": opts.weighted,
         "adaptive_cp": opts.adaptive,
         "max_time": opts.max_time,

@@ -9,6 +9,7 @@
 //! (plus optional extra rollouts each), and backpropagates `ξ = 2 − η/η*`.
 
 mod expand;
+mod transpose;
 
 use std::time::{Duration, Instant};
 
@@ -35,6 +36,11 @@ pub struct MctsParams {
     /// leaf batch give the same plan on every backend.
     #[serde(default)]
     pub leaf_batch: Option<usize>,
+    /// Share one node between partial assignments that schedule alike (the same subtask
+    /// sequence per robot and the same order among exclusive subtasks): such a child is
+    /// linked, not simulated again. Runs recorded before this option searched without it.
+    #[serde(default)]
+    pub transpositions: bool,
 }
 
 impl Default for MctsParams {
@@ -47,6 +53,7 @@ impl Default for MctsParams {
             extra_rollouts: 0,
             seed: 0,
             leaf_batch: None,
+            transpositions: true,
         }
     }
 }
@@ -199,7 +206,18 @@ struct Tree {
     in_flight: Vec<u32>,
 }
 
+/// Where a selection ended: the nodes from the root to a leaf.
+enum Selected {
+    /// An unexpanded leaf.
+    Leaf(Vec<usize>),
+    /// An expanded node whose children all died through another parent (transpositions): it
+    /// is dead too, which the caller records along the path.
+    Stale(Vec<usize>),
+}
+
 impl Tree {
+    /// The assignment of node `n`, along its first parents (every path to a node gives an
+    /// assignment that schedules alike).
     fn path(&self, mut n: usize) -> Vec<Assignment> {
         let mut out = Vec::new();
         while let Some(e) = self.nodes[n].edge {
@@ -210,15 +228,26 @@ impl Tree {
         out
     }
 
-    fn select(&self, exploration: f64) -> Option<usize> {
-        let mut n = 0;
+    fn mean(&self, c: usize) -> f64 {
+        let ch = &self.nodes[c];
+        if ch.visits > 0 {
+            ch.value / ch.visits as f64
+        } else {
+            0.0
+        }
+    }
+
+    /// UCT descent from the root; `None` when the root is dead.
+    fn select(&self, exploration: f64) -> Option<Selected> {
+        let mut path = vec![0];
         loop {
+            let n = *path.last()?;
             let node = &self.nodes[n];
             if node.dead {
                 return None;
             }
             if !node.expanded {
-                return Some(n);
+                return Some(Selected::Leaf(path));
             }
             let best = node
                 .children
@@ -226,21 +255,16 @@ impl Tree {
                 .copied()
                 .filter(|&c| !self.nodes[c].dead)
                 .map(|c| {
-                    let ch = &self.nodes[c];
-                    let mean = if ch.visits > 0 {
-                        ch.value / ch.visits as f64
-                    } else {
-                        0.0
-                    };
-                    (c, uct(mean, ch.visits, node.visits, exploration))
+                    let visits = self.nodes[c].visits;
+                    (c, uct(self.mean(c), visits, node.visits, exploration))
                 })
                 .fold(None, |acc: Option<(usize, f64)>, x| match acc {
                     Some(a) if a.1 >= x.1 => Some(a),
                     _ => Some(x),
                 });
             match best {
-                Some((c, _)) => n = c,
-                None => return Some(n),
+                Some((c, _)) => path.push(c),
+                None => return Some(Selected::Stale(path)),
             }
         }
     }
@@ -248,15 +272,19 @@ impl Tree {
     /// Selection for leaf batching (WU-UCT): the exploration term counts pending
     /// simulations as visits, and a leaf already selected this round (unexpanded, in flight)
     /// is not selected again. `None` when nothing selectable is left this round.
-    fn select_in_flight(&self, exploration: f64) -> Option<usize> {
-        let mut n = 0;
+    fn select_in_flight(&self, exploration: f64) -> Option<Selected> {
+        let mut path = vec![0];
         loop {
+            let n = *path.last()?;
             let node = &self.nodes[n];
             if node.dead {
                 return None;
             }
             if !node.expanded {
-                return (self.in_flight[n] == 0).then_some(n);
+                return (self.in_flight[n] == 0).then_some(Selected::Leaf(path));
+            }
+            if node.children.iter().all(|&c| self.nodes[c].dead) {
+                return Some(Selected::Stale(path));
             }
             let parent_visits = node.visits + self.in_flight[n];
             let best = node
@@ -268,58 +296,42 @@ impl Tree {
                     !ch.dead && (ch.expanded || self.in_flight[c] == 0)
                 })
                 .map(|c| {
-                    let ch = &self.nodes[c];
-                    let mean = if ch.visits > 0 {
-                        ch.value / ch.visits as f64
-                    } else {
-                        0.0
-                    };
-                    let visits = ch.visits + self.in_flight[c];
-                    (c, uct(mean, visits, parent_visits, exploration))
+                    let visits = self.nodes[c].visits + self.in_flight[c];
+                    (c, uct(self.mean(c), visits, parent_visits, exploration))
                 })
                 .fold(None, |acc: Option<(usize, f64)>, x| match acc {
                     Some(a) if a.1 >= x.1 => Some(a),
                     _ => Some(x),
                 });
-            n = best?.0;
+            path.push(best?.0);
         }
     }
 
-    /// Adds `delta` pending simulations to `n` and its ancestors.
-    fn mark_in_flight(&mut self, mut n: usize, delta: i32) {
-        loop {
+    /// Adds `delta` pending simulations to every node of `path`.
+    fn mark_in_flight(&mut self, path: &[usize], delta: i32) {
+        for &n in path {
             self.in_flight[n] = self.in_flight[n].saturating_add_signed(delta);
-            match self.nodes[n].parent {
-                Some(p) => n = p,
-                None => return,
-            }
         }
     }
 
-    fn backpropagate(&mut self, mut n: usize, xi: f64) {
-        loop {
+    /// Adds one visit of value `xi` to `child` and to every node of `path` (its parent's).
+    fn backpropagate(&mut self, path: &[usize], child: usize, xi: f64) {
+        for &n in path.iter().chain([&child]) {
             self.nodes[n].visits += 1;
             self.nodes[n].value += xi;
-            match self.nodes[n].parent {
-                Some(p) => n = p,
-                None => return,
-            }
         }
     }
 
-    /// Marks `n` dead when it has children and all are dead, up the tree.
-    fn propagate_dead(&mut self, mut n: usize) {
-        loop {
+    /// Marks the last node of `path` dead when it is expanded and all its children are, then
+    /// its ancestors along `path` likewise.
+    fn propagate_dead(&mut self, path: &[usize]) {
+        for &n in path.iter().rev() {
             let node = &self.nodes[n];
             let all_dead = node.expanded && node.children.iter().all(|&c| self.nodes[c].dead);
             if !all_dead {
                 return;
             }
             self.nodes[n].dead = true;
-            match self.nodes[n].parent {
-                Some(p) => n = p,
-                None => return,
-            }
         }
     }
 }
@@ -355,6 +367,10 @@ pub fn search(
 /// visits in the exploration term, not in the mean), then simulates every kept child of every
 /// selected leaf in one backend batch — deep enough batches to fill a GPU. Iterations count
 /// leaves, so `max_iterations` bounds the expansions either way.
+///
+/// With `params.transpositions` a child whose assignment schedules like an existing node's
+/// (see [`transpose`]) is that node: it is linked, not simulated again, and the tree becomes
+/// a DAG whose statistics are updated along the path each selection took.
 pub fn search_with_leaf_batch(
     problem: &Problem,
     vstar: &[f32],
@@ -371,6 +387,31 @@ pub fn search_with_leaf_batch(
     s.finish()
 }
 
+/// A kept child of an expansion: a new node to simulate, or an existing one (transposition).
+#[derive(Debug, Clone, Copy)]
+enum Child {
+    /// A new node by this edge, with its key.
+    Fresh(Assignment, u128),
+    /// An existing node that schedules alike.
+    Known(usize),
+}
+
+/// A selected leaf with its expansion: the path to it, its assignment and its kept children.
+struct Expanded {
+    path: Vec<usize>,
+    assigned: Vec<Assignment>,
+    children: Vec<Child>,
+}
+
+impl Expanded {
+    fn fresh(&self) -> impl Iterator<Item = Assignment> + '_ {
+        self.children.iter().filter_map(|c| match c {
+            Child::Fresh(a, _) => Some(*a),
+            Child::Known(_) => None,
+        })
+    }
+}
+
 /// The state of one search.
 struct Search<'a> {
     problem: &'a Problem,
@@ -380,6 +421,8 @@ struct Search<'a> {
     start: Instant,
     total: usize,
     tree: Tree,
+    /// Node key → node, when transpositions are on.
+    known: std::collections::HashMap<u128, usize>,
     best: Option<(Vec<Assignment>, f32, f32)>,
     first_solution: Duration,
     last_improvement: Duration,
@@ -407,6 +450,7 @@ impl<'a> Search<'a> {
                 nodes: vec![Node::new(None, None)],
                 in_flight: vec![0],
             },
+            known: std::collections::HashMap::new(),
             best: None,
             first_solution: Duration::ZERO,
             last_improvement: Duration::ZERO,
@@ -427,39 +471,54 @@ impl<'a> Search<'a> {
         out_of_budget || out_of_iterations
     }
 
-    /// Expansion of `leaf` (whose assignment is `assigned`): per ready subtask the kept
-    /// children `(edge, ζ)`; marks the leaf expanded, and dead when nothing is kept.
-    fn expand(&mut self, leaf: usize, assigned: &[Assignment]) -> Vec<(Assignment, f32)> {
+    /// Expansion of the leaf at the end of `path`: per ready subtask the kept children; marks
+    /// the leaf expanded, and dead when nothing is kept.
+    fn expand(&mut self, path: Vec<usize>) -> Expanded {
         let problem = self.problem;
-        let parent_state = nominal_schedule(problem, assigned);
+        let leaf = *path.last().unwrap_or(&0);
+        let assigned = self.tree.path(leaf);
+        let parent_state = nominal_schedule(problem, &assigned);
         let mut kept: Vec<(Assignment, f32)> = Vec::new();
         expand::scored_children(
             problem,
             self.vstar,
-            assigned,
+            &assigned,
             &parent_state,
             self.params.zeta_filter,
             &mut kept,
         );
+        let key = self
+            .params
+            .transpositions
+            .then(|| transpose::NodeKey::of(problem, &assigned));
+        let children = kept
+            .iter()
+            .map(|&(a, _)| {
+                let k = key.as_ref().map_or(0, |k| k.child(problem, a));
+                match key.as_ref().and(self.known.get(&k)) {
+                    Some(&id) => Child::Known(id),
+                    None => Child::Fresh(a, k),
+                }
+            })
+            .collect();
         self.tree.nodes[leaf].expanded = true;
         if kept.is_empty() {
             self.tree.nodes[leaf].dead = true;
-            self.tree.propagate_dead(leaf);
+            self.tree.propagate_dead(&path);
         }
-        kept
+        Expanded {
+            path,
+            assigned,
+            children,
+        }
     }
 
-    /// Appends the requests simulating each kept child (and its extra rollouts).
-    fn requests(
-        &mut self,
-        assigned: &[Assignment],
-        kept: &[(Assignment, f32)],
-        out: &mut Vec<PlanRequest>,
-    ) {
+    /// Appends the requests simulating each fresh child of `e` (and its extra rollouts).
+    fn requests(&mut self, e: &Expanded, out: &mut Vec<PlanRequest>) {
         let per_child = 1 + self.params.extra_rollouts;
-        for (a, _) in kept {
-            let mut plan = assigned.to_vec();
-            plan.push(*a);
+        for a in e.fresh() {
+            let mut plan = e.assigned.clone();
+            plan.push(a);
             for _ in 0..per_child {
                 self.seed_counter += 1;
                 let seed = gpu_rollouts::sim::pcg_hash(
@@ -474,53 +533,87 @@ impl<'a> Search<'a> {
         }
     }
 
-    /// Adds the kept children of `leaf` with their outcomes and records improvements of η*;
-    /// returns the new child nodes.
+    /// Records the outcomes of simulated plans as improvements of η*.
+    fn record(&mut self, outcomes: &[PlanOutcome]) {
+        for o in outcomes {
+            if self.best.as_ref().is_none_or(|b| o.cvar < b.1) {
+                let now = self.start.elapsed();
+                if self.best.is_none() {
+                    self.first_solution = now;
+                }
+                self.last_improvement = now;
+                self.history.push((now, o.cvar));
+                self.best = Some((o.assignment.clone(), o.cvar, o.mean));
+            }
+        }
+    }
+
+    /// Adds the children of expansion `e`, the fresh ones with their `outcomes` (in order);
+    /// returns the new nodes with their outcomes' range.
     fn add_children(
         &mut self,
-        leaf: usize,
-        depth: usize,
-        kept: &[(Assignment, f32)],
+        e: &Expanded,
         outcomes: &[PlanOutcome],
-    ) -> Vec<usize> {
+    ) -> Vec<(usize, std::ops::Range<usize>)> {
         let per_child = 1 + self.params.extra_rollouts;
-        let mut child_nodes = Vec::with_capacity(kept.len());
-        for (i, (a, _)) in kept.iter().enumerate() {
+        let leaf = *e.path.last().unwrap_or(&0);
+        let depth = e.assigned.len();
+        let mut children = Vec::with_capacity(e.children.len());
+        let mut fresh = Vec::new();
+        let mut next = 0;
+        for child in &e.children {
+            let (a, key) = match *child {
+                Child::Known(id) => {
+                    children.push(id);
+                    continue;
+                }
+                Child::Fresh(a, key) => (a, key),
+            };
+            let range = next..next + per_child;
+            next += per_child;
+            // Another leaf of the same batch may have created this node meanwhile.
+            if let Some(&id) = self
+                .params
+                .transpositions
+                .then(|| self.known.get(&key))
+                .flatten()
+            {
+                children.push(id);
+                continue;
+            }
             let id = self.tree.nodes.len();
-            let mut node = Node::new(Some(leaf), Some(*a));
+            let mut node = Node::new(Some(leaf), Some(a));
             // A complete assignment has nothing below it: its value is known, never reselect it.
             node.complete = depth + 1 == self.total;
             node.dead = node.complete;
+            node.eta = outcomes[range.clone()]
+                .iter()
+                .map(|o| o.cvar)
+                .fold(f32::INFINITY, f32::min);
             self.tree.nodes.push(node);
             self.tree.in_flight.push(0);
-            child_nodes.push(id);
-            let mut child_best = f32::INFINITY;
-            for o in &outcomes[i * per_child..(i + 1) * per_child] {
-                child_best = child_best.min(o.cvar);
-                if self.best.as_ref().is_none_or(|b| o.cvar < b.1) {
-                    let now = self.start.elapsed();
-                    if self.best.is_none() {
-                        self.first_solution = now;
-                    }
-                    self.last_improvement = now;
-                    self.history.push((now, o.cvar));
-                    self.best = Some((o.assignment.clone(), o.cvar, o.mean));
-                }
+            if self.params.transpositions {
+                self.known.insert(key, id);
             }
-            self.tree.nodes[id].eta = child_best;
+            children.push(id);
+            fresh.push((id, range));
         }
-        self.tree.nodes[leaf].children = child_nodes.clone();
-        self.tree.propagate_dead(leaf);
-        child_nodes
+        self.tree.nodes[leaf].children = children;
+        self.tree.propagate_dead(&e.path);
+        fresh
     }
 
-    fn backpropagate(&mut self, child_nodes: &[usize], outcomes: &[PlanOutcome]) {
-        let per_child = 1 + self.params.extra_rollouts;
+    fn backpropagate(
+        &mut self,
+        path: &[usize],
+        fresh: &[(usize, std::ops::Range<usize>)],
+        outcomes: &[PlanOutcome],
+    ) {
         let eta_star = self.best.as_ref().map_or(f32::INFINITY, |b| b.1);
-        for (k, &id) in child_nodes.iter().enumerate() {
-            for o in &outcomes[k * per_child..(k + 1) * per_child] {
+        for (id, range) in fresh {
+            for o in &outcomes[range.clone()] {
                 self.tree
-                    .backpropagate(id, 2.0 - (o.cvar / eta_star) as f64);
+                    .backpropagate(path, *id, 2.0 - (o.cvar / eta_star) as f64);
             }
         }
     }
@@ -531,25 +624,33 @@ impl<'a> Search<'a> {
             if self.stop() {
                 break;
             }
-            let Some(leaf) = self.tree.select(self.params.exploration) else {
-                break; // the whole tree is exhausted
+            let path = match self.tree.select(self.params.exploration) {
+                None => break, // the whole tree is exhausted
+                Some(Selected::Stale(path)) => {
+                    self.tree.propagate_dead(&path);
+                    continue;
+                }
+                Some(Selected::Leaf(path)) => path,
             };
             self.iterations += 1;
-            let assigned = self.tree.path(leaf);
-            let kept = self.expand(leaf, &assigned);
-            if kept.is_empty() {
-                if self.tree.nodes[0].dead {
-                    break;
-                }
-                continue;
-            }
-            // Simulation: every kept child (and its extra rollouts) in one backend batch.
-            let mut requests = Vec::with_capacity(kept.len() * (1 + self.params.extra_rollouts));
-            self.requests(&assigned, &kept, &mut requests);
-            let outcomes = self.backend.run(self.problem, &requests)?;
+            let e = self.expand(path);
+            // Simulation: every fresh child (and its extra rollouts) in one backend batch.
+            let mut requests = Vec::new();
+            self.requests(&e, &mut requests);
+            let outcomes = if requests.is_empty() {
+                Vec::new()
+            } else {
+                self.backend.run(self.problem, &requests)?
+            };
             self.simulations += outcomes.len();
-            let children = self.add_children(leaf, assigned.len(), &kept, &outcomes);
-            self.backpropagate(&children, &outcomes);
+            self.record(&outcomes);
+            if !e.children.is_empty() {
+                let fresh = self.add_children(&e, &outcomes);
+                self.backpropagate(&e.path, &fresh, &outcomes);
+            }
+            if self.tree.nodes[0].dead {
+                break;
+            }
         }
         Ok(())
     }
@@ -568,27 +669,29 @@ impl<'a> Search<'a> {
                     m.saturating_sub(self.iterations).clamp(1, leaf_batch)
                 });
             // Selection: distinct leaves, each path marked in flight.
-            let mut leaves = Vec::new();
-            while leaves.len() < room {
-                let Some(leaf) = self.tree.select_in_flight(self.params.exploration) else {
-                    break;
-                };
-                self.tree.mark_in_flight(leaf, 1);
-                leaves.push(leaf);
+            let mut paths = Vec::new();
+            while paths.len() < room {
+                match self.tree.select_in_flight(self.params.exploration) {
+                    None => break,
+                    Some(Selected::Stale(path)) => self.tree.propagate_dead(&path),
+                    Some(Selected::Leaf(path)) => {
+                        self.tree.mark_in_flight(&path, 1);
+                        paths.push(path);
+                    }
+                }
             }
-            if leaves.is_empty() {
+            if paths.is_empty() {
                 break; // exhausted (nothing can be in flight between rounds)
             }
-            self.iterations += leaves.len();
-            // Expansion of each leaf, then one batch for all of their children.
-            let mut expanded = Vec::with_capacity(leaves.len());
+            self.iterations += paths.len();
+            // Expansion of each leaf, then one batch for all of their fresh children.
+            let mut expanded = Vec::with_capacity(paths.len());
             let mut requests = Vec::new();
-            for &leaf in &leaves {
-                let assigned = self.tree.path(leaf);
-                let kept = self.expand(leaf, &assigned);
+            for path in paths {
+                let e = self.expand(path);
                 let first = requests.len();
-                self.requests(&assigned, &kept, &mut requests);
-                expanded.push((leaf, assigned.len(), kept, first..requests.len()));
+                self.requests(&e, &mut requests);
+                expanded.push((e, first..requests.len()));
             }
             let outcomes = if requests.is_empty() {
                 Vec::new()
@@ -596,19 +699,25 @@ impl<'a> Search<'a> {
                 self.backend.run(self.problem, &requests)?
             };
             self.simulations += outcomes.len();
-            for &leaf in &leaves {
-                self.tree.mark_in_flight(leaf, -1);
+            for (e, _) in &expanded {
+                self.tree.mark_in_flight(&e.path, -1);
             }
-            // Record every child (η* over the whole batch), then backpropagate against it.
-            let mut children = Vec::with_capacity(expanded.len());
-            for (leaf, depth, kept, range) in &expanded {
-                if !kept.is_empty() {
-                    let ids = self.add_children(*leaf, *depth, kept, &outcomes[range.clone()]);
-                    children.push((ids, range.clone()));
+            // Record every outcome (η* over the whole batch), then backpropagate against it.
+            self.record(&outcomes);
+            let mut added = Vec::with_capacity(expanded.len());
+            for (e, range) in &expanded {
+                if !e.children.is_empty() {
+                    let fresh = self.add_children(e, &outcomes[range.clone()]);
+                    added.push((fresh, range.clone()));
                 }
             }
-            for (ids, range) in &children {
-                self.backpropagate(ids, &outcomes[range.clone()]);
+            let mut k = 0;
+            for (e, _) in &expanded {
+                if !e.children.is_empty() {
+                    let (fresh, range) = &added[k];
+                    k += 1;
+                    self.backpropagate(&e.path, fresh, &outcomes[range.clone()]);
+                }
             }
             if self.tree.nodes[0].dead {
                 break;
@@ -827,8 +936,10 @@ mod tests {
     #[test]
     fn leaf_batching_fills_batches_with_distinct_leaves() {
         let p = wide();
+        // Without transpositions every simulated child is a node of its own.
         let params = MctsParams {
             max_iterations: Some(40),
+            transpositions: false,
             ..MctsParams::default()
         };
         let seq = Counting(Default::default());
@@ -867,6 +978,63 @@ mod tests {
         let err = search_with_leaf_batch(&p, &[5.0], &CpuBackend, &params, 4)
             .expect_err("no robot is fast enough");
         assert!(err.to_string().contains("no feasible plan"), "{err}");
+    }
+
+    /// The best η over every complete assignment of the ζ-filtered tree, by depth-first
+    /// enumeration.
+    fn best_complete(p: &Problem, vstar: &[f32], assigned: &mut Vec<Assignment>) -> f32 {
+        if assigned.len() == p.subtasks.len() {
+            let plan = PlanRequest {
+                assigned: assigned.clone(),
+                seed: 0,
+            };
+            return gpu_rollouts::sim::simulate_plan(p, &plan).cvar;
+        }
+        let mut kept = Vec::new();
+        let state = nominal_schedule(p, assigned);
+        expand::scored_children(p, vstar, assigned, &state, true, &mut kept);
+        let mut best = f32::INFINITY;
+        for (a, _) in kept {
+            assigned.push(a);
+            best = best.min(best_complete(p, vstar, assigned));
+            assigned.pop();
+        }
+        best
+    }
+
+    #[test]
+    fn transpositions_exhaust_the_tree_with_fewer_nodes_and_miss_no_plan() {
+        let p = wide();
+        let vstar = [1.0, 1.0];
+        let exhaustive = |transpositions: bool, leaf_batch: usize| {
+            let params = MctsParams {
+                budget: Duration::from_secs(60),
+                transpositions,
+                ..MctsParams::default()
+            };
+            search_with_leaf_batch(&p, &vstar, &CpuBackend, &params, leaf_batch).expect("plan")
+        };
+        let optimum = best_complete(&p, &vstar, &mut Vec::new());
+        for leaf_batch in [1, 4] {
+            let (on, off) = (exhaustive(true, leaf_batch), exhaustive(false, leaf_batch));
+            // Four independent subtasks on three robots: many orders schedule alike.
+            assert!(
+                on.nodes < off.nodes && on.simulations < off.simulations,
+                "{} nodes / {} simulations against {} / {}",
+                on.nodes,
+                on.simulations,
+                off.nodes,
+                off.simulations
+            );
+            for r in [&on, &off] {
+                assert!(
+                    r.eta <= optimum,
+                    "η {} above the tree's best {optimum}",
+                    r.eta
+                );
+                assert_eq!(r.best.len(), 4);
+            }
+        }
     }
 
     #[test]

@@ -145,6 +145,7 @@ impl RunOptions {
                 extra_rollouts: 0,
                 seed: p.seed,
                 leaf_batch: None,
+                transpositions: true,
             },
             max_time: 1000.0,
             region_rule: RegionRule::Normalized,
