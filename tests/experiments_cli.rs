@@ -515,3 +515,52 @@ fn sharded_comparisons_merge_into_the_whole() {
     let o = umbrella(&["compare", "--shard", "4/3", "--partial", "x.json"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("expected K/N"));
 }
+
+#[test]
+fn bench_search_reports_time_to_plan_and_throughput_per_case() {
+    // A scene and a scaled Table II case, on the CPU, with and without transpositions.
+    let run = |extra: &[&str]| -> Vec<Value> {
+        let args = [
+            &[
+                "bench",
+                "search",
+                "--cases",
+                "scene-1,table2-2-6-2",
+                "--backends",
+                "cpu",
+                "--budget",
+                "0.3",
+                "--json",
+            ][..],
+            extra,
+        ]
+        .concat();
+        json(&args).as_array().expect("rows").clone()
+    };
+    let (on, off) = (run(&[]), run(&["--no-transpositions"]));
+    for rows in [&on, &off] {
+        let cases: Vec<&str> = rows.iter().map(|r| r["case"].as_str().unwrap()).collect();
+        assert_eq!(cases, ["scene-1", "table2-2-6-2"]);
+        for r in rows {
+            let first = r["first_plan_s"].as_f64().unwrap();
+            let within = r["within_1pct_s"].as_f64().unwrap();
+            assert!(first > 0.0 && first <= within, "{r}");
+            assert!(r["eta"].as_f64().unwrap() > 0.0, "{r}");
+            assert!(r["simulations_per_s"].as_f64().unwrap() > 0.0, "{r}");
+            assert!(r["mean_batch"].as_f64().unwrap() >= 1.0, "{r}");
+        }
+    }
+    assert_eq!(on[1]["robots"], 6);
+    assert_eq!(on[0]["transpositions"], true);
+    assert_eq!(off[0]["transpositions"], false);
+    let bad = umbrella(&[
+        "bench",
+        "search",
+        "--cases",
+        "table2-4-x",
+        "--backends",
+        "cpu",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("table2-K-F-M"));
+}

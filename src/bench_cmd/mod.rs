@@ -22,7 +22,8 @@ pub(crate) enum BenchCmd {
     /// Simulations per second (ε-greedy rollout + z-sample evaluation + CVaR) on a scene's
     /// problem at t = 0, with the backend's kernel time against wall time.
     Rollouts(RolloutArgs),
-    /// η* of the t = 0 search at equal wall time, per leaf-batch size and seed.
+    /// The t = 0 search per case and backend side by side: time to the first plan and to
+    /// within 1 % of the best η* of the budget, iterations/s, simulations/s, batch sizes.
     Search(SearchBenchArgs),
     /// Plan quality against the baselines on generated layouts per uncertainty cell, with
     /// paired bootstrap intervals (JSON and SVG under --out).
@@ -41,9 +42,10 @@ pub(crate) struct RolloutArgs {
     /// Plans per batch; several (comma-separated) measure each in turn.
     #[arg(long, default_value = "1024", value_delimiter = ',')]
     batch: Vec<usize>,
-    /// Sampled target trajectories z per plan.
-    #[arg(long, default_value_t = 50)]
-    z: u32,
+    /// Sampled target trajectories z per plan; several (comma-separated) measure each in
+    /// turn (the first z samples of the largest).
+    #[arg(long, default_value = "50", value_delimiter = ',')]
+    z: Vec<u32>,
     /// Timed batches per size (after one untimed warm-up batch).
     #[arg(long, default_value_t = 5)]
     repeat: usize,
@@ -58,25 +60,37 @@ pub(crate) struct RolloutArgs {
 /// Options of `bench search`.
 #[derive(clap::Args)]
 pub(crate) struct SearchBenchArgs {
-    /// Scene name or TOML file.
-    #[arg(long, default_value = "scene-1")]
-    scene: String,
-    /// Backend: cpu or gpu.
-    #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
-    backend: String,
-    /// Leaf-batch sizes to compare (1 = the sequential search), comma-separated.
-    #[arg(long, default_value = "1,16,64", value_delimiter = ',')]
-    leaf_batch: Vec<usize>,
-    /// Wall-clock budget per search, seconds (the same for every configuration).
-    #[arg(long, default_value_t = 2.0)]
+    /// Cases, comma-separated: a scene name or TOML file; `table2-K-F-M`, scene-1 scaled as in
+    /// Table II (K robots per type, F tasks, M moving targets); `wide`, the same with 32 robots
+    /// per type, 20 tasks and 12 moving targets (96 robots, 32 subtasks).
+    #[arg(
+        long,
+        default_value = "scene-1,table2-4-16-3,table2-4-16-6,wide",
+        value_delimiter = ','
+    )]
+    cases: Vec<String>,
+    /// Backends side by side, comma-separated (cpu, gpu); a GPU that cannot start is reported
+    /// and skipped.
+    #[arg(long, default_value = "cpu,gpu", value_delimiter = ',', value_parser = ["cpu", "gpu"])]
+    backends: Vec<String>,
+    /// Leaf-batch sizes to compare (1 = the sequential search), comma-separated; default: each
+    /// backend's own.
+    #[arg(long, value_delimiter = ',')]
+    leaf_batch: Option<Vec<usize>>,
+    /// Wall-clock budget per search, seconds: "converged" is measured against the best η
+    /// found within it.
+    #[arg(long, default_value_t = 60.0)]
     budget: f64,
     /// Search seeds 0..N.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 1)]
     seeds: u64,
     /// Extra rollouts per simulated child.
     #[arg(long, default_value_t = 0)]
     extra_rollouts: usize,
-    /// Print JSON.
+    /// Search without transpositions (every partial assignment its own node).
+    #[arg(long)]
+    no_transpositions: bool,
+    /// Print JSON (one array of rows).
     #[arg(long)]
     json: bool,
 }
@@ -144,7 +158,11 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
     if args.repeat == 0 {
         bail!("--repeat must be at least 1");
     }
-    let pp = problem_at_t0(&args.scene, args.seed, Some(args.z))?;
+    let largest = args.z.iter().copied().max().unwrap_or(0);
+    if args.z.contains(&0) || largest == 0 {
+        bail!("--z must be at least 1");
+    }
+    let pp = problem_at_t0(&args.scene, args.seed, Some(largest))?;
     let (backend, gpu) = bench_backend(&args.backend)?;
     let adapter = match &gpu {
         Some(g) => g.adapter_name().to_string(),
@@ -157,28 +175,36 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
         println!("{}: {}", g.adapter_name(), g.self_check());
     }
     let progress = bar(
-        (args.batch.len() * (args.repeat + 1)) as u64,
+        (args.z.len() * args.batch.len() * (args.repeat + 1)) as u64,
         args.json,
         "batches",
     )?;
     let mut rows = Vec::new();
-    for &batch in &args.batch {
+    let targets = pp.problem.targets.len();
+    for (&z, &batch) in args
+        .z
+        .iter()
+        .flat_map(|z| args.batch.iter().map(move |b| (z, b)))
+    {
+        let mut problem = pp.problem.clone();
+        problem.samples = z;
+        problem.sample_offsets.truncate(z as usize * targets);
         let plans: Vec<PlanRequest> = (0..batch as u32)
             .map(|seed| PlanRequest {
                 assigned: Vec::new(),
                 seed,
             })
             .collect();
-        progress.set_message(format!("batch {batch}"));
+        progress.set_message(format!("z {z}, batch {batch}"));
         // Warm-up: JIT compilation, buffer allocation, problem upload.
-        backend.run(&pp.problem, &plans)?;
+        backend.run(&problem, &plans)?;
         progress.inc(1);
         if let Some(g) = &gpu {
             g.take_stats();
         }
         let started = Instant::now();
         for _ in 0..args.repeat {
-            backend.run(&pp.problem, &plans)?;
+            backend.run(&problem, &plans)?;
             progress.inc(1);
         }
         let wall = started.elapsed().as_secs_f64() / args.repeat as f64;
@@ -203,7 +229,7 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
             "kernels": kernels,
             "scene": args.scene,
             "batch": batch,
-            "z": args.z,
+            "z": z,
             "simulations_per_second": batch as f64 / wall,
             "gpu_ms": gpu_ms,
             "wall_ms": wall * 1e3,
@@ -215,11 +241,11 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
             println!("{row}");
         } else {
             println!(
-                "{} on {}: batch {:6}, z = {}: {:>12.0} simulations/s, wall {:9.3} ms/batch, GPU {}",
+                "{} on {}: batch {:6}, z = {:4}: {:>12.0} simulations/s, wall {:9.3} ms/batch, GPU {}",
                 args.scene,
                 adapter,
                 row["batch"],
-                args.z,
+                row["z"],
                 row["simulations_per_second"].as_f64().unwrap_or(0.0),
                 row["wall_ms"].as_f64().unwrap_or(0.0),
                 row["gpu_ms"]
@@ -231,67 +257,218 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
     Ok(())
 }
 
+/// The t = 0 problem of a `bench search` case (see [`SearchBenchArgs::cases`]).
+fn case_problem(case: &str) -> Result<PlanningProblem> {
+    let scaled = match case {
+        "wide" => Some((32, 20, 12)),
+        _ => case.strip_prefix("table2-").map(|rest| {
+            let k: Vec<usize> = rest.split('-').filter_map(|x| x.parse().ok()).collect();
+            match k[..] {
+                [per_type, tasks, targets] => Ok((per_type, tasks, targets)),
+                _ => Err(anyhow!(
+                    "case `{case}`: expected table2-K-F-M (robots per type, tasks, moving targets)"
+                )),
+            }
+        }).transpose()?,
+    };
+    let Some((per_type, tasks, targets)) = scaled else {
+        return problem_at_t0(case, 1, None);
+    };
+    let base = Scenario::load("scene-1")?;
+    let run = planner::experiments::search_options(&base, 1.0, None);
+    let scenario =
+        planner::experiments::scaled_scenario(&base, per_type, tasks, targets, run.mcts.seed)
+            .map_err(|e| anyhow!("case `{case}`: {e}"))?;
+    let mut world = SimWorld::new(
+        &scenario,
+        scenario.params.seed,
+        scenario.horizon_steps() + 1,
+        Vec::new(),
+    );
+    let mut planner = OnlinePlanner::with_predictor(
+        &scenario,
+        &CpuBackend,
+        Box::new(planner::predict::ConstantVelocity::default()),
+        run,
+    )?;
+    planner
+        .initial_problem(&mut world)
+        .map_err(|e| anyhow!("case `{case}`: {e}"))
+}
+
+/// A backend that records the size of every batch it runs.
+struct BatchSizes<'a> {
+    inner: &'a dyn Backend,
+    sizes: std::sync::Mutex<Vec<usize>>,
+}
+
+impl Backend for BatchSizes<'_> {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn preferred_leaf_batch(&self) -> usize {
+        self.inner.preferred_leaf_batch()
+    }
+    fn run(
+        &self,
+        problem: &gpu_rollouts::Problem,
+        plans: &[PlanRequest],
+    ) -> Result<Vec<gpu_rollouts::PlanOutcome>, gpu_rollouts::BackendError> {
+        if let Ok(mut sizes) = self.sizes.lock() {
+            sizes.push(plans.len());
+        }
+        self.inner.run(problem, plans)
+    }
+}
+
+/// The first time η* came within `fraction` of `final_eta`.
+fn time_within(history: &[(Duration, f32)], final_eta: f32, fraction: f32) -> Duration {
+    history
+        .iter()
+        .find(|(_, eta)| *eta <= final_eta * (1.0 + fraction))
+        .map_or(Duration::ZERO, |(t, _)| *t)
+}
+
 fn search(args: SearchBenchArgs) -> Result<()> {
     if !(args.budget > 0.0) {
         bail!("--budget must be positive");
     }
-    if args.leaf_batch.is_empty() || args.seeds == 0 {
-        bail!("--leaf-batch and --seeds need at least one value");
+    if args.cases.is_empty() || args.backends.is_empty() || args.seeds == 0 {
+        bail!("--cases, --backends and --seeds need at least one value");
     }
-    let pp = problem_at_t0(&args.scene, 1, None)?;
-    let (backend, _gpu) = bench_backend(&args.backend)?;
-    let progress = bar(
-        args.leaf_batch.len() as u64 * args.seeds,
-        args.json,
-        "searches",
-    )?;
-    let mut rows = Vec::new();
-    for &leaves in &args.leaf_batch {
-        let mut etas = Vec::new();
-        for seed in 0..args.seeds {
-            let params = MctsParams {
-                budget: Duration::from_secs_f64(args.budget),
-                max_iterations: None,
-                extra_rollouts: args.extra_rollouts,
-                seed,
-                ..MctsParams::default()
-            };
-            progress.set_message(format!("leaf batch {leaves}, seed {seed}"));
-            let r =
-                search_with_leaf_batch(&pp.problem, &pp.vstar, backend.as_ref(), &params, leaves)?;
-            etas.push(r.eta as f64);
-            rows.push(serde_json::json!({
-                "backend": args.backend,
-                "leaf_batch": leaves,
-                "seed": seed,
-                "eta": r.eta,
-                "iterations": r.iterations,
-                "simulations": r.simulations,
-                "nodes": r.nodes,
-                "elapsed_s": r.elapsed.as_secs_f64(),
-            }));
-            progress.inc(1);
+    if args
+        .leaf_batch
+        .as_ref()
+        .is_some_and(|l| l.is_empty() || l.contains(&0))
+    {
+        bail!("--leaf-batch sizes must be at least 1");
+    }
+    let mut backends: Vec<(String, Box<dyn Backend>)> = Vec::new();
+    for name in &args.backends {
+        match bench_backend(name) {
+            Ok((backend, gpu)) => {
+                let label = gpu.map_or(backend.name(), |g| g.adapter_name().to_string());
+                backends.push((label, backend));
+            }
+            Err(e) => eprintln!("{name}: skipped ({e:#})"),
         }
-        let mean = etas.iter().sum::<f64>() / etas.len() as f64;
-        if !args.json {
-            progress.suspend(|| {
-                println!(
-                    "{} on {}, budget {} s, leaf batch {leaves:4}: η* mean {mean:.2} s over {} seeds [{}]",
-                    args.scene,
-                    backend.name(),
-                    args.budget,
-                    etas.len(),
-                    etas.iter()
-                        .map(|e| format!("{e:.2}"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            });
+    }
+    if backends.is_empty() {
+        bail!("no backend could start");
+    }
+    let problems: Vec<(String, PlanningProblem)> = args
+        .cases
+        .iter()
+        .map(|c| Ok((c.clone(), case_problem(c)?)))
+        .collect::<Result<_>>()?;
+    let batches_of = |b: &dyn Backend| {
+        args.leaf_batch
+            .clone()
+            .unwrap_or_else(|| vec![b.preferred_leaf_batch()])
+    };
+    let total: usize = backends
+        .iter()
+        .map(|(_, b)| batches_of(b.as_ref()).len())
+        .sum::<usize>()
+        * problems.len()
+        * args.seeds as usize;
+    let progress = bar(total as u64, args.json, "searches")?;
+    let stop = crate::session::interrupt::flag();
+    let mut rows = Vec::new();
+    'all: for (case, pp) in &problems {
+        for (label, backend) in &backends {
+            for leaves in batches_of(backend.as_ref()) {
+                for seed in 0..args.seeds {
+                    if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        break 'all;
+                    }
+                    progress.set_message(format!(
+                        "{case} on {label}, leaf batch {leaves}, seed {seed}"
+                    ));
+                    let counted = BatchSizes {
+                        inner: backend.as_ref(),
+                        sizes: Default::default(),
+                    };
+                    let params = MctsParams {
+                        budget: Duration::from_secs_f64(args.budget),
+                        max_iterations: None,
+                        extra_rollouts: args.extra_rollouts,
+                        seed,
+                        transpositions: !args.no_transpositions,
+                        ..MctsParams::default()
+                    };
+                    let r =
+                        search_with_leaf_batch(&pp.problem, &pp.vstar, &counted, &params, leaves)
+                            .map_err(|e| {
+                            crate::session::exit::RunFailed(format!("{case} on {label}: {e}"))
+                        })?;
+                    let sizes = counted.sizes.into_inner().unwrap_or_default();
+                    let secs = r.elapsed.as_secs_f64().max(1e-9);
+                    rows.push(serde_json::json!({
+                        "case": case,
+                        "backend": label,
+                        "robots": pp.problem.robots.len(),
+                        "subtasks": pp.problem.subtasks.len(),
+                        "targets": pp.problem.targets.len(),
+                        "groups": pp.problem.groups.len(),
+                        "leaf_batch": leaves,
+                        "transpositions": !args.no_transpositions,
+                        "seed": seed,
+                        "budget_s": args.budget,
+                        "eta": r.eta,
+                        "first_plan_s": r.first_solution.as_secs_f64(),
+                        "within_1pct_s": time_within(&r.history, r.eta, 0.01).as_secs_f64(),
+                        "convergence_s": planner::experiments::convergence_time(&r.history, 0.005).as_secs_f64(),
+                        "iterations": r.iterations,
+                        "simulations": r.simulations,
+                        "nodes": r.nodes,
+                        "iterations_per_s": r.iterations as f64 / secs,
+                        "simulations_per_s": r.simulations as f64 / secs,
+                        "batches": sizes.len(),
+                        "mean_batch": sizes.iter().sum::<usize>() as f64 / sizes.len().max(1) as f64,
+                        "max_batch": sizes.iter().max().copied().unwrap_or(0),
+                        "history": r.history.iter().map(|(t, eta)| (t.as_secs_f64(), *eta)).collect::<Vec<_>>(),
+                    }));
+                    progress.inc(1);
+                }
+            }
         }
     }
     progress.finish_and_clear();
     if args.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
+        return Ok(());
+    }
+    println!(
+        "{:<16} {:<22} {:>5} {:>7} {:>9} {:>10} {:>9} {:>10} {:>10} {:>8}",
+        "case",
+        "backend",
+        "leaf",
+        "η*",
+        "first [s]",
+        "1 % [s]",
+        "iter/s",
+        "sims/s",
+        "batch",
+        "seed"
+    );
+    for r in &rows {
+        println!(
+            "{:<16} {:<22} {:>5} {:>7.2} {:>9.4} {:>10.3} {:>9.0} {:>10.0} {:>10.1} {:>8}",
+            r["case"].as_str().unwrap_or(""),
+            r["backend"].as_str().unwrap_or(""),
+            r["leaf_batch"],
+            r["eta"].as_f64().unwrap_or(f64::NAN),
+            r["first_plan_s"].as_f64().unwrap_or(f64::NAN),
+            r["within_1pct_s"].as_f64().unwrap_or(f64::NAN),
+            r["iterations_per_s"].as_f64().unwrap_or(f64::NAN),
+            r["simulations_per_s"].as_f64().unwrap_or(f64::NAN),
+            r["mean_batch"].as_f64().unwrap_or(f64::NAN),
+            r["seed"],
+        );
+    }
+    if stop.load(std::sync::atomic::Ordering::Relaxed) {
+        eprintln!("interrupted: {} of {total} searches finished", rows.len());
     }
     Ok(())
 }
