@@ -217,24 +217,27 @@ fn arrival_on(
     let steps = track.path.len();
     let (t0, dt, prox, v) = (problem.t0, problem.dt, problem.proximity, r.speed);
     let first = ((free - t0) / dt).ceil().max(0.0) as usize;
-    if first < steps {
-        // Jump ahead: before this step the target cannot be within reach (it moves at most
-        // `max_speed`), so no step is skipped that could have been the answer.
-        let t_first = t0 + first as f32 * dt;
-        let d0 = crate::obstacle_map::distance(p, track_at(track, first, offset));
-        let gap = (d0 - prox - v * (t_first - free)) / (v + track.max_speed);
-        let skip = if gap > dt {
-            (gap / dt).floor() as usize - 1
-        } else {
-            0
-        };
-        for h in first.saturating_add(skip)..steps {
-            let t = t0 + h as f32 * dt;
-            let q = track_at(track, h, offset);
-            let reach = v * (t - free) + prox;
-            if crate::obstacle_map::distance(p, q) <= reach && travel_within(r, src, q, reach) {
+    // Step by step, jumping ahead whenever the target is out of straight reach: the gap can
+    // close by at most `(v + max_speed)·dt` a step (the target moves at most `max_speed`), so
+    // the steps jumped over (with one step to spare against rounding) cannot be the answer.
+    let mut h = first;
+    while h < steps {
+        let t = t0 + h as f32 * dt;
+        let q = track_at(track, h, offset);
+        let reach = v * (t - free) + prox;
+        let d = crate::obstacle_map::distance(p, q);
+        if d <= reach {
+            if travel_within(r, src, q, reach) {
                 return t;
             }
+            h += 1;
+        } else {
+            let steps_apart = (d - reach) / ((v + track.max_speed) * dt);
+            h = h.saturating_add(if steps_apart >= 2.0 {
+                steps_apart.floor() as usize - 1
+            } else {
+                1
+            });
         }
     }
     // Past the track the target rests at its last position.
