@@ -26,6 +26,9 @@ pub struct ObstacleMap {
     /// of its edges in `edges`: a segment clear of the box crosses none of them.
     #[serde(skip)]
     pub boxes: Vec<([f32; 4], std::ops::Range<usize>)>,
+    /// The bounding box of each edge, like `edges`.
+    #[serde(skip)]
+    pub edge_boxes: Vec<[f32; 4]>,
 }
 
 fn sub(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
@@ -49,13 +52,26 @@ pub fn distance(a: [f32; 2], b: [f32; 2]) -> f32 {
 /// bounding boxes do not overlap are rejected before any orientation test (the shader does
 /// the same, so both backends agree even where rounding would blur the orientations).
 pub fn segments_cross(a: [f32; 2], b: [f32; 2], c: [f32; 2], d: [f32; 2]) -> bool {
-    if a[0].max(b[0]) < c[0].min(d[0])
-        || c[0].max(d[0]) < a[0].min(b[0])
-        || a[1].max(b[1]) < c[1].min(d[1])
-        || c[1].max(d[1]) < a[1].min(b[1])
-    {
-        return false;
-    }
+    !boxes_apart(bounds(a, b), bounds(c, d)) && orientations_cross(a, b, c, d)
+}
+
+/// The bounding box `[min x, min y, max x, max y]` of segment `ab`.
+fn bounds(a: [f32; 2], b: [f32; 2]) -> [f32; 4] {
+    [
+        a[0].min(b[0]),
+        a[1].min(b[1]),
+        a[0].max(b[0]),
+        a[1].max(b[1]),
+    ]
+}
+
+/// Whether two bounding boxes are apart on some axis.
+fn boxes_apart(u: [f32; 4], w: [f32; 4]) -> bool {
+    u[2] < w[0] || w[2] < u[0] || u[3] < w[1] || w[3] < u[1]
+}
+
+/// Whether `c` and `d` lie strictly on opposite sides of line `ab`, and `a` and `b` of `cd`.
+fn orientations_cross(a: [f32; 2], b: [f32; 2], c: [f32; 2], d: [f32; 2]) -> bool {
     let d1 = cross(sub(b, a), sub(c, a));
     let d2 = cross(sub(b, a), sub(d, a));
     let d3 = cross(sub(d, c), sub(a, c));
@@ -103,11 +119,16 @@ impl ObstacleMap {
                 nodes.push([v[0] + margin * bis[0] / lbis, v[1] + margin * bis[1] / lbis]);
             }
         }
+        let edge_boxes = edges
+            .iter()
+            .map(|e| bounds([e[0], e[1]], [e[2], e[3]]))
+            .collect();
         let mut map = ObstacleMap {
             edges,
             nodes,
             dist: Vec::new(),
             boxes,
+            edge_boxes,
         };
         map.dist = map.all_pairs();
         map
@@ -118,20 +139,20 @@ impl ObstacleMap {
     /// Polygons whose box the segment's box misses are skipped whole: [`segments_cross`]
     /// would reject each of their edges on its own box anyway, so the answer is the same.
     pub fn visible(&self, a: [f32; 2], b: [f32; 2]) -> bool {
-        let crosses = |e: &[f32; 4]| segments_cross(a, b, [e[0], e[1]], [e[2], e[3]]);
         if self.boxes.is_empty() {
-            return !self.edges.iter().any(crosses);
+            return !self
+                .edges
+                .iter()
+                .any(|e| segments_cross(a, b, [e[0], e[1]], [e[2], e[3]]));
         }
-        let (lo, hi) = (
-            [a[0].min(b[0]), a[1].min(b[1])],
-            [a[0].max(b[0]), a[1].max(b[1])],
-        );
+        let ab = bounds(a, b);
         !self.boxes.iter().any(|(bbox, range)| {
-            hi[0] >= bbox[0]
-                && lo[0] <= bbox[2]
-                && hi[1] >= bbox[1]
-                && lo[1] <= bbox[3]
-                && self.edges[range.clone()].iter().any(crosses)
+            !boxes_apart(ab, *bbox)
+                && range.clone().any(|i| {
+                    let e = &self.edges[i];
+                    !boxes_apart(ab, self.edge_boxes[i])
+                        && orientations_cross(a, b, [e[0], e[1]], [e[2], e[3]])
+                })
         })
     }
 

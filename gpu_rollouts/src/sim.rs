@@ -204,6 +204,16 @@ pub fn executed_arrival(
     }
 }
 
+/// `x.ceil().max(0.0) as usize`, without a call to `ceilf` (the arrival rule's hot path).
+fn ceil_index(x: f32) -> usize {
+    if !(x > 0.0) {
+        return 0;
+    }
+    let whole = x as usize;
+    // Below 2^24 `whole` is exact as an f32; above it every f32 is a whole number.
+    if (whole as f32) < x { whole + 1 } else { whole }
+}
+
 /// The arrival rule on `track` (`src`: obstacle distances from `p` for a ground robot).
 fn arrival_on(
     problem: &Problem,
@@ -216,7 +226,7 @@ fn arrival_on(
 ) -> f32 {
     let steps = track.path.len();
     let (t0, dt, prox, v) = (problem.t0, problem.dt, problem.proximity, r.speed);
-    let first = ((free - t0) / dt).ceil().max(0.0) as usize;
+    let first = ceil_index((free - t0) / dt);
     // Step by step, jumping ahead whenever the target is out of straight reach: the gap can
     // close by at most `(v + max_speed)·dt` a step (the target moves at most `max_speed`), so
     // the steps jumped over (with one step to spare against rounding) cannot be the answer.
@@ -234,7 +244,7 @@ fn arrival_on(
         } else {
             let steps_apart = (d - reach) / ((v + track.max_speed) * dt);
             h = h.saturating_add(if steps_apart >= 2.0 {
-                steps_apart.floor() as usize - 1
+                steps_apart as usize - 1 // truncation is floor for a positive number
             } else {
                 1
             });
@@ -572,6 +582,23 @@ mod tests {
         // α = 0.5 over 4 → k = 2: mean of the two largest.
         let mut losses: Vec<f32> = vec![6.0, 1.0, 3.0, 2.0];
         assert!((cvar(&mut losses, 0.5) - 4.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn ceil_index_is_ceil_clamped_at_zero() {
+        let mut r = Stream::new(3);
+        let mut xs: Vec<f32> = vec![0.0, -0.0, -1.5, 0.5, 1.0, 1.0000001, 2.999_999_8, 3.0];
+        xs.extend([
+            f32::NAN,
+            16_777_215.5,
+            16_777_216.0,
+            3.0e9,
+            f32::MIN_POSITIVE,
+        ]);
+        xs.extend((0..10_000).map(|_| (r.next_f32() - 0.2) * 600.0));
+        for x in xs {
+            assert_eq!(ceil_index(x), x.ceil().max(0.0) as usize, "{x}");
+        }
     }
 
     #[test]
