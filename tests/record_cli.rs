@@ -166,10 +166,22 @@ fn replay_reproduces_a_recorded_run_of_either_version_and_fails_on_a_tampered_co
 
     // The replay rebuilds the run from the recorded configuration, never from the arguments:
     // arguments no command line accepts (a flag renamed since) change nothing…
-    // …and a version-1 recording, which has only its arguments, is rebuilt from those.
-    for (mode, name) in [("--foreign-argv", "foreign"), ("--as-version-1", "v1")] {
+    // …and a version-1 recording, which has only its arguments, is rebuilt from those. Version
+    // 1 searched without transpositions, so its stand-in is a run that did.
+    let v1_dir = dir.path().join("run-v1");
+    let v1_summary = recorded_run(&v1_dir, &["--fail", "U4@70", "--no-transpositions"]);
+    let v1_file = v1_dir.join("run.mcap");
+    for (mode, name, source, replans) in [
+        ("--foreign-argv", "foreign", &file, outcome["replans"].clone()),
+        (
+            "--as-version-1",
+            "v1",
+            &v1_file,
+            v1_summary["replans"].as_array().unwrap().len().into(),
+        ),
+    ] {
         let copy = dir.path().join(format!("{name}.mcap"));
-        let o = python(&py.join("tamper_mcap.py"), &[&file, &copy, Path::new(mode)]);
+        let o = python(&py.join("tamper_mcap.py"), &[source, &copy, Path::new(mode)]);
         assert!(o.status.success(), "{mode}: {}", text(&o.stderr));
         let o = ok(&[
             "replay",
@@ -180,7 +192,7 @@ fn replay_reproduces_a_recorded_run_of_either_version_and_fails_on_a_tampered_co
         ]);
         let again: Value = serde_json::from_slice(&o.stdout).unwrap();
         assert_eq!(again["divergence_count"], 0, "{mode}: {again:#}");
-        assert_eq!(again["replans"], outcome["replans"], "{mode}");
+        assert_eq!(again["replans"], replans, "{mode}");
     }
 }
 

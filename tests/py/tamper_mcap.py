@@ -7,7 +7,9 @@ The copy's first `replanned` event claims 7 more tree nodes than the search expl
 other record is copied unchanged (metadata included), with the official Python `mcap` writer.
 
 With --as-version-1 no message changes: the copy's run metadata loses its `config` (the
-resolved options), as recordings of version 1 had only the arguments (`argv`).
+resolved options), as recordings of version 1 had only the arguments (`argv`), and the
+arguments lose `--no-transpositions`, a flag version 1 did not have (it always searched that
+way): the copy of a run made with that flag is what version 1 recorded for the same run.
 
 With --foreign-argv no message changes either: the recorded arguments become ones no version
 of the command line accepts, as if a flag had been renamed since the recording.
@@ -37,6 +39,8 @@ def main():
                     sys.exit(1)
                 if as_v1:
                     del metadata["config"]
+                    argv = json.loads(metadata["argv"])
+                    metadata["argv"] = json.dumps([a for a in argv if a != "--no-transpositions"])
                 else:
                     metadata["argv"] = json.dumps(["run", "--a-flag-renamed-since", "1"])
             writer.add_metadata(m.name, metadata)
