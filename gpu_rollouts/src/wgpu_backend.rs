@@ -455,8 +455,9 @@ const SPOT_CHECK_PLANS: usize = 2;
 /// Relative tolerance of that check (f32 rounding on hardware; lavapipe is bit-identical).
 const SPOT_CHECK_TOLERANCE: f32 = 1e-4;
 
-/// Problems in the start-up self-check (odd seeds use a cluttered obstacle map).
-const SELF_CHECK_PROBLEMS: u32 = 4;
+/// Problems in the start-up self-check: odd seeds use a cluttered obstacle map, and the last
+/// is a wide one (more than 64 robots, a two-robot subtask with 66 groups, z = 80 > 64).
+const SELF_CHECK_PROBLEMS: u32 = 5;
 
 /// Runs the self-check and falls back from wide to single-lane kernels when it fails; returns
 /// whether the device is usable and what happened.
@@ -509,11 +510,16 @@ fn failure_of(failure: &Mutex<Option<String>>) -> Option<String> {
 fn self_check_kernels(gpu: &mut Gpu, failure: &Mutex<Option<String>>) -> Result<usize, String> {
     let mut plans_checked = 0;
     for seed in 0..SELF_CHECK_PROBLEMS {
-        let mut problem = crate::testgen::random_problem(0x5e1f_0000 + seed, 16);
-        if seed % 2 == 1 {
+        let wide = seed + 1 == SELF_CHECK_PROBLEMS;
+        let mut problem = if wide {
+            crate::testgen::wide_problem(0x5e1f_0000 + seed, 80)
+        } else {
+            crate::testgen::random_problem(0x5e1f_0000 + seed, 16)
+        };
+        if seed % 2 == 1 || wide {
             problem.obstacles = crate::testgen::cluttered_map(seed);
         }
-        let plans = crate::testgen::random_plans(&problem, seed, 16);
+        let plans = crate::testgen::random_plans(&problem, seed, if wide { 4 } else { 16 });
         let want = CpuBackend
             .run(&problem, &plans)
             .map_err(|e| e.to_string())?;

@@ -337,8 +337,10 @@ fn the_start_up_self_check_guards_the_kernel_choice() {
     let Some(gpu) = gpu() else { return };
     assert!(gpu.self_check().contains("passed"), "{}", gpu.self_check());
     assert_ne!(gpu.kernels(), "none");
-    // Forced onto the wide kernels, the backend either keeps them (they passed) or replaces
-    // them after a mismatch; either way what it then computes matches the CPU reference.
+    // Forced onto the wide kernels: on a software adapter (lavapipe, bit-identical to the
+    // CPU) they must pass the check and be kept. A hardware GPU may round differently (see
+    // the README on the tolerance), so there the backend either keeps them or replaces them
+    // after a mismatch; either way what it then computes matches the CPU reference.
     let Some(wide) = gpu_with(WgpuOptions {
         kernels: gpu_rollouts::Kernels::Wide,
         ..WgpuOptions::default()
@@ -346,6 +348,10 @@ fn the_start_up_self_check_guards_the_kernel_choice() {
         return;
     };
     let note = wide.self_check().to_string();
+    if wide.is_software() {
+        assert_eq!(wide.kernels(), "wide", "{note}");
+        assert!(note.starts_with("wide kernels passed"), "{note}");
+    }
     match wide.kernels() {
         "wide" => assert!(note.starts_with("wide kernels passed"), "{note}"),
         "single-lane" => assert!(note.contains("wide kernels failed"), "{note}"),
