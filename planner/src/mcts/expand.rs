@@ -12,7 +12,7 @@
 use gpu_rollouts::sim::{SimState, arrival, start_time};
 use gpu_rollouts::{Assignment, Problem};
 
-use super::ready_subtasks;
+use super::{key_subtasks, key_term, ready_subtasks};
 
 /// What a child's ζ takes from its parent's assignment.
 struct ParentTerms {
@@ -34,23 +34,7 @@ impl ParentTerms {
         for a in assigned {
             end_sum += state.end[a.subtask as usize] - problem.t0;
         }
-        let mut first: Vec<Option<u16>> = vec![None; problem.robots.len()];
-        let mut later = 0u64;
-        for a in assigned {
-            for n in problem.group_members(a.group) {
-                if first[n].is_none() {
-                    first[n] = Some(a.subtask);
-                } else {
-                    later |= 1 << a.subtask;
-                }
-            }
-        }
-        let mut keys = 0u64;
-        for j in first.iter().flatten() {
-            if later & (1 << j) == 0 {
-                keys |= 1 << j;
-            }
-        }
+        let (keys, busy) = key_subtasks(problem, assigned);
         let mut key_terms = Vec::new();
         let mut infinite = false;
         for a in assigned {
@@ -65,7 +49,7 @@ impl ParentTerms {
             end_sum,
             key_terms,
             infinite,
-            busy: first.iter().map(Option::is_some).collect(),
+            busy,
             count: assigned.len(),
         }
     }
@@ -88,24 +72,6 @@ impl ParentTerms {
         }
         sum / (self.count + 1) as f32
     }
-}
-
-/// The uncertainty term G(T̂)/(min v − v*) of key subtask `a` ending at `end`; None when its
-/// slowest robot is not faster than v* (Remark 1).
-fn key_term(problem: &Problem, vstar: &[f32], a: Assignment, end: f32) -> Option<f32> {
-    let m = problem.subtasks[a.subtask as usize].target as usize;
-    let slowest = problem
-        .group_members(a.group)
-        .map(|n| problem.robots[n].speed)
-        .fold(f32::INFINITY, f32::min);
-    let margin = slowest - vstar.get(m).copied().unwrap_or(0.0);
-    if margin <= 0.0 {
-        return None;
-    }
-    let track = &problem.targets[m];
-    let h =
-        (((end - problem.t0) / problem.dt).round().max(0.0) as usize).min(track.radius.len() - 1);
-    Some(track.radius[h] / margin)
 }
 
 /// The children of a node whose assignment is `assigned` and nominal schedule `state`: per

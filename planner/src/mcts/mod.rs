@@ -159,9 +159,23 @@ pub fn zeta(problem: &Problem, vstar: &[f32], assigned: &[Assignment], state: &S
     for a in assigned {
         sum += state.end[a.subtask as usize] - problem.t0;
     }
-    // Key subtasks: first in some robot's sequence and not later in anyone's.
-    let robots = problem.robots.len();
-    let mut first: Vec<Option<u16>> = vec![None; robots];
+    let (keys, _) = key_subtasks(problem, assigned);
+    for a in assigned {
+        if keys & (1 << a.subtask) == 0 {
+            continue;
+        }
+        match key_term(problem, vstar, *a, state.end[a.subtask as usize]) {
+            Some(term) => sum += term,
+            None => return f32::INFINITY,
+        }
+    }
+    sum / assigned.len() as f32
+}
+
+/// The key subtasks of `assigned` (eq. 5: first in some robot's sequence and later in no
+/// one's) as a bitset, and which robots have a subtask at all.
+fn key_subtasks(problem: &Problem, assigned: &[Assignment]) -> (u64, Vec<bool>) {
+    let mut first: Vec<Option<u16>> = vec![None; problem.robots.len()];
     let mut later = 0u64;
     for a in assigned {
         for n in problem.group_members(a.group) {
@@ -178,26 +192,25 @@ pub fn zeta(problem: &Problem, vstar: &[f32], assigned: &[Assignment], state: &S
             keys |= 1 << j;
         }
     }
-    for a in assigned {
-        let j = a.subtask as usize;
-        if keys & (1 << j) == 0 {
-            continue;
-        }
-        let m = problem.subtasks[j].target as usize;
-        let slowest = problem
-            .group_members(a.group)
-            .map(|n| problem.robots[n].speed)
-            .fold(f32::INFINITY, f32::min);
-        let margin = slowest - vstar.get(m).copied().unwrap_or(0.0);
-        if margin <= 0.0 {
-            return f32::INFINITY;
-        }
-        let track = &problem.targets[m];
-        let h = (((state.end[j] - problem.t0) / problem.dt).round().max(0.0) as usize)
-            .min(track.radius.len() - 1);
-        sum += track.radius[h] / margin;
+    (keys, first.iter().map(Option::is_some).collect())
+}
+
+/// The uncertainty term T̂ᵉ = G(T̂)/(min v − v*) of key subtask `a` ending at `end`; None when
+/// its slowest robot is not faster than v* (Remark 1: ζ = ∞).
+fn key_term(problem: &Problem, vstar: &[f32], a: Assignment, end: f32) -> Option<f32> {
+    let m = problem.subtasks[a.subtask as usize].target as usize;
+    let slowest = problem
+        .group_members(a.group)
+        .map(|n| problem.robots[n].speed)
+        .fold(f32::INFINITY, f32::min);
+    let margin = slowest - vstar.get(m).copied().unwrap_or(0.0);
+    if margin <= 0.0 {
+        return None;
     }
-    sum / assigned.len() as f32
+    let track = &problem.targets[m];
+    let h =
+        (((end - problem.t0) / problem.dt).round().max(0.0) as usize).min(track.radius.len() - 1);
+    Some(track.radius[h] / margin)
 }
 
 struct Tree {
@@ -237,6 +250,27 @@ impl Tree {
         }
     }
 
+    /// The child of `n` with the best UCT score (the first on ties) among those `visits`
+    /// admits, with the visits it counts for each.
+    fn best_child(
+        &self,
+        n: usize,
+        parent_visits: u32,
+        exploration: f64,
+        visits: impl Fn(usize) -> Option<u32>,
+    ) -> Option<usize> {
+        let mut best: Option<(usize, f64)> = None;
+        for &c in &self.nodes[n].children {
+            let Some(v) = visits(c) else { continue };
+            let score = uct(self.mean(c), v, parent_visits, exploration);
+            // As a fold keeping the earlier on ties (and replacing a NaN).
+            if best.is_none_or(|b| !(b.1 >= score)) {
+                best = Some((c, score));
+            }
+        }
+        best.map(|b| b.0)
+    }
+
     /// UCT descent from the root; `None` when the root is dead.
     fn select(&self, exploration: f64) -> Option<Selected> {
         let mut path = vec![0];
@@ -249,21 +283,11 @@ impl Tree {
             if !node.expanded {
                 return Some(Selected::Leaf(path));
             }
-            let best = node
-                .children
-                .iter()
-                .copied()
-                .filter(|&c| !self.nodes[c].dead)
-                .map(|c| {
-                    let visits = self.nodes[c].visits;
-                    (c, uct(self.mean(c), visits, node.visits, exploration))
-                })
-                .fold(None, |acc: Option<(usize, f64)>, x| match acc {
-                    Some(a) if a.1 >= x.1 => Some(a),
-                    _ => Some(x),
-                });
+            let best = self.best_child(n, node.visits, exploration, |c| {
+                (!self.nodes[c].dead).then_some(self.nodes[c].visits)
+            });
             match best {
-                Some((c, _)) => path.push(c),
+                Some(c) => path.push(c),
                 None => return Some(Selected::Stale(path)),
             }
         }
@@ -287,23 +311,12 @@ impl Tree {
                 return Some(Selected::Stale(path));
             }
             let parent_visits = node.visits + self.in_flight[n];
-            let best = node
-                .children
-                .iter()
-                .copied()
-                .filter(|&c| {
-                    let ch = &self.nodes[c];
-                    !ch.dead && (ch.expanded || self.in_flight[c] == 0)
-                })
-                .map(|c| {
-                    let visits = self.nodes[c].visits + self.in_flight[c];
-                    (c, uct(self.mean(c), visits, parent_visits, exploration))
-                })
-                .fold(None, |acc: Option<(usize, f64)>, x| match acc {
-                    Some(a) if a.1 >= x.1 => Some(a),
-                    _ => Some(x),
-                });
-            path.push(best?.0);
+            let best = self.best_child(n, parent_visits, exploration, |c| {
+                let ch = &self.nodes[c];
+                (!ch.dead && (ch.expanded || self.in_flight[c] == 0))
+                    .then_some(ch.visits + self.in_flight[c])
+            });
+            path.push(best?);
         }
     }
 
