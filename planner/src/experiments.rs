@@ -737,15 +737,15 @@ pub struct ScaleRow {
     pub nodes: usize,
 }
 
-/// Plans once at t = 0 on a scaled scene and reports the solution times.
-pub fn scale_point(
+/// The t = 0 problem of scene `base` scaled as [`scaled_scenario`] says, forecast by constant
+/// velocity (Table II's configurations).
+pub fn scaled_problem(
     base: &Scenario,
-    backend: &dyn Backend,
     per_type: usize,
     tasks: usize,
     targets: usize,
     run: &RunOptions,
-) -> Result<ScaleRow, ExperimentError> {
+) -> Result<crate::batch::PlanningProblem, ExperimentError> {
     let scenario = scaled_scenario(base, per_type, tasks, targets, run.mcts.seed)?;
     let mut link = SimWorld::new(
         &scenario,
@@ -755,11 +755,25 @@ pub fn scale_point(
     );
     let mut planner = OnlinePlanner::with_predictor(
         &scenario,
-        backend,
+        &gpu_rollouts::CpuBackend,
         Box::new(crate::predict::ConstantVelocity::default()),
         run.clone(),
     )?;
-    let (pp, result) = planner.initial_search(&mut link)?;
+    Ok(planner.initial_problem(&mut link)?)
+}
+
+/// Plans once at t = 0 on a scaled scene and reports the solution times.
+pub fn scale_point(
+    base: &Scenario,
+    backend: &dyn Backend,
+    per_type: usize,
+    tasks: usize,
+    targets: usize,
+    run: &RunOptions,
+) -> Result<ScaleRow, ExperimentError> {
+    let pp = scaled_problem(base, per_type, tasks, targets, run)?;
+    let result = crate::baselines::search(run.search, &pp.problem, &pp.vstar, backend, &run.mcts)
+        .map_err(crate::online::OnlineError::from)?;
     Ok(ScaleRow {
         per_type,
         tasks,

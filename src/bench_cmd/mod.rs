@@ -276,23 +276,7 @@ fn case_problem(case: &str) -> Result<PlanningProblem> {
     };
     let base = Scenario::load("scene-1")?;
     let run = planner::experiments::search_options(&base, 1.0, None);
-    let scenario =
-        planner::experiments::scaled_scenario(&base, per_type, tasks, targets, run.mcts.seed)
-            .map_err(|e| anyhow!("case `{case}`: {e}"))?;
-    let mut world = SimWorld::new(
-        &scenario,
-        scenario.params.seed,
-        scenario.horizon_steps() + 1,
-        Vec::new(),
-    );
-    let mut planner = OnlinePlanner::with_predictor(
-        &scenario,
-        &CpuBackend,
-        Box::new(planner::predict::ConstantVelocity::default()),
-        run,
-    )?;
-    planner
-        .initial_problem(&mut world)
+    planner::experiments::scaled_problem(&base, per_type, tasks, targets, &run)
         .map_err(|e| anyhow!("case `{case}`: {e}"))
 }
 
