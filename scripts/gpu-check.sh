@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The GPU check for a machine with a GPU (it also runs on Mesa lavapipe): the wgpu parity tests,
-# the same plan on both backends for one seed, cap and leaf batch, and the rollout benchmark
-# on both backends, written as one JSON report.
+# the same plan on both backends for one seed, cap and leaf batch, and the rollout and search
+# benchmarks on both backends, written as one JSON report.
 #
 #   scripts/gpu-check.sh [REPORT.json]      (default out/gpu-check.json)
 #   PROFILE=dev scripts/gpu-check.sh        (a debug build: quicker to build, slower to run)
 #   GPU_CHECK_Z="50" GPU_CHECK_BATCH=64 …   (a lighter benchmark, e.g. on lavapipe)
+#   GPU_CHECK_SEARCH_S=5                    (seconds per search in `bench search`, default 10)
 #
 # Meant to take under 5 minutes once built on a GPU workstation; heavy sweeps stay in
 # `umbrella bench`. Exits non-zero when a parity test fails or the plans differ.
@@ -68,6 +69,10 @@ for b in cpu gpu; do
   done
 done
 
+# The search on both backends side by side (time to the first plan and to within 1 %).
+echo "bench search…"
+"$bin" bench search --budget "${GPU_CHECK_SEARCH_S:-10}" --json >"$work/search.json" 2>>"$work/bench.err"
+
 adapter=$(grep -o '"adapter":"[^"]*","backend":"gpu"' <<<"$bench" | head -n 1 | cut -d'"' -f4)
 notes=$(grep -h "warning\|note" "$work"/*.err 2>/dev/null | sort -u | sed 's/\\/\\\\/g; s/"/\\"/g' \
   | awk '{printf "%s\"%s\"", (NR > 1 ? ", " : ""), $0}')
@@ -80,6 +85,7 @@ cat >"$report" <<EOF
   "tests": {${tests}},
   "plans_equal_for_seed_cap_and_leaf_batch": ${plans_equal},
   "bench_rollouts": [${bench}],
+  "bench_search": $(cat "$work/search.json"),
   "notes": [${notes}]
 }
 EOF
