@@ -172,7 +172,12 @@ fn replay_reproduces_a_recorded_run_of_either_version_and_fails_on_a_tampered_co
     let v1_summary = recorded_run(&v1_dir, &["--fail", "U4@70", "--no-transpositions"]);
     let v1_file = v1_dir.join("run.mcap");
     for (mode, name, source, replans) in [
-        ("--foreign-argv", "foreign", &file, outcome["replans"].clone()),
+        (
+            "--foreign-argv",
+            "foreign",
+            &file,
+            outcome["replans"].clone(),
+        ),
         (
             "--as-version-1",
             "v1",
@@ -181,7 +186,10 @@ fn replay_reproduces_a_recorded_run_of_either_version_and_fails_on_a_tampered_co
         ),
     ] {
         let copy = dir.path().join(format!("{name}.mcap"));
-        let o = python(&py.join("tamper_mcap.py"), &[source, &copy, Path::new(mode)]);
+        let o = python(
+            &py.join("tamper_mcap.py"),
+            &[source, &copy, Path::new(mode)],
+        );
         assert!(o.status.success(), "{mode}: {}", text(&o.stderr));
         let o = ok(&[
             "replay",
