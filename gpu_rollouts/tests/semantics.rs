@@ -315,3 +315,76 @@ fn under_a_perfect_forecast_eval_is_the_realised_makespan() {
         assert_eq!(eval.nominal, realised, "{execution:?}");
     }
 }
+
+/// The arrival rule as the module documents it, step by step with no shortcut: the first step
+/// `t_h ≥ free` at which the target is within `v·(t_h − free) + proximity` by the travel
+/// distance, else the rest past the track's end.
+fn arrival_by_definition(
+    problem: &Problem,
+    n: usize,
+    p: [f32; 2],
+    free: f32,
+    m: usize,
+    offset: [f32; 2],
+) -> f32 {
+    let r = &problem.robots[n];
+    let ground = r.ground && !problem.obstacles.edges.is_empty();
+    let src = problem.obstacles.from_source(p);
+    let travel = |q: [f32; 2]| {
+        if ground {
+            problem.obstacles.distance_from(&src, q)
+        } else {
+            gpu_rollouts::obstacle_map::distance(p, q)
+        }
+    };
+    let (t0, dt, prox, v) = (problem.t0, problem.dt, problem.proximity, r.speed);
+    let steps = problem.steps();
+    let first = ((free - t0) / dt).ceil().max(0.0) as usize;
+    for h in first..steps {
+        let t = t0 + h as f32 * dt;
+        let q = sim::target_at(problem, m, h, offset);
+        let reach = v * (t - free) + prox;
+        if gpu_rollouts::obstacle_map::distance(p, q) <= reach && travel(q) <= reach {
+            return t;
+        }
+    }
+    let last = steps - 1;
+    let q = sim::target_at(problem, m, last, offset);
+    let t_last = t0 + last as f32 * dt;
+    (free + (travel(q) - prox).max(0.0) / v)
+        .max(t_last)
+        .max(free)
+}
+
+#[test]
+fn the_arrival_rule_s_shortcuts_change_no_arrival() {
+    // Random robots, start points, free times, targets and sample offsets, on open and
+    // cluttered maps: the arrival with its jumps, lazy distances and reach tests is the one
+    // the definition gives, bit for bit.
+    let mut checked = 0;
+    for seed in 0..30u32 {
+        let mut problem = gpu_rollouts::testgen::random_problem(seed, 4);
+        if seed % 2 == 1 {
+            problem.obstacles = gpu_rollouts::testgen::cluttered_map(seed);
+        }
+        let mut r = gpu_rollouts::testgen::Rng::new(seed ^ 0xa11);
+        for _ in 0..60 {
+            let n = r.below(problem.robots.len() as u32) as usize;
+            let m = r.below(problem.targets.len() as u32) as usize;
+            let p = [r.range(-20.0, 220.0), r.range(-20.0, 220.0)];
+            let free = problem.t0 + r.range(-5.0, 80.0);
+            let a = r.range(0.0, std::f32::consts::TAU);
+            let rho = r.f().sqrt();
+            let offset = [rho * a.cos(), rho * a.sin()];
+            let want = arrival_by_definition(&problem, n, p, free, m, offset);
+            let got = sim::arrival(&problem, n, p, free, m, offset);
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "seed {seed}: robot {n}, target {m}"
+            );
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 1800);
+}
