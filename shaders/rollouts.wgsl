@@ -395,35 +395,37 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
     if with_source {
         from_source(p);
     }
-    if first < steps {
-        let t_first = t0 + xmul(f32(first), dt);
-        let d0 = distance2(p, target_at(m, first, offset));
-        let gap = (d0 - prox - xmul(v, t_first - free)) / (v + pf(P.off_max_speed + m));
-        var skip = 0u;
-        if gap > dt {
-            skip = to_u32(floor(gap / dt)) - 1u;
-        }
-        // `first.saturating_add(skip)`.
-        var h0 = steps;
-        if skip < steps - first {
-            h0 = first + skip;
-        }
-        var met = false;
-        var when = 0.0;
-        for (var h = h0; !met && h < steps; h++) {
-            let t = t0 + xmul(f32(h), dt);
-            let q = target_at(m, h, offset);
-            let reach = xmul(v, t - free) + prox;
-            if distance2(p, q) <= reach {
-                if travel(with_source, p, q) <= reach {
-                    met = true;
-                    when = t;
-                }
+    // `arrival_on`'s loop: jump ahead whenever the target is out of straight reach.
+    let closing = xmul(v + pf(P.off_max_speed + m), dt);
+    var met = false;
+    var when = 0.0;
+    for (var h = first; !met && h < steps;) {
+        let t = t0 + xmul(f32(h), dt);
+        let q = target_at(m, h, offset);
+        let reach = xmul(v, t - free) + prox;
+        let d = distance2(p, q);
+        if d <= reach {
+            if travel(with_source, p, q) <= reach {
+                met = true;
+                when = t;
+            }
+            h += 1u;
+        } else {
+            let apart = (d - reach) / closing;
+            var jump = 1u;
+            if apart >= 2.0 {
+                jump = to_u32(apart) - 1u;
+            }
+            // `h.saturating_add(jump)`, ending the loop past the track.
+            if jump >= steps - h {
+                h = steps;
+            } else {
+                h += jump;
             }
         }
-        if met {
-            return when;
-        }
+    }
+    if met {
+        return when;
     }
     var last = 0u;
     if steps > 0u {
