@@ -271,32 +271,11 @@ impl Tree {
         best.map(|b| b.0)
     }
 
-    /// UCT descent from the root; `None` when the root is dead.
+    /// UCT descent from the root. With leaf batching (WU-UCT) the exploration term counts
+    /// pending simulations as visits, and a leaf already selected this round (unexpanded, in
+    /// flight) is not selected again; with nothing in flight this is plain UCT. `None` when
+    /// the root is dead or nothing selectable is left this round.
     fn select(&self, exploration: f64) -> Option<Selected> {
-        let mut path = vec![0];
-        loop {
-            let n = *path.last()?;
-            let node = &self.nodes[n];
-            if node.dead {
-                return None;
-            }
-            if !node.expanded {
-                return Some(Selected::Leaf(path));
-            }
-            let best = self.best_child(n, node.visits, exploration, |c| {
-                (!self.nodes[c].dead).then_some(self.nodes[c].visits)
-            });
-            match best {
-                Some(c) => path.push(c),
-                None => return Some(Selected::Stale(path)),
-            }
-        }
-    }
-
-    /// Selection for leaf batching (WU-UCT): the exploration term counts pending
-    /// simulations as visits, and a leaf already selected this round (unexpanded, in flight)
-    /// is not selected again. `None` when nothing selectable is left this round.
-    fn select_in_flight(&self, exploration: f64) -> Option<Selected> {
         let mut path = vec![0];
         loop {
             let n = *path.last()?;
@@ -684,7 +663,7 @@ impl<'a> Search<'a> {
             // Selection: distinct leaves, each path marked in flight.
             let mut paths = Vec::new();
             while paths.len() < room {
-                match self.tree.select_in_flight(self.params.exploration) {
+                match self.tree.select(self.params.exploration) {
                     None => break,
                     Some(Selected::Stale(path)) => self.tree.propagate_dead(&path),
                     Some(Selected::Leaf(path)) => {
