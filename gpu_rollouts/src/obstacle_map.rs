@@ -25,10 +25,10 @@ pub struct ObstacleMap {
     /// Per polygon, the bounding box `[min x, min y, max x, max y]` of its edges and the range
     /// of its edges in `edges`: a segment clear of the box crosses none of them.
     #[serde(skip)]
-    pub boxes: Vec<([f32; 4], std::ops::Range<usize>)>,
+    boxes: Vec<([f32; 4], std::ops::Range<usize>)>,
     /// The bounding box of each edge, like `edges`.
     #[serde(skip)]
-    pub edge_boxes: Vec<[f32; 4]>,
+    edge_boxes: Vec<[f32; 4]>,
 }
 
 fn sub(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
@@ -292,16 +292,19 @@ pub struct PathsFrom<'a> {
 }
 
 impl PathsFrom<'_> {
+    /// The distances from the start point to every node, built on the first call.
+    fn node_distances(&self) -> &[f32; MAX_NODES] {
+        self.to_node
+            .get_or_init(|| self.map.from_source(self.source).to_node)
+    }
+
     /// Ground travel distance from the start point to `q`.
     pub fn distance(&self, q: [f32; 2]) -> f32 {
         let map = self.map;
         if map.edges.is_empty() || map.visible(self.source, q) {
             return distance(self.source, q);
         }
-        let to_node = self
-            .to_node
-            .get_or_init(|| map.from_source(self.source).to_node);
-        map.around(self.source, to_node, q)
+        map.around(self.source, self.node_distances(), q)
     }
 
     /// Whether [`PathsFrom::distance`] to `q` is at most `reach` (the same answer, often
@@ -319,10 +322,7 @@ impl PathsFrom<'_> {
         if map.edges.is_empty() || map.visible(self.source, q) {
             return distance(self.source, q) <= reach;
         }
-        let to_node = self
-            .to_node
-            .get_or_init(|| map.from_source(self.source).to_node);
-        map.around_within(self.source, to_node, q, reach)
+        map.around_within(self.source, self.node_distances(), q, reach)
     }
 }
 
