@@ -488,8 +488,8 @@ pub struct PlanOutcome {
 /// simulating each from the start gives, without replaying the prefix for each.
 #[derive(Debug, Clone)]
 pub struct PrefixStates {
-    /// Assignments in the prefix.
-    len: usize,
+    /// The prefix.
+    assigned: Vec<Assignment>,
     nominal: SimState,
     samples: Vec<SimState>,
 }
@@ -510,20 +510,10 @@ impl PrefixStates {
             })
             .collect();
         PrefixStates {
-            len: prefix.len(),
+            assigned: prefix.to_vec(),
             nominal: nominal_schedule(problem, prefix),
             samples,
         }
-    }
-
-    /// Assignments in the prefix.
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    /// Whether the prefix is empty.
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
     }
 }
 
@@ -533,14 +523,16 @@ pub fn simulate_plan(problem: &Problem, plan: &PlanRequest) -> PlanOutcome {
 }
 
 /// [`simulate_plan`] for a plan whose assignment starts with the prefix of `prefix` (the
-/// caller guarantees it).
+/// caller guarantees it; debug builds check).
 pub fn simulate_plan_after(
     problem: &Problem,
     plan: &PlanRequest,
     prefix: &PrefixStates,
 ) -> PlanOutcome {
+    debug_assert!(plan.assigned.starts_with(&prefix.assigned));
+    let done = prefix.assigned.len();
     let mut nominal_state = prefix.nominal.clone();
-    for &a in &plan.assigned[prefix.len..] {
+    for &a in &plan.assigned[done..] {
         apply(problem, &mut nominal_state, a, &|_| [0.0, 0.0]);
     }
     let assignment = rollout_from(problem, plan, &mut nominal_state);
@@ -549,7 +541,7 @@ pub fn simulate_plan_after(
     for (s, start) in prefix.samples.iter().enumerate() {
         let mut state = start.clone();
         let offsets = &problem.sample_offsets[s * targets..(s + 1) * targets];
-        for &a in &assignment[prefix.len..] {
+        for &a in &assignment[done..] {
             apply_executed(problem, &mut state, a, &|m| offsets[m]);
         }
         losses.push(average_makespan(problem, &state));
