@@ -463,6 +463,15 @@ impl<'a> Search<'a> {
         out_of_budget || out_of_iterations
     }
 
+    /// The node that already stands for assignments with key `key`, when transpositions are
+    /// on.
+    fn known_node(&self, key: u128) -> Option<usize> {
+        self.params
+            .transpositions
+            .then(|| self.known.get(&key).copied())
+            .flatten()
+    }
+
     /// Expansion of the leaf at the end of `path`: per ready subtask the kept children; marks
     /// the leaf expanded, and dead when nothing is kept.
     fn expand(&mut self, path: Vec<usize>) -> Expanded {
@@ -487,8 +496,8 @@ impl<'a> Search<'a> {
             .iter()
             .map(|&(a, _)| {
                 let k = key.as_ref().map_or(0, |k| k.child(problem, a));
-                match key.as_ref().and(self.known.get(&k)) {
-                    Some(&id) => Child::Known(id),
+                match self.known_node(k) {
+                    Some(id) => Child::Known(id),
                     None => Child::Fresh(a, k),
                 }
             })
@@ -564,12 +573,7 @@ impl<'a> Search<'a> {
             let range = next..next + per_child;
             next += per_child;
             // Another leaf of the same batch may have created this node meanwhile.
-            if let Some(&id) = self
-                .params
-                .transpositions
-                .then(|| self.known.get(&key))
-                .flatten()
-            {
+            if let Some(id) = self.known_node(key) {
                 children.push(id);
                 continue;
             }
@@ -696,19 +700,10 @@ impl<'a> Search<'a> {
             }
             // Record every outcome (η* over the whole batch), then backpropagate against it.
             self.record(&outcomes);
-            let mut added = Vec::with_capacity(expanded.len());
             for (e, range) in &expanded {
                 if !e.children.is_empty() {
                     let fresh = self.add_children(e, &outcomes[range.clone()]);
-                    added.push((fresh, range.clone()));
-                }
-            }
-            let mut k = 0;
-            for (e, _) in &expanded {
-                if !e.children.is_empty() {
-                    let (fresh, range) = &added[k];
-                    k += 1;
-                    self.backpropagate(&e.path, fresh, &outcomes[range.clone()]);
+                    self.backpropagate(&e.path, &fresh, &outcomes[range.clone()]);
                 }
             }
             if self.tree.nodes[0].dead {
