@@ -24,7 +24,8 @@
 //           duration, weight, earliest, pred.lo, pred.hi, excl.lo, excl.hi, group_start,
 //           group_count) · groups (first, count) · group members (robot indices) · tracks (x, y, radius per target and step) ·
 //           max_speed per target · obstacle edges (x0, y0, x1, y1) · nodes (x, y) ·
-//           all-pairs node distances · sample offsets (x, y per sample and target).
+//           all-pairs node distances · samples (x, y, residual word per sample and target) ·
+//           residual paths (x, y per step).
 // * `plans`: per plan `in_stride` words: seed, prefix length, packed prefix assignments.
 // * `outs`:  per plan `out_stride` words: cvar, mean, nominal, packed completed assignment.
 // A packed assignment is `subtask | group << 6`.
@@ -193,9 +194,24 @@ fn node(u: u32) -> vec2<f32> {
     return vec2<f32>(pf(b), pf(b + 1u));
 }
 
-fn sample_offset(s: u32, m: u32) -> vec2<f32> {
+/// `sim::Sample`: the disc offset, and the word where the residual path starts in `prob`
+/// (`NO_RESIDUAL`: none).
+struct Sample {
+    offset: vec2<f32>,
+    residual: u32,
+}
+
+const NO_RESIDUAL: u32 = 0xffffffffu;
+
+/// `Sample::NONE`.
+fn no_sample() -> Sample {
+    return Sample(vec2<f32>(0.0, 0.0), NO_RESIDUAL);
+}
+
+/// `Problem::sample`.
+fn sample_of(s: u32, m: u32) -> Sample {
     let b = P.off_offsets + (s * P.n_targets + m) * OFFSET_WORDS;
-    return vec2<f32>(pf(b), pf(b + 1u));
+    return Sample(vec2<f32>(pf(b), pf(b + 1u)), prob[b + 2u]);
 }
 
 // ---- obstacle_map.rs ---------------------------------------------------------------------
@@ -358,11 +374,17 @@ fn round_away(x: f32) -> f32 {
 }
 
 /// `target_at`.
-fn target_at(m: u32, h: u32, offset: vec2<f32>) -> vec2<f32> {
+fn target_at(m: u32, h: u32, sample: Sample) -> vec2<f32> {
     let hh = min(h, P.steps - 1u);
     let b = P.off_tracks + (m * P.steps + hh) * TRACK_WORDS;
     let g = pf(b + 2u);
-    return vec2<f32>(pf(b) + xmul(g, offset.x), pf(b + 1u) + xmul(g, offset.y));
+    let o = sample.offset;
+    let q = vec2<f32>(pf(b) + xmul(g, o.x), pf(b + 1u) + xmul(g, o.y));
+    if sample.residual == NO_RESIDUAL {
+        return q;
+    }
+    let r = sample.residual + hh * 2u;
+    return vec2<f32>(q.x + pf(r), q.y + pf(r + 1u));
 }
 
 /// `step_of`.
@@ -383,7 +405,7 @@ fn travel(with_source: bool, p: vec2<f32>, q: vec2<f32>) -> f32 {
 }
 
 /// `arrival`.
-fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
+fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     let r = robot(n);
     let steps = P.steps;
     let t0 = P.t0;
@@ -401,7 +423,7 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
     var when = 0.0;
     for (var h = first; !met && h < steps;) {
         let t = t0 + xmul(f32(h), dt);
-        let q = target_at(m, h, offset);
+        let q = target_at(m, h, sample);
         let reach = xmul(v, t - free) + prox;
         let d = distance2(p, q);
         if d <= reach {
@@ -431,24 +453,24 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
     if steps > 0u {
         last = steps - 1u;
     }
-    let q = target_at(m, last, offset);
+    let q = target_at(m, last, sample);
     let d = travel(with_source, p, q);
     let t_last = t0 + xmul(f32(last), dt);
     return max(max(free + max(d - prox, 0.0) / v, t_last), free);
 }
 
 /// `executed_arrival` (the device never holds plan tracks: the forecast is the track).
-fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, offset: vec2<f32>) -> f32 {
+fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     if P.execution == 0u {
-        return arrival(n, p, free, m, offset);
+        return arrival(n, p, free, m, sample);
     }
     let r = robot(n);
-    let planned = arrival(n, p, free, m, vec2<f32>(0.0, 0.0));
-    let q = target_at(m, step_of(planned), vec2<f32>(0.0, 0.0));
+    let planned = arrival(n, p, free, m, no_sample());
+    let q = target_at(m, step_of(planned), no_sample());
     // `arrival` left the obstacle distances from `p` prepared for a ground robot.
     let with_source = r.ground && P.n_edges != 0u;
     let reached = free + max(travel(with_source, p, q) - P.proximity, 0.0) / r.speed;
-    return arrival(n, q, reached, m, offset);
+    return arrival(n, q, reached, m, sample);
 }
 
 /// `start_time`.
@@ -480,27 +502,27 @@ fn start_time(j: u32, latest_arrival: f32) -> f32 {
 }
 
 /// `apply` (the plan model on the predicted paths) or, with `use_sample`, `apply_executed`
-/// under the offsets of sample `sample`.
-fn apply(j: u32, g: u32, use_sample: bool, sample: u32) {
+/// in sampled world `world`.
+fn apply(j: u32, g: u32, use_sample: bool, world: u32) {
     let s = subtask(j);
     let m = s.target_index;
-    var offset = vec2<f32>(0.0, 0.0);
+    var sample = no_sample();
     if use_sample {
-        offset = sample_offset(sample, m);
+        sample = sample_of(world, m);
     }
     let members = group(g);
     var latest = P.t0;
     for (var k = 0u; k < members.y; k++) {
         let n = prob[members.x + k];
         if use_sample {
-            latest = max(latest, executed_arrival(n, st_position[n], st_free_at[n], m, offset));
+            latest = max(latest, executed_arrival(n, st_position[n], st_free_at[n], m, sample));
         } else {
-            latest = max(latest, arrival(n, st_position[n], st_free_at[n], m, offset));
+            latest = max(latest, arrival(n, st_position[n], st_free_at[n], m, sample));
         }
     }
     let start = start_time(j, latest);
     let end = start + s.duration;
-    let at_end = target_at(m, step_of(end), offset);
+    let at_end = target_at(m, step_of(end), sample);
     for (var k = 0u; k < members.y; k++) {
         let n = prob[members.x + k];
         st_position[n] = at_end;
@@ -546,7 +568,7 @@ fn earliest_group(j: u32) -> u32 {
         for (var k = 0u; k < members.y; k++) {
             let n = prob[members.x + k];
             if arrival_call[n] != earliest_calls {
-                arrivals[n] = arrival(n, st_position[n], st_free_at[n], m, vec2<f32>(0.0, 0.0));
+                arrivals[n] = arrival(n, st_position[n], st_free_at[n], m, no_sample());
                 arrival_call[n] = earliest_calls;
             }
             latest = max(latest, arrivals[n]);
@@ -788,12 +810,12 @@ fn probe(@builtin(global_invocation_id) gid: vec3<u32>) {
     let free = bitcast<f32>(plans[b + 3u]);
     let m = plans[b + 4u];
     let s = plans[b + 5u];
-    var offset = vec2<f32>(0.0, 0.0);
+    var sample = no_sample();
     if s != 0xffffffffu {
-        offset = sample_offset(s, m);
+        sample = sample_of(s, m);
     }
     let o = i * P.out_stride;
-    outs[o] = bitcast<u32>(arrival(n, p, free, m, offset));
+    outs[o] = bitcast<u32>(arrival(n, p, free, m, sample));
     from_source(p);
-    outs[o + 1u] = bitcast<u32>(distance_from(target_at(m, 0u, offset)));
+    outs[o + 1u] = bitcast<u32>(distance_from(target_at(m, 0u, sample)));
 }

@@ -79,6 +79,9 @@ struct CompareHeader {
     protocol: String,
     region_rule: String,
     execution: String,
+    /// How Eval's sampled worlds deviate from the forecast (`residual` or `disc`).
+    #[serde(default)]
+    sampling: String,
     z: u32,
     skipped: Vec<SkippedMethod>,
 }
@@ -253,6 +256,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
         protocol: protocol.name().to_string(),
         region_rule: args.planner.region_rule.clone(),
         execution: args.planner.execution.clone(),
+        sampling: args.planner.sampling.clone(),
         z: scenario.params.samples,
         skipped,
     };
@@ -277,8 +281,8 @@ fn print_comparison(header: &CompareHeader, rows: &[MethodStats], json: bool) ->
     }
     let online = header.mode == "online";
     println!(
-        "{} ({} mode, {} samples, {} regions, z = {}): average makespan per method",
-        header.scene, header.mode, header.samples, header.region_rule, header.z
+        "{} ({} mode, {} samples, {} regions, {} sampling, z = {}): average makespan per method",
+        header.scene, header.mode, header.samples, header.region_rule, header.sampling, header.z
     );
     println!(
         "{:10} {:>9} {:>10} {:>10} {:>10} {:>9}  protocol",

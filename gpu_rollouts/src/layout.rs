@@ -66,7 +66,7 @@ uniform! {
         off_nodes: u32,
         /// Offset of the all-pairs node distances (row-major).
         off_dist: u32,
-        /// Offset of the sample offsets ([`OFFSET_WORDS`] each, per sample and target).
+        /// Offset of the samples ([`OFFSET_WORDS`] each, per sample and target).
         off_offsets: u32,
         /// Plans in this chunk (set per chunk).
         n_plans: u32,
@@ -97,8 +97,9 @@ pub const TRACK_WORDS: usize = 3;
 pub const EDGE_WORDS: usize = 4;
 /// Words of a graph node: `x, y`.
 pub const NODE_WORDS: usize = 2;
-/// Words of a sample offset: `x, y`.
-pub const OFFSET_WORDS: usize = 2;
+/// Words of a sample: offset `x, y`, and the word where its residual path starts in the
+/// problem buffer (`NO_RESIDUAL`: none; the paths follow the samples, `x, y` per step).
+pub const OFFSET_WORDS: usize = 3;
 
 /// The record sizes as the WGSL names them.
 const RECORD_WORDS: &[(&str, usize)] = &[

@@ -20,10 +20,10 @@ pub mod wgpu_backend;
 
 pub use obstacle_map::ObstacleMap;
 pub use problem::{
-    Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, ProblemError,
-    RobotState, SubtaskSpec, TargetTrack, group_of,
+    Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, NO_RESIDUAL, PlanRequest, Problem,
+    ProblemError, RobotState, SubtaskSpec, TargetTrack, group_of,
 };
-pub use sim::PlanOutcome;
+pub use sim::{PlanOutcome, Sample};
 pub use wgpu_backend::{
     ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Kernels, Selected, UnknownBackend,
     WgpuBackend, WgpuOptions, select_backend,

@@ -14,6 +14,9 @@ pub const MAX_SUBTASKS: usize = 64;
 /// Most robots one problem may hold (the kernels keep per-robot state in arrays of this size).
 pub const MAX_ROBOTS: usize = 256;
 
+/// [`Problem::sample_residuals`] entry of a sample without a residual path.
+pub const NO_RESIDUAL: u32 = u32::MAX;
+
 /// A robot's state at the planning time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RobotState {
@@ -113,9 +116,17 @@ pub struct Problem {
     /// Obstacles for ground travel.
     pub obstacles: ObstacleMap,
     /// Sample offsets in units of the CP radius, `samples × targets`, row-major by sample.
-    /// Sample `s` of target `m` at step `h` is `path[h] + radius[h] · offset[s][m]`; offsets lie
-    /// in the unit disc (uniform), and the same offsets serve every plan (common random numbers).
+    /// Sample `s` of target `m` at step `h` is `path[h] + radius[h] · offset[s][m]` (plus its
+    /// residual path, below); offsets lie in the unit disc (uniform), and the same offsets
+    /// serve every plan (common random numbers).
     pub sample_offsets: Vec<[f32; 2]>,
+    /// Residual sample paths: per-step deviations from the forecast, each [`Problem::steps`]
+    /// long (step 0 is now, so its deviation is zero), drawn from the predictor's calibration
+    /// errors. Empty when every sample is a disc offset.
+    pub residual_paths: Vec<Vec<[f32; 2]>>,
+    /// Per sample and target (row-major by sample, like `sample_offsets`): the index of the
+    /// residual path added to that sample, or [`NO_RESIDUAL`]. Empty: none anywhere.
+    pub sample_residuals: Vec<u32>,
     /// Number of samples z.
     pub samples: u32,
     /// CVaR risk level α.
@@ -189,6 +200,19 @@ impl Problem {
     /// Number of steps in every target track.
     pub fn steps(&self) -> usize {
         self.targets.first().map_or(0, |t| t.path.len())
+    }
+
+    /// Sample `s` of target `m`: its disc offset and residual path.
+    pub fn sample(&self, s: usize, m: usize) -> crate::sim::Sample<'_> {
+        let i = s * self.targets.len() + m;
+        let residual = match self.sample_residuals.get(i) {
+            Some(&r) if r != NO_RESIDUAL => Some(self.residual_paths[r as usize].as_slice()),
+            _ => None,
+        };
+        crate::sim::Sample {
+            offset: self.sample_offsets[i],
+            residual,
+        }
     }
 
     /// Robots of group `g` as indices.
@@ -276,6 +300,33 @@ impl Problem {
             return Err(ProblemError::Inconsistent(
                 "sample offsets must be samples × targets".into(),
             ));
+        }
+        if !self.sample_residuals.is_empty() {
+            if self.sample_residuals.len() != self.sample_offsets.len() {
+                return Err(ProblemError::Inconsistent(
+                    "sample residuals must be samples × targets".into(),
+                ));
+            }
+            let paths = self.residual_paths.len();
+            if let Some(bad) = self
+                .sample_residuals
+                .iter()
+                .find(|&&r| r != NO_RESIDUAL && r as usize >= paths)
+            {
+                return Err(ProblemError::Inconsistent(format!(
+                    "sample residual {bad} names none of the {paths} residual paths"
+                )));
+            }
+        }
+        if let Some((i, _)) = self
+            .residual_paths
+            .iter()
+            .enumerate()
+            .find(|(_, r)| r.len() != steps || r.iter().flatten().any(|x| !x.is_finite()))
+        {
+            return Err(ProblemError::Inconsistent(format!(
+                "residual path {i} must have {steps} finite points"
+            )));
         }
         if let Some(plan) = &self.plan_tracks
             && (plan.len() != self.targets.len()

@@ -25,9 +25,13 @@
 //! that target's future. The same model runs in both places, so under a perfect forecast a
 //! plan's Eval value is its realised makespan.
 //!
-//! **Samples.** Sample `s` of target `m` is `Ŷ_m(h) + G_m(h)·o[s][m]` with one offset `o` per
-//! sample and target, uniform in the unit disc: each sampled path stays inside the conformal
-//! region at every step, and its deviation grows with the region. All plans share the offsets.
+//! **Samples.** Sample `s` of target `m` is `Ŷ_m(h) + G_m(h)·o[s][m] + r_{s,m}(h)`: one offset
+//! `o` per sample and target, uniform in the unit disc, and an optional residual path `r` (a
+//! deviation per step; see [`Problem::residual_paths`]). The planner uses one or the other per
+//! target: disc offsets keep each sampled path inside the conformal region with a deviation
+//! that grows with the region; residual paths are calibration errors of the predictor that
+//! stayed inside the region, so samples err the way the predictor does (mostly along track).
+//! All plans share the samples (common random numbers).
 //!
 //! **Metric.** Per sample, the weighted average over subtasks of `end − t0`; over samples,
 //! CVaR_α by the fractional tail estimator.
@@ -113,15 +117,44 @@ impl SimState {
     }
 }
 
-/// Position of target `m` at step `h` (clamped to the track) for sample offset `offset`.
-pub fn target_at(problem: &Problem, m: usize, h: usize, offset: [f32; 2]) -> [f32; 2] {
-    track_at(&problem.targets[m], h, offset)
+/// How one sampled world moves one target away from its forecast (see the module notes).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sample<'a> {
+    /// Offset in units of the CP radius.
+    pub offset: [f32; 2],
+    /// Deviation per step, added after the offset (one per track step).
+    pub residual: Option<&'a [[f32; 2]]>,
 }
 
-fn track_at(track: &TargetTrack, h: usize, offset: [f32; 2]) -> [f32; 2] {
+impl Sample<'_> {
+    /// The forecast itself (the nominal schedule, the plan model).
+    pub const NONE: Sample<'static> = Sample {
+        offset: [0.0, 0.0],
+        residual: None,
+    };
+
+    /// A disc offset only.
+    pub fn disc(offset: [f32; 2]) -> Sample<'static> {
+        Sample {
+            offset,
+            residual: None,
+        }
+    }
+}
+
+/// Position of target `m` at step `h` (clamped to the track) in sample `sample`.
+pub fn target_at(problem: &Problem, m: usize, h: usize, sample: Sample) -> [f32; 2] {
+    track_at(&problem.targets[m], h, sample)
+}
+
+fn track_at(track: &TargetTrack, h: usize, sample: Sample) -> [f32; 2] {
     let h = h.min(track.path.len() - 1);
-    let (p, g) = (track.path[h], track.radius[h]);
-    [p[0] + g * offset[0], p[1] + g * offset[1]]
+    let (p, g, o) = (track.path[h], track.radius[h], sample.offset);
+    let q = [p[0] + g * o[0], p[1] + g * o[1]];
+    match sample.residual {
+        Some(r) => [q[0] + r[h][0], q[1] + r[h][1]],
+        None => q,
+    }
 }
 
 /// The step index nearest to time `t`, clamped to the track.
@@ -150,14 +183,14 @@ fn travel_within(r: &RobotState, from: &Option<PathsFrom>, q: [f32; 2], reach: f
     }
 }
 
-/// Earliest time robot `n` (free at `free` at `p`) reaches target `m` under sample `offset`.
+/// Earliest time robot `n` (free at `free` at `p`) reaches target `m` in sample `sample`.
 pub fn arrival(
     problem: &Problem,
     n: usize,
     p: [f32; 2],
     free: f32,
     m: usize,
-    offset: [f32; 2],
+    sample: Sample,
 ) -> f32 {
     let r = &problem.robots[n];
     arrival_on(
@@ -167,7 +200,7 @@ pub fn arrival(
         &sources(problem, r, p),
         p,
         free,
-        offset,
+        sample,
     )
 }
 
@@ -178,17 +211,17 @@ fn sources<'a>(problem: &'a Problem, r: &RobotState, p: [f32; 2]) -> Option<Path
 }
 
 /// When robot `n` (free at `free` at `p`) reaches target `m` in an executed world with sample
-/// `offset` (see the module notes on execution).
+/// `sample` (see the module notes on execution).
 pub fn executed_arrival(
     problem: &Problem,
     n: usize,
     p: [f32; 2],
     free: f32,
     m: usize,
-    offset: [f32; 2],
+    sample: Sample,
 ) -> f32 {
     match problem.execution {
-        Execution::Intercept => arrival(problem, n, p, free, m, offset),
+        Execution::Intercept => arrival(problem, n, p, free, m, sample),
         Execution::Rendezvous => {
             let r = &problem.robots[n];
             let src = sources(problem, r, p);
@@ -196,10 +229,10 @@ pub fn executed_arrival(
                 .plan_tracks
                 .as_ref()
                 .map_or(&problem.targets[m], |t| &t[m]);
-            let planned = arrival_on(problem, plan, r, &src, p, free, [0.0, 0.0]);
-            let q = track_at(plan, step_of(problem, planned), [0.0, 0.0]);
+            let planned = arrival_on(problem, plan, r, &src, p, free, Sample::NONE);
+            let q = track_at(plan, step_of(problem, planned), Sample::NONE);
             let reached = free + (travel(r, &src, p, q) - problem.proximity).max(0.0) / r.speed;
-            arrival(problem, n, q, reached, m, offset)
+            arrival(problem, n, q, reached, m, sample)
         }
     }
 }
@@ -222,7 +255,7 @@ fn arrival_on(
     src: &Option<PathsFrom>,
     p: [f32; 2],
     free: f32,
-    offset: [f32; 2],
+    sample: Sample,
 ) -> f32 {
     let steps = track.path.len();
     let (t0, dt, prox, v) = (problem.t0, problem.dt, problem.proximity, r.speed);
@@ -233,7 +266,7 @@ fn arrival_on(
     let mut h = first;
     while h < steps {
         let t = t0 + h as f32 * dt;
-        let q = track_at(track, h, offset);
+        let q = track_at(track, h, sample);
         let reach = v * (t - free) + prox;
         let d = crate::obstacle_map::distance(p, q);
         if d <= reach {
@@ -252,7 +285,7 @@ fn arrival_on(
     }
     // Past the track the target rests at its last position.
     let last = steps.saturating_sub(1);
-    let q = track_at(track, last, offset);
+    let q = track_at(track, last, sample);
     let d = travel(r, src, p, q);
     let t_last = t0 + last as f32 * dt;
     (free + ((d - prox).max(0.0)) / v).max(t_last).max(free)
@@ -288,38 +321,34 @@ pub fn start_time(problem: &Problem, state: &SimState, j: usize, latest_arrival:
     }
 }
 
-/// Schedules assignment `a` by the plan model under sample `offset`, updating `state`.
-pub fn apply(
-    problem: &Problem,
-    state: &mut SimState,
-    a: Assignment,
-    offset_of: &dyn Fn(usize) -> [f32; 2],
-) {
-    schedule(problem, state, a, offset_of, arrival);
+/// Schedules assignment `a` by the plan model on the forecast, updating `state`.
+pub fn apply(problem: &Problem, state: &mut SimState, a: Assignment) {
+    schedule(problem, state, a, &|_| Sample::NONE, arrival);
 }
 
-/// Schedules assignment `a` as executed (the problem's [`Execution`]) under sample `offset`.
-pub fn apply_executed(
-    problem: &Problem,
+/// Schedules assignment `a` as executed (the problem's [`Execution`]) in the sampled world
+/// whose target `m` is `sample_of(m)`, updating `state`.
+pub fn apply_executed<'p>(
+    problem: &'p Problem,
     state: &mut SimState,
     a: Assignment,
-    offset_of: &dyn Fn(usize) -> [f32; 2],
+    sample_of: &dyn Fn(usize) -> Sample<'p>,
 ) {
-    schedule(problem, state, a, offset_of, executed_arrival);
+    schedule(problem, state, a, sample_of, executed_arrival);
 }
 
-type ArrivalRule = fn(&Problem, usize, [f32; 2], f32, usize, [f32; 2]) -> f32;
+type ArrivalRule = fn(&Problem, usize, [f32; 2], f32, usize, Sample) -> f32;
 
-fn schedule(
-    problem: &Problem,
+fn schedule<'p>(
+    problem: &'p Problem,
     state: &mut SimState,
     a: Assignment,
-    offset_of: &dyn Fn(usize) -> [f32; 2],
+    sample_of: &dyn Fn(usize) -> Sample<'p>,
     arrive: ArrivalRule,
 ) {
     let j = a.subtask as usize;
     let m = problem.subtasks[j].target as usize;
-    let offset = offset_of(m);
+    let sample = sample_of(m);
     let mut latest = problem.t0;
     for n in problem.group_members(a.group) {
         latest = latest.max(arrive(
@@ -328,12 +357,12 @@ fn schedule(
             state.position[n],
             state.free_at[n],
             m,
-            offset,
+            sample,
         ));
     }
     let start = start_time(problem, state, j, latest);
     let end = start + problem.subtasks[j].duration;
-    let at_end = target_at(problem, m, step_of(problem, end), offset);
+    let at_end = target_at(problem, m, step_of(problem, end), sample);
     for n in problem.group_members(a.group) {
         state.position[n] = at_end;
         state.free_at[n] = end;
@@ -357,7 +386,7 @@ pub fn average_makespan(problem: &Problem, state: &SimState) -> f32 {
 pub fn nominal_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState {
     let mut state = SimState::initial(problem);
     for &a in assigned {
-        apply(problem, &mut state, a, &|_| [0.0, 0.0]);
+        apply(problem, &mut state, a);
     }
     state
 }
@@ -367,7 +396,7 @@ pub fn nominal_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState 
 pub fn executed_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState {
     let mut state = SimState::initial(problem);
     for &a in assigned {
-        apply_executed(problem, &mut state, a, &|_| [0.0, 0.0]);
+        apply_executed(problem, &mut state, a, &|_| Sample::NONE);
     }
     state
 }
@@ -412,7 +441,7 @@ fn rollout_from(problem: &Problem, plan: &PlanRequest, state: &mut SimState) -> 
             subtask: j as u16,
             group,
         };
-        apply(problem, state, a, &|_| [0.0, 0.0]);
+        apply(problem, state, a);
         out.push(a);
     }
     out
@@ -441,7 +470,7 @@ pub fn earliest_group(problem: &Problem, state: &SimState, j: usize) -> u32 {
                     state.position[n],
                     state.free_at[n],
                     m,
-                    [0.0, 0.0],
+                    Sample::NONE,
                 );
             }
             latest = latest.max(arrivals[n]);
@@ -497,14 +526,12 @@ pub struct PrefixStates {
 impl PrefixStates {
     /// The schedules after `prefix`.
     pub fn new(problem: &Problem, prefix: &[Assignment]) -> PrefixStates {
-        let targets = problem.targets.len();
         let samples = (0..problem.samples as usize)
             .into_par_iter()
             .map(|s| {
                 let mut state = SimState::initial(problem);
-                let offsets = &problem.sample_offsets[s * targets..(s + 1) * targets];
                 for &a in prefix {
-                    apply_executed(problem, &mut state, a, &|m| offsets[m]);
+                    apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
                 }
                 state
             })
@@ -533,16 +560,14 @@ pub fn simulate_plan_after(
     let done = prefix.assigned.len();
     let mut nominal_state = prefix.nominal.clone();
     for &a in &plan.assigned[done..] {
-        apply(problem, &mut nominal_state, a, &|_| [0.0, 0.0]);
+        apply(problem, &mut nominal_state, a);
     }
     let assignment = rollout_from(problem, plan, &mut nominal_state);
-    let targets = problem.targets.len();
     let mut losses = Vec::with_capacity(problem.samples as usize);
     for (s, start) in prefix.samples.iter().enumerate() {
         let mut state = start.clone();
-        let offsets = &problem.sample_offsets[s * targets..(s + 1) * targets];
         for &a in &assignment[done..] {
-            apply_executed(problem, &mut state, a, &|m| offsets[m]);
+            apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
         }
         losses.push(average_makespan(problem, &state));
     }

@@ -140,7 +140,7 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
             }
         })
         .collect();
-    Problem {
+    let mut problem = Problem {
         t0: if r.f() < 0.5 {
             0.0
         } else {
@@ -163,6 +163,57 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
             crate::problem::Execution::Intercept
         },
         plan_tracks: None,
+        residual_paths: Vec::new(),
+        sample_residuals: Vec::new(),
+    };
+    if r.f() < 0.5 {
+        add_residual_paths(&mut problem, &mut r);
+    }
+    problem
+}
+
+/// Gives about half the samples of every moving target a residual path (deviations that
+/// swing along and across the track within its radius, as calibration errors would), sets
+/// those samples' disc offsets to zero, and raises each target's speed bound to cover them.
+fn add_residual_paths(p: &mut Problem, r: &mut Rng) {
+    let steps = p.steps();
+    let targets = p.targets.len();
+    p.sample_residuals = vec![crate::NO_RESIDUAL; p.sample_offsets.len()];
+    for m in 0..targets {
+        if p.targets[m].radius.iter().all(|&g| g == 0.0) {
+            continue;
+        }
+        let first = p.residual_paths.len();
+        for _ in 0..1 + r.below(6) {
+            let (along, across, wave) =
+                (r.range(-0.95, 0.95), r.range(-0.3, 0.3), r.range(0.0, 0.2));
+            let track = &p.targets[m];
+            let path: Vec<[f32; 2]> = (0..steps)
+                .map(|h| {
+                    let g = track.radius[h] * if h == 0 { 0.0 } else { 1.0 };
+                    let swing = (wave * h as f32).sin();
+                    [g * (along + 0.05 * swing), g * (across * swing)]
+                })
+                .collect();
+            p.residual_paths.push(path);
+        }
+        let count = (p.residual_paths.len() - first) as u32;
+        for s in 0..p.samples as usize {
+            if r.f() < 0.5 {
+                p.sample_residuals[s * targets + m] = first as u32 + r.below(count);
+                p.sample_offsets[s * targets + m] = [0.0, 0.0];
+            }
+        }
+        let dt = p.dt;
+        let track = &mut p.targets[m];
+        for res in &p.residual_paths[first..] {
+            for h in 1..steps {
+                let moved = |k: usize| [track.path[k][0] + res[k][0], track.path[k][1] + res[k][1]];
+                let step = crate::obstacle_map::distance(moved(h - 1), moved(h))
+                    + (track.radius[h] - track.radius[h - 1]).abs();
+                track.max_speed = track.max_speed.max(step / dt);
+            }
+        }
     }
 }
 

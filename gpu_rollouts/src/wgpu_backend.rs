@@ -787,9 +787,23 @@ impl FlatProblem {
         let off_dist = w.len();
         w.extend(problem.obstacles.dist.iter().map(|x| f(*x)));
         let off_offsets = w.len();
-        for o in &problem.sample_offsets {
-            let record: [u32; OFFSET_WORDS] = [f(o[0]), f(o[1])];
+        // The residual paths follow the samples: a sample names its path by the word where it
+        // starts (`steps` points of two words each).
+        let off_residuals = off_offsets + problem.sample_offsets.len() * OFFSET_WORDS;
+        let path_words = problem.steps() * 2;
+        for (i, o) in problem.sample_offsets.iter().enumerate() {
+            let residual = match problem.sample_residuals.get(i) {
+                Some(&r) if r != crate::problem::NO_RESIDUAL => {
+                    (off_residuals + r as usize * path_words) as u32
+                }
+                _ => crate::problem::NO_RESIDUAL,
+            };
+            let record: [u32; OFFSET_WORDS] = [f(o[0]), f(o[1]), residual];
             w.extend(record);
+        }
+        debug_assert_eq!(w.len(), off_residuals);
+        for path in &problem.residual_paths {
+            w.extend(path.iter().flat_map(|p| [f(p[0]), f(p[1])]));
         }
         // A binding may not be empty.
         w.resize(w.len().max(4), 0);
@@ -1635,12 +1649,14 @@ mod tests {
                 max_speed: 1.5,
             }],
             obstacles: ObstacleMap::default(),
-            sample_offsets: vec![[0.1, 0.2]],
-            samples: 1,
+            sample_offsets: vec![[0.1, 0.2], [0.0, 0.0]],
+            samples: 2,
             alpha: 0.05,
             epsilon: 0.1,
             execution: crate::problem::Execution::Rendezvous,
             plan_tracks: None,
+            residual_paths: vec![vec![[0.0, 0.0], [1.0, 2.0], [3.0, 4.0]]],
+            sample_residuals: vec![crate::NO_RESIDUAL, 0],
         };
         let f = FlatProblem::new(&p);
         let at = |offset: u32| offset as usize;
@@ -1679,6 +1695,19 @@ mod tests {
             0.2,
             "sample offset y"
         );
-        assert_eq!(f.words.len(), at(q.off_offsets) + 2);
+        let samples = at(q.off_offsets);
+        assert_eq!(f.words[samples + 2], crate::NO_RESIDUAL, "no residual path");
+        let path = f.words[samples + OFFSET_WORDS + 2] as usize;
+        assert_eq!(
+            path,
+            samples + 2 * OFFSET_WORDS,
+            "the paths follow the samples"
+        );
+        assert_eq!(
+            f32::from_bits(f.words[path + 2 * 2 + 1]),
+            4.0,
+            "residual y at step 2"
+        );
+        assert_eq!(f.words.len(), path + 3 * 2);
     }
 }

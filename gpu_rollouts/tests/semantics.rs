@@ -1,5 +1,6 @@
 //! The simulation semantics the planner relies on, on tiny hand-made problems.
 
+use gpu_rollouts::Sample;
 use gpu_rollouts::sim::{self, nominal_schedule};
 use gpu_rollouts::{
     Assignment, Backend, CpuBackend, ObstacleMap, PlanRequest, Problem, RobotState, SubtaskSpec,
@@ -64,6 +65,8 @@ fn problem(
         epsilon: 0.0,
         execution: gpu_rollouts::Execution::Intercept,
         plan_tracks: None,
+        residual_paths: Vec::new(),
+        sample_residuals: Vec::new(),
     }
 }
 
@@ -139,8 +142,8 @@ fn ground_robots_go_around_obstacles_uavs_fly_over() {
         vec![static_target(22.0, 0.0, 400)],
     );
     p.obstacles = ObstacleMap::new(&[wall], 0.5);
-    let ground = sim::arrival(&p, 0, [0.0, 0.0], 0.0, 0, [0.0, 0.0]);
-    let air = sim::arrival(&p, 1, [0.0, 0.0], 0.0, 0, [0.0, 0.0]);
+    let ground = sim::arrival(&p, 0, [0.0, 0.0], 0.0, 0, Sample::NONE);
+    let air = sim::arrival(&p, 1, [0.0, 0.0], 0.0, 0, Sample::NONE);
     assert_eq!(air, 21.0);
     // Around the wall's end: 2·sqrt(10.5² + 20.5²) + 2 ≈ 48.07, minus proximity 1 → step 48.
     assert!((47.0..=49.0).contains(&ground), "ground arrival {ground}");
@@ -162,7 +165,7 @@ fn robots_intercept_moving_targets() {
         vec![0b1],
         vec![track],
     );
-    assert_eq!(sim::arrival(&p, 0, [0.0, 0.0], 0.0, 0, [0.0, 0.0]), 9.0);
+    assert_eq!(sim::arrival(&p, 0, [0.0, 0.0], 0.0, 0, Sample::NONE), 9.0);
 }
 
 #[test]
@@ -325,7 +328,7 @@ fn arrival_by_definition(
     p: [f32; 2],
     free: f32,
     m: usize,
-    offset: [f32; 2],
+    offset: Sample,
 ) -> f32 {
     let r = &problem.robots[n];
     let ground = r.ground && !problem.obstacles.edges.is_empty();
@@ -375,7 +378,13 @@ fn the_arrival_rule_s_shortcuts_change_no_arrival() {
             let free = problem.t0 + r.range(-5.0, 80.0);
             let a = r.range(0.0, std::f32::consts::TAU);
             let rho = r.f().sqrt();
-            let offset = [rho * a.cos(), rho * a.sin()];
+            // Half the queries take one of the problem's samples (residual paths included,
+            // whose speed bound the jumps rely on), half a fresh disc offset.
+            let offset = if r.f() < 0.5 {
+                problem.sample(r.below(problem.samples) as usize, m)
+            } else {
+                Sample::disc([rho * a.cos(), rho * a.sin()])
+            };
             let want = arrival_by_definition(&problem, n, p, free, m, offset);
             let got = sim::arrival(&problem, n, p, free, m, offset);
             assert_eq!(

@@ -76,7 +76,7 @@ fn assert_parity(what: &str, cpu: &[PlanOutcome], gpu: &[PlanOutcome]) -> (usize
 #[test]
 fn randomized_problems_match_the_cpu_reference() {
     let Some(gpu) = gpu() else { return };
-    let (mut total, mut exact) = (0, 0);
+    let (mut total, mut exact, mut with_residuals) = (0, 0, 0);
     for seed in 0..40u32 {
         let samples = [1u32, 7, 50, 64, 100][seed as usize % 5];
         let mut problem = random_problem(seed, samples);
@@ -84,6 +84,7 @@ fn randomized_problems_match_the_cpu_reference() {
             problem.obstacles = cluttered_map(seed);
         }
         problem.validate().expect("generator makes valid problems");
+        with_residuals += usize::from(!problem.residual_paths.is_empty());
         let plans = random_plans(&problem, seed, 24);
         let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
         let g = gpu.run(&problem, &plans).expect("gpu");
@@ -92,8 +93,12 @@ fn randomized_problems_match_the_cpu_reference() {
         exact += e;
     }
     eprintln!(
-        "{exact}/{total} plans bit-identical on {}",
+        "{exact}/{total} plans bit-identical on {} ({with_residuals} problems with residual paths)",
         gpu.adapter_name()
+    );
+    assert!(
+        with_residuals >= 8,
+        "only {with_residuals} problems drew residual paths"
     );
     assert_eq!(gpu.failure(), None);
 }
@@ -142,6 +147,8 @@ fn under_a_perfect_forecast_the_device_eval_is_the_realised_makespan() {
         for t in &mut problem.targets {
             t.radius.iter_mut().for_each(|r| *r = 0.0);
         }
+        problem.residual_paths.clear();
+        problem.sample_residuals.clear();
         for execution in [
             gpu_rollouts::Execution::Rendezvous,
             gpu_rollouts::Execution::Intercept,
@@ -301,8 +308,8 @@ fn single_arrivals_and_ground_distances_match_bit_for_bit() {
             .collect();
         let got = gpu.probe_arrivals(&problem, &queries).expect("probe");
         for (q, (arrival, distance)) in queries.iter().zip(got) {
-            let offset = q.sample.map_or([0.0, 0.0], |s| {
-                problem.sample_offsets[s as usize * problem.targets.len() + q.target as usize]
+            let offset = q.sample.map_or(gpu_rollouts::Sample::NONE, |s| {
+                problem.sample(s as usize, q.target as usize)
             });
             let want = gpu_rollouts::sim::arrival(
                 &problem,

@@ -155,6 +155,64 @@ pub fn sample_offsets(seed: u64, samples: usize, targets: usize) -> Vec<[f32; 2]
         .collect()
 }
 
+/// The residual samples of a problem: for every sample of every target whose forecast
+/// carries error paths, one of them drawn uniformly from `seed` (the same draws for every plan
+/// of the search: common random numbers). Those samples' disc offsets become zero, the paths
+/// are padded to `steps` (step 0, now, deviates by nothing; past the forecast the last error
+/// holds), and each target's speed bound is raised to cover its sampled paths. Returns the
+/// drawn paths (each once) and the per-sample index, both empty when no forecast has paths.
+fn draw_residuals(
+    seed: u64,
+    forecasts: &[Forecast],
+    offsets: &mut [[f32; 2]],
+    tracks: &mut [TargetTrack],
+    dt: f32,
+) -> (Vec<Vec<[f32; 2]>>, Vec<u32>) {
+    if forecasts.iter().all(|f| f.residuals.is_empty()) {
+        return (Vec::new(), Vec::new());
+    }
+    let targets = forecasts.len();
+    let steps = tracks.first().map_or(0, |t| t.path.len());
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x2E51_D0A1_5A3D_0001);
+    let mut index = vec![gpu_rollouts::NO_RESIDUAL; offsets.len()];
+    let mut paths: Vec<Vec<[f32; 2]>> = Vec::new();
+    let mut drawn: std::collections::BTreeMap<(usize, usize), u32> = Default::default();
+    for (i, slot) in index.iter_mut().enumerate() {
+        let m = i % targets;
+        let choices = &forecasts[m].residuals;
+        if choices.is_empty() {
+            continue;
+        }
+        let pick = rng.random_range(0..choices.len());
+        *slot = *drawn.entry((m, pick)).or_insert_with(|| {
+            let errors = &choices[pick];
+            let mut path = Vec::with_capacity(steps);
+            path.push([0.0f32, 0.0]);
+            path.extend(errors.iter().map(|e| [e.x as f32, e.y as f32]));
+            path.resize(steps, *path.last().unwrap_or(&[0.0, 0.0]));
+            path.truncate(steps);
+            paths.push(path);
+            (paths.len() - 1) as u32
+        });
+        offsets[i] = [0.0, 0.0];
+    }
+    for (&(m, _), &id) in &drawn {
+        let (track, residual) = (&mut tracks[m], &paths[id as usize]);
+        let at = |h: usize| {
+            [
+                track.path[h][0] + residual[h][0],
+                track.path[h][1] + residual[h][1],
+            ]
+        };
+        let mut top = track.max_speed;
+        for h in 1..steps {
+            top = top.max(gpu_rollouts::obstacle_map::distance(at(h - 1), at(h)) / dt);
+        }
+        track.max_speed = top;
+    }
+    (paths, index)
+}
+
 /// Options for building a problem.
 #[derive(Debug, Clone)]
 pub struct BuildOptions {
@@ -315,6 +373,15 @@ pub fn build_for(
         })
         .collect();
 
+    let mut targets = targets;
+    let mut offsets = sample_offsets(opts.seed, p.samples as usize, forecasts.len());
+    let (residual_paths, sample_residuals) = draw_residuals(
+        opts.seed,
+        forecasts,
+        &mut offsets,
+        &mut targets,
+        p.dt as f32,
+    );
     let problem = Problem {
         t0: opts.t0 as f32,
         dt: p.dt as f32,
@@ -324,12 +391,14 @@ pub fn build_for(
         groups: masks,
         targets,
         obstacles: map.clone(),
-        sample_offsets: sample_offsets(opts.seed, p.samples as usize, forecasts.len()),
+        sample_offsets: offsets,
         samples: p.samples,
         alpha: p.alpha as f32,
         epsilon: p.epsilon as f32,
         execution: opts.execution,
         plan_tracks: None,
+        residual_paths,
+        sample_residuals,
     };
     problem.validate()?;
     Ok(PlanningProblem {

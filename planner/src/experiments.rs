@@ -405,6 +405,8 @@ pub fn execute_open_loop(
     world.plan_tracks = Some(std::mem::replace(&mut world.targets, true_tracks));
     world.samples = 1;
     world.sample_offsets = vec![[0.0, 0.0]; world.targets.len()];
+    world.residual_paths.clear();
+    world.sample_residuals.clear();
     average_makespan(&world, &executed_schedule(&world, assignment)) as f64
 }
 

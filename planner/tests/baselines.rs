@@ -134,6 +134,8 @@ fn tiny() -> Problem {
         epsilon: 0.0,
         execution: gpu_rollouts::Execution::Rendezvous,
         plan_tracks: None,
+        residual_paths: Vec::new(),
+        sample_residuals: Vec::new(),
     }
 }
 

@@ -257,6 +257,7 @@ fn header(args: &QualityArgs) -> serde_json::Value {
         "region_rule": args.planner.region_rule,
         "mode": "t0",
         "execution": args.planner.execution,
+        "sampling": args.planner.sampling,
         "protocol": "t0: each method plans once and executes open-loop",
     })
 }

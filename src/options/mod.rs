@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use gpu_rollouts::{Backend, CpuBackend};
-use planner::online::{ReplanProtocol, RunOptions};
+use planner::online::{ReplanProtocol, RunOptions, Sampling};
 use planner::predict::RegionRule;
 use planner::scene::Scenario;
 
@@ -56,6 +56,11 @@ pub(crate) struct PlannerArgs {
     /// `intercept` (meet the actual target as if its future were known; the old model).
     #[arg(long, default_value = "rendezvous", value_parser = ["rendezvous", "intercept"])]
     pub execution: String,
+    /// How Eval's sampled worlds deviate from a target's forecast: `residual` (the
+    /// predictor's own error paths on calibration trajectories that stayed inside the region)
+    /// or `disc` (one offset in the region per sample, scaled by the radius at every step).
+    #[arg(long, default_value = "residual", value_parser = ["residual", "disc"])]
+    pub sampling: String,
 }
 
 impl PlannerArgs {
@@ -90,6 +95,8 @@ impl PlannerArgs {
                 self.execution
             )
         })?;
+        opts.sampling = Sampling::parse(&self.sampling)
+            .ok_or_else(|| anyhow!("--sampling {}: expected residual or disc", self.sampling))?;
         if let Some(gamma) = self.adaptive_cp {
             if !(gamma > 0.0 && gamma < 1.0) {
                 bail!("--adaptive-cp {gamma}: the ACI step γ must lie in (0, 1), e.g. 0.05");

@@ -380,6 +380,8 @@ impl V1Args {
                 region_rule: text("region-rule", "normalized"),
                 adaptive_cp: self.parsed("adaptive-cp")?,
                 execution: text("execution", "rendezvous"),
+                // Version 1 sampled disc offsets.
+                sampling: "disc".to_string(),
             },
             protocol: text("protocol", "full"),
             backend: text("backend", "cpu"),

@@ -95,7 +95,7 @@ impl Search<'_> {
                     group: g,
                 };
                 let mut next = state.clone();
-                apply(p, &mut next, a, &|_| [0.0, 0.0]);
+                apply(p, &mut next, a);
                 children.push((next.start[j], a, next));
             }
         }

@@ -9,7 +9,7 @@
 //! order, as [`super::zeta`] on the child's nominal schedule, so the kept children are exactly
 //! those of scheduling every group (a test below checks it against that enumeration).
 
-use gpu_rollouts::sim::{SimState, arrival, start_time};
+use gpu_rollouts::sim::{Sample, SimState, arrival, start_time};
 use gpu_rollouts::{Assignment, Problem};
 
 use super::{key_subtasks, key_term, ready_subtasks};
@@ -104,7 +104,7 @@ pub(super) fn scored_children(
                         state.position[n],
                         state.free_at[n],
                         m,
-                        [0.0, 0.0],
+                        Sample::NONE,
                     );
                 }
                 latest = latest.max(at_target[n]);
@@ -154,7 +154,7 @@ mod tests {
                     group: g,
                 };
                 let mut state = parent.clone();
-                apply(problem, &mut state, a, &|_| [0.0, 0.0]);
+                apply(problem, &mut state, a);
                 let mut child = assigned.to_vec();
                 child.push(a);
                 let z = zeta(problem, vstar, &child, &state);

@@ -782,6 +782,8 @@ mod tests {
             epsilon: 0.0,
             execution: gpu_rollouts::Execution::Rendezvous,
             plan_tracks: None,
+            residual_paths: Vec::new(),
+            sample_residuals: Vec::new(),
         }
     }
 
@@ -904,6 +906,8 @@ mod tests {
             epsilon: 0.1,
             execution: gpu_rollouts::Execution::Rendezvous,
             plan_tracks: None,
+            residual_paths: Vec::new(),
+            sample_residuals: Vec::new(),
         }
     }
 

@@ -38,7 +38,9 @@ use crate::batch::{self, PlanningProblem};
 use coverage::CoverageMonitor;
 pub use decorators::{Interruptible, PaceError, Paced};
 pub use link::{Command, Link, LinkError, Observation, ObservationError, RunEvent};
-pub use options::{PlanningFailure, ReplanEvent, ReplanProtocol, ReplanReason, RunOptions};
+pub use options::{
+    PlanningFailure, ReplanEvent, ReplanProtocol, ReplanReason, RunOptions, Sampling,
+};
 pub use report::{ExecutedSubtask, RunReport, task_average};
 pub use sim_world::SimWorld;
 
@@ -85,6 +87,9 @@ pub struct OnlinePlanner<'a> {
     backend: &'a dyn Backend,
     predictor: Box<dyn Predictor + 'a>,
     calibration: Vec<Calibration>,
+    /// Per target: the predictor's error paths on calibration trajectories, when the run
+    /// samples residuals ([`Sampling::Residual`]) and the target has a motion model.
+    residual_banks: Vec<Option<crate::predict::ResidualBank>>,
     opts: RunOptions,
     map: ObstacleMap,
     /// The mission.
@@ -263,11 +268,27 @@ impl<'a> OnlinePlanner<'a> {
                     .collect::<Result<Vec<_>, _>>()?
             }
         };
+        let residual_banks = (0..scenario.targets.len())
+            .map(|m| {
+                (opts.sampling == Sampling::Residual
+                    && opts.use_regions
+                    && scenario.targets[m].moves_by_model())
+                .then(|| {
+                    crate::predict::ResidualBank::new(
+                        scenario,
+                        m,
+                        crate::predict::residuals::RESIDUAL_PATHS.min(opts.calibration_size),
+                        crate::predict::dataset::DEFAULT_DATA_SEED,
+                    )
+                })
+            })
+            .collect();
         Ok(OnlinePlanner {
             scenario,
             backend,
             predictor,
             calibration,
+            residual_banks,
             map: batch::obstacle_map(scenario),
             mission: Mission::default(),
             plan: Vec::new(),

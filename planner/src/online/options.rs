@@ -57,6 +57,38 @@ impl ReplanProtocol {
     }
 }
 
+/// How Eval's sampled worlds deviate from a target's forecast.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Sampling {
+    /// One offset per sample and target, uniform in the unit disc and scaled by the CP radius
+    /// at every step: a rigid shift of the forecast (the model before 2026-12, and what
+    /// recordings made before the option replay with).
+    #[default]
+    Disc,
+    /// The predictor's own error paths on calibration trajectories that stayed inside the
+    /// region ([`crate::predict::residuals`]): samples err as the predictor does, mostly
+    /// along track. Targets without calibration data (static, no motion model) keep discs.
+    Residual,
+}
+
+impl Sampling {
+    /// The name used on the command line and in results.
+    pub fn name(self) -> &'static str {
+        match self {
+            Sampling::Disc => "disc",
+            Sampling::Residual => "residual",
+        }
+    }
+
+    /// Parses [`Sampling::name`].
+    pub fn parse(name: &str) -> Option<Sampling> {
+        [Sampling::Disc, Sampling::Residual]
+            .into_iter()
+            .find(|s| s.name() == name)
+    }
+}
+
 /// What the loop does when planning fails (an infeasible moment, a backend error).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -130,6 +162,10 @@ pub struct RunOptions {
     /// How robots reach moving targets in the sampled worlds of Eval (and in open-loop
     /// executions of the experiments).
     pub execution: gpu_rollouts::Execution,
+    /// How the sampled worlds of Eval deviate from the forecast (recordings made before this
+    /// option replay with discs, as they ran).
+    #[serde(default)]
+    pub sampling: Sampling,
 }
 
 impl RunOptions {
@@ -159,6 +195,7 @@ impl RunOptions {
             keep_running: false,
             protocol: ReplanProtocol::Full,
             execution: gpu_rollouts::Execution::Rendezvous,
+            sampling: Sampling::Residual,
         }
     }
 }

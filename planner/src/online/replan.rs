@@ -40,11 +40,27 @@ impl OnlinePlanner<'_> {
                     .motion
                     .speed_bounds()
                     .map_or(0.0, |b| b.0);
+                // The error paths that stay inside this forecast's region (a predictor that
+                // fails on its calibration data leaves the target with disc samples).
+                let residuals = match &self.residual_banks[m] {
+                    Some(bank) => bank
+                        .at(self.predictor.as_ref(), k)
+                        .map(|paths| {
+                            paths
+                                .iter()
+                                .filter(|p| crate::predict::residuals::inside(p, &radius))
+                                .cloned()
+                                .collect()
+                        })
+                        .unwrap_or_default(),
+                    None => Vec::new(),
+                };
                 Forecast {
                     origin,
                     path,
                     radius,
                     max_speed: recent_top_speed(hist, dt).max(prior),
+                    residuals,
                 }
             })
             .collect()

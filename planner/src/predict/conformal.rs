@@ -19,7 +19,7 @@
 //! prediction at step `t` uses the latest grid time not after `t`. [`ScoreTable`] keeps the
 //! sorted scores so that radii at any δ can be drawn later (adaptive conformal inference).
 
-use nalgebra::Point2;
+use nalgebra::{Point2, Vector2};
 
 use super::{PredictError, Predictor, Trajectory};
 
@@ -90,15 +90,16 @@ pub fn sorted_quantile(sorted: &[f64], level: f64) -> f64 {
     }
 }
 
-/// Scores `R_h`, h = 1..H, of every trajectory for a prediction at step `t` (one batched call
-/// to the predictor). A trajectory shorter than `t + H + 1` is held at its last position.
-pub fn score_rows(
+/// Errors `Y_{t+h} − Ŷ_{t+h|t}`, h = 1..H, of every trajectory for a prediction at step `t`
+/// (one batched call to the predictor). A trajectory shorter than `t + H + 1` is held at its
+/// last position.
+pub fn error_rows(
     predictor: &dyn Predictor,
     target: usize,
     trajectories: &[Trajectory],
     t: usize,
     horizon: usize,
-) -> Result<Vec<Vec<f64>>, PredictError> {
+) -> Result<Vec<Vec<Vector2<f64>>>, PredictError> {
     let histories: Vec<&[Point2<f64>]> = trajectories
         .iter()
         .map(|y| &y[..=t.min(y.len() - 1)])
@@ -112,9 +113,24 @@ pub fn score_rows(
             let last = y[y.len() - 1];
             pred.iter()
                 .enumerate()
-                .map(|(i, p)| (y.get(t + 1 + i).copied().unwrap_or(last) - p).norm())
+                .map(|(i, p)| y.get(t + 1 + i).copied().unwrap_or(last) - p)
                 .collect()
         })
+        .collect())
+}
+
+/// Scores `R_h = ‖Y_{t+h} − Ŷ_{t+h|t}‖`, h = 1..H, of every trajectory for a prediction at
+/// step `t` (the norms of [`error_rows`]).
+pub fn score_rows(
+    predictor: &dyn Predictor,
+    target: usize,
+    trajectories: &[Trajectory],
+    t: usize,
+    horizon: usize,
+) -> Result<Vec<Vec<f64>>, PredictError> {
+    Ok(error_rows(predictor, target, trajectories, t, horizon)?
+        .into_iter()
+        .map(|row| row.iter().map(|e| e.norm()).collect())
         .collect())
 }
 

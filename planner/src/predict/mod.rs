@@ -6,6 +6,7 @@ pub mod adaptive;
 pub mod conformal;
 pub mod dataset;
 pub mod eval;
+pub mod residuals;
 #[cfg(feature = "rnn")]
 pub mod rnn;
 pub mod shipped;
@@ -15,6 +16,7 @@ pub use adaptive::AdaptiveRegions;
 pub use conformal::{Calibration, CalibrationSpec, RegionRule, ScoreTable};
 pub use dataset::{DataSet, Layout, Split};
 pub use eval::calibrate_scene;
+pub use residuals::{ErrorPath, ResidualBank};
 #[cfg(feature = "rnn")]
 pub use rnn::{RnnConfig, RnnPredictor, TrainOptions, TrainProgress};
 pub use trajectory::{Trajectory, TrajectoryModel, world_trajectories};
@@ -252,6 +254,10 @@ pub struct Forecast {
     pub radius: Vec<f64>,
     /// Maximum historical speed v*_m(t), m/s.
     pub max_speed: f64,
+    /// Error paths of the predictor on calibration trajectories, inside these radii at every
+    /// step (one point per future step; see [`residuals`]). When not empty, Eval's sampled
+    /// worlds of this target deviate from `path` by one of these instead of a disc offset.
+    pub residuals: Vec<ErrorPath>,
 }
 
 /// Maximum speed seen along a history sampled at `dt`.
