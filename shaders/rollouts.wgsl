@@ -25,7 +25,8 @@
 //           group_count) · groups (first, count) · group members (robot indices) · tracks (x, y, radius per target and step) ·
 //           max_speed per target · obstacle edges (x0, y0, x1, y1) · nodes (x, y) ·
 //           all-pairs node distances · samples (x, y, residual word per sample and target) ·
-//           residual paths (x, y per step).
+//           residual paths (x, y per step) · tasks of the per-task objective (weight, floor,
+//           subtasks.lo, subtasks.hi).
 // * `plans`: per plan `in_stride` words: seed, prefix length, packed prefix assignments.
 // * `outs`:  per plan `out_stride` words: cvar, mean, nominal, packed completed assignment.
 // A packed assignment is `subtask | group << 6`.
@@ -537,10 +538,25 @@ fn apply(j: u32, g: u32, use_sample: bool, world: u32) {
 fn average_makespan() -> f32 {
     var sum = 0.0;
     var weights = 0.0;
-    for (var j = 0u; j < P.n_subtasks; j++) {
-        let w = pf(P.off_subtasks + j * SUBTASK_WORDS + 2u);
-        sum = sum + xmul(w, st_end[j] - P.t0);
-        weights = weights + w;
+    if P.n_tasks == 0u {
+        for (var j = 0u; j < P.n_subtasks; j++) {
+            let w = pf(P.off_subtasks + j * SUBTASK_WORDS + 2u);
+            sum = sum + xmul(w, st_end[j] - P.t0);
+            weights = weights + w;
+        }
+    } else {
+        for (var k = 0u; k < P.n_tasks; k++) {
+            let b = P.off_tasks + k * TASK_WORDS;
+            let w = pf(b);
+            var end = pf(b + 1u);
+            var rest = vec2<u32>(prob[b + 2u], prob[b + 3u]);
+            while !is_zero(rest) {
+                end = max(end, st_end[lowest(rest)]);
+                rest = clear_lowest(rest);
+            }
+            sum = sum + xmul(w, end - P.t0);
+            weights = weights + w;
+        }
     }
     if weights > 0.0 {
         return sum / weights;

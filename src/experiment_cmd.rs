@@ -82,6 +82,9 @@ struct CompareHeader {
     /// How Eval's sampled worlds deviate from the forecast (`residual` or `disc`).
     #[serde(default)]
     sampling: String,
+    /// What the makespan averages over (`subtasks` or `tasks`).
+    #[serde(default)]
+    objective: String,
     z: u32,
     skipped: Vec<SkippedMethod>,
 }
@@ -257,6 +260,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
         region_rule: args.planner.region_rule.clone(),
         execution: args.planner.execution.clone(),
         sampling: args.planner.sampling.clone(),
+        objective: args.planner.objective.clone(),
         z: scenario.params.samples,
         skipped,
     };
@@ -281,8 +285,15 @@ fn print_comparison(header: &CompareHeader, rows: &[MethodStats], json: bool) ->
     }
     let online = header.mode == "online";
     println!(
-        "{} ({} mode, {} samples, {} regions, {} sampling, z = {}): average makespan per method",
-        header.scene, header.mode, header.samples, header.region_rule, header.sampling, header.z
+        "{} ({} mode, {} samples, {} regions, {} sampling, z = {}): average makespan over {} per \
+         method",
+        header.scene,
+        header.mode,
+        header.samples,
+        header.region_rule,
+        header.sampling,
+        header.z,
+        header.objective
     );
     println!(
         "{:10} {:>9} {:>10} {:>10} {:>10} {:>9}  protocol",

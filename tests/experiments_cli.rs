@@ -260,7 +260,7 @@ fn scale_runs_a_scaled_scene() {
 }
 
 #[test]
-fn region_rule_and_replanning_protocol_reach_the_planner() {
+fn region_rule_sampling_objective_and_protocol_reach_the_planner() {
     // The union-bound rule gives other radii than the normalized one, so another η.
     let eta = |rule: &str| {
         json(&[
@@ -277,6 +277,35 @@ fn region_rule_and_replanning_protocol_reach_the_planner() {
             .expect("eta")
     };
     assert_ne!(eta("normalized"), eta("union-bound"));
+    // Residual and disc samples are other sampled worlds, so another η; the per-task
+    // objective (the lab's tasks have several subtasks) is another number again.
+    let eta_with = |flag: &str, value: &str| {
+        json(&[
+            "plan",
+            "--scene",
+            "lab",
+            "--iterations",
+            "20",
+            flag,
+            value,
+            "--json",
+        ])["eta"]
+            .as_f64()
+            .expect("eta")
+    };
+    let residual = eta_with("--sampling", "residual");
+    assert_eq!(
+        residual,
+        eta("normalized"),
+        "residual samples are the default"
+    );
+    assert_ne!(residual, eta_with("--sampling", "disc"));
+    assert_ne!(
+        eta_with("--objective", "subtasks"),
+        eta_with("--objective", "tasks")
+    );
+    let o = umbrella(&["plan", "--objective", "robots"]);
+    assert_eq!(o.status.code(), Some(2));
     // The paper's protocol: Ours runs Alg. 2, the static baselines replan on events only.
     let protocols = |choice: &str| {
         let v = json(&[
@@ -299,6 +328,8 @@ fn region_rule_and_replanning_protocol_reach_the_planner() {
         ]);
         assert_eq!(v["protocol"], choice);
         assert_eq!(v["region_rule"], "union-bound");
+        assert_eq!(v["sampling"], "residual");
+        assert_eq!(v["objective"], "subtasks");
         v["methods"]
             .as_array()
             .expect("methods")

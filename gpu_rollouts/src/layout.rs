@@ -81,6 +81,14 @@ uniform! {
         /// Iterations of the loop-limit probe that ends every invocation (2 on software
         /// adapters, 0: none; see `cut_short` in the WGSL).
         limit_probe: u32,
+        /// Tasks of the per-task objective (0: the objective averages over subtasks).
+        n_tasks: u32,
+        /// Offset of the task records ([`TASK_WORDS`] each).
+        off_tasks: u32,
+        /// Unused (keeps the uniform a multiple of 16 bytes).
+        reserved0: u32,
+        /// Unused (keeps the uniform a multiple of 16 bytes).
+        reserved1: u32,
     }
 }
 
@@ -101,6 +109,9 @@ pub const NODE_WORDS: usize = 2;
 /// problem buffer (`NO_RESIDUAL`: none; the paths follow the samples, `x, y` per step).
 pub const OFFSET_WORDS: usize = 3;
 
+/// Words of a task record: `weight, floor, subtasks.lo, subtasks.hi`.
+pub const TASK_WORDS: usize = 4;
+
 /// The record sizes as the WGSL names them.
 const RECORD_WORDS: &[(&str, usize)] = &[
     ("ROBOT_WORDS", ROBOT_WORDS),
@@ -110,6 +121,7 @@ const RECORD_WORDS: &[(&str, usize)] = &[
     ("EDGE_WORDS", EDGE_WORDS),
     ("NODE_WORDS", NODE_WORDS),
     ("OFFSET_WORDS", OFFSET_WORDS),
+    ("TASK_WORDS", TASK_WORDS),
 ];
 
 /// The problem's size limits as the WGSL names them (they size the kernels' per-thread arrays).
@@ -169,7 +181,8 @@ mod tests {
     fn the_prelude_declares_every_field_and_record_size() {
         let wgsl = wgsl_prelude();
         assert!(wgsl.contains("struct Params {\n    t0: f32,\n    dt: f32,"));
-        assert!(wgsl.contains("    limit_probe: u32,\n}\n"));
+        assert!(wgsl.contains("    limit_probe: u32,\n"));
+        assert!(wgsl.contains("    reserved1: u32,\n}\n"));
         assert!(wgsl.contains("const SUBTASK_WORDS: u32 = 10u;"));
         assert!(wgsl.contains("const MAX_ROBOTS: u32 = 256u;"));
     }

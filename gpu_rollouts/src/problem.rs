@@ -51,6 +51,19 @@ pub struct SubtaskSpec {
     pub group_count: u32,
 }
 
+/// One task of the per-task objective (the paper's T̄): it is complete when the last of its
+/// subtasks ends.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TaskTerm {
+    /// Weight in the (weighted) average over tasks.
+    pub weight: f32,
+    /// The task is not complete before this time (the end of its subtasks already in progress;
+    /// `t0` when none).
+    pub floor: f32,
+    /// Bitset of its subtasks in this problem.
+    pub subtasks: u64,
+}
+
 /// A target's predicted motion: `steps` positions and CP radii at `t0 + h·dt`, h = 0..steps.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TargetTrack {
@@ -127,6 +140,10 @@ pub struct Problem {
     /// Per sample and target (row-major by sample, like `sample_offsets`): the index of the
     /// residual path added to that sample, or [`NO_RESIDUAL`]. Empty: none anywhere.
     pub sample_residuals: Vec<u32>,
+    /// The objective's tasks: when not empty, a schedule's value is the weighted average over
+    /// these tasks of their completion (`max(floor, ends of their subtasks) − t0`); empty, the
+    /// weighted average over subtasks of `end − t0`.
+    pub tasks: Vec<TaskTerm>,
     /// Number of samples z.
     pub samples: u32,
     /// CVaR risk level α.
@@ -327,6 +344,27 @@ impl Problem {
             return Err(ProblemError::Inconsistent(format!(
                 "residual path {i} must have {steps} finite points"
             )));
+        }
+        if !self.tasks.is_empty() {
+            let mut covered = 0u64;
+            for (k, task) in self.tasks.iter().enumerate() {
+                if task.subtasks & !subtask_mask != 0
+                    || task.subtasks & covered != 0
+                    || !task.floor.is_finite()
+                    || !(task.weight >= 0.0)
+                {
+                    return Err(ProblemError::Inconsistent(format!(
+                        "task {k}: its subtasks overlap another task's or are not in the \
+                         problem, or its weight or floor is bad"
+                    )));
+                }
+                covered |= task.subtasks;
+            }
+            if covered != subtask_mask {
+                return Err(ProblemError::Inconsistent(
+                    "every subtask must belong to one task of the objective".into(),
+                ));
+            }
         }
         if let Some(plan) = &self.plan_tracks
             && (plan.len() != self.targets.len()

@@ -33,8 +33,9 @@
 //! stayed inside the region, so samples err the way the predictor does (mostly along track).
 //! All plans share the samples (common random numbers).
 //!
-//! **Metric.** Per sample, the weighted average over subtasks of `end − t0`; over samples,
-//! CVaR_α by the fractional tail estimator.
+//! **Metric.** Per sample, the weighted average over subtasks of `end − t0` (or, with
+//! [`Problem::tasks`], over tasks of their completion: the last end of their subtasks); over
+//! samples, CVaR_α by the fractional tail estimator.
 
 use rayon::prelude::*;
 
@@ -372,12 +373,33 @@ fn schedule<'p>(
     state.scheduled |= 1 << j;
 }
 
-/// Weighted average of `end − t0` over all subtasks of a fully scheduled state.
+/// The objective of a fully scheduled state: the weighted average of `end − t0` over all
+/// subtasks, or, when the problem has [`Problem::tasks`], over its tasks of their completion.
 pub fn average_makespan(problem: &Problem, state: &SimState) -> f32 {
+    objective(problem, |j| state.end[j])
+}
+
+/// The objective for subtask ends `end_of(j)`: the weighted average of `end − t0` over the
+/// subtasks, or over the problem's tasks of `max(floor, ends of their subtasks) − t0`. It is
+/// increasing in every end, so lower bounds on the ends give a lower bound on it.
+pub fn objective(problem: &Problem, end_of: impl Fn(usize) -> f32) -> f32 {
     let (mut sum, mut weights) = (0.0f32, 0.0f32);
-    for (j, s) in problem.subtasks.iter().enumerate() {
-        sum += s.weight * (state.end[j] - problem.t0);
-        weights += s.weight;
+    if problem.tasks.is_empty() {
+        for (j, s) in problem.subtasks.iter().enumerate() {
+            sum += s.weight * (end_of(j) - problem.t0);
+            weights += s.weight;
+        }
+    } else {
+        for task in &problem.tasks {
+            let mut end = task.floor;
+            let mut rest = task.subtasks;
+            while rest != 0 {
+                end = end.max(end_of(rest.trailing_zeros() as usize));
+                rest &= rest - 1;
+            }
+            sum += task.weight * (end - problem.t0);
+            weights += task.weight;
+        }
     }
     if weights > 0.0 { sum / weights } else { 0.0 }
 }

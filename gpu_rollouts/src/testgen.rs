@@ -165,11 +165,37 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
         plan_tracks: None,
         residual_paths: Vec::new(),
         sample_residuals: Vec::new(),
+        tasks: Vec::new(),
     };
     if r.f() < 0.5 {
         add_residual_paths(&mut problem, &mut r);
     }
+    if r.f() < 0.4 {
+        add_tasks(&mut problem, &mut r);
+    }
     problem
+}
+
+/// Makes the objective per task: the subtasks split into 1–4 random tasks with random
+/// weights, some not complete before a floor past `t0` (work in progress).
+fn add_tasks(p: &mut Problem, r: &mut Rng) {
+    let count = 1 + r.below(4.min(p.subtasks.len() as u32));
+    p.tasks = (0..count)
+        .map(|_| crate::TaskTerm {
+            weight: r.range(0.5, 2.0),
+            floor: p.t0 + if r.f() < 0.3 { r.range(0.0, 40.0) } else { 0.0 },
+            subtasks: 0,
+        })
+        .collect();
+    for j in 0..p.subtasks.len() {
+        // Task j first, so that no task is left without a subtask.
+        let k = if j < count as usize {
+            j
+        } else {
+            r.below(count) as usize
+        };
+        p.tasks[k].subtasks |= 1 << j;
+    }
 }
 
 /// Gives about half the samples of every moving target a residual path (deviations that

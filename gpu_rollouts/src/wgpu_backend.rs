@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 
 use crate::layout::{
     EDGE_WORDS, GROUP_WORDS, NODE_WORDS, OFFSET_WORDS, Params, ROBOT_WORDS, SUBTASK_WORDS,
-    TRACK_WORDS,
+    TASK_WORDS, TRACK_WORDS,
 };
 use crate::problem::{Assignment, PlanRequest, Problem, ProblemError};
 use crate::sim::PlanOutcome;
@@ -805,6 +805,16 @@ impl FlatProblem {
         for path in &problem.residual_paths {
             w.extend(path.iter().flat_map(|p| [f(p[0]), f(p[1])]));
         }
+        let off_tasks = w.len();
+        for t in &problem.tasks {
+            let record: [u32; TASK_WORDS] = [
+                f(t.weight),
+                f(t.floor),
+                t.subtasks as u32,
+                (t.subtasks >> 32) as u32,
+            ];
+            w.extend(record);
+        }
         // A binding may not be empty.
         w.resize(w.len().max(4), 0);
         let u = |x: usize| x as u32;
@@ -831,6 +841,8 @@ impl FlatProblem {
             off_nodes: u(off_nodes),
             off_dist: u(off_dist),
             off_offsets: u(off_offsets),
+            n_tasks: u(problem.tasks.len()),
+            off_tasks: u(off_tasks),
             execution: u32::from(problem.execution == crate::problem::Execution::Rendezvous),
             ..Params::default()
         };
@@ -1657,6 +1669,7 @@ mod tests {
             plan_tracks: None,
             residual_paths: vec![vec![[0.0, 0.0], [1.0, 2.0], [3.0, 4.0]]],
             sample_residuals: vec![crate::NO_RESIDUAL, 0],
+            tasks: Vec::new(),
         };
         let f = FlatProblem::new(&p);
         let at = |offset: u32| offset as usize;

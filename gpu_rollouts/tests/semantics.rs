@@ -67,6 +67,7 @@ fn problem(
         plan_tracks: None,
         residual_paths: Vec::new(),
         sample_residuals: Vec::new(),
+        tasks: Vec::new(),
     }
 }
 
@@ -94,6 +95,63 @@ fn collaborators_wait_for_each_other_solo_robots_do_not() {
     assert_eq!(s.end[0], 54.0);
     // The solo robot starts as soon as it is there (5 m away → t = 4) and waits for nobody.
     assert_eq!(s.start[1], 4.0);
+}
+
+#[test]
+fn the_per_task_objective_averages_each_task_s_last_end() {
+    // Three solo subtasks at 5, 20 and 35 m (speed 1, proximity 1, 5 s each): they end at
+    // 9, 24 and 39. Per subtask the average is 24; per task, with task A = {0, 2} and task
+    // B = {1} (weight 3, not complete before 30: work in progress), it is (39 + 3·30) / 4.
+    let mut p = problem(
+        vec![robot(0.0, 0.0, 1.0, false); 3],
+        vec![
+            subtask(0, 5.0, (0, 1)),
+            subtask(1, 5.0, (1, 1)),
+            subtask(2, 5.0, (2, 1)),
+        ],
+        vec![0b001, 0b010, 0b100],
+        vec![
+            static_target(5.0, 0.0, 100),
+            static_target(20.0, 0.0, 100),
+            static_target(35.0, 0.0, 100),
+        ],
+    );
+    let plan = [a(0, 0), a(1, 1), a(2, 2)];
+    let ends: Vec<f32> = (0..3).map(|j| nominal_schedule(&p, &plan).end[j]).collect();
+    assert_eq!(ends, [9.0, 24.0, 39.0]);
+    assert_eq!(
+        sim::average_makespan(&p, &nominal_schedule(&p, &plan)),
+        24.0
+    );
+    p.tasks = vec![
+        gpu_rollouts::TaskTerm {
+            weight: 1.0,
+            floor: 0.0,
+            subtasks: 0b101,
+        },
+        gpu_rollouts::TaskTerm {
+            weight: 3.0,
+            floor: 30.0,
+            subtasks: 0b010,
+        },
+    ];
+    p.validate().expect("valid");
+    let value = sim::average_makespan(&p, &nominal_schedule(&p, &plan));
+    assert_eq!(value, (39.0 + 3.0 * 30.0) / 4.0);
+    // Eval over samples uses the same objective.
+    let out = sim::simulate_plan(
+        &p,
+        &gpu_rollouts::PlanRequest {
+            assigned: plan.to_vec(),
+            seed: 1,
+        },
+    );
+    assert_eq!((out.cvar, out.mean, out.nominal), (value, value, value));
+    // A subtask in two tasks, or in none, is refused.
+    p.tasks[1].subtasks = 0b011;
+    assert!(p.validate().is_err());
+    p.tasks[1].subtasks = 0b000;
+    assert!(p.validate().is_err());
 }
 
 #[test]

@@ -7,7 +7,7 @@ use rand::{RngExt, SeedableRng};
 use crate::mission::{Mission, SubtaskStatus};
 use crate::predict::Forecast;
 use crate::scene::{Mobility, Scenario};
-use gpu_rollouts::{ObstacleMap, Problem, RobotState, SubtaskSpec, TargetTrack};
+use gpu_rollouts::{ObstacleMap, Problem, RobotState, SubtaskSpec, TargetTrack, TaskTerm};
 
 /// Why a planning problem cannot be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -213,6 +213,74 @@ fn draw_residuals(
     (paths, index)
 }
 
+/// What a plan's makespan averages over.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Objective {
+    /// The weighted average over subtasks of their end (the planner's objective since the
+    /// start, and what recordings made before this option replay with).
+    #[default]
+    Subtasks,
+    /// The weighted average over tasks of their completion, the last end of their subtasks:
+    /// the paper's T̄.
+    Tasks,
+}
+
+impl Objective {
+    /// The name used on the command line and in results.
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::Subtasks => "subtasks",
+            Objective::Tasks => "tasks",
+        }
+    }
+
+    /// Parses [`Objective::name`].
+    pub fn parse(name: &str) -> Option<Objective> {
+        [Objective::Subtasks, Objective::Tasks]
+            .into_iter()
+            .find(|o| o.name() == name)
+    }
+}
+
+/// The objective's tasks over `pending` (problem subtask `j` is mission subtask
+/// `pending[j]`): each mission task with a subtask there, weighted by its priority when
+/// `weighted`, not complete before the end of its subtasks in progress (nor before `t0`).
+fn task_terms(
+    scenario: &Scenario,
+    mission: &Mission,
+    pending: &[usize],
+    t0: f64,
+    weighted: bool,
+) -> Vec<TaskTerm> {
+    let mut terms: std::collections::BTreeMap<usize, TaskTerm> = Default::default();
+    for (j, &id) in pending.iter().enumerate() {
+        let task = mission.subtasks[id].task;
+        let weight = if weighted {
+            mission.tasks[task].priority as f32
+        } else {
+            1.0
+        };
+        terms
+            .entry(task)
+            .or_insert(TaskTerm {
+                weight,
+                floor: t0 as f32,
+                subtasks: 0,
+            })
+            .subtasks |= 1 << j;
+    }
+    for s in &mission.subtasks {
+        if let (SubtaskStatus::InProgress { start, .. }, Some(term)) =
+            (&s.status, terms.get_mut(&s.task))
+        {
+            let end = start + scenario.collaborations[s.collaboration].duration;
+            term.floor = term.floor.max(end as f32);
+        }
+    }
+    terms.into_values().collect()
+}
+
 /// Options for building a problem.
 #[derive(Debug, Clone)]
 pub struct BuildOptions {
@@ -226,6 +294,8 @@ pub struct BuildOptions {
     pub weighted: bool,
     /// How robots reach their targets in the sampled worlds of Eval.
     pub execution: gpu_rollouts::Execution,
+    /// What the makespan averages over.
+    pub objective: Objective,
 }
 
 /// Builds the flat problem over the mission's pending subtasks.
@@ -399,6 +469,10 @@ pub fn build_for(
         plan_tracks: None,
         residual_paths,
         sample_residuals,
+        tasks: match opts.objective {
+            Objective::Subtasks => Vec::new(),
+            Objective::Tasks => task_terms(scenario, mission, &pending, opts.t0, opts.weighted),
+        },
     };
     problem.validate()?;
     Ok(PlanningProblem {

@@ -558,7 +558,8 @@ pub fn compare_values(
     Ok(rows)
 }
 
-/// One online run of `method` in world `seed`: its average makespan if every subtask completed.
+/// One online run of `method` in world `seed`: its average makespan (over the run's
+/// objective units) if every subtask completed.
 fn online_sample(
     scenario: &Scenario,
     backend: &dyn Backend,
@@ -569,10 +570,15 @@ fn online_sample(
 ) -> Result<Option<f64>, ExperimentError> {
     let mut world = SimWorld::new(scenario, seed, steps, Vec::new());
     let (opts, setup) = configure(method, scenario, compare, world.truth())?;
+    let objective = opts.objective;
     let report = planner(scenario, backend, setup, opts)?.run(&mut world, &mut |_| {})?;
+    let value = match objective {
+        crate::batch::Objective::Subtasks => report.average_makespan,
+        crate::batch::Objective::Tasks => report.task_average_makespan,
+    };
     Ok(
         (report.subtasks_completed == report.subtasks_total && report.trace_accepted)
-            .then_some(report.average_makespan),
+            .then_some(value),
     )
 }
 

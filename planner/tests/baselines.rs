@@ -136,6 +136,7 @@ fn tiny() -> Problem {
         plan_tracks: None,
         residual_paths: Vec::new(),
         sample_residuals: Vec::new(),
+        tasks: Vec::new(),
     }
 }
 
@@ -165,31 +166,63 @@ fn brute_force(p: &Problem) -> f32 {
     best
 }
 
+/// [`tiny`] with the per-task objective: subtasks 0 and 2 form one task (weight 2) and
+/// subtask 1 another, not complete before 9 s.
+fn tiny_per_task() -> Problem {
+    let mut p = tiny();
+    p.tasks = vec![
+        gpu_rollouts::TaskTerm {
+            weight: 2.0,
+            floor: 0.0,
+            subtasks: 0b101,
+        },
+        gpu_rollouts::TaskTerm {
+            weight: 1.0,
+            floor: 9.0,
+            subtasks: 0b010,
+        },
+    ];
+    p.validate().expect("valid");
+    p
+}
+
 #[test]
 fn branch_and_bound_finds_the_brute_force_optimum() {
-    let p = tiny();
-    let optimum = brute_force(&p);
-    let mut params = params(100_000);
-    params.max_iterations = None;
-    let r = baselines::branch_and_bound(&p, &CpuBackend, &params).expect("plan");
-    let value = average_makespan(&p, &nominal_schedule(&p, &r.best));
-    assert!(
-        (value - optimum).abs() < 1e-3,
-        "BnB {value} vs brute force {optimum}"
-    );
+    for p in [tiny(), tiny_per_task()] {
+        let optimum = brute_force(&p);
+        let mut params = params(100_000);
+        params.max_iterations = None;
+        let r = baselines::branch_and_bound(&p, &CpuBackend, &params).expect("plan");
+        let value = average_makespan(&p, &nominal_schedule(&p, &r.best));
+        assert!(
+            (value - optimum).abs() < 1e-3,
+            "BnB {value} vs brute force {optimum} (per task: {})",
+            !p.tasks.is_empty()
+        );
+    }
 }
 
 #[cfg(feature = "milp")]
 #[test]
 fn milp_optimum_equals_brute_force_on_a_tiny_instance() {
-    let p = tiny();
-    let optimum = brute_force(&p);
-    let r = baselines::search(SearchMethod::Milp, &p, &[0.0; 3], &CpuBackend, &params(1))
-        .expect("MILP plan");
-    let value = average_makespan(&p, &nominal_schedule(&p, &r.best));
-    // The MILP works in continuous time, the simulation on a 0.01 s grid: allow a few steps.
-    assert!(
-        (value - optimum).abs() < 0.05,
-        "MILP {value} vs brute force {optimum}"
-    );
+    for p in [tiny(), tiny_per_task()] {
+        let optimum = brute_force(&p);
+        let r = baselines::search(SearchMethod::Milp, &p, &[0.0; 3], &CpuBackend, &params(1))
+            .expect("MILP plan");
+        let value = average_makespan(&p, &nominal_schedule(&p, &r.best));
+        // The MILP works in continuous time, the simulation on a 0.01 s grid: allow a few
+        // steps.
+        assert!(
+            (value - optimum).abs() < 0.05,
+            "MILP {value} vs brute force {optimum} (per task: {})",
+            !p.tasks.is_empty()
+        );
+    }
+}
+
+#[test]
+fn the_per_task_optimum_differs_from_the_per_subtask_one() {
+    // Not a tautology check of the test above: the per-task optimum is a different number,
+    // so the per-task searches were tested on their own objective.
+    assert_ne!(brute_force(&tiny()), brute_force(&tiny_per_task()));
 }

@@ -4,6 +4,7 @@
 //! degradation.
 
 use gpu_rollouts::CpuBackend;
+use planner::batch::Objective;
 use planner::online::{
     OnlinePlanner, ReplanProtocol, ReplanReason, RunOptions, RunReport, SimWorld,
 };
@@ -101,9 +102,33 @@ name = "f-a"
 formula = "F film_a"
 "#;
 
+/// [`STATIC_SCENE`] with two of the regions in one task: under the per-task objective the
+/// task is complete only when its far region is scouted, long after the near one.
+fn two_region_task_scene() -> String {
+    STATIC_SCENE
+        .replace(
+            "[[tasks]]\nname = \"t-near\"\nformula = \"F scout_near\"\n",
+            "",
+        )
+        .replace(
+            "name = \"t-far\"\nformula = \"F scout_far\"",
+            "name = \"t-near-far\"\nformula = \"F scout_near & F scout_far\"",
+        )
+}
+
 fn run(scene: &str, world_speed: f64, protocol: ReplanProtocol) -> RunReport {
+    run_with(scene, world_speed, protocol, Objective::Subtasks)
+}
+
+fn run_with(
+    scene: &str,
+    world_speed: f64,
+    protocol: ReplanProtocol,
+    objective: Objective,
+) -> RunReport {
     let s = Scenario::from_toml_str(scene, "<test>").expect("scene");
     let mut opts = RunOptions::for_scenario(&s);
+    opts.objective = objective;
     opts.mcts.max_iterations = Some(20);
     opts.calibration_size = 100;
     opts.max_time = 400.0;
@@ -138,6 +163,38 @@ fn subtask_starts_do_not_trigger_replanning() {
         "the plan's metric never worsens in a world without uncertainty, yet the trigger fired \
          at {:?} (subtasks started at {starts:?})",
         degradations(&report)
+    );
+}
+
+#[test]
+fn under_the_per_task_objective_subtask_starts_and_ends_do_not_trigger_replanning() {
+    let scene = two_region_task_scene();
+    assert!(scene.contains("F scout_near & F scout_far") && !scene.contains("t-near\""));
+    let report = run_with(&scene, 1.0, ReplanProtocol::Full, Objective::Tasks);
+    let starts: Vec<f64> = report.executed.iter().map(|e| e.start).collect();
+    assert_eq!(starts.len(), 3, "{report:?}");
+    assert!(
+        degradations(&report).is_empty(),
+        "η*_t and η* average over the same tasks, yet the trigger fired at {:?} (subtasks \
+         started at {starts:?})",
+        degradations(&report)
+    );
+    // The per-task value of the initial plan is the mean of the two tasks' completions, the
+    // last end of each task's subtasks.
+    let initial = &report.replans[0];
+    let end_of = |name: &str| {
+        report
+            .executed
+            .iter()
+            .filter(|e| e.task == name)
+            .map(|e| e.end)
+            .fold(0.0f64, f64::max)
+    };
+    let want = (end_of("t-mid") + end_of("t-near-far")) / 2.0;
+    assert!(
+        (initial.eta_new - want).abs() < 1.0,
+        "η {} vs the executed per-task average {want}",
+        initial.eta_new
     );
 }
 

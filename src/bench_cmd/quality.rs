@@ -258,6 +258,7 @@ fn header(args: &QualityArgs) -> serde_json::Value {
         "mode": "t0",
         "execution": args.planner.execution,
         "sampling": args.planner.sampling,
+        "objective": args.planner.objective,
         "protocol": "t0: each method plans once and executes open-loop",
     })
 }

@@ -12,6 +12,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use gpu_rollouts::{Backend, CpuBackend};
+use planner::batch::Objective;
 use planner::online::{ReplanProtocol, RunOptions, Sampling};
 use planner::predict::RegionRule;
 use planner::scene::Scenario;
@@ -61,6 +62,10 @@ pub(crate) struct PlannerArgs {
     /// or `disc` (one offset in the region per sample, scaled by the radius at every step).
     #[arg(long, default_value = "residual", value_parser = ["residual", "disc"])]
     pub sampling: String,
+    /// What the makespan the planner minimises averages over: `subtasks` (each subtask's end)
+    /// or `tasks` (each task's completion, the last end of its subtasks: the paper's T̄).
+    #[arg(long, default_value = "subtasks", value_parser = ["subtasks", "tasks"])]
+    pub objective: String,
 }
 
 impl PlannerArgs {
@@ -97,6 +102,8 @@ impl PlannerArgs {
         })?;
         opts.sampling = Sampling::parse(&self.sampling)
             .ok_or_else(|| anyhow!("--sampling {}: expected residual or disc", self.sampling))?;
+        opts.objective = Objective::parse(&self.objective)
+            .ok_or_else(|| anyhow!("--objective {}: expected subtasks or tasks", self.objective))?;
         if let Some(gamma) = self.adaptive_cp {
             if !(gamma > 0.0 && gamma < 1.0) {
                 bail!("--adaptive-cp {gamma}: the ACI step γ must lie in (0, 1), e.g. 0.05");

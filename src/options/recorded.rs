@@ -382,6 +382,8 @@ impl V1Args {
                 execution: text("execution", "rendezvous"),
                 // Version 1 sampled disc offsets.
                 sampling: "disc".to_string(),
+                // and averaged over subtasks.
+                objective: "subtasks".to_string(),
             },
             protocol: text("protocol", "full"),
             backend: text("backend", "cpu"),

@@ -4,7 +4,7 @@
 //!
 //! Plans are scored by their average makespan on the predicted tracks (no samples, no regions;
 //! with static targets this is the paper's "static" baseline). The bound for a partial plan
-//! is the makespan sum of the assigned subtasks plus, for every unassigned one, its duration
+//! is the objective of the assigned subtasks' ends and, for every unassigned one, its duration
 //! after the latest of its earliest start and its assigned predecessors' starts.
 
 use std::time::Instant;
@@ -37,34 +37,25 @@ impl Search<'_> {
                 || self.node_cap.is_some_and(|c| self.nodes >= c))
     }
 
-    /// Lower bound on the weighted sum of (end − t0) of a completion of `state`.
+    /// Lower bound on the objective of a completion of `state`: the objective of the assigned
+    /// subtasks' ends and, for every unassigned one, its duration after the latest of its
+    /// earliest start and its assigned predecessors' starts (the objective is increasing in
+    /// every end).
     fn bound(&self, state: &SimState) -> f32 {
         let p = self.problem;
-        let mut sum = 0.0f32;
-        for (j, s) in p.subtasks.iter().enumerate() {
-            let end = if state.scheduled & (1 << j) != 0 {
-                state.end[j]
-            } else {
-                let mut start = s.earliest_start.max(p.t0);
-                for (i, _) in p.subtasks.iter().enumerate() {
-                    if s.predecessors & (1 << i) != 0 && state.scheduled & (1 << i) != 0 {
-                        start = start.max(state.start[i]);
-                    }
+        gpu_rollouts::sim::objective(p, |j| {
+            if state.scheduled & (1 << j) != 0 {
+                return state.end[j];
+            }
+            let s = &p.subtasks[j];
+            let mut start = s.earliest_start.max(p.t0);
+            for i in 0..p.subtasks.len() {
+                if s.predecessors & (1 << i) != 0 && state.scheduled & (1 << i) != 0 {
+                    start = start.max(state.start[i]);
                 }
-                start + s.duration
-            };
-            sum += s.weight * (end - p.t0);
-        }
-        sum
-    }
-
-    fn weight_total(&self) -> f32 {
-        self.problem
-            .subtasks
-            .iter()
-            .map(|s| s.weight)
-            .sum::<f32>()
-            .max(f32::MIN_POSITIVE)
+            }
+            start + s.duration
+        })
     }
 
     fn dive(&mut self, assigned: &mut Vec<Assignment>, state: &SimState) {
@@ -104,10 +95,9 @@ impl Search<'_> {
             x.0.total_cmp(&y.0)
                 .then((x.1.subtask, x.1.group).cmp(&(y.1.subtask, y.1.group)))
         });
-        let total = self.weight_total();
         for (_, a, next) in children {
             if let Some((_, best)) = &self.best
-                && self.bound(&next) / total >= *best
+                && self.bound(&next) >= *best
             {
                 continue;
             }

@@ -13,7 +13,9 @@
 //! - precedence `S_j ≥ S_i`; exclusion with `e[i,j]`: `S_j ≥ S_i + ρ_i − M(1 − e)`,
 //!   `S_i ≥ S_j + ρ_j − M·e`;
 //! - objective: minimise `Σ_j w_j (S_j + ρ_j)`, the weighted average makespan (Luo & Zavlanos
-//!   mix travel and completion times; we use the completion times, our objective).
+//!   mix travel and completion times; we use the completion times, our objective); with the
+//!   per-task objective, `Σ_k w_k C_k` with `C_k ≥ S_j + ρ_j` for the subtasks j of task k
+//!   and `C_k ≥ floor_k − t0`.
 //!
 //! The solution is turned into an assignment order by start time (predecessors first on ties).
 
@@ -94,10 +96,13 @@ pub(super) fn solve(
         .subtasks
         .iter()
         .map(|s| {
-            pb.add_column(
-                s.weight as f64,
-                ((s.earliest_start - problem.t0).max(0.0) as f64)..,
-            )
+            // Per task, the objective is on the tasks' completion columns (added last).
+            let cost = if problem.tasks.is_empty() {
+                s.weight as f64
+            } else {
+                0.0
+            };
+            pb.add_column(cost, ((s.earliest_start - problem.t0).max(0.0) as f64)..)
         })
         .collect();
     let mut next_col = jn;
@@ -179,6 +184,20 @@ pub(super) fn solve(
                     [(start[j], 1.0), (start[i], -1.0), (e, -big_m)],
                 );
                 pb.add_row(rj.., [(start[i], 1.0), (start[j], -1.0), (e, big_m)]);
+            }
+        }
+    }
+
+    // The per-task objective: C_k ≥ S_j + ρ_j for every subtask j of task k, C_k ≥ its floor,
+    // and Σ_k w_k C_k minimised. These columns come after every other one.
+    for task in &problem.tasks {
+        let c = pb.add_column(
+            task.weight as f64,
+            ((task.floor - problem.t0).max(0.0) as f64)..,
+        );
+        for (j, s) in problem.subtasks.iter().enumerate() {
+            if task.subtasks & (1 << j) != 0 {
+                pb.add_row((s.duration as f64).., [(c, 1.0), (start[j], -1.0)]);
             }
         }
     }

@@ -784,6 +784,7 @@ mod tests {
             plan_tracks: None,
             residual_paths: Vec::new(),
             sample_residuals: Vec::new(),
+            tasks: Vec::new(),
         }
     }
 
@@ -908,6 +909,7 @@ mod tests {
             plan_tracks: None,
             residual_paths: Vec::new(),
             sample_residuals: Vec::new(),
+            tasks: Vec::new(),
         }
     }
 

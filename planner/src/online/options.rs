@@ -166,6 +166,10 @@ pub struct RunOptions {
     /// option replay with discs, as they ran).
     #[serde(default)]
     pub sampling: Sampling,
+    /// What the makespan averages over: subtasks or tasks (the paper's T̄); recordings made
+    /// before this option replay with subtasks, as they ran.
+    #[serde(default)]
+    pub objective: crate::batch::Objective,
 }
 
 impl RunOptions {
@@ -196,6 +200,7 @@ impl RunOptions {
             protocol: ReplanProtocol::Full,
             execution: gpu_rollouts::Execution::Rendezvous,
             sampling: Sampling::Residual,
+            objective: crate::batch::Objective::Subtasks,
         }
     }
 }

@@ -5,7 +5,7 @@ use super::{
     Link, OnlineError, OnlinePlanner, ReplanEvent, ReplanProtocol, ReplanReason, RunEvent,
     recent_top_speed,
 };
-use crate::batch::{self, BuildOptions, PlanningProblem, RobotSnapshot};
+use crate::batch::{self, BuildOptions, Objective, PlanningProblem, RobotSnapshot};
 use crate::mcts::SearchResult;
 use crate::mission::SubtaskStatus;
 use crate::predict::Forecast;
@@ -188,6 +188,7 @@ impl OnlinePlanner<'_> {
             use_regions: self.opts.use_regions,
             weighted: self.opts.weighted,
             execution: self.opts.execution,
+            objective: self.opts.objective,
         };
         batch::build_for(
             self.scenario,
@@ -246,33 +247,77 @@ impl OnlinePlanner<'_> {
         }
     }
 
-    /// The subtasks in progress at `t` as fixed terms of the average makespan:
-    /// (Σ w·(end − t)⁺, Σ w).
-    pub(super) fn in_progress_terms(&self, t: f64) -> (f64, f64) {
-        let (mut sum, mut weight) = (0.0, 0.0);
+    /// The objective's units that are not done but have no work in `planned` (the mission
+    /// subtasks of a problem), as fixed remaining terms at `t`: (Σ w·(end − t)⁺, Σ w). Per
+    /// subtask, those in progress; per task, the tasks whose only work left is in progress (a
+    /// task with a subtask in `planned` carries its work in progress as the problem's floor).
+    pub(super) fn fixed_terms(&self, t: f64, planned: &[usize]) -> (f64, f64) {
+        let mut ends: std::collections::BTreeMap<usize, (f64, f64)> = Default::default();
         for (id, s) in self.mission.subtasks.iter().enumerate() {
             if let SubtaskStatus::InProgress { start, .. } = &s.status {
                 if self.mission.tasks[s.task].cancelled {
                     continue;
                 }
                 let end = start + self.scenario.collaborations[s.collaboration].duration;
-                let w = self.weight_of(id);
-                sum += w * (end - t).max(0.0);
-                weight += w;
+                let (unit, w) = match self.opts.objective {
+                    Objective::Subtasks => (id, self.weight_of(id)),
+                    Objective::Tasks => (s.task, self.weight_of(id)),
+                };
+                let slot = ends.entry(unit).or_insert((end, w));
+                slot.0 = slot.0.max(end);
             }
         }
-        (sum, weight)
+        if self.opts.objective == Objective::Tasks {
+            for &id in planned {
+                ends.remove(&self.mission.subtasks[id].task);
+            }
+        }
+        ends.values().fold((0.0, 0.0), |(sum, weight), &(end, w)| {
+            (sum + w * (end - t).max(0.0), weight + w)
+        })
     }
 
-    /// Turns a value of `pp`'s objective (the weighted average over its pending subtasks of
-    /// `end − t`) into the same average over every subtask not done, those in progress
-    /// entering as fixed remaining terms. The map is affine and increasing, so it carries
-    /// CVaR and mean over exactly, and η* (which eq. (8) rescales over the subtasks not done)
-    /// and η*_t always average over the same set: a subtask that starts moves from the
-    /// pending terms to the fixed ones without changing the value.
+    /// Weight of the objective's units not done that have work in progress or plannable:
+    /// what eq. (8) rescales over.
+    fn live_weight(&self) -> f64 {
+        let plannable = self.plannable();
+        let live = |id: usize| {
+            matches!(
+                self.mission.subtasks[id].status,
+                SubtaskStatus::InProgress { .. }
+            ) && !self.mission.tasks[self.mission.subtasks[id].task].cancelled
+                || plannable.contains(&id)
+        };
+        match self.opts.objective {
+            Objective::Subtasks => (0..self.mission.subtasks.len())
+                .filter(|&id| live(id))
+                .map(|id| self.weight_of(id))
+                .sum(),
+            Objective::Tasks => {
+                let tasks: std::collections::BTreeMap<usize, f64> =
+                    (0..self.mission.subtasks.len())
+                        .filter(|&id| live(id))
+                        .map(|id| (self.mission.subtasks[id].task, self.weight_of(id)))
+                        .collect();
+                tasks.values().sum()
+            }
+        }
+    }
+
+    /// Turns a value of `pp`'s objective (the weighted average over its pending subtasks, or
+    /// over the tasks they belong to, of the remaining time to their end) into the same
+    /// average over every unit not done, the work in progress entering as fixed remaining
+    /// terms. The map is affine and increasing, so it carries CVaR and mean over exactly, and
+    /// η* (which eq. (8) rescales over the units not done) and η*_t always average over the
+    /// same set: a subtask that starts moves from the pending terms to the fixed ones without
+    /// changing the value.
     pub(super) fn whole_plan_value(&self, pp: &PlanningProblem, pending_value: f64) -> f64 {
-        let pending: f64 = pp.problem.subtasks.iter().map(|s| s.weight as f64).sum();
-        let (fixed, fixed_weight) = self.in_progress_terms(pp.problem.t0 as f64);
+        let pending: f64 = if pp.problem.tasks.is_empty() {
+            pp.problem.subtasks.iter().map(|s| s.weight as f64).sum()
+        } else {
+            pp.problem.tasks.iter().map(|t| t.weight as f64).sum()
+        };
+        let (fixed, fixed_weight) = self.fixed_terms(pp.problem.t0 as f64, &pp.subtask_ids);
         if pending + fixed_weight <= 0.0 {
             return pending_value;
         }
@@ -435,10 +480,24 @@ impl OnlinePlanner<'_> {
         if completed.is_empty() {
             return;
         }
-        let in_progress = self.in_progress_terms(k as f64 * dt).1;
-        let plannable: f64 = self.plannable().iter().map(|&id| self.weight_of(id)).sum();
-        let after = in_progress + plannable;
-        let done: f64 = completed.iter().map(|&id| self.weight_of(id)).sum();
+        let after = self.live_weight();
+        let done: f64 = match self.opts.objective {
+            Objective::Subtasks => completed.iter().map(|&id| self.weight_of(id)).sum(),
+            // The tasks this step completed: those of the completed subtasks with nothing
+            // left to do.
+            Objective::Tasks => {
+                let finished: std::collections::BTreeMap<usize, f64> = completed
+                    .iter()
+                    .map(|&id| (self.mission.subtasks[id].task, self.weight_of(id)))
+                    .filter(|&(task, _)| {
+                        self.mission.subtasks.iter().all(|s| {
+                            s.task != task || matches!(s.status, SubtaskStatus::Done { .. })
+                        })
+                    })
+                    .collect();
+                finished.values().sum()
+            }
+        };
         if after > 0.0 {
             self.eta_star *= (after + done) / after;
         }
