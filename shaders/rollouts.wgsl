@@ -471,6 +471,38 @@ fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> 
     // `arrival` left the obstacle distances from `p` prepared for a ground robot.
     let with_source = r.ground && P.n_edges != 0u;
     let reached = free + max(travel(with_source, p, q) - P.proximity, 0.0) / r.speed;
+    // `sensed_on_the_way`.
+    if P.sensing_radius > 0.0 && (!r.ground || visible(p, q)) {
+        let v = r.speed;
+        let leg = distance2(p, q);
+        let closing = xmul(v + pf(P.off_max_speed + m), P.dt);
+        var h = to_u32(ceil((free - P.t0) / P.dt));
+        loop {
+            let t = P.t0 + xmul(f32(h), P.dt);
+            if !(t < reached) {
+                break;
+            }
+            var along = 1.0;
+            if leg > 0.0 {
+                along = min(xmul(v, t - free) / leg, 1.0);
+            }
+            let x = vec2<f32>(p.x + xmul(q.x - p.x, along), p.y + xmul(q.y - p.y, along));
+            let d = distance2(x, target_at(m, h, sample));
+            if d <= P.sensing_radius {
+                return arrival(n, x, t, m, sample);
+            }
+            let apart = (d - P.sensing_radius) / closing;
+            var jump = 1u;
+            if apart >= 2.0 {
+                jump = to_u32(apart) - 1u;
+            }
+            // `h.saturating_add(jump)`: a step that far is past the rendezvous.
+            if jump >= 0xffffffffu - h {
+                break;
+            }
+            h += jump;
+        }
+    }
     return arrival(n, q, reached, m, sample);
 }
 

@@ -85,8 +85,8 @@ uniform! {
         n_tasks: u32,
         /// Offset of the task records ([`TASK_WORDS`] each).
         off_tasks: u32,
-        /// Unused (keeps the uniform a multiple of 16 bytes).
-        reserved0: u32,
+        /// Sensing radius of rendezvous execution, m (0: at the rendezvous only).
+        sensing_radius: f32,
         /// Unused (keeps the uniform a multiple of 16 bytes).
         reserved1: u32,
     }

@@ -152,6 +152,9 @@ pub struct Problem {
     pub epsilon: f32,
     /// How robots reach their targets in sampled worlds.
     pub execution: Execution,
+    /// Under [`Execution::Rendezvous`], a robot on a straight leg to its rendezvous pursues
+    /// the actual target once within this distance of it, m (0: only at the rendezvous).
+    pub sensing_radius: f32,
     /// The forecast a plan's rendezvous points come from, when `targets` holds something else
     /// (the true paths of an open-loop execution; CPU only). None: `targets` is the forecast.
     pub plan_tracks: Option<Vec<TargetTrack>>,
@@ -374,6 +377,11 @@ impl Problem {
         {
             return Err(ProblemError::Inconsistent(
                 "plan tracks must be one non-empty track per target".into(),
+            ));
+        }
+        if !(self.sensing_radius >= 0.0 && self.sensing_radius.is_finite()) {
+            return Err(ProblemError::Inconsistent(
+                "the sensing radius must be zero or positive".into(),
             ));
         }
         if !(self.alpha > 0.0 && self.alpha <= 1.0 && (0.0..=1.0).contains(&self.epsilon)) {

@@ -20,7 +20,10 @@
 //! decides how robots reach a moving target. Under `Rendezvous` (the default) a robot knows
 //! only the forecast: it heads for the rendezvous point of the plan model (the predicted
 //! position at the predicted arrival), reaching it `proximity` early, and from there meets
-//! the actual target by the arrival rule above, started at that point and time. Under
+//! the actual target by the arrival rule above, started at that point and time; with a
+//! sensing radius, a robot on a straight leg (a UAV, or a ground robot that sees the
+//! rendezvous) pursues from the first step at which the actual target is within the radius of
+//! where it is on the leg (a ground robot around obstacles senses only at the rendezvous). Under
 //! `Intercept` it meets the actual target by the arrival rule from where it is, as if it knew
 //! that target's future. The same model runs in both places, so under a perfect forecast a
 //! plan's Eval value is its realised makespan.
@@ -233,8 +236,60 @@ pub fn executed_arrival(
             let planned = arrival_on(problem, plan, r, &src, p, free, Sample::NONE);
             let q = track_at(plan, step_of(problem, planned), Sample::NONE);
             let reached = free + (travel(r, &src, p, q) - problem.proximity).max(0.0) / r.speed;
-            arrival(problem, n, q, reached, m, sample)
+            match sensed_on_the_way(problem, r, m, sample, p, q, free, reached) {
+                Some((x, t)) => arrival(problem, n, x, t, m, sample),
+                None => arrival(problem, n, q, reached, m, sample),
+            }
         }
+    }
+}
+
+/// Where and when a robot heading from `p` (free at `free`) for the rendezvous `q` (within
+/// proximity at `reached`) first has the actual target `m` within the sensing radius, at a
+/// step before `reached`: only on a straight leg (a UAV, or a ground robot that sees `q`),
+/// along which it moves at full speed. None: it senses the target at the rendezvous.
+#[allow(clippy::too_many_arguments)]
+fn sensed_on_the_way(
+    problem: &Problem,
+    r: &RobotState,
+    m: usize,
+    sample: Sample,
+    p: [f32; 2],
+    q: [f32; 2],
+    free: f32,
+    reached: f32,
+) -> Option<([f32; 2], f32)> {
+    let radius = problem.sensing_radius;
+    if !(radius > 0.0) || (r.ground && !problem.obstacles.visible(p, q)) {
+        return None;
+    }
+    let track = &problem.targets[m];
+    let (t0, dt, v) = (problem.t0, problem.dt, r.speed);
+    let leg = crate::obstacle_map::distance(p, q);
+    let mut h = ceil_index((free - t0) / dt);
+    // Step by step until the rendezvous, jumping while the target is far out of range: the
+    // gap closes by at most `(v + max_speed)·dt` a step.
+    loop {
+        let t = t0 + h as f32 * dt;
+        if !(t < reached) {
+            return None;
+        }
+        let along = if leg > 0.0 {
+            (v * (t - free) / leg).min(1.0)
+        } else {
+            1.0
+        };
+        let x = [p[0] + (q[0] - p[0]) * along, p[1] + (q[1] - p[1]) * along];
+        let d = crate::obstacle_map::distance(x, track_at(track, h, sample));
+        if d <= radius {
+            return Some((x, t));
+        }
+        let steps_apart = (d - radius) / ((v + track.max_speed) * dt);
+        h = h.saturating_add(if steps_apart >= 2.0 {
+            steps_apart as usize - 1
+        } else {
+            1
+        });
     }
 }
 

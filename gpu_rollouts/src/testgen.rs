@@ -163,6 +163,7 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
             crate::problem::Execution::Intercept
         },
         plan_tracks: None,
+        sensing_radius: 0.0,
         residual_paths: Vec::new(),
         sample_residuals: Vec::new(),
         tasks: Vec::new(),
@@ -172,6 +173,9 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
     }
     if r.f() < 0.4 {
         add_tasks(&mut problem, &mut r);
+    }
+    if r.f() < 0.4 {
+        problem.sensing_radius = r.range(5.0, 80.0);
     }
     problem
 }

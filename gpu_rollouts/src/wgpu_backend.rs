@@ -842,6 +842,7 @@ impl FlatProblem {
             off_dist: u(off_dist),
             off_offsets: u(off_offsets),
             n_tasks: u(problem.tasks.len()),
+            sensing_radius: problem.sensing_radius,
             off_tasks: u(off_tasks),
             execution: u32::from(problem.execution == crate::problem::Execution::Rendezvous),
             ..Params::default()
@@ -1667,6 +1668,7 @@ mod tests {
             epsilon: 0.1,
             execution: crate::problem::Execution::Rendezvous,
             plan_tracks: None,
+            sensing_radius: 0.0,
             residual_paths: vec![vec![[0.0, 0.0], [1.0, 2.0], [3.0, 4.0]]],
             sample_residuals: vec![crate::NO_RESIDUAL, 0],
             tasks: Vec::new(),

@@ -65,6 +65,7 @@ fn problem(
         epsilon: 0.0,
         execution: gpu_rollouts::Execution::Intercept,
         plan_tracks: None,
+        sensing_radius: 0.0,
         residual_paths: Vec::new(),
         sample_residuals: Vec::new(),
         tasks: Vec::new(),
@@ -344,6 +345,32 @@ fn rendezvous_execution_pays_for_prediction_error_and_intercept_does_not() {
     assert_eq!(sim::executed_schedule(&world, &plan).start[0], 12.0);
     // The plan model itself (rollout, nominal schedule) meets the forecast at 10 s.
     assert_eq!(nominal_schedule(&forecast, &plan).start[0], 10.0);
+}
+
+#[test]
+fn a_sensing_radius_starts_the_pursuit_on_the_way_to_the_rendezvous() {
+    let (forecast, truth) = mispredicted();
+    let mut world = forecast.clone();
+    world.targets = vec![truth];
+    world.plan_tracks = Some(forecast.targets.clone());
+    let plan = [a(0, 0)];
+    // On its way from (0, 0) to the rendezvous (100, 0) the robot is at (10 t, 0) and the
+    // target at (100, 5 t): 55.9 m apart at t = 5, 50 m at t = 6. With a 52 m radius it
+    // pursues from (60, 0) at 6 s: √(40² + 25 t²) ≤ 10 (t − 6) + 1 first holds at t = 14,
+    // between the rendezvous model's 20 s and clairvoyant interception's 12 s.
+    world.sensing_radius = 52.0;
+    assert_eq!(sim::executed_schedule(&world, &plan).start[0], 14.0);
+    // A radius the target never comes within before the rendezvous changes nothing.
+    world.sensing_radius = 40.0;
+    assert_eq!(sim::executed_schedule(&world, &plan).start[0], 20.0);
+    // A ground robot behind an obstacle senses only at the rendezvous.
+    world.sensing_radius = 52.0;
+    world.robots[0].ground = true;
+    world.obstacles = gpu_rollouts::ObstacleMap::new(
+        &[vec![[40.0, -5.0], [45.0, -5.0], [45.0, 5.0], [40.0, 5.0]]],
+        0.5,
+    );
+    assert!(sim::executed_schedule(&world, &plan).start[0] > 14.0);
 }
 
 #[test]

@@ -76,7 +76,7 @@ fn assert_parity(what: &str, cpu: &[PlanOutcome], gpu: &[PlanOutcome]) -> (usize
 #[test]
 fn randomized_problems_match_the_cpu_reference() {
     let Some(gpu) = gpu() else { return };
-    let (mut total, mut exact, mut with_residuals, mut per_task) = (0, 0, 0, 0);
+    let (mut total, mut exact, mut with_residuals, mut per_task, mut sensing) = (0, 0, 0, 0, 0);
     for seed in 0..40u32 {
         let samples = [1u32, 7, 50, 64, 100][seed as usize % 5];
         let mut problem = random_problem(seed, samples);
@@ -86,6 +86,7 @@ fn randomized_problems_match_the_cpu_reference() {
         problem.validate().expect("generator makes valid problems");
         with_residuals += usize::from(!problem.residual_paths.is_empty());
         per_task += usize::from(!problem.tasks.is_empty());
+        sensing += usize::from(problem.sensing_radius > 0.0);
         let plans = random_plans(&problem, seed, 24);
         let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
         let g = gpu.run(&problem, &plans).expect("gpu");
@@ -95,7 +96,7 @@ fn randomized_problems_match_the_cpu_reference() {
     }
     eprintln!(
         "{exact}/{total} plans bit-identical on {} ({with_residuals} problems with residual \
-         paths, {per_task} with the per-task objective)",
+         paths, {per_task} with the per-task objective, {sensing} with a sensing radius)",
         gpu.adapter_name()
     );
     assert!(
@@ -103,6 +104,7 @@ fn randomized_problems_match_the_cpu_reference() {
         "only {with_residuals} problems drew residual paths"
     );
     assert!(per_task >= 8, "only {per_task} problems are per task");
+    assert!(sensing >= 8, "only {sensing} problems sense on the way");
     assert_eq!(gpu.failure(), None);
 }
 

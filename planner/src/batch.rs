@@ -467,6 +467,7 @@ pub fn build_for(
         epsilon: p.epsilon as f32,
         execution: opts.execution,
         plan_tracks: None,
+        sensing_radius: p.sensing_radius as f32,
         residual_paths,
         sample_residuals,
         tasks: match opts.objective {

@@ -134,6 +134,7 @@ fn tiny() -> Problem {
         epsilon: 0.0,
         execution: gpu_rollouts::Execution::Rendezvous,
         plan_tracks: None,
+        sensing_radius: 0.0,
         residual_paths: Vec::new(),
         sample_residuals: Vec::new(),
         tasks: Vec::new(),

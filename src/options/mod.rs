@@ -37,6 +37,10 @@ pub(crate) struct PlannerArgs {
     /// Replanning trigger ratio γ (overrides the scene's).
     #[arg(long)]
     pub gamma: Option<f64>,
+    /// Sensing radius, m (overrides the scene's): an executed plan's robot pursues its target
+    /// once within this distance on a straight leg to the rendezvous (0: at the rendezvous).
+    #[arg(long)]
+    pub sensing_radius: Option<f64>,
     /// Disable the ζ filter (simulate every child).
     #[arg(long)]
     pub no_zeta: bool,
@@ -80,6 +84,7 @@ impl PlannerArgs {
             (self.exploration, &mut p.exploration),
             (self.alpha, &mut p.alpha),
             (self.gamma, &mut p.gamma),
+            (self.sensing_radius, &mut p.sensing_radius),
         ] {
             if let Some(v) = value {
                 *slot = v;

@@ -374,6 +374,8 @@ impl V1Args {
                 exploration: self.parsed("exploration")?,
                 alpha: self.parsed("alpha")?,
                 gamma: self.parsed("gamma")?,
+                // Version 1 had no sensing radius.
+                sensing_radius: None,
                 no_zeta: self.switch("no-zeta"),
                 // Version 1 searched without transpositions.
                 no_transpositions: true,

@@ -157,6 +157,7 @@ struct RawParams {
     alpha: Option<f64>,
     gamma: Option<f64>,
     seed: Option<u64>,
+    sensing_radius: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -432,6 +433,7 @@ fn convert_params(p: &RawParams, cx: &Ctx, span: Range<usize>) -> Result<Params,
         alpha: p.alpha.unwrap_or(d.alpha),
         gamma: p.gamma.unwrap_or(d.gamma),
         seed: p.seed.unwrap_or(d.seed),
+        sensing_radius: p.sensing_radius.unwrap_or(d.sensing_radius),
     };
     validate_params(&params)
         .map_err(|(field, msg)| cx.err(span, format!("params.{field}"), msg))?;
@@ -440,7 +442,12 @@ fn convert_params(p: &RawParams, cx: &Ctx, span: Range<usize>) -> Result<Params,
 
 /// Checks parameter ranges; returns the offending field and why.
 pub fn validate_params(p: &Params) -> Result<(), (&'static str, String)> {
-    let checks: [(&'static str, bool, &str); 10] = [
+    let checks: [(&'static str, bool, &str); 11] = [
+        (
+            "sensing_radius",
+            p.sensing_radius >= 0.0 && p.sensing_radius.is_finite(),
+            "must be zero or positive",
+        ),
         ("dt", p.dt > 0.0 && p.dt.is_finite(), "must be positive"),
         ("proximity", p.proximity > 0.0, "must be positive"),
         ("horizon", p.horizon >= p.dt, "must be at least dt"),

@@ -370,6 +370,11 @@ pub struct Params {
     pub gamma: f64,
     /// Random seed of the run.
     pub seed: u64,
+    /// Sensing radius, metres: a robot executing a plan heads for the rendezvous its plan
+    /// predicts and pursues the actual target as soon as the target is within this distance
+    /// (0: once at the rendezvous). See `gpu_rollouts::sim` on execution.
+    #[serde(default)]
+    pub sensing_radius: f64,
 }
 
 impl Default for Params {
@@ -386,6 +391,7 @@ impl Default for Params {
             alpha: 0.05,
             gamma: 0.2,
             seed: 0,
+            sensing_radius: 0.0,
         }
     }
 }
@@ -558,5 +564,30 @@ mod tests {
             .collect();
         let s = Scenario::from_toml_str(&format!("{base}{fits}"), "fits.toml").unwrap();
         assert_eq!(s.robots.len(), gpu_rollouts::MAX_ROBOTS);
+    }
+
+    #[test]
+    fn the_sensing_radius_defaults_to_zero_and_a_negative_one_is_located() {
+        let base = builtin_source("scene-1").unwrap();
+        assert_eq!(
+            Scenario::load("scene-1").unwrap().params.sensing_radius,
+            0.0
+        );
+        let with = |value: &str| {
+            base.replacen(
+                "seed = 1\n",
+                &format!("seed = 1\nsensing_radius = {value}\n"),
+                1,
+            )
+        };
+        let s = Scenario::from_toml_str(&with("35.0"), "s.toml").unwrap();
+        assert_eq!(s.params.sensing_radius, 35.0);
+        let e = Scenario::from_toml_str(&with("-1.0"), "s.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("s.toml:") && e.contains("params.sensing_radius"),
+            "{e}"
+        );
     }
 }
