@@ -261,24 +261,7 @@ fn scale_runs_a_scaled_scene() {
 
 #[test]
 fn region_rule_sampling_objective_and_protocol_reach_the_planner() {
-    // The union-bound rule gives other radii than the normalized one, so another η.
-    let eta = |rule: &str| {
-        json(&[
-            "plan",
-            "--scene",
-            "lab",
-            "--iterations",
-            "20",
-            "--region-rule",
-            rule,
-            "--json",
-        ])["eta"]
-            .as_f64()
-            .expect("eta")
-    };
-    assert_ne!(eta("normalized"), eta("union-bound"));
-    // Residual and disc samples are other sampled worlds, so another η; the per-task
-    // objective (the lab's tasks have several subtasks) is another number again.
+    // `plan`'s η on the lab scene with one flag set.
     let eta_with = |flag: &str, value: &str| {
         json(&[
             "plan",
@@ -293,6 +276,11 @@ fn region_rule_sampling_objective_and_protocol_reach_the_planner() {
             .as_f64()
             .expect("eta")
     };
+    // The union-bound rule gives other radii than the normalized one, so another η.
+    let eta = |rule: &str| eta_with("--region-rule", rule);
+    assert_ne!(eta("normalized"), eta("union-bound"));
+    // Residual and disc samples are other sampled worlds, so another η; the per-task
+    // objective (the lab's tasks have several subtasks) is another number again.
     let residual = eta_with("--sampling", "residual");
     assert_eq!(
         residual,

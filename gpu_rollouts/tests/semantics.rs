@@ -327,13 +327,19 @@ fn mispredicted() -> (Problem, TargetTrack) {
     (p, truth)
 }
 
-#[test]
-fn rendezvous_execution_pays_for_prediction_error_and_intercept_does_not() {
+/// The forecast problem of [`mispredicted`] and its world: the true path, with the forecast
+/// kept for the rendezvous point.
+fn mispredicted_world() -> (Problem, Problem) {
     let (forecast, truth) = mispredicted();
-    // The world: true path, the forecast kept for the rendezvous point.
     let mut world = forecast.clone();
     world.targets = vec![truth];
     world.plan_tracks = Some(forecast.targets.clone());
+    (forecast, world)
+}
+
+#[test]
+fn rendezvous_execution_pays_for_prediction_error_and_intercept_does_not() {
+    let (forecast, mut world) = mispredicted_world();
     let plan = [a(0, 0)];
     // Rendezvous: the plan meets the forecast at t = 10 (100 ≤ 10·t + 1), so the robot flies
     // to (100, 0), within proximity at 9.9 s, and chases from there: 5·t ≤ 10·(t − 9.9) + 1
@@ -349,10 +355,7 @@ fn rendezvous_execution_pays_for_prediction_error_and_intercept_does_not() {
 
 #[test]
 fn a_sensing_radius_starts_the_pursuit_on_the_way_to_the_rendezvous() {
-    let (forecast, truth) = mispredicted();
-    let mut world = forecast.clone();
-    world.targets = vec![truth];
-    world.plan_tracks = Some(forecast.targets.clone());
+    let (_, mut world) = mispredicted_world();
     let plan = [a(0, 0)];
     // On its way from (0, 0) to the rendezvous (100, 0) the robot is at (10 t, 0) and the
     // target at (100, 5 t): 55.9 m apart at t = 5, 50 m at t = 6. With a 52 m radius it

@@ -226,22 +226,10 @@ pub enum Objective {
     Tasks,
 }
 
-impl Objective {
-    /// The name used on the command line and in results.
-    pub fn name(self) -> &'static str {
-        match self {
-            Objective::Subtasks => "subtasks",
-            Objective::Tasks => "tasks",
-        }
-    }
-
-    /// Parses [`Objective::name`].
-    pub fn parse(name: &str) -> Option<Objective> {
-        [Objective::Subtasks, Objective::Tasks]
-            .into_iter()
-            .find(|o| o.name() == name)
-    }
-}
+named_variants!(Objective {
+    Subtasks => "subtasks",
+    Tasks => "tasks",
+});
 
 /// The objective's tasks over `pending` (problem subtask `j` is mission subtask
 /// `pending[j]`): each mission task with a subtask there, weighted by its priority when

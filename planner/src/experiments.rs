@@ -99,27 +99,13 @@ pub enum ProtocolChoice {
     EventOnly,
 }
 
+named_variants!(ProtocolChoice {
+    Paper => "paper",
+    Full => "full",
+    EventOnly => "event-only",
+});
+
 impl ProtocolChoice {
-    /// The name used on the command line and in results.
-    pub fn name(self) -> &'static str {
-        match self {
-            ProtocolChoice::Paper => "paper",
-            ProtocolChoice::Full => "full",
-            ProtocolChoice::EventOnly => "event-only",
-        }
-    }
-
-    /// Parses [`ProtocolChoice::name`].
-    pub fn parse(name: &str) -> Option<ProtocolChoice> {
-        [
-            ProtocolChoice::Paper,
-            ProtocolChoice::Full,
-            ProtocolChoice::EventOnly,
-        ]
-        .into_iter()
-        .find(|p| p.name() == name)
-    }
-
     /// The protocol `method` runs under this choice.
     pub fn for_method(self, method: Method) -> ReplanProtocol {
         match self {

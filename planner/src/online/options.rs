@@ -40,22 +40,10 @@ pub enum ReplanProtocol {
     EventOnly,
 }
 
-impl ReplanProtocol {
-    /// The name used on the command line and in results.
-    pub fn name(self) -> &'static str {
-        match self {
-            ReplanProtocol::Full => "full",
-            ReplanProtocol::EventOnly => "event-only",
-        }
-    }
-
-    /// Parses [`ReplanProtocol::name`].
-    pub fn parse(name: &str) -> Option<ReplanProtocol> {
-        [ReplanProtocol::Full, ReplanProtocol::EventOnly]
-            .into_iter()
-            .find(|p| p.name() == name)
-    }
-}
+named_variants!(ReplanProtocol {
+    Full => "full",
+    EventOnly => "event-only",
+});
 
 /// How Eval's sampled worlds deviate from a target's forecast.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -72,22 +60,10 @@ pub enum Sampling {
     Residual,
 }
 
-impl Sampling {
-    /// The name used on the command line and in results.
-    pub fn name(self) -> &'static str {
-        match self {
-            Sampling::Disc => "disc",
-            Sampling::Residual => "residual",
-        }
-    }
-
-    /// Parses [`Sampling::name`].
-    pub fn parse(name: &str) -> Option<Sampling> {
-        [Sampling::Disc, Sampling::Residual]
-            .into_iter()
-            .find(|s| s.name() == name)
-    }
-}
+named_variants!(Sampling {
+    Disc => "disc",
+    Residual => "residual",
+});
 
 /// What the loop does when planning fails (an infeasible moment, a backend error).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
