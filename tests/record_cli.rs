@@ -172,7 +172,13 @@ fn replay_reproduces_a_recorded_run_of_either_version_and_fails_on_a_tampered_co
     let v1_dir = dir.path().join("run-v1");
     let v1_summary = recorded_run(
         &v1_dir,
-        &["--fail", "U4@70", "--no-transpositions", "--sampling", "disc"],
+        &[
+            "--fail",
+            "U4@70",
+            "--no-transpositions",
+            "--sampling",
+            "disc",
+        ],
     );
     let v1_file = v1_dir.join("run.mcap");
     for (mode, name, source, replans) in [
