@@ -284,12 +284,18 @@ fn sensed_on_the_way(
         if d <= radius {
             return Some((x, t));
         }
-        let steps_apart = (d - radius) / ((v + track.max_speed) * dt);
-        h = h.saturating_add(if steps_apart >= 2.0 {
-            steps_apart as usize - 1
-        } else {
-            1
-        });
+        h = h.saturating_add(steps_to_jump(d - radius, v + track.max_speed, dt));
+    }
+}
+
+/// How many steps a loop may jump when a gap of `gap` (> 0) closes by at most `closing·dt` a
+/// step: the steps it jumps over (with one to spare against rounding) cannot close it.
+fn steps_to_jump(gap: f32, closing: f32, dt: f32) -> usize {
+    let steps_apart = gap / (closing * dt);
+    if steps_apart >= 2.0 {
+        steps_apart as usize - 1 // truncation is floor for a positive number
+    } else {
+        1
     }
 }
 
@@ -331,12 +337,7 @@ fn arrival_on(
             }
             h += 1;
         } else {
-            let steps_apart = (d - reach) / ((v + track.max_speed) * dt);
-            h = h.saturating_add(if steps_apart >= 2.0 {
-                steps_apart as usize - 1 // truncation is floor for a positive number
-            } else {
-                1
-            });
+            h = h.saturating_add(steps_to_jump(d - reach, v + track.max_speed, dt));
         }
     }
     // Past the track the target rests at its last position.
