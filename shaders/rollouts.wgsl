@@ -596,17 +596,36 @@ fn average_makespan() -> f32 {
     return 0.0;
 }
 
-// Arrival cache of `earliest_group`: `arrivals[n]` holds robot n's arrival when
-// `arrival_call[n]` is the current call's number.
+// Arrival cache of the rollout: `arrivals[n]` holds robot n's arrival at target
+// `arrival_for[n] - 1` from its current state (0: none). Assigning a group forgets its members'
+// (the CPU keeps one per robot and target; the values are the same).
 var<private> arrivals: array<f32, MAX_ROBOTS>;
-var<private> arrival_call: array<u32, MAX_ROBOTS>;
-var<private> earliest_calls: u32;
+var<private> arrival_for: array<u32, MAX_ROBOTS>;
 
-/// `earliest_group`.
+fn cached_arrival(n: u32, m: u32) -> f32 {
+    if arrival_for[n] != m + 1u {
+        arrivals[n] = arrival(n, st_position[n], st_free_at[n], m, no_sample());
+        arrival_for[n] = m + 1u;
+    }
+    return arrivals[n];
+}
+
+fn forget_arrivals(g: u32) {
+    let members = group(g);
+    for (var k = 0u; k < members.y; k++) {
+        arrival_for[prob[members.x + k]] = 0u;
+    }
+}
+
+/// Set by `earliest_group`: whether some group can start the subtask (the CPU's start < +∞),
+/// and the earliest start.
+var<private> earliest_found: bool;
+var<private> earliest_at: f32;
+
+/// `earliest_start`: the group (see `earliest_found` and `earliest_at` for its start).
 fn earliest_group(j: u32) -> u32 {
     let s = subtask(j);
     let m = s.target_index;
-    earliest_calls = earliest_calls + 1u;
     var best_start = 0.0;
     var best_group = s.group_start;
     var found = false;
@@ -614,12 +633,7 @@ fn earliest_group(j: u32) -> u32 {
         var latest = P.t0;
         let members = group(g);
         for (var k = 0u; k < members.y; k++) {
-            let n = prob[members.x + k];
-            if arrival_call[n] != earliest_calls {
-                arrivals[n] = arrival(n, st_position[n], st_free_at[n], m, no_sample());
-                arrival_call[n] = earliest_calls;
-            }
-            latest = max(latest, arrivals[n]);
+            latest = max(latest, cached_arrival(prob[members.x + k], m));
         }
         let start = start_time(j, latest);
         // `start < best.0` with best.0 starting at +∞ (a finite start beats +∞).
@@ -629,7 +643,31 @@ fn earliest_group(j: u32) -> u32 {
             found = true;
         }
     }
+    earliest_found = found;
+    earliest_at = best_start;
     return best_group;
+}
+
+/// `earliest_ready`: the ready subtask and group that start earliest, packed.
+fn earliest_ready(ready: vec2<u32>) -> u32 {
+    var rest = ready;
+    let first = lowest(rest);
+    rest = clear_lowest(rest);
+    var best = pack(first, earliest_group(first));
+    var found = earliest_found;
+    var start = earliest_at;
+    while !is_zero(rest) {
+        let j = lowest(rest);
+        rest = clear_lowest(rest);
+        let g = earliest_group(j);
+        // `s < start` of the CPU, with +∞ for a subtask no group can start.
+        if earliest_found && (!found || earliest_at < start) {
+            best = pack(j, g);
+            found = true;
+            start = earliest_at;
+        }
+    }
+    return best;
 }
 
 fn nth_set_bit(mask_in: vec2<u32>, n: u32) -> u32 {
@@ -675,6 +713,9 @@ fn rollout_plan(plan: u32) {
         apply(a & 63u, a >> 6u, false, 0u);
         outs[ob + 3u + k] = a;
     }
+    for (var n = 0u; n < P.n_robots; n++) {
+        arrival_for[n] = 0u;
+    }
     let all = full_mask(P.n_subtasks);
     var count = prefix;
     var stuck = false;
@@ -691,15 +732,28 @@ fn rollout_plan(plan: u32) {
         if is_zero(ready) {
             stuck = true; // a precedence cycle (the host rejects those): never spin
         } else {
-            let j = nth_set_bit(ready, rng_below(countOneBits(ready.x) + countOneBits(ready.y)));
-            let s = subtask(j);
+            let n_ready = countOneBits(ready.x) + countOneBits(ready.y);
+            var j = 0u;
             var g = 0u;
-            if rng_next_f32() < P.epsilon {
+            if P.rollout == 0u {
+                j = nth_set_bit(ready, rng_below(n_ready));
+                if rng_next_f32() < P.epsilon {
+                    let s = subtask(j);
+                    g = s.group_start + rng_below(s.group_count);
+                } else {
+                    g = earliest_group(j);
+                }
+            } else if rng_next_f32() < P.epsilon {
+                j = nth_set_bit(ready, rng_below(n_ready));
+                let s = subtask(j);
                 g = s.group_start + rng_below(s.group_count);
             } else {
-                g = earliest_group(j);
+                let a = earliest_ready(ready);
+                j = a & 63u;
+                g = a >> 6u;
             }
             apply(j, g, false, 0u);
+            forget_arrivals(g);
             outs[ob + 3u + count] = pack(j, g);
             count = count + 1u;
         }

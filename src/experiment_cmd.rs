@@ -85,6 +85,9 @@ struct CompareHeader {
     /// What the makespan averages over (`subtasks` or `tasks`).
     #[serde(default)]
     objective: String,
+    /// How the search's rollouts pick the next subtask (`earliest` or `uniform`).
+    #[serde(default)]
+    rollout: String,
     z: u32,
     skipped: Vec<SkippedMethod>,
 }
@@ -111,6 +114,9 @@ pub(crate) struct ScaleArgs {
     /// Only these robots-per-type counts (comma-separated); default 4,8,12.
     #[arg(long, value_delimiter = ',')]
     robots: Option<Vec<usize>>,
+    /// How the search's rollouts pick the next subtask (see `plan --rollout`).
+    #[arg(long, default_value = "earliest", value_parser = ["earliest", "uniform"])]
+    rollout: String,
     /// Run only part K of N of the configurations (the i-th with i mod N = K - 1) and write
     /// them to `--partial`; `umbrella merge` combines the parts into the whole table.
     #[arg(long, requires = "partial")]
@@ -261,6 +267,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
         execution: args.planner.execution.clone(),
         sampling: args.planner.sampling.clone(),
         objective: args.planner.objective.clone(),
+        rollout: args.planner.rollout.clone(),
         z: scenario.params.samples,
         skipped,
     };
@@ -285,13 +292,14 @@ fn print_comparison(header: &CompareHeader, rows: &[MethodStats], json: bool) ->
     }
     let online = header.mode == "online";
     println!(
-        "{} ({} mode, {} samples, {} regions, {} sampling, z = {}): average makespan over {} per \
-         method",
+        "{} ({} mode, {} samples, {} regions, {} sampling, {} rollouts, z = {}): average \
+         makespan over {} per method",
         header.scene,
         header.mode,
         header.samples,
         header.region_rule,
         header.sampling,
+        header.rollout,
         header.z,
         header.objective
     );
@@ -335,7 +343,9 @@ pub(crate) fn merge_compare(args: crate::options::MergeArgs) -> Result<()> {
 /// Runs `umbrella scale`.
 pub(crate) fn scale(args: ScaleArgs) -> Result<()> {
     let base = Scenario::load(&args.scene)?;
-    let run = experiments::search_options(&base, args.budget, None);
+    let mut run = experiments::search_options(&base, args.budget, None);
+    run.rollout = gpu_rollouts::RolloutOrder::parse(&args.rollout)
+        .ok_or_else(|| anyhow!("--rollout {}: expected earliest or uniform", args.rollout))?;
     let robots = args.robots.unwrap_or_else(|| vec![4, 8, 12]);
     let mut points: Vec<(usize, usize, usize)> = Vec::new();
     for &k in &robots {

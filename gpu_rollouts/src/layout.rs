@@ -87,8 +87,8 @@ uniform! {
         off_tasks: u32,
         /// Sensing radius of rendezvous execution, m (0: at the rendezvous only).
         sensing_radius: f32,
-        /// Unused (keeps the uniform a multiple of 16 bytes).
-        reserved1: u32,
+        /// `RolloutOrder`: 0 uniform, 1 earliest.
+        rollout: u32,
     }
 }
 
@@ -182,7 +182,7 @@ mod tests {
         let wgsl = wgsl_prelude();
         assert!(wgsl.contains("struct Params {\n    t0: f32,\n    dt: f32,"));
         assert!(wgsl.contains("    limit_probe: u32,\n"));
-        assert!(wgsl.contains("    reserved1: u32,\n}\n"));
+        assert!(wgsl.contains("    rollout: u32,\n}\n"));
         assert!(wgsl.contains("const SUBTASK_WORDS: u32 = 10u;"));
         assert!(wgsl.contains("const MAX_ROBOTS: u32 = 256u;"));
     }

@@ -21,7 +21,7 @@ pub mod wgpu_backend;
 pub use obstacle_map::ObstacleMap;
 pub use problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, NO_RESIDUAL, PlanRequest, Problem,
-    ProblemError, RobotState, SubtaskSpec, TargetTrack, TaskTerm, group_of,
+    ProblemError, RobotState, RolloutOrder, SubtaskSpec, TargetTrack, TaskTerm, group_of,
 };
 pub use sim::{PlanOutcome, Sample};
 pub use wgpu_backend::{

@@ -109,6 +109,38 @@ impl Execution {
     }
 }
 
+/// How the rollout picks the next subtask of a partial plan (Alg. 1's "Simulation": the next
+/// subtask "as in Expansion", its group at random with probability ε, else greedily).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RolloutOrder {
+    /// The next subtask uniformly among the ready ones; its group uniformly with probability
+    /// ε, else the one that starts it earliest (the rollout before 2026-12).
+    #[default]
+    Uniform,
+    /// With probability ε a ready subtask and one of its groups uniformly at random; else the
+    /// ready subtask and group that start earliest on the predicted paths (greedy list
+    /// scheduling; ties go to the lower subtask, then the first group).
+    Earliest,
+}
+
+impl RolloutOrder {
+    /// The name used on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            RolloutOrder::Uniform => "uniform",
+            RolloutOrder::Earliest => "earliest",
+        }
+    }
+
+    /// Parses [`RolloutOrder::name`].
+    pub fn parse(name: &str) -> Option<RolloutOrder> {
+        [RolloutOrder::Uniform, RolloutOrder::Earliest]
+            .into_iter()
+            .find(|o| o.name() == name)
+    }
+}
+
 /// One planning problem.
 #[derive(Debug, Clone, Serialize)]
 pub struct Problem {
@@ -150,6 +182,8 @@ pub struct Problem {
     pub alpha: f32,
     /// Rollout random factor ε.
     pub epsilon: f32,
+    /// How the rollout picks the next subtask.
+    pub rollout: RolloutOrder,
     /// How robots reach their targets in sampled worlds.
     pub execution: Execution,
     /// Under [`Execution::Rendezvous`], a robot on a straight leg to its rendezvous pursues

@@ -44,7 +44,8 @@ use rayon::prelude::*;
 
 use crate::obstacle_map::PathsFrom;
 use crate::problem::{
-    Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, RobotState, TargetTrack,
+    Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, RobotState,
+    RolloutOrder, TargetTrack,
 };
 
 /// One round of the PCG hash (Jarzynski & Olano 2020): a good 32-bit mixer, cheap in WGSL.
@@ -479,10 +480,13 @@ pub fn executed_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState
     state
 }
 
-/// Completes `plan` with the ε-greedy rollout: the next subtask is drawn uniformly among the
-/// ready ones; with probability ε its group is drawn uniformly among the feasible groups,
-/// otherwise the group that can start it earliest on the predicted paths is taken (the first
-/// one on ties).
+/// Completes `plan` with the ε-greedy rollout of [`Problem::rollout`]:
+/// - `Uniform`: the next subtask is drawn uniformly among the ready ones; with probability ε
+///   its group is drawn uniformly among the feasible groups, otherwise the group that can
+///   start it earliest on the predicted paths is taken (the first one on ties);
+/// - `Earliest`: with probability ε a ready subtask and then one of its groups are drawn
+///   uniformly; otherwise the ready subtask and group that start earliest on the predicted
+///   paths are taken (the lowest subtask, then the first group, on ties).
 pub fn rollout(problem: &Problem, plan: &PlanRequest) -> Vec<Assignment> {
     let mut state = nominal_schedule(problem, &plan.assigned);
     rollout_from(problem, plan, &mut state)
@@ -493,6 +497,7 @@ pub fn rollout(problem: &Problem, plan: &PlanRequest) -> Vec<Assignment> {
 fn rollout_from(problem: &Problem, plan: &PlanRequest, state: &mut SimState) -> Vec<Assignment> {
     let mut rng = Stream::new(plan.seed);
     let mut out = plan.assigned.clone();
+    let mut arrivals = ArrivalCache::new(problem);
     let all = if problem.subtasks.len() == 64 {
         u64::MAX
     } else {
@@ -508,18 +513,38 @@ fn rollout_from(problem: &Problem, plan: &PlanRequest, state: &mut SimState) -> 
                 ready |= 1 << j;
             }
         }
-        let j = nth_set_bit(ready, rng.below(ready.count_ones()));
-        let s = &problem.subtasks[j];
-        let group = if rng.next_f32() < problem.epsilon {
+        if ready == 0 {
+            break; // a precedence cycle (validation rejects those): never spin
+        }
+        let uniform_group = |rng: &mut Stream, j: usize| {
+            let s = &problem.subtasks[j];
             s.group_start + rng.below(s.group_count)
-        } else {
-            earliest_group(problem, state, j)
+        };
+        let (j, group) = match problem.rollout {
+            RolloutOrder::Uniform => {
+                let j = nth_set_bit(ready, rng.below(ready.count_ones()));
+                let group = if rng.next_f32() < problem.epsilon {
+                    uniform_group(&mut rng, j)
+                } else {
+                    earliest_start(problem, state, j, &mut arrivals).1
+                };
+                (j, group)
+            }
+            RolloutOrder::Earliest => {
+                if rng.next_f32() < problem.epsilon {
+                    let j = nth_set_bit(ready, rng.below(ready.count_ones()));
+                    (j, uniform_group(&mut rng, j))
+                } else {
+                    earliest_ready(problem, state, ready, &mut arrivals)
+                }
+            }
         };
         let a = Assignment {
             subtask: j as u16,
             group,
         };
         apply(problem, state, a);
+        arrivals.forget(problem, a.group);
         out.push(a);
     }
     out
@@ -532,33 +557,100 @@ fn nth_set_bit(mut mask: u64, n: u32) -> usize {
     mask.trailing_zeros() as usize
 }
 
-/// The feasible group of subtask `j` that starts it earliest on the predicted paths.
+/// Each robot's arrival at each target from its state in a rollout's nominal schedule,
+/// computed on first use and forgotten when the robot is assigned (only the members of an
+/// assigned group change state).
+struct ArrivalCache {
+    targets: usize,
+    /// `robot × targets + target` → arrival (NaN: not computed).
+    at: Vec<f32>,
+}
+
+impl ArrivalCache {
+    fn new(problem: &Problem) -> ArrivalCache {
+        let targets = problem.targets.len();
+        ArrivalCache {
+            targets,
+            at: vec![f32::NAN; problem.robots.len() * targets],
+        }
+    }
+
+    /// Robot `n`'s arrival at target `m` from its state in `state`.
+    fn get(&mut self, problem: &Problem, state: &SimState, n: usize, m: usize) -> f32 {
+        let slot = &mut self.at[n * self.targets + m];
+        if slot.is_nan() {
+            *slot = arrival(
+                problem,
+                n,
+                state.position[n],
+                state.free_at[n],
+                m,
+                Sample::NONE,
+            );
+        }
+        *slot
+    }
+
+    /// Forgets the arrivals of group `g`'s members (their state changed).
+    fn forget(&mut self, problem: &Problem, g: u32) {
+        for n in problem.group_members(g) {
+            self.at[n * self.targets..(n + 1) * self.targets].fill(f32::NAN);
+        }
+    }
+}
+
+/// The feasible group of subtask `j` that starts it earliest on the predicted paths (the
+/// first one on ties).
 pub fn earliest_group(problem: &Problem, state: &SimState, j: usize) -> u32 {
+    earliest_start(problem, state, j, &mut ArrivalCache::new(problem)).1
+}
+
+/// The earliest start of subtask `j` on the predicted paths and the first group giving it
+/// (+∞ and the first group when no group can start it).
+fn earliest_start(
+    problem: &Problem,
+    state: &SimState,
+    j: usize,
+    arrivals: &mut ArrivalCache,
+) -> (f32, u32) {
     let s = &problem.subtasks[j];
     let m = s.target as usize;
-    let mut arrivals = [f32::NAN; MAX_ROBOTS];
     let mut best = (f32::INFINITY, s.group_start);
     for g in s.group_start..s.group_start + s.group_count {
         let mut latest = problem.t0;
         for n in problem.group_members(g) {
-            if arrivals[n].is_nan() {
-                arrivals[n] = arrival(
-                    problem,
-                    n,
-                    state.position[n],
-                    state.free_at[n],
-                    m,
-                    Sample::NONE,
-                );
-            }
-            latest = latest.max(arrivals[n]);
+            latest = latest.max(arrivals.get(problem, state, n, m));
         }
         let start = start_time(problem, state, j, latest);
         if start < best.0 {
             best = (start, g);
         }
     }
-    best.1
+    best
+}
+
+/// The ready subtask (of the bitset `ready`, not empty) and group that start earliest on the
+/// predicted paths: the lowest such subtask, with its first such group.
+fn earliest_ready(
+    problem: &Problem,
+    state: &SimState,
+    ready: u64,
+    arrivals: &mut ArrivalCache,
+) -> (usize, u32) {
+    let first = ready.trailing_zeros() as usize;
+    let (mut start, mut g) = earliest_start(problem, state, first, arrivals);
+    let mut best = (first, g);
+    let mut rest = ready & (ready - 1);
+    while rest != 0 {
+        let j = rest.trailing_zeros() as usize;
+        rest &= rest - 1;
+        let (s, gj) = earliest_start(problem, state, j, arrivals);
+        if s < start {
+            (start, g) = (s, gj);
+            best = (j, g);
+        }
+    }
+    best
 }
 
 /// CVaR_α of `losses` by the fractional tail estimator: with the losses sorted in decreasing

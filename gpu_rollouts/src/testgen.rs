@@ -164,6 +164,7 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
         },
         plan_tracks: None,
         sensing_radius: 0.0,
+        rollout: crate::problem::RolloutOrder::Uniform,
         residual_paths: Vec::new(),
         sample_residuals: Vec::new(),
         tasks: Vec::new(),
@@ -176,6 +177,9 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
     }
     if r.f() < 0.4 {
         problem.sensing_radius = r.range(5.0, 80.0);
+    }
+    if r.f() < 0.5 {
+        problem.rollout = crate::problem::RolloutOrder::Earliest;
     }
     problem
 }

@@ -845,6 +845,7 @@ impl FlatProblem {
             sensing_radius: problem.sensing_radius,
             off_tasks: u(off_tasks),
             execution: u32::from(problem.execution == crate::problem::Execution::Rendezvous),
+            rollout: u32::from(problem.rollout == crate::problem::RolloutOrder::Earliest),
             ..Params::default()
         };
         FlatProblem { words: w, params }
@@ -1669,6 +1670,7 @@ mod tests {
             execution: crate::problem::Execution::Rendezvous,
             plan_tracks: None,
             sensing_radius: 0.0,
+            rollout: crate::problem::RolloutOrder::Uniform,
             residual_paths: vec![vec![[0.0, 0.0], [1.0, 2.0], [3.0, 4.0]]],
             sample_residuals: vec![crate::NO_RESIDUAL, 0],
             tasks: Vec::new(),

@@ -66,6 +66,7 @@ fn problem(
         execution: gpu_rollouts::Execution::Intercept,
         plan_tracks: None,
         sensing_radius: 0.0,
+        rollout: gpu_rollouts::RolloutOrder::Uniform,
         residual_paths: Vec::new(),
         sample_residuals: Vec::new(),
         tasks: Vec::new(),
@@ -285,6 +286,102 @@ fn greedy_rollout_picks_the_group_that_starts_earliest() {
         )
         .expect("valid");
     assert_eq!(out[0].assignment, vec![a(0, 1)]);
+}
+
+/// The earliest-start rollout by its definition: at every step, schedule each ready subtask
+/// with each of its groups on a copy of the nominal state and keep the earliest finite start
+/// (the lowest subtask, then the first group, on ties); when no group of any ready subtask can
+/// start, the first ready subtask's first group.
+fn greedy_by_definition(p: &Problem, assigned: &[Assignment]) -> Vec<Assignment> {
+    let mut state = nominal_schedule(p, assigned);
+    let mut out = assigned.to_vec();
+    while out.len() < p.subtasks.len() {
+        let (mut best, mut fallback) = (None::<(f32, Assignment)>, None);
+        for (j, s) in p.subtasks.iter().enumerate() {
+            if state.scheduled & (1 << j) != 0 || s.predecessors & !state.scheduled != 0 {
+                continue;
+            }
+            fallback.get_or_insert(a(j as u16, s.group_start));
+            for group in s.group_start..s.group_start + s.group_count {
+                let mut trial = state.clone();
+                sim::apply(p, &mut trial, a(j as u16, group));
+                if trial.start[j] < best.map_or(f32::INFINITY, |b| b.0) {
+                    best = Some((trial.start[j], a(j as u16, group)));
+                }
+            }
+        }
+        let step = best.map(|b| b.1).or(fallback).expect("a ready subtask");
+        sim::apply(p, &mut state, step);
+        out.push(step);
+    }
+    out
+}
+
+#[test]
+fn earliest_rollouts_are_greedy_list_scheduling() {
+    let mut checked = 0;
+    for seed in 0..30u32 {
+        let mut p = gpu_rollouts::testgen::random_problem(seed, 4);
+        if seed % 3 == 0 {
+            p.obstacles = gpu_rollouts::testgen::cluttered_map(seed);
+        }
+        p.rollout = gpu_rollouts::RolloutOrder::Earliest;
+        p.epsilon = 0.0;
+        for plan in gpu_rollouts::testgen::random_plans(&p, seed, 6) {
+            let out = CpuBackend
+                .run(&p, std::slice::from_ref(&plan))
+                .expect("valid");
+            assert_eq!(
+                out[0].assignment,
+                greedy_by_definition(&p, &plan.assigned),
+                "seed {seed}, prefix {:?}",
+                plan.assigned
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 150, "{checked}");
+}
+
+#[test]
+fn earliest_rollouts_draw_a_random_step_with_probability_epsilon() {
+    let mut st: Vec<SubtaskSpec> = (0..4).map(|j| subtask(j % 2, 3.0, (0, 3))).collect();
+    st[3].predecessors = 0b0001;
+    let mut p = problem(
+        vec![
+            robot(0.0, 0.0, 1.0, false),
+            robot(5.0, 5.0, 1.5, false),
+            robot(9.0, 1.0, 1.0, false),
+        ],
+        st,
+        vec![0b001, 0b010, 0b100],
+        vec![static_target(3.0, 3.0, 100), static_target(8.0, 2.0, 100)],
+    );
+    p.rollout = gpu_rollouts::RolloutOrder::Earliest;
+    let plans: Vec<PlanRequest> = (0..64)
+        .map(|seed| PlanRequest {
+            assigned: vec![],
+            seed,
+        })
+        .collect();
+    let distinct = |p: &Problem| {
+        let out = CpuBackend.run(p, &plans).expect("valid batch");
+        for o in &out {
+            let done = o.assignment.iter().fold(0u64, |d, s| {
+                assert_eq!(p.subtasks[s.subtask as usize].predecessors & !d, 0);
+                d | 1 << s.subtask
+            });
+            assert_eq!(done, 0b1111);
+        }
+        out.iter()
+            .map(|o| o.assignment.clone())
+            .collect::<std::collections::HashSet<_>>()
+            .len()
+    };
+    p.epsilon = 0.0;
+    assert_eq!(distinct(&p), 1, "ε = 0 is deterministic");
+    p.epsilon = 0.5;
+    assert!(distinct(&p) > 4, "ε = 0.5 should diversify rollouts");
 }
 
 #[test]

@@ -76,7 +76,8 @@ fn assert_parity(what: &str, cpu: &[PlanOutcome], gpu: &[PlanOutcome]) -> (usize
 #[test]
 fn randomized_problems_match_the_cpu_reference() {
     let Some(gpu) = gpu() else { return };
-    let (mut total, mut exact, mut with_residuals, mut per_task, mut sensing) = (0, 0, 0, 0, 0);
+    let (mut total, mut exact) = (0, 0);
+    let (mut with_residuals, mut per_task, mut sensing, mut earliest) = (0, 0, 0, 0);
     for seed in 0..40u32 {
         let samples = [1u32, 7, 50, 64, 100][seed as usize % 5];
         let mut problem = random_problem(seed, samples);
@@ -87,6 +88,7 @@ fn randomized_problems_match_the_cpu_reference() {
         with_residuals += usize::from(!problem.residual_paths.is_empty());
         per_task += usize::from(!problem.tasks.is_empty());
         sensing += usize::from(problem.sensing_radius > 0.0);
+        earliest += usize::from(problem.rollout == gpu_rollouts::RolloutOrder::Earliest);
         let plans = random_plans(&problem, seed, 24);
         let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
         let g = gpu.run(&problem, &plans).expect("gpu");
@@ -96,7 +98,8 @@ fn randomized_problems_match_the_cpu_reference() {
     }
     eprintln!(
         "{exact}/{total} plans bit-identical on {} ({with_residuals} problems with residual \
-         paths, {per_task} with the per-task objective, {sensing} with a sensing radius)",
+         paths, {per_task} with the per-task objective, {sensing} with a sensing radius, \
+         {earliest} with earliest-start rollouts)",
         gpu.adapter_name()
     );
     assert!(
@@ -105,6 +108,10 @@ fn randomized_problems_match_the_cpu_reference() {
     );
     assert!(per_task >= 8, "only {per_task} problems are per task");
     assert!(sensing >= 8, "only {sensing} problems sense on the way");
+    assert!(
+        earliest >= 8,
+        "only {earliest} problems roll out earliest-first"
+    );
     assert_eq!(gpu.failure(), None);
 }
 

@@ -284,6 +284,8 @@ pub struct BuildOptions {
     pub execution: gpu_rollouts::Execution,
     /// What the makespan averages over.
     pub objective: Objective,
+    /// How the search's rollouts pick the next subtask.
+    pub rollout: gpu_rollouts::RolloutOrder,
 }
 
 /// Builds the flat problem over the mission's pending subtasks.
@@ -456,6 +458,7 @@ pub fn build_for(
         execution: opts.execution,
         plan_tracks: None,
         sensing_radius: p.sensing_radius as f32,
+        rollout: opts.rollout,
         residual_paths,
         sample_residuals,
         tasks: match opts.objective {

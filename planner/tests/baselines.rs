@@ -135,6 +135,7 @@ fn tiny() -> Problem {
         execution: gpu_rollouts::Execution::Rendezvous,
         plan_tracks: None,
         sensing_radius: 0.0,
+        rollout: gpu_rollouts::RolloutOrder::Uniform,
         residual_paths: Vec::new(),
         sample_residuals: Vec::new(),
         tasks: Vec::new(),

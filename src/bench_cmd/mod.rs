@@ -90,6 +90,10 @@ pub(crate) struct SearchBenchArgs {
     /// Search without transpositions (every partial assignment its own node).
     #[arg(long)]
     no_transpositions: bool,
+    /// Rollout orders side by side, comma-separated (`earliest`, `uniform`; see `plan
+    /// --rollout`).
+    #[arg(long, default_value = "earliest", value_delimiter = ',', value_parser = ["earliest", "uniform"])]
+    rollout: Vec<String>,
     /// Print JSON (one array of rows).
     #[arg(long)]
     json: bool,
@@ -340,11 +344,16 @@ fn search(args: SearchBenchArgs) -> Result<()> {
     if backends.is_empty() {
         bail!("no backend could start");
     }
-    let problems: Vec<(String, PlanningProblem)> = args
-        .cases
-        .iter()
-        .map(|c| Ok((c.clone(), case_problem(c)?)))
-        .collect::<Result<_>>()?;
+    let mut problems: Vec<(String, PlanningProblem)> = Vec::new();
+    for case in &args.cases {
+        let pp = case_problem(case)?;
+        for name in &args.rollout {
+            let mut pp = pp.clone();
+            pp.problem.rollout = gpu_rollouts::RolloutOrder::parse(name)
+                .ok_or_else(|| anyhow!("--rollout {name}: expected earliest or uniform"))?;
+            problems.push((case.clone(), pp));
+        }
+    }
     let batches_of = |b: &dyn Backend| {
         args.leaf_batch
             .clone()
@@ -396,6 +405,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         "targets": pp.problem.targets.len(),
                         "groups": pp.problem.groups.len(),
                         "leaf_batch": leaves,
+                        "rollout": pp.problem.rollout.name(),
                         "transpositions": !args.no_transpositions,
                         "seed": seed,
                         "budget_s": args.budget,
@@ -424,13 +434,15 @@ fn search(args: SearchBenchArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{:<16} {:<22} {:>5} {:>7} {:>9} {:>10} {:>9} {:>10} {:>10} {:>8}",
+        "{:<16} {:<22} {:<9} {:>5} {:>7} {:>9} {:>8} {:>8} {:>8} {:>9} {:>7} {:>5}",
         "case",
         "backend",
+        "rollout",
         "leaf",
         "η*",
         "first [s]",
         "1 % [s]",
+        "conv [s]",
         "iter/s",
         "sims/s",
         "batch",
@@ -438,13 +450,15 @@ fn search(args: SearchBenchArgs) -> Result<()> {
     );
     for r in &rows {
         println!(
-            "{:<16} {:<22} {:>5} {:>7.2} {:>9.4} {:>10.3} {:>9.0} {:>10.0} {:>10.1} {:>8}",
+            "{:<16} {:<22} {:<9} {:>5} {:>7.2} {:>9.4} {:>8.3} {:>8.3} {:>8.0} {:>9.0} {:>7.1} {:>5}",
             r["case"].as_str().unwrap_or(""),
             r["backend"].as_str().unwrap_or(""),
+            r["rollout"].as_str().unwrap_or(""),
             r["leaf_batch"],
             r["eta"].as_f64().unwrap_or(f64::NAN),
             r["first_plan_s"].as_f64().unwrap_or(f64::NAN),
             r["within_1pct_s"].as_f64().unwrap_or(f64::NAN),
+            r["convergence_s"].as_f64().unwrap_or(f64::NAN),
             r["iterations_per_s"].as_f64().unwrap_or(f64::NAN),
             r["simulations_per_s"].as_f64().unwrap_or(f64::NAN),
             r["mean_batch"].as_f64().unwrap_or(f64::NAN),

@@ -259,6 +259,7 @@ fn header(args: &QualityArgs) -> serde_json::Value {
         "execution": args.planner.execution,
         "sampling": args.planner.sampling,
         "objective": args.planner.objective,
+        "rollout": args.planner.rollout,
         "protocol": "t0: each method plans once and executes open-loop",
     })
 }

@@ -70,6 +70,11 @@ pub(crate) struct PlannerArgs {
     /// or `tasks` (each task's completion, the last end of its subtasks: the paper's T̄).
     #[arg(long, default_value = "subtasks", value_parser = ["subtasks", "tasks"])]
     pub objective: String,
+    /// How the search's rollouts complete a partial plan: `earliest` (with probability 1 − ε
+    /// the ready subtask and group that start earliest, greedy list scheduling) or `uniform`
+    /// (the next subtask uniformly among the ready ones, then its group ε-greedily).
+    #[arg(long, default_value = "earliest", value_parser = ["earliest", "uniform"])]
+    pub rollout: String,
 }
 
 impl PlannerArgs {
@@ -109,6 +114,8 @@ impl PlannerArgs {
             .ok_or_else(|| anyhow!("--sampling {}: expected residual or disc", self.sampling))?;
         opts.objective = Objective::parse(&self.objective)
             .ok_or_else(|| anyhow!("--objective {}: expected subtasks or tasks", self.objective))?;
+        opts.rollout = gpu_rollouts::RolloutOrder::parse(&self.rollout)
+            .ok_or_else(|| anyhow!("--rollout {}: expected earliest or uniform", self.rollout))?;
         if let Some(gamma) = self.adaptive_cp {
             if !(gamma > 0.0 && gamma < 1.0) {
                 bail!("--adaptive-cp {gamma}: the ACI step γ must lie in (0, 1), e.g. 0.05");

@@ -384,8 +384,9 @@ impl V1Args {
                 execution: text("execution", "rendezvous"),
                 // Version 1 sampled disc offsets.
                 sampling: "disc".to_string(),
-                // and averaged over subtasks.
+                // and averaged over subtasks, with uniform rollouts.
                 objective: "subtasks".to_string(),
+                rollout: "uniform".to_string(),
             },
             protocol: text("protocol", "full"),
             backend: text("backend", "cpu"),

@@ -112,6 +112,7 @@ pub(crate) fn run_metadata(
         "region_rule": format!("{:?}", opts.region_rule),
         "protocol": opts.protocol.name(),
         "execution": opts.execution.name(),
+        "rollout": opts.rollout.name(),
     });
     Ok(BTreeMap::from([
         (meta::SCENE.to_string(), scenario.name.clone()),

@@ -146,6 +146,10 @@ pub struct RunOptions {
     /// before this option replay with subtasks, as they ran.
     #[serde(default)]
     pub objective: crate::batch::Objective,
+    /// How the search's rollouts pick the next subtask; recordings made before this option
+    /// replay with the uniform order, as they ran.
+    #[serde(default)]
+    pub rollout: gpu_rollouts::RolloutOrder,
 }
 
 impl RunOptions {
@@ -177,6 +181,7 @@ impl RunOptions {
             execution: gpu_rollouts::Execution::Rendezvous,
             sampling: Sampling::Residual,
             objective: crate::batch::Objective::Subtasks,
+            rollout: gpu_rollouts::RolloutOrder::Earliest,
         }
     }
 }

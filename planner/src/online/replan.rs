@@ -189,6 +189,7 @@ impl OnlinePlanner<'_> {
             weighted: self.opts.weighted,
             execution: self.opts.execution,
             objective: self.opts.objective,
+            rollout: self.opts.rollout,
         };
         batch::build_for(
             self.scenario,
