@@ -53,6 +53,12 @@ pub trait Backend: Send + Sync {
         1
     }
 
+    /// Whether a call leaves the CPU free while it runs (a hardware device), so that a search
+    /// gains by selecting its next batch meanwhile (false: the call keeps every core busy).
+    fn frees_the_cpu(&self) -> bool {
+        false
+    }
+
     /// Completes and evaluates every plan of the batch against `problem`.
     ///
     /// The result has one [`PlanOutcome`] per plan, in order, and depends only on the inputs
@@ -72,6 +78,9 @@ impl<B: Backend + ?Sized> Backend for std::sync::Arc<B> {
     }
     fn preferred_leaf_batch(&self) -> usize {
         (**self).preferred_leaf_batch()
+    }
+    fn frees_the_cpu(&self) -> bool {
+        (**self).frees_the_cpu()
     }
     fn run(
         &self,

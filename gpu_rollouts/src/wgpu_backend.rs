@@ -585,6 +585,10 @@ impl Backend for WgpuBackend {
         }
     }
 
+    fn frees_the_cpu(&self) -> bool {
+        self.lock_gpu().is_some() && self.adapter_info.device_type != wgpu::DeviceType::Cpu
+    }
+
     fn run(
         &self,
         problem: &Problem,

@@ -90,6 +90,10 @@ pub(crate) struct SearchBenchArgs {
     /// Search without transpositions (every partial assignment its own node).
     #[arg(long)]
     no_transpositions: bool,
+    /// With leaf batches, wait for each batch's results before selecting the next (by default
+    /// the next batch is selected while the backend simulates the current one).
+    #[arg(long)]
+    no_overlap: bool,
     /// Rollout orders side by side, comma-separated (`earliest`, `uniform`; see `plan
     /// --rollout`).
     #[arg(long, default_value = "earliest", value_delimiter = ',', value_parser = ["earliest", "uniform"])]
@@ -388,6 +392,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         extra_rollouts: args.extra_rollouts,
                         seed,
                         transpositions: !args.no_transpositions,
+                        overlap: !args.no_overlap,
                         ..MctsParams::default()
                     };
                     let r =
@@ -406,6 +411,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         "groups": pp.problem.groups.len(),
                         "leaf_batch": leaves,
                         "rollout": pp.problem.rollout.name(),
+                        "overlap": !args.no_overlap,
                         "transpositions": !args.no_transpositions,
                         "seed": seed,
                         "budget_s": args.budget,

@@ -41,6 +41,13 @@ pub struct MctsParams {
     /// linked, not simulated again. Runs recorded before this option searched without it.
     #[serde(default)]
     pub transpositions: bool,
+    /// With leaf batching on a backend whose calls free the CPU
+    /// ([`Backend::frees_the_cpu`]: a hardware GPU), select and expand the next batch while
+    /// the backend simulates the current one (the call runs on its own thread); the results
+    /// of a batch reach the tree before the batch after next is selected. Runs recorded
+    /// before this option searched without it.
+    #[serde(default)]
+    pub overlap: bool,
 }
 
 impl Default for MctsParams {
@@ -54,6 +61,7 @@ impl Default for MctsParams {
             seed: 0,
             leaf_batch: None,
             transpositions: true,
+            overlap: true,
         }
     }
 }
@@ -404,6 +412,16 @@ impl Expanded {
     }
 }
 
+/// Expansions of one batch, each with the range of its requests in the batch.
+type Expansions = Vec<(Expanded, std::ops::Range<usize>)>;
+
+/// One backend batch of a leaf-batched search: its expansions and their requests.
+#[derive(Default)]
+struct Batch {
+    expanded: Expansions,
+    requests: Vec<PlanRequest>,
+}
+
 /// The state of one search.
 struct Search<'a> {
     problem: &'a Problem,
@@ -502,8 +520,10 @@ impl<'a> Search<'a> {
                 }
             })
             .collect();
-        self.tree.nodes[leaf].expanded = true;
+        // A leaf with children counts as expanded once they are in the tree (`add_children`):
+        // until then, with overlapping batches, it is a leaf in flight.
         if kept.is_empty() {
+            self.tree.nodes[leaf].expanded = true;
             self.tree.nodes[leaf].dead = true;
             self.tree.propagate_dead(&path);
         }
@@ -595,6 +615,7 @@ impl<'a> Search<'a> {
             fresh.push((id, range));
         }
         self.tree.nodes[leaf].children = children;
+        self.tree.nodes[leaf].expanded = true;
         self.tree.propagate_dead(&e.path);
         fresh
     }
@@ -651,66 +672,124 @@ impl<'a> Search<'a> {
         Ok(())
     }
 
+    /// Selects up to `room` distinct leaves (each path marked in flight) and expands them:
+    /// the expansions and the requests simulating their fresh children (each expansion with
+    /// its requests' range).
+    fn select_batch(&mut self, room: usize) -> Batch {
+        let mut paths = Vec::new();
+        while paths.len() < room {
+            match self.tree.select(self.params.exploration) {
+                None => break,
+                Some(Selected::Stale(path)) => self.tree.propagate_dead(&path),
+                Some(Selected::Leaf(path)) => {
+                    self.tree.mark_in_flight(&path, 1);
+                    paths.push(path);
+                }
+            }
+        }
+        self.iterations += paths.len();
+        let mut batch = Batch::default();
+        for path in paths {
+            let e = self.expand(path);
+            let first = batch.requests.len();
+            self.requests(&e, &mut batch.requests);
+            batch.expanded.push((e, first..batch.requests.len()));
+        }
+        batch
+    }
+
+    /// Brings a simulated batch into the tree: clears its in-flight marks, records every
+    /// outcome (η* over the whole batch), then adds each leaf's children and backpropagates.
+    fn integrate(&mut self, expanded: &Expansions, outcomes: &[PlanOutcome]) {
+        self.simulations += outcomes.len();
+        for (e, _) in expanded {
+            self.tree.mark_in_flight(&e.path, -1);
+        }
+        self.record(outcomes);
+        for (e, range) in expanded {
+            if !e.children.is_empty() {
+                let fresh = self.add_children(e, &outcomes[range.clone()]);
+                self.backpropagate(&e.path, &fresh, &outcomes[range.clone()]);
+            }
+        }
+    }
+
+    /// How many leaves the next batch may take: `leaf_batch`, or fewer near the iteration cap.
+    fn room(&self, leaf_batch: usize) -> usize {
+        self.params
+            .max_iterations
+            .filter(|_| self.best.is_some())
+            .map_or(leaf_batch, |m| {
+                m.saturating_sub(self.iterations).clamp(1, leaf_batch)
+            })
+    }
+
     /// Leaf batching with in-flight counts: up to `leaf_batch` leaves per backend batch.
     fn run_batched(&mut self, leaf_batch: usize) -> Result<(), SearchError> {
+        if self.params.overlap && self.backend.frees_the_cpu() {
+            return self.run_overlapped(leaf_batch);
+        }
         loop {
             if self.stop() {
                 break;
             }
-            let room = self
-                .params
-                .max_iterations
-                .filter(|_| self.best.is_some())
-                .map_or(leaf_batch, |m| {
-                    m.saturating_sub(self.iterations).clamp(1, leaf_batch)
-                });
-            // Selection: distinct leaves, each path marked in flight.
-            let mut paths = Vec::new();
-            while paths.len() < room {
-                match self.tree.select(self.params.exploration) {
-                    None => break,
-                    Some(Selected::Stale(path)) => self.tree.propagate_dead(&path),
-                    Some(Selected::Leaf(path)) => {
-                        self.tree.mark_in_flight(&path, 1);
-                        paths.push(path);
-                    }
-                }
-            }
-            if paths.is_empty() {
+            let batch = self.select_batch(self.room(leaf_batch));
+            if batch.expanded.is_empty() {
                 break; // exhausted (nothing can be in flight between rounds)
             }
-            self.iterations += paths.len();
-            // Expansion of each leaf, then one batch for all of their fresh children.
-            let mut expanded = Vec::with_capacity(paths.len());
-            let mut requests = Vec::new();
-            for path in paths {
-                let e = self.expand(path);
-                let first = requests.len();
-                self.requests(&e, &mut requests);
-                expanded.push((e, first..requests.len()));
-            }
-            let outcomes = if requests.is_empty() {
+            let outcomes = if batch.requests.is_empty() {
                 Vec::new()
             } else {
-                self.backend.run(self.problem, &requests)?
+                self.backend.run(self.problem, &batch.requests)?
             };
-            self.simulations += outcomes.len();
-            for (e, _) in &expanded {
-                self.tree.mark_in_flight(&e.path, -1);
-            }
-            // Record every outcome (η* over the whole batch), then backpropagate against it.
-            self.record(&outcomes);
-            for (e, range) in &expanded {
-                if !e.children.is_empty() {
-                    let fresh = self.add_children(e, &outcomes[range.clone()]);
-                    self.backpropagate(&e.path, &fresh, &outcomes[range.clone()]);
-                }
-            }
+            self.integrate(&batch.expanded, &outcomes);
             if self.tree.nodes[0].dead {
                 break;
             }
         }
         Ok(())
+    }
+
+    /// [`Search::run_batched`] with the backend call of each batch on its own thread while
+    /// the next batch is selected and expanded (its leaves steer clear of the batch in
+    /// flight). Every step happens in a fixed order, whatever the threads' timing: select
+    /// and expand batch k + 1, wait for batch k, integrate it, send batch k + 1. So the same
+    /// seed, cap and batch size give the same plan.
+    fn run_overlapped(&mut self, leaf_batch: usize) -> Result<(), SearchError> {
+        let (problem, backend) = (self.problem, self.backend);
+        std::thread::scope(|scope| {
+            type Call<'s> =
+                std::thread::ScopedJoinHandle<'s, Result<Vec<PlanOutcome>, BackendError>>;
+            let mut in_flight: Option<(Expansions, Call)> = None;
+            loop {
+                let next = if self.stop() || self.tree.nodes[0].dead {
+                    Batch::default()
+                } else {
+                    self.select_batch(self.room(leaf_batch))
+                };
+                if let Some((expanded, call)) = in_flight.take() {
+                    let outcomes: Vec<PlanOutcome> = match call.join() {
+                        Ok(result) => result?,
+                        Err(panic) => std::panic::resume_unwind(panic),
+                    };
+                    self.integrate(&expanded, &outcomes);
+                } else if next.expanded.is_empty() {
+                    return Ok(()); // exhausted or out of budget, nothing in flight
+                }
+                if next.expanded.is_empty() {
+                    continue; // everything selectable was in flight: try again
+                }
+                let requests = next.requests;
+                let call = scope.spawn(move || {
+                    if requests.is_empty() {
+                        Ok(Vec::new())
+                    } else {
+                        backend.run(problem, &requests)
+                    }
+                });
+                in_flight = Some((next.expanded, call));
+            }
+        })
     }
 
     fn finish(self) -> Result<SearchResult, SearchError> {
@@ -937,6 +1016,7 @@ mod tests {
         let params = MctsParams {
             max_iterations: Some(40),
             transpositions: false,
+            overlap: false,
             ..MctsParams::default()
         };
         let seq = Counting(Default::default());
@@ -977,6 +1057,76 @@ mod tests {
         assert!(err.to_string().contains("no feasible plan"), "{err}");
     }
 
+    /// The CPU backend posing as a device (its calls free the CPU), answering each call at
+    /// once or, when `slow`, after a pseudo-random delay of 0–3 ms; counts the calls that were
+    /// answered while the search went on (overlapped).
+    #[derive(Default)]
+    struct Device {
+        slow: bool,
+        calls: std::sync::atomic::AtomicU32,
+    }
+
+    impl Backend for Device {
+        fn name(&self) -> String {
+            "device".into()
+        }
+        fn frees_the_cpu(&self) -> bool {
+            true
+        }
+        fn run(
+            &self,
+            problem: &Problem,
+            plans: &[PlanRequest],
+        ) -> Result<Vec<PlanOutcome>, BackendError> {
+            let k = self
+                .calls
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if self.slow {
+                let delay = gpu_rollouts::sim::pcg_hash(k) % 4;
+                std::thread::sleep(Duration::from_millis(delay as u64));
+            }
+            CpuBackend.run(problem, plans)
+        }
+    }
+
+    #[test]
+    fn overlapped_batches_give_the_same_plan_whatever_the_backend_s_timing() {
+        let (mut capped, mut differ) = (0, 0);
+        for seed in 0..12u32 {
+            let p = gpu_rollouts::testgen::random_problem(seed, 8);
+            let vstar = vec![0.0; p.targets.len()];
+            let params = MctsParams {
+                max_iterations: Some(40),
+                ..MctsParams::default()
+            };
+            assert!(params.overlap, "overlap is the default");
+            let run = |backend: &dyn Backend, params: &MctsParams| {
+                let r = search_with_leaf_batch(&p, &vstar, backend, params, 6).expect("plan");
+                (r.best, r.eta, r.nodes, r.iterations, r.simulations)
+            };
+            let fast = run(&Device::default(), &params);
+            let slow = Device {
+                slow: true,
+                ..Device::default()
+            };
+            assert_eq!(fast, run(&slow, &params), "seed {seed}");
+            assert!(fast.3 <= 40, "the cap counts leaves in flight too");
+            capped += usize::from(fast.3 == 40);
+            // Without overlap (or on a backend that keeps the CPU busy) the batched search is
+            // timing-independent as well, and searches another tree.
+            let plain = MctsParams {
+                overlap: false,
+                ..params.clone()
+            };
+            let plain_fast = run(&Device::default(), &plain);
+            assert_eq!(plain_fast, run(&slow, &plain), "seed {seed}");
+            assert_eq!(plain_fast, run(&CpuBackend, &params), "seed {seed}");
+            differ += usize::from(plain_fast.2 != fast.2 || plain_fast.4 != fast.4);
+        }
+        assert!(capped >= 3, "only {capped} searches reached the cap");
+        assert!(differ >= 1, "overlap never changed the tree: did it run?");
+    }
+
     /// The best η over every complete assignment of the ζ-filtered tree, by depth-first
     /// enumeration.
     fn best_complete(p: &Problem, vstar: &[f32], assigned: &mut Vec<Assignment>) -> f32 {
@@ -1003,13 +1153,15 @@ mod tests {
     fn transpositions_exhaust_the_tree_with_fewer_nodes_and_miss_no_plan() {
         let p = wide();
         let vstar = [1.0, 1.0];
+        // Leaf batch 4 on a "device" overlaps the batches.
         let exhaustive = |transpositions: bool, leaf_batch: usize| {
             let params = MctsParams {
                 budget: Duration::from_secs(60),
                 transpositions,
                 ..MctsParams::default()
             };
-            search_with_leaf_batch(&p, &vstar, &CpuBackend, &params, leaf_batch).expect("plan")
+            search_with_leaf_batch(&p, &vstar, &Device::default(), &params, leaf_batch)
+                .expect("plan")
         };
         let optimum = best_complete(&p, &vstar, &mut Vec::new());
         for leaf_batch in [1, 4] {

@@ -166,6 +166,7 @@ impl RunOptions {
                 seed: p.seed,
                 leaf_batch: None,
                 transpositions: true,
+                overlap: true,
             },
             max_time: 1000.0,
             region_rule: RegionRule::Normalized,
