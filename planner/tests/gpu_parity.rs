@@ -12,7 +12,7 @@
 use std::time::Duration;
 
 use gpu_rollouts::testgen::random_plans;
-use gpu_rollouts::{Backend, CpuBackend, WgpuBackend};
+use gpu_rollouts::{Backend, CpuBackend, RolloutOrder, WgpuBackend};
 use planner::batch::PlanningProblem;
 use planner::mcts::{MctsParams, search_with_leaf_batch};
 use planner::online::{OnlinePlanner, RunOptions, SimWorld};
@@ -57,10 +57,20 @@ fn wide_scene_n(per_type: usize) -> Scenario {
     Scenario::from_toml_str(&text, "wide-scene-1.toml").expect("96 robots load")
 }
 
+/// The scene's problem at t = 0, with uniform rollouts: earliest-start rollouts (the default)
+/// score every ready subtask's groups at every step, which takes these scenes' rollouts past
+/// llvmpipe's loop limit, so on lavapipe their batches run on the CPU (see
+/// `earliest_rollouts_answer_as_the_cpu`); the randomized problems of
+/// `gpu_rollouts/tests/wgpu_parity.rs` check earliest-start rollouts on the device.
 fn problem_of(scenario: &Scenario, seed: u64) -> PlanningProblem {
+    problem_with(scenario, seed, RolloutOrder::Uniform)
+}
+
+fn problem_with(scenario: &Scenario, seed: u64, rollout: RolloutOrder) -> PlanningProblem {
     let mut world = SimWorld::new(scenario, seed, scenario.horizon_steps() + 1, Vec::new());
     let mut opts = RunOptions::for_scenario(scenario);
     opts.calibration_size = 200;
+    opts.rollout = rollout;
     let mut planner = OnlinePlanner::new(scenario, &CpuBackend, opts).expect("planner");
     planner
         .initial_problem(&mut world)
@@ -193,4 +203,34 @@ fn past_a_software_adapters_loop_limit_batches_run_on_the_cpu_with_the_same_resu
         0,
         "the small batch ran on the device"
     );
+}
+
+/// Earliest-start rollouts on the embedded scenes: wherever each batch runs (on lavapipe most
+/// pass the loop limit and run on the CPU; on hardware all run on the device), the answers are
+/// the CPU's.
+#[test]
+fn earliest_rollouts_answer_as_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    for (k, name) in ["scene-1", "scene-2"].into_iter().enumerate() {
+        let scenario = Scenario::load(name).expect("embedded scene");
+        let pp = problem_with(&scenario, 3 + k as u64, RolloutOrder::Earliest);
+        let plans = random_plans(&pp.problem, 50 + k as u32, 16);
+        let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
+        let _ = gpu.take_stats();
+        let g = gpu.run(&pp.problem, &plans).expect("gpu");
+        let stats = gpu.take_stats();
+        eprintln!(
+            "{name}: {} of {} plans ran on the CPU",
+            stats.cpu_plans,
+            plans.len()
+        );
+        assert_eq!(cpu, g, "{name}");
+        if !gpu.is_software() {
+            assert_eq!(
+                stats.cpu_plans, 0,
+                "{name}: a hardware device has no loop limit"
+            );
+        }
+    }
+    assert_eq!(gpu.failure(), None);
 }
