@@ -52,6 +52,11 @@ pub(crate) struct RolloutArgs {
     /// World seed of the scene's problem.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// How the rollouts pick the next subtask (see `plan --rollout`). On lavapipe the embedded
+    /// scenes' earliest-start rollouts pass llvmpipe's loop limit (an error here, since a
+    /// benchmark must not measure the CPU instead); `uniform` stays on the device.
+    #[arg(long, default_value = "earliest", value_parser = ["earliest", "uniform"])]
+    rollout: String,
     /// Print one JSON object per batch size.
     #[arg(long)]
     json: bool,
@@ -170,7 +175,9 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
     if args.z.contains(&0) || largest == 0 {
         bail!("--z must be at least 1");
     }
-    let pp = problem_at_t0(&args.scene, args.seed, Some(largest))?;
+    let mut pp = problem_at_t0(&args.scene, args.seed, Some(largest))?;
+    pp.problem.rollout = gpu_rollouts::RolloutOrder::parse(&args.rollout)
+        .ok_or_else(|| anyhow!("--rollout {}: expected earliest or uniform", args.rollout))?;
     let (backend, gpu) = bench_backend(&args.backend)?;
     let adapter = match &gpu {
         Some(g) => g.adapter_name().to_string(),
@@ -238,6 +245,7 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
             "scene": args.scene,
             "batch": batch,
             "z": z,
+            "rollout": args.rollout,
             "simulations_per_second": batch as f64 / wall,
             "gpu_ms": gpu_ms,
             "wall_ms": wall * 1e3,
