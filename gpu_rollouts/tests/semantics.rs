@@ -228,12 +228,9 @@ fn robots_intercept_moving_targets() {
     assert_eq!(sim::arrival(&p, 0, [0.0, 0.0], 0.0, 0, Sample::NONE), 9.0);
 }
 
-#[test]
-fn rollout_completes_every_plan_in_a_feasible_order_and_is_deterministic() {
-    let mut st: Vec<SubtaskSpec> = (0..4).map(|j| subtask(j % 2, 3.0, (0, 3))).collect();
-    st[2].predecessors = 0b0001;
-    st[3].predecessors = 0b0110;
-    let mut p = problem(
+/// Three solo UAVs and two static targets, for the subtasks `st` (each with groups 0..3).
+fn three_robots_two_targets(st: Vec<SubtaskSpec>) -> Problem {
+    problem(
         vec![
             robot(0.0, 0.0, 1.0, false),
             robot(5.0, 5.0, 1.5, false),
@@ -242,7 +239,15 @@ fn rollout_completes_every_plan_in_a_feasible_order_and_is_deterministic() {
         st,
         vec![0b001, 0b010, 0b100],
         vec![static_target(3.0, 3.0, 100), static_target(8.0, 2.0, 100)],
-    );
+    )
+}
+
+#[test]
+fn rollout_completes_every_plan_in_a_feasible_order_and_is_deterministic() {
+    let mut st: Vec<SubtaskSpec> = (0..4).map(|j| subtask(j % 2, 3.0, (0, 3))).collect();
+    st[2].predecessors = 0b0001;
+    st[3].predecessors = 0b0110;
+    let mut p = three_robots_two_targets(st);
     p.epsilon = 0.5;
     let plans: Vec<PlanRequest> = (0..64)
         .map(|seed| PlanRequest {
@@ -347,16 +352,7 @@ fn earliest_rollouts_are_greedy_list_scheduling() {
 fn earliest_rollouts_draw_a_random_step_with_probability_epsilon() {
     let mut st: Vec<SubtaskSpec> = (0..4).map(|j| subtask(j % 2, 3.0, (0, 3))).collect();
     st[3].predecessors = 0b0001;
-    let mut p = problem(
-        vec![
-            robot(0.0, 0.0, 1.0, false),
-            robot(5.0, 5.0, 1.5, false),
-            robot(9.0, 1.0, 1.0, false),
-        ],
-        st,
-        vec![0b001, 0b010, 0b100],
-        vec![static_target(3.0, 3.0, 100), static_target(8.0, 2.0, 100)],
-    );
+    let mut p = three_robots_two_targets(st);
     p.rollout = gpu_rollouts::RolloutOrder::Earliest;
     let plans: Vec<PlanRequest> = (0..64)
         .map(|seed| PlanRequest {
