@@ -730,7 +730,7 @@ fn rollout_plan(plan: u32) {
             }
         }
         if is_zero(ready) {
-            stuck = true; // a precedence cycle (the host rejects those): never spin
+            stuck = true; // a precedence cycle (an R-poset has none): stop, never spin
         } else {
             let n_ready = countOneBits(ready.x) + countOneBits(ready.y);
             var j = 0u;

@@ -514,7 +514,7 @@ fn rollout_from(problem: &Problem, plan: &PlanRequest, state: &mut SimState) -> 
             }
         }
         if ready == 0 {
-            break; // a precedence cycle (validation rejects those): never spin
+            break; // a precedence cycle (an R-poset has none): stop, never spin
         }
         let uniform_group = |rng: &mut Stream, j: usize| {
             let s = &problem.subtasks[j];
