@@ -412,6 +412,19 @@ impl Expanded {
     }
 }
 
+/// The backend's outcomes for `requests` (none asked for, no call).
+fn simulate(
+    backend: &dyn Backend,
+    problem: &Problem,
+    requests: &[PlanRequest],
+) -> Result<Vec<PlanOutcome>, BackendError> {
+    if requests.is_empty() {
+        Ok(Vec::new())
+    } else {
+        backend.run(problem, requests)
+    }
+}
+
 /// Expansions of one batch, each with the range of its requests in the batch.
 type Expansions = Vec<(Expanded, std::ops::Range<usize>)>;
 
@@ -654,11 +667,7 @@ impl<'a> Search<'a> {
             // Simulation: every fresh child (and its extra rollouts) in one backend batch.
             let mut requests = Vec::new();
             self.requests(&e, &mut requests);
-            let outcomes = if requests.is_empty() {
-                Vec::new()
-            } else {
-                self.backend.run(self.problem, &requests)?
-            };
+            let outcomes = simulate(self.backend, self.problem, &requests)?;
             self.simulations += outcomes.len();
             self.record(&outcomes);
             if !e.children.is_empty() {
@@ -737,11 +746,7 @@ impl<'a> Search<'a> {
             if batch.expanded.is_empty() {
                 break; // exhausted (nothing can be in flight between rounds)
             }
-            let outcomes = if batch.requests.is_empty() {
-                Vec::new()
-            } else {
-                self.backend.run(self.problem, &batch.requests)?
-            };
+            let outcomes = simulate(self.backend, self.problem, &batch.requests)?;
             self.integrate(&batch.expanded, &outcomes);
             if self.tree.nodes[0].dead {
                 break;
@@ -780,13 +785,7 @@ impl<'a> Search<'a> {
                     continue; // everything selectable was in flight: try again
                 }
                 let requests = next.requests;
-                let call = scope.spawn(move || {
-                    if requests.is_empty() {
-                        Ok(Vec::new())
-                    } else {
-                        backend.run(problem, &requests)
-                    }
-                });
+                let call = scope.spawn(move || simulate(backend, problem, &requests));
                 in_flight = Some((next.expanded, call));
             }
         })
@@ -1058,8 +1057,8 @@ mod tests {
     }
 
     /// The CPU backend posing as a device (its calls free the CPU), answering each call at
-    /// once or, when `slow`, after a pseudo-random delay of 0–3 ms; counts the calls that were
-    /// answered while the search went on (overlapped).
+    /// once or, when `slow`, after a pseudo-random delay of 0–3 ms drawn from the call's
+    /// number.
     #[derive(Default)]
     struct Device {
         slow: bool,
