@@ -344,8 +344,7 @@ pub(crate) fn merge_compare(args: crate::options::MergeArgs) -> Result<()> {
 pub(crate) fn scale(args: ScaleArgs) -> Result<()> {
     let base = Scenario::load(&args.scene)?;
     let mut run = experiments::search_options(&base, args.budget, None);
-    run.rollout = gpu_rollouts::RolloutOrder::parse(&args.rollout)
-        .ok_or_else(|| anyhow!("--rollout {}: expected earliest or uniform", args.rollout))?;
+    run.rollout = crate::options::rollout_order(&args.rollout)?;
     let robots = args.robots.unwrap_or_else(|| vec![4, 8, 12]);
     let mut points: Vec<(usize, usize, usize)> = Vec::new();
     for &k in &robots {

@@ -176,8 +176,7 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
         bail!("--z must be at least 1");
     }
     let mut pp = problem_at_t0(&args.scene, args.seed, Some(largest))?;
-    pp.problem.rollout = gpu_rollouts::RolloutOrder::parse(&args.rollout)
-        .ok_or_else(|| anyhow!("--rollout {}: expected earliest or uniform", args.rollout))?;
+    pp.problem.rollout = crate::options::rollout_order(&args.rollout)?;
     let (backend, gpu) = bench_backend(&args.backend)?;
     let adapter = match &gpu {
         Some(g) => g.adapter_name().to_string(),
@@ -361,8 +360,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
         let pp = case_problem(case)?;
         for name in &args.rollout {
             let mut pp = pp.clone();
-            pp.problem.rollout = gpu_rollouts::RolloutOrder::parse(name)
-                .ok_or_else(|| anyhow!("--rollout {name}: expected earliest or uniform"))?;
+            pp.problem.rollout = crate::options::rollout_order(name)?;
             problems.push((case.clone(), pp));
         }
     }

@@ -114,8 +114,7 @@ impl PlannerArgs {
             .ok_or_else(|| anyhow!("--sampling {}: expected residual or disc", self.sampling))?;
         opts.objective = Objective::parse(&self.objective)
             .ok_or_else(|| anyhow!("--objective {}: expected subtasks or tasks", self.objective))?;
-        opts.rollout = gpu_rollouts::RolloutOrder::parse(&self.rollout)
-            .ok_or_else(|| anyhow!("--rollout {}: expected earliest or uniform", self.rollout))?;
+        opts.rollout = rollout_order(&self.rollout)?;
         if let Some(gamma) = self.adaptive_cp {
             if !(gamma > 0.0 && gamma < 1.0) {
                 bail!("--adaptive-cp {gamma}: the ACI step γ must lie in (0, 1), e.g. 0.05");
@@ -133,6 +132,12 @@ pub(crate) fn region_rule(name: &str) -> Result<RegionRule> {
         "union-bound" => Ok(RegionRule::UnionBound),
         other => bail!("--region-rule {other}: expected `normalized` or `union-bound`"),
     }
+}
+
+/// Parses a `--rollout` value (of the planning commands, `scale` and the benchmarks).
+pub(crate) fn rollout_order(name: &str) -> Result<gpu_rollouts::RolloutOrder> {
+    gpu_rollouts::RolloutOrder::parse(name)
+        .ok_or_else(|| anyhow!("--rollout {name}: expected earliest or uniform"))
 }
 
 /// Parses a `--protocol` value of `plan`, `run` and the bridges.
