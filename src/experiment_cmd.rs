@@ -88,6 +88,9 @@ struct CompareHeader {
     /// How the search's rollouts pick the next subtask (`earliest` or `uniform`).
     #[serde(default)]
     rollout: String,
+    /// Whether the searches polished their incumbents (false in parts written before it).
+    #[serde(default)]
+    polish: bool,
     z: u32,
     skipped: Vec<SkippedMethod>,
 }
@@ -117,6 +120,9 @@ pub(crate) struct ScaleArgs {
     /// How the search's rollouts pick the next subtask (see `plan --rollout`).
     #[arg(long, default_value = "earliest", value_parser = ["earliest", "uniform"])]
     rollout: String,
+    /// Search with the tree alone (no polish of the incumbent; see `plan --no-polish`).
+    #[arg(long)]
+    no_polish: bool,
     /// Run only part K of N of the configurations (the i-th with i mod N = K - 1) and write
     /// them to `--partial`; `umbrella merge` combines the parts into the whole table.
     #[arg(long, requires = "partial")]
@@ -268,6 +274,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
         sampling: args.planner.sampling.clone(),
         objective: args.planner.objective.clone(),
         rollout: args.planner.rollout.clone(),
+        polish: !args.planner.no_polish,
         z: scenario.params.samples,
         skipped,
     };
@@ -292,7 +299,7 @@ fn print_comparison(header: &CompareHeader, rows: &[MethodStats], json: bool) ->
     }
     let online = header.mode == "online";
     println!(
-        "{} ({} mode, {} samples, {} regions, {} sampling, {} rollouts, z = {}): average \
+        "{} ({} mode, {} samples, {} regions, {} sampling, {} rollouts{}, z = {}): average \
          makespan over {} per method",
         header.scene,
         header.mode,
@@ -300,6 +307,7 @@ fn print_comparison(header: &CompareHeader, rows: &[MethodStats], json: bool) ->
         header.region_rule,
         header.sampling,
         header.rollout,
+        if header.polish { ", polished" } else { "" },
         header.z,
         header.objective
     );
@@ -345,6 +353,7 @@ pub(crate) fn scale(args: ScaleArgs) -> Result<()> {
     let base = Scenario::load(&args.scene)?;
     let mut run = experiments::search_options(&base, args.budget, None);
     run.rollout = crate::options::rollout_order(&args.rollout)?;
+    run.mcts.polish = !args.no_polish;
     let robots = args.robots.unwrap_or_else(|| vec![4, 8, 12]);
     let mut points: Vec<(usize, usize, usize)> = Vec::new();
     for &k in &robots {

@@ -69,8 +69,13 @@ pub(crate) fn plan(args: PlanArgs) -> Result<()> {
             scenario.name, out.eta, scenario.params.alpha, out.mean
         );
         println!(
-            "{} nodes, {} simulations, first solution after {:.3} s, last improvement at {:.3} s",
-            out.nodes, out.simulations, out.first_solution_s, out.last_improvement_s
+            "{} nodes, {} simulations ({} by the polish, which improved the plan {} times), first solution after {:.3} s, last improvement at {:.3} s",
+            out.nodes,
+            out.simulations,
+            out.polish_simulations,
+            out.polish_improvements,
+            out.first_solution_s,
+            out.last_improvement_s
         );
         for r in &out.robots {
             let steps: Vec<String> = r

@@ -537,7 +537,8 @@ fn sharded_comparisons_merge_into_the_whole() {
 
 #[test]
 fn bench_search_reports_time_to_plan_and_throughput_per_case() {
-    // A scene and a scaled Table II case, on the CPU, with and without transpositions.
+    // A scene and a scaled Table II case, on the CPU, with transpositions and the polish and
+    // without either.
     let run = |extra: &[&str]| -> Vec<Value> {
         let args = [
             &[
@@ -556,7 +557,7 @@ fn bench_search_reports_time_to_plan_and_throughput_per_case() {
         .concat();
         json(&args).as_array().expect("rows").clone()
     };
-    let (on, off) = (run(&[]), run(&["--no-transpositions"]));
+    let (on, off) = (run(&[]), run(&["--no-transpositions", "--no-polish"]));
     for rows in [&on, &off] {
         let cases: Vec<&str> = rows.iter().map(|r| r["case"].as_str().unwrap()).collect();
         assert_eq!(cases, ["scene-1", "table2-2-6-2"]);
@@ -572,6 +573,19 @@ fn bench_search_reports_time_to_plan_and_throughput_per_case() {
     assert_eq!(on[1]["robots"], 6);
     assert_eq!(on[0]["transpositions"], true);
     assert_eq!(off[0]["transpositions"], false);
+    for r in &on {
+        assert_eq!(r["polish"], true);
+        let polished = r["polish_simulations"].as_u64().unwrap();
+        let all = r["simulations"].as_u64().unwrap();
+        assert!(polished > 0 && polished < all, "{r}");
+    }
+    for r in &off {
+        assert_eq!(
+            (&r["polish"], r["polish_simulations"].as_u64()),
+            (&Value::Bool(false), Some(0)),
+            "{r}"
+        );
+    }
     let bad = umbrella(&[
         "bench",
         "search",

@@ -48,6 +48,10 @@ pub struct InitialPlan {
     pub iterations: usize,
     /// Plans simulated.
     pub simulations: usize,
+    /// Of those, the plans the polish of the incumbent simulated.
+    pub polish_simulations: usize,
+    /// Times the polish improved the incumbent.
+    pub polish_improvements: usize,
     /// Time to the first solution, s.
     pub first_solution_s: f64,
     /// Time of the last improvement, s.
@@ -125,6 +129,8 @@ impl InitialPlan {
             nodes: result.nodes,
             iterations: result.iterations,
             simulations: result.simulations,
+            polish_simulations: result.polish_simulations,
+            polish_improvements: result.polish_improvements,
             first_solution_s: result.first_solution.as_secs_f64(),
             last_improvement_s: result.last_improvement.as_secs_f64(),
             search_s: result.elapsed.as_secs_f64(),

@@ -95,6 +95,9 @@ pub(crate) struct SearchBenchArgs {
     /// Search without transpositions (every partial assignment its own node).
     #[arg(long)]
     no_transpositions: bool,
+    /// Search with the tree alone (no polish of the incumbent; see `plan --no-polish`).
+    #[arg(long)]
+    no_polish: bool,
     /// With leaf batches, wait for each batch's results before selecting the next (by default
     /// the next batch is selected while the backend simulates the current one).
     #[arg(long)]
@@ -399,6 +402,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         seed,
                         transpositions: !args.no_transpositions,
                         overlap: !args.no_overlap,
+                        polish: !args.no_polish,
                         ..MctsParams::default()
                     };
                     let r =
@@ -419,6 +423,9 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         "rollout": pp.problem.rollout.name(),
                         "overlap": !args.no_overlap,
                         "transpositions": !args.no_transpositions,
+                        "polish": !args.no_polish,
+                        "polish_simulations": r.polish_simulations,
+                        "polish_improvements": r.polish_improvements,
                         "seed": seed,
                         "budget_s": args.budget,
                         "eta": r.eta,

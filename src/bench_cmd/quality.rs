@@ -260,6 +260,7 @@ fn header(args: &QualityArgs) -> serde_json::Value {
         "sampling": args.planner.sampling,
         "objective": args.planner.objective,
         "rollout": args.planner.rollout,
+        "polish": !args.planner.no_polish,
         "protocol": "t0: each method plans once and executes open-loop",
     })
 }

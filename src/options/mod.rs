@@ -48,6 +48,11 @@ pub(crate) struct PlannerArgs {
     /// alike (the search as first written; by default such transpositions share a node).
     #[arg(long)]
     pub no_transpositions: bool,
+    /// Search with the tree alone: no polish of the incumbent plan (by default the search
+    /// also tries the incumbent's neighbours, one robot swapped in one group or one subtask
+    /// moved in the order, and adopts a better one).
+    #[arg(long)]
+    pub no_polish: bool,
     /// Conformal region rule: `normalized` (one score over the horizon, the default) or
     /// `union-bound` (the paper's eq. (5): δ/H per step).
     #[arg(long, default_value = "normalized", value_parser = ["normalized", "union-bound"])]
@@ -103,6 +108,7 @@ impl PlannerArgs {
     pub(crate) fn apply_to_options(&self, opts: &mut RunOptions) -> Result<()> {
         opts.mcts.zeta_filter = !self.no_zeta;
         opts.mcts.transpositions = !self.no_transpositions;
+        opts.mcts.polish = !self.no_polish;
         opts.region_rule = region_rule(&self.region_rule)?;
         opts.execution = gpu_rollouts::Execution::parse(&self.execution).ok_or_else(|| {
             anyhow!(

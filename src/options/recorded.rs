@@ -379,6 +379,8 @@ impl V1Args {
                 no_zeta: self.switch("no-zeta"),
                 // Version 1 searched without transpositions.
                 no_transpositions: true,
+                // nor polish.
+                no_polish: true,
                 region_rule: text("region-rule", "normalized"),
                 adaptive_cp: self.parsed("adaptive-cp")?,
                 execution: text("execution", "rendezvous"),

@@ -106,6 +106,7 @@ pub(crate) fn run_metadata(
         "budget_s": opts.mcts.budget.as_secs_f64(),
         "zeta_filter": opts.mcts.zeta_filter,
         "transpositions": opts.mcts.transpositions,
+        "polish": opts.mcts.polish,
         "weighted": opts.weighted,
         "adaptive_cp": opts.adaptive,
         "max_time": opts.max_time,

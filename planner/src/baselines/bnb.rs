@@ -144,6 +144,8 @@ pub fn branch_and_bound(
         nodes: search.nodes,
         iterations: search.nodes.div_ceil(NODES_PER_ITERATION),
         simulations: 1,
+        polish_simulations: 0,
+        polish_improvements: 0,
         first_solution: search.first_solution,
         last_improvement: search.last_improvement,
         elapsed: search.started.elapsed(),

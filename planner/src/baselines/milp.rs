@@ -232,6 +232,8 @@ pub(super) fn solve(
         nodes: 0,
         iterations: 1,
         simulations: 1,
+        polish_simulations: 0,
+        polish_improvements: 0,
         first_solution,
         last_improvement: elapsed,
         elapsed,

@@ -9,6 +9,7 @@
 //! (plus optional extra rollouts each), and backpropagates `ξ = 2 − η/η*`.
 
 mod expand;
+mod polish;
 mod transpose;
 
 use std::time::{Duration, Instant};
@@ -48,6 +49,13 @@ pub struct MctsParams {
     /// before this option searched without it.
     #[serde(default)]
     pub overlap: bool,
+    /// Beside the tree, evaluate the incumbent plan's neighbours (one robot swapped in one
+    /// group, one subtask moved in the order) and adopt a better one (see [`polish`]); the
+    /// polish starts a chunk of plans only while it has simulated fewer than the tree. Runs
+    /// recorded before this
+    /// option searched without it.
+    #[serde(default)]
+    pub polish: bool,
 }
 
 impl Default for MctsParams {
@@ -62,6 +70,7 @@ impl Default for MctsParams {
             leaf_batch: None,
             transpositions: true,
             overlap: true,
+            polish: true,
         }
     }
 }
@@ -79,8 +88,12 @@ pub struct SearchResult {
     pub nodes: usize,
     /// Iterations run.
     pub iterations: usize,
-    /// Plans simulated.
+    /// Plans simulated (by the tree and by the polish).
     pub simulations: usize,
+    /// Of those, the plans the polish simulated.
+    pub polish_simulations: usize,
+    /// Times the polish improved the incumbent.
+    pub polish_improvements: usize,
     /// Time to the first complete plan.
     pub first_solution: Duration,
     /// Time of the last improvement of η*.
@@ -453,6 +466,7 @@ struct Search<'a> {
     iterations: usize,
     simulations: usize,
     seed_counter: u64,
+    polish: polish::Polish,
 }
 
 impl<'a> Search<'a> {
@@ -481,6 +495,7 @@ impl<'a> Search<'a> {
             iterations: 0,
             simulations: 0,
             seed_counter: 0,
+            polish: polish::Polish::default(),
         }
     }
 
@@ -567,6 +582,17 @@ impl<'a> Search<'a> {
         }
     }
 
+    /// Records the outcomes of the tree's simulations: as improvements of η*, and as starts
+    /// for the polish.
+    fn record_tree(&mut self, outcomes: &[PlanOutcome]) {
+        self.record(outcomes);
+        if self.params.polish {
+            for o in outcomes {
+                self.polish.offer(self.problem, &o.assignment, o.cvar);
+            }
+        }
+    }
+
     /// Records the outcomes of simulated plans as improvements of η*.
     fn record(&mut self, outcomes: &[PlanOutcome]) {
         for o in outcomes {
@@ -580,6 +606,49 @@ impl<'a> Search<'a> {
                 self.best = Some((o.assignment.clone(), o.cvar, o.mean));
             }
         }
+    }
+
+    /// Polishes the incumbent (see [`polish`]) while the polish has simulated fewer plans
+    /// than the tree, the budget lasts and the incumbent is not a local optimum. The order of
+    /// its calls depends only on what the tree simulated, so it keeps the search
+    /// deterministic for a seed, cap and leaf batch.
+    fn polish(&mut self) -> Result<(), SearchError> {
+        if !self.params.polish {
+            return Ok(());
+        }
+        while self.polish.simulations < self.simulations - self.polish.simulations
+            && self.start.elapsed() < self.params.budget
+        {
+            let Some((incumbent, eta, _)) = &self.best else {
+                return Ok(());
+            };
+            let eta = *eta;
+            let chunk = self.polish.next_chunk(
+                self.problem,
+                self.vstar,
+                self.params.zeta_filter,
+                (incumbent, eta),
+            );
+            let Some(chunk) = chunk else {
+                return Ok(()); // nothing left to try until the tree finds more
+            };
+            let requests: Vec<PlanRequest> = chunk
+                .iter()
+                .map(|plan| PlanRequest {
+                    assigned: plan.clone(),
+                    seed: 0,
+                })
+                .collect();
+            let outcomes = simulate(self.backend, self.problem, &requests)?;
+            self.simulations += outcomes.len();
+            self.polish.simulations += outcomes.len();
+            self.polish.take(self.problem, &outcomes);
+            self.record(&outcomes);
+            if self.best.as_ref().is_some_and(|b| b.1 < eta) {
+                self.polish.improvements += 1;
+            }
+        }
+        Ok(())
     }
 
     /// Adds the children of expansion `e`, the fresh ones with their `outcomes` (in order);
@@ -669,11 +738,12 @@ impl<'a> Search<'a> {
             self.requests(&e, &mut requests);
             let outcomes = simulate(self.backend, self.problem, &requests)?;
             self.simulations += outcomes.len();
-            self.record(&outcomes);
+            self.record_tree(&outcomes);
             if !e.children.is_empty() {
                 let fresh = self.add_children(&e, &outcomes);
                 self.backpropagate(&e.path, &fresh, &outcomes);
             }
+            self.polish()?;
             if self.tree.nodes[0].dead {
                 break;
             }
@@ -714,7 +784,7 @@ impl<'a> Search<'a> {
         for (e, _) in expanded {
             self.tree.mark_in_flight(&e.path, -1);
         }
-        self.record(outcomes);
+        self.record_tree(outcomes);
         for (e, range) in expanded {
             if !e.children.is_empty() {
                 let fresh = self.add_children(e, &outcomes[range.clone()]);
@@ -748,6 +818,7 @@ impl<'a> Search<'a> {
             }
             let outcomes = simulate(self.backend, self.problem, &batch.requests)?;
             self.integrate(&batch.expanded, &outcomes);
+            self.polish()?;
             if self.tree.nodes[0].dead {
                 break;
             }
@@ -778,6 +849,7 @@ impl<'a> Search<'a> {
                         Err(panic) => std::panic::resume_unwind(panic),
                     };
                     self.integrate(&expanded, &outcomes);
+                    self.polish()?;
                 } else if next.expanded.is_empty() {
                     return Ok(()); // exhausted or out of budget, nothing in flight
                 }
@@ -800,6 +872,8 @@ impl<'a> Search<'a> {
             nodes: self.tree.nodes.len(),
             iterations: self.iterations,
             simulations: self.simulations,
+            polish_simulations: self.polish.simulations,
+            polish_improvements: self.polish.improvements,
             first_solution: self.first_solution,
             last_improvement: self.last_improvement,
             elapsed: self.start.elapsed(),
@@ -1011,11 +1085,13 @@ mod tests {
     #[test]
     fn leaf_batching_fills_batches_with_distinct_leaves() {
         let p = wide();
-        // Without transpositions every simulated child is a node of its own.
+        // Without transpositions every simulated child is a node of its own (and without the
+        // polish every batch is the tree's).
         let params = MctsParams {
             max_iterations: Some(40),
             transpositions: false,
             overlap: false,
+            polish: false,
             ..MctsParams::default()
         };
         let seq = Counting(Default::default());
@@ -1038,6 +1114,50 @@ mod tests {
         assert_eq!(r1.iterations, 40);
         assert_eq!(r8.nodes, 1 + r8.simulations);
         assert!(r8.eta.is_finite() && r8.best.len() == 4);
+    }
+
+    #[test]
+    fn the_polish_leaves_a_local_optimum_and_improves_on_the_tree() {
+        let (mut optima, mut improved) = (0, 0);
+        for seed in 0..16u32 {
+            let p = gpu_rollouts::testgen::random_problem(seed, 8);
+            let vstar = vec![0.0; p.targets.len()];
+            let params = MctsParams {
+                max_iterations: Some(60),
+                budget: Duration::from_secs(60),
+                seed: seed as u64,
+                ..MctsParams::default()
+            };
+            let mut s = Search::new(&p, &vstar, &CpuBackend, &params);
+            s.run_sequential().expect("search");
+            let (best, eta, _) = s.best.clone().expect("a plan");
+            // A chunk starts only while the polish has simulated fewer plans than the tree.
+            assert!(s.polish.simulations < s.simulations - s.polish.simulations + polish::CHUNK);
+            improved += usize::from(s.polish.improvements > 0);
+            if !s.polish.is_local_optimum(&p, &best) {
+                continue; // the polish ran out of its share
+            }
+            optima += 1;
+            // No neighbour is better: evaluate them all at once.
+            let requests: Vec<PlanRequest> = polish::neighbours(&p, &vstar, true, &best)
+                .into_iter()
+                .map(|assigned| PlanRequest { assigned, seed: 0 })
+                .collect();
+            for o in CpuBackend.run(&p, &requests).expect("simulate") {
+                assert!(o.cvar >= eta, "neighbour {:?} beats {best:?}", o.assignment);
+            }
+            // The search with the polish is deterministic for a seed and cap.
+            let again = search(&p, &vstar, &CpuBackend, &params).expect("search");
+            assert_eq!((again.best, again.eta), (best, eta));
+        }
+        assert!(
+            optima >= 8,
+            "{optima} of 16 searches ended at a local optimum"
+        );
+        assert!(
+            improved >= 4,
+            "the polish improved {improved} of 16 searches"
+        );
     }
 
     #[test]

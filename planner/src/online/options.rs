@@ -167,6 +167,7 @@ impl RunOptions {
                 leaf_batch: None,
                 transpositions: true,
                 overlap: true,
+                polish: true,
             },
             max_time: 1000.0,
             region_rule: RegionRule::Normalized,
