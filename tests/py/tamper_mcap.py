@@ -8,9 +8,9 @@ other record is copied unchanged (metadata included), with the official Python `
 
 With --as-version-1 no message changes: the copy's run metadata loses its `config` (the
 resolved options), as recordings of version 1 had only the arguments (`argv`), and the
-arguments lose `--no-transpositions`, `--sampling disc` and `--rollout uniform`, flags
-version 1 did not have (it always searched, sampled and rolled out that way): the copy of a
-run made with those flags is what version 1 recorded for the same run.
+arguments lose `--no-transpositions`, `--no-polish`, `--sampling disc` and `--rollout
+uniform`, flags version 1 did not have (it always searched, sampled and rolled out that way):
+the copy of a run made with those flags is what version 1 recorded for the same run.
 
 With --foreign-argv no message changes either: the recorded arguments become ones no version
 of the command line accepts, as if a flag had been renamed since the recording.
@@ -48,7 +48,7 @@ def main():
                             skip = False
                         elif a in ("--sampling", "--rollout"):
                             skip = True
-                        elif a != "--no-transpositions":
+                        elif a not in ("--no-transpositions", "--no-polish"):
                             kept.append(a)
                     metadata["argv"] = json.dumps(kept)
                 else:
