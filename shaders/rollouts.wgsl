@@ -596,24 +596,36 @@ fn average_makespan() -> f32 {
     return 0.0;
 }
 
-// Arrival cache of the rollout: `arrivals[n]` holds robot n's arrival at target
-// `arrival_for[n] - 1` from its current state (0: none). Assigning a group forgets its members'
-// (the CPU keeps one per robot and target; the values are the same).
-var<private> arrivals: array<f32, MAX_ROBOTS>;
-var<private> arrival_for: array<u32, MAX_ROBOTS>;
+// Arrival cache of the rollout (the CPU's `ArrivalCache`): per plan, `scratch` holds from
+// `arrival_base` one word per robot and target, robot n's arrival at target m from its current
+// state at `arrival_base + n · n_targets + m`, or `UNSET` while not computed. Assigning a group
+// forgets its members'. (The single-lane kernels reuse these words for the losses once the
+// rollout is done.)
+var<private> arrival_base: u32;
+/// No arrival is this early (they are times at or after t0).
+const UNSET: f32 = -F32_MAX;
 
 fn cached_arrival(n: u32, m: u32) -> f32 {
-    if arrival_for[n] != m + 1u {
-        arrivals[n] = arrival(n, st_position[n], st_free_at[n], m, no_sample());
-        arrival_for[n] = m + 1u;
+    let i = arrival_base + n * P.n_targets + m;
+    var at = scratch[i];
+    if at == UNSET {
+        at = arrival(n, st_position[n], st_free_at[n], m, no_sample());
+        scratch[i] = at;
     }
-    return arrivals[n];
+    return at;
+}
+
+/// Forgets every arrival of robot `n`.
+fn forget_robot(n: u32) {
+    for (var m = 0u; m < P.n_targets; m++) {
+        scratch[arrival_base + n * P.n_targets + m] = UNSET;
+    }
 }
 
 fn forget_arrivals(g: u32) {
     let members = group(g);
     for (var k = 0u; k < members.y; k++) {
-        arrival_for[prob[members.x + k]] = 0u;
+        forget_robot(prob[members.x + k]);
     }
 }
 
@@ -713,8 +725,9 @@ fn rollout_plan(plan: u32) {
         apply(a & 63u, a >> 6u, false, 0u);
         outs[ob + 3u + k] = a;
     }
+    arrival_base = plan * P.n_robots * P.n_targets;
     for (var n = 0u; n < P.n_robots; n++) {
-        arrival_for[n] = 0u;
+        forget_robot(n);
     }
     let all = full_mask(P.n_subtasks);
     var count = prefix;

@@ -152,9 +152,6 @@ fn the_rollout_benchmark_reports_its_json_keys_on_both_backends() {
                 "50",
                 "--repeat",
                 "1",
-                // Earliest-start rollouts on scene-1 pass llvmpipe's loop limit.
-                "--rollout",
-                "uniform",
                 "--json",
             ],
             &[],

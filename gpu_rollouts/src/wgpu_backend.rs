@@ -324,12 +324,13 @@ impl WgpuBackend {
         self.lock_gpu().as_ref().is_some_and(|g| g.timestamps)
     }
 
-    /// Plans per dispatch for a problem with `subtasks` subtasks and `samples` samples, from
-    /// the device's limits.
-    pub fn chunk_capacity(&self, subtasks: usize, samples: usize) -> Option<usize> {
-        self.lock_gpu()
-            .as_ref()
-            .map(|g| g.chunk_capacity(IN_HEADER + subtasks, OUT_HEADER + subtasks, samples))
+    /// Plans per dispatch for `problem`, from the device's limits.
+    pub fn chunk_capacity(&self, problem: &Problem) -> Option<usize> {
+        let n = problem.subtasks.len();
+        self.lock_gpu().as_ref().map(|g| {
+            let scratch = g.scratch_per_plan(&FlatProblem::new(problem).params);
+            g.chunk_capacity(IN_HEADER + n, OUT_HEADER + n, scratch)
+        })
     }
 
     /// Why the device was given up, if it was (the backend then runs on the CPU).
@@ -1050,19 +1051,30 @@ impl Gpu {
         }
     }
 
-    /// Plans per dispatch: bounded by the storage binding size (inputs, results and, for the
-    /// single-lane kernels, 2·z scratch words per plan), the workgroups per dimension (one
-    /// `evaluate` workgroup per plan) and the options.
-    fn chunk_capacity(&self, in_stride: usize, out_stride: usize, samples: usize) -> usize {
+    /// Scratch words per plan: the rollout's arrival cache (one word per robot and target),
+    /// which the single-lane kernels' 2·z losses reuse once the rollout is done.
+    fn scratch_per_plan(&self, params: &Params) -> usize {
+        let arrivals = params.n_robots as usize * params.n_targets as usize;
+        let losses = if self.single_lane {
+            2 * params.samples as usize
+        } else {
+            0
+        };
+        arrivals.max(losses)
+    }
+
+    /// Plans per dispatch: bounded by the storage binding size (inputs, results and `scratch`
+    /// words per plan), the workgroups per dimension (one `evaluate` workgroup per plan) and
+    /// the options.
+    fn chunk_capacity(&self, in_stride: usize, out_stride: usize, scratch: usize) -> usize {
         let binding = self
             .limits
             .max_storage_buffer_binding_size
             .min(self.limits.max_buffer_size) as usize;
-        let scratch = if self.single_lane { 2 * samples } else { 0 };
         let by_binding = binding / (4 * in_stride.max(out_stride).max(scratch));
         let by_dispatch = self.limits.max_compute_workgroups_per_dimension as usize;
         // Keep each slot's buffers moderate (three slots, three buffers each).
-        let by_memory = (64usize << 20) / (4 * out_stride);
+        let by_memory = (64usize << 20) / (4 * out_stride.max(scratch));
         by_binding
             .min(by_dispatch)
             .min(by_memory)
@@ -1109,10 +1121,9 @@ impl Gpu {
         k: usize,
         plans: usize,
         (in_stride, out_stride): (usize, usize),
-        samples: usize,
+        scratch_per_plan: usize,
         cap: usize,
     ) {
-        let scratch_per_plan = if self.single_lane { 2 * samples } else { 0 };
         let fits = self.slots[k].as_ref().is_some_and(|s| {
             s.in_words >= plans * in_stride
                 && s.out_words >= plans * out_stride
@@ -1215,7 +1226,7 @@ impl Gpu {
             k,
             count,
             (in_stride, out_stride),
-            flat.params.samples as usize,
+            self.scratch_per_plan(&flat.params),
             cap,
         );
         let slot = self.slots[k].as_ref().expect("slot ready");
@@ -1358,7 +1369,7 @@ impl Gpu {
         let flat = FlatProblem::new(problem);
         self.ensure_problem(&flat)?;
         let count = queries.len() / PROBE_IN;
-        let cap = self.chunk_capacity(PROBE_IN, PROBE_OUT, problem.samples as usize);
+        let cap = self.chunk_capacity(PROBE_IN, PROBE_OUT, self.scratch_per_plan(&flat.params));
         let mut out = vec![0u32; count * PROBE_OUT];
         let mut read = |i: usize, rec: &[u32]| {
             out[i * PROBE_OUT..(i + 1) * PROBE_OUT].copy_from_slice(&rec[..PROBE_OUT]);
@@ -1387,7 +1398,7 @@ impl Gpu {
         self.current = flat.params;
         let n = problem.subtasks.len();
         let (in_stride, out_stride) = (IN_HEADER + n, OUT_HEADER + n);
-        let cap = self.chunk_capacity(in_stride, out_stride, problem.samples as usize);
+        let cap = self.chunk_capacity(in_stride, out_stride, self.scratch_per_plan(&flat.params));
         let ring = self.slots.len();
         let mut out: Vec<Option<PlanOutcome>> = vec![None; plans.len()];
         let mut pending: VecDeque<Pending> = VecDeque::new();

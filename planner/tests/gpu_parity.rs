@@ -57,13 +57,9 @@ fn wide_scene_n(per_type: usize) -> Scenario {
     Scenario::from_toml_str(&text, "wide-scene-1.toml").expect("96 robots load")
 }
 
-/// The scene's problem at t = 0, with uniform rollouts: earliest-start rollouts (the default)
-/// score every ready subtask's groups at every step, which takes these scenes' rollouts past
-/// llvmpipe's loop limit, so on lavapipe their batches run on the CPU (see
-/// `earliest_rollouts_answer_as_the_cpu`); the randomized problems of
-/// `gpu_rollouts/tests/wgpu_parity.rs` check earliest-start rollouts on the device.
+/// The scene's problem at t = 0, with earliest-start rollouts (the default).
 fn problem_of(scenario: &Scenario, seed: u64) -> PlanningProblem {
-    problem_with(scenario, seed, RolloutOrder::Uniform)
+    problem_with(scenario, seed, RolloutOrder::Earliest)
 }
 
 fn problem_with(scenario: &Scenario, seed: u64, rollout: RolloutOrder) -> PlanningProblem {
@@ -205,32 +201,34 @@ fn past_a_software_adapters_loop_limit_batches_run_on_the_cpu_with_the_same_resu
     );
 }
 
-/// Earliest-start rollouts on the embedded scenes: wherever each batch runs (on lavapipe most
-/// pass the loop limit and run on the CPU; on hardware all run on the device), the answers are
-/// the CPU's.
+/// Both rollout orders on the embedded scenes run on the device (lavapipe included: with one
+/// cached arrival per robot and target, an earliest-start rollout stays within llvmpipe's loop
+/// limit) and answer as the CPU.
 #[test]
-fn earliest_rollouts_answer_as_the_cpu() {
+fn both_rollout_orders_run_on_the_device_and_answer_as_the_cpu() {
     let Some(gpu) = gpu() else { return };
-    for (k, name) in ["scene-1", "scene-2"].into_iter().enumerate() {
+    let cases = ["scene-1", "scene-2"].into_iter().flat_map(|name| {
+        [
+            (name, RolloutOrder::Earliest),
+            (name, RolloutOrder::Uniform),
+        ]
+    });
+    for (k, (name, rollout)) in cases.enumerate() {
         let scenario = Scenario::load(name).expect("embedded scene");
-        let pp = problem_with(&scenario, 3 + k as u64, RolloutOrder::Earliest);
+        let pp = problem_with(&scenario, 3 + k as u64, rollout);
         let plans = random_plans(&pp.problem, 50 + k as u32, 16);
         let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
         let _ = gpu.take_stats();
         let g = gpu.run(&pp.problem, &plans).expect("gpu");
         let stats = gpu.take_stats();
-        eprintln!(
-            "{name}: {} of {} plans ran on the CPU",
+        assert_eq!(cpu, g, "{name}, {rollout:?}");
+        assert_eq!(
+            stats.cpu_plans,
+            0,
+            "{name}, {rollout:?}: {} of {} plans ran on the CPU",
             stats.cpu_plans,
             plans.len()
         );
-        assert_eq!(cpu, g, "{name}");
-        if !gpu.is_software() {
-            assert_eq!(
-                stats.cpu_plans, 0,
-                "{name}: a hardware device has no loop limit"
-            );
-        }
     }
     assert_eq!(gpu.failure(), None);
 }

@@ -52,9 +52,9 @@ pub(crate) struct RolloutArgs {
     /// World seed of the scene's problem.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// How the rollouts pick the next subtask (see `plan --rollout`). On lavapipe the embedded
-    /// scenes' earliest-start rollouts pass llvmpipe's loop limit (an error here, since a
-    /// benchmark must not measure the CPU instead); `uniform` stays on the device.
+    /// How the rollouts pick the next subtask (see `plan --rollout`). A batch that passes a
+    /// software adapter's loop limit is an error here, since a benchmark must not measure the
+    /// CPU instead.
     #[arg(long, default_value = "earliest", value_parser = ["earliest", "uniform"])]
     rollout: String,
     /// Print one JSON object per batch size.
