@@ -453,10 +453,11 @@ fn search(args: SearchBenchArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{:<16} {:<22} {:<9} {:>5} {:>7} {:>9} {:>8} {:>8} {:>8} {:>9} {:>7} {:>5}",
+        "{:<16} {:<22} {:<9} {:>6} {:>5} {:>7} {:>9} {:>8} {:>8} {:>8} {:>9} {:>7} {:>5}",
         "case",
         "backend",
         "rollout",
+        "polish",
         "leaf",
         "η*",
         "first [s]",
@@ -468,11 +469,20 @@ fn search(args: SearchBenchArgs) -> Result<()> {
         "seed"
     );
     for r in &rows {
+        // The polish's share of the simulations.
+        let polish = match (r["polish"].as_bool(), r["simulations"].as_f64()) {
+            (Some(true), Some(all)) if all > 0.0 => {
+                let polished = r["polish_simulations"].as_f64().unwrap_or(0.0);
+                format!("{:.0} %", 100.0 * polished / all)
+            }
+            _ => "off".to_string(),
+        };
         println!(
-            "{:<16} {:<22} {:<9} {:>5} {:>7.2} {:>9.4} {:>8.3} {:>8.3} {:>8.0} {:>9.0} {:>7.1} {:>5}",
+            "{:<16} {:<22} {:<9} {:>6} {:>5} {:>7.2} {:>9.4} {:>8.3} {:>8.3} {:>8.0} {:>9.0} {:>7.1} {:>5}",
             r["case"].as_str().unwrap_or(""),
             r["backend"].as_str().unwrap_or(""),
             r["rollout"].as_str().unwrap_or(""),
+            polish,
             r["leaf_batch"],
             r["eta"].as_f64().unwrap_or(f64::NAN),
             r["first_plan_s"].as_f64().unwrap_or(f64::NAN),
