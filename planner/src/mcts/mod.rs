@@ -6,7 +6,9 @@
 //! iteration selects a leaf by UCT `ξ̄ + Q·sqrt(ln B / b)`, expands it over ready subtasks ×
 //! feasible groups, keeps per next subtask the child with the smallest finite ζ (children with
 //! ζ = ∞, Remark 1, are never simulated), simulates all kept children in one backend batch
-//! (plus optional extra rollouts each), and backpropagates `ξ = 2 − η/η*`.
+//! (plus optional extra rollouts each), and backpropagates `ξ = 2 − η/η*`. Beside the tree, an
+//! optional local search on complete plans (`mcts/polish.rs`, `MctsParams::polish`) takes up to half
+//! the simulations.
 
 mod expand;
 mod polish;
@@ -50,10 +52,9 @@ pub struct MctsParams {
     #[serde(default)]
     pub overlap: bool,
     /// Beside the tree, evaluate the incumbent plan's neighbours (one robot swapped in one
-    /// group, one subtask moved in the order) and adopt a better one (see [`polish`]); the
+    /// group, one subtask moved in the order) and adopt a better one (see `mcts/polish.rs`); the
     /// polish starts a chunk of plans only while it has simulated fewer than the tree. Runs
-    /// recorded before this
-    /// option searched without it.
+    /// recorded before this option searched without it.
     #[serde(default)]
     pub polish: bool,
 }
