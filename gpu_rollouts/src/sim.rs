@@ -599,12 +599,6 @@ impl ArrivalCache {
     }
 }
 
-/// The feasible group of subtask `j` that starts it earliest on the predicted paths (the
-/// first one on ties).
-pub fn earliest_group(problem: &Problem, state: &SimState, j: usize) -> u32 {
-    earliest_start(problem, state, j, &mut ArrivalCache::new(problem)).1
-}
-
 /// The earliest start of subtask `j` on the predicted paths and the first group giving it
 /// (+∞ and the first group when no group can start it).
 fn earliest_start(
@@ -638,15 +632,15 @@ fn earliest_ready(
     arrivals: &mut ArrivalCache,
 ) -> (usize, u32) {
     let first = ready.trailing_zeros() as usize;
-    let (mut start, mut g) = earliest_start(problem, state, first, arrivals);
+    let (mut start, g) = earliest_start(problem, state, first, arrivals);
     let mut best = (first, g);
     let mut rest = ready & (ready - 1);
     while rest != 0 {
         let j = rest.trailing_zeros() as usize;
         rest &= rest - 1;
-        let (s, gj) = earliest_start(problem, state, j, arrivals);
+        let (s, g) = earliest_start(problem, state, j, arrivals);
         if s < start {
-            (start, g) = (s, gj);
+            start = s;
             best = (j, g);
         }
     }

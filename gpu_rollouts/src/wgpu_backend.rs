@@ -327,8 +327,9 @@ impl WgpuBackend {
     /// Plans per dispatch for `problem`, from the device's limits.
     pub fn chunk_capacity(&self, problem: &Problem) -> Option<usize> {
         let n = problem.subtasks.len();
+        let (robots, targets) = (problem.robots.len(), problem.targets.len());
         self.lock_gpu().as_ref().map(|g| {
-            let scratch = g.scratch_per_plan(&FlatProblem::new(problem).params);
+            let scratch = g.scratch_per_plan(robots, targets, problem.samples as usize);
             g.chunk_capacity(IN_HEADER + n, OUT_HEADER + n, scratch)
         })
     }
@@ -1053,14 +1054,19 @@ impl Gpu {
 
     /// Scratch words per plan: the rollout's arrival cache (one word per robot and target),
     /// which the single-lane kernels' 2·z losses reuse once the rollout is done.
-    fn scratch_per_plan(&self, params: &Params) -> usize {
-        let arrivals = params.n_robots as usize * params.n_targets as usize;
-        let losses = if self.single_lane {
-            2 * params.samples as usize
-        } else {
-            0
-        };
-        arrivals.max(losses)
+    fn scratch_per_plan(&self, robots: usize, targets: usize, samples: usize) -> usize {
+        let losses = if self.single_lane { 2 * samples } else { 0 };
+        (robots * targets).max(losses)
+    }
+
+    /// [`Gpu::scratch_per_plan`] of a flattened problem.
+    fn scratch_of(&self, params: &Params) -> usize {
+        let words = |x: u32| x as usize;
+        self.scratch_per_plan(
+            words(params.n_robots),
+            words(params.n_targets),
+            words(params.samples),
+        )
     }
 
     /// Plans per dispatch: bounded by the storage binding size (inputs, results and `scratch`
@@ -1226,7 +1232,7 @@ impl Gpu {
             k,
             count,
             (in_stride, out_stride),
-            self.scratch_per_plan(&flat.params),
+            self.scratch_of(&flat.params),
             cap,
         );
         let slot = self.slots[k].as_ref().expect("slot ready");
@@ -1369,7 +1375,7 @@ impl Gpu {
         let flat = FlatProblem::new(problem);
         self.ensure_problem(&flat)?;
         let count = queries.len() / PROBE_IN;
-        let cap = self.chunk_capacity(PROBE_IN, PROBE_OUT, self.scratch_per_plan(&flat.params));
+        let cap = self.chunk_capacity(PROBE_IN, PROBE_OUT, self.scratch_of(&flat.params));
         let mut out = vec![0u32; count * PROBE_OUT];
         let mut read = |i: usize, rec: &[u32]| {
             out[i * PROBE_OUT..(i + 1) * PROBE_OUT].copy_from_slice(&rec[..PROBE_OUT]);
@@ -1398,7 +1404,7 @@ impl Gpu {
         self.current = flat.params;
         let n = problem.subtasks.len();
         let (in_stride, out_stride) = (IN_HEADER + n, OUT_HEADER + n);
-        let cap = self.chunk_capacity(in_stride, out_stride, self.scratch_per_plan(&flat.params));
+        let cap = self.chunk_capacity(in_stride, out_stride, self.scratch_of(&flat.params));
         let ring = self.slots.len();
         let mut out: Vec<Option<PlanOutcome>> = vec![None; plans.len()];
         let mut pending: VecDeque<Pending> = VecDeque::new();

@@ -53,7 +53,8 @@ pub(super) struct Polish {
     descent: Option<Descent>,
     /// Keys of the plans a descent started from or passed through.
     visited: HashSet<u128>,
-    /// Keys of the plans found to be local optima.
+    /// Keys of the plans found to be local optima (kept for the tests' checks only).
+    #[cfg(test)]
     optima: HashSet<u128>,
     /// The tree's best distinct plans not yet visited, best first: (η, key, plan).
     pool: Vec<(f32, u128, Vec<Assignment>)>,
@@ -108,6 +109,7 @@ impl Polish {
                     if d.next < queue.len() {
                         break;
                     }
+                    #[cfg(test)]
                     self.optima.insert(NodeKey::of(problem, &d.plan).key);
                     self.descent = None;
                 }
