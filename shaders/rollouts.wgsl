@@ -10,10 +10,15 @@
 //               completes it with the ε-greedy rollout (counter-based PCG stream per plan,
 //               greedy "earliest start" group choice) and writes the completed assignment and
 //               its nominal average makespan.
-// * `evaluate`: one workgroup per plan, lanes over the z samples. Each lane simulates the
+// * `evaluate`: 64 lanes per workgroup, `PLAN_LANES` of them per plan (several plans share a
+//               workgroup when z is small), lanes over the z samples. Each lane simulates the
 //               completed plan against its sampled target trajectories; the average makespans
-//               go to workgroup memory, are ranked by counting, and lane 0 sums the CVaR tail
-//               and the mean in the same order as the CPU.
+//               go to workgroup memory, those in the CVaR's tail are ranked by counting (top k),
+//               and the plan's first lane sums the tail and the mean in the same order as the
+//               CPU.
+//
+// The array lengths (`MAX_ROBOTS`, `MAX_SUBTASKS`, `MAX_NODES`, `SAMPLE_CAP`, `TAIL_CAP`) are
+// the problem's, rounded up to powers of two: the host compiles the kernels per shape.
 //
 // 64-bit subtask masks are `vec2<u32>` (low word, high word); a robot group is a list of
 // robot indices.
@@ -31,8 +36,8 @@
 // * `outs`:  per plan `out_stride` words: cvar, mean, nominal, packed completed assignment.
 // A packed assignment is `subtask | group << 6`.
 
-// `Params`, the record sizes (`ROBOT_WORDS`, …) and the limits (`MAX_ROBOTS`, …) are declared
-// by the host
+// `Params`, the record sizes (`ROBOT_WORDS`, …) and the array lengths (`MAX_ROBOTS`, …) are
+// declared by the host
 // (gpu_rollouts/src/layout.rs), which puts them before this file.
 
 @group(0) @binding(0) var<uniform> P: Params;
@@ -42,9 +47,6 @@
 /// Losses per plan and sample, then the same sorted (only the single-lane kernels use it).
 @group(0) @binding(4) var<storage, read_write> scratch: array<f32>;
 
-/// Most samples z the evaluate kernel holds in workgroup memory.
-const MAX_SAMPLES: u32 = 1024u;
-const LANES: u32 = 64u;
 const FAR: f32 = 1.0e9;
 const F32_MAX: f32 = 0x1.fffffep+127f;
 
@@ -188,6 +190,11 @@ fn subtask(j: u32) -> Subtask {
 fn group(g: u32) -> vec2<u32> {
     let b = P.off_groups + g * GROUP_WORDS;
     return vec2<u32>(P.off_members + prob[b], prob[b + 1u]);
+}
+
+/// One past the last group of `g`'s run of groups with its first robot (`sim::GroupRuns`).
+fn run_end(g: u32) -> u32 {
+    return prob[P.off_groups + g * GROUP_WORDS + 2u];
 }
 
 fn node(u: u32) -> vec2<f32> {
@@ -641,19 +648,35 @@ fn earliest_group(j: u32) -> u32 {
     var best_start = 0.0;
     var best_group = s.group_start;
     var found = false;
-    for (var g = s.group_start; g < s.group_start + s.group_count; g++) {
-        var latest = P.t0;
+    // The best group's latest arrival: a group arriving no earlier cannot start earlier
+    // (`start_time` is monotone in it), so its start is not computed.
+    // And a group whose first robot alone arrives no earlier is skipped with its whole run.
+    var best_latest = 0.0;
+    var g = s.group_start;
+    while g < s.group_start + s.group_count {
         let members = group(g);
-        for (var k = 0u; k < members.y; k++) {
+        var latest = P.t0;
+        if members.y > 0u {
+            latest = max(latest, cached_arrival(prob[members.x], m));
+        }
+        if found && latest >= best_latest {
+            g = run_end(g);
+            continue;
+        }
+        for (var k = 1u; k < members.y; k++) {
             latest = max(latest, cached_arrival(prob[members.x + k], m));
         }
-        let start = start_time(j, latest);
-        // `start < best.0` with best.0 starting at +∞ (a finite start beats +∞).
-        if (found && start < best_start) || (!found && start <= F32_MAX) {
-            best_start = start;
-            best_group = g;
-            found = true;
+        if !found || latest < best_latest {
+            let start = start_time(j, latest);
+            // `start < best.0` with best.0 starting at +∞ (a finite start beats +∞).
+            if (found && start < best_start) || (!found && start <= F32_MAX) {
+                best_start = start;
+                best_group = g;
+                best_latest = latest;
+                found = true;
+            }
         }
+        g = g + 1u;
     }
     earliest_found = found;
     earliest_at = best_start;
@@ -777,58 +800,85 @@ fn rollout_plan(plan: u32) {
     }
 }
 
-var<workgroup> losses: array<f32, MAX_SAMPLES>;
-var<workgroup> sorted: array<f32, MAX_SAMPLES>;
+// ---- evaluation and CVaR ------------------------------------------------------------------
+//
+// The CVaR reads only the largest ⌊α·z⌋ + 1 losses (`sim::cvar_tail_len`), so each loss is
+// ranked by counting the larger ones (ties by sample index) and the count stops once it shows
+// the loss is not in that tail: O(z·k·log(z/k)) work for z losses and a tail of k, where a full
+// ranking costs O(z²), and only the tail is kept sorted.
+
+/// k = α·z of the CVaR estimator (`sim::cvar_tail`).
+fn tail_k(z: u32) -> f32 {
+    return max(P.alpha * f32(z), 0x1p-126f);
+}
+
+/// ⌊k⌋ clamped to z (`sim::cvar_tail`).
+fn tail_whole(k: f32, z: u32) -> u32 {
+    return min(to_u32(floor(k)), z);
+}
+
+/// Losses of the plans of one `evaluate` workgroup, `SAMPLE_CAP` each, and their sorted tails,
+/// `TAIL_CAP` each (the lengths are the problem's, see `KernelShape` in layout.rs).
+var<workgroup> losses: array<f32, PLANS_PER_GROUP * SAMPLE_CAP>;
+var<workgroup> sorted: array<f32, PLANS_PER_GROUP * TAIL_CAP>;
 /// Set when any lane of the workgroup reached the adapter's loop limit.
 var<workgroup> lanes_over: atomic<u32>;
 
-/// The z-sample evaluation of `simulate_plan` and `cvar`, one workgroup per plan.
+/// The z-sample evaluation of `simulate_plan` and `cvar`: `PLANS_PER_GROUP` plans per
+/// workgroup, `PLAN_LANES` lanes per plan over its samples.
 @compute @workgroup_size(64)
 fn evaluate(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(local_invocation_index) lane: u32,
 ) {
-    let plan = wid.x;
-    if plan >= P.n_plans {
-        return;
-    }
+    let slot = lane / PLAN_LANES;
+    let sub = lane % PLAN_LANES;
+    let plan = wid.x * PLANS_PER_GROUP + slot;
+    // Lanes past the last plan skip the work but still meet every barrier.
+    let has_plan = plan < P.n_plans;
     let ob = plan * P.out_stride;
     let z = P.samples;
-    for (var s = lane; s < z; s += LANES) {
-        losses[s] = sample_loss(ob, s);
+    let lb = slot * SAMPLE_CAP;
+    let tb = slot * TAIL_CAP;
+    if has_plan {
+        for (var s = sub; s < z; s += PLAN_LANES) {
+            losses[lb + s] = sample_loss(ob, s);
+        }
     }
     workgroupBarrier();
-    // Rank by counting: larger losses first, ties by sample index (any order of equal values
-    // gives the same sums).
-    for (var s = lane; s < z; s += LANES) {
-        let l = losses[s];
-        var rank = 0u;
-        for (var i = 0u; i < z; i++) {
-            let o = losses[i];
-            if o > l || (o == l && i < s) {
-                rank = rank + 1u;
+    let k = tail_k(z);
+    let whole = tail_whole(k, z);
+    if has_plan {
+        for (var s = sub; s < z; s += PLAN_LANES) {
+            let l = losses[lb + s];
+            var rank = 0u;
+            for (var i = 0u; i < z && rank <= whole; i++) {
+                let o = losses[lb + i];
+                if o > l || (o == l && i < s) {
+                    rank = rank + 1u;
+                }
+            }
+            if rank <= whole && rank < TAIL_CAP {
+                sorted[tb + rank] = l;
             }
         }
-        sorted[rank] = l;
     }
     if cut_short() {
         atomicMax(&lanes_over, 1u);
     }
     workgroupBarrier();
-    if lane == 0u {
+    if has_plan && sub == 0u {
         var total = 0.0;
         for (var i = 0u; i < z; i++) {
-            total = total + losses[i];
+            total = total + losses[lb + i];
         }
         let mean = total / f32(max(z, 1u));
-        let k = max(P.alpha * f32(z), 0x1p-126f);
-        let whole = min(to_u32(floor(k)), z);
         var sum = 0.0;
         for (var i = 0u; i < whole; i++) {
-            sum = sum + sorted[i];
+            sum = sum + sorted[tb + i];
         }
         if whole < z {
-            sum = sum + xmul(k - f32(whole), sorted[whole]);
+            sum = sum + xmul(k - f32(whole), sorted[tb + whole]);
         }
         outs[ob] = bitcast<u32>(sum / k);
         outs[ob + 1u] = bitcast<u32>(mean);
@@ -849,8 +899,17 @@ fn sample_loss(ob: u32, s: u32) -> f32 {
     return average_makespan();
 }
 
-/// `evaluate` for software adapters, first half: one invocation per workgroup, one workgroup
-/// per (sample, plan); each writes its loss to `scratch`.
+// The single-lane evaluation (software adapters) in three kernels, each invocation well inside
+// llvmpipe's loop limit even at z = 4096: per plan, `scratch` holds from `loss_base(plan)` its
+// z losses, then its sorted tail (z words), then a flag word set when an invocation was cut
+// short.
+
+fn loss_base(plan: u32) -> u32 {
+    return plan * (2u * P.samples + 1u);
+}
+
+/// `evaluate` for software adapters, first part: one invocation per workgroup, one workgroup
+/// per (sample, plan); each writes its loss.
 @compute @workgroup_size(1)
 fn evaluate_single(@builtin(workgroup_id) wid: vec3<u32>) {
     let s = wid.x;
@@ -862,11 +921,42 @@ fn evaluate_single(@builtin(workgroup_id) wid: vec3<u32>) {
     if cut_short() {
         loss = bitcast<f32>(NAN_BITS);
     }
-    scratch[plan * P.samples + s] = loss;
+    scratch[loss_base(plan) + s] = loss;
+    if s == 0u {
+        scratch[loss_base(plan) + 2u * P.samples] = 0.0;
+    }
 }
 
-/// `evaluate` for software adapters, second half: per plan, ranks the losses by counting,
-/// writes them sorted after the losses, and sums the CVaR tail and the mean as `evaluate` does.
+/// `evaluate` for software adapters, second part: one invocation per (sample, plan) ranks its
+/// loss (stopping once it is outside the tail) and writes it into the sorted tail.
+@compute @workgroup_size(1)
+fn rank_single(@builtin(workgroup_id) wid: vec3<u32>) {
+    let s = wid.x;
+    let plan = wid.y;
+    let z = P.samples;
+    if plan >= P.n_plans || s >= z {
+        return;
+    }
+    let base = loss_base(plan);
+    let whole = tail_whole(tail_k(z), z);
+    let l = scratch[base + s];
+    var rank = 0u;
+    for (var i = 0u; i < z && rank <= whole; i++) {
+        let o = scratch[base + i];
+        if o > l || (o == l && i < s) {
+            rank = rank + 1u;
+        }
+    }
+    if rank <= whole {
+        scratch[base + z + rank] = l;
+    }
+    if cut_short() {
+        scratch[base + 2u * z] = 1.0;
+    }
+}
+
+/// `evaluate` for software adapters, last part: per plan, sums the CVaR tail and the mean as
+/// `evaluate` does.
 @compute @workgroup_size(1)
 fn reduce_single(@builtin(workgroup_id) wid: vec3<u32>) {
     let plan = wid.x;
@@ -874,37 +964,25 @@ fn reduce_single(@builtin(workgroup_id) wid: vec3<u32>) {
         return;
     }
     let z = P.samples;
-    let base = plan * z;
-    let sorted_base = P.n_plans * z + base;
-    for (var s = 0u; s < z; s++) {
-        let l = scratch[base + s];
-        var rank = 0u;
-        for (var i = 0u; i < z; i++) {
-            let o = scratch[base + i];
-            if o > l || (o == l && i < s) {
-                rank = rank + 1u;
-            }
-        }
-        scratch[sorted_base + rank] = l;
-    }
+    let base = loss_base(plan);
     var total = 0.0;
     for (var i = 0u; i < z; i++) {
         total = total + scratch[base + i];
     }
     let mean = total / f32(max(z, 1u));
-    let k = max(P.alpha * f32(z), 0x1p-126f);
-    let whole = min(to_u32(floor(k)), z);
+    let k = tail_k(z);
+    let whole = tail_whole(k, z);
     var sum = 0.0;
     for (var i = 0u; i < whole; i++) {
-        sum = sum + scratch[sorted_base + i];
+        sum = sum + scratch[base + z + i];
     }
     if whole < z {
-        sum = sum + xmul(k - f32(whole), scratch[sorted_base + whole]);
+        sum = sum + xmul(k - f32(whole), scratch[base + z + whole]);
     }
     let ob = plan * P.out_stride;
     outs[ob] = bitcast<u32>(sum / k);
     outs[ob + 1u] = bitcast<u32>(mean);
-    if cut_short() || mean != mean {
+    if cut_short() || mean != mean || scratch[base + 2u * z] != 0.0 {
         outs[ob] = NAN_BITS;
         outs[ob + 1u] = NAN_BITS;
     }

@@ -149,7 +149,7 @@ fn the_rollout_benchmark_reports_its_json_keys_on_both_backends() {
                 "--batch",
                 "64,128",
                 "--z",
-                "50",
+                "50,8",
                 "--repeat",
                 "1",
                 "--json",
@@ -161,8 +161,9 @@ fn the_rollout_benchmark_reports_its_json_keys_on_both_backends() {
             .lines()
             .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
             .collect();
-        assert_eq!(rows.len(), 2, "one row per batch size");
-        for (row, batch) in rows.iter().zip([64, 128]) {
+        // One row per z and batch size; the smaller z keeps the first samples of the larger.
+        assert_eq!(rows.len(), 4, "one row per z and batch size");
+        for (row, (z, batch)) in rows.iter().zip([(50, 64), (50, 128), (8, 64), (8, 128)]) {
             for key in [
                 "backend",
                 "adapter",
@@ -170,17 +171,25 @@ fn the_rollout_benchmark_reports_its_json_keys_on_both_backends() {
                 "z",
                 "simulations_per_second",
                 "gpu_ms",
+                "rollout_ms",
+                "evaluate_ms",
                 "wall_ms",
             ] {
                 assert!(row.get(key).is_some(), "{backend}: no `{key}` in {row}");
             }
             assert_eq!(row["backend"], backend);
             assert_eq!(row["batch"], batch);
-            assert_eq!(row["z"], 50);
+            assert_eq!(row["z"], z);
             assert!(row["simulations_per_second"].as_f64().unwrap_or(0.0) > 0.0);
             assert!(row["wall_ms"].as_f64().unwrap_or(0.0) > 0.0);
             if backend == "cpu" {
                 assert!(row["gpu_ms"].is_null(), "the CPU has no kernel time: {row}");
+                assert!(row["rollout_ms"].is_null() && row["evaluate_ms"].is_null());
+            } else if let Some(total) = row["gpu_ms"].as_f64() {
+                // Timestamps: each kernel's time, adding up to the total.
+                let parts = row["rollout_ms"].as_f64().unwrap_or(f64::NAN)
+                    + row["evaluate_ms"].as_f64().unwrap_or(f64::NAN);
+                assert!((parts - total).abs() <= 1e-6 * total.max(1.0), "{row}");
             }
         }
     }

@@ -97,8 +97,10 @@ pub const ROBOT_WORDS: usize = 5;
 /// Words of a subtask record: `target, duration, weight, earliest_start, pred.lo, pred.hi,
 /// excl.lo, excl.hi, group_start, group_count`.
 pub const SUBTASK_WORDS: usize = 10;
-/// Words of a group record: `first, count` (its robots are `members[first..first + count]`).
-pub const GROUP_WORDS: usize = 2;
+/// Words of a group record: `first, count, run_end` (its robots are
+/// `members[first..first + count]`; `run_end`: one past the last group of its run, see
+/// [`crate::sim::GroupRuns`]).
+pub const GROUP_WORDS: usize = 3;
 /// Words of a track point: `x, y, radius`.
 pub const TRACK_WORDS: usize = 3;
 /// Words of an obstacle edge: `x0, y0, x1, y1`.
@@ -124,16 +126,103 @@ const RECORD_WORDS: &[(&str, usize)] = &[
     ("TASK_WORDS", TASK_WORDS),
 ];
 
-/// The problem's size limits as the WGSL names them (they size the kernels' per-thread arrays).
-const LIMITS: &[(&str, usize)] = &[
-    ("MAX_ROBOTS", crate::problem::MAX_ROBOTS),
-    ("MAX_SUBTASKS", crate::problem::MAX_SUBTASKS),
-    ("MAX_NODES", crate::obstacle_map::MAX_NODES),
-];
+/// What one compiled set of kernels is sized for: the kernels' per-thread arrays (robot and
+/// subtask schedules, the node distances of ground travel) and the `evaluate` kernel's
+/// workgroup memory (losses and the CVaR tail) are declared with these lengths, so a small
+/// problem does not pay for the largest one's registers and shared memory. Each count is
+/// rounded up to a power of two (at least [`KernelShape::MIN_ARRAY`]), so that few shapes
+/// cover every problem and the compiled kernels can be cached per shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct KernelShape {
+    /// Length of the per-robot arrays (`MAX_ROBOTS`).
+    pub robots: u32,
+    /// Length of the per-subtask arrays (`MAX_SUBTASKS`).
+    pub subtasks: u32,
+    /// Length of the per-node distance array (`MAX_NODES`).
+    pub nodes: u32,
+    /// Losses one plan holds in workgroup memory (`SAMPLE_CAP`, at least z).
+    pub samples: u32,
+    /// Largest losses one plan keeps sorted for the CVaR (`TAIL_CAP`, at least
+    /// [`crate::sim::cvar_tail_len`]).
+    pub tail: u32,
+    /// Lanes of an `evaluate` workgroup per plan (`PLAN_LANES`): the workgroup's 64 lanes hold
+    /// 64 / `plan_lanes` plans, so a small z does not leave lanes idle.
+    pub plan_lanes: u32,
+}
 
-/// The WGSL declarations of [`Params`], the record sizes and the size limits, generated from
-/// this module.
-pub fn wgsl_prelude() -> String {
+impl KernelShape {
+    /// The shortest array a shape declares.
+    pub const MIN_ARRAY: u32 = 16;
+    /// Lanes of an `evaluate` workgroup (and invocations of a `rollout` workgroup).
+    pub const WORKGROUP: u32 = 64;
+
+    /// The one shape of the single-lane kernels (software adapters): the largest arrays; the
+    /// single-lane kernels keep their losses in the scratch buffer, so the sample lengths
+    /// are unused.
+    pub const LARGEST_SINGLE_LANE: KernelShape = KernelShape {
+        robots: crate::problem::MAX_ROBOTS as u32,
+        subtasks: crate::problem::MAX_SUBTASKS as u32,
+        nodes: crate::obstacle_map::MAX_NODES as u32,
+        samples: 1,
+        tail: 1,
+        plan_lanes: 1,
+    };
+
+    /// The shape for `robots`, `subtasks`, graph `nodes` and `samples` at CVaR level `alpha`.
+    pub fn new(robots: usize, subtasks: usize, nodes: usize, samples: usize, alpha: f32) -> Self {
+        let round = |n: usize| (n.max(1) as u32).next_power_of_two().max(Self::MIN_ARRAY);
+        let samples_cap = (samples.max(1) as u32).next_power_of_two();
+        let tail = (crate::sim::cvar_tail_len(alpha, samples).max(1) as u32)
+            .next_power_of_two()
+            .min(samples_cap);
+        KernelShape {
+            robots: round(robots),
+            subtasks: round(subtasks),
+            nodes: round(nodes),
+            samples: samples_cap,
+            tail,
+            plan_lanes: samples_cap.min(Self::WORKGROUP),
+        }
+    }
+
+    /// The shape of `problem`.
+    pub fn of_problem(problem: &crate::Problem) -> Self {
+        KernelShape::new(
+            problem.robots.len(),
+            problem.subtasks.len(),
+            problem.obstacles.nodes.len(),
+            problem.samples as usize,
+            problem.alpha,
+        )
+    }
+
+    /// The shape of a flattened problem's uniform.
+    pub fn of(params: &Params) -> Self {
+        let n = |x: u32| x as usize;
+        KernelShape::new(
+            n(params.n_robots),
+            n(params.n_subtasks),
+            n(params.n_nodes),
+            n(params.samples),
+            params.alpha,
+        )
+    }
+
+    /// Plans per `evaluate` workgroup.
+    pub fn plans_per_group(&self) -> u32 {
+        Self::WORKGROUP / self.plan_lanes
+    }
+
+    /// Bytes of workgroup memory the `evaluate` kernel declares (losses and tails of its plans,
+    /// and one flag word).
+    pub fn workgroup_bytes(&self) -> u32 {
+        4 * (self.plans_per_group() * (self.samples + self.tail) + 1)
+    }
+}
+
+/// The WGSL declarations of [`Params`], the record sizes and the array lengths of `shape`,
+/// generated from this module.
+pub fn wgsl_prelude(shape: &KernelShape) -> String {
     let mut s = String::from(
         "// Generated from gpu_rollouts/src/layout.rs at start-up: do not declare these here.\n\
          struct Params {\n",
@@ -142,7 +231,17 @@ pub fn wgsl_prelude() -> String {
         s.push_str(&format!("    {name}: {ty},\n"));
     }
     s.push_str("}\n");
-    for (name, value) in RECORD_WORDS.iter().chain(LIMITS) {
+    let lengths = [
+        ("MAX_ROBOTS", shape.robots),
+        ("MAX_SUBTASKS", shape.subtasks),
+        ("MAX_NODES", shape.nodes),
+        ("SAMPLE_CAP", shape.samples),
+        ("TAIL_CAP", shape.tail),
+        ("PLAN_LANES", shape.plan_lanes),
+        ("PLANS_PER_GROUP", shape.plans_per_group()),
+    ];
+    let records = RECORD_WORDS.iter().map(|(n, v)| (*n, *v as u32));
+    for (name, value) in records.chain(lengths) {
         s.push_str(&format!("const {name}: u32 = {value}u;\n"));
     }
     s
@@ -178,12 +277,44 @@ mod tests {
     }
 
     #[test]
-    fn the_prelude_declares_every_field_and_record_size() {
-        let wgsl = wgsl_prelude();
+    fn the_prelude_declares_every_field_record_size_and_length() {
+        let shape = KernelShape::new(96, 33, 20, 50, 0.1);
+        let wgsl = wgsl_prelude(&shape);
         assert!(wgsl.contains("struct Params {\n    t0: f32,\n    dt: f32,"));
         assert!(wgsl.contains("    limit_probe: u32,\n"));
         assert!(wgsl.contains("    rollout: u32,\n}\n"));
         assert!(wgsl.contains("const SUBTASK_WORDS: u32 = 10u;"));
-        assert!(wgsl.contains("const MAX_ROBOTS: u32 = 256u;"));
+        assert!(wgsl.contains("const MAX_ROBOTS: u32 = 128u;"));
+        assert!(wgsl.contains("const MAX_SUBTASKS: u32 = 64u;"));
+        assert!(wgsl.contains("const MAX_NODES: u32 = 32u;"));
+        assert!(wgsl.contains("const SAMPLE_CAP: u32 = 64u;"));
+        // α·z = 5: five whole losses and the sixth, rounded up to 8.
+        assert!(wgsl.contains("const TAIL_CAP: u32 = 8u;"));
+        assert!(wgsl.contains("const PLANS_PER_GROUP: u32 = 1u;"));
+    }
+
+    #[test]
+    fn shapes_cover_their_problem_and_share_lanes_when_z_is_small() {
+        for (robots, subtasks, nodes) in [(1, 1, 0), (4, 12, 9), (96, 33, 64), (256, 64, 64)] {
+            for z in [1usize, 3, 16, 50, 64, 100, 1000, 4096] {
+                for alpha in [0.01f32, 0.1, 0.5, 1.0] {
+                    let s = KernelShape::new(robots, subtasks, nodes, z, alpha);
+                    assert!(s.robots as usize >= robots && s.subtasks as usize >= subtasks);
+                    assert!(s.nodes as usize >= nodes && s.samples as usize >= z);
+                    assert!(s.tail as usize >= crate::sim::cvar_tail_len(alpha, z));
+                    assert!(s.tail <= s.samples);
+                    assert_eq!(s.plans_per_group() * s.plan_lanes, KernelShape::WORKGROUP);
+                    if z <= 64 {
+                        assert!(s.plan_lanes as usize >= z, "every sample has a lane");
+                    }
+                }
+            }
+        }
+        assert_eq!(KernelShape::new(4, 4, 4, 16, 0.1).plans_per_group(), 4);
+        assert_eq!(KernelShape::new(4, 4, 4, 1, 0.1).plans_per_group(), 64);
+        // z = 4096 at α = 0.1 keeps 410 of the losses sorted (512 with rounding), not 4096.
+        let big = KernelShape::new(4, 4, 4, 4096, 0.1);
+        assert_eq!((big.samples, big.tail), (4096, 512));
+        assert_eq!(big.workgroup_bytes(), 4 * (4096 + 512 + 1));
     }
 }

@@ -18,6 +18,7 @@ pub mod sim;
 pub mod testgen;
 pub mod wgpu_backend;
 
+pub use layout::KernelShape;
 pub use obstacle_map::ObstacleMap;
 pub use problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, NO_RESIDUAL, PlanRequest, Problem,
@@ -25,8 +26,8 @@ pub use problem::{
 };
 pub use sim::{PlanOutcome, Sample};
 pub use wgpu_backend::{
-    ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Kernels, Selected, UnknownBackend,
-    WgpuBackend, WgpuOptions, select_backend,
+    ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Kernels, MAX_GPU_SAMPLES, Selected,
+    UnknownBackend, WgpuBackend, WgpuOptions, select_backend,
 };
 
 use rayon::prelude::*;
@@ -133,6 +134,7 @@ impl Backend for CpuBackend {
             .iter()
             .map(|run| sim::PrefixStates::new(problem, common_prefix(run)))
             .collect();
+        let groups = sim::GroupRuns::new(problem);
         let jobs: Vec<(&PlanRequest, &sim::PrefixStates)> = runs
             .iter()
             .zip(&prefixes)
@@ -140,7 +142,7 @@ impl Backend for CpuBackend {
             .collect();
         Ok(jobs
             .par_iter()
-            .map(|(p, prefix)| sim::simulate_plan_after(problem, p, prefix))
+            .map(|(p, prefix)| sim::simulate_plan_after(problem, p, prefix, &groups))
             .collect())
     }
 }

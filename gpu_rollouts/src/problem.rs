@@ -274,6 +274,18 @@ impl Problem {
         self.groups[g as usize].iter().map(|&n| n as usize)
     }
 
+    /// Keeps the first `z` samples (at most the problem's): their offsets and residual
+    /// indices, so the problem stays consistent.
+    pub fn keep_samples(&mut self, z: u32) {
+        let z = z.min(self.samples);
+        let words = z as usize * self.targets.len();
+        self.samples = z;
+        self.sample_offsets.truncate(words);
+        if !self.sample_residuals.is_empty() {
+            self.sample_residuals.truncate(words);
+        }
+    }
+
     /// Checks sizes and indices so that backends can index without checks.
     pub fn validate(&self) -> Result<(), ProblemError> {
         let too_large = |what, count, limit| ProblemError::TooLarge { what, count, limit };
@@ -453,5 +465,35 @@ impl Problem {
             assigned |= 1 << j;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::testgen::random_problem;
+
+    #[test]
+    fn keeping_fewer_samples_keeps_the_problem_consistent() {
+        let mut with_residuals = 0;
+        for seed in 0..16 {
+            let full = random_problem(seed, 20);
+            with_residuals += usize::from(!full.sample_residuals.is_empty());
+            let mut fewer = full.clone();
+            fewer.keep_samples(7);
+            fewer.validate().expect("consistent after keep_samples");
+            assert_eq!(fewer.samples, 7);
+            let words = 7 * full.targets.len();
+            assert_eq!(fewer.sample_offsets[..], full.sample_offsets[..words]);
+            if !full.sample_residuals.is_empty() {
+                assert_eq!(fewer.sample_residuals[..], full.sample_residuals[..words]);
+            }
+            // Never more than the problem has.
+            let mut same = full.clone();
+            same.keep_samples(100);
+            assert_eq!(same.samples, full.samples);
+            assert_eq!(same.sample_offsets, full.sample_offsets);
+            assert_eq!(same.sample_residuals, full.sample_residuals);
+        }
+        assert!(with_residuals > 0, "no problem drew residual paths");
     }
 }

@@ -489,15 +489,55 @@ pub fn executed_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState
 ///   paths are taken (the lowest subtask, then the first group, on ties).
 pub fn rollout(problem: &Problem, plan: &PlanRequest) -> Vec<Assignment> {
     let mut state = nominal_schedule(problem, &plan.assigned);
-    rollout_from(problem, plan, &mut state)
+    rollout_from(problem, plan, &mut state, &GroupRuns::new(problem))
+}
+
+/// Where each run of groups sharing a first robot ends. A subtask's groups are listed as
+/// combinations of its capable robots in ascending order (each group's members ascending), so
+/// the groups that share their first robot sit together; when that robot alone arrives too
+/// late for a group to beat the best start so far, the earliest-start scan skips its whole
+/// run. (Any group order is correct: runs are then just shorter.)
+#[derive(Debug, Clone)]
+pub struct GroupRuns {
+    /// Per group g: one past the last group of g's subtask, from g on, whose first member is
+    /// g's.
+    end: Vec<u32>,
+}
+
+impl GroupRuns {
+    /// The runs of `problem`'s groups.
+    pub fn new(problem: &Problem) -> GroupRuns {
+        let mut end = vec![0u32; problem.groups.len()];
+        for s in &problem.subtasks {
+            let range = s.group_start as usize..(s.group_start + s.group_count) as usize;
+            let mut next = range.end as u32;
+            for g in range.clone().rev() {
+                if g + 1 < range.end && problem.groups[g + 1].first() != problem.groups[g].first() {
+                    next = g as u32 + 1;
+                }
+                end[g] = next;
+            }
+        }
+        GroupRuns { end }
+    }
+
+    /// One past the last group of group `g`'s run (see [`GroupRuns`]).
+    pub fn end(&self, g: usize) -> u32 {
+        self.end[g]
+    }
 }
 
 /// [`rollout`] from `state`, the nominal schedule of `plan.assigned`; leaves `state` the
 /// nominal schedule of the completed assignment.
-fn rollout_from(problem: &Problem, plan: &PlanRequest, state: &mut SimState) -> Vec<Assignment> {
+fn rollout_from(
+    problem: &Problem,
+    plan: &PlanRequest,
+    state: &mut SimState,
+    runs: &GroupRuns,
+) -> Vec<Assignment> {
     let mut rng = Stream::new(plan.seed);
     let mut out = plan.assigned.clone();
-    let mut arrivals = ArrivalCache::new(problem);
+    let mut arrivals = ArrivalCache::new(problem, runs);
     let all = if problem.subtasks.len() == 64 {
         u64::MAX
     } else {
@@ -560,16 +600,18 @@ fn nth_set_bit(mut mask: u64, n: u32) -> usize {
 /// Each robot's arrival at each target from its state in a rollout's nominal schedule,
 /// computed on first use and forgotten when the robot is assigned (only the members of an
 /// assigned group change state).
-struct ArrivalCache {
+struct ArrivalCache<'r> {
+    runs: &'r GroupRuns,
     targets: usize,
     /// `robot × targets + target` → arrival (NaN: not computed).
     at: Vec<f32>,
 }
 
-impl ArrivalCache {
-    fn new(problem: &Problem) -> ArrivalCache {
+impl<'r> ArrivalCache<'r> {
+    fn new(problem: &Problem, runs: &'r GroupRuns) -> ArrivalCache<'r> {
         let targets = problem.targets.len();
         ArrivalCache {
+            runs,
             targets,
             at: vec![f32::NAN; problem.robots.len() * targets],
         }
@@ -610,15 +652,35 @@ fn earliest_start(
     let s = &problem.subtasks[j];
     let m = s.target as usize;
     let mut best = (f32::INFINITY, s.group_start);
-    for g in s.group_start..s.group_start + s.group_count {
-        let mut latest = problem.t0;
-        for n in problem.group_members(g) {
-            latest = latest.max(arrivals.get(problem, state, n, m));
+    // The latest arrival of the best group so far. `start_time` never decreases as the latest
+    // arrival grows (it is the earliest conflict-free start from there, see
+    // `start_time_is_monotone_in_the_arrival`), so a group whose last robot arrives no earlier
+    // cannot start earlier, and its start is not computed.
+    // And a group whose first robot alone arrives no earlier is skipped with every group of
+    // its run (see `GroupRuns`).
+    let mut best_latest = f32::INFINITY;
+    let mut g = s.group_start;
+    while g < s.group_start + s.group_count {
+        let members = &problem.groups[g as usize];
+        let first = members.first().map_or(problem.t0, |&n| {
+            problem.t0.max(arrivals.get(problem, state, n as usize, m))
+        });
+        if first >= best_latest {
+            g = arrivals.runs.end[g as usize];
+            continue;
         }
-        let start = start_time(problem, state, j, latest);
-        if start < best.0 {
-            best = (start, g);
+        let mut latest = first;
+        for &n in members.iter().skip(1) {
+            latest = latest.max(arrivals.get(problem, state, n as usize, m));
         }
+        if latest < best_latest {
+            let start = start_time(problem, state, j, latest);
+            if start < best.0 {
+                best = (start, g);
+                best_latest = latest;
+            }
+        }
+        g += 1;
     }
     best
 }
@@ -647,15 +709,34 @@ fn earliest_ready(
     best
 }
 
+/// The CVaR estimator's k = α·z (at least the smallest normal f32) and ⌊k⌋ clamped to z, in the
+/// f32 arithmetic the kernels repeat.
+pub fn cvar_tail(alpha: f32, z: usize) -> (f32, usize) {
+    let k = (alpha * z as f32).max(f32::MIN_POSITIVE);
+    (k, (k.floor() as usize).min(z))
+}
+
+/// How many of the largest losses the CVaR of z losses reads: the ⌊k⌋ of the tail and, when
+/// some are left, the one whose fraction completes it.
+pub fn cvar_tail_len(alpha: f32, z: usize) -> usize {
+    let (_, whole) = cvar_tail(alpha, z);
+    if whole < z { whole + 1 } else { z }
+}
+
 /// CVaR_α of `losses` by the fractional tail estimator: with the losses sorted in decreasing
-/// order and k = α·z, `[Σ_{i≤⌊k⌋} L_i + (k − ⌊k⌋)·L_{⌊k⌋+1}] / k`. Sorts `losses` in place.
+/// order and k = α·z, `[Σ_{i≤⌊k⌋} L_i + (k − ⌊k⌋)·L_{⌊k⌋+1}] / k`, summed largest first.
+/// Reorders `losses`: only the tail it reads is sorted (a top-k selection, so large z costs
+/// O(z + k log k)).
 pub fn cvar(losses: &mut [f32], alpha: f32) -> f32 {
     if losses.is_empty() {
         return 0.0;
     }
-    losses.sort_by(|a, b| b.total_cmp(a));
-    let k = (alpha * losses.len() as f32).max(f32::MIN_POSITIVE);
-    let whole = (k.floor() as usize).min(losses.len());
+    let (k, whole) = cvar_tail(alpha, losses.len());
+    let tail = cvar_tail_len(alpha, losses.len());
+    if tail < losses.len() {
+        losses.select_nth_unstable_by(tail - 1, |a, b| b.total_cmp(a));
+    }
+    losses[..tail].sort_by(|a, b| b.total_cmp(a));
     let mut sum: f32 = losses[..whole].iter().sum();
     if whole < losses.len() {
         sum += (k - whole as f32) * losses[whole];
@@ -710,15 +791,17 @@ impl PrefixStates {
 
 /// Rollout + z-sample evaluation + CVaR for one plan: the unit of work of every backend.
 pub fn simulate_plan(problem: &Problem, plan: &PlanRequest) -> PlanOutcome {
-    simulate_plan_after(problem, plan, &PrefixStates::new(problem, &[]))
+    let runs = GroupRuns::new(problem);
+    simulate_plan_after(problem, plan, &PrefixStates::new(problem, &[]), &runs)
 }
 
 /// [`simulate_plan`] for a plan whose assignment starts with the prefix of `prefix` (the
-/// caller guarantees it; debug builds check).
+/// caller guarantees it; debug builds check), with `problem`'s group runs.
 pub fn simulate_plan_after(
     problem: &Problem,
     plan: &PlanRequest,
     prefix: &PrefixStates,
+    runs: &GroupRuns,
 ) -> PlanOutcome {
     debug_assert!(plan.assigned.starts_with(&prefix.assigned));
     let done = prefix.assigned.len();
@@ -726,7 +809,7 @@ pub fn simulate_plan_after(
     for &a in &plan.assigned[done..] {
         apply(problem, &mut nominal_state, a);
     }
-    let assignment = rollout_from(problem, plan, &mut nominal_state);
+    let assignment = rollout_from(problem, plan, &mut nominal_state, runs);
     let mut losses = Vec::with_capacity(problem.samples as usize);
     for (s, start) in prefix.samples.iter().enumerate() {
         let mut state = start.clone();
@@ -763,6 +846,101 @@ mod tests {
         // α = 0.5 over 4 → k = 2: mean of the two largest.
         let mut losses: Vec<f32> = vec![6.0, 1.0, 3.0, 2.0];
         assert!((cvar(&mut losses, 0.5) - 4.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_top_k_cvar_equals_the_cvar_of_a_full_sort() {
+        // The reference before the top-k selection: sort everything, sum the tail.
+        fn full_sort(losses: &[f32], alpha: f32) -> f32 {
+            let mut v = losses.to_vec();
+            v.sort_by(|a, b| b.total_cmp(a));
+            let (k, whole) = cvar_tail(alpha, v.len());
+            let mut sum: f32 = v[..whole].iter().sum();
+            if whole < v.len() {
+                sum += (k - whole as f32) * v[whole];
+            }
+            sum / k
+        }
+        let mut r = Stream::new(11);
+        for case in 0..400u32 {
+            let z = [1usize, 2, 3, 7, 50, 64, 100, 1000, 4096][case as usize % 9];
+            let alpha = [0.01f32, 0.05, 0.1, 0.25, 0.5, 0.999, 1.0][case as usize % 7];
+            // Coarse values, so that ties are common.
+            let losses: Vec<f32> = (0..z)
+                .map(|_| (r.next_f32() * 20.0).round() * 0.5)
+                .collect();
+            let want = full_sort(&losses, alpha);
+            let got = cvar(&mut losses.clone(), alpha);
+            assert_eq!(got.to_bits(), want.to_bits(), "z {z}, α {alpha}");
+            assert!(cvar_tail_len(alpha, z) <= z);
+        }
+    }
+
+    #[test]
+    fn start_time_is_monotone_in_the_arrival() {
+        // What lets `earliest_start` skip groups that arrive no earlier than the best one (and
+        // runs of groups whose first robot does): on random problems, after random plan
+        // prefixes (precedence and exclusion against what is scheduled), a later arrival never
+        // gives an earlier start, and the pruned scan picks the group a full scan picks.
+        use crate::testgen::{random_plans, random_problem, wide_problem};
+        let mut r = Stream::new(5);
+        let mut checked = 0;
+        for seed in 0..60u32 {
+            let mut problem = if seed % 10 == 9 {
+                wide_problem(seed, 4)
+            } else {
+                random_problem(seed, 4)
+            };
+            if seed % 3 == 0 {
+                // Groups out of combination order: the runs are shorter, the pick the same.
+                for sub in &problem.subtasks {
+                    let (a, n) = (sub.group_start as usize, sub.group_count as usize);
+                    problem.groups[a..a + n].reverse();
+                }
+            }
+            for plan in random_plans(&problem, seed, 6) {
+                let mut state = SimState::initial(&problem);
+                for &a in &plan.assigned {
+                    apply(&problem, &mut state, a);
+                }
+                let runs = GroupRuns::new(&problem);
+                let mut arrivals = ArrivalCache::new(&problem, &runs);
+                for j in 0..problem.subtasks.len() {
+                    if state.scheduled & (1 << j) != 0 {
+                        continue;
+                    }
+                    let mut times: Vec<f32> =
+                        (0..12).map(|_| problem.t0 + r.next_f32() * 200.0).collect();
+                    times.sort_by(f32::total_cmp);
+                    let starts: Vec<f32> = times
+                        .iter()
+                        .map(|&t| start_time(&problem, &state, j, t))
+                        .collect();
+                    assert!(
+                        starts.windows(2).all(|w| w[0] <= w[1]),
+                        "{times:?} → {starts:?}"
+                    );
+                    // The full scan, as `earliest_start` was before the pruning.
+                    let sub = &problem.subtasks[j];
+                    let mut full = (f32::INFINITY, sub.group_start);
+                    for g in sub.group_start..sub.group_start + sub.group_count {
+                        let latest = problem
+                            .group_members(g)
+                            .map(|n| arrivals.get(&problem, &state, n, sub.target as usize))
+                            .fold(problem.t0, f32::max);
+                        let start = start_time(&problem, &state, j, latest);
+                        if start < full.0 {
+                            full = (start, g);
+                        }
+                    }
+                    let pruned = earliest_start(&problem, &state, j, &mut arrivals);
+                    assert_eq!(pruned.0.to_bits(), full.0.to_bits());
+                    assert_eq!(pruned.1, full.1, "seed {seed}, subtask {j}");
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 1000, "{checked} subtasks checked");
     }
 
     #[test]

@@ -234,8 +234,17 @@ fn timestamps_measure_kernel_time_when_supported() {
     if gpu.has_timestamps() {
         let ms = stats.gpu_ms.expect("timestamps were requested");
         assert!(ms > 0.0 && ms <= stats.wall_ms * 1.5, "{stats:?}");
+        // Each kernel is timed on its own, and together they are the whole.
+        let rollout = stats.rollout_ms.expect("rollout time");
+        let evaluate = stats.evaluate_ms.expect("evaluation time");
+        assert!(rollout > 0.0 && evaluate > 0.0, "{stats:?}");
+        assert!(
+            (rollout + evaluate - ms).abs() <= 1e-9 * ms.max(1.0),
+            "{stats:?}"
+        );
     } else {
         assert_eq!(stats.gpu_ms, None);
+        assert_eq!((stats.rollout_ms, stats.evaluate_ms), (None, None));
     }
 }
 
@@ -293,11 +302,79 @@ fn too_many_samples_for_the_kernel_run_on_the_cpu() {
     let Some(gpu) = gpu_with(WgpuOptions::default()) else {
         return;
     };
-    let problem = random_problem(3, 1500);
+    let problem = random_problem(3, gpu_rollouts::MAX_GPU_SAMPLES + 1);
     let plans = random_plans(&problem, 2, 3);
     let out = gpu.run(&problem, &plans).expect("cpu path");
     assert_eq!(out, CpuBackend.run(&problem, &plans).expect("cpu"));
     assert_eq!(gpu.take_stats().cpu_plans, 3);
+}
+
+#[test]
+fn thousands_of_samples_run_on_the_device_with_a_top_k_cvar() {
+    // Up to the kernels' z = 4096: only the CVaR's tail is ranked and kept sorted. Every
+    // batch must run on the device (none past a software adapter's loop limit).
+    let Some(gpu) = gpu_with(WgpuOptions::default()) else {
+        return;
+    };
+    let (mut total, mut exact) = (0, 0);
+    for (seed, samples) in [(0u32, 1000u32), (1, 4096), (2, 2500)] {
+        let mut problem = random_problem(900 + seed, samples);
+        problem.alpha = [0.05, 0.1, 0.3][seed as usize];
+        if seed == 1 {
+            problem.obstacles = cluttered_map(seed);
+        }
+        let plans = random_plans(&problem, seed, 6);
+        let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
+        let g = gpu.run(&problem, &plans).expect("gpu");
+        let (t, e) = assert_parity(&format!("z = {samples}"), &cpu, &g);
+        total += t;
+        exact += e;
+    }
+    let stats = gpu.take_stats();
+    assert_eq!(stats.cpu_plans, 0, "{stats:?}");
+    eprintln!(
+        "{exact}/{total} plans bit-identical at z up to 4096 on {}",
+        gpu.adapter_name()
+    );
+    assert_eq!(gpu.failure(), None);
+}
+
+#[test]
+fn the_wide_evaluation_shares_workgroups_among_plans_when_z_is_small() {
+    // z ≤ 32 puts 64 / next_pow2(z) plans in one `evaluate` workgroup; plan counts that are
+    // not a multiple of that leave lanes with no plan, which must write nothing.
+    let Some(wide) = gpu_with(WgpuOptions {
+        kernels: gpu_rollouts::Kernels::Wide,
+        ..WgpuOptions::default()
+    }) else {
+        return;
+    };
+    if wide.kernels() != "wide" {
+        eprintln!(
+            "{}: the wide kernels were replaced ({})",
+            wide.adapter_name(),
+            wide.self_check()
+        );
+        return;
+    }
+    for (seed, samples, count) in [
+        (0u32, 1u32, 70usize),
+        (1, 3, 23),
+        (2, 16, 9),
+        (3, 32, 5),
+        (4, 50, 3),
+    ] {
+        let mut problem = random_problem(700 + seed, samples);
+        if seed % 2 == 1 {
+            problem.obstacles = cluttered_map(seed);
+        }
+        let plans = random_plans(&problem, seed, count);
+        let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
+        let g = wide.run(&problem, &plans).expect("gpu");
+        assert_parity(&format!("wide, z = {samples}, {count} plans"), &cpu, &g);
+    }
+    let stats = wide.take_stats();
+    assert_eq!(stats.cpu_plans, 0, "{stats:?}");
 }
 
 #[test]

@@ -168,7 +168,7 @@ fn with_96_robots_the_gpu_backend_answers_as_the_cpu() {
     assert_eq!(gpu.failure(), None, "{:?}", gpu.failure());
 }
 
-/// On lavapipe, scene-1 with 24 robots takes the rollout kernel past llvmpipe's limit of 65535
+/// On lavapipe, scene-1 with 96 robots takes the rollout kernel past llvmpipe's limit of 65535
 /// loop iterations per invocation (every loop then ends at once and the rollout stops picking).
 /// The kernels see it (a probe loop at their end cannot finish) and the backend runs those
 /// batches on the CPU, keeping the device for the rest.
@@ -176,7 +176,7 @@ fn with_96_robots_the_gpu_backend_answers_as_the_cpu() {
 fn past_a_software_adapters_loop_limit_batches_run_on_the_cpu_with_the_same_results() {
     let Some(gpu) = gpu() else { return };
     let software = gpu.is_software();
-    let pp = problem_of(&wide_scene_n(4), 5);
+    let pp = problem_of(&wide_scene_1(), 5);
     let plans = random_plans(&pp.problem, 96, 32);
     let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
     let _ = gpu.take_stats();

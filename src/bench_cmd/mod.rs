@@ -197,15 +197,13 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
         "batches",
     )?;
     let mut rows = Vec::new();
-    let targets = pp.problem.targets.len();
     for (&z, &batch) in args
         .z
         .iter()
         .flat_map(|z| args.batch.iter().map(move |b| (z, b)))
     {
         let mut problem = pp.problem.clone();
-        problem.samples = z;
-        problem.sample_offsets.truncate(z as usize * targets);
+        problem.keep_samples(z);
         let plans: Vec<PlanRequest> = (0..batch as u32)
             .map(|seed| PlanRequest {
                 assigned: Vec::new(),
@@ -237,9 +235,15 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
                     .unwrap_or_else(|| "unsupported problem".into())
             );
         }
-        let gpu_ms = stats
-            .and_then(|s| s.gpu_ms)
-            .map(|ms| ms / args.repeat as f64);
+        let per_batch = |ms: Option<f64>| ms.map(|ms| ms / args.repeat as f64);
+        let (gpu_ms, rollout_ms, evaluate_ms) = match &stats {
+            Some(s) => (
+                per_batch(s.gpu_ms),
+                per_batch(s.rollout_ms),
+                per_batch(s.evaluate_ms),
+            ),
+            None => (None, None, None),
+        };
         rows.push(serde_json::json!({
             "backend": args.backend,
             "adapter": adapter,
@@ -250,6 +254,8 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
             "rollout": args.rollout,
             "simulations_per_second": batch as f64 / wall,
             "gpu_ms": gpu_ms,
+            "rollout_ms": rollout_ms,
+            "evaluate_ms": evaluate_ms,
             "wall_ms": wall * 1e3,
         }));
     }
@@ -266,9 +272,15 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
                 row["z"],
                 row["simulations_per_second"].as_f64().unwrap_or(0.0),
                 row["wall_ms"].as_f64().unwrap_or(0.0),
-                row["gpu_ms"]
-                    .as_f64()
-                    .map_or("n/a".to_string(), |ms| format!("{ms:.3} ms/batch")),
+                match (
+                    row["gpu_ms"].as_f64(),
+                    row["rollout_ms"].as_f64(),
+                    row["evaluate_ms"].as_f64()
+                ) {
+                    (Some(ms), Some(r), Some(e)) =>
+                        format!("{ms:.3} ms/batch (rollout {r:.3}, evaluate {e:.3})"),
+                    _ => "n/a".to_string(),
+                },
             );
         }
     }
