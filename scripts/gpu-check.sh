@@ -5,7 +5,8 @@
 #
 #   scripts/gpu-check.sh [REPORT.json]      (default out/gpu-check.json)
 #   PROFILE=dev scripts/gpu-check.sh        (a debug build: quicker to build, slower to run)
-#   GPU_CHECK_Z="50" GPU_CHECK_BATCH=64 …   (a lighter benchmark, e.g. on lavapipe)
+#   GPU_CHECK_Z="50" GPU_CHECK_BATCH=64 …   (a lighter benchmark, e.g. on lavapipe;
+#                                            GPU_CHECK_BIG_BATCH sets the z = 4096 batch)
 #   GPU_CHECK_SEARCH_S=5                    (seconds per search in `bench search`, default 10)
 #
 # Meant to take under 5 minutes once built on a GPU workstation; heavy sweeps stay in
@@ -57,14 +58,22 @@ PY
 )
 [ "$plans_equal" = true ] || failed=1
 
-# Rollout throughput, both backends: one JSON object per (backend, z, batch).
+# Rollout throughput, both backends: one JSON object per (backend, z, batch); z = 4096 (the
+# kernels' largest, top-k CVaR) with a smaller batch so that the CPU side stays short.
+runs=()
+for z in ${GPU_CHECK_Z:-50 1000}; do
+  runs+=("$z:${GPU_CHECK_BATCH:-1024,4096}")
+done
+runs+=("4096:${GPU_CHECK_BIG_BATCH:-256}")
 bench=""
 for b in cpu gpu; do
-  for z in ${GPU_CHECK_Z:-50 1000}; do
-    echo "bench rollouts --backend $b --z $z…"
+  for zb in "${runs[@]}"; do
+    z=${zb%%:*}
+    batches=${zb#*:}
+    echo "bench rollouts --backend $b --z $z --batch $batches…"
     while IFS= read -r line; do
       bench+="${bench:+, }$line"
-    done < <("$bin" bench rollouts --backend "$b" --z "$z" --batch "${GPU_CHECK_BATCH:-1024,4096}" --repeat 3 --json \
+    done < <("$bin" bench rollouts --backend "$b" --z "$z" --batch "$batches" --repeat 3 --json \
       2>>"$work/bench.err")
   done
 done
