@@ -105,6 +105,60 @@ fn common_prefix(plans: &[PlanRequest]) -> &[Assignment] {
     &first[..len]
 }
 
+/// Memory the shared prefixes of a batch's plans alone may hold (see [`CpuBackend::run`]).
+const LEVEL_BYTES: usize = 64 << 20;
+
+/// The prefix lengths of `shared` to build schedules for, ascending: every distinct one, or,
+/// when their schedules (z + 1 states each) would pass [`LEVEL_BYTES`], fewer of them evenly
+/// spread, the shortest always kept (each plan then starts from the deepest one it shares).
+fn kept_levels(shared: &[usize], samples: usize) -> Vec<usize> {
+    let mut lengths = shared.to_vec();
+    lengths.sort_unstable();
+    lengths.dedup();
+    let per_level = (samples + 1) * std::mem::size_of::<sim::SimState>();
+    let most = (LEVEL_BYTES / per_level).max(1);
+    if lengths.len() > most {
+        let step = lengths.len().div_ceil(most);
+        lengths = lengths.into_iter().step_by(step).collect();
+    }
+    lengths
+}
+
+/// For plans that share no node with a neighbour in their batch: an anchor assignment, found
+/// by walking down their common prefixes (at each depth, the assignment most of the plans
+/// still matching take, while at least two do), and for each plan how many of its first
+/// assignments are the anchor's.
+fn anchor_prefixes(plans: &[&PlanRequest]) -> (Vec<Assignment>, Vec<usize>) {
+    let mut anchor = Vec::new();
+    let mut shared = vec![0usize; plans.len()];
+    let mut matching: Vec<usize> = (0..plans.len()).collect();
+    loop {
+        let depth = anchor.len();
+        let mut counts: Vec<(Assignment, usize)> = Vec::new();
+        for &i in &matching {
+            if let Some(&a) = plans[i].assigned.get(depth) {
+                match counts.iter_mut().find(|c| c.0 == a) {
+                    Some(c) => c.1 += 1,
+                    None => counts.push((a, 1)),
+                }
+            }
+        }
+        // The first most common one (any choice gives the same results).
+        let Some(&(best, n)) = counts.iter().rev().max_by_key(|c| c.1) else {
+            break;
+        };
+        if n < 2 {
+            break;
+        }
+        anchor.push(best);
+        matching.retain(|&i| plans[i].assigned.get(depth) == Some(&best));
+        for &i in &matching {
+            shared[i] = depth + 1;
+        }
+    }
+    (anchor, shared)
+}
+
 /// The reference backend: [`sim::simulate_plan`] in parallel over plans with rayon.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CpuBackend;
@@ -130,16 +184,42 @@ impl Backend for CpuBackend {
                 a.assigned.split_last().map(|x| x.1) == b.assigned.split_last().map(|x| x.1)
             })
             .collect();
-        let prefixes: Vec<sim::PrefixStates> = runs
+        let prefixes: Vec<Option<sim::PrefixStates>> = runs
             .iter()
-            .map(|run| sim::PrefixStates::new(problem, common_prefix(run)))
+            .map(|run| (run.len() > 1).then(|| sim::PrefixStates::new(problem, common_prefix(run))))
             .collect();
+        // Plans alone in their run (a local search's neighbours of one plan, say) share
+        // prefixes with one another instead: each is simulated from the longest prefix it
+        // shares with an anchor assignment, whose schedules are built one level at a time.
+        let alone: Vec<&PlanRequest> = runs
+            .iter()
+            .filter(|r| r.len() == 1)
+            .map(|r| &r[0])
+            .collect();
+        let (anchor, shared) = anchor_prefixes(&alone);
+        let lengths = kept_levels(&shared, problem.samples as usize);
+        let mut levels: Vec<sim::PrefixStates> = Vec::with_capacity(lengths.len());
+        for (k, &len) in lengths.iter().enumerate() {
+            let level = match levels.last() {
+                Some(below) => below.extended(problem, &anchor[lengths[k - 1]..len]),
+                None => sim::PrefixStates::new(problem, &anchor[..len]),
+            };
+            levels.push(level);
+        }
+        let mut next_alone = shared
+            .iter()
+            .map(|&len| &levels[lengths.partition_point(|&l| l <= len).saturating_sub(1)]);
         let groups = sim::GroupRuns::new(problem);
-        let jobs: Vec<(&PlanRequest, &sim::PrefixStates)> = runs
-            .iter()
-            .zip(&prefixes)
-            .flat_map(|(run, prefix)| run.iter().map(move |p| (p, prefix)))
-            .collect();
+        let mut jobs: Vec<(&PlanRequest, &sim::PrefixStates)> = Vec::with_capacity(plans.len());
+        for (run, prefix) in runs.iter().zip(&prefixes) {
+            match prefix {
+                Some(prefix) => jobs.extend(run.iter().map(|p| (p, prefix))),
+                None => {
+                    let prefix = next_alone.next().expect("one level per plan alone");
+                    jobs.push((&run[0], prefix));
+                }
+            }
+        }
         Ok(jobs
             .par_iter()
             .map(|(p, prefix)| sim::simulate_plan_after(problem, p, prefix, &groups))
@@ -195,5 +275,65 @@ mod tests {
             assert_eq!(together, alone, "seed {seed}");
         }
         assert!(shared > 50, "too few plans shared a node: {shared}");
+    }
+
+    #[test]
+    fn many_samples_keep_fewer_levels_the_shortest_always() {
+        let shared: Vec<usize> = (0..40).rev().chain([3, 3, 7]).collect();
+        assert_eq!(kept_levels(&shared, 8), (0..40).collect::<Vec<_>>());
+        let few = kept_levels(&shared, 4096);
+        let per_level = 4097 * std::mem::size_of::<sim::SimState>();
+        assert!(
+            few.len() * per_level <= LEVEL_BYTES && few.len() < 40,
+            "{few:?}"
+        );
+        assert_eq!(few[0], 0);
+        assert!(few.windows(2).all(|w| w[0] < w[1]));
+    }
+
+    #[test]
+    fn plans_alone_in_their_run_share_prefixes_and_give_what_each_gives_alone() {
+        // A local search's batch: complete plans, each one group changed at one place, in no
+        // particular order; each shares the prefix before its change with the others.
+        let (mut plans_alone, mut sharing) = (0, 0);
+        for seed in 0..13u32 {
+            // The last one with so many samples that fewer levels are kept than plans need.
+            let samples = if seed == 12 { 3000 } else { 8 };
+            let problem = testgen::random_problem(seed, samples);
+            let mut batch = Vec::new();
+            for base in testgen::random_plans(&problem, seed, 2) {
+                let complete = sim::rollout(&problem, &base);
+                for (i, a) in complete.iter().enumerate().rev() {
+                    let s = &problem.subtasks[a.subtask as usize];
+                    if s.group_count > 1 {
+                        let mut assigned = complete.clone();
+                        assigned[i].group =
+                            s.group_start + (a.group - s.group_start + 1) % s.group_count;
+                        batch.push(PlanRequest { assigned, seed: 0 });
+                    }
+                }
+                batch.push(PlanRequest {
+                    assigned: complete,
+                    seed: 0,
+                });
+            }
+            let alone: Vec<PlanOutcome> = batch
+                .iter()
+                .map(|p| sim::simulate_plan(&problem, p))
+                .collect();
+            let together = CpuBackend.run(&problem, &batch).expect("valid batch");
+            assert_eq!(together, alone, "seed {seed}");
+            let refs: Vec<&PlanRequest> = batch.iter().collect();
+            let (anchor, shared) = anchor_prefixes(&refs);
+            for (p, &len) in batch.iter().zip(&shared) {
+                assert!(p.assigned.starts_with(&anchor[..len]));
+            }
+            plans_alone += batch.len();
+            sharing += shared.iter().filter(|&&len| len > 0).count();
+        }
+        assert!(
+            sharing * 2 > plans_alone,
+            "{sharing} of {plans_alone} plans share a prefix"
+        );
     }
 }

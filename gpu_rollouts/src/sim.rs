@@ -787,6 +787,34 @@ impl PrefixStates {
             samples,
         }
     }
+
+    /// The schedules after this prefix followed by `more`: what `new` gives for the longer
+    /// prefix, without replaying this one.
+    pub fn extended(&self, problem: &Problem, more: &[Assignment]) -> PrefixStates {
+        let samples = self
+            .samples
+            .par_iter()
+            .enumerate()
+            .map(|(s, start)| {
+                let mut state = start.clone();
+                for &a in more {
+                    apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
+                }
+                state
+            })
+            .collect();
+        let mut nominal = self.nominal.clone();
+        for &a in more {
+            apply(problem, &mut nominal, a);
+        }
+        let mut assigned = self.assigned.clone();
+        assigned.extend_from_slice(more);
+        PrefixStates {
+            assigned,
+            nominal,
+            samples,
+        }
+    }
 }
 
 /// Rollout + z-sample evaluation + CVaR for one plan: the unit of work of every backend.
