@@ -255,6 +255,20 @@ mod tests {
             .collect()
     }
 
+    /// The CPU backend's answers for `batch` equal simulating each plan on its own.
+    fn assert_batch_gives_what_each_gives_alone(
+        problem: &Problem,
+        batch: &[PlanRequest],
+        seed: u32,
+    ) {
+        let alone: Vec<PlanOutcome> = batch
+            .iter()
+            .map(|p| sim::simulate_plan(problem, p))
+            .collect();
+        let together = CpuBackend.run(problem, batch).expect("valid batch");
+        assert_eq!(together, alone, "seed {seed}");
+    }
+
     #[test]
     fn plans_sharing_a_node_give_what_each_gives_alone() {
         let mut shared = 0;
@@ -267,12 +281,7 @@ mod tests {
                 batch.extend(children);
                 batch.push(parent); // a run of one
             }
-            let alone: Vec<PlanOutcome> = batch
-                .iter()
-                .map(|p| sim::simulate_plan(&problem, p))
-                .collect();
-            let together = CpuBackend.run(&problem, &batch).expect("valid batch");
-            assert_eq!(together, alone, "seed {seed}");
+            assert_batch_gives_what_each_gives_alone(&problem, &batch, seed);
         }
         assert!(shared > 50, "too few plans shared a node: {shared}");
     }
@@ -317,12 +326,7 @@ mod tests {
                     seed: 0,
                 });
             }
-            let alone: Vec<PlanOutcome> = batch
-                .iter()
-                .map(|p| sim::simulate_plan(&problem, p))
-                .collect();
-            let together = CpuBackend.run(&problem, &batch).expect("valid batch");
-            assert_eq!(together, alone, "seed {seed}");
+            assert_batch_gives_what_each_gives_alone(&problem, &batch, seed);
             let refs: Vec<&PlanRequest> = batch.iter().collect();
             let (anchor, shared) = anchor_prefixes(&refs);
             for (p, &len) in batch.iter().zip(&shared) {
