@@ -537,7 +537,7 @@ fn rollout_from(
 ) -> Vec<Assignment> {
     let mut rng = Stream::new(plan.seed);
     let mut out = plan.assigned.clone();
-    let mut arrivals = ArrivalCache::new(problem, runs);
+    let mut arrivals = ArrivalCache::new(problem);
     let all = if problem.subtasks.len() == 64 {
         u64::MAX
     } else {
@@ -566,7 +566,7 @@ fn rollout_from(
                 let group = if rng.next_f32() < problem.epsilon {
                     uniform_group(&mut rng, j)
                 } else {
-                    earliest_start(problem, state, j, &mut arrivals).1
+                    earliest_start(problem, state, j, &mut arrivals, runs).1
                 };
                 (j, group)
             }
@@ -575,7 +575,7 @@ fn rollout_from(
                     let j = nth_set_bit(ready, rng.below(ready.count_ones()));
                     (j, uniform_group(&mut rng, j))
                 } else {
-                    earliest_ready(problem, state, ready, &mut arrivals)
+                    earliest_ready(problem, state, ready, &mut arrivals, runs)
                 }
             }
         };
@@ -600,18 +600,16 @@ fn nth_set_bit(mut mask: u64, n: u32) -> usize {
 /// Each robot's arrival at each target from its state in a rollout's nominal schedule,
 /// computed on first use and forgotten when the robot is assigned (only the members of an
 /// assigned group change state).
-struct ArrivalCache<'r> {
-    runs: &'r GroupRuns,
+struct ArrivalCache {
     targets: usize,
     /// `robot × targets + target` → arrival (NaN: not computed).
     at: Vec<f32>,
 }
 
-impl<'r> ArrivalCache<'r> {
-    fn new(problem: &Problem, runs: &'r GroupRuns) -> ArrivalCache<'r> {
+impl ArrivalCache {
+    fn new(problem: &Problem) -> ArrivalCache {
         let targets = problem.targets.len();
         ArrivalCache {
-            runs,
             targets,
             at: vec![f32::NAN; problem.robots.len() * targets],
         }
@@ -642,12 +640,13 @@ impl<'r> ArrivalCache<'r> {
 }
 
 /// The earliest start of subtask `j` on the predicted paths and the first group giving it
-/// (+∞ and the first group when no group can start it).
+/// (+∞ and the first group when no group can start it); `runs` are `problem`'s group runs.
 fn earliest_start(
     problem: &Problem,
     state: &SimState,
     j: usize,
     arrivals: &mut ArrivalCache,
+    runs: &GroupRuns,
 ) -> (f32, u32) {
     let s = &problem.subtasks[j];
     let m = s.target as usize;
@@ -666,7 +665,7 @@ fn earliest_start(
             problem.t0.max(arrivals.get(problem, state, n as usize, m))
         });
         if first >= best_latest {
-            g = arrivals.runs.end[g as usize];
+            g = runs.end[g as usize];
             continue;
         }
         let mut latest = first;
@@ -692,15 +691,16 @@ fn earliest_ready(
     state: &SimState,
     ready: u64,
     arrivals: &mut ArrivalCache,
+    runs: &GroupRuns,
 ) -> (usize, u32) {
     let first = ready.trailing_zeros() as usize;
-    let (mut start, g) = earliest_start(problem, state, first, arrivals);
+    let (mut start, g) = earliest_start(problem, state, first, arrivals, runs);
     let mut best = (first, g);
     let mut rest = ready & (ready - 1);
     while rest != 0 {
         let j = rest.trailing_zeros() as usize;
         rest &= rest - 1;
-        let (s, g) = earliest_start(problem, state, j, arrivals);
+        let (s, g) = earliest_start(problem, state, j, arrivals, runs);
         if s < start {
             start = s;
             best = (j, g);
@@ -771,21 +771,13 @@ pub struct PrefixStates {
 impl PrefixStates {
     /// The schedules after `prefix`.
     pub fn new(problem: &Problem, prefix: &[Assignment]) -> PrefixStates {
-        let samples = (0..problem.samples as usize)
-            .into_par_iter()
-            .map(|s| {
-                let mut state = SimState::initial(problem);
-                for &a in prefix {
-                    apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
-                }
-                state
-            })
-            .collect();
+        let start = SimState::initial(problem);
         PrefixStates {
-            assigned: prefix.to_vec(),
-            nominal: nominal_schedule(problem, prefix),
-            samples,
+            assigned: Vec::new(),
+            samples: vec![start.clone(); problem.samples as usize],
+            nominal: start,
         }
+        .extended(problem, prefix)
     }
 
     /// The schedules after this prefix followed by `more`: what `new` gives for the longer
@@ -932,7 +924,7 @@ mod tests {
                     apply(&problem, &mut state, a);
                 }
                 let runs = GroupRuns::new(&problem);
-                let mut arrivals = ArrivalCache::new(&problem, &runs);
+                let mut arrivals = ArrivalCache::new(&problem);
                 for j in 0..problem.subtasks.len() {
                     if state.scheduled & (1 << j) != 0 {
                         continue;
@@ -961,7 +953,7 @@ mod tests {
                             full = (start, g);
                         }
                     }
-                    let pruned = earliest_start(&problem, &state, j, &mut arrivals);
+                    let pruned = earliest_start(&problem, &state, j, &mut arrivals, &runs);
                     assert_eq!(pruned.0.to_bits(), full.0.to_bits());
                     assert_eq!(pruned.1, full.1, "seed {seed}, subtask {j}");
                     checked += 1;

@@ -50,7 +50,7 @@ pub const MAX_GPU_SAMPLES: u32 = 4096;
 /// A packed assignment is `subtask | group << 6`, so groups must fit in 26 bits.
 pub const MAX_GPU_GROUPS: usize = 1 << 26;
 /// Lanes per `evaluate` workgroup and invocations per `rollout` workgroup.
-const WORKGROUP: u32 = 64;
+const WORKGROUP: u32 = KernelShape::WORKGROUP;
 /// Words of the `Params` uniform (the last four: `zero` and padding to 16 bytes).
 /// Words per plan record before its assignments: seed, prefix length.
 const IN_HEADER: usize = 2;
@@ -976,8 +976,9 @@ type Pass = (&'static str, Vec<(Entry, [u32; 2])>);
 /// Time of a chunk's two passes, rollout and evaluation, ns.
 type PassTimes = [f64; 2];
 
-/// Compiled pipelines kept at most (shapes × entry points); past it the cache starts afresh.
-const PIPELINE_CACHE: usize = 64;
+/// Shapes whose kernels are kept compiled at most; a new shape past it starts the cache
+/// afresh (never between the pipelines of one chunk, which all have its shape).
+const SHAPE_CACHE: usize = 16;
 
 struct Gpu {
     device: wgpu::Device,
@@ -1090,7 +1091,7 @@ impl Gpu {
 
     /// The pipeline of `entry` compiled for `shape` (compiled on first use).
     fn pipeline(&mut self, shape: KernelShape, entry: Entry) -> &wgpu::ComputePipeline {
-        if self.pipelines.len() >= PIPELINE_CACHE && !self.pipelines.contains_key(&(shape, entry)) {
+        if self.modules.len() >= SHAPE_CACHE && !self.modules.contains_key(&shape) {
             self.pipelines.clear();
             self.modules.clear();
         }
@@ -1444,7 +1445,7 @@ impl Gpu {
         p: Pending,
         read: &mut dyn FnMut(usize, &[u32]),
         failure: &Mutex<Option<String>>,
-    ) -> Result<Option<[f64; 2]>, String> {
+    ) -> Result<Option<PassTimes>, String> {
         self.device
             .poll(wgpu::PollType::Wait {
                 submission_index: Some(p.submission),
@@ -1532,8 +1533,8 @@ impl Gpu {
         let ring = self.slots.len();
         let mut out: Vec<Option<PlanOutcome>> = vec![None; plans.len()];
         let mut pending: VecDeque<Pending> = VecDeque::new();
-        let mut gpu_ns: Option<[f64; 2]> = None;
-        let mut add = |t: Option<[f64; 2]>| {
+        let mut gpu_ns: Option<PassTimes> = None;
+        let mut add = |t: Option<PassTimes>| {
             if let Some([rollout, evaluate]) = t {
                 let sum = gpu_ns.get_or_insert([0.0; 2]);
                 sum[0] += rollout;
