@@ -69,6 +69,29 @@ pub trait Backend: Send + Sync {
         problem: &Problem,
         plans: &[PlanRequest],
     ) -> Result<Vec<PlanOutcome>, BackendError>;
+
+    /// [`Backend::run`] for a caller that only needs to know, of each plan whose CVaR is at
+    /// least `screen.cutoff`, that it is (see [`sim::Screen`]): such plans may come back
+    /// without an outcome. Every outcome that does come back is exact, and one may come back
+    /// for any plan, so a caller must treat an outcome at or above the cutoff like a missing
+    /// one; its decisions are then the same whichever backend runs. By default every plan
+    /// runs in full.
+    fn run_screened(
+        &self,
+        problem: &Problem,
+        plans: &[PlanRequest],
+        screen: &sim::Screen,
+    ) -> Result<Vec<sim::Screened>, BackendError> {
+        let _ = screen;
+        Ok(self
+            .run(problem, plans)?
+            .into_iter()
+            .map(|o| sim::Screened {
+                outcome: Some(o),
+                samples: problem.samples,
+            })
+            .collect())
+    }
 }
 
 /// A shared backend is a backend (e.g. one GPU backend used by a search and read for its
@@ -89,6 +112,14 @@ impl<B: Backend + ?Sized> Backend for std::sync::Arc<B> {
         plans: &[PlanRequest],
     ) -> Result<Vec<PlanOutcome>, BackendError> {
         (**self).run(problem, plans)
+    }
+    fn run_screened(
+        &self,
+        problem: &Problem,
+        plans: &[PlanRequest],
+        screen: &sim::Screen,
+    ) -> Result<Vec<sim::Screened>, BackendError> {
+        (**self).run_screened(problem, plans, screen)
     }
 }
 
@@ -173,6 +204,44 @@ impl Backend for CpuBackend {
         problem: &Problem,
         plans: &[PlanRequest],
     ) -> Result<Vec<PlanOutcome>, BackendError> {
+        CpuBackend::each_plan(problem, plans, sim::simulate_plan_after)
+    }
+
+    fn run_screened(
+        &self,
+        problem: &Problem,
+        plans: &[PlanRequest],
+        screen: &sim::Screen,
+    ) -> Result<Vec<sim::Screened>, BackendError> {
+        if !screen.order.is_empty() {
+            let mut seen = vec![false; problem.samples as usize];
+            let permutation = screen.order.len() == seen.len()
+                && screen.order.iter().all(|&s| {
+                    seen.get_mut(s as usize)
+                        .is_some_and(|x| !std::mem::replace(x, true))
+                });
+            if !permutation {
+                return Err(ProblemError::Inconsistent(format!(
+                    "a screen's sample order must be a permutation of the {} samples",
+                    problem.samples
+                ))
+                .into());
+            }
+        }
+        CpuBackend::each_plan(problem, plans, |problem, p, prefix, runs| {
+            sim::simulate_plan_screened(problem, p, prefix, runs, screen)
+        })
+    }
+}
+
+impl CpuBackend {
+    /// Validates the batch and runs `simulate` on every plan in parallel, each from the
+    /// longest prefix schedules it shares with others (built once), in order.
+    fn each_plan<T: Send>(
+        problem: &Problem,
+        plans: &[PlanRequest],
+        simulate: impl Fn(&Problem, &PlanRequest, &sim::PrefixStates, &sim::GroupRuns) -> T + Sync,
+    ) -> Result<Vec<T>, BackendError> {
         problem.validate()?;
         for (i, p) in plans.iter().enumerate() {
             problem.validate_plan(i, p)?;
@@ -222,7 +291,7 @@ impl Backend for CpuBackend {
         }
         Ok(jobs
             .par_iter()
-            .map(|(p, prefix)| sim::simulate_plan_after(problem, p, prefix, &groups))
+            .map(|(p, prefix)| simulate(problem, p, prefix, &groups))
             .collect())
     }
 }
@@ -284,6 +353,81 @@ mod tests {
             assert_batch_gives_what_each_gives_alone(&problem, &batch, seed);
         }
         assert!(shared > 50, "too few plans shared a node: {shared}");
+    }
+
+    #[test]
+    fn screened_plans_give_exact_outcomes_or_are_no_better_than_the_cutoff() {
+        let (mut left, mut kept, mut saved) = (0, 0, 0usize);
+        for seed in 0..16u32 {
+            let samples = if seed % 4 == 3 { 200 } else { 50 };
+            let problem = testgen::random_problem(seed, samples);
+            let plans: Vec<PlanRequest> = testgen::random_plans(&problem, seed, 12)
+                .into_iter()
+                .map(|p| PlanRequest {
+                    assigned: sim::rollout(&problem, &p),
+                    seed: 0,
+                })
+                .collect();
+            let exact = CpuBackend.run(&problem, &plans).expect("valid batch");
+            let mut cvars: Vec<f32> = exact.iter().map(|o| o.cvar).collect();
+            cvars.sort_by(f32::total_cmp);
+            // Cutoffs below, at, between and above the batch's CVaRs; orders: sample order,
+            // worst-first for one of the plans, reversed.
+            let losses = sim::sample_losses(&problem, &plans[0].assigned);
+            let worst = sim::worst_first(&losses);
+            let reversed: Vec<u32> = worst.iter().rev().copied().collect();
+            for cutoff in [
+                f32::NEG_INFINITY,
+                cvars[0],
+                cvars[cvars.len() / 2],
+                f32::INFINITY,
+            ] {
+                for order in [Vec::new(), worst.clone(), reversed.clone()] {
+                    let screen = sim::Screen { cutoff, order };
+                    let screened = CpuBackend
+                        .run_screened(&problem, &plans, &screen)
+                        .expect("valid batch");
+                    assert_eq!(screened.len(), plans.len());
+                    for (s, e) in screened.iter().zip(&exact) {
+                        match &s.outcome {
+                            Some(o) => {
+                                assert_eq!(o, e, "seed {seed}");
+                                assert_eq!(s.samples, samples);
+                                kept += 1;
+                            }
+                            None => {
+                                assert!(e.cvar >= cutoff, "seed {seed}: {} < {cutoff}", e.cvar);
+                                assert!(s.samples < samples);
+                                saved += (samples - s.samples) as usize;
+                                left += 1;
+                            }
+                        }
+                        if cutoff == f32::INFINITY {
+                            assert!(s.outcome.is_some(), "nothing is at least +inf");
+                        }
+                    }
+                }
+            }
+        }
+        assert!(left > 100 && kept > 100, "{left} left, {kept} kept");
+        assert!(saved > 10_000, "{saved} samples saved");
+    }
+
+    #[test]
+    fn a_screen_order_that_is_not_a_permutation_is_refused() {
+        let problem = testgen::random_problem(1, 8);
+        let plans = testgen::random_plans(&problem, 1, 2);
+        for order in [
+            vec![0, 1, 2],
+            vec![0, 1, 2, 3, 4, 5, 6, 6],
+            vec![0, 1, 2, 3, 4, 5, 6, 8],
+        ] {
+            let screen = sim::Screen { cutoff: 0.0, order };
+            let err = CpuBackend
+                .run_screened(&problem, &plans, &screen)
+                .expect_err("not a permutation");
+            assert!(err.to_string().contains("permutation"), "{err}");
+        }
     }
 
     #[test]

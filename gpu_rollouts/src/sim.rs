@@ -850,6 +850,113 @@ pub fn simulate_plan_after(
     }
 }
 
+/// A bar a batch of plans must pass: only whether each plan's CVaR is below `cutoff` matters
+/// to the caller (a local search comparing neighbours with the plan it is at), so a plan shown
+/// to be at least that may be left unfinished.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Screen {
+    /// Plans whose CVaR is at least this need no exact value.
+    pub cutoff: f32,
+    /// The order to simulate the samples in, the most telling first (the plan searched from's
+    /// worst samples, say); empty: sample order. A permutation of `0..z` otherwise.
+    pub order: Vec<u32>,
+}
+
+/// What a screened simulation found for one plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Screened {
+    /// The exact outcome, or None when the plan's CVaR was shown to be at least the cutoff.
+    pub outcome: Option<PlanOutcome>,
+    /// How many samples were simulated.
+    pub samples: u32,
+}
+
+/// The average makespan of `assigned` (complete) in every sample world, as executed.
+pub fn sample_losses(problem: &Problem, assigned: &[Assignment]) -> Vec<f32> {
+    (0..problem.samples as usize)
+        .into_par_iter()
+        .map(|s| {
+            let mut state = SimState::initial(problem);
+            for &a in assigned {
+                apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
+            }
+            average_makespan(problem, &state)
+        })
+        .collect()
+}
+
+/// The samples by decreasing `losses` (ties: lower index first): a [`Screen::order`].
+pub fn worst_first(losses: &[f32]) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..losses.len() as u32).collect();
+    order.sort_by(|&a, &b| losses[b as usize].total_cmp(&losses[a as usize]));
+    order
+}
+
+/// [`simulate_plan_after`] under `screen`: the samples run in the screen's order, and the plan
+/// is left once the losses simulated so far show its CVaR to be at least the cutoff. The CVaR
+/// only grows with any loss, so the fractional-tail sum of the largest losses known (summed
+/// in the same order, with the same f32 roundings) is a lower bound on it. An outcome that
+/// is returned is exactly [`simulate_plan_after`]'s.
+pub fn simulate_plan_screened(
+    problem: &Problem,
+    plan: &PlanRequest,
+    prefix: &PrefixStates,
+    runs: &GroupRuns,
+    screen: &Screen,
+) -> Screened {
+    debug_assert!(plan.assigned.starts_with(&prefix.assigned));
+    let z = prefix.samples.len();
+    let done = prefix.assigned.len();
+    let mut nominal_state = prefix.nominal.clone();
+    for &a in &plan.assigned[done..] {
+        apply(problem, &mut nominal_state, a);
+    }
+    let assignment = rollout_from(problem, plan, &mut nominal_state, runs);
+    let (k, whole) = cvar_tail(problem.alpha, z);
+    let tail_len = cvar_tail_len(problem.alpha, z);
+    // The largest losses so far, largest first.
+    let mut tail: Vec<f32> = Vec::with_capacity(tail_len + 1);
+    let mut losses = vec![0.0f32; z];
+    for i in 0..z {
+        let s = screen.order.get(i).map_or(i, |&s| s as usize);
+        let mut state = prefix.samples[s].clone();
+        for &a in &assignment[done..] {
+            apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
+        }
+        let loss = average_makespan(problem, &state);
+        losses[s] = loss;
+        let at = tail.partition_point(|&l| l >= loss);
+        if at < tail_len {
+            tail.insert(at, loss);
+            tail.truncate(tail_len);
+        }
+        if tail.len() == tail_len && i + 1 < z {
+            let mut sum: f32 = tail[..whole].iter().sum();
+            if whole < z {
+                sum += (k - whole as f32) * tail[whole];
+            }
+            if sum / k >= screen.cutoff {
+                return Screened {
+                    outcome: None,
+                    samples: i as u32 + 1,
+                };
+            }
+        }
+    }
+    let mean = losses.iter().sum::<f32>() / losses.len().max(1) as f32;
+    let nominal = average_makespan(problem, &nominal_state);
+    let cvar = cvar(&mut losses, problem.alpha);
+    Screened {
+        outcome: Some(PlanOutcome {
+            assignment,
+            cvar,
+            mean,
+            nominal,
+        }),
+        samples: z as u32,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -98,6 +98,10 @@ pub(crate) struct SearchBenchArgs {
     /// Search with the tree alone (no polish of the incumbent; see `plan --no-polish`).
     #[arg(long)]
     no_polish: bool,
+    /// Plans the polish may simulate per plan the tree simulates (default: the search's own;
+    /// see `MctsParams::polish_share`).
+    #[arg(long)]
+    polish_share: Option<u32>,
     /// With leaf batches, wait for each batch's results before selecting the next (by default
     /// the next batch is selected while the backend simulates the current one).
     #[arg(long)]
@@ -323,15 +327,33 @@ impl Backend for BatchSizes<'_> {
     fn preferred_leaf_batch(&self) -> usize {
         self.inner.preferred_leaf_batch()
     }
+    fn frees_the_cpu(&self) -> bool {
+        self.inner.frees_the_cpu()
+    }
     fn run(
         &self,
         problem: &gpu_rollouts::Problem,
         plans: &[PlanRequest],
     ) -> Result<Vec<gpu_rollouts::PlanOutcome>, gpu_rollouts::BackendError> {
-        if let Ok(mut sizes) = self.sizes.lock() {
-            sizes.push(plans.len());
-        }
+        self.record(plans.len());
         self.inner.run(problem, plans)
+    }
+    fn run_screened(
+        &self,
+        problem: &gpu_rollouts::Problem,
+        plans: &[PlanRequest],
+        screen: &gpu_rollouts::sim::Screen,
+    ) -> Result<Vec<gpu_rollouts::sim::Screened>, gpu_rollouts::BackendError> {
+        self.record(plans.len());
+        self.inner.run_screened(problem, plans, screen)
+    }
+}
+
+impl BatchSizes<'_> {
+    fn record(&self, size: usize) {
+        if let Ok(mut sizes) = self.sizes.lock() {
+            sizes.push(size);
+        }
     }
 }
 
@@ -415,6 +437,9 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         transpositions: !args.no_transpositions,
                         overlap: !args.no_overlap,
                         polish: !args.no_polish,
+                        polish_share: args
+                            .polish_share
+                            .unwrap_or(MctsParams::default().polish_share),
                         ..MctsParams::default()
                     };
                     let r =
@@ -436,7 +461,12 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         "overlap": !args.no_overlap,
                         "transpositions": !args.no_transpositions,
                         "polish": !args.no_polish,
+                        "polish_share": params.polish_share,
                         "polish_simulations": r.polish_simulations,
+                        "polish_samples": r.polish_samples,
+                        // Sampled worlds simulated: z per plan, fewer for the polish's
+                        // screened-out plans.
+                        "samples_per_s": ((r.simulations - r.polish_simulations) * pp.problem.samples as usize + r.polish_samples) as f64 / secs,
                         "polish_improvements": r.polish_improvements,
                         "seed": seed,
                         "budget_s": args.budget,

@@ -145,6 +145,7 @@ pub fn branch_and_bound(
         iterations: search.nodes.div_ceil(NODES_PER_ITERATION),
         simulations: 1,
         polish_simulations: 0,
+        polish_samples: 0,
         polish_improvements: 0,
         first_solution: search.first_solution,
         last_improvement: search.last_improvement,

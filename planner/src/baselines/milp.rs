@@ -233,6 +233,7 @@ pub(super) fn solve(
         iterations: 1,
         simulations: 1,
         polish_simulations: 0,
+        polish_samples: 0,
         polish_improvements: 0,
         first_solution,
         last_improvement: elapsed,

@@ -52,11 +52,27 @@ pub struct MctsParams {
     #[serde(default)]
     pub overlap: bool,
     /// Beside the tree, evaluate the incumbent plan's neighbours (one robot swapped in one
-    /// group, one subtask moved in the order) and adopt a better one (see `mcts/polish.rs`); the
-    /// polish starts a chunk of plans only while it has simulated fewer than the tree. Runs
-    /// recorded before this option searched without it.
+    /// group, one subtask moved in the order, robots exchanged between two subtasks) and adopt
+    /// a better one (see `mcts/polish.rs`); the polish starts a chunk of plans only while it
+    /// has simulated fewer than [`MctsParams::polish_share`] times the tree's. Runs recorded
+    /// before this option searched without it.
     #[serde(default)]
     pub polish: bool,
+    /// The polish's neighbours include exchanges of robots (or whole groups) between two
+    /// subtasks. Runs recorded before this option polished without them.
+    #[serde(default)]
+    pub polish_exchanges: bool,
+    /// How many plans the polish may simulate per plan the tree simulates (counted in plans,
+    /// whichever backend runs them, so that every backend makes the same calls). Its plans
+    /// cost far less than the tree's: they need no rollout, and most are screened out after a
+    /// few samples. Runs recorded before this option shared 1 : 1.
+    #[serde(default = "one_to_one")]
+    pub polish_share: u32,
+}
+
+/// The polish's share in runs recorded before [`MctsParams::polish_share`].
+fn one_to_one() -> u32 {
+    1
 }
 
 impl Default for MctsParams {
@@ -72,6 +88,8 @@ impl Default for MctsParams {
             transpositions: true,
             overlap: true,
             polish: true,
+            polish_exchanges: true,
+            polish_share: 8,
         }
     }
 }
@@ -93,6 +111,8 @@ pub struct SearchResult {
     pub simulations: usize,
     /// Of those, the plans the polish simulated.
     pub polish_simulations: usize,
+    /// Samples the polish's plans ran in all: z each, less for those screened out early.
+    pub polish_samples: usize,
     /// Times the polish improved the incumbent.
     pub polish_improvements: usize,
     /// Time to the first complete plan.
@@ -496,7 +516,7 @@ impl<'a> Search<'a> {
             iterations: 0,
             simulations: 0,
             seed_counter: 0,
-            polish: polish::Polish::default(),
+            polish: polish::Polish::new(params.polish_exchanges),
         }
     }
 
@@ -617,7 +637,8 @@ impl<'a> Search<'a> {
         if !self.params.polish {
             return Ok(());
         }
-        while self.polish.simulations < self.simulations - self.polish.simulations
+        let share = self.params.polish_share as usize;
+        while self.polish.simulations < share * (self.simulations - self.polish.simulations)
             && self.start.elapsed() < self.params.budget
         {
             let Some((incumbent, eta, _)) = &self.best else {
@@ -630,7 +651,7 @@ impl<'a> Search<'a> {
                 self.params.zeta_filter,
                 (incumbent, eta),
             );
-            let Some(chunk) = chunk else {
+            let Some((chunk, screen)) = chunk else {
                 return Ok(()); // nothing left to try until the tree finds more
             };
             let requests: Vec<PlanRequest> = chunk
@@ -640,11 +661,18 @@ impl<'a> Search<'a> {
                     seed: 0,
                 })
                 .collect();
-            let outcomes = simulate(self.backend, self.problem, &requests)?;
-            self.simulations += outcomes.len();
-            self.polish.simulations += outcomes.len();
+            let screened = self
+                .backend
+                .run_screened(self.problem, &requests, &screen)?;
+            self.simulations += screened.len();
+            self.polish.simulations += screened.len();
+            self.polish.samples += screened.iter().map(|s| s.samples as usize).sum::<usize>();
+            let outcomes: Vec<Option<PlanOutcome>> =
+                screened.into_iter().map(|s| s.outcome).collect();
             self.polish.take(self.problem, &outcomes);
-            self.record(&outcomes);
+            // (A plan screened out is no better than the descent's, so no better than η*.)
+            let finished: Vec<PlanOutcome> = outcomes.into_iter().flatten().collect();
+            self.record(&finished);
             if self.best.as_ref().is_some_and(|b| b.1 < eta) {
                 self.polish.improvements += 1;
             }
@@ -874,6 +902,7 @@ impl<'a> Search<'a> {
             iterations: self.iterations,
             simulations: self.simulations,
             polish_simulations: self.polish.simulations,
+            polish_samples: self.polish.samples,
             polish_improvements: self.polish.improvements,
             first_solution: self.first_solution,
             last_improvement: self.last_improvement,
@@ -1001,6 +1030,63 @@ mod tests {
         assert_eq!(a.best, b.best);
         assert_eq!(a.eta, b.eta);
         assert_eq!(a.nodes, b.nodes);
+    }
+
+    #[test]
+    fn params_recorded_before_exchanges_and_the_share_polish_as_they_did() {
+        let mut recorded = serde_json::to_value(MctsParams::default()).expect("serialize");
+        let fields = recorded.as_object_mut().expect("an object");
+        assert!(fields.remove("polish_exchanges").is_some());
+        assert!(fields.remove("polish_share").is_some());
+        let old: MctsParams = serde_json::from_value(recorded).expect("deserialize");
+        assert!(!old.polish_exchanges);
+        assert_eq!(old.polish_share, 1);
+        assert!(MctsParams::default().polish_exchanges);
+    }
+
+    /// The CPU backend without screening: every plan the polish sends runs in full, as on a
+    /// backend that does not screen.
+    struct Unscreened;
+
+    impl Backend for Unscreened {
+        fn name(&self) -> String {
+            "unscreened".into()
+        }
+        fn run(
+            &self,
+            problem: &Problem,
+            plans: &[PlanRequest],
+        ) -> Result<Vec<PlanOutcome>, BackendError> {
+            CpuBackend.run(problem, plans)
+        }
+    }
+
+    #[test]
+    fn screening_the_polish_s_plans_changes_no_decision_and_saves_samples() {
+        let (mut full, mut run) = (0, 0);
+        for seed in 0..10u32 {
+            let p = gpu_rollouts::testgen::random_problem(seed, 50);
+            let vstar = vec![0.0; p.targets.len()];
+            let params = MctsParams {
+                max_iterations: Some(80),
+                budget: Duration::from_secs(60),
+                seed: seed as u64,
+                ..MctsParams::default()
+            };
+            let screened = search(&p, &vstar, &CpuBackend, &params).expect("search");
+            let exact = search(&p, &vstar, &Unscreened, &params).expect("search");
+            assert_eq!((&screened.best, screened.eta), (&exact.best, exact.eta));
+            assert_eq!(screened.simulations, exact.simulations);
+            assert_eq!(screened.polish_simulations, exact.polish_simulations);
+            assert_eq!(screened.polish_improvements, exact.polish_improvements);
+            assert_eq!(exact.polish_samples, exact.polish_simulations * 50);
+            full += exact.polish_samples;
+            run += screened.polish_samples;
+        }
+        assert!(
+            run * 10 < full * 9,
+            "{run} of {full} samples run: screening saved too little"
+        );
     }
 
     /// Records the size of every batch it runs (on the CPU backend).
@@ -1132,18 +1218,24 @@ mod tests {
             let mut s = Search::new(&p, &vstar, &CpuBackend, &params);
             s.run_sequential().expect("search");
             let (best, eta, _) = s.best.clone().expect("a plan");
-            // A chunk starts only while the polish has simulated fewer plans than the tree.
-            assert!(s.polish.simulations < s.simulations - s.polish.simulations + polish::CHUNK);
+            // A chunk starts only while the polish has simulated fewer plans than its share of
+            // the tree's.
+            let share = params.polish_share as usize;
+            assert!(
+                s.polish.simulations
+                    < share * (s.simulations - s.polish.simulations) + polish::CHUNK
+            );
             improved += usize::from(s.polish.improvements > 0);
             if !s.polish.is_local_optimum(&p, &best) {
                 continue; // the polish ran out of its share
             }
             optima += 1;
             // No neighbour is better: evaluate them all at once.
-            let requests: Vec<PlanRequest> = polish::neighbours(&p, &vstar, true, &best)
-                .into_iter()
-                .map(|assigned| PlanRequest { assigned, seed: 0 })
-                .collect();
+            let requests: Vec<PlanRequest> =
+                polish::neighbours(&p, Some(&polish::GroupIndex::new(&p)), &vstar, true, &best)
+                    .into_iter()
+                    .map(|assigned| PlanRequest { assigned, seed: 0 })
+                    .collect();
             for o in CpuBackend.run(&p, &requests).expect("simulate") {
                 assert!(o.cvar >= eta, "neighbour {:?} beats {best:?}", o.assignment);
             }

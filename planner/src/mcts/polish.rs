@@ -8,13 +8,20 @@
 //! - gives one subtask a group that differs from its own by one robot (a robot swapped for
 //!   another capable one), or
 //! - moves one subtask to another place in the assignment order (which changes the robots'
-//!   sequences and the order among exclusive subtasks), keeping precedence.
+//!   sequences and the order among exclusive subtasks), keeping precedence, or
+//! - exchanges robots between two subtasks: one robot of each trades places, or the two
+//!   subtasks trade whole groups, where both new groups are feasible. The robots' workload
+//!   stays where it was, so such a move often improves a plan that no single swap improves
+//!   (a robot swapped in alone lands on a robot that already has work).
 //!
 //! Neighbours that schedule exactly like the plan or like an earlier neighbour (see
 //! [`super::transpose`]) are dropped, and so are those whose CP metric ζ is infinite when the
 //! ζ filter is on (the tree never simulates those). The rest are evaluated best nominal
 //! average makespan first, in chunks; the first chunk holding a better plan moves the descent
-//! to the best plan of that chunk. A descent whose whole neighbourhood holds nothing better
+//! to the best plan of that chunk. Only whether a neighbour beats the plan matters, so each is
+//! screened ([`Backend::run_screened`](gpu_rollouts::Backend::run_screened)): its samples run
+//! worst-for-the-plan first, and it is left as soon as the losses so far show its CVaR to be
+//! no better. A descent whose whole neighbourhood holds nothing better
 //! has reached a local optimum and stops.
 //!
 //! A descent starts from the incumbent whenever a new one arrives. When the incumbent is a
@@ -22,10 +29,11 @@
 //! descent has started from or passed through (the tree's [`POOL`] best distinct plans are
 //! kept for this), so the polish's share of the work keeps searching.
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 
-use gpu_rollouts::sim::{average_makespan, nominal_schedule};
+use gpu_rollouts::sim::{Screen, SimState, apply, average_makespan, sample_losses, worst_first};
 use gpu_rollouts::{Assignment, PlanOutcome, Problem};
+use rayon::prelude::*;
 
 use super::transpose::NodeKey;
 use super::zeta;
@@ -41,6 +49,9 @@ pub(super) const POOL: usize = 8;
 struct Descent {
     plan: Vec<Assignment>,
     eta: f32,
+    /// Its samples, worst first: neighbours are simulated in this order, and left once they
+    /// are shown no better than the plan (see [`Screen`]).
+    order: Vec<u32>,
     /// Its neighbours, best nominal first (None: not generated yet), and how many were
     /// evaluated.
     queue: Option<Vec<Vec<Assignment>>>,
@@ -60,11 +71,70 @@ pub(super) struct Polish {
     pool: Vec<(f32, u128, Vec<Assignment>)>,
     /// Plans the polish has simulated.
     pub(super) simulations: usize,
+    /// Samples those plans ran in all (see [`Screen`]).
+    pub(super) samples: usize,
     /// Chunks that improved the incumbent.
     pub(super) improvements: usize,
+    /// Whether neighbours include exchanges between two subtasks.
+    exchanges: bool,
+    /// The subtasks' groups by their robots, for exchanges (built on the first descent).
+    index: Option<GroupIndex>,
+}
+
+/// Finds a subtask's feasible group by its robots.
+#[derive(Debug)]
+pub(super) struct GroupIndex {
+    by_members: HashMap<(u32, u128), u32>,
+}
+
+impl GroupIndex {
+    /// Indexes every subtask's groups (groups of more than [`GroupIndex::MAX_MEMBERS`] robots
+    /// are left out: no exchange reaches them).
+    pub(super) fn new(problem: &Problem) -> Self {
+        let mut by_members = HashMap::new();
+        for (j, s) in problem.subtasks.iter().enumerate() {
+            for g in s.group_start..s.group_start + s.group_count {
+                if let Some(key) = Self::pack(problem.groups[g as usize].iter().copied()) {
+                    by_members.insert((j as u32, key), g);
+                }
+            }
+        }
+        Self { by_members }
+    }
+
+    /// The most robots a group may have to be indexed.
+    pub(super) const MAX_MEMBERS: usize = 8;
+
+    /// The group of subtask `j` whose robots are `members` (ascending), if it is feasible.
+    fn find(&self, j: u16, members: impl Iterator<Item = u32>) -> Option<u32> {
+        let key = Self::pack(members)?;
+        self.by_members.get(&(u32::from(j), key)).copied()
+    }
+
+    /// Ascending robot indices (below 2^16) packed 16 bits each, one more than the index so
+    /// that no list is a prefix of another's packing.
+    fn pack(members: impl Iterator<Item = u32>) -> Option<u128> {
+        let mut key = 0u128;
+        for (i, n) in members.enumerate() {
+            if i >= Self::MAX_MEMBERS || n >= u16::MAX as u32 {
+                return None;
+            }
+            key |= u128::from(n + 1) << (16 * i);
+        }
+        Some(key)
+    }
 }
 
 impl Polish {
+    /// A polish that has done nothing yet; `exchanges`: whether neighbours include exchanges
+    /// of robots between two subtasks.
+    pub(super) fn new(exchanges: bool) -> Self {
+        Self {
+            exchanges,
+            ..Self::default()
+        }
+    }
+
     /// Offers a complete plan the tree simulated, with its η, as a start of a later descent.
     pub(super) fn offer(&mut self, problem: &Problem, plan: &[Assignment], eta: f32) {
         if self.pool.len() == POOL && self.pool.last().is_some_and(|w| eta >= w.0) {
@@ -88,7 +158,7 @@ impl Polish {
         vstar: &[f32],
         zeta_filter: bool,
         incumbent: (&[Assignment], f32),
-    ) -> Option<&[Vec<Assignment>]> {
+    ) -> Option<(&[Vec<Assignment>], Screen)> {
         let incumbent_key = NodeKey::of(problem, incumbent.0).key;
         if !self.visited.contains(&incumbent_key) {
             self.start(incumbent_key, incumbent.0.to_vec(), incumbent.1);
@@ -103,9 +173,16 @@ impl Polish {
                     self.start(key, plan, eta);
                 }
                 Some(d) => {
-                    let queue = d
-                        .queue
-                        .get_or_insert_with(|| neighbours(problem, vstar, zeta_filter, &d.plan));
+                    if d.queue.is_none() {
+                        d.order = worst_first(&sample_losses(problem, &d.plan));
+                    }
+                    if self.exchanges && self.index.is_none() {
+                        self.index = Some(GroupIndex::new(problem));
+                    }
+                    let index = self.index.as_ref();
+                    let queue = d.queue.get_or_insert_with(|| {
+                        neighbours(problem, index, vstar, zeta_filter, &d.plan)
+                    });
                     if d.next < queue.len() {
                         break;
                     }
@@ -119,13 +196,21 @@ impl Polish {
         let queue = d.queue.as_ref()?;
         let start = d.next;
         d.next = (start + CHUNK).min(queue.len());
-        Some(&queue[start..d.next])
+        let screen = Screen {
+            cutoff: d.eta,
+            order: d.order.clone(),
+        };
+        Some((&queue[start..d.next], screen))
     }
 
-    /// Takes the outcomes of the last chunk: the descent moves to the best of them when it
-    /// beats the plan it is at.
-    pub(super) fn take(&mut self, problem: &Problem, outcomes: &[PlanOutcome]) {
-        let Some(best) = outcomes.iter().min_by(|a, b| a.cvar.total_cmp(&b.cvar)) else {
+    /// Takes the outcomes of the last chunk (None: screened out, no better than the plan the
+    /// descent is at): the descent moves to the best of them when it beats that plan.
+    pub(super) fn take(&mut self, problem: &Problem, outcomes: &[Option<PlanOutcome>]) {
+        let Some(best) = outcomes
+            .iter()
+            .flatten()
+            .min_by(|a, b| a.cvar.total_cmp(&b.cvar))
+        else {
             return;
         };
         if self.descent.as_ref().is_some_and(|d| best.cvar < d.eta) {
@@ -144,6 +229,7 @@ impl Polish {
         self.visited.insert(key);
         self.pool.retain(|p| p.1 != key);
         self.descent = Some(Descent {
+            order: Vec::new(),
             plan,
             eta,
             queue: None,
@@ -152,27 +238,24 @@ impl Polish {
     }
 }
 
-/// The neighbours of the complete plan `plan` (see the module's doc), each scheduling unlike
-/// `plan` and unlike the others, best nominal average makespan first (generation order on
-/// ties).
+/// The neighbours of the complete plan `plan` (see the module's doc; exchanges only with an
+/// `index`), each scheduling unlike `plan` and unlike the others, best nominal average
+/// makespan first (generation order on ties).
 pub(super) fn neighbours(
     problem: &Problem,
+    index: Option<&GroupIndex>,
     vstar: &[f32],
     zeta_filter: bool,
     plan: &[Assignment],
 ) -> Vec<Vec<Assignment>> {
     let mut seen: HashSet<u128> = HashSet::new();
     seen.insert(NodeKey::of(problem, plan).key);
-    let mut scored: Vec<(f32, Vec<Assignment>)> = Vec::new();
-    let mut consider = |candidate: Vec<Assignment>| {
-        if !seen.insert(NodeKey::of(problem, &candidate).key) {
-            return;
+    // Each candidate with the index of its first change: it schedules like `plan` before it.
+    let mut candidates: Vec<(usize, Vec<Assignment>)> = Vec::new();
+    let mut consider = |from: usize, candidate: Vec<Assignment>| {
+        if seen.insert(NodeKey::of(problem, &candidate).key) {
+            candidates.push((from, candidate));
         }
-        let state = nominal_schedule(problem, &candidate);
-        if zeta_filter && zeta(problem, vstar, &candidate, &state).is_infinite() {
-            return;
-        }
-        scored.push((average_makespan(problem, &state), candidate));
     };
     // One robot swapped in one subtask's group.
     for (i, a) in plan.iter().enumerate() {
@@ -187,7 +270,7 @@ pub(super) fn neighbours(
             if shared + 1 == own.len() {
                 let mut candidate = plan.to_vec();
                 candidate[i].group = g;
-                consider(candidate);
+                consider(i, candidate);
             }
         }
     }
@@ -199,12 +282,91 @@ pub(super) fn neighbours(
                 let mut candidate = plan.to_vec();
                 let a = candidate.remove(i);
                 candidate.insert(k, a);
-                consider(candidate);
+                consider(i.min(k), candidate);
             }
         }
     }
+    // Two subtasks trade a robot each, or their whole groups.
+    for i in (0..plan.len()).filter(|_| index.is_some()) {
+        for k in i + 1..plan.len() {
+            for (gi, gk) in index.map_or(Vec::new(), |x| exchanges(problem, x, plan[i], plan[k])) {
+                let mut candidate = plan.to_vec();
+                candidate[i].group = gi;
+                candidate[k].group = gk;
+                consider(i, candidate);
+            }
+        }
+    }
+    // The nominal schedules of the plan's prefixes, then each candidate's from its first
+    // change on (in parallel; the order of the result does not depend on it).
+    let mut prefixes = Vec::with_capacity(plan.len());
+    let mut state = SimState::initial(problem);
+    for &a in plan {
+        prefixes.push(state.clone());
+        apply(problem, &mut state, a);
+    }
+    let nominal: Vec<Option<f32>> = candidates
+        .par_iter()
+        .map(|(from, candidate)| {
+            let mut state = prefixes[*from].clone();
+            for &a in &candidate[*from..] {
+                apply(problem, &mut state, a);
+            }
+            let filtered = zeta_filter && zeta(problem, vstar, candidate, &state).is_infinite();
+            (!filtered).then(|| average_makespan(problem, &state))
+        })
+        .collect();
+    let mut scored: Vec<(f32, Vec<Assignment>)> = nominal
+        .into_iter()
+        .zip(candidates)
+        .filter_map(|(value, (_, candidate))| Some((value?, candidate)))
+        .collect();
     scored.sort_by(|a, b| a.0.total_cmp(&b.0));
     scored.into_iter().map(|(_, p)| p).collect()
+}
+
+/// The feasible (group of `a`, group of `b`) pairs that trade one robot of `a`'s group for one
+/// of `b`'s (robots in both stay), then the whole groups traded, if that is feasible.
+fn exchanges(
+    problem: &Problem,
+    index: &GroupIndex,
+    a: Assignment,
+    b: Assignment,
+) -> Vec<(u32, u32)> {
+    let (ga, gb) = (
+        &problem.groups[a.group as usize],
+        &problem.groups[b.group as usize],
+    );
+    let mut out = Vec::new();
+    // `members` with robot `out_robot` replaced by `in_robot`, ascending.
+    let replaced = |members: &[u32], out_robot: u32, in_robot: u32| {
+        let mut m: Vec<u32> = members
+            .iter()
+            .map(|&n| if n == out_robot { in_robot } else { n })
+            .collect();
+        m.sort_unstable();
+        m
+    };
+    for &r in ga.iter().filter(|n| !gb.contains(n)) {
+        for &s in gb.iter().filter(|n| !ga.contains(n)) {
+            let new_a = index.find(a.subtask, replaced(ga, r, s).into_iter());
+            let new_b = index.find(b.subtask, replaced(gb, s, r).into_iter());
+            if let (Some(x), Some(y)) = (new_a, new_b) {
+                out.push((x, y));
+            }
+        }
+    }
+    let shared = ga.iter().filter(|n| gb.contains(n)).count();
+    let one_apart = ga.len() == gb.len() && shared + 1 == ga.len();
+    if ga != gb && !one_apart {
+        // (Groups of one size that differ by one robot were traded above.)
+        let new_a = index.find(a.subtask, gb.iter().copied());
+        let new_b = index.find(b.subtask, ga.iter().copied());
+        if let (Some(x), Some(y)) = (new_a, new_b) {
+            out.push((x, y));
+        }
+    }
+    out
 }
 
 /// Whether moving `plan[i]` to index `k` (of the plan without it) keeps every subtask behind
@@ -224,6 +386,7 @@ fn can_move(problem: &Problem, plan: &[Assignment], i: usize, k: usize) -> bool 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use gpu_rollouts::sim::nominal_schedule;
     use gpu_rollouts::testgen;
 
     /// Every subtask exactly once, each after all its predecessors.
@@ -241,15 +404,16 @@ mod tests {
 
     #[test]
     fn neighbours_keep_precedence_and_differ_by_one_change() {
-        let mut checked = 0;
+        let (mut checked, mut exchanged) = (0, 0);
         for seed in 0..24u32 {
             let problem = testgen::random_problem(seed, 8);
+            let index = GroupIndex::new(&problem);
             let vstar = vec![0.0; problem.targets.len()];
             let plans = testgen::random_plans(&problem, seed, 3);
             for p in plans {
                 let plan = gpu_rollouts::sim::rollout(&problem, &p);
                 assert!(in_precedence_order(&problem, &plan));
-                let near = neighbours(&problem, &vstar, true, &plan);
+                let near = neighbours(&problem, Some(&index), &vstar, true, &plan);
                 let mut keys = HashSet::new();
                 keys.insert(NodeKey::of(&problem, &plan).key);
                 let mut last = f32::NEG_INFINITY;
@@ -259,20 +423,33 @@ mod tests {
                     let value = average_makespan(&problem, &nominal_schedule(&problem, n));
                     assert!(value >= last, "not best nominal first");
                     last = value;
-                    // Either the same order with one group changed by one robot, or the same
-                    // assignments in another order.
+                    // The same order with one group changed by one robot, or two groups that
+                    // trade robots, or the same assignments in another order.
                     let regrouped: Vec<usize> =
                         (0..plan.len()).filter(|&i| plan[i] != n[i]).collect();
                     let same_subtasks = plan.iter().zip(n).all(|(a, b)| a.subtask == b.subtask);
-                    if same_subtasks {
-                        assert_eq!(regrouped.len(), 1);
-                        let (a, b) = (plan[regrouped[0]], n[regrouped[0]]);
-                        let (ga, gb) = (
-                            &problem.groups[a.group as usize],
-                            &problem.groups[b.group as usize],
-                        );
+                    let members = |a: &Assignment| &problem.groups[a.group as usize];
+                    if same_subtasks && regrouped.len() == 1 {
+                        let (ga, gb) = (members(&plan[regrouped[0]]), members(&n[regrouped[0]]));
                         assert_eq!(ga.len(), gb.len());
                         assert_eq!(ga.iter().filter(|r| gb.contains(r)).count() + 1, ga.len());
+                    } else if same_subtasks {
+                        assert_eq!(regrouped.len(), 2, "{n:?} from {plan:?}");
+                        let (i, k) = (regrouped[0], regrouped[1]);
+                        let mut before: Vec<u32> = members(&plan[i])
+                            .iter()
+                            .chain(members(&plan[k]))
+                            .copied()
+                            .collect();
+                        let mut after: Vec<u32> = members(&n[i])
+                            .iter()
+                            .chain(members(&n[k]))
+                            .copied()
+                            .collect();
+                        before.sort_unstable();
+                        after.sort_unstable();
+                        assert_eq!(before, after, "an exchange keeps the two groups' robots");
+                        exchanged += 1;
                     } else {
                         let mut x = plan.clone();
                         let mut y = n.clone();
@@ -285,6 +462,66 @@ mod tests {
             }
         }
         assert!(checked > 200, "{checked} neighbours checked");
+        assert!(exchanged > 50, "{exchanged} exchanges checked");
+    }
+
+    #[test]
+    fn every_feasible_exchange_of_robots_or_groups_is_offered_unless_it_schedules_alike() {
+        // Against brute force over every pair of subtasks and every pair of feasible groups.
+        let mut found = 0;
+        for seed in 0..12u32 {
+            let problem = testgen::random_problem(seed, 6);
+            let index = GroupIndex::new(&problem);
+            let vstar = vec![0.0; problem.targets.len()];
+            let p = &testgen::random_plans(&problem, seed, 1)[0];
+            let plan = gpu_rollouts::sim::rollout(&problem, p);
+            let offered: HashSet<u128> = neighbours(&problem, Some(&index), &vstar, false, &plan)
+                .iter()
+                .map(|n| NodeKey::of(&problem, n).key)
+                .chain([NodeKey::of(&problem, &plan).key])
+                .collect();
+            let sorted = |mut v: Vec<u32>| {
+                v.sort_unstable();
+                v
+            };
+            for i in 0..plan.len() {
+                for k in i + 1..plan.len() {
+                    let (si, sk) = (
+                        &problem.subtasks[plan[i].subtask as usize],
+                        &problem.subtasks[plan[k].subtask as usize],
+                    );
+                    let (gi, gk) = (
+                        &problem.groups[plan[i].group as usize],
+                        &problem.groups[plan[k].group as usize],
+                    );
+                    let pooled = sorted(gi.iter().chain(gk).copied().collect());
+                    for x in si.group_start..si.group_start + si.group_count {
+                        for y in sk.group_start..sk.group_start + sk.group_count {
+                            let (nx, ny) =
+                                (&problem.groups[x as usize], &problem.groups[y as usize]);
+                            let same_robots =
+                                sorted(nx.iter().chain(ny).copied().collect()) == pooled;
+                            let one_each = nx.iter().filter(|r| !gi.contains(r)).count() == 1
+                                && ny.iter().filter(|r| !gk.contains(r)).count() == 1;
+                            let whole = nx == gk && ny == gi;
+                            if !same_robots
+                                || !(one_each || whole)
+                                || (x, y) == (plan[i].group, plan[k].group)
+                            {
+                                continue;
+                            }
+                            let mut traded = plan.clone();
+                            traded[i].group = x;
+                            traded[k].group = y;
+                            let key = NodeKey::of(&problem, &traded).key;
+                            assert!(offered.contains(&key), "{x},{y} at {i},{k} of {plan:?}");
+                            found += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(found > 20, "{found} exchanges checked");
     }
 
     #[test]
@@ -297,7 +534,7 @@ mod tests {
             .collect();
         let distinct: HashSet<u128> = plans.iter().map(|p| NodeKey::of(&problem, p).key).collect();
         assert!(distinct.len() > POOL, "{} distinct plans", distinct.len());
-        let mut polish = Polish::default();
+        let mut polish = Polish::new(true);
         for (i, plan) in plans.iter().enumerate() {
             polish.offer(&problem, plan, 100.0 - i as f32);
             polish.offer(&problem, plan, 100.0 - i as f32); // twice: kept once
@@ -315,7 +552,19 @@ mod tests {
         // The incumbent is descended first; it leaves the pool and is never offered again.
         let (eta, _, incumbent) = polish.pool[0].clone();
         let chunk = polish.next_chunk(&problem, &vstar, true, (&incumbent, eta));
-        assert!(chunk.is_some_and(|c| !c.is_empty() && c.len() <= CHUNK));
+        let (chunk, screen) = chunk.expect("a chunk");
+        assert!(!chunk.is_empty() && chunk.len() <= CHUNK);
+        // Screened against the plan searched from, its worst samples first.
+        assert_eq!(screen.cutoff, eta);
+        let losses = sample_losses(&problem, &incumbent);
+        let mut order = screen.order.clone();
+        assert!(
+            order
+                .windows(2)
+                .all(|w| losses[w[0] as usize] >= losses[w[1] as usize])
+        );
+        order.sort_unstable();
+        assert_eq!(order, (0..problem.samples).collect::<Vec<u32>>());
         assert!(polish.pool.iter().all(|p| p.1 != best_key));
         polish.offer(&problem, &incumbent, eta);
         assert!(polish.pool.iter().all(|p| p.1 != best_key));
@@ -349,7 +598,8 @@ mod tests {
             let vstar = vec![0.0; problem.targets.len()];
             let p = &testgen::random_plans(&problem, seed, 1)[0];
             let plan = gpu_rollouts::sim::rollout(&problem, p);
-            let offered: HashSet<u128> = neighbours(&problem, &vstar, false, &plan)
+            let index = GroupIndex::new(&problem);
+            let offered: HashSet<u128> = neighbours(&problem, Some(&index), &vstar, false, &plan)
                 .iter()
                 .map(|n| NodeKey::of(&problem, n).key)
                 .chain([NodeKey::of(&problem, &plan).key])

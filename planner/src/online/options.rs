@@ -168,6 +168,8 @@ impl RunOptions {
                 transpositions: true,
                 overlap: true,
                 polish: true,
+                polish_exchanges: true,
+                polish_share: MctsParams::default().polish_share,
             },
             max_time: 1000.0,
             region_rule: RegionRule::Normalized,
