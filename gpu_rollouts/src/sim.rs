@@ -815,6 +815,23 @@ pub fn simulate_plan(problem: &Problem, plan: &PlanRequest) -> PlanOutcome {
     simulate_plan_after(problem, plan, &PrefixStates::new(problem, &[]), &runs)
 }
 
+/// The rollout's completion of `plan` from `prefix` and its nominal schedule (the plan's
+/// assignment must start with the prefix; debug builds check).
+fn completed_after(
+    problem: &Problem,
+    plan: &PlanRequest,
+    prefix: &PrefixStates,
+    runs: &GroupRuns,
+) -> (Vec<Assignment>, SimState) {
+    debug_assert!(plan.assigned.starts_with(&prefix.assigned));
+    let mut nominal_state = prefix.nominal.clone();
+    for &a in &plan.assigned[prefix.assigned.len()..] {
+        apply(problem, &mut nominal_state, a);
+    }
+    let assignment = rollout_from(problem, plan, &mut nominal_state, runs);
+    (assignment, nominal_state)
+}
+
 /// [`simulate_plan`] for a plan whose assignment starts with the prefix of `prefix` (the
 /// caller guarantees it; debug builds check), with `problem`'s group runs.
 pub fn simulate_plan_after(
@@ -823,13 +840,8 @@ pub fn simulate_plan_after(
     prefix: &PrefixStates,
     runs: &GroupRuns,
 ) -> PlanOutcome {
-    debug_assert!(plan.assigned.starts_with(&prefix.assigned));
+    let (assignment, nominal_state) = completed_after(problem, plan, prefix, runs);
     let done = prefix.assigned.len();
-    let mut nominal_state = prefix.nominal.clone();
-    for &a in &plan.assigned[done..] {
-        apply(problem, &mut nominal_state, a);
-    }
-    let assignment = rollout_from(problem, plan, &mut nominal_state, runs);
     let mut losses = Vec::with_capacity(problem.samples as usize);
     for (s, start) in prefix.samples.iter().enumerate() {
         let mut state = start.clone();
@@ -904,14 +916,9 @@ pub fn simulate_plan_screened(
     runs: &GroupRuns,
     screen: &Screen,
 ) -> Screened {
-    debug_assert!(plan.assigned.starts_with(&prefix.assigned));
+    let (assignment, nominal_state) = completed_after(problem, plan, prefix, runs);
     let z = prefix.samples.len();
     let done = prefix.assigned.len();
-    let mut nominal_state = prefix.nominal.clone();
-    for &a in &plan.assigned[done..] {
-        apply(problem, &mut nominal_state, a);
-    }
-    let assignment = rollout_from(problem, plan, &mut nominal_state, runs);
     let (k, whole) = cvar_tail(problem.alpha, z);
     let tail_len = cvar_tail_len(problem.alpha, z);
     // The largest losses so far, largest first.
