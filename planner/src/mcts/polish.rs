@@ -287,13 +287,15 @@ pub(super) fn neighbours(
         }
     }
     // Two subtasks trade a robot each, or their whole groups.
-    for i in (0..plan.len()).filter(|_| index.is_some()) {
-        for k in i + 1..plan.len() {
-            for (gi, gk) in index.map_or(Vec::new(), |x| exchanges(problem, x, plan[i], plan[k])) {
-                let mut candidate = plan.to_vec();
-                candidate[i].group = gi;
-                candidate[k].group = gk;
-                consider(i, candidate);
+    if let Some(index) = index {
+        for i in 0..plan.len() {
+            for k in i + 1..plan.len() {
+                for (gi, gk) in exchanges(problem, index, plan[i], plan[k]) {
+                    let mut candidate = plan.to_vec();
+                    candidate[i].group = gi;
+                    candidate[k].group = gk;
+                    consider(i, candidate);
+                }
             }
         }
     }
@@ -414,6 +416,21 @@ mod tests {
                 let plan = gpu_rollouts::sim::rollout(&problem, &p);
                 assert!(in_precedence_order(&problem, &plan));
                 let near = neighbours(&problem, Some(&index), &vstar, true, &plan);
+                // Without the index (recorded runs before exchanges): the same neighbours
+                // less the exchanges.
+                let without = neighbours(&problem, None, &vstar, true, &plan);
+                let near_keys: HashSet<u128> =
+                    near.iter().map(|n| NodeKey::of(&problem, n).key).collect();
+                assert!(without.len() <= near.len());
+                for n in &without {
+                    assert!(near_keys.contains(&NodeKey::of(&problem, n).key));
+                    let regrouped = (0..plan.len()).filter(|&i| plan[i] != n[i]).count();
+                    let same_subtasks = plan.iter().zip(n).all(|(a, b)| a.subtask == b.subtask);
+                    assert!(
+                        !(same_subtasks && regrouped == 2),
+                        "an exchange without the index"
+                    );
+                }
                 let mut keys = HashSet::new();
                 keys.insert(NodeKey::of(&problem, &plan).key);
                 let mut last = f32::NEG_INFINITY;
