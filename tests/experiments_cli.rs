@@ -578,6 +578,15 @@ fn bench_search_reports_time_to_plan_and_throughput_per_case() {
         let polished = r["polish_simulations"].as_u64().unwrap();
         let all = r["simulations"].as_u64().unwrap();
         assert!(polished > 0 && polished < all, "{r}");
+        // Eight polish plans per tree plan by default, each screened: z samples at most.
+        assert_eq!(r["polish_share"], 8, "{r}");
+        assert!(polished <= 8 * (all - polished) + 32, "{r}");
+        let samples = r["polish_samples"].as_u64().unwrap();
+        assert!(
+            samples > 0 && samples <= polished * r["samples"].as_u64().unwrap(),
+            "{r}"
+        );
+        assert!(r["samples_per_s"].as_f64().unwrap() > 0.0, "{r}");
     }
     for r in &off {
         assert_eq!(

@@ -456,6 +456,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         "subtasks": pp.problem.subtasks.len(),
                         "targets": pp.problem.targets.len(),
                         "groups": pp.problem.groups.len(),
+                        "samples": pp.problem.samples,
                         "leaf_batch": leaves,
                         "rollout": pp.problem.rollout.name(),
                         "overlap": !args.no_overlap,
