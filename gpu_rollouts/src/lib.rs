@@ -75,14 +75,14 @@ pub trait Backend: Send + Sync {
     /// without an outcome. Every outcome that does come back is exact, and one may come back
     /// for any plan, so a caller must treat an outcome at or above the cutoff like a missing
     /// one; its decisions are then the same whichever backend runs. By default every plan
-    /// runs in full.
+    /// runs in full (the screen is still checked: a bad one is refused on every backend).
     fn run_screened(
         &self,
         problem: &Problem,
         plans: &[PlanRequest],
         screen: &sim::Screen,
     ) -> Result<Vec<sim::Screened>, BackendError> {
-        let _ = screen;
+        screen.validate(problem.samples)?;
         Ok(self
             .run(problem, plans)?
             .into_iter()
@@ -213,21 +213,7 @@ impl Backend for CpuBackend {
         plans: &[PlanRequest],
         screen: &sim::Screen,
     ) -> Result<Vec<sim::Screened>, BackendError> {
-        if !screen.order.is_empty() {
-            let mut seen = vec![false; problem.samples as usize];
-            let permutation = screen.order.len() == seen.len()
-                && screen.order.iter().all(|&s| {
-                    seen.get_mut(s as usize)
-                        .is_some_and(|x| !std::mem::replace(x, true))
-                });
-            if !permutation {
-                return Err(ProblemError::Inconsistent(format!(
-                    "a screen's sample order must be a permutation of the {} samples",
-                    problem.samples
-                ))
-                .into());
-            }
-        }
+        screen.validate(problem.samples)?;
         CpuBackend::each_plan(problem, plans, |problem, p, prefix, runs| {
             sim::simulate_plan_screened(problem, p, prefix, runs, screen)
         })
@@ -427,6 +413,27 @@ mod tests {
                 .run_screened(&problem, &plans, &screen)
                 .expect_err("not a permutation");
             assert!(err.to_string().contains("permutation"), "{err}");
+            // And by a backend that runs screened batches in full (the trait's default).
+            let err = FullRuns
+                .run_screened(&problem, &plans, &screen)
+                .expect_err("not a permutation");
+            assert!(err.to_string().contains("permutation"), "{err}");
+        }
+    }
+
+    /// A backend with only `run`: screened batches run in full.
+    struct FullRuns;
+
+    impl Backend for FullRuns {
+        fn name(&self) -> String {
+            "full runs".into()
+        }
+        fn run(
+            &self,
+            problem: &Problem,
+            plans: &[PlanRequest],
+        ) -> Result<Vec<PlanOutcome>, BackendError> {
+            CpuBackend.run(problem, plans)
         }
     }
 

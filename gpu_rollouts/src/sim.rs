@@ -44,8 +44,8 @@ use rayon::prelude::*;
 
 use crate::obstacle_map::PathsFrom;
 use crate::problem::{
-    Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, RobotState,
-    RolloutOrder, TargetTrack,
+    Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, ProblemError,
+    RobotState, RolloutOrder, TargetTrack,
 };
 
 /// One round of the PCG hash (Jarzynski & Olano 2020): a good 32-bit mixer, cheap in WGSL.
@@ -731,17 +731,33 @@ pub fn cvar(losses: &mut [f32], alpha: f32) -> f32 {
     if losses.is_empty() {
         return 0.0;
     }
-    let (k, whole) = cvar_tail(alpha, losses.len());
     let tail = cvar_tail_len(alpha, losses.len());
     if tail < losses.len() {
         losses.select_nth_unstable_by(tail - 1, |a, b| b.total_cmp(a));
     }
     losses[..tail].sort_by(|a, b| b.total_cmp(a));
-    let mut sum: f32 = losses[..whole].iter().sum();
-    if whole < losses.len() {
-        sum += (k - whole as f32) * losses[whole];
+    tail_mean(&losses[..tail], alpha, losses.len())
+}
+
+/// The fractional-tail estimate over `largest`, the [`cvar_tail_len`] largest of z losses in
+/// decreasing order (or as many of any z losses' largest: the result then bounds their CVaR
+/// from below, as the sum grows with every term and f32 addition is monotone).
+fn tail_mean(largest: &[f32], alpha: f32, z: usize) -> f32 {
+    let (k, whole) = cvar_tail(alpha, z);
+    let mut sum: f32 = largest[..whole].iter().sum();
+    if whole < z {
+        sum += (k - whole as f32) * largest[whole];
     }
     sum / k
+}
+
+/// The average makespan in sample world `s` of `rest` executed from `start`.
+fn executed_loss(problem: &Problem, start: &SimState, s: usize, rest: &[Assignment]) -> f32 {
+    let mut state = start.clone();
+    for &a in rest {
+        apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
+    }
+    average_makespan(problem, &state)
 }
 
 /// The result of simulating one plan.
@@ -842,14 +858,9 @@ pub fn simulate_plan_after(
 ) -> PlanOutcome {
     let (assignment, nominal_state) = completed_after(problem, plan, prefix, runs);
     let done = prefix.assigned.len();
-    let mut losses = Vec::with_capacity(problem.samples as usize);
-    for (s, start) in prefix.samples.iter().enumerate() {
-        let mut state = start.clone();
-        for &a in &assignment[done..] {
-            apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
-        }
-        losses.push(average_makespan(problem, &state));
-    }
+    let mut losses: Vec<f32> = (prefix.samples.iter().enumerate())
+        .map(|(s, start)| executed_loss(problem, start, s, &assignment[done..]))
+        .collect();
     let mean = losses.iter().sum::<f32>() / losses.len().max(1) as f32;
     // The rollout left the nominal schedule of the whole assignment.
     let nominal = average_makespan(problem, &nominal_state);
@@ -874,6 +885,28 @@ pub struct Screen {
     pub order: Vec<u32>,
 }
 
+impl Screen {
+    /// Checks the order against a problem of `samples` samples: empty, or a permutation.
+    pub fn validate(&self, samples: u32) -> Result<(), ProblemError> {
+        if self.order.is_empty() {
+            return Ok(());
+        }
+        let mut seen = vec![false; samples as usize];
+        let permutation = self.order.len() == seen.len()
+            && self.order.iter().all(|&s| {
+                seen.get_mut(s as usize)
+                    .is_some_and(|x| !std::mem::replace(x, true))
+            });
+        if permutation {
+            Ok(())
+        } else {
+            Err(ProblemError::Inconsistent(format!(
+                "a screen's sample order must be a permutation of the {samples} samples"
+            )))
+        }
+    }
+}
+
 /// What a screened simulation found for one plan.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Screened {
@@ -885,15 +918,10 @@ pub struct Screened {
 
 /// The average makespan of `assigned` (complete) in every sample world, as executed.
 pub fn sample_losses(problem: &Problem, assigned: &[Assignment]) -> Vec<f32> {
+    let start = SimState::initial(problem);
     (0..problem.samples as usize)
         .into_par_iter()
-        .map(|s| {
-            let mut state = SimState::initial(problem);
-            for &a in assigned {
-                apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
-            }
-            average_makespan(problem, &state)
-        })
+        .map(|s| executed_loss(problem, &start, s, assigned))
         .collect()
 }
 
@@ -919,35 +947,27 @@ pub fn simulate_plan_screened(
     let (assignment, nominal_state) = completed_after(problem, plan, prefix, runs);
     let z = prefix.samples.len();
     let done = prefix.assigned.len();
-    let (k, whole) = cvar_tail(problem.alpha, z);
     let tail_len = cvar_tail_len(problem.alpha, z);
     // The largest losses so far, largest first.
     let mut tail: Vec<f32> = Vec::with_capacity(tail_len + 1);
     let mut losses = vec![0.0f32; z];
     for i in 0..z {
         let s = screen.order.get(i).map_or(i, |&s| s as usize);
-        let mut state = prefix.samples[s].clone();
-        for &a in &assignment[done..] {
-            apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
-        }
-        let loss = average_makespan(problem, &state);
+        let loss = executed_loss(problem, &prefix.samples[s], s, &assignment[done..]);
         losses[s] = loss;
         let at = tail.partition_point(|&l| l >= loss);
         if at < tail_len {
             tail.insert(at, loss);
             tail.truncate(tail_len);
         }
-        if tail.len() == tail_len && i + 1 < z {
-            let mut sum: f32 = tail[..whole].iter().sum();
-            if whole < z {
-                sum += (k - whole as f32) * tail[whole];
-            }
-            if sum / k >= screen.cutoff {
-                return Screened {
-                    outcome: None,
-                    samples: i as u32 + 1,
-                };
-            }
+        if tail.len() == tail_len
+            && i + 1 < z
+            && tail_mean(&tail, problem.alpha, z) >= screen.cutoff
+        {
+            return Screened {
+                outcome: None,
+                samples: i as u32 + 1,
+            };
         }
     }
     let mean = losses.iter().sum::<f32>() / losses.len().max(1) as f32;
