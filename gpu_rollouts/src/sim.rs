@@ -36,6 +36,10 @@
 //! stayed inside the region, so samples err the way the predictor does (mostly along track).
 //! All plans share the samples (common random numbers).
 //!
+//! **Sharing.** A robot's leg to its rendezvous depends on the forecast alone, so the CPU
+//! computes it once for all samples of a plan where the robot starts it from the same state
+//! ([`LegCache`], a pure cache); the WGSL computes it in every sample, with the same result.
+//!
 //! **Metric.** Per sample, the weighted average over subtasks of `end − t0` (or, with
 //! [`Problem::tasks`], over tasks of their completion: the last end of their subtasks); over
 //! samples, CVaR_α by the fractional tail estimator.
@@ -228,27 +232,121 @@ pub fn executed_arrival(
     match problem.execution {
         Execution::Intercept => arrival(problem, n, p, free, m, sample),
         Execution::Rendezvous => {
-            let r = &problem.robots[n];
-            let src = sources(problem, r, p);
-            let plan = problem
-                .plan_tracks
-                .as_ref()
-                .map_or(&problem.targets[m], |t| &t[m]);
-            let planned = arrival_on(problem, plan, r, &src, p, free, Sample::NONE);
-            let q = track_at(plan, step_of(problem, planned), Sample::NONE);
-            let reached = free + (travel(r, &src, p, q) - problem.proximity).max(0.0) / r.speed;
-            match sensed_on_the_way(problem, r, m, sample, p, q, free, reached) {
-                Some((x, t)) => arrival(problem, n, x, t, m, sample),
-                None => arrival(problem, n, q, reached, m, sample),
-            }
+            let leg = rendezvous(problem, n, p, free, m);
+            meet(problem, n, m, sample, p, free, leg)
         }
+    }
+}
+
+/// A robot's leg to its rendezvous under [`Execution::Rendezvous`]: it depends on the forecast
+/// alone, not on the sampled world, so the samples of one plan can share it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Leg {
+    /// The rendezvous point: the planned position at the planned arrival.
+    q: [f32; 2],
+    /// When the robot is within proximity of `q`.
+    reached: f32,
+    /// Whether the robot may sense the target on the way: a sensing radius is set and the leg
+    /// is straight (a UAV, or a ground robot that sees `q`).
+    senses: bool,
+}
+
+/// Robot `n`'s leg (free at `free` at `p`) to its rendezvous with target `m`.
+fn rendezvous(problem: &Problem, n: usize, p: [f32; 2], free: f32, m: usize) -> Leg {
+    let r = &problem.robots[n];
+    let src = sources(problem, r, p);
+    let plan = problem
+        .plan_tracks
+        .as_ref()
+        .map_or(&problem.targets[m], |t| &t[m]);
+    let planned = arrival_on(problem, plan, r, &src, p, free, Sample::NONE);
+    let q = track_at(plan, step_of(problem, planned), Sample::NONE);
+    let reached = free + (travel(r, &src, p, q) - problem.proximity).max(0.0) / r.speed;
+    let senses = problem.sensing_radius > 0.0 && (!r.ground || problem.obstacles.visible(p, q));
+    Leg { q, reached, senses }
+}
+
+/// When robot `n`, on `leg` from `p` (free at `free`), meets the actual target `m` of
+/// `sample`: from where it senses it on the way, or else from the rendezvous.
+fn meet(
+    problem: &Problem,
+    n: usize,
+    m: usize,
+    sample: Sample,
+    p: [f32; 2],
+    free: f32,
+    leg: Leg,
+) -> f32 {
+    let r = &problem.robots[n];
+    let sensed = if leg.senses {
+        sensed_on_the_way(problem, r, m, sample, p, leg.q, free, leg.reached)
+    } else {
+        None
+    };
+    match sensed {
+        Some((x, t)) => arrival(problem, n, x, t, m, sample),
+        None => arrival(problem, n, leg.q, leg.reached, m, sample),
+    }
+}
+
+/// The legs of one plan's robots, shared by its samples: for each robot, the leg of its first
+/// arrival in the part of the plan being executed, keyed by that assignment and the robot's
+/// state (compared bit for bit). A robot whose state there is the same in every sample (one
+/// the prefix left alone) finds its leg once per plan instead of once per sample. A pure
+/// cache: what it returns is what [`executed_arrival`] computes. One cache serves the samples
+/// of one sequence of assignments from one prefix (the index names the assignment).
+#[derive(Debug, Clone)]
+pub struct LegCache {
+    /// Per robot: the key of its first leg and the leg.
+    first: Vec<Option<(LegKey, Leg)>>,
+}
+
+/// What a robot's leg depends on besides the forecast: the assignment's index (which names
+/// the target), the robot's position and its free time, as bits.
+type LegKey = (u32, [u32; 2], u32);
+
+impl LegCache {
+    /// An empty cache for `problem`'s robots.
+    pub fn new(problem: &Problem) -> LegCache {
+        LegCache {
+            first: vec![None; problem.robots.len()],
+        }
+    }
+
+    /// [`executed_arrival`] for robot `n` in assignment `i` of the part being executed.
+    #[allow(clippy::too_many_arguments)]
+    fn executed_arrival(
+        &mut self,
+        problem: &Problem,
+        i: usize,
+        n: usize,
+        p: [f32; 2],
+        free: f32,
+        m: usize,
+        sample: Sample,
+    ) -> f32 {
+        if problem.execution == Execution::Intercept {
+            return arrival(problem, n, p, free, m, sample);
+        }
+        let key: LegKey = (i as u32, [p[0].to_bits(), p[1].to_bits()], free.to_bits());
+        let leg = match self.first[n] {
+            Some((first, leg)) if first == key => leg,
+            slot => {
+                let leg = rendezvous(problem, n, p, free, m);
+                if slot.is_none() {
+                    self.first[n] = Some((key, leg));
+                }
+                leg
+            }
+        };
+        meet(problem, n, m, sample, p, free, leg)
     }
 }
 
 /// Where and when a robot heading from `p` (free at `free`) for the rendezvous `q` (within
 /// proximity at `reached`) first has the actual target `m` within the sensing radius, at a
-/// step before `reached`: only on a straight leg (a UAV, or a ground robot that sees `q`),
-/// along which it moves at full speed. None: it senses the target at the rendezvous.
+/// step before `reached`, on a straight leg (see [`Leg::senses`]) along which it moves at full
+/// speed. None: it senses the target at the rendezvous.
 #[allow(clippy::too_many_arguments)]
 fn sensed_on_the_way(
     problem: &Problem,
@@ -261,9 +359,6 @@ fn sensed_on_the_way(
     reached: f32,
 ) -> Option<([f32; 2], f32)> {
     let radius = problem.sensing_radius;
-    if !(radius > 0.0) || (r.ground && !problem.obstacles.visible(p, q)) {
-        return None;
-    }
     let track = &problem.targets[m];
     let (t0, dt, v) = (problem.t0, problem.dt, r.speed);
     let leg = crate::obstacle_map::distance(p, q);
@@ -381,7 +476,9 @@ pub fn start_time(problem: &Problem, state: &SimState, j: usize, latest_arrival:
 
 /// Schedules assignment `a` by the plan model on the forecast, updating `state`.
 pub fn apply(problem: &Problem, state: &mut SimState, a: Assignment) {
-    schedule(problem, state, a, &|_| Sample::NONE, arrival);
+    schedule(problem, state, a, Sample::NONE, |n, p, free, m, sample| {
+        arrival(problem, n, p, free, m, sample)
+    });
 }
 
 /// Schedules assignment `a` as executed (the problem's [`Execution`]) in the sampled world
@@ -392,31 +489,46 @@ pub fn apply_executed<'p>(
     a: Assignment,
     sample_of: &dyn Fn(usize) -> Sample<'p>,
 ) {
-    schedule(problem, state, a, sample_of, executed_arrival);
+    let m = problem.subtasks[a.subtask as usize].target as usize;
+    schedule(problem, state, a, sample_of(m), |n, p, free, m, sample| {
+        executed_arrival(problem, n, p, free, m, sample)
+    });
 }
 
-type ArrivalRule = fn(&Problem, usize, [f32; 2], f32, usize, Sample) -> f32;
+/// [`apply_executed`] in sample world `s` for assignment `i` of the part being executed, with
+/// the plan's shared legs.
+fn apply_executed_sharing(
+    problem: &Problem,
+    state: &mut SimState,
+    i: usize,
+    a: Assignment,
+    s: usize,
+    legs: &mut LegCache,
+) {
+    let m = problem.subtasks[a.subtask as usize].target as usize;
+    schedule(
+        problem,
+        state,
+        a,
+        problem.sample(s, m),
+        |n, p, free, m, sample| legs.executed_arrival(problem, i, n, p, free, m, sample),
+    );
+}
 
+/// Schedules `a` with `arrive(n, position, free, target, sample)` as the arrival rule, in the
+/// world where `a`'s target is `sample`.
 fn schedule<'p>(
     problem: &'p Problem,
     state: &mut SimState,
     a: Assignment,
-    sample_of: &dyn Fn(usize) -> Sample<'p>,
-    arrive: ArrivalRule,
+    sample: Sample<'p>,
+    mut arrive: impl FnMut(usize, [f32; 2], f32, usize, Sample<'p>) -> f32,
 ) {
     let j = a.subtask as usize;
     let m = problem.subtasks[j].target as usize;
-    let sample = sample_of(m);
     let mut latest = problem.t0;
     for n in problem.group_members(a.group) {
-        latest = latest.max(arrive(
-            problem,
-            n,
-            state.position[n],
-            state.free_at[n],
-            m,
-            sample,
-        ));
+        latest = latest.max(arrive(n, state.position[n], state.free_at[n], m, sample));
     }
     let start = start_time(problem, state, j, latest);
     let end = start + problem.subtasks[j].duration;
@@ -751,11 +863,18 @@ fn tail_mean(largest: &[f32], alpha: f32, z: usize) -> f32 {
     sum / k
 }
 
-/// The average makespan in sample world `s` of `rest` executed from `start`.
-fn executed_loss(problem: &Problem, start: &SimState, s: usize, rest: &[Assignment]) -> f32 {
+/// The average makespan in sample world `s` of `rest` executed from `start`; `legs` is shared
+/// by the samples of one `rest` from one prefix.
+fn executed_loss(
+    problem: &Problem,
+    start: &SimState,
+    s: usize,
+    rest: &[Assignment],
+    legs: &mut LegCache,
+) -> f32 {
     let mut state = start.clone();
-    for &a in rest {
-        apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
+    for (i, &a) in rest.iter().enumerate() {
+        apply_executed_sharing(problem, &mut state, i, a, s, legs);
     }
     average_makespan(problem, &state)
 }
@@ -803,13 +922,16 @@ impl PrefixStates {
             .samples
             .par_iter()
             .enumerate()
-            .map(|(s, start)| {
-                let mut state = start.clone();
-                for &a in more {
-                    apply_executed(problem, &mut state, a, &|m| problem.sample(s, m));
-                }
-                state
-            })
+            .map_init(
+                || LegCache::new(problem),
+                |legs, (s, start)| {
+                    let mut state = start.clone();
+                    for (i, &a) in more.iter().enumerate() {
+                        apply_executed_sharing(problem, &mut state, i, a, s, legs);
+                    }
+                    state
+                },
+            )
             .collect();
         let mut nominal = self.nominal.clone();
         for &a in more {
@@ -858,8 +980,9 @@ pub fn simulate_plan_after(
 ) -> PlanOutcome {
     let (assignment, nominal_state) = completed_after(problem, plan, prefix, runs);
     let done = prefix.assigned.len();
+    let mut legs = LegCache::new(problem);
     let mut losses: Vec<f32> = (prefix.samples.iter().enumerate())
-        .map(|(s, start)| executed_loss(problem, start, s, &assignment[done..]))
+        .map(|(s, start)| executed_loss(problem, start, s, &assignment[done..], &mut legs))
         .collect();
     let mean = losses.iter().sum::<f32>() / losses.len().max(1) as f32;
     // The rollout left the nominal schedule of the whole assignment.
@@ -921,7 +1044,10 @@ pub fn sample_losses(problem: &Problem, assigned: &[Assignment]) -> Vec<f32> {
     let start = SimState::initial(problem);
     (0..problem.samples as usize)
         .into_par_iter()
-        .map(|s| executed_loss(problem, &start, s, assigned))
+        .map_init(
+            || LegCache::new(problem),
+            |legs, s| executed_loss(problem, &start, s, assigned, legs),
+        )
         .collect()
 }
 
@@ -951,9 +1077,16 @@ pub fn simulate_plan_screened(
     // The largest losses so far, largest first.
     let mut tail: Vec<f32> = Vec::with_capacity(tail_len + 1);
     let mut losses = vec![0.0f32; z];
+    let mut legs = LegCache::new(problem);
     for i in 0..z {
         let s = screen.order.get(i).map_or(i, |&s| s as usize);
-        let loss = executed_loss(problem, &prefix.samples[s], s, &assignment[done..]);
+        let loss = executed_loss(
+            problem,
+            &prefix.samples[s],
+            s,
+            &assignment[done..],
+            &mut legs,
+        );
         losses[s] = loss;
         let at = tail.partition_point(|&l| l >= loss);
         if at < tail_len {

@@ -578,3 +578,52 @@ fn the_arrival_rule_s_shortcuts_change_no_arrival() {
     }
     assert_eq!(checked, 1800);
 }
+
+#[test]
+fn sharing_rendezvous_legs_across_samples_changes_no_loss() {
+    // A plan's samples share each robot's first leg to its rendezvous (it depends on the
+    // forecast alone). Against the samples executed one by one with no sharing, from the
+    // start and from the states a prefix leaves, on open and cluttered maps, with and without
+    // sensing on the way and a forecast that differs from the sampled targets: the same
+    // CVaR and mean, bit for bit.
+    let mut checked = 0;
+    for seed in 0..24u32 {
+        let mut problem = gpu_rollouts::testgen::random_problem(seed, 24);
+        problem.execution = gpu_rollouts::Execution::Rendezvous;
+        if seed % 2 == 1 {
+            problem.obstacles = gpu_rollouts::testgen::cluttered_map(seed);
+        }
+        if seed % 3 != 0 {
+            problem.sensing_radius = [8.0, 30.0][seed as usize % 2];
+        }
+        if seed % 4 == 3 {
+            let shifted = (problem.targets.iter())
+                .map(|t| TargetTrack {
+                    path: t.path.iter().map(|p| [p[0] + 6.0, p[1] - 4.0]).collect(),
+                    ..t.clone()
+                })
+                .collect();
+            problem.plan_tracks = Some(shifted);
+        }
+        let runs = sim::GroupRuns::new(&problem);
+        for plan in gpu_rollouts::testgen::random_plans(&problem, seed, 6) {
+            let prefix = sim::PrefixStates::new(&problem, &plan.assigned);
+            let got = sim::simulate_plan_after(&problem, &plan, &prefix, &runs);
+            let mut losses: Vec<f32> = (0..problem.samples as usize)
+                .map(|s| {
+                    let mut state = sim::SimState::initial(&problem);
+                    for &a in &got.assignment {
+                        sim::apply_executed(&problem, &mut state, a, &|m| problem.sample(s, m));
+                    }
+                    sim::average_makespan(&problem, &state)
+                })
+                .collect();
+            let mean = losses.iter().sum::<f32>() / losses.len() as f32;
+            let cvar = sim::cvar(&mut losses, problem.alpha);
+            assert_eq!(got.cvar.to_bits(), cvar.to_bits(), "seed {seed}: CVaR");
+            assert_eq!(got.mean.to_bits(), mean.to_bits(), "seed {seed}: mean");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 24 * 6);
+}
