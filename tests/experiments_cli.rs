@@ -557,7 +557,10 @@ fn bench_search_reports_time_to_plan_and_throughput_per_case() {
         .concat();
         json(&args).as_array().expect("rows").clone()
     };
-    let (on, off) = (run(&[]), run(&["--no-transpositions", "--no-polish"]));
+    let (on, off) = (
+        run(&[]),
+        run(&["--no-transpositions", "--no-polish", "--no-kicks"]),
+    );
     for rows in [&on, &off] {
         let cases: Vec<&str> = rows.iter().map(|r| r["case"].as_str().unwrap()).collect();
         assert_eq!(cases, ["scene-1", "table2-2-6-2"]);
@@ -587,6 +590,9 @@ fn bench_search_reports_time_to_plan_and_throughput_per_case() {
             "{r}"
         );
         assert!(r["samples_per_s"].as_f64().unwrap() > 0.0, "{r}");
+        // Both small cases reach local optima well within the budget, and the polish kicks
+        // its way on from them.
+        assert!(r["polish_kicks"].as_u64().unwrap() > 0, "{r}");
     }
     for r in &off {
         assert_eq!(
@@ -594,6 +600,7 @@ fn bench_search_reports_time_to_plan_and_throughput_per_case() {
             (&Value::Bool(false), Some(0)),
             "{r}"
         );
+        assert_eq!(r["polish_kicks"], 0, "{r}");
     }
     let bad = umbrella(&[
         "bench",

@@ -102,6 +102,9 @@ pub(crate) struct SearchBenchArgs {
     /// see `MctsParams::polish_share`).
     #[arg(long)]
     polish_share: Option<u32>,
+    /// Polish without kicks (see `MctsParams::polish_kicks`).
+    #[arg(long)]
+    no_kicks: bool,
     /// With leaf batches, wait for each batch's results before selecting the next (by default
     /// the next batch is selected while the backend simulates the current one).
     #[arg(long)]
@@ -440,6 +443,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         polish_share: args
                             .polish_share
                             .unwrap_or(MctsParams::default().polish_share),
+                        polish_kicks: !args.no_kicks,
                         ..MctsParams::default()
                     };
                     let r =
@@ -469,6 +473,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         // screened-out plans.
                         "samples_per_s": ((r.simulations - r.polish_simulations) * pp.problem.samples as usize + r.polish_samples) as f64 / secs,
                         "polish_improvements": r.polish_improvements,
+                        "polish_kicks": r.polish_kicks,
                         "seed": seed,
                         "budget_s": args.budget,
                         "eta": r.eta,

@@ -53,6 +53,11 @@ pub(crate) struct PlannerArgs {
     /// moved in the order, and adopts a better one).
     #[arg(long)]
     pub no_polish: bool,
+    /// Polish without kicks: when a descent ends at a local optimum, start the next one only
+    /// from the tree's best plans (by default every other start is the incumbent changed by
+    /// a few random moves drawn from the seed).
+    #[arg(long)]
+    pub no_kicks: bool,
     /// Conformal region rule: `normalized` (one score over the horizon, the default) or
     /// `union-bound` (the paper's eq. (5): δ/H per step).
     #[arg(long, default_value = "normalized", value_parser = ["normalized", "union-bound"])]
@@ -109,6 +114,7 @@ impl PlannerArgs {
         opts.mcts.zeta_filter = !self.no_zeta;
         opts.mcts.transpositions = !self.no_transpositions;
         opts.mcts.polish = !self.no_polish;
+        opts.mcts.polish_kicks = !self.no_kicks;
         opts.region_rule = region_rule(&self.region_rule)?;
         opts.execution = gpu_rollouts::Execution::parse(&self.execution).ok_or_else(|| {
             anyhow!(

@@ -381,6 +381,7 @@ impl V1Args {
                 no_transpositions: true,
                 // nor polish.
                 no_polish: true,
+                no_kicks: true,
                 region_rule: text("region-rule", "normalized"),
                 adaptive_cp: self.parsed("adaptive-cp")?,
                 execution: text("execution", "rendezvous"),

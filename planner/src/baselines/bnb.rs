@@ -147,6 +147,7 @@ pub fn branch_and_bound(
         polish_simulations: 0,
         polish_samples: 0,
         polish_improvements: 0,
+        polish_kicks: 0,
         first_solution: search.first_solution,
         last_improvement: search.last_improvement,
         elapsed: search.started.elapsed(),

@@ -235,6 +235,7 @@ pub(super) fn solve(
         polish_simulations: 0,
         polish_samples: 0,
         polish_improvements: 0,
+        polish_kicks: 0,
         first_solution,
         last_improvement: elapsed,
         elapsed,

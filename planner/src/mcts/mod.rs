@@ -68,6 +68,11 @@ pub struct MctsParams {
     /// few samples. Runs recorded before this option shared 1 : 1.
     #[serde(default = "one_to_one")]
     pub polish_share: u32,
+    /// When the polish has no descent in progress, every other start is the incumbent changed
+    /// by a few random moves (an iterated local search; the moves are drawn from
+    /// [`MctsParams::seed`]). Runs recorded before this option polished without kicks.
+    #[serde(default)]
+    pub polish_kicks: bool,
 }
 
 /// The polish's share in runs recorded before [`MctsParams::polish_share`].
@@ -90,6 +95,7 @@ impl Default for MctsParams {
             polish: true,
             polish_exchanges: true,
             polish_share: 8,
+            polish_kicks: true,
         }
     }
 }
@@ -115,6 +121,8 @@ pub struct SearchResult {
     pub polish_samples: usize,
     /// Times the polish improved the incumbent.
     pub polish_improvements: usize,
+    /// Descents the polish started from a kick (see [`MctsParams::polish_kicks`]).
+    pub polish_kicks: usize,
     /// Time to the first complete plan.
     pub first_solution: Duration,
     /// Time of the last improvement of η*.
@@ -516,7 +524,10 @@ impl<'a> Search<'a> {
             iterations: 0,
             simulations: 0,
             seed_counter: 0,
-            polish: polish::Polish::new(params.polish_exchanges),
+            polish: polish::Polish::new(
+                params.polish_exchanges,
+                params.polish_kicks.then_some(params.seed),
+            ),
         }
     }
 
@@ -904,6 +915,7 @@ impl<'a> Search<'a> {
             polish_simulations: self.polish.simulations,
             polish_samples: self.polish.samples,
             polish_improvements: self.polish.improvements,
+            polish_kicks: self.polish.kicked,
             first_solution: self.first_solution,
             last_improvement: self.last_improvement,
             elapsed: self.start.elapsed(),
@@ -1038,10 +1050,12 @@ mod tests {
         let fields = recorded.as_object_mut().expect("an object");
         assert!(fields.remove("polish_exchanges").is_some());
         assert!(fields.remove("polish_share").is_some());
+        assert!(fields.remove("polish_kicks").is_some());
         let old: MctsParams = serde_json::from_value(recorded).expect("deserialize");
         assert!(!old.polish_exchanges);
         assert_eq!(old.polish_share, 1);
-        assert!(MctsParams::default().polish_exchanges);
+        assert!(!old.polish_kicks);
+        assert!(MctsParams::default().polish_exchanges && MctsParams::default().polish_kicks);
     }
 
     /// The CPU backend without screening: every plan the polish sends runs in full, as on a

@@ -27,12 +27,18 @@
 //! A descent starts from the incumbent whenever a new one arrives. When the incumbent is a
 //! local optimum, the next descent starts from the best plan the tree has simulated that no
 //! descent has started from or passed through (the tree's [`POOL`] best distinct plans are
-//! kept for this), so the polish's share of the work keeps searching.
+//! kept for this), so the polish's share of the work keeps searching. With kicks (an iterated
+//! local search), every other such start is instead the incumbent changed by [`KICK`] random
+//! moves of the neighbourhood, drawn from the search's seed: a descent from there can leave
+//! the incumbent's basin, which neither a descent from it nor the tree's plans may reach for
+//! a long time.
 
 use std::collections::{HashMap, HashSet};
 
 use gpu_rollouts::sim::{Screen, SimState, apply, average_makespan, sample_losses, worst_first};
 use gpu_rollouts::{Assignment, PlanOutcome, Problem};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
 
 use super::transpose::NodeKey;
@@ -43,6 +49,9 @@ pub(super) const CHUNK: usize = 32;
 
 /// How many of the tree's best distinct plans are kept as starts of later descents.
 pub(super) const POOL: usize = 8;
+
+/// How many random moves a kick applies to the incumbent (see the module's doc).
+pub(super) const KICK: usize = 3;
 
 /// A local search in progress.
 #[derive(Debug)]
@@ -59,7 +68,7 @@ struct Descent {
 }
 
 /// The polish's state between chunks.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub(super) struct Polish {
     descent: Option<Descent>,
     /// Keys of the plans a descent started from or passed through.
@@ -79,6 +88,12 @@ pub(super) struct Polish {
     exchanges: bool,
     /// The subtasks' groups by their robots, for exchanges (built on the first descent).
     index: Option<GroupIndex>,
+    /// The kicks' random moves (None: no kicks), and whether the next descent that needs a
+    /// start takes a kick rather than a plan of the pool.
+    kicks: Option<Xoshiro256PlusPlus>,
+    kick_next: bool,
+    /// Descents started from a kick.
+    pub(super) kicked: usize,
 }
 
 /// Finds a subtask's feasible group by its robots.
@@ -127,11 +142,24 @@ impl GroupIndex {
 
 impl Polish {
     /// A polish that has done nothing yet; `exchanges`: whether neighbours include exchanges
-    /// of robots between two subtasks.
-    pub(super) fn new(exchanges: bool) -> Self {
+    /// of robots between two subtasks; `kicks`: the seed of the kicks' moves, or None for no
+    /// kicks.
+    pub(super) fn new(exchanges: bool, kicks: Option<u64>) -> Self {
         Self {
+            descent: None,
+            visited: HashSet::new(),
+            #[cfg(test)]
+            optima: HashSet::new(),
+            pool: Vec::new(),
+            simulations: 0,
+            samples: 0,
+            improvements: 0,
             exchanges,
-            ..Self::default()
+            index: None,
+            kicks: kicks
+                .map(|seed| Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x4B1C_4B1C_0000_0001)),
+            kick_next: false,
+            kicked: 0,
         }
     }
 
@@ -166,6 +194,11 @@ impl Polish {
         loop {
             match &mut self.descent {
                 None => {
+                    let kick_now = self.kicks.is_some() && (self.kick_next || self.pool.is_empty());
+                    self.kick_next = !self.kick_next;
+                    if kick_now && self.kick(problem, vstar, zeta_filter, incumbent.0) {
+                        continue;
+                    }
                     if self.pool.is_empty() {
                         return None;
                     }
@@ -223,6 +256,56 @@ impl Polish {
     #[cfg(test)]
     pub(super) fn is_local_optimum(&self, problem: &Problem, plan: &[Assignment]) -> bool {
         self.optima.contains(&NodeKey::of(problem, plan).key)
+    }
+
+    /// Starts a descent from the incumbent changed by [`KICK`] random moves, when a few tries
+    /// find such a plan that no descent has visited (and whose ζ is finite, with the ζ
+    /// filter). Its η is not known yet, so the descent's first chunk is the plan itself,
+    /// simulated in full; `take` then moves the descent onto it.
+    fn kick(
+        &mut self,
+        problem: &Problem,
+        vstar: &[f32],
+        zeta_filter: bool,
+        incumbent: &[Assignment],
+    ) -> bool {
+        const TRIES: usize = 8;
+        let Some(rng) = self.kicks.as_mut() else {
+            return false;
+        };
+        if self.exchanges && self.index.is_none() {
+            self.index = Some(GroupIndex::new(problem));
+        }
+        for _ in 0..TRIES {
+            let mut plan = incumbent.to_vec();
+            for _ in 0..KICK {
+                if let Some(moved) = random_move(problem, self.index.as_ref(), &plan, rng) {
+                    plan = moved;
+                }
+            }
+            let key = NodeKey::of(problem, &plan).key;
+            if self.visited.contains(&key) {
+                continue;
+            }
+            if zeta_filter {
+                let state = gpu_rollouts::sim::nominal_schedule(problem, &plan);
+                if zeta(problem, vstar, &plan, &state).is_infinite() {
+                    continue;
+                }
+            }
+            self.visited.insert(key);
+            self.pool.retain(|p| p.1 != key);
+            self.kicked += 1;
+            self.descent = Some(Descent {
+                order: Vec::new(),
+                queue: Some(vec![plan.clone()]),
+                plan,
+                eta: f32::INFINITY,
+                next: 0,
+            });
+            return true;
+        }
+        false
     }
 
     fn start(&mut self, key: u128, plan: Vec<Assignment>, eta: f32) {
@@ -325,6 +408,62 @@ pub(super) fn neighbours(
         .collect();
     scored.sort_by(|a, b| a.0.total_cmp(&b.0));
     scored.into_iter().map(|(_, p)| p).collect()
+}
+
+/// One move of the neighbourhood drawn at random (a robot swapped in one group, one subtask
+/// moved, or, with an `index`, robots exchanged between two subtasks), or None when the kind
+/// and place drawn allow no move.
+fn random_move(
+    problem: &Problem,
+    index: Option<&GroupIndex>,
+    plan: &[Assignment],
+    rng: &mut Xoshiro256PlusPlus,
+) -> Option<Vec<Assignment>> {
+    let len = plan.len();
+    if len == 0 {
+        return None;
+    }
+    let kinds = if index.is_some() { 3 } else { 2 };
+    let mut out = plan.to_vec();
+    match rng.random_range(0..kinds) {
+        0 => {
+            let i = rng.random_range(0..len);
+            let a = plan[i];
+            let own = &problem.groups[a.group as usize];
+            let s = &problem.subtasks[a.subtask as usize];
+            let swaps: Vec<u32> = (s.group_start..s.group_start + s.group_count)
+                .filter(|&g| {
+                    let other = &problem.groups[g as usize];
+                    g != a.group
+                        && other.len() == own.len()
+                        && other.iter().filter(|n| own.contains(n)).count() + 1 == own.len()
+                })
+                .collect();
+            out[i].group = *swaps.get(rng.random_range(0..swaps.len().max(1)))?;
+        }
+        1 => {
+            let (i, k) = (rng.random_range(0..len), rng.random_range(0..len));
+            if i == k || !can_move(problem, plan, i, k) {
+                return None;
+            }
+            let a = out.remove(i);
+            out.insert(k, a);
+        }
+        _ => {
+            let (i, k) = (rng.random_range(0..len), rng.random_range(0..len));
+            if i == k {
+                return None;
+            }
+            let pairs = exchanges(problem, index?, plan[i], plan[k]);
+            if pairs.is_empty() {
+                return None;
+            }
+            let (gi, gk) = pairs[rng.random_range(0..pairs.len())];
+            out[i].group = gi;
+            out[k].group = gk;
+        }
+    }
+    Some(out)
 }
 
 /// The feasible (group of `a`, group of `b`) pairs that trade one robot of `a`'s group for one
@@ -551,7 +690,7 @@ mod tests {
             .collect();
         let distinct: HashSet<u128> = plans.iter().map(|p| NodeKey::of(&problem, p).key).collect();
         assert!(distinct.len() > POOL, "{} distinct plans", distinct.len());
-        let mut polish = Polish::new(true);
+        let mut polish = Polish::new(true, None);
         for (i, plan) in plans.iter().enumerate() {
             polish.offer(&problem, plan, 100.0 - i as f32);
             polish.offer(&problem, plan, 100.0 - i as f32); // twice: kept once
@@ -604,6 +743,98 @@ mod tests {
         }
         assert!(polish.is_local_optimum(&problem, &incumbent));
         assert!(polish.descent.is_some(), "a descent from a kept plan");
+    }
+
+    /// The chunks a polish asked for, each with its screen.
+    type Chunks = Vec<(Vec<Vec<Assignment>>, Screen)>;
+
+    /// Runs `polish` on the CPU backend from `incumbent` until `done` or it has nothing to try;
+    /// returns the chunks it asked for and whether it ran out.
+    fn drive(
+        polish: &mut Polish,
+        problem: &Problem,
+        incumbent: (&[Assignment], f32),
+        done: impl Fn(&Polish) -> bool,
+    ) -> (Chunks, bool) {
+        use gpu_rollouts::Backend;
+        let vstar = vec![0.0; problem.targets.len()];
+        let mut chunks = Vec::new();
+        for _ in 0..2000 {
+            if done(polish) {
+                return (chunks, false);
+            }
+            let Some((chunk, screen)) = polish.next_chunk(problem, &vstar, true, incumbent) else {
+                return (chunks, true);
+            };
+            let (chunk, screen) = (chunk.to_vec(), screen);
+            let requests: Vec<gpu_rollouts::PlanRequest> = (chunk.iter())
+                .map(|plan| gpu_rollouts::PlanRequest {
+                    assigned: plan.clone(),
+                    seed: 0,
+                })
+                .collect();
+            let screened = gpu_rollouts::CpuBackend
+                .run_screened(problem, &requests, &screen)
+                .expect("a valid batch");
+            let outcomes: Vec<Option<PlanOutcome>> =
+                screened.into_iter().map(|s| s.outcome).collect();
+            polish.take(problem, &outcomes);
+            chunks.push((chunk, screen));
+        }
+        panic!("the polish neither finished nor ran out in 2000 chunks");
+    }
+
+    #[test]
+    fn at_a_local_optimum_a_kick_starts_a_descent_a_few_random_moves_away() {
+        let mut kicked = 0;
+        for seed in 0..10u32 {
+            let problem = testgen::random_problem(seed, 8);
+            let p = &testgen::random_plans(&problem, seed, 1)[0];
+            let incumbent = gpu_rollouts::sim::rollout(&problem, p);
+            let eta = gpu_rollouts::sim::simulate_plan(
+                &problem,
+                &gpu_rollouts::PlanRequest {
+                    assigned: incumbent.clone(),
+                    seed: 0,
+                },
+            )
+            .cvar;
+            // Without kicks (and with no plans from the tree) the polish runs out once the
+            // descents have reached a local optimum.
+            let mut plain = Polish::new(true, None);
+            let (_, ran_out) = drive(&mut plain, &problem, (&incumbent, eta), |_| false);
+            assert!(ran_out, "seed {seed}");
+            // With kicks it starts a descent from a plan a few moves away instead, unless no
+            // move changes the schedule at all.
+            let kick_once = |kicks: u64| {
+                let mut polish = Polish::new(true, Some(kicks));
+                let (chunks, ran_out) =
+                    drive(&mut polish, &problem, (&incumbent, eta), |p| p.kicked > 0);
+                (chunks, ran_out)
+            };
+            let (chunks, ran_out) = kick_once(u64::from(seed));
+            if ran_out {
+                continue;
+            }
+            // Its first chunk is the kicked plan alone, simulated in full (its η is unknown).
+            let (chunk, screen) = chunks.last().expect("a chunk");
+            assert_eq!(chunk.len(), 1);
+            assert!(screen.cutoff.is_infinite() && screen.order.is_empty());
+            let plan = &chunk[0];
+            assert!(in_precedence_order(&problem, plan), "seed {seed}");
+            for a in plan {
+                let s = &problem.subtasks[a.subtask as usize];
+                assert!((s.group_start..s.group_start + s.group_count).contains(&a.group));
+            }
+            assert_ne!(
+                NodeKey::of(&problem, plan).key,
+                NodeKey::of(&problem, &incumbent).key
+            );
+            // The same seed kicks the same way.
+            assert_eq!(kick_once(u64::from(seed)).0, chunks, "seed {seed}");
+            kicked += 1;
+        }
+        assert!(kicked >= 5, "only {kicked} problems kicked");
     }
 
     #[test]

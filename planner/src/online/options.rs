@@ -170,6 +170,7 @@ impl RunOptions {
                 polish: true,
                 polish_exchanges: true,
                 polish_share: MctsParams::default().polish_share,
+                polish_kicks: true,
             },
             max_time: 1000.0,
             region_rule: RegionRule::Normalized,
