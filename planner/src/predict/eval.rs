@@ -12,6 +12,7 @@ use super::{
     AdaptiveRegions, Calibration, CalibrationSpec, PredictError, Predictor, RegionRule, ScoreTable,
 };
 use crate::scene::Scenario;
+use rayon::prelude::*;
 
 /// Size of the σ split of normalised regions (the first trajectories of D_tra).
 pub const SIGMA_SPLIT: usize = 500;
@@ -273,7 +274,10 @@ pub fn calibrate_scene(
             layout.horizon
         )));
     }
+    // One target's calibration does not depend on another's: they run in parallel, and
+    // collect in target order.
     (0..scenario.targets.len())
+        .into_par_iter()
         .map(|m| {
             if scenario.targets[m].is_static() {
                 return Ok(Calibration::zero(
