@@ -42,9 +42,11 @@ for t in "gpu_rollouts:wgpu_parity" "planner:gpu_parity"; do
   tests+="${tests:+, }\"$pkg/$name\": {\"passed\": $passed, \"seconds\": $(($(date +%s) - start))}"
 done
 
-# One search on each backend with the same seed, cap and leaf batch: the same plan.
+# One search on each backend with the same seed, cap and leaf batch: the same plan. The
+# budget is far beyond what the cap needs, so that the cap, not the clock, ends both searches
+# (a software adapter is much slower than the CPU).
 for b in cpu gpu; do
-  "$bin" plan --scene scene-1 --iterations 200 --leaf-batch 16 --predictor cv \
+  "$bin" plan --scene scene-1 --iterations 200 --leaf-batch 16 --predictor cv --budget 600 \
     --backend "$b" --json >"$work/plan-$b.json" 2>"$work/plan-$b.err"
 done
 # The plans (robots' steps), η and node counts must agree; the timings may not.

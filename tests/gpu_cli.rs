@@ -110,6 +110,9 @@ fn plan_gives_the_same_plan_on_both_backends_for_the_same_leaf_batch() {
             "scene-2",
             "--iterations",
             "40",
+            // Far beyond what the cap needs (lavapipe takes seconds): the cap ends both.
+            "--budget",
+            "600",
             "--leaf-batch",
             "8",
             "--predictor",
