@@ -31,7 +31,8 @@
 //           max_speed per target · obstacle edges (x0, y0, x1, y1) · nodes (x, y) ·
 //           all-pairs node distances · samples (x, y, residual word per sample and target) ·
 //           residual paths (x, y per step) · tasks of the per-task objective (weight, floor,
-//           subtasks.lo, subtasks.hi).
+//           subtasks.lo, subtasks.hi) · under rendezvous execution, the first legs per robot
+//           and target (rendezvous x, y, reached, senses, the free time they are for).
 // * `plans`: per plan `in_stride` words: seed, prefix length, packed prefix assignments.
 // * `outs`:  per plan `out_stride` words: cvar, mean, nominal, packed completed assignment.
 // A packed assignment is `subtask | group << 6`.
@@ -467,19 +468,36 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     return max(max(free + max(d - prox, 0.0) / v, t_last), free);
 }
 
-/// `executed_arrival` (the device never holds plan tracks: the forecast is the track).
+/// `executed_arrival` (the device never holds plan tracks: the forecast is the track): the
+/// leg to the rendezvous (`rendezvous`), then `meet`. A robot still in its state at the
+/// planning time (bit for bit) takes its leg from the host's table (`sim::first_legs`), the
+/// same leg every sample of every plan would compute.
 fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     if P.execution == 0u {
         return arrival(n, p, free, m, sample);
     }
     let r = robot(n);
-    let planned = arrival(n, p, free, m, no_sample());
-    let q = target_at(m, step_of(planned), no_sample());
-    // `arrival` left the obstacle distances from `p` prepared for a ground robot.
-    let with_source = r.ground && P.n_edges != 0u;
-    let reached = free + max(travel(with_source, p, q) - P.proximity, 0.0) / r.speed;
+    let w = P.off_legs + (n * P.n_targets + m) * LEG_WORDS;
+    var q: vec2<f32>;
+    var reached: f32;
+    var senses: bool;
+    let b = P.off_robots + n * ROBOT_WORDS;
+    let at_start = all(bitcast<vec2<u32>>(p) == vec2<u32>(prob[b], prob[b + 1u]))
+        && bitcast<u32>(free) == prob[w + 4u];
+    if at_start {
+        q = vec2<f32>(pf(w), pf(w + 1u));
+        reached = pf(w + 2u);
+        senses = prob[w + 3u] != 0u;
+    } else {
+        let planned = arrival(n, p, free, m, no_sample());
+        q = target_at(m, step_of(planned), no_sample());
+        // `arrival` left the obstacle distances from `p` prepared for a ground robot.
+        let with_source = r.ground && P.n_edges != 0u;
+        reached = free + max(travel(with_source, p, q) - P.proximity, 0.0) / r.speed;
+        senses = P.sensing_radius > 0.0 && (!r.ground || visible(p, q));
+    }
     // `sensed_on_the_way`.
-    if P.sensing_radius > 0.0 && (!r.ground || visible(p, q)) {
+    if senses {
         let v = r.speed;
         let leg = distance2(p, q);
         let closing = xmul(v + pf(P.off_max_speed + m), P.dt);

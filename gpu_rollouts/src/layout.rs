@@ -89,6 +89,15 @@ uniform! {
         sensing_radius: f32,
         /// `RolloutOrder`: 0 uniform, 1 earliest.
         rollout: u32,
+        /// Offset of the first legs ([`LEG_WORDS`] each, per robot and target; none under
+        /// intercept execution).
+        off_legs: u32,
+        /// Padding to 16 bytes.
+        pad_a: u32,
+        /// Padding to 16 bytes.
+        pad_b: u32,
+        /// Padding to 16 bytes.
+        pad_c: u32,
     }
 }
 
@@ -114,6 +123,10 @@ pub const OFFSET_WORDS: usize = 3;
 /// Words of a task record: `weight, floor, subtasks.lo, subtasks.hi`.
 pub const TASK_WORDS: usize = 4;
 
+/// Words of a first leg (`sim::first_legs`): the rendezvous `x, y`, when it is reached,
+/// whether the robot senses on the way (0 or 1), and the free time it was computed for.
+pub const LEG_WORDS: usize = 5;
+
 /// The record sizes as the WGSL names them.
 const RECORD_WORDS: &[(&str, usize)] = &[
     ("ROBOT_WORDS", ROBOT_WORDS),
@@ -124,6 +137,7 @@ const RECORD_WORDS: &[(&str, usize)] = &[
     ("NODE_WORDS", NODE_WORDS),
     ("OFFSET_WORDS", OFFSET_WORDS),
     ("TASK_WORDS", TASK_WORDS),
+    ("LEG_WORDS", LEG_WORDS),
 ];
 
 /// What one compiled set of kernels is sized for: the kernels' per-thread arrays (robot and
@@ -282,7 +296,9 @@ mod tests {
         let wgsl = wgsl_prelude(&shape);
         assert!(wgsl.contains("struct Params {\n    t0: f32,\n    dt: f32,"));
         assert!(wgsl.contains("    limit_probe: u32,\n"));
-        assert!(wgsl.contains("    rollout: u32,\n}\n"));
+        assert!(wgsl.contains("    rollout: u32,\n    off_legs: u32,\n"));
+        assert!(wgsl.contains("    pad_c: u32,\n}\n"));
+        assert!(wgsl.contains("const LEG_WORDS: u32 = 5u;"));
         assert!(wgsl.contains("const SUBTASK_WORDS: u32 = 10u;"));
         assert!(wgsl.contains("const MAX_ROBOTS: u32 = 128u;"));
         assert!(wgsl.contains("const MAX_SUBTASKS: u32 = 64u;"));

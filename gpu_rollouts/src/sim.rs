@@ -38,7 +38,9 @@
 //!
 //! **Sharing.** A robot's leg to its rendezvous depends on the forecast alone, so the CPU
 //! computes it once for all samples of a plan where the robot starts it from the same state
-//! ([`LegCache`], a pure cache); the WGSL computes it in every sample, with the same result.
+//! ([`LegCache`], a pure cache). The WGSL, which replays every plan from the planning time,
+//! reads each robot's first leg from a table the host computes once per problem
+//! (`first_legs`) and computes the others in every sample, with the same results.
 //!
 //! **Metric.** Per sample, the weighted average over subtasks of `end − t0` (or, with
 //! [`Problem::tasks`], over tasks of their completion: the last end of their subtasks); over
@@ -241,24 +243,44 @@ pub fn executed_arrival(
 /// A robot's leg to its rendezvous under [`Execution::Rendezvous`]: it depends on the forecast
 /// alone, not on the sampled world, so the samples of one plan can share it.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Leg {
+pub(crate) struct Leg {
     /// The rendezvous point: the planned position at the planned arrival.
-    q: [f32; 2],
+    pub(crate) q: [f32; 2],
     /// When the robot is within proximity of `q`.
-    reached: f32,
+    pub(crate) reached: f32,
     /// Whether the robot may sense the target on the way: a sensing radius is set and the leg
     /// is straight (a UAV, or a ground robot that sees `q`).
-    senses: bool,
+    pub(crate) senses: bool,
 }
 
 /// Robot `n`'s leg (free at `free` at `p`) to its rendezvous with target `m`.
 fn rendezvous(problem: &Problem, n: usize, p: [f32; 2], free: f32, m: usize) -> Leg {
-    let r = &problem.robots[n];
-    let src = sources(problem, r, p);
     let plan = problem
         .plan_tracks
         .as_ref()
         .map_or(&problem.targets[m], |t| &t[m]);
+    rendezvous_on(problem, plan, n, p, free)
+}
+
+/// Every robot's leg to its rendezvous with every target (robot-major) from its state at the
+/// planning time, on the forecast `problem.targets`, with that state's free time: what the
+/// first arrival of a robot computes in every sample of every plan. The GPU kernels read
+/// these instead of computing them again (the device holds no plan tracks).
+pub(crate) fn first_legs(problem: &Problem) -> Vec<(f32, Leg)> {
+    let initial = SimState::initial(problem);
+    (0..problem.robots.len())
+        .flat_map(|n| {
+            let (p, free) = (initial.position[n], initial.free_at[n]);
+            (problem.targets.iter())
+                .map(move |track| (free, rendezvous_on(problem, track, n, p, free)))
+        })
+        .collect()
+}
+
+/// [`rendezvous`] on the forecast `plan` of the target.
+fn rendezvous_on(problem: &Problem, plan: &TargetTrack, n: usize, p: [f32; 2], free: f32) -> Leg {
+    let r = &problem.robots[n];
+    let src = sources(problem, r, p);
     let planned = arrival_on(problem, plan, r, &src, p, free, Sample::NONE);
     let q = track_at(plan, step_of(problem, planned), Sample::NONE);
     let reached = free + (travel(r, &src, p, q) - problem.proximity).max(0.0) / r.speed;

@@ -28,7 +28,7 @@ use std::task::{Context, Poll, Wake, Waker};
 use std::time::{Duration, Instant};
 
 use crate::layout::{
-    EDGE_WORDS, GROUP_WORDS, KernelShape, NODE_WORDS, OFFSET_WORDS, Params, ROBOT_WORDS,
+    EDGE_WORDS, GROUP_WORDS, KernelShape, LEG_WORDS, NODE_WORDS, OFFSET_WORDS, Params, ROBOT_WORDS,
     SUBTASK_WORDS, TASK_WORDS, TRACK_WORDS,
 };
 use crate::problem::{Assignment, PlanRequest, Problem, ProblemError};
@@ -842,6 +842,19 @@ impl FlatProblem {
             ];
             w.extend(record);
         }
+        let off_legs = w.len();
+        if problem.execution == crate::problem::Execution::Rendezvous {
+            for (free, leg) in crate::sim::first_legs(problem) {
+                let record: [u32; LEG_WORDS] = [
+                    f(leg.q[0]),
+                    f(leg.q[1]),
+                    f(leg.reached),
+                    u32::from(leg.senses),
+                    f(free),
+                ];
+                w.extend(record);
+            }
+        }
         // A binding may not be empty.
         w.resize(w.len().max(4), 0);
         let u = |x: usize| x as u32;
@@ -873,6 +886,7 @@ impl FlatProblem {
             off_tasks: u(off_tasks),
             execution: u32::from(problem.execution == crate::problem::Execution::Rendezvous),
             rollout: u32::from(problem.rollout == crate::problem::RolloutOrder::Earliest),
+            off_legs: u(off_legs),
             ..Params::default()
         };
         FlatProblem { words: w, params }
@@ -1888,6 +1902,23 @@ mod tests {
             4.0,
             "residual y at step 2"
         );
-        assert_eq!(f.words.len(), path + 3 * 2);
+        // Under rendezvous execution the first legs follow (one robot, one target).
+        assert_eq!(at(q.off_legs), path + 3 * 2, "the legs follow the tasks");
+        let (free, leg) = crate::sim::first_legs(&p)[0];
+        let record = [
+            leg.q[0].to_bits(),
+            leg.q[1].to_bits(),
+            leg.reached.to_bits(),
+            u32::from(leg.senses),
+            free.to_bits(),
+        ];
+        assert_eq!(free, 6.0, "the robot's free time at the planning time");
+        assert_eq!(f.words[at(q.off_legs)..], record, "first leg");
+        // Under intercept execution there are none.
+        let intercept = FlatProblem::new(&Problem {
+            execution: crate::problem::Execution::Intercept,
+            ..p.clone()
+        });
+        assert_eq!(intercept.words.len(), at(intercept.params.off_legs));
     }
 }
