@@ -751,6 +751,33 @@ pub struct FlatProblem {
 impl FlatProblem {
     /// Flattens `problem` (which must be valid).
     pub fn new(problem: &Problem) -> FlatProblem {
+        let mut flat = FlatProblem::before_legs(problem);
+        flat.add_legs(problem);
+        flat
+    }
+
+    /// Adds the first legs (`sim::first_legs`, under rendezvous execution) to a problem
+    /// flattened up to them, and pads the buffer (a binding may not be empty).
+    fn add_legs(&mut self, problem: &Problem) {
+        let f = |x: f32| x.to_bits();
+        if problem.execution == crate::problem::Execution::Rendezvous {
+            for (free, leg) in crate::sim::first_legs(problem) {
+                let record: [u32; LEG_WORDS] = [
+                    f(leg.q[0]),
+                    f(leg.q[1]),
+                    f(leg.reached),
+                    u32::from(leg.senses),
+                    f(free),
+                ];
+                self.words.extend(record);
+            }
+        }
+        self.words.resize(self.words.len().max(4), 0);
+    }
+
+    /// `problem` flattened up to the first legs, which depend on nothing else: the words
+    /// before them and the uniform.
+    fn before_legs(problem: &Problem) -> FlatProblem {
         let mut w: Vec<u32> = Vec::new();
         let f = |x: f32| x.to_bits();
         let off_robots = w.len();
@@ -843,20 +870,6 @@ impl FlatProblem {
             w.extend(record);
         }
         let off_legs = w.len();
-        if problem.execution == crate::problem::Execution::Rendezvous {
-            for (free, leg) in crate::sim::first_legs(problem) {
-                let record: [u32; LEG_WORDS] = [
-                    f(leg.q[0]),
-                    f(leg.q[1]),
-                    f(leg.reached),
-                    u32::from(leg.senses),
-                    f(free),
-                ];
-                w.extend(record);
-            }
-        }
-        // A binding may not be empty.
-        w.resize(w.len().max(4), 0);
         let u = |x: usize| x as u32;
         let params = Params {
             t0: problem.t0,
@@ -1009,6 +1022,8 @@ struct Gpu {
     options: WgpuOptions,
     limits: wgpu::Limits,
     problem_words: Vec<u32>,
+    /// The uniform of the uploaded problem (`problem_words`'s).
+    problem_params: Option<Params>,
     problem_buffer: Option<wgpu::Buffer>,
     slots: Vec<Option<Slot>>,
     /// The uniform of the problem the last batch ran (see `Gpu::run`).
@@ -1095,6 +1110,7 @@ impl Gpu {
             options,
             limits,
             problem_words: Vec::new(),
+            problem_params: None,
             problem_buffer: None,
             slots: (0..ring).map(|_| None).collect(),
             current: Params::default(),
@@ -1193,6 +1209,22 @@ impl Gpu {
             .max(1)
     }
 
+    /// [`FlatProblem::new`], reusing the first legs of the uploaded problem when everything
+    /// they depend on (the words before them and the uniform) is the same: a search sends
+    /// one problem many times, and the legs cost more to compute than the rest to copy.
+    fn flatten(&self, problem: &Problem) -> FlatProblem {
+        let mut flat = FlatProblem::before_legs(problem);
+        let same =
+            self.problem_params == Some(flat.params) && self.problem_words.starts_with(&flat.words);
+        if same {
+            let at = flat.words.len();
+            flat.words.extend_from_slice(&self.problem_words[at..]);
+        } else {
+            flat.add_legs(problem);
+        }
+        flat
+    }
+
     fn ensure_problem(&mut self, flat: &FlatProblem) -> Result<(), String> {
         let bytes = flat.words.len() as u64 * 4;
         if bytes > self.limits.max_storage_buffer_binding_size {
@@ -1223,6 +1255,7 @@ impl Gpu {
         self.queue
             .write_buffer(buffer, 0, bytemuck::cast_slice(&flat.words));
         self.problem_words.clone_from(&flat.words);
+        self.problem_params = Some(flat.params);
         self.checked = None;
         Ok(())
     }
@@ -1511,7 +1544,7 @@ impl Gpu {
         queries: &[u32],
         failure: &Mutex<Option<String>>,
     ) -> Result<Vec<u32>, String> {
-        let flat = FlatProblem::new(problem);
+        let flat = self.flatten(problem);
         self.ensure_problem(&flat)?;
         let count = queries.len() / PROBE_IN;
         let cap = self.chunk_capacity(PROBE_IN, PROBE_OUT, self.scratch_of(&flat.params));
@@ -1538,7 +1571,7 @@ impl Gpu {
         if let Some(f) = failure.lock().unwrap_or_else(|e| e.into_inner()).clone() {
             return Err(f);
         }
-        let flat = FlatProblem::new(problem);
+        let flat = self.flatten(problem);
         self.ensure_problem(&flat)?;
         self.current = flat.params;
         let n = problem.subtasks.len();

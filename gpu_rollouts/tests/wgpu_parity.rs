@@ -11,7 +11,7 @@ use std::sync::OnceLock;
 
 use gpu_rollouts::testgen::{Rng, cluttered_map, random_plans, random_problem, wide_problem};
 use gpu_rollouts::{
-    ArrivalQuery, Assignment, Backend, CpuBackend, PlanOutcome, PlanRequest, WgpuBackend,
+    ArrivalQuery, Assignment, Backend, CpuBackend, PlanOutcome, PlanRequest, Problem, WgpuBackend,
     WgpuOptions,
 };
 
@@ -476,4 +476,49 @@ fn the_start_up_self_check_guards_the_kernel_choice() {
     };
     assert_eq!(unchecked.kernels(), "single-lane");
     assert_eq!(unchecked.self_check(), "not run");
+}
+
+#[test]
+fn first_legs_follow_every_change_of_the_problem_between_batches() {
+    // The backend keeps the uploaded problem's first legs while the problem stays the same.
+    // Batches that change only what the legs depend on besides the problem's words (the
+    // proximity, the sensing radius, the planning time), then change back, must each match
+    // the CPU.
+    let Some(gpu) = gpu_with(WgpuOptions::default()) else {
+        return;
+    };
+    for seed in 0..6u32 {
+        let mut base = random_problem(4200 + seed, 16);
+        base.execution = gpu_rollouts::Execution::Rendezvous;
+        if seed % 2 == 1 {
+            base.obstacles = cluttered_map(seed);
+        }
+        let plans = random_plans(&base, seed, 12);
+        let variants = [
+            base.clone(),
+            Problem {
+                proximity: base.proximity + 12.0,
+                ..base.clone()
+            },
+            Problem {
+                sensing_radius: 60.0,
+                ..base.clone()
+            },
+            Problem {
+                t0: base.t0 + 3.0,
+                ..base.clone()
+            },
+            base.clone(),
+        ];
+        for (i, problem) in variants.iter().enumerate() {
+            let cpu = CpuBackend.run(problem, &plans).expect("cpu");
+            let g = gpu.run(problem, &plans).expect("gpu");
+            assert_parity(&format!("seed {seed}, variant {i}"), &cpu, &g);
+        }
+    }
+    let stats = gpu.take_stats();
+    assert_eq!(
+        stats.cpu_plans, 0,
+        "every batch ran on the device: {stats:?}"
+    );
 }
