@@ -739,7 +739,8 @@ fn complete_plans(
 /// subtasks `target, duration, weight, earliest_start, pred.lo, pred.hi, excl.lo, excl.hi,
 /// group_start, group_count` · groups `first, count, run_end` · group members (robot indices) · tracks `x, y, radius` per target and step ·
 /// `max_speed` per target · edges `x0, y0, x1, y1` · nodes `x, y` · node distances (row-major)
-/// · sample offsets `x, y` per sample and target.
+/// · sample offsets `x, y` per sample and target (then their residual paths) · tasks · under
+/// rendezvous execution, the first legs per robot and target ([`LEG_WORDS`] each).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlatProblem {
     /// The words of the problem buffer.
