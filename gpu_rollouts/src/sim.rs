@@ -231,12 +231,26 @@ pub fn executed_arrival(
     m: usize,
     sample: Sample,
 ) -> f32 {
+    executed_arrival_via(problem, n, p, free, m, sample, || {
+        rendezvous(problem, n, p, free, m)
+    })
+}
+
+/// [`executed_arrival`] with the leg to the rendezvous from `leg` (found, or taken from a
+/// cache), asked for under [`Execution::Rendezvous`] only.
+#[allow(clippy::too_many_arguments)]
+fn executed_arrival_via(
+    problem: &Problem,
+    n: usize,
+    p: [f32; 2],
+    free: f32,
+    m: usize,
+    sample: Sample,
+    leg: impl FnOnce() -> Leg,
+) -> f32 {
     match problem.execution {
         Execution::Intercept => arrival(problem, n, p, free, m, sample),
-        Execution::Rendezvous => {
-            let leg = rendezvous(problem, n, p, free, m);
-            meet(problem, n, m, sample, p, free, leg)
-        }
+        Execution::Rendezvous => meet(problem, n, m, sample, p, free, leg()),
     }
 }
 
@@ -347,21 +361,19 @@ impl LegCache {
         m: usize,
         sample: Sample,
     ) -> f32 {
-        if problem.execution == Execution::Intercept {
-            return arrival(problem, n, p, free, m, sample);
-        }
-        let key: LegKey = (i as u32, [p[0].to_bits(), p[1].to_bits()], free.to_bits());
-        let leg = match self.first[n] {
-            Some((first, leg)) if first == key => leg,
-            slot => {
-                let leg = rendezvous(problem, n, p, free, m);
-                if slot.is_none() {
-                    self.first[n] = Some((key, leg));
+        executed_arrival_via(problem, n, p, free, m, sample, || {
+            let key: LegKey = (i as u32, [p[0].to_bits(), p[1].to_bits()], free.to_bits());
+            match self.first[n] {
+                Some((first, leg)) if first == key => leg,
+                slot => {
+                    let leg = rendezvous(problem, n, p, free, m);
+                    if slot.is_none() {
+                        self.first[n] = Some((key, leg));
+                    }
+                    leg
                 }
-                leg
             }
-        };
-        meet(problem, n, m, sample, p, free, leg)
+        })
     }
 }
 
@@ -498,9 +510,13 @@ pub fn start_time(problem: &Problem, state: &SimState, j: usize, latest_arrival:
 
 /// Schedules assignment `a` by the plan model on the forecast, updating `state`.
 pub fn apply(problem: &Problem, state: &mut SimState, a: Assignment) {
-    schedule(problem, state, a, Sample::NONE, |n, p, free, m, sample| {
-        arrival(problem, n, p, free, m, sample)
-    });
+    schedule(
+        problem,
+        state,
+        a,
+        |_| Sample::NONE,
+        |n, p, free, m, sample| arrival(problem, n, p, free, m, sample),
+    );
 }
 
 /// Schedules assignment `a` as executed (the problem's [`Execution`]) in the sampled world
@@ -511,8 +527,7 @@ pub fn apply_executed<'p>(
     a: Assignment,
     sample_of: &dyn Fn(usize) -> Sample<'p>,
 ) {
-    let m = problem.subtasks[a.subtask as usize].target as usize;
-    schedule(problem, state, a, sample_of(m), |n, p, free, m, sample| {
+    schedule(problem, state, a, sample_of, |n, p, free, m, sample| {
         executed_arrival(problem, n, p, free, m, sample)
     });
 }
@@ -527,27 +542,27 @@ fn apply_executed_sharing(
     s: usize,
     legs: &mut LegCache,
 ) {
-    let m = problem.subtasks[a.subtask as usize].target as usize;
     schedule(
         problem,
         state,
         a,
-        problem.sample(s, m),
+        |m| problem.sample(s, m),
         |n, p, free, m, sample| legs.executed_arrival(problem, i, n, p, free, m, sample),
     );
 }
 
 /// Schedules `a` with `arrive(n, position, free, target, sample)` as the arrival rule, in the
-/// world where `a`'s target is `sample`.
+/// world whose target `m` is `sample_of(m)`.
 fn schedule<'p>(
     problem: &'p Problem,
     state: &mut SimState,
     a: Assignment,
-    sample: Sample<'p>,
+    sample_of: impl Fn(usize) -> Sample<'p>,
     mut arrive: impl FnMut(usize, [f32; 2], f32, usize, Sample<'p>) -> f32,
 ) {
     let j = a.subtask as usize;
     let m = problem.subtasks[j].target as usize;
+    let sample = sample_of(m);
     let mut latest = problem.t0;
     for n in problem.group_members(a.group) {
         latest = latest.max(arrive(n, state.position[n], state.free_at[n], m, sample));
@@ -1006,10 +1021,21 @@ pub fn simulate_plan_after(
     let mut losses: Vec<f32> = (prefix.samples.iter().enumerate())
         .map(|(s, start)| executed_loss(problem, start, s, &assignment[done..], &mut legs))
         .collect();
+    outcome(problem, assignment, &nominal_state, &mut losses)
+}
+
+/// The outcome of a completed `assignment` whose nominal schedule is `nominal_state` and whose
+/// losses in the samples, in sample order, are `losses` (reordered in place by the CVaR).
+fn outcome(
+    problem: &Problem,
+    assignment: Vec<Assignment>,
+    nominal_state: &SimState,
+    losses: &mut [f32],
+) -> PlanOutcome {
     let mean = losses.iter().sum::<f32>() / losses.len().max(1) as f32;
     // The rollout left the nominal schedule of the whole assignment.
-    let nominal = average_makespan(problem, &nominal_state);
-    let cvar = cvar(&mut losses, problem.alpha);
+    let nominal = average_makespan(problem, nominal_state);
+    let cvar = cvar(losses, problem.alpha);
     PlanOutcome {
         assignment,
         cvar,
@@ -1125,16 +1151,8 @@ pub fn simulate_plan_screened(
             };
         }
     }
-    let mean = losses.iter().sum::<f32>() / losses.len().max(1) as f32;
-    let nominal = average_makespan(problem, &nominal_state);
-    let cvar = cvar(&mut losses, problem.alpha);
     Screened {
-        outcome: Some(PlanOutcome {
-            assignment,
-            cvar,
-            mean,
-            nominal,
-        }),
+        outcome: Some(outcome(problem, assignment, &nominal_state, &mut losses)),
         samples: z as u32,
     }
 }
