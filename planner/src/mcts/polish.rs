@@ -140,6 +140,18 @@ impl GroupIndex {
     }
 }
 
+/// The index of the subtasks' groups (built on first need) when neighbours include exchanges.
+fn exchange_index<'a>(
+    index: &'a mut Option<GroupIndex>,
+    exchanges: bool,
+    problem: &Problem,
+) -> Option<&'a GroupIndex> {
+    if !exchanges {
+        return None;
+    }
+    Some(index.get_or_insert_with(|| GroupIndex::new(problem)))
+}
+
 impl Polish {
     /// A polish that has done nothing yet; `exchanges`: whether neighbours include exchanges
     /// of robots between two subtasks; `kicks`: the seed of the kicks' moves, or None for no
@@ -209,10 +221,7 @@ impl Polish {
                     if d.queue.is_none() {
                         d.order = worst_first(&sample_losses(problem, &d.plan));
                     }
-                    if self.exchanges && self.index.is_none() {
-                        self.index = Some(GroupIndex::new(problem));
-                    }
-                    let index = self.index.as_ref();
+                    let index = exchange_index(&mut self.index, self.exchanges, problem);
                     let queue = d.queue.get_or_insert_with(|| {
                         neighbours(problem, index, vstar, zeta_filter, &d.plan)
                     });
@@ -273,13 +282,11 @@ impl Polish {
         let Some(rng) = self.kicks.as_mut() else {
             return false;
         };
-        if self.exchanges && self.index.is_none() {
-            self.index = Some(GroupIndex::new(problem));
-        }
+        let index = exchange_index(&mut self.index, self.exchanges, problem);
         for _ in 0..TRIES {
             let mut plan = incumbent.to_vec();
             for _ in 0..KICK {
-                if let Some(moved) = random_move(problem, self.index.as_ref(), &plan, rng) {
+                if let Some(moved) = random_move(problem, index, &plan, rng) {
                     plan = moved;
                 }
             }
@@ -341,20 +348,11 @@ pub(super) fn neighbours(
         }
     };
     // One robot swapped in one subtask's group.
-    for (i, a) in plan.iter().enumerate() {
-        let own = &problem.groups[a.group as usize];
-        let s = &problem.subtasks[a.subtask as usize];
-        for g in s.group_start..s.group_start + s.group_count {
-            let other = &problem.groups[g as usize];
-            if g == a.group || other.len() != own.len() {
-                continue;
-            }
-            let shared = other.iter().filter(|n| own.contains(n)).count();
-            if shared + 1 == own.len() {
-                let mut candidate = plan.to_vec();
-                candidate[i].group = g;
-                consider(i, candidate);
-            }
+    for (i, &a) in plan.iter().enumerate() {
+        for g in swaps(problem, a) {
+            let mut candidate = plan.to_vec();
+            candidate[i].group = g;
+            consider(i, candidate);
         }
     }
     // One subtask moved to another place, behind all its predecessors and before all its
@@ -410,6 +408,18 @@ pub(super) fn neighbours(
     scored.into_iter().map(|(_, p)| p).collect()
 }
 
+/// The groups of `a`'s subtask that differ from `a`'s group by one robot swapped for another.
+fn swaps(problem: &Problem, a: Assignment) -> impl Iterator<Item = u32> + '_ {
+    let own = &problem.groups[a.group as usize];
+    let s = &problem.subtasks[a.subtask as usize];
+    (s.group_start..s.group_start + s.group_count).filter(move |&g| {
+        let other = &problem.groups[g as usize];
+        g != a.group
+            && other.len() == own.len()
+            && other.iter().filter(|n| own.contains(n)).count() + 1 == own.len()
+    })
+}
+
 /// One move of the neighbourhood drawn at random (a robot swapped in one group, one subtask
 /// moved, or, with an `index`, robots exchanged between two subtasks), or None when the kind
 /// and place drawn allow no move.
@@ -428,17 +438,7 @@ fn random_move(
     match rng.random_range(0..kinds) {
         0 => {
             let i = rng.random_range(0..len);
-            let a = plan[i];
-            let own = &problem.groups[a.group as usize];
-            let s = &problem.subtasks[a.subtask as usize];
-            let swaps: Vec<u32> = (s.group_start..s.group_start + s.group_count)
-                .filter(|&g| {
-                    let other = &problem.groups[g as usize];
-                    g != a.group
-                        && other.len() == own.len()
-                        && other.iter().filter(|n| own.contains(n)).count() + 1 == own.len()
-                })
-                .collect();
+            let swaps: Vec<u32> = swaps(problem, plan[i]).collect();
             out[i].group = *swaps.get(rng.random_range(0..swaps.len().max(1)))?;
         }
         1 => {
