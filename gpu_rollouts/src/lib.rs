@@ -414,26 +414,10 @@ mod tests {
                 .expect_err("not a permutation");
             assert!(err.to_string().contains("permutation"), "{err}");
             // And by a backend that runs screened batches in full (the trait's default).
-            let err = FullRuns
+            let err = testgen::RunsInFull
                 .run_screened(&problem, &plans, &screen)
                 .expect_err("not a permutation");
             assert!(err.to_string().contains("permutation"), "{err}");
-        }
-    }
-
-    /// A backend with only `run`: screened batches run in full.
-    struct FullRuns;
-
-    impl Backend for FullRuns {
-        fn name(&self) -> String {
-            "full runs".into()
-        }
-        fn run(
-            &self,
-            problem: &Problem,
-            plans: &[PlanRequest],
-        ) -> Result<Vec<PlanOutcome>, BackendError> {
-            CpuBackend.run(problem, plans)
         }
     }
 

@@ -365,3 +365,20 @@ pub fn first_difference(
     }
     None
 }
+
+/// The CPU backend with only [`Backend::run`](crate::Backend::run): screened batches run in
+/// full, as on a backend that does not screen (the trait's default `run_screened`, the GPU's).
+pub struct RunsInFull;
+
+impl crate::Backend for RunsInFull {
+    fn name(&self) -> String {
+        "cpu, screened batches in full".into()
+    }
+    fn run(
+        &self,
+        problem: &Problem,
+        plans: &[PlanRequest],
+    ) -> Result<Vec<PlanOutcome>, crate::BackendError> {
+        crate::Backend::run(&crate::CpuBackend, problem, plans)
+    }
+}

@@ -1058,23 +1058,6 @@ mod tests {
         assert!(MctsParams::default().polish_exchanges && MctsParams::default().polish_kicks);
     }
 
-    /// The CPU backend without screening: every plan the polish sends runs in full, as on a
-    /// backend that does not screen.
-    struct Unscreened;
-
-    impl Backend for Unscreened {
-        fn name(&self) -> String {
-            "unscreened".into()
-        }
-        fn run(
-            &self,
-            problem: &Problem,
-            plans: &[PlanRequest],
-        ) -> Result<Vec<PlanOutcome>, BackendError> {
-            CpuBackend.run(problem, plans)
-        }
-    }
-
     #[test]
     fn screening_the_polish_s_plans_changes_no_decision_and_saves_samples() {
         let (mut full, mut run) = (0, 0);
@@ -1088,7 +1071,8 @@ mod tests {
                 ..MctsParams::default()
             };
             let screened = search(&p, &vstar, &CpuBackend, &params).expect("search");
-            let exact = search(&p, &vstar, &Unscreened, &params).expect("search");
+            let exact =
+                search(&p, &vstar, &gpu_rollouts::testgen::RunsInFull, &params).expect("search");
             assert_eq!((&screened.best, screened.eta), (&exact.best, exact.eta));
             assert_eq!(screened.simulations, exact.simulations);
             assert_eq!(screened.polish_simulations, exact.polish_simulations);
