@@ -20,3 +20,10 @@ add_service_files(
 generate_messages(DEPENDENCIES std_msgs geometry_msgs)
 
 catkin_package(CATKIN_DEPENDS message_runtime std_msgs geometry_msgs)
+
+# roslaunch umbrella_msgs bridge.launch: the wrapper that starts `umbrella bridge ros1`, the
+# launch file, an example rosparam YAML and the rviz view.
+catkin_install_python(PROGRAMS scripts/umbrella_bridge
+  DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(DIRECTORY launch rviz config
+  DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})

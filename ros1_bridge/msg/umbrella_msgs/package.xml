@@ -14,4 +14,6 @@
   <depend>std_msgs</depend>
   <depend>geometry_msgs</depend>
   <exec_depend>message_runtime</exec_depend>
+  <!-- launch/bridge.launch; rviz/umbrella.rviz needs rviz (not a dependency: rviz:=true) -->
+  <exec_depend>roslaunch</exec_depend>
 </package>
