@@ -33,10 +33,18 @@ fi
 
 tmp=$(mktemp -d)
 pids=()
+launch=
 cleanup() {
+  exec 2>/dev/null  # rviz aborts on SIGINT; bash would report it
+  # roslaunch first, as Ctrl-C would (the world still runs, so the bridge reaches its next
+  # step and stops); then the rest.
+  if [ -n "$launch" ] && kill -INT "$launch" 2>/dev/null; then
+    for _ in $(seq 200); do kill -0 "$launch" 2>/dev/null || break; sleep 0.1; done
+  fi
   for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
   sleep 1
-  for p in "${pids[@]}"; do kill -KILL "$p" 2>/dev/null || true; done
+  for p in "${pids[@]}" $launch; do kill -KILL "$p" 2>/dev/null || true; done
+  wait 2>/dev/null || true
   rm -rf "$tmp"
 }
 trap cleanup EXIT
@@ -78,7 +86,7 @@ target = "a2"
 EOF
 printf 'clock: mocap\niterations: 30\nidle_timeout: 120.0\nout: %s\n' "$tmp/out" >"$tmp/umbrella.yaml"
 /usr/bin/roslaunch umbrella_msgs bridge.launch scene:=lab bin:="$BIN" \
-  map:="$tmp/map.toml" config:="$tmp/umbrella.yaml" >"$tmp/launch.log" 2>&1 & pids+=($!)
+  map:="$tmp/map.toml" config:="$tmp/umbrella.yaml" >"$tmp/launch.log" 2>&1 & launch=$!
 
 python3 - "$ROOT" "$tmp" "$AT" >"$tmp/world.json" <<'EOF'
 import json, sys, time
