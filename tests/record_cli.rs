@@ -376,13 +376,110 @@ fn python_foxglove_client() -> Option<PathBuf> {
     )
 }
 
+/// The official client of the original Foxglove WebSocket protocol (`foxglove.websocket.v1`,
+/// npm `@foxglove/ws-protocol`) under node, installed in tests/js by the test command.
+fn node_foxglove_client() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/js");
+    let found = dir.join("node_modules/@foxglove/ws-protocol").is_dir()
+        && dir.join("node_modules/ws").is_dir()
+        && Command::new("node")
+            .arg("--version")
+            .output()
+            .is_ok_and(|o| o.status.success());
+    test_support::require_peer(
+        found.then(|| dir.join("foxglove_ws_client.mjs")),
+        "node with the npm packages `@foxglove/ws-protocol` and `ws` in tests/js",
+        "cd tests/js && npm ci (scripts/install-test-deps.sh)",
+    )
+}
+
+/// Checks what one live-view client saw (`seen`, its `listen` JSON) against the run and its
+/// recording.
+fn check_live_view(who: &str, seen: &Value, checker: &Path, live: &Path, mcap: &Path) {
+    assert_eq!(seen["errors"], serde_json::json!([]), "{who}: {seen}");
+    let info = &seen["server_info"];
+    assert!(
+        info["name"].as_str().unwrap().contains("scene-1"),
+        "{who}: {info}"
+    );
+    assert!(
+        info["capabilities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c == "time"),
+        "{who}: {info}"
+    );
+    // The server's clock is mission time, moving forward.
+    let times = &seen["times"];
+    assert_eq!(times["monotonic"], true, "{who}: {times}");
+    assert!(times["count"].as_u64().unwrap() > 10, "{who}: {times}");
+    assert!(
+        times["last"].as_u64().unwrap() > 10_000_000_000,
+        "{who}: {times}"
+    );
+    // Robots, targets, forecasts, the plan and the scene map arrive live; the robots' poses
+    // hold every robot of the scene.
+    for topic in [
+        "/robots",
+        "/targets",
+        "/forecasts",
+        "/scene",
+        "/umbrella/plan",
+        "/map",
+    ] {
+        assert!(
+            seen["seen"][topic]["count"].as_u64().unwrap_or(0) > 0,
+            "{who}: no {topic} live: {seen}"
+        );
+    }
+    // The static map is sent again every 2 s of wall time (for viewers that join late).
+    assert!(
+        seen["seen"]["/map"]["count"].as_u64().unwrap() >= 2,
+        "{who}: {seen}"
+    );
+    let scene = ok(&["scene", "show", "scene-1", "--json"]);
+    let scene: Value = serde_json::from_slice(&scene.stdout).expect("scene JSON");
+    let robots = scene["robots"].as_array().expect("robots").len();
+    assert_eq!(seen["seen"]["/robots"]["first_robots"], robots, "{who}");
+    // The same channels as run.mcap, and every live message is one the recording holds.
+    let checked = Command::new("python3")
+        .arg(checker)
+        .arg("check")
+        .arg(live)
+        .arg(mcap)
+        .output()
+        .expect("python3 runs");
+    assert!(checked.status.success(), "{who}: {}", text(&checked.stderr));
+    let verdict: Value = serde_json::from_slice(&checked.stdout).unwrap();
+    assert_eq!(
+        verdict["problems"],
+        serde_json::json!([]),
+        "{who}: {verdict}"
+    );
+    let advertised = verdict["advertised_topics"].as_array().unwrap();
+    for topic in verdict["recorded_topics"].as_array().unwrap() {
+        assert!(
+            advertised.contains(topic),
+            "{who}: {topic} is not advertised: {verdict}"
+        );
+    }
+    eprintln!(
+        "{who}: live view rates per mission second: {}",
+        seen["rates_per_mission_s"]
+    );
+}
+
 #[test]
-fn foxglove_live_view_serves_the_recordings_channels_to_a_websocket_client() {
-    let Some(client) = python_foxglove_client() else {
+fn foxglove_live_view_serves_both_protocol_generations_the_recordings_channels() {
+    let Some(py_client) = python_foxglove_client() else {
+        return;
+    };
+    let Some(js_client) = node_foxglove_client() else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    // At 20× real time scene-1's mission (about 160 s) lasts about 8 s: time for the client to
+    // At 20× real time scene-1's mission (about 160 s) lasts about 8 s: time for the clients to
     // connect and watch most of it. Port 0: a free port, printed on stderr.
     let mut run = Command::new(env!("CARGO_BIN_EXE_umbrella"))
         .args([
@@ -425,84 +522,62 @@ fn foxglove_live_view_serves_the_recordings_channels_to_a_websocket_client() {
         url.starts_with("ws://127.0.0.1:"),
         "binds to localhost: {url}"
     );
-    let live = dir.path().join("live.json");
-    let listened = Command::new("python3")
-        .arg(&client)
+    // Both clients watch the same run at once: the SDK's subprotocol (Python `websockets`,
+    // `foxglove.sdk.v1`) and the original one (the official JavaScript client,
+    // `foxglove.websocket.v1`, as Lichtblick and older Foxglove Studio speak it).
+    let py_live = dir.path().join("live-sdk.json");
+    let js_live = dir.path().join("live-ws-protocol.json");
+    let py = Command::new("python3")
+        .arg(&py_client)
         .arg("listen")
         .arg(&url)
-        .arg(&live)
-        .output()
+        .arg(&py_live)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
         .expect("python3 runs");
+    let js = Command::new("node")
+        .arg(&js_client)
+        .arg(&url)
+        .arg(&js_live)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("node runs");
+    let py = py.wait_with_output().expect("the Python client exits");
+    let js = js.wait_with_output().expect("the node client exits");
     let out = run.wait_with_output().expect("the run exits");
     let err = reader.join().unwrap();
     assert!(out.status.success(), "run failed: {err}");
-    assert!(
-        listened.status.success(),
-        "client failed: {}{}",
-        text(&listened.stdout),
-        text(&listened.stderr)
-    );
-    let seen: Value = serde_json::from_slice(&std::fs::read(&live).unwrap()).unwrap();
-    assert_eq!(seen["errors"], serde_json::json!([]), "{seen}");
-    let info = &seen["server_info"];
-    assert!(info["name"].as_str().unwrap().contains("scene-1"), "{info}");
-    assert!(
-        info["capabilities"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|c| c == "time"),
-        "{info}"
-    );
-    // The server's clock is mission time, moving forward.
-    let times = &seen["times"];
-    assert_eq!(times["monotonic"], true, "{times}");
-    assert!(times["count"].as_u64().unwrap() > 10, "{times}");
-    assert!(times["last"].as_u64().unwrap() > 10_000_000_000, "{times}");
-    // Robots, targets, forecasts, the plan and the scene map arrive live; the robots' poses
-    // hold every robot of the scene.
-    for topic in [
-        "/robots",
-        "/targets",
-        "/forecasts",
-        "/scene",
-        "/umbrella/plan",
-        "/map",
+    for (who, listened) in [
+        ("python foxglove.sdk.v1", &py),
+        ("node foxglove.websocket.v1", &js),
     ] {
         assert!(
-            seen["seen"][topic]["count"].as_u64().unwrap_or(0) > 0,
-            "no {topic} live: {seen}"
+            listened.status.success(),
+            "{who} client failed: {}{}",
+            text(&listened.stdout),
+            text(&listened.stderr)
         );
     }
-    // The static map is sent again every 2 s of wall time (for viewers that join late).
-    assert!(
-        seen["seen"]["/map"]["count"].as_u64().unwrap() >= 2,
-        "{seen}"
+    let mcap = dir.path().join("run.mcap");
+    let py_seen: Value = serde_json::from_slice(&std::fs::read(&py_live).unwrap()).unwrap();
+    check_live_view(
+        "python foxglove.sdk.v1",
+        &py_seen,
+        &py_client,
+        &py_live,
+        &mcap,
     );
-    let scene = ok(&["scene", "show", "scene-1", "--json"]);
-    let scene: Value = serde_json::from_slice(&scene.stdout).expect("scene JSON");
-    let robots = scene["robots"].as_array().expect("robots").len();
-    assert_eq!(seen["seen"]["/robots"]["first_robots"], robots);
-    // The same channels as run.mcap, and every live message is one the recording holds.
-    let checked = Command::new("python3")
-        .arg(&client)
-        .arg("check")
-        .arg(&live)
-        .arg(dir.path().join("run.mcap"))
-        .output()
-        .expect("python3 runs");
-    assert!(checked.status.success(), "{}", text(&checked.stderr));
-    let verdict: Value = serde_json::from_slice(&checked.stdout).unwrap();
-    assert_eq!(verdict["problems"], serde_json::json!([]), "{verdict}");
-    let advertised = verdict["advertised_topics"].as_array().unwrap();
-    for topic in verdict["recorded_topics"].as_array().unwrap() {
-        assert!(
-            advertised.contains(topic),
-            "{topic} is not advertised: {verdict}"
-        );
-    }
-    eprintln!(
-        "live view rates per mission second: {}",
-        seen["rates_per_mission_s"]
+    let js_seen: Value = serde_json::from_slice(&std::fs::read(&js_live).unwrap()).unwrap();
+    assert_eq!(js_seen["subprotocol"], "foxglove.websocket.v1", "{js_seen}");
+    check_live_view(
+        "node foxglove.websocket.v1",
+        &js_seen,
+        &py_client,
+        &js_live,
+        &mcap,
     );
+    // One server, two generations: the same channels and schemas for both.
+    assert_eq!(py_seen["channels"], js_seen["channels"]);
 }

@@ -3,9 +3,14 @@
 //! the Foxglove WebSocket protocol by the foxglove SDK, with the same JSON schemas and messages
 //! as `run.mcap`. Mission time is the server's clock (the `time` capability), so the app's
 //! timeline shows mission seconds, as it does for the recording.
+//!
+//! The SDK's server listens on a loopback port of its own, behind [`Front`], which admits the
+//! original protocol's clients (`foxglove.websocket.v1`: Lichtblick, `@foxglove/ws-protocol`,
+//! older Foxglove Studio) as well as the SDK's (`foxglove.sdk.v1`, `foxglove.sdk.v1.1`).
 
 use std::collections::HashMap;
 use std::sync::Arc;
+use std::time::Duration;
 
 use anyhow::{Context as _, Result, bail};
 use foxglove::websocket::Capability;
@@ -14,6 +19,12 @@ use foxglove::{
     WebSocketServerHandle,
 };
 use planner::record::LiveSink;
+
+use super::ws_front::Front;
+
+/// How long, at the end of a run, the front waits for its connections to pass on what the
+/// SDK's server sent last.
+const DRAIN: Duration = Duration::from_secs(5);
 
 /// The host `--foxglove` binds to without an address: this machine only.
 pub(crate) const DEFAULT_HOST: &str = "127.0.0.1";
@@ -48,6 +59,7 @@ pub(crate) fn parse_addr(addr: &str) -> Result<(String, u16)> {
 pub(crate) struct LiveView {
     context: Arc<Context>,
     server: Option<WebSocketServerHandle>,
+    front: Option<Front>,
     channels: HashMap<&'static str, Arc<RawChannel>>,
     /// The newest mission time broadcast as the server's clock, ns.
     clock: Option<u64>,
@@ -59,24 +71,33 @@ impl LiveView {
     pub(crate) fn start(addr: &str, scene: &str) -> Result<(LiveView, String)> {
         let (host, port) = parse_addr(addr)?;
         let context = Context::new();
+        let cannot =
+            || format!("cannot serve the Foxglove live view on {host}:{port} (--foxglove)");
         let server = WebSocketServer::new()
             .name(format!("umbrella {scene}"))
-            .bind(host.clone(), port)
+            .bind("127.0.0.1", 0)
             .capabilities([Capability::Time])
             .context(&context)
             .start_blocking()
-            .with_context(|| {
-                format!("cannot serve the Foxglove live view on {host}:{port} (--foxglove)")
-            })?;
+            .with_context(cannot)?;
+        let backend = std::net::SocketAddr::from(([127, 0, 0, 1], server.port()));
+        let front = match Front::bind(&host, port, backend) {
+            Ok(front) => front,
+            Err(e) => {
+                server.stop().wait_blocking();
+                return Err(e).with_context(cannot);
+            }
+        };
         let shown = if host.contains(':') {
             format!("[{host}]")
         } else {
-            host
+            host.clone()
         };
-        let url = format!("ws://{shown}:{}", server.port());
+        let url = format!("ws://{shown}:{}", front.port());
         let view = LiveView {
             context,
             server: Some(server),
+            front: Some(front),
             channels: HashMap::new(),
             clock: None,
         };
@@ -131,6 +152,9 @@ impl Drop for LiveView {
         if let Some(server) = self.server.take() {
             // Lets connected clients receive what was queued, then closes their connections.
             server.stop().wait_blocking();
+        }
+        if let Some(front) = self.front.take() {
+            front.close(DRAIN);
         }
     }
 }

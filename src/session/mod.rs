@@ -9,6 +9,7 @@ pub(crate) mod outputs;
 pub(crate) mod parts;
 pub(crate) mod predictor_cache;
 pub(crate) mod recorded_loop;
+pub(crate) mod ws_front;
 
 use std::collections::BTreeMap;
 
