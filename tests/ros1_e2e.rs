@@ -803,3 +803,295 @@ fn waits_for_the_master_reregisters_after_a_restart_and_drops_bad_publishers() {
     let e = bridge.stderr();
     assert!(!e.contains("panicked"), "{e}");
 }
+
+/// The node `node`'s slave API URI from the master (`lookupNode`), if it is registered.
+fn lookup_node(port: u16, node: &str) -> Option<String> {
+    match call(
+        &master_uri(port),
+        "lookupNode",
+        &["/test".into(), node.into()],
+        Duration::from_secs(2),
+    ) {
+        Ok((1, _, Value::Str(uri))) => Some(uri),
+        _ => None,
+    }
+}
+
+/// Whether process `pid` is gone (or a zombie nobody reaped).
+fn process_gone(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => true,
+        Ok(s) => s
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
+    }
+}
+
+/// Kills process `pid` on drop (roslaunch starts its nodes in their own session, so killing
+/// roslaunch alone would leave the bridge behind when a check fails).
+struct KillOnDrop(Option<u32>);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Some(pid) = self.0 {
+            let _ = Command::new("kill")
+                .args(["-KILL", &pid.to_string()])
+                .stderr(Stdio::null())
+                .status();
+        }
+    }
+}
+
+#[test]
+fn roslaunch_starts_runs_and_stops_the_bridge() {
+    if !peers_present() {
+        return;
+    }
+    let roslaunch = Path::new("/usr/bin/roslaunch");
+    if !roslaunch.exists() {
+        test_support::missing_peer("Debian roslaunch", "apt-get install ros-core");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let home = dir.path().join("ros_home");
+    std::fs::create_dir_all(&home).unwrap();
+    let port = free_port();
+    let _master = rosmaster(port, &home);
+    let map = dir.path().join("map.toml");
+    std::fs::write(&map, MAP).unwrap();
+    let out = dir.path().join("out");
+    // Options from rosparam: the wrapper turns each into its flag (`~stale_after` the bridge
+    // would also read itself; `~foxglove`, `~keep_running` and `~out` only the wrapper).
+    let config = dir.path().join("umbrella.yaml");
+    std::fs::write(
+        &config,
+        format!(
+            "clock: mocap\niterations: 30\nbudget: 30.0\nidle_timeout: 60.0\nstale_after: 2.0\n\
+             keep_running: true\nfoxglove: \":0\"\njson: false\nout: {}\n",
+            out.display()
+        ),
+    )
+    .unwrap();
+    let node = "/lab_planner";
+
+    // The wrapper's errors name what is wrong and exit 2: no binary, a parameter that is no
+    // flag (a namespace).
+    let wrapper = root().join("ros1_bridge/msg/umbrella_msgs/scripts/umbrella_bridge");
+    call(
+        &master_uri(port),
+        "setParam",
+        &["/test".into(), "/bad/sub/a".into(), Value::Int(1)],
+        Duration::from_secs(2),
+    )
+    .unwrap();
+    for (bin, want) in [
+        ("/nonexistent/umbrella", "'/nonexistent/umbrella'"),
+        (
+            env!("CARGO_BIN_EXE_umbrella"),
+            "parameter /bad/sub is a dict",
+        ),
+    ] {
+        let args = [format!("--bin={bin}"), "__name:=bad".into()];
+        let mut c = Command::new(PY);
+        c.arg(&wrapper).args(&args);
+        ros_env(&mut c, port, &home);
+        let o = c.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.starts_with("umbrella_bridge: ") && err.contains(want),
+            "{err}"
+        );
+    }
+
+    let launched = Instant::now();
+    let mut launch = Proc::spawn({
+        let mut c = Command::new(roslaunch);
+        c.args([
+            "umbrella_msgs",
+            "bridge.launch",
+            "scene:=lab",
+            "node:=lab_planner",
+        ])
+        .arg(format!("map:={}", map.display()))
+        .arg(format!("config:={}", config.display()))
+        .arg(format!("bin:={}", env!("CARGO_BIN_EXE_umbrella")))
+        .env("ROS_PACKAGE_PATH", root().join("ros1_bridge/msg"));
+        ros_env(&mut c, port, &home);
+        c
+    });
+
+    // The node registers under the launch file's name, and it is umbrella itself (the wrapper
+    // exec'd it), so roslaunch's SIGINT reaches it.
+    let end = Instant::now() + Duration::from_secs(60);
+    let uri = loop {
+        if let Some(uri) = lookup_node(port, node) {
+            break uri;
+        }
+        assert!(
+            Instant::now() < end && launch.child.try_wait().unwrap().is_none(),
+            "{node} did not register; roslaunch stderr:\n{}\nstdout:\n{}",
+            launch.stderr(),
+            launch.all_stdout()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let registered = launched.elapsed();
+    let pid = match call(&uri, "getPid", &["/test".into()], Duration::from_secs(2)) {
+        Ok((1, _, Value::Int(pid))) => u32::try_from(pid).unwrap(),
+        other => panic!("getPid on {uri}: {other:?}"),
+    };
+    let _bridge = KillOnDrop(Some(pid));
+    let exe = std::fs::read_link(format!("/proc/{pid}/exe")).unwrap();
+    assert_eq!(
+        exe.canonicalize().unwrap(),
+        Path::new(env!("CARGO_BIN_EXE_umbrella"))
+            .canonicalize()
+            .unwrap(),
+        "the node's process is the umbrella binary"
+    );
+    let end = Instant::now() + Duration::from_secs(20);
+    while !services(port).contains(&format!("{node}/submit_task")) {
+        assert!(Instant::now() < end, "no {node}/submit_task");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    // The rospy world plays the robots, lock-stepped with the node's /diagnostics.
+    let bodies = json!([
+        {"topic": "/vrpn_client_node/Ut1/pose", "type": "pose", "name": "Ut1"},
+        {"topic": "/vrpn_client_node/Ut2/pose", "type": "pose", "name": "Ut2"},
+        {"topic": "/vrpn_client_node/Ui1/pose", "type": "pose", "name": "Ui1"},
+        {"topic": "/vrpn_client_node/Ui2/pose", "type": "pose", "name": "Ui2"},
+        {"topic": "/vrpn_client_node/ugv_a1/pose", "type": "pose", "name": "a1"},
+        {"topic": "/a2_ugv/odom", "type": "odometry", "name": "a2"},
+    ]);
+    let robots: serde_json::Map<String, Json> = ["Ut1", "Ut2", "Ui1", "Ui2"]
+        .iter()
+        .map(|r| {
+            (
+                r.to_string(),
+                json!({"goal": format!("/{r}/move_base_simple/goal"),
+                       "dispatch": format!("/{r}/umbrella/dispatch")}),
+            )
+        })
+        .collect();
+    let world_cfg = json!({
+        "scene": root().join("planner/scenes/lab.toml"),
+        "msg_dir": root().join("ros1_bridge/msg/umbrella_msgs"),
+        "gen_dir": dir.path().join("py_world"),
+        "bodies": bodies,
+        "robots": robots,
+        "node": node,
+        "t0": 1_700_000_000.0,
+        "pose_subscribers": 1,
+        "first_wait": 60.0,
+        "step_wait": 1.0,
+        "retries": 1,
+        "max_steps": 100_000,
+    });
+    let world = Proc::spawn({
+        let mut c = Command::new(PY);
+        c.arg(root().join("tests/py/ros1_world.py"))
+            .arg(world_cfg.to_string());
+        ros_env(&mut c, port, &home);
+        c
+    });
+    // Mid-mission (keep_running: the node would not end by itself): every robot has had a
+    // dispatch, and the world has been stepping on the node's /diagnostics.
+    let mut seen = std::collections::BTreeSet::new();
+    let end = Instant::now() + Duration::from_secs(120);
+    while seen.len() < 4 {
+        match world
+            .lines
+            .recv_timeout(end.saturating_duration_since(Instant::now()))
+        {
+            Ok(l) => {
+                if let Ok(d) = serde_json::from_str::<Json>(&l)
+                    && d["ev"] == "dispatch"
+                {
+                    seen.insert(d["robot"].as_str().unwrap().to_string());
+                }
+            }
+            Err(_) => panic!(
+                "dispatches reached only {seen:?}; world stderr:\n{}\nroslaunch stderr:\n{}",
+                world.stderr(),
+                launch.stderr()
+            ),
+        }
+    }
+
+    // Ctrl-C on roslaunch: it sends SIGINT to the node, which stops at its next step,
+    // unregisters and exits; roslaunch then exits (it would escalate to SIGTERM after 15 s).
+    let interrupted = Instant::now();
+    let st = Command::new("kill")
+        .args(["-INT", &launch.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let status = launch.wait(Duration::from_secs(30), "roslaunch after SIGINT");
+    let stopped = interrupted.elapsed();
+    assert!(
+        process_gone(pid),
+        "the bridge (pid {pid}) outlived roslaunch"
+    );
+    assert!(
+        stopped < Duration::from_secs(12),
+        "roslaunch took {stopped:?} to stop the bridge"
+    );
+    let launch_out = launch.all_stdout();
+    let launch_err = launch.stderr();
+    let both = format!("{launch_out}\n{launch_err}");
+    assert!(status.success(), "roslaunch exited {status}:\n{both}");
+    assert!(!both.contains("escalating"), "{both}");
+    assert!(both.contains("interrupted: stopping cleanly"), "{both}");
+    // The process is gone; its registration is not yet withdrawn at the master on Ctrl-C
+    // (the node's server threads keep it alive until exit), so it is reported, not asserted.
+    let left_registered = lookup_node(port, node).is_some();
+
+    // The rosparam options took effect: the wrapper passed them as flags, the node used them.
+    let wrapper = both
+        .lines()
+        .find(|l| l.starts_with("umbrella_bridge: "))
+        .unwrap_or_else(|| panic!("no wrapper line:\n{both}"));
+    for flag in [
+        "--name /lab_planner",
+        "--clock mocap",
+        "--keep-running",
+        "--foxglove :0",
+    ] {
+        assert!(wrapper.contains(flag), "{flag}: {wrapper}");
+    }
+    assert!(!wrapper.contains("--json"), "false is left out: {wrapper}");
+    assert!(both.contains("stale after 2 s"), "{both}");
+    assert!(both.contains("live view: ws://127.0.0.1:"), "{both}");
+    assert!(out.join("run.mcap").exists(), "~out: {}", out.display());
+
+    // The world stepped on /diagnostics and received goals and markers.
+    let lines: Vec<Json> = world
+        .until("DONE", Duration::from_secs(30))
+        .iter()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let ws = lines
+        .iter()
+        .find(|l| l["ev"] == "summary")
+        .unwrap_or_else(|| panic!("no world summary: {lines:?}"));
+    assert!(ws["steps"].as_u64().unwrap() >= 4, "{ws}");
+    assert!(ws["goals"].as_u64().unwrap() >= 4, "{ws}");
+    assert!(ws["markers"].as_u64().unwrap() >= 1, "{ws}");
+    assert_eq!(
+        ws["last_status"]["bodies"].as_array().unwrap().len(),
+        6,
+        "{ws}"
+    );
+    eprintln!(
+        "roslaunch: {node} registered in {:.1} s, {} lock-step steps, {} goals and {} \
+         dispatches to the rospy world; SIGINT to roslaunch stopped it in {:.1} s (still \
+         registered at the master: {left_registered})",
+        registered.as_secs_f64(),
+        ws["steps"],
+        ws["goals"],
+        ws["dispatches"],
+        stopped.as_secs_f64()
+    );
+}
