@@ -613,3 +613,151 @@ fn bench_search_reports_time_to_plan_and_throughput_per_case() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("table2-K-F-M"));
 }
+
+/// GNU parallel, as the README's recipe runs it: `parallel umbrella compare … --shard {}/3
+/// --partial part-{}.json ::: $(seq 3)`, `umbrella` found on PATH.
+fn gnu_parallel() -> Option<&'static str> {
+    let found = Command::new("parallel")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    test_support::require_peer(
+        found.then_some("parallel"),
+        "GNU parallel",
+        "apt-get install parallel (scripts/install-test-deps.sh)",
+    )
+}
+
+#[test]
+fn gnu_parallel_and_a_slurm_array_shard_a_comparison_bit_identically() {
+    let Some(parallel) = gnu_parallel() else {
+        return;
+    };
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let bin = std::path::Path::new(env!("CARGO_BIN_EXE_umbrella"));
+    let path = format!(
+        "{}:{}",
+        bin.parent().unwrap().display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let flags = [
+        "--scene",
+        "lab",
+        "--samples",
+        "7",
+        "--methods",
+        "Ours,NTP",
+        "--iterations",
+        "20",
+    ];
+    let whole = json(&[&["compare"][..], &flags, &["--json"]].concat());
+    // The sweep's output, less the wall-clock search times each machine measures itself.
+    let numbers = |v: &Value| -> Value {
+        let mut v = v.clone();
+        for m in v["methods"].as_array_mut().unwrap() {
+            for key in ["first_solution_s", "convergence_s"] {
+                m.as_object_mut().unwrap().remove(key);
+            }
+        }
+        v
+    };
+
+    // GNU parallel, three jobs at once on this machine.
+    let jobs = dir.path().join("parallel");
+    std::fs::create_dir(&jobs).unwrap();
+    let o = Command::new(parallel)
+        .args(["--will-cite", "--halt", "now,fail=1", "umbrella", "compare"])
+        .args(flags)
+        .args([
+            "--shard",
+            "{}/3",
+            "--partial",
+            "part-{}.json",
+            ":::",
+            "1",
+            "2",
+            "3",
+        ])
+        .current_dir(&jobs)
+        .env("PATH", &path)
+        .output()
+        .expect("parallel runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let parts = |dir: &std::path::Path| -> Vec<String> {
+        (1..=3)
+            .map(|k| dir.join(format!("part-{k}.json")).display().to_string())
+            .collect()
+    };
+    let merged = json(
+        &[
+            &["merge"][..],
+            &parts(&jobs).iter().map(String::as_str).collect::<Vec<_>>(),
+            &["--json"],
+        ]
+        .concat(),
+    );
+    assert_eq!(numbers(&merged), numbers(&whole));
+
+    // The Slurm array script, its three tasks run by hand as Slurm would (a 0-based array, to
+    // check that K counts from the range's first index).
+    let script = root.join("scripts/sweep/compare.sbatch");
+    let syntax = Command::new("bash")
+        .arg("-n")
+        .arg(&script)
+        .output()
+        .unwrap();
+    assert!(
+        syntax.status.success(),
+        "{}",
+        String::from_utf8_lossy(&syntax.stderr)
+    );
+    let text = std::fs::read_to_string(&script).unwrap();
+    assert!(text.contains("#SBATCH --array="), "a job array script");
+    let slurm = dir.path().join("slurm");
+    for id in 0..3 {
+        let o = Command::new("bash")
+            .arg(&script)
+            .args(flags)
+            .env("SLURM_ARRAY_TASK_ID", id.to_string())
+            .env("SLURM_ARRAY_TASK_MIN", "0")
+            .env("SLURM_ARRAY_TASK_MAX", "2")
+            .env("SLURM_ARRAY_TASK_COUNT", "3")
+            .env("SWEEP_DIR", &slurm)
+            .env("UMBRELLA", bin)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "task {id}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let merged = json(
+        &[
+            &["merge"][..],
+            &parts(&slurm).iter().map(String::as_str).collect::<Vec<_>>(),
+            &["--json"],
+        ]
+        .concat(),
+    );
+    assert_eq!(numbers(&merged), numbers(&whole));
+    // Outside Slurm, and for a task outside the array, the script says so and runs nothing.
+    let o = Command::new("bash")
+        .arg(&script)
+        .env_remove("SLURM_ARRAY_TASK_ID")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not a Slurm array task"));
+    let o = Command::new("bash")
+        .arg(&script)
+        .env("SLURM_ARRAY_TASK_ID", "7")
+        .env("SLURM_ARRAY_TASK_COUNT", "3")
+        .env("SWEEP_DIR", &slurm)
+        .env("UMBRELLA", bin)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("outside the array"));
+}
