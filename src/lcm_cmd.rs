@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use lcm_bridge::types::umbrella::RunInfo;
 use lcm_bridge::{BodyMap, LcmLink};
 use planner::online::PlanningFailure;
@@ -75,12 +75,10 @@ impl LcmArgs {
 
 /// Runs `umbrella bridge lcm`.
 pub(crate) fn run(args: LcmArgs) -> Result<()> {
-    if !(args.max_time > 0.0) {
-        bail!("--max-time must be positive");
-    }
     let mut scenario = options::load_scene(&args.search.scene)?;
     let mut opts = args.search.resolve(&mut scenario)?;
     opts.max_time = args.max_time;
+    opts.validate().map_err(|e| anyhow::anyhow!("--{e}"))?;
     opts.keep_running = args.keep_running;
     opts.on_planning_failure = PlanningFailure::Hold;
     let (map, map_toml) = match &args.map {

@@ -107,9 +107,6 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
     let mut opts = args.search.resolve(&mut scenario)?;
     // A live bridge holds its robots on planning failures and retries; it never exits on them.
     opts.on_planning_failure = planner::online::PlanningFailure::Hold;
-    if !(args.max_time > 0.0) {
-        bail!("--max-time must be positive");
-    }
     for (name, v) in [
         ("--idle-timeout", args.idle_timeout),
         ("--master-timeout", args.master_timeout),
@@ -122,6 +119,7 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
         bail!("--sync-wait must be a non-negative number of seconds");
     }
     opts.max_time = args.max_time;
+    opts.validate().map_err(|e| anyhow::anyhow!("--{e}"))?;
     opts.keep_running = args.keep_running;
     // A bad map file is a usage error: say so before contacting the master.
     let map_text = match &args.map {

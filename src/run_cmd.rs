@@ -108,7 +108,9 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
     opts.max_time = args.max_time;
     let backend = options::backend(&args.search.backend);
     session::pin_leaf_batch(&mut opts, backend.as_ref());
-    let steps = (args.max_time / scenario.params.dt) as usize + scenario.horizon_steps() + 2;
+    let steps = opts
+        .world_steps(scenario.params.dt, scenario.horizon_steps())
+        .map_err(|e| anyhow::anyhow!("--{e}"))?;
     if !(args.world_speed > 0.0 && args.world_speed.is_finite()) {
         bail!(
             "--world-speed {}: expected a positive factor",

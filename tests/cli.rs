@@ -497,3 +497,17 @@ fn a_scene_with_96_robots_plans_and_uses_robots_past_the_64th() {
         .count();
     assert!(busy_late > 0, "no robot past the 64th is used: {plan}");
 }
+
+#[test]
+fn a_mission_time_out_of_range_is_refused_with_the_flag_before_any_work() {
+    // `inf` and `1e30` once overflowed the world's step count, NaN never stopped, -1 ran
+    // nothing; each is now a one-line error naming --max-time.
+    for value in ["inf", "nan", "-1", "0", "1e30"] {
+        let flag = format!("--max-time={value}");
+        assert_bad_input(&["run", "--predictor", "cv", &flag], "--max-time");
+    }
+    assert_bad_input(
+        &["run", "--predictor", "cv", "--max-time=1e30"],
+        "a simulated world holds at most",
+    );
+}

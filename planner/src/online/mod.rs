@@ -39,7 +39,8 @@ use coverage::CoverageMonitor;
 pub use decorators::{Interruptible, PaceError, Paced};
 pub use link::{Command, Link, LinkError, Observation, ObservationError, RunEvent};
 pub use options::{
-    PlanningFailure, ReplanEvent, ReplanProtocol, ReplanReason, RunOptions, Sampling,
+    MAX_WORLD_STEPS, OptionError, PlanningFailure, ReplanEvent, ReplanProtocol, ReplanReason,
+    RunOptions, Sampling,
 };
 pub use report::{ExecutedSubtask, RunReport, task_average};
 pub use sim_world::SimWorld;
@@ -61,6 +62,9 @@ pub enum OnlineError {
     /// The ACI step is out of range.
     #[error("adaptive regions: the step γ must lie in (0, 1), got {0}")]
     AdaptiveStep(f64),
+    /// An option is out of its range ([`RunOptions::validate`]).
+    #[error(transparent)]
+    Option(#[from] OptionError),
     /// The planning problem could not be built (e.g. a subtask no capable team can reach).
     #[error(transparent)]
     Problem(#[from] crate::batch::PlanError),
@@ -189,6 +193,7 @@ impl<'a> OnlinePlanner<'a> {
         predictor: Box<dyn Predictor + 'a>,
         opts: RunOptions,
     ) -> Result<Self, OnlineError> {
+        opts.validate()?;
         let horizon = scenario.horizon_steps();
         if !opts.use_regions && opts.adaptive.is_none() {
             let layout = crate::predict::Layout::for_scenario(scenario);
@@ -222,6 +227,7 @@ impl<'a> OnlinePlanner<'a> {
         calibration: Vec<Calibration>,
         opts: RunOptions,
     ) -> Result<Self, OnlineError> {
+        opts.validate()?;
         let horizon = scenario.horizon_steps();
         if calibration.len() != scenario.targets.len()
             || calibration

@@ -152,7 +152,103 @@ pub struct RunOptions {
     pub rollout: gpu_rollouts::RolloutOrder,
 }
 
+/// The most time steps a simulated world may hold ([`RunOptions::world_steps`]): it stores
+/// every step of every target, and a bound keeps a mistyped `--max-time 1e30` from allocating
+/// a giant one. Live bridges store no world and have no such bound.
+pub const MAX_WORLD_STEPS: f64 = 1e6;
+
+/// An option of [`RunOptions`] out of its range; `option` is the field's name (the CLI's flag
+/// without the leading dashes, with `-` for `_`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{option} {value}: {expected}")]
+pub struct OptionError {
+    /// The option, e.g. `max-time`.
+    pub option: &'static str,
+    /// The value given, as written.
+    pub value: String,
+    /// What the option takes.
+    pub expected: String,
+}
+
 impl RunOptions {
+    /// Checks every time and count of the options against its range: the mission time is
+    /// finite and positive, the replanning period finite and positive, the ACI step in (0, 1),
+    /// at least one calibration trajectory, a finite exploration constant and a non-zero leaf
+    /// batch. Every constructor of the online planner calls it.
+    pub fn validate(&self) -> Result<(), OptionError> {
+        let bad = |option: &'static str, value: f64, expected: String| OptionError {
+            option,
+            value: value.to_string(),
+            expected,
+        };
+        if !(self.max_time > 0.0 && self.max_time.is_finite()) {
+            return Err(bad(
+                "max-time",
+                self.max_time,
+                "expected a finite, positive mission time in seconds".into(),
+            ));
+        }
+        if let Some(period) = self.periodic
+            && !(period > 0.0 && period.is_finite())
+        {
+            return Err(bad(
+                "periodic",
+                period,
+                "expected a finite, positive period in seconds".into(),
+            ));
+        }
+        if let Some(gamma) = self.adaptive
+            && !(gamma > 0.0 && gamma < 1.0)
+        {
+            return Err(bad(
+                "adaptive-cp",
+                gamma,
+                "the step γ must lie in (0, 1)".into(),
+            ));
+        }
+        if self.calibration_size == 0 {
+            return Err(OptionError {
+                option: "calibration-size",
+                value: "0".into(),
+                expected: "expected at least one calibration trajectory".into(),
+            });
+        }
+        if !(self.mcts.exploration >= 0.0 && self.mcts.exploration.is_finite()) {
+            return Err(bad(
+                "exploration",
+                self.mcts.exploration,
+                "expected a finite, non-negative exploration constant".into(),
+            ));
+        }
+        if self.mcts.leaf_batch == Some(0) {
+            return Err(OptionError {
+                option: "leaf-batch",
+                value: "0".into(),
+                expected: "expected at least one leaf per batch".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// The steps a simulated world needs for this run on a scene with time step `dt` and a
+    /// prediction horizon of `horizon` steps: the mission's, the horizon's and two more. At
+    /// most [`MAX_WORLD_STEPS`] for the mission.
+    pub fn world_steps(&self, dt: f64, horizon: usize) -> Result<usize, OptionError> {
+        self.validate()?;
+        let steps = self.max_time / dt;
+        if !(steps <= MAX_WORLD_STEPS) {
+            return Err(OptionError {
+                option: "max-time",
+                value: self.max_time.to_string(),
+                expected: format!(
+                    "a simulated world holds at most {} s ({MAX_WORLD_STEPS} steps of {dt} s)",
+                    MAX_WORLD_STEPS * dt
+                ),
+            });
+        }
+        Ok(steps as usize + horizon + 2)
+    }
+
     /// Paper defaults for `scenario`.
     pub fn for_scenario(scenario: &Scenario) -> RunOptions {
         let p = &scenario.params;
@@ -188,5 +284,65 @@ impl RunOptions {
             objective: crate::batch::Objective::Subtasks,
             rollout: gpu_rollouts::RolloutOrder::Earliest,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_time_and_count_is_checked_against_its_range() {
+        let scenario = Scenario::load("lab").expect("the lab scene");
+        let (dt, horizon) = (scenario.params.dt, scenario.horizon_steps());
+        let good = RunOptions::for_scenario(&scenario);
+        assert_eq!(good.validate(), Ok(()));
+        for max_time in [f64::INFINITY, f64::NAN, -1.0, 0.0] {
+            let o = RunOptions {
+                max_time,
+                ..good.clone()
+            };
+            let e = o.validate().unwrap_err();
+            assert_eq!(e.option, "max-time", "{max_time}");
+            assert!(e.to_string().starts_with("max-time "), "{e}");
+            assert_eq!(o.world_steps(dt, horizon), Err(e));
+        }
+        // A simulated world is bounded; the longest one allowed is allowed.
+        let huge = RunOptions {
+            max_time: 1e30,
+            ..good.clone()
+        };
+        assert_eq!(huge.validate(), Ok(()), "a live bridge may run that long");
+        let e = huge.world_steps(dt, horizon).unwrap_err();
+        assert!(e.to_string().contains("at most"), "{e}");
+        let longest = RunOptions {
+            max_time: MAX_WORLD_STEPS * dt,
+            ..good.clone()
+        };
+        assert_eq!(
+            longest.world_steps(dt, horizon),
+            Ok(MAX_WORLD_STEPS as usize + horizon + 2)
+        );
+        let o = RunOptions {
+            periodic: Some(f64::NAN),
+            ..good.clone()
+        };
+        assert_eq!(o.validate().unwrap_err().option, "periodic");
+        let o = RunOptions {
+            adaptive: Some(1.0),
+            ..good.clone()
+        };
+        assert_eq!(o.validate().unwrap_err().option, "adaptive-cp");
+        let o = RunOptions {
+            calibration_size: 0,
+            ..good.clone()
+        };
+        assert_eq!(o.validate().unwrap_err().option, "calibration-size");
+        let mut o = good.clone();
+        o.mcts.exploration = f64::INFINITY;
+        assert_eq!(o.validate().unwrap_err().option, "exploration");
+        let mut o = good;
+        o.mcts.leaf_batch = Some(0);
+        assert_eq!(o.validate().unwrap_err().option, "leaf-batch");
     }
 }
