@@ -849,7 +849,7 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
     }
     let roslaunch = Path::new("/usr/bin/roslaunch");
     if !roslaunch.exists() {
-        test_support::missing_peer("Debian roslaunch", "apt-get install ros-core");
+        test_support::missing_peer("Debian roslaunch", "apt-get install python3-roslaunch");
         return;
     }
     let dir = tempfile::tempdir().unwrap();
