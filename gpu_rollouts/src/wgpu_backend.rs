@@ -89,8 +89,13 @@ pub struct WgpuOptions {
     pub ring: usize,
     /// Cap on plans per dispatch, below what the limits allow (for tests of the splitting).
     pub max_chunk: Option<usize>,
-    /// How long one chunk may take before the device counts as hung.
+    /// How long one wait for a chunk lasts. A chunk still running then is waited for again
+    /// (the backend says so once: a busy machine or a slow software adapter is not a wrong
+    /// device) until [`WgpuOptions::hung_after`].
     pub timeout: Duration,
+    /// How long one chunk may take in all before the device counts as hung and batches move to
+    /// the CPU backend.
+    pub hung_after: Duration,
     /// Which kernel set to run.
     pub kernels: Kernels,
     /// Check the kernels against the CPU reference at start-up (a few small random batches)
@@ -118,6 +123,7 @@ impl Default for WgpuOptions {
             ring: 3,
             max_chunk: None,
             timeout: Duration::from_secs(120),
+            hung_after: Duration::from_secs(30 * 60),
             kernels: Kernels::Auto,
             self_check: true,
         }
@@ -149,6 +155,9 @@ pub struct GpuStats {
     /// Batches whose device results a software adapter's loop limit cut short (rerun on the
     /// CPU).
     pub cut_short_batches: u64,
+    /// Waits of [`WgpuOptions::timeout`] that ended with the chunk still running and were
+    /// waited again (the device was slow, not wrong).
+    pub slow_waits: u64,
 }
 
 /// The compute-shader backend (wgpu 30).
@@ -637,6 +646,7 @@ impl Backend for WgpuBackend {
                     s.chunks += *chunks as u64;
                     s.plans += plans.len() as u64;
                     s.wall_ms += started.elapsed().as_secs_f64() * 1e3;
+                    s.slow_waits += std::mem::take(&mut gpu.slow_waits);
                     if let Some([rollout, evaluate]) = gpu_ns {
                         *s.gpu_ms.get_or_insert(0.0) += (rollout + evaluate) * 1e-6;
                         *s.rollout_ms.get_or_insert(0.0) += rollout * 1e-6;
@@ -1035,6 +1045,10 @@ struct Gpu {
     /// `Params::limit_probe` of every dispatch: [`SOFTWARE_LIMIT_PROBE`] on a software
     /// adapter, 0 (none) on a GPU.
     limit_probe: u32,
+    /// Whether the backend has said that a chunk outlasted one wait.
+    said_slow: bool,
+    /// Waits that ended with the chunk still running, since the last batch's stats.
+    slow_waits: u64,
 }
 
 /// Timestamps per chunk: the beginning and end of its two passes (rollout, evaluation).
@@ -1117,6 +1131,8 @@ impl Gpu {
             current: Params::default(),
             checked: None,
             limit_probe: if software { SOFTWARE_LIMIT_PROBE } else { 0 },
+            said_slow: false,
+            slow_waits: 0,
         }
     }
 
@@ -1494,19 +1510,42 @@ impl Gpu {
         read: &mut dyn FnMut(usize, &[u32]),
         failure: &Mutex<Option<String>>,
     ) -> Result<Option<PassTimes>, String> {
-        self.device
-            .poll(wgpu::PollType::Wait {
-                submission_index: Some(p.submission),
+        let started = Instant::now();
+        loop {
+            let waited = self.device.poll(wgpu::PollType::Wait {
+                submission_index: Some(p.submission.clone()),
                 timeout: Some(self.options.timeout),
-            })
-            .map_err(|e| {
-                // A lost device makes the wait fail too: report the cause, not the symptom.
-                failure
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .clone()
-                    .unwrap_or_else(|| format!("waiting for the device: {e}"))
-            })?;
+            });
+            match waited {
+                Ok(_) => break,
+                // Slow is not wrong: wait on while the device is alive, up to `hung_after`.
+                Err(wgpu::PollError::Timeout)
+                    if failure_of(failure).is_none()
+                        && started.elapsed() < self.options.hung_after =>
+                {
+                    if !self.said_slow {
+                        self.said_slow = true;
+                        eprintln!(
+                            "note: GPU: a batch is still running after {:.1} s (a busy machine \
+                             or a slow adapter); waiting up to {:.0} s before counting the \
+                             device as hung",
+                            started.elapsed().as_secs_f64(),
+                            self.options.hung_after.as_secs_f64()
+                        );
+                    }
+                    self.slow_waits += 1;
+                }
+                Err(e) => {
+                    // A lost device makes the wait fail too: report the cause, not the symptom.
+                    return Err(failure_of(failure).unwrap_or_else(|| {
+                        format!(
+                            "waiting for the device ({:.0} s): {e}",
+                            started.elapsed().as_secs_f64()
+                        )
+                    }));
+                }
+            }
+        }
         if let Some(f) = failure.lock().unwrap_or_else(|e| e.into_inner()).clone() {
             return Err(f);
         }

@@ -522,3 +522,34 @@ fn first_legs_follow_every_change_of_the_problem_between_batches() {
         "every batch ran on the device: {stats:?}"
     );
 }
+
+#[test]
+fn a_device_slower_than_one_wait_is_waited_for_not_dropped() {
+    // Every wait lasts 1 µs, far less than any chunk takes: the backend waits again each time
+    // (as it would on a busy machine, where a chunk outlasts the default 120 s wait) and keeps
+    // the device. Before, the first such wait failed the start-up self-check and every batch
+    // went to the CPU.
+    let Some(gpu) = gpu_with(WgpuOptions {
+        timeout: std::time::Duration::from_micros(1),
+        ..WgpuOptions::default()
+    }) else {
+        return;
+    };
+    assert!(
+        gpu.self_check().contains("passed"),
+        "self-check: {}",
+        gpu.self_check()
+    );
+    assert_eq!(gpu.failure(), None);
+    let problem = random_problem(2026, 30);
+    let plans = random_plans(&problem, 5, 48);
+    let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
+    assert_parity("slow waits", &cpu, &gpu.run(&problem, &plans).expect("gpu"));
+    let stats = gpu.take_stats();
+    assert_eq!(stats.cpu_plans, 0, "{stats:?}");
+    assert_eq!(stats.plans, 48, "{stats:?}");
+    if gpu.is_software() {
+        // A software adapter never finishes a chunk within 1 µs.
+        assert!(stats.slow_waits > 0, "{stats:?}");
+    }
+}
