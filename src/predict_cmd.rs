@@ -510,7 +510,20 @@ fn train_with_progress(
     // Weights are written only at the end, so an interrupted run leaves the previous files
     // intact.
     let started = Instant::now();
+    let mut said = false;
     let trained = train(crate::session::interrupt::flag(), &mut |p| {
+        if !said {
+            // Also for logs and scripts, where the bar is hidden: training is under way.
+            said = true;
+            eprintln!(
+                "training {} {}: {} targets, {} epochs (Ctrl-C stops it and keeps the previous \
+                 weights)",
+                scenario.name,
+                opts.kind.name(),
+                p.targets,
+                p.epochs
+            );
+        }
         bar.set_length(p.steps as u64);
         bar.set_position(p.step as u64);
         bar.set_prefix(format!(

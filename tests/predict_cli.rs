@@ -322,17 +322,32 @@ fn ctrl_c_stops_training_cleanly_and_leaves_the_weights_alone() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("spawns");
-    // Let it get into training (data generation takes a moment), then press Ctrl-C once.
-    std::thread::sleep(std::time::Duration::from_secs(4));
+    // Wait until it says that training is under way (data generation takes a moment), then
+    // press Ctrl-C once.
+    let mut lines = std::io::BufRead::lines(std::io::BufReader::new(child.stderr.take().unwrap()));
+    let mut before = String::new();
+    loop {
+        match lines.next() {
+            Some(Ok(line)) if line.starts_with("training scene-2 lstm:") => break,
+            Some(Ok(line)) => {
+                before.push_str(&line);
+                before.push('\n');
+            }
+            _ => panic!("training never started; stderr:\n{before}"),
+        }
+    }
+    // The rest of stderr is read on a thread, so that the child never blocks on a full pipe.
+    let rest =
+        std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>().join("\n"));
     let status = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
         .expect("kill runs");
     assert!(status.success());
     let started = std::time::Instant::now();
-    let out = loop {
-        if child.try_wait().expect("waits").is_some() {
-            break child.wait_with_output().expect("output");
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("waits") {
+            break status;
         }
         assert!(
             started.elapsed() < std::time::Duration::from_secs(60),
@@ -340,8 +355,8 @@ fn ctrl_c_stops_training_cleanly_and_leaves_the_weights_alone() {
         );
         std::thread::sleep(std::time::Duration::from_millis(100));
     };
-    let err = stderr(&out);
-    assert_eq!(out.status.code(), Some(130), "{err}");
+    let err = rest.join().unwrap();
+    assert_eq!(status.code(), Some(130), "{err}");
     assert!(err.contains("interrupted"), "{err}");
     assert_eq!(std::fs::read(&weights).unwrap(), b"previous weights");
 }

@@ -330,17 +330,25 @@ fn ctrl_c_ends_a_run_cleanly_and_keeps_the_recording() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("spawns");
-    // Wait until the run is under way (its recording exists), then press Ctrl-C.
+    // Wait until the run is under way (its recording exists and has grown since first seen:
+    // the recorder is writing), then press Ctrl-C while the paced mission still runs.
     let recording = dir.path().join("run.mcap");
     let started = std::time::Instant::now();
-    while !recording.exists() {
+    let size = || std::fs::metadata(&recording).map(|m| m.len()).ok();
+    let mut first = None;
+    loop {
+        match (first, size()) {
+            (None, Some(now)) => first = Some(now),
+            (Some(at_first), Some(now)) if now > at_first => break,
+            _ => {}
+        }
         assert!(
             started.elapsed() < std::time::Duration::from_secs(60),
-            "the run never started recording"
+            "the run never recorded a step (recording size {:?})",
+            size()
         );
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    std::thread::sleep(std::time::Duration::from_secs(1));
     let kill = std::process::Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
