@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# The bridges' libraries build only what they use: no candle (the RNN predictors) and no
-# plotters (the figures) under lcm_bridge or ros1_bridge, and their wire layers (LCM codec,
+# The bridges' libraries build only what they use: no candle (the RNN predictors), no
+# plotters (the figures) and no wgpu or naga (the GPU backend) under lcm_bridge or ros1_bridge, and their wire layers (LCM codec,
 # fragments, log; ROS messages, TCPROS, bags) build without the planner at all.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 status=0
 for crate in lcm_bridge ros1_bridge; do
-    heavy=$(cargo tree -p "$crate" -e normal --prefix none | grep -E '^(candle-core|candle-nn|plotters|ab_glyph|png|safetensors) ' | sort -u || true)
+    heavy=$(cargo tree -p "$crate" -e normal --prefix none | grep -E '^(candle-core|candle-nn|plotters|ab_glyph|png|safetensors|wgpu|wgpu-core|wgpu-hal|naga) ' | sort -u || true)
     if [ -n "$heavy" ]; then
         echo "error: $crate pulls in $(echo "$heavy" | tr '\n' ' ')" >&2
         status=1
@@ -17,5 +17,5 @@ for crate in lcm_bridge ros1_bridge; do
     fi
 done
 cargo check -q -p lcm_bridge -p ros1_bridge --no-default-features
-[ "$status" -eq 0 ] && echo "light crates: lcm_bridge and ros1_bridge build without candle and plotters; their wire layers without the planner"
+[ "$status" -eq 0 ] && echo "light crates: lcm_bridge and ros1_bridge build without candle, plotters, wgpu and naga; their wire layers without the planner"
 exit "$status"

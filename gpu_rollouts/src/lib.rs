@@ -9,13 +9,15 @@
 //! One semantics ([`sim`]), several backends behind [`Backend`]: [`CpuBackend`] is the
 //! reference (rayon over plans) and what CI runs by default; [`WgpuBackend`] runs the same
 //! semantics as wgpu compute shaders (`shaders/rollouts.wgsl`), and [`select_backend`] picks
-//! one from `cpu|gpu|auto` (environment override `UMBRELLA_BACKEND`).
+//! one from `cpu|gpu|auto` (environment override `UMBRELLA_BACKEND`). The wgpu backend is the
+//! `wgpu` feature (default on; the planner and the bridges build without it).
 
 pub mod layout;
 pub mod obstacle_map;
 pub mod problem;
 pub mod sim;
 pub mod testgen;
+#[cfg(feature = "wgpu")]
 pub mod wgpu_backend;
 
 pub use layout::KernelShape;
@@ -25,6 +27,7 @@ pub use problem::{
     ProblemError, RobotState, RolloutOrder, SubtaskSpec, TargetTrack, TaskTerm, group_of,
 };
 pub use sim::{PlanOutcome, Sample};
+#[cfg(feature = "wgpu")]
 pub use wgpu_backend::{
     ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Kernels, MAX_GPU_SAMPLES, Selected,
     UnknownBackend, WgpuBackend, WgpuOptions, select_backend,
