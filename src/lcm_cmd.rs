@@ -94,7 +94,9 @@ pub(crate) fn run(args: LcmArgs) -> Result<()> {
     let backend = options::backend(&args.search.backend);
     session::pin_leaf_batch(&mut opts, backend.as_ref());
     let settings = args.settings();
-    let cfg = settings.link_config(backend.name())?;
+    let mut cfg = settings.link_config(backend.name())?;
+    // Ctrl-C also ends a wait for mocap at once.
+    cfg.stop = Some(session::interrupt::flag());
     let clock = cfg.clock;
     let config = RunConfig::new(
         RecordedCommand::BridgeLcm { lcm: settings },

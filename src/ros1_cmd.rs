@@ -213,6 +213,8 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
         idle_timeout: Duration::from_secs_f64(args.idle_timeout),
         sync_wait: Duration::from_secs_f64(args.sync_wait),
         backend: backend.name(),
+        // Ctrl-C also ends a wait for mocap at once.
+        stop: Some(session::interrupt::flag()),
     };
     cfg.validate()
         .map_err(|e| anyhow!("--{}", e.to_string().replace('_', "-")))?;
@@ -266,7 +268,9 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
         args.search.predictor.as_deref(),
         args.search.weights.as_deref(),
     )?;
-    let (report, mut link, stats) = run_recorded(
+    // The node's threads hold it too: unregister it from the master however the run ends.
+    let node = link.node().clone();
+    let recorded = run_recorded(
         &mut planner,
         link,
         &scenario,
@@ -277,7 +281,14 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
         },
         &bar,
         bridge_message,
-    )?;
+    );
+    let (report, mut link, stats) = match recorded {
+        Ok(recorded) => recorded,
+        Err(e) => {
+            node.shutdown();
+            return Err(e);
+        }
+    };
     link.finish(&report);
 
     let (mut summary, gantt_path) = write_outputs(&scenario, &report, &args.out, &stats)?;

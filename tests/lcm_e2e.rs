@@ -396,3 +396,74 @@ fn replay_needs_a_bridge_log_and_bad_maps_are_named() {
         "{stderr}"
     );
 }
+
+#[test]
+fn ctrl_c_while_waiting_for_mocap_stops_the_bridge_at_once() {
+    // A mocap-clock bridge whose mocap never comes waits up to --idle-timeout (60 s here) for
+    // the first frame. Ctrl-C then ends it at once.
+    let url = udpm_url(unique_port());
+    if multicast_ok(&url).is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let map = dir.path().join("map.toml");
+    std::fs::write(&map, MAP).unwrap();
+    let mut bridge = Command::new(env!("CARGO_BIN_EXE_umbrella"))
+        .args(["bridge", "lcm", "--scene", "lab", "--url", &url])
+        .args([
+            "--clock",
+            "mocap",
+            "--iterations",
+            "5",
+            "--idle-timeout",
+            "60",
+        ])
+        .arg("--map")
+        .arg(&map)
+        .arg("--out")
+        .arg(dir.path().join("out"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn umbrella bridge lcm");
+    // Its start-up line says it is connected; the first step then waits for mocap.
+    let lines = std::io::BufRead::lines(std::io::BufReader::new(bridge.stderr.take().unwrap()));
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        for l in lines.map_while(Result::ok) {
+            let _ = tx.send(l);
+        }
+    });
+    let mut seen = Vec::new();
+    loop {
+        match rx.recv_timeout(Duration::from_secs(60)) {
+            Ok(l) if l.starts_with("bridge lcm: scene lab") => break,
+            Ok(l) => seen.push(l),
+            Err(_) => panic!("the bridge never started: {seen:?}"),
+        }
+    }
+    let pressed = Instant::now();
+    let kill = Command::new("kill")
+        .args(["-INT", &bridge.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    wait_exit(
+        &mut bridge,
+        Duration::from_secs(10),
+        "the interrupted bridge",
+    );
+    let status = bridge.wait().unwrap();
+    // Its stderr closed with it: every line is in.
+    reader.join().unwrap();
+    let rest: Vec<String> = rx.try_iter().collect();
+    assert_eq!(status.code(), Some(130), "{rest:?}");
+    assert!(
+        rest.iter().any(|l| l.contains("interrupted by Ctrl-C")),
+        "{rest:?}"
+    );
+    eprintln!(
+        "Ctrl-C while waiting for mocap: stopped in {:.2} s",
+        pressed.elapsed().as_secs_f64()
+    );
+}

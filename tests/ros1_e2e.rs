@@ -1055,9 +1055,12 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
     assert!(status.success(), "roslaunch exited {status}:\n{both}");
     assert!(!both.contains("escalating"), "{both}");
     assert!(both.contains("interrupted: stopping cleanly"), "{both}");
-    // The process is gone; its registration is not yet withdrawn at the master on Ctrl-C
-    // (the node's server threads keep it alive until exit), so it is reported, not asserted.
-    let left_registered = lookup_node(port, node).is_some();
+    // The process is gone, and so is its registration at the master: a bridge stopped by
+    // Ctrl-C unregisters its node.
+    assert!(
+        lookup_node(port, node).is_none(),
+        "{node} is still registered at the master after Ctrl-C:\n{both}"
+    );
 
     // The rosparam options took effect: the wrapper passed them as flags, the node used them.
     let wrapper = both
@@ -1097,12 +1100,70 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
     );
     eprintln!(
         "roslaunch: {node} registered in {:.1} s, {} lock-step steps, {} goals and {} \
-         dispatches to the rospy world; SIGINT to roslaunch stopped it in {:.1} s (still \
-         registered at the master: {left_registered})",
+         dispatches to the rospy world; SIGINT to roslaunch stopped and unregistered it in {:.1} s",
         registered.as_secs_f64(),
         ws["steps"],
         ws["goals"],
         ws["dispatches"],
+        stopped.as_secs_f64()
+    );
+}
+
+#[test]
+fn ctrl_c_while_waiting_for_mocap_stops_the_bridge_at_once_and_unregisters_it() {
+    // A mocap-clock bridge whose mocap never comes waits up to --idle-timeout (60 s here) for
+    // the first poses. Ctrl-C then ends it at once, with the node gone from the master.
+    if !peers_present() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let home = dir.path().join("ros_home");
+    std::fs::create_dir_all(&home).unwrap();
+    let port = free_port();
+    let _master = rosmaster(port, &home);
+    let map = dir.path().join("map.toml");
+    std::fs::write(&map, MAP).unwrap();
+    let mut bridge = Proc::spawn({
+        let mut c = Command::new(env!("CARGO_BIN_EXE_umbrella"));
+        c.args(["bridge", "ros1", "--scene", "lab", "--clock", "mocap"])
+            .args(["--master", &master_uri(port), "--map"])
+            .arg(&map)
+            .args(["--name", "/waiting", "--iterations", "5"])
+            .args(["--idle-timeout", "60", "--out"])
+            .arg(dir.path().join("out"));
+        ros_env(&mut c, port, &home);
+        c
+    });
+    let end = Instant::now() + Duration::from_secs(60);
+    while lookup_node(port, "/waiting").is_none() {
+        assert!(
+            Instant::now() < end,
+            "the bridge never registered:\n{}",
+            bridge.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let pressed = Instant::now();
+    let kill = Command::new("kill")
+        .args(["-INT", &bridge.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let status = bridge.wait(Duration::from_secs(10), "the interrupted bridge");
+    let stopped = pressed.elapsed();
+    assert_eq!(status.code(), Some(130), "{}", bridge.stderr());
+    assert!(
+        bridge.stderr().contains("interrupted by Ctrl-C"),
+        "{}",
+        bridge.stderr()
+    );
+    assert!(
+        lookup_node(port, "/waiting").is_none(),
+        "still registered after Ctrl-C:\n{}",
+        bridge.stderr()
+    );
+    eprintln!(
+        "Ctrl-C while waiting for mocap: stopped in {:.2} s",
         stopped.as_secs_f64()
     );
 }

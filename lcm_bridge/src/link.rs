@@ -31,6 +31,7 @@
 //!   publishes a frame, waits for the `planner_status_t` stamped with that frame's `utime` and
 //!   then moves runs the loop in lock-step, as fast as both sides go. For tests and replay.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Point3, Vector3};
@@ -71,6 +72,9 @@ pub struct LinkConfig {
     pub idle_timeout: Duration,
     /// The rollout backend in use, as reported in `planner_status_t`.
     pub backend: String,
+    /// Raised on Ctrl-C: a wait for mocap ends at once with an "interrupted" error instead of
+    /// waiting out `idle_timeout` (the loop itself checks it between steps).
+    pub stop: Option<&'static AtomicBool>,
 }
 
 impl Default for LinkConfig {
@@ -82,6 +86,7 @@ impl Default for LinkConfig {
             status_period: 1.0,
             idle_timeout: Duration::from_secs(30),
             backend: "cpu".into(),
+            stop: None,
         }
     }
 }
@@ -119,6 +124,9 @@ pub enum BridgeError {
     /// The planner failed.
     #[error("planner: {0}")]
     Planner(#[from] planner::online::OnlineError),
+    /// Ctrl-C was pressed while the link waited ([`LinkConfig::stop`]).
+    #[error("interrupted by Ctrl-C")]
+    Interrupted,
 }
 
 /// One message from a [`Bus`].
@@ -639,6 +647,9 @@ impl<B: Bus> LcmLink<B> {
         let tolerance = 0.5 * self.core.scenario().params.dt;
         let mut idle_since = Instant::now();
         loop {
+            if self.cfg.stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+                return Err(BridgeError::Interrupted);
+            }
             if self.latest_mocap >= t - tolerance - 1e-9 {
                 // Take the rest of this instant's mocap messages; stop at anything else.
                 while let Some(i) = self.next_input(Duration::ZERO)? {

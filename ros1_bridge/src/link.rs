@@ -34,7 +34,7 @@
 //!   many messages the simulator should have received by then.
 
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -85,6 +85,9 @@ pub struct LinkConfig {
     pub stream_hz: f64,
     /// The rollout backend in use, for `/diagnostics`.
     pub backend: String,
+    /// Raised on Ctrl-C: a wait for mocap ends at once with an "interrupted" error instead of
+    /// waiting out `idle_timeout` (the loop itself checks it between steps).
+    pub stop: Option<&'static AtomicBool>,
 }
 
 impl Default for LinkConfig {
@@ -99,6 +102,7 @@ impl Default for LinkConfig {
             frame_id: "world".into(),
             stream_hz: 10.0,
             backend: "cpu".into(),
+            stop: None,
         }
     }
 }
@@ -669,6 +673,9 @@ impl Ros1Link {
         let mut idle_since = Instant::now();
         let mut first_at: Option<Instant> = None;
         loop {
+            if self.cfg.stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+                return Err(LinkError("interrupted by Ctrl-C".into()));
+            }
             while let Ok(m) = self.rx.try_recv() {
                 self.handle(m);
                 idle_since = Instant::now();

@@ -93,6 +93,7 @@ impl LcmSettings {
             status_period: self.status_period,
             idle_timeout: Duration::from_secs_f64(self.idle_timeout),
             backend,
+            stop: None,
         };
         // "stale_after must be …" → "--stale-after must be …"
         cfg.validate()
