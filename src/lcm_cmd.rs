@@ -4,18 +4,14 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use lcm_bridge::types::umbrella::RunInfo;
-use lcm_bridge::{BodyMap, LcmLink};
+use lcm_bridge::{BodyMap, BridgeLink, LcmLink};
 use planner::online::PlanningFailure;
 
 use crate::options::recorded::{LcmSettings, RecordedCommand, RunConfig};
 use crate::options::{self, LiveViewArgs, SearchArgs};
 use crate::session;
-use crate::session::outputs::{
-    peak_rss_kib, print_outcome, print_task, write_outputs, write_summary,
-};
-use crate::session::recorded_loop::{
-    RUN_BAR, RecordTo, bridge_message, loop_progress_bar, notice, run_recorded,
-};
+use crate::session::bridge::{BridgeRun, run_bridge};
+use crate::session::recorded_loop::{RUN_BAR, loop_progress_bar, notice};
 
 /// `umbrella bridge lcm`.
 #[derive(clap::Args)]
@@ -139,41 +135,20 @@ pub(crate) fn run(args: LcmArgs) -> Result<()> {
         scenario.name,
         clock,
         link.map().bodies.len(),
-        link.map()
-            .bodies
-            .iter()
-            .map(|b| format!("{} → {}", b.describe(), b.label))
-            .collect::<Vec<_>>()
-            .join(", ")
+        link.body_summary().join(", ")
     ));
-    let (report, mut link, stats) = run_recorded(
+    run_bridge(
         &mut planner,
         link,
-        &scenario,
-        RecordTo {
-            dir: &args.out,
+        BridgeRun {
+            scenario: &scenario,
+            out: &args.out,
             metadata: &metadata,
             foxglove: args.live.foxglove.as_deref(),
+            json: args.search.json,
+            bar: &bar,
+            recording_hint: "open in Foxglove, replay with `umbrella replay`",
         },
-        &bar,
-        bridge_message,
-    )?;
-    link.finish(&report)?;
-
-    let (mut summary, gantt_path) = write_outputs(&scenario, &report, &args.out, &stats)?;
-    summary["tasks"] = serde_json::to_value(link.tasks())?;
-    summary["link"] = serde_json::to_value(link.stats())?;
-    // A long-running process reports how much memory it needed at most.
-    summary["peak_rss_kib"] = serde_json::json!(peak_rss_kib());
-    write_summary(&args.out, &summary)?;
-    print_outcome(args.search.json, &summary, &report, &gantt_path, || {
-        println!(
-            "Recording: {} ({} messages; open in Foxglove, replay with `umbrella replay`)",
-            stats.path, stats.total
-        );
-        for t in link.tasks() {
-            print_task(t.id, &t.name, &t.state, &t.message);
-        }
-    })?;
-    Ok(())
+        &mut (),
+    )
 }

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, anyhow, bail};
 use gpu_rollouts::CpuBackend;
 use indicatif::{ProgressBar, ProgressStyle};
-use lcm_bridge::{BodyMap, Clock};
+use lcm_bridge::{BodyMap, BridgeLink, Clock};
 use planner::online::PlanningFailure;
 use planner::record::{RecordingLink, ReplayLink, ReplayOutcome, meta};
 use planner::scene::Scenario;

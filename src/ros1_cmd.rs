@@ -5,7 +5,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
-use ros1_bridge::link::{Clock, LinkConfig, Ros1Link};
+use planner::bridge_common::BridgeSettings;
+use ros1_bridge::link::{BridgeLink, Clock, LinkConfig, Ros1Link};
 use ros1_bridge::mapping::{Convention, TopicMap};
 use ros1_bridge::node::xmlrpc::Value;
 use ros1_bridge::node::{NodeConfig, Ros1Node};
@@ -13,12 +14,8 @@ use ros1_bridge::node::{NodeConfig, Ros1Node};
 use crate::options::recorded::{RecordedCommand, RunConfig};
 use crate::options::{self, LiveViewArgs, SearchArgs};
 use crate::session;
-use crate::session::outputs::{
-    peak_rss_kib, print_outcome, print_task, write_outputs, write_summary,
-};
-use crate::session::recorded_loop::{
-    RUN_BAR, RecordTo, bridge_message, loop_progress_bar, notice, run_recorded,
-};
+use crate::session::bridge::{BridgeHooks, BridgeRun, run_bridge};
+use crate::session::recorded_loop::{RUN_BAR, loop_progress_bar, notice};
 
 /// `umbrella bridge ros1`. Settings left out on the command line are read from the node's
 /// private parameters (`~clock`, `~stale_after`, …, `~map` as TOML text) when set, else the
@@ -197,24 +194,34 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
         })
     };
     let cfg = LinkConfig {
-        clock,
-        stale_after: pick(args.stale_after, "~stale_after", defaults.stale_after)?,
-        dispatch_period: pick(
-            args.dispatch_period,
-            "~dispatch_period",
-            defaults.dispatch_period,
-        )?,
-        status_period: pick(args.status_period, "~status_period", defaults.status_period)?,
+        bridge: BridgeSettings {
+            clock,
+            stale_after: pick(
+                args.stale_after,
+                "~stale_after",
+                defaults.bridge.stale_after,
+            )?,
+            dispatch_period: pick(
+                args.dispatch_period,
+                "~dispatch_period",
+                defaults.bridge.dispatch_period,
+            )?,
+            status_period: pick(
+                args.status_period,
+                "~status_period",
+                defaults.bridge.status_period,
+            )?,
+            idle_timeout: Duration::from_secs_f64(args.idle_timeout),
+            backend: backend.name(),
+            // Ctrl-C also ends a wait for mocap at once.
+            stop: Some(session::interrupt::flag()),
+        },
         stream_hz: pick(args.stream_hz, "~stream_hz", defaults.stream_hz)?,
         frame_id: match args.frame_id.clone() {
             Some(f) => f,
             None => param_str(&node, "~frame_id")?.unwrap_or(defaults.frame_id),
         },
-        idle_timeout: Duration::from_secs_f64(args.idle_timeout),
         sync_wait: Duration::from_secs_f64(args.sync_wait),
-        backend: backend.name(),
-        // Ctrl-C also ends a wait for mocap at once.
-        stop: Some(session::interrupt::flag()),
     };
     cfg.validate()
         .map_err(|e| anyhow!("--{}", e.to_string().replace('_', "-")))?;
@@ -250,16 +257,11 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
         link.node().master_uri(),
         scenario.name,
         clock,
-        cfg.stale_after,
-        cfg.dispatch_period,
+        cfg.bridge.stale_after,
+        cfg.bridge.dispatch_period,
         cfg.frame_id,
         link.map().bodies.len(),
-        link.map()
-            .bodies
-            .iter()
-            .map(|b| format!("{} → {}", b.topic, b.label))
-            .collect::<Vec<_>>()
-            .join(", ")
+        link.body_summary().join(", ")
     ));
     let (mut planner, _) = session::online_planner(
         &scenario,
@@ -269,46 +271,44 @@ pub(crate) fn run(args: Ros1Args) -> Result<()> {
         args.search.weights.as_deref(),
     )?;
     // The node's threads hold it too: unregister it from the master however the run ends.
-    let node = link.node().clone();
-    let recorded = run_recorded(
+    let mut hooks = NodeHooks {
+        node: link.node().clone(),
+    };
+    run_bridge(
         &mut planner,
         link,
-        &scenario,
-        RecordTo {
-            dir: &args.out,
+        BridgeRun {
+            scenario: &scenario,
+            out: &args.out,
             metadata: &metadata,
             foxglove: args.live.foxglove.as_deref(),
+            json: args.search.json,
+            bar: &bar,
+            recording_hint: "open in Foxglove",
         },
-        &bar,
-        bridge_message,
-    );
-    let (report, mut link, stats) = match recorded {
-        Ok(recorded) => recorded,
-        Err(e) => {
-            node.shutdown();
-            return Err(e);
-        }
-    };
-    link.finish(&report);
+        &mut hooks,
+    )
+}
 
-    let (mut summary, gantt_path) = write_outputs(&scenario, &report, &args.out, &stats)?;
-    summary["tasks"] = serde_json::to_value(link.tasks())?;
-    summary["link"] = serde_json::to_value(link.stats())?;
-    // A long-running process reports how much memory it needed at most.
-    summary["peak_rss_kib"] = serde_json::json!(peak_rss_kib());
-    summary["node"] = serde_json::to_value(link.node().stats())?;
-    write_summary(&args.out, &summary)?;
-    // Let the last latched messages and the final status reach slow subscribers.
-    std::thread::sleep(Duration::from_millis(200));
-    link.node().shutdown();
-    print_outcome(args.search.json, &summary, &report, &gantt_path, || {
-        println!(
-            "Recording: {} ({} messages; open in Foxglove)",
-            stats.path, stats.total
-        );
-        for t in link.tasks() {
-            print_task(t.id, &t.name, &t.state, &t.message);
-        }
-    })?;
-    Ok(())
+/// What the ROS node adds to a bridge run: its statistics in the summary, and its shutdown
+/// however the run ends (after a grace for latched messages when it ends well).
+struct NodeHooks {
+    node: Ros1Node,
+}
+
+impl BridgeHooks<Ros1Link> for NodeHooks {
+    fn failed(&mut self) {
+        self.node.shutdown();
+    }
+
+    fn extend_summary(&mut self, link: &Ros1Link, summary: &mut serde_json::Value) -> Result<()> {
+        summary["node"] = serde_json::to_value(link.node().stats())?;
+        Ok(())
+    }
+
+    fn written(&mut self, _link: &Ros1Link) {
+        // Let the last latched messages and the final status reach slow subscribers.
+        std::thread::sleep(Duration::from_millis(200));
+        self.node.shutdown();
+    }
 }

@@ -55,7 +55,7 @@ pub mod types {
 
 pub use codec::{DecodeError, EncodeError, LcmMessage};
 #[cfg(feature = "link")]
-pub use link::{BridgeError, Clock, LcmLink, LinkConfig};
+pub use link::{BridgeError, BridgeLink, Clock, LcmLink, LinkConfig};
 pub use log::{LogError, LogEvent, LogReader, LogWriter, Resync};
 #[cfg(feature = "link")]
 pub use mapping::BodyMap;

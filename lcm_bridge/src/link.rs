@@ -31,15 +31,15 @@
 //!   publishes a frame, waits for the `planner_status_t` stamped with that frame's `utime` and
 //!   then moves runs the loop in lock-step, as fast as both sides go. For tests and replay.
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Point3, Vector3};
+pub use planner::bridge_common::BridgeLink;
 pub use planner::bridge_common::Clock;
 use planner::bridge_common::link_core::{BodyInfo, BridgeCore};
 pub use planner::bridge_common::tasks::{TaskEntry, TaskState};
 use planner::bridge_common::tasks::{TaskRequestError, Transition};
-use planner::bridge_common::{Step, StepKind, check_positive};
+use planner::bridge_common::{BridgeSettings, Step, StepKind};
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::scene::Scenario;
 
@@ -57,51 +57,8 @@ pub use crate::channels::BODY_POSE_PREFIX;
 /// Seconds between two `run_info_t` messages.
 pub const RUN_INFO_PERIOD: f64 = 5.0;
 
-/// Settings of an [`LcmLink`].
-#[derive(Debug, Clone)]
-pub struct LinkConfig {
-    /// Time base.
-    pub clock: Clock,
-    /// A body with no pose for this long (s) is stale: reported, and its robot held.
-    pub stale_after: f64,
-    /// Each robot's dispatch is re-sent at least this often (s), changed or not.
-    pub dispatch_period: f64,
-    /// `planner_status_t` period (s) with the wall clock (the mocap clock sends one per step).
-    pub status_period: f64,
-    /// Mocap clock: fail when no mocap message arrives for this long (wall time).
-    pub idle_timeout: Duration,
-    /// The rollout backend in use, as reported in `planner_status_t`.
-    pub backend: String,
-    /// Raised on Ctrl-C: a wait for mocap ends at once with an "interrupted" error instead of
-    /// waiting out `idle_timeout` (the loop itself checks it between steps).
-    pub stop: Option<&'static AtomicBool>,
-}
-
-impl Default for LinkConfig {
-    fn default() -> LinkConfig {
-        LinkConfig {
-            clock: Clock::Wall,
-            stale_after: 1.0,
-            dispatch_period: 1.0,
-            status_period: 1.0,
-            idle_timeout: Duration::from_secs(30),
-            backend: "cpu".into(),
-            stop: None,
-        }
-    }
-}
-
-impl LinkConfig {
-    /// Checks the settings, naming the bad one.
-    pub fn validate(&self) -> Result<(), BridgeError> {
-        check_positive(&[
-            ("stale_after", self.stale_after),
-            ("dispatch_period", self.dispatch_period),
-            ("status_period", self.status_period),
-        ])?;
-        Ok(())
-    }
-}
+/// Settings of an [`LcmLink`]: the settings every bridge has, with no LCM extras.
+pub type LinkConfig = BridgeSettings;
 
 /// What can go wrong in the bridge.
 #[derive(Debug, thiserror::Error)]
@@ -124,9 +81,24 @@ pub enum BridgeError {
     /// The planner failed.
     #[error("planner: {0}")]
     Planner(#[from] planner::online::OnlineError),
-    /// Ctrl-C was pressed while the link waited ([`LinkConfig::stop`]).
-    #[error("interrupted by Ctrl-C")]
-    Interrupted,
+    /// A wait for mocap ended: Ctrl-C ([`BridgeSettings::stop`]) or no mocap for
+    /// `idle_timeout`.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+}
+
+impl BridgeError {
+    /// The error as the planner's loop sees it: a wait's own [`LinkError`] as it is, anything
+    /// else a failure of the LCM transport.
+    pub fn into_link_error(self) -> LinkError {
+        match self {
+            BridgeError::Link(e) => e,
+            other => LinkError::Transport {
+                bus: "lcm",
+                source: Box::new(other),
+            },
+        }
+    }
 }
 
 /// One message from a [`Bus`].
@@ -388,13 +360,6 @@ impl<B: Bus> LcmLink<B> {
         self.core.body_state(b)
     }
 
-    /// Ends the run: tasks not finished fail, and a last status goes out.
-    pub fn finish(&mut self, report: &RunReport) -> Result<(), BridgeError> {
-        self.core.finish(report.end_time);
-        self.flush_replies()?;
-        self.publish_status()
-    }
-
     fn notify(&mut self, msg: &str) {
         self.core.notify(msg);
     }
@@ -647,8 +612,8 @@ impl<B: Bus> LcmLink<B> {
         let tolerance = 0.5 * self.core.scenario().params.dt;
         let mut idle_since = Instant::now();
         loop {
-            if self.cfg.stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
-                return Err(BridgeError::Interrupted);
+            if self.cfg.stopped() {
+                return Err(LinkError::Interrupted.into());
             }
             if self.latest_mocap >= t - tolerance - 1e-9 {
                 // Take the rest of this instant's mocap messages; stop at anything else.
@@ -684,12 +649,15 @@ impl<B: Bus> LcmLink<B> {
                     self.notify(&msg);
                 }
                 None if idle_since.elapsed() > self.cfg.idle_timeout => {
-                    return Err(BridgeError::Config(format!(
-                        "mocap clock: no mocap message ({} or {BODY_POSE_PREFIX}*) for {:.0} s \
-                         while waiting for t = {t:.2} s",
-                        channels::OPTITRACK_FRAMES,
-                        self.cfg.idle_timeout.as_secs_f64()
-                    )));
+                    return Err(LinkError::MocapSilent {
+                        inputs: format!(
+                            "mocap message ({} or {BODY_POSE_PREFIX}*)",
+                            channels::OPTITRACK_FRAMES
+                        ),
+                        idle_s: self.cfg.idle_timeout.as_secs_f64(),
+                        time: t,
+                    }
+                    .into());
                 }
                 None => {}
             }
@@ -904,10 +872,37 @@ impl<B: Bus> LcmLink<B> {
     }
 }
 
+impl<B: Bus> BridgeLink for LcmLink<B> {
+    type Stats = LinkStats;
+
+    fn finish(&mut self, report: &RunReport) -> Result<(), LinkError> {
+        self.core.finish(report.end_time);
+        self.flush_replies()
+            .and_then(|()| self.publish_status())
+            .map_err(BridgeError::into_link_error)
+    }
+
+    fn tasks(&self) -> Vec<TaskEntry> {
+        LcmLink::tasks(self)
+    }
+
+    fn stats(&self) -> LinkStats {
+        LcmLink::stats(self)
+    }
+
+    fn body_summary(&self) -> Vec<String> {
+        self.map
+            .bodies
+            .iter()
+            .map(|b| format!("{} → {}", b.describe(), b.label))
+            .collect()
+    }
+}
+
 impl<B: Bus> Link for LcmLink<B> {
     fn dispatch(&mut self, time: f64, commands: &[Command]) -> Result<(), LinkError> {
         self.dispatch_all(time, commands)
-            .map_err(|e| LinkError(e.to_string()))
+            .map_err(BridgeError::into_link_error)
     }
 
     fn observe(&mut self, time: f64) -> Result<Observation, LinkError> {
@@ -915,7 +910,7 @@ impl<B: Bus> Link for LcmLink<B> {
             Clock::Mocap => self.wait_mocap(time),
             Clock::Wall => self.wait_wall(time),
         }
-        .map_err(|e| LinkError(e.to_string()))?;
+        .map_err(BridgeError::into_link_error)?;
         self.core.set_now(time);
         Ok(self.core.observation())
     }

@@ -12,7 +12,7 @@ use planner::online::{OnlinePlanner, Progress, RunReport};
 use planner::scene::Scenario;
 
 use crate::channels;
-use crate::link::{BridgeError, Bus, BusMessage, Clock, LcmLink, LinkConfig, is_input};
+use crate::link::{BridgeError, BridgeLink, Bus, BusMessage, Clock, LcmLink, LinkConfig, is_input};
 use crate::log::{LogReader, Resync};
 use crate::mapping::BodyMap;
 use crate::types::optitrack::OptitrackFrame;

@@ -10,7 +10,7 @@ use lcm_bridge::types::optitrack::{OptitrackFrame, OptitrackRigidBody};
 use lcm_bridge::types::umbrella::{
     BodyPose, Dispatch, PlannerStatus, RobotStatus, TaskRelease, TaskReply, TaskRequest,
 };
-use lcm_bridge::{BodyMap, Clock, Lcm, LcmLink, LcmMessage, LinkConfig, channels};
+use lcm_bridge::{BodyMap, BridgeLink, Clock, Lcm, LcmLink, LcmMessage, LinkConfig, channels};
 use planner::online::{Command, Link, RunEvent};
 use planner::scene::Scenario;
 

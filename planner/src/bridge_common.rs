@@ -1,8 +1,10 @@
 //! What the middleware links (`lcm_bridge::LcmLink`, `ros1_bridge::Ros1Link`) share: the
 //! bridge core ([`link_core::BridgeCore`]: bodies, failures, dispatch schedules, the plan in
-//! force, notices), the task table with its one state machine ([`tasks::TaskTable`]), and
-//! their parts: the loop's time base, the check of their settings, the step each robot is
-//! sent, when a dispatch is (re)published, the loop-rate meter, staleness notices.
+//! force, notices), the task table with its one state machine ([`tasks::TaskTable`]), the
+//! settings every bridge has ([`BridgeSettings`]), what a bridge link offers the command that
+//! ran it ([`BridgeLink`]), and their parts: the loop's time base, the check of their
+//! settings, the step each robot is sent, when a dispatch is (re)published, the loop-rate
+//! meter, staleness notices.
 //!
 //! Each bridge keeps only its bus: decoding, publishing and its sync policy. A [`Step`] is
 //! mapped onto the bridge's dispatch message, with its own constants for [`StepKind`]; a
@@ -12,13 +14,15 @@ pub mod link_core;
 pub mod tasks;
 
 use std::collections::HashMap;
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use nalgebra::Point3;
 
-use crate::online::{Command, RunEvent};
+use crate::online::{Command, Link, LinkError, RunEvent, RunReport};
 use crate::scene::Scenario;
 use crate::tracking::BodyTrack;
+use tasks::TaskEntry;
 
 /// Slack on period comparisons, s.
 const PERIOD_SLACK: f64 = 1e-9;
@@ -80,6 +84,71 @@ pub fn check_positive(settings: &[(&str, f64)]) -> Result<(), SettingError> {
         }),
         None => Ok(()),
     }
+}
+
+/// The settings every bridge link has (`lcm_bridge::LinkConfig`, `ros1_bridge::LinkConfig`).
+#[derive(Debug, Clone)]
+pub struct BridgeSettings {
+    /// Time base.
+    pub clock: Clock,
+    /// A body with no pose for this long (s) is stale: reported, and its robot held.
+    pub stale_after: f64,
+    /// Each robot's dispatch (and goal) is re-sent at least this often (s), changed or not.
+    pub dispatch_period: f64,
+    /// Status period (s) with the wall clock (the mocap clock sends one per step).
+    pub status_period: f64,
+    /// Mocap clock: fail when no mocap message arrives for this long (wall time).
+    pub idle_timeout: Duration,
+    /// The rollout backend in use, as the status messages report it.
+    pub backend: String,
+    /// Raised on Ctrl-C: a wait for mocap ends at once with [`LinkError::Interrupted`]
+    /// instead of waiting out `idle_timeout` (the loop itself checks it between steps).
+    pub stop: Option<&'static AtomicBool>,
+}
+
+impl Default for BridgeSettings {
+    fn default() -> BridgeSettings {
+        BridgeSettings {
+            clock: Clock::Wall,
+            stale_after: 1.0,
+            dispatch_period: 1.0,
+            status_period: 1.0,
+            idle_timeout: Duration::from_secs(30),
+            backend: "cpu".into(),
+            stop: None,
+        }
+    }
+}
+
+impl BridgeSettings {
+    /// Checks the periods, naming the first that is not a positive number.
+    pub fn validate(&self) -> Result<(), SettingError> {
+        check_positive(&[
+            ("stale_after", self.stale_after),
+            ("dispatch_period", self.dispatch_period),
+            ("status_period", self.status_period),
+        ])
+    }
+
+    /// Whether Ctrl-C was pressed ([`BridgeSettings::stop`]).
+    pub fn stopped(&self) -> bool {
+        self.stop.is_some_and(|s| s.load(Ordering::Relaxed))
+    }
+}
+
+/// What both bridge links offer the command that ran them, once the loop is over.
+pub trait BridgeLink: Link {
+    /// The link's counters, as written into `summary.json` under `link`.
+    type Stats: serde::Serialize;
+
+    /// Ends the run: tasks not finished fail, and a last status goes out.
+    fn finish(&mut self, report: &RunReport) -> Result<(), LinkError>;
+    /// The tasks known to the task API.
+    fn tasks(&self) -> Vec<TaskEntry>;
+    /// The counters.
+    fn stats(&self) -> Self::Stats;
+    /// One line per mapped body: its source (body id, topic) → its robot or target.
+    fn body_summary(&self) -> Vec<String>;
 }
 
 /// What a robot is told to do for a step.

@@ -34,17 +34,18 @@
 //!   many messages the simulator should have received by then.
 
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Point3, Vector3};
+pub use planner::bridge_common::BridgeLink;
 pub use planner::bridge_common::Clock;
 use planner::bridge_common::link_core::{BodyInfo, BridgeCore, lock};
 pub use planner::bridge_common::tasks::{TaskEntry, TaskState};
 use planner::bridge_common::tasks::{TaskTable, Transition};
-use planner::bridge_common::{Step, StepKind, check_positive};
+use planner::bridge_common::{BridgeSettings, Step, StepKind, check_positive};
 use planner::online::{Command, Link, LinkError, Observation, RunEvent, RunReport};
 use planner::predict::Forecast;
 use planner::scene::Scenario;
@@ -64,45 +65,27 @@ use crate::msgs::visualization_msgs::{Marker, MarkerArray};
 use crate::node::{Incoming, NodeError, Publisher, Ros1Node, ServiceHandler};
 use crate::wire::{RosMessage, RosTime};
 
-/// Settings of a [`Ros1Link`].
+/// Settings of a [`Ros1Link`]: the settings every bridge has, and ROS's own.
 #[derive(Debug, Clone)]
 pub struct LinkConfig {
-    /// Time base.
-    pub clock: Clock,
-    /// A body with no pose for this long (s) is stale.
-    pub stale_after: f64,
-    /// Each robot's dispatch and goal are re-sent at least this often (s).
-    pub dispatch_period: f64,
-    /// `/diagnostics` period with the wall clock (s); the mocap clock sends one per step.
-    pub status_period: f64,
-    /// Mocap clock: fail when no pose arrives for this long.
-    pub idle_timeout: Duration,
+    /// Clock, staleness, periods, idle timeout, backend, Ctrl-C flag (the status messages are
+    /// `/diagnostics`; the dispatch period also re-sends goals).
+    pub bridge: BridgeSettings,
     /// Mocap clock: once one body reached the step, how long to wait for the others.
     pub sync_wait: Duration,
     /// Frame of goals and dispatches (the mocap frame).
     pub frame_id: String,
     /// Goal re-send rate for robots marked `stream`, Hz.
     pub stream_hz: f64,
-    /// The rollout backend in use, for `/diagnostics`.
-    pub backend: String,
-    /// Raised on Ctrl-C: a wait for mocap ends at once with an "interrupted" error instead of
-    /// waiting out `idle_timeout` (the loop itself checks it between steps).
-    pub stop: Option<&'static AtomicBool>,
 }
 
 impl Default for LinkConfig {
     fn default() -> Self {
         LinkConfig {
-            clock: Clock::Wall,
-            stale_after: 1.0,
-            dispatch_period: 1.0,
-            status_period: 1.0,
-            idle_timeout: Duration::from_secs(30),
+            bridge: BridgeSettings::default(),
             sync_wait: Duration::from_millis(500),
             frame_id: "world".into(),
             stream_hz: 10.0,
-            backend: "cpu".into(),
-            stop: None,
         }
     }
 }
@@ -110,12 +93,8 @@ impl Default for LinkConfig {
 impl LinkConfig {
     /// Checks the settings, naming the bad one.
     pub fn validate(&self) -> Result<(), LinkSetupError> {
-        check_positive(&[
-            ("stale_after", self.stale_after),
-            ("dispatch_period", self.dispatch_period),
-            ("status_period", self.status_period),
-            ("stream_hz", self.stream_hz),
-        ])?;
+        self.bridge.validate()?;
+        check_positive(&[("stream_hz", self.stream_hz)])?;
         if self.frame_id.trim().is_empty() {
             return Err(LinkSetupError::EmptyFrameId);
         }
@@ -296,7 +275,7 @@ impl Ros1Link {
                 describe: format!("{} ({})", b.topic, b.label),
             })
             .collect();
-        let mut core = BridgeCore::new(scenario, bodies, cfg.stale_after, "ros");
+        let mut core = BridgeCore::new(scenario, bodies, cfg.bridge.stale_after, "ros");
         let sink = notifier.clone();
         core.set_notice_sink(Box::new(move |msg| sink(msg)));
         let requests = Arc::new(AtomicU64::new(0));
@@ -462,13 +441,6 @@ impl Ros1Link {
         self.core.body_state(b)
     }
 
-    /// Ends the run: unfinished tasks fail; a last status goes out.
-    pub fn finish(&mut self, report: &RunReport) {
-        self.core.finish(report.end_time);
-        self.flush_events();
-        self.publish_status();
-    }
-
     fn notify(&mut self, msg: &str) {
         self.core.notify(msg);
     }
@@ -490,7 +462,7 @@ impl Ros1Link {
     }
 
     fn stamp(&self) -> RosTime {
-        match self.cfg.clock {
+        match self.cfg.bridge.clock {
             Clock::Mocap => RosTime::from_nanos(
                 self.origin_ns.unwrap_or(0) + (self.core.now().max(0.0) * 1e9).round() as u64,
             ),
@@ -560,7 +532,7 @@ impl Ros1Link {
                 Err(e) => return decode_err(self, &e),
             },
         };
-        let t = match self.cfg.clock {
+        let t = match self.cfg.bridge.clock {
             Clock::Wall => self.wall_time(),
             Clock::Mocap => {
                 if stamp.is_zero() {
@@ -582,7 +554,7 @@ impl Ros1Link {
         self.stats.poses += 1;
         let p = Point3::new(pos.x, pos.y, pos.z);
         let tolerance = 0.5 * self.core.scenario().params.dt;
-        if self.cfg.clock == Clock::Mocap && t > self.core.now() + tolerance + 1e-9 {
+        if self.cfg.bridge.clock == Clock::Mocap && t > self.core.now() + tolerance + 1e-9 {
             self.future.push_back(Sample { body: b, t, p });
         } else {
             self.update_body(b, t, p);
@@ -630,7 +602,7 @@ impl Ros1Link {
             return;
         }
         // Any finite sample, in order or not, advances the mocap clock.
-        if self.cfg.clock == Clock::Mocap {
+        if self.cfg.bridge.clock == Clock::Mocap {
             self.latest_mocap = self.latest_mocap.max(t);
         }
     }
@@ -642,9 +614,7 @@ impl Ros1Link {
                 Ok(true)
             }
             Err(RecvTimeoutError::Timeout) => Ok(false),
-            Err(RecvTimeoutError::Disconnected) => {
-                Err(LinkError("the ROS node stopped delivering messages".into()))
-            }
+            Err(RecvTimeoutError::Disconnected) => Err(LinkError::Disconnected { bus: "ROS node" }),
         }
     }
 
@@ -673,8 +643,8 @@ impl Ros1Link {
         let mut idle_since = Instant::now();
         let mut first_at: Option<Instant> = None;
         loop {
-            if self.cfg.stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
-                return Err(LinkError("interrupted by Ctrl-C".into()));
+            if self.cfg.bridge.stopped() {
+                return Err(LinkError::Interrupted);
             }
             while let Ok(m) = self.rx.try_recv() {
                 self.handle(m);
@@ -691,12 +661,12 @@ impl Ros1Link {
             }
             if self.recv(Duration::from_millis(20))? {
                 idle_since = Instant::now();
-            } else if idle_since.elapsed() > self.cfg.idle_timeout {
-                return Err(LinkError(format!(
-                    "mocap clock: no message on the pose topics for {:.0} s while waiting for \
-                     t = {t:.2} s",
-                    self.cfg.idle_timeout.as_secs_f64()
-                )));
+            } else if idle_since.elapsed() > self.cfg.bridge.idle_timeout {
+                return Err(LinkError::MocapSilent {
+                    inputs: "message on the pose topics".into(),
+                    idle_s: self.cfg.bridge.idle_timeout.as_secs_f64(),
+                    time: t,
+                });
             }
         }
     }
@@ -772,12 +742,12 @@ impl Ros1Link {
             name: format!("umbrella: planner ({})", self.node.name()),
             message: match &holding {
                 Some(why) => format!("planning failed, robots held, retrying: {why}"),
-                None => format!("plan {plan_id} running on {}", self.cfg.backend),
+                None => format!("plan {plan_id} running on {}", self.cfg.bridge.backend),
             },
             hardware_id: self.node.name().to_string(),
             values: vec![
                 kv("loop_rate_hz", format!("{:.3}", self.core.loop_hz())),
-                kv("backend", self.cfg.backend.clone()),
+                kv("backend", self.cfg.bridge.backend.clone()),
                 kv("plan_id", plan_id.to_string()),
                 kv("eta", format!("{eta:.3}")),
                 kv("mission_time", format!("{now:.3}")),
@@ -853,7 +823,7 @@ impl Ros1Link {
             let step = self.core.step_for(n, c);
             if self
                 .core
-                .dispatch_due(n, &step, self.cfg.dispatch_period)
+                .dispatch_due(n, &step, self.cfg.bridge.dispatch_period)
                 .is_none()
             {
                 continue;
@@ -914,8 +884,9 @@ impl Ros1Link {
         self.stats.steps += 1;
         if self
             .cfg
+            .bridge
             .clock
-            .status_due(time, self.last_status, self.cfg.status_period)
+            .status_due(time, self.last_status, self.cfg.bridge.status_period)
         {
             self.publish_status();
         }
@@ -1141,6 +1112,35 @@ fn wall_stamp() -> RosTime {
     RosTime::from_nanos(ns)
 }
 
+impl BridgeLink for Ros1Link {
+    type Stats = LinkStats;
+
+    /// Unfinished tasks fail; a last status goes out (publishing never fails: the node's
+    /// queues drop what they cannot send).
+    fn finish(&mut self, report: &RunReport) -> Result<(), LinkError> {
+        self.core.finish(report.end_time);
+        self.flush_events();
+        self.publish_status();
+        Ok(())
+    }
+
+    fn tasks(&self) -> Vec<TaskEntry> {
+        Ros1Link::tasks(self)
+    }
+
+    fn stats(&self) -> LinkStats {
+        Ros1Link::stats(self)
+    }
+
+    fn body_summary(&self) -> Vec<String> {
+        self.map
+            .bodies
+            .iter()
+            .map(|b| format!("{} → {}", b.topic, b.label))
+            .collect()
+    }
+}
+
 impl Link for Ros1Link {
     fn dispatch(&mut self, time: f64, commands: &[Command]) -> Result<(), LinkError> {
         self.dispatch_all(time, commands);
@@ -1148,7 +1148,7 @@ impl Link for Ros1Link {
     }
 
     fn observe(&mut self, time: f64) -> Result<Observation, LinkError> {
-        match self.cfg.clock {
+        match self.cfg.bridge.clock {
             Clock::Mocap => self.wait_mocap(time)?,
             Clock::Wall => self.wait_wall(time)?,
         }
@@ -1244,7 +1244,10 @@ mod tests {
     #[test]
     fn config_is_checked() {
         let cfg = LinkConfig {
-            stale_after: 0.0,
+            bridge: BridgeSettings {
+                stale_after: 0.0,
+                ..BridgeSettings::default()
+            },
             ..LinkConfig::default()
         };
         assert!(

@@ -7,6 +7,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use planner::bridge_common::BridgeSettings;
 use planner::online::{Command as Cmd, Link};
 use planner::scene::Scenario;
 use ros1_bridge::RosMessage;
@@ -75,8 +76,11 @@ fn mapping_velocity_staleness_and_goals_on_a_live_graph() {
     let notices = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
     let sink = notices.clone();
     let cfg = LinkConfig {
-        clock: Clock::Mocap,
-        stale_after: 1.0,
+        bridge: BridgeSettings {
+            clock: Clock::Mocap,
+            stale_after: 1.0,
+            ..BridgeSettings::default()
+        },
         sync_wait: Duration::from_millis(100),
         ..LinkConfig::default()
     };

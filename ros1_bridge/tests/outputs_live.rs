@@ -13,6 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::{py_dir, require};
+use planner::bridge_common::BridgeSettings;
 use planner::online::{Command as Cmd, Link};
 use planner::scene::Scenario;
 use ros1_bridge::link::{Clock, LinkConfig, Ros1Link};
@@ -136,7 +137,10 @@ fn move_base_goals_are_followed_and_an_aborted_one_fails_its_robot() {
     let notices = Arc::new(Mutex::new(Vec::<String>::new()));
     let sink = notices.clone();
     let cfg = LinkConfig {
-        clock: Clock::Mocap,
+        bridge: BridgeSettings {
+            clock: Clock::Mocap,
+            ..BridgeSettings::default()
+        },
         sync_wait: Duration::from_millis(100),
         stream_hz: 20.0,
         ..LinkConfig::default()

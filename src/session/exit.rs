@@ -60,7 +60,7 @@ mod tests {
         };
         let e = anyhow::Error::from(OnlineError::Task(task)).context("run");
         assert_eq!(exit_code(&e), BAD_INPUT);
-        let link = planner::online::LinkError("the ROS node stopped".into());
+        let link = planner::online::LinkError::Disconnected { bus: "ROS node" };
         let e = anyhow::Error::from(OnlineError::Link(link)).context("bridge");
         assert_eq!(exit_code(&e), RUN_FAILED);
         let e = anyhow::Error::from(RunFailed("replay diverged".into()));

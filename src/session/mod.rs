@@ -2,6 +2,7 @@
 //! with its predictor, the metadata recorded with a run, the recorded loop with its progress
 //! bar, Ctrl-C, and the outputs (plots, summary, report) a run leaves behind.
 
+pub(crate) mod bridge;
 pub(crate) mod exit;
 pub(crate) mod interrupt;
 pub(crate) mod live_view;

@@ -89,7 +89,7 @@ impl<L> Interruptible<L> {
 
     fn check(&self) -> Result<(), LinkError> {
         if self.stop.load(Ordering::Relaxed) {
-            Err(LinkError("interrupted by Ctrl-C".into()))
+            Err(LinkError::Interrupted)
         } else {
             Ok(())
         }
@@ -122,7 +122,7 @@ mod tests {
             Ok(())
         }
         fn observe(&mut self, _: f64) -> Result<Observation, LinkError> {
-            Err(LinkError("no world".into()))
+            Err(LinkError::Disconnected { bus: "test world" })
         }
     }
 

@@ -164,10 +164,60 @@ impl Observation {
     }
 }
 
-/// A link failure.
+/// Why a link could not dispatch or observe. Where an underlying error caused it, it is the
+/// [`source`](std::error::Error::source) (shown after the text by `{:#}`), not part of the text.
 #[derive(Debug, thiserror::Error)]
-#[error("link: {0}")]
-pub struct LinkError(pub String);
+pub enum LinkError {
+    /// Ctrl-C was pressed (between steps, or while a bridge waited for mocap).
+    #[error("link: interrupted by Ctrl-C")]
+    Interrupted,
+    /// Mocap clock: no input message came for the idle timeout while the link waited for a
+    /// step.
+    #[error("link: mocap clock: no {inputs} for {idle_s:.0} s while waiting for t = {time:.2} s")]
+    MocapSilent {
+        /// What was awaited, e.g. `message on the pose topics`.
+        inputs: String,
+        /// The idle timeout, s.
+        idle_s: f64,
+        /// The step's mission time.
+        time: f64,
+    },
+    /// The middleware stopped delivering messages (its node or receiver is gone).
+    #[error("link: the {bus} stopped delivering messages")]
+    Disconnected {
+        /// What stopped, e.g. `ROS node`.
+        bus: &'static str,
+    },
+    /// The bus transport failed (sending, receiving, decoding its frames).
+    #[error("link: the {bus} transport failed")]
+    Transport {
+        /// The bus, e.g. `lcm`.
+        bus: &'static str,
+        /// The bridge's own error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// Writing the run's recording failed; the run ends rather than go on unrecorded.
+    #[error("link: {file} failed")]
+    Recording {
+        /// Which recording: `recording` (run.mcap) or `bag recording`.
+        file: &'static str,
+        /// The writer's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// Replay: the replayed run asked for an observation past the recorded run's end.
+    #[error(
+        "link: the recording has no observation for t = {time} s: the replayed run went on \
+         past the recorded one ({steps} steps)"
+    )]
+    RecordingEnded {
+        /// The requested mission time.
+        time: f64,
+        /// Steps recorded.
+        steps: usize,
+    },
+}
 
 /// Something the loop decided or saw, reported to the link (bridges publish it, recorders
 /// write it, replay compares it).

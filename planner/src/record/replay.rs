@@ -187,11 +187,10 @@ impl Link for ReplayLink {
 
     fn observe(&mut self, time: f64) -> Result<Observation, LinkError> {
         let Some((t, obs)) = self.observations.pop_front() else {
-            return Err(LinkError(format!(
-                "the recording has no observation for t = {time} s: the replayed run went on \
-                 past the recorded one ({} steps)",
-                self.outcome.steps
-            )));
+            return Err(LinkError::RecordingEnded {
+                time,
+                steps: self.outcome.steps,
+            });
         };
         if (t - time).abs() > 1e-9 {
             let (rec, rep) = (Value::from(t), Value::from(time));

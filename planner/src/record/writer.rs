@@ -629,9 +629,17 @@ impl<L: Link, W: Write + Seek> RecordingLink<L, W> {
 
     fn pending_error(&mut self) -> Result<(), LinkError> {
         match self.error.take() {
-            Some(e) => Err(LinkError(format!("recording failed: {e}"))),
+            Some(e) => Err(recording_failed(e)),
             None => Ok(()),
         }
+    }
+}
+
+/// A write failure as the loop sees it.
+fn recording_failed(e: RecordError) -> LinkError {
+    LinkError::Recording {
+        file: "recording",
+        source: Box::new(e),
     }
 }
 
@@ -640,7 +648,7 @@ impl<L: Link, W: Write + Seek> Link for RecordingLink<L, W> {
         self.pending_error()?;
         self.recorder
             .dispatch(time, commands)
-            .map_err(|e| LinkError(format!("recording failed: {e}")))?;
+            .map_err(recording_failed)?;
         self.inner.dispatch(time, commands)
     }
 
@@ -649,7 +657,7 @@ impl<L: Link, W: Write + Seek> Link for RecordingLink<L, W> {
         let obs = self.inner.observe(time)?;
         self.recorder
             .observation(time, &obs)
-            .map_err(|e| LinkError(format!("recording failed: {e}")))?;
+            .map_err(recording_failed)?;
         Ok(obs)
     }
 

@@ -503,7 +503,10 @@ impl<L: Link> BagRecordingLink<L> {
 }
 
 fn link_err(e: BagError) -> LinkError {
-    LinkError(format!("bag recording failed: {e}"))
+    LinkError::Recording {
+        file: "bag recording",
+        source: Box::new(e),
+    }
 }
 
 impl<L: Link> Link for BagRecordingLink<L> {
