@@ -48,6 +48,8 @@ pub(crate) struct CompareArgs {
     z: Option<u32>,
     #[command(flatten)]
     planner: crate::options::PlannerArgs,
+    #[command(flatten)]
+    world: crate::options::WorldShiftArgs,
     /// Replanning protocol in online mode: `paper` (Ours and its variants run Alg. 2 with the
     /// degradation trigger; NTP, MILP and BnB replan only on events, as in the paper), `full`
     /// (Alg. 2 for all) or `event-only` (events only, for all).
@@ -91,6 +93,10 @@ struct CompareHeader {
     /// Whether the searches polished their incumbents (false in parts written before it).
     #[serde(default)]
     polish: bool,
+    /// How the sampled worlds departed from the scene's models (none in parts written before
+    /// the option).
+    #[serde(default)]
+    world: experiments::WorldShift,
     z: u32,
     skipped: Vec<SkippedMethod>,
 }
@@ -181,6 +187,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
     if args.samples == 0 {
         bail!("--samples must be at least 1");
     }
+    let world = args.world.resolve()?;
     // Methods this build lacks (MILP without `--features milp`) are left out with a note, unless
     // nothing else was asked for.
     let (methods, skipped) = experiments::available_methods(&requested);
@@ -241,6 +248,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
         predictor,
         shard,
         weights,
+        world,
     };
     let runs = methods
         .iter()
@@ -275,6 +283,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<()> {
         objective: args.planner.objective.clone(),
         rollout: args.planner.rollout.clone(),
         polish: !args.planner.no_polish,
+        world,
         z: scenario.params.samples,
         skipped,
     };
@@ -322,6 +331,13 @@ fn print_comparison(header: &CompareHeader, rows: &[MethodStats], json: bool) ->
             r.name, r.mean, r.variance, r.first_solution_s, r.convergence_s, r.completed, r.samples
         );
     }
+    // Online worlds whose planning failed at some moment: held and retried, never aborted.
+    for r in rows.iter().filter(|r| r.held_worlds > 0) {
+        println!(
+            "{}: robots held after a planning failure in {} of {} worlds, {:.1} s in all",
+            r.name, r.held_worlds, r.samples, r.held_s
+        );
+    }
     Ok(())
 }
 
@@ -337,10 +353,12 @@ pub(crate) fn merge_compare(args: crate::options::MergeArgs) -> Result<()> {
         .map(|(m, base)| {
             let mut merged = MethodValues {
                 values: Vec::new(),
+                held: Vec::new(),
                 ..base.clone()
             };
             for part in &parts {
                 merged.values.extend(part.methods[m].values.iter());
+                merged.held.extend(part.methods[m].held.iter());
             }
             merged.stats()
         })

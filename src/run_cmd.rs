@@ -106,6 +106,9 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
     let priorities = options::parse_priorities(&args.priority)?;
     opts.weighted = options::apply_priorities(&mut scenario, &priorities)?;
     opts.max_time = args.max_time;
+    // The simulated world behaves as a live bridge: an infeasible moment holds the robots and
+    // planning is retried every step (the report lists each hold), it never ends the run.
+    opts.on_planning_failure = planner::online::PlanningFailure::Hold;
     let backend = options::backend(&args.search.backend);
     session::pin_leaf_batch(&mut opts, backend.as_ref());
     let steps = opts

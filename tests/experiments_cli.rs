@@ -761,3 +761,91 @@ fn gnu_parallel_and_a_slurm_array_shard_a_comparison_bit_identically() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("outside the array"));
 }
+
+#[test]
+fn misspecified_worlds_hold_and_count_infeasible_moments_instead_of_aborting() {
+    // Lab targets 4× as fast as the scene's model says (0.32 m/s) outrun the tracking UAVs
+    // (0.25 m/s) once the planner has seen them move: no team can track them then. The loop
+    // holds the robots and retries every step, as a live bridge does, and the comparison
+    // counts those worlds instead of stopping at the first.
+    let base = [
+        "compare",
+        "--scene",
+        "lab",
+        "--mode",
+        "online",
+        "--samples",
+        "3",
+        "--methods",
+        "NTP,Ours",
+        "--iterations",
+        "10",
+        "--json",
+    ];
+    let fast = json(&[&base[..], &["--world-speed", "4"]].concat());
+    assert_eq!(fast["world"]["speed"], 4.0, "{fast}");
+    for m in fast["methods"].as_array().unwrap() {
+        assert_eq!(m["samples"], 3, "{m}");
+        assert!(m["held_worlds"].as_u64().unwrap() >= 1, "{m}");
+        assert!(m["held_s"].as_f64().unwrap() > 0.0, "{m}");
+    }
+    // In the scene's own worlds nothing is held.
+    let calm = json(&base);
+    for m in calm["methods"].as_array().unwrap() {
+        assert_eq!(m["held_worlds"], 0, "{m}");
+        assert_eq!(m["completed"], 3, "{m}");
+    }
+    // Noisier worlds are other worlds (t0: the same plans, other outcomes).
+    let t0 = [
+        "compare",
+        "--scene",
+        "lab",
+        "--samples",
+        "6",
+        "--methods",
+        "NTP",
+        "--iterations",
+        "10",
+        "--json",
+    ];
+    let mean = |v: &Value| v["methods"][0]["mean"].as_f64().unwrap();
+    let plain = json(&t0);
+    let noisy = json(&[&t0[..], &["--world-noise", "20"]].concat());
+    assert_ne!(mean(&plain), mean(&noisy));
+    assert_eq!(noisy["world"]["noise"], 20.0);
+    // bench quality's worlds shift alike.
+    let dir = tempfile::tempdir().unwrap();
+    let quality = |extra: &[&str]| {
+        let out = dir.path().join(format!("q{}", extra.len()));
+        let args = [
+            "bench",
+            "quality",
+            "--layouts",
+            "1",
+            "--worlds",
+            "2",
+            "--cells",
+            "0.6:40:0.25",
+            "--methods",
+            "Ours,NTP",
+            "--iterations",
+            "5",
+            "--bootstrap",
+            "20",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        json(&[&args[..], extra].concat())
+    };
+    let ntp_mean = |v: &Value| v["cells"][0]["methods"][1]["mean"].as_f64().unwrap();
+    let (calm, fast) = (quality(&[]), quality(&["--world-speed", "1.5"]));
+    assert_eq!(fast["world_speed"], 1.5);
+    assert_ne!(ntp_mean(&calm), ntp_mean(&fast));
+    for (flag, value) in [("--world-speed", "0"), ("--world-noise", "-1")] {
+        let arg = format!("{flag}={value}");
+        let o = umbrella(&["compare", "--scene", "lab", "--samples", "1", &arg]);
+        assert_eq!(o.status.code(), Some(2), "{flag} {value}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains(flag));
+    }
+}

@@ -82,6 +82,11 @@ pub struct MethodStats {
     /// Replanning protocol the method ran under (`full` or `event-only`; online mode only
     /// replans, t0 mode plans once).
     pub protocol: &'static str,
+    /// Online mode: worlds in which planning failed at some moment, so that the robots were
+    /// held and planning retried (as a live bridge does) instead of the run ending.
+    pub held_worlds: usize,
+    /// Online mode: seconds held, summed over those worlds.
+    pub held_s: f64,
 }
 
 /// Which replanning protocol each method of a comparison runs.
@@ -142,6 +147,33 @@ pub struct CompareOptions {
     /// Where the recurrent predictors' weights are (`<dir>/<scene>/<kind>.safetensors`);
     /// `None`: the shipped ones.
     pub weights: Option<std::path::PathBuf>,
+    /// How the sampled worlds depart from the scene's motion models, which the predictors
+    /// were trained and calibrated on ([`WorldShift::NONE`]: they do not).
+    pub world: WorldShift,
+}
+
+/// A misspecified world: targets faster and noisier than the motion models the predictors
+/// were trained and calibrated on say. Only the worlds change; every planner keeps the scene.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WorldShift {
+    /// Every drawn target speed is multiplied by this.
+    pub speed: f64,
+    /// Every waypoint noise is multiplied by this.
+    pub noise: f64,
+}
+
+impl WorldShift {
+    /// Worlds drawn from the scene's own models.
+    pub const NONE: WorldShift = WorldShift {
+        speed: 1.0,
+        noise: 1.0,
+    };
+}
+
+impl Default for WorldShift {
+    fn default() -> Self {
+        WorldShift::NONE
+    }
 }
 
 /// Which part of a sweep one process runs: the items `i` with `i mod count = index`. Items
@@ -209,6 +241,10 @@ pub struct MethodValues {
     /// `(world index, average makespan)`, in world order; `None` when a subtask was left
     /// undone. Worlds skipped after Ctrl-C are absent.
     pub values: Vec<(usize, Option<f64>)>,
+    /// `(world index, seconds held)` of the online worlds whose robots were held after a
+    /// planning failure (parts written before holds were counted have none).
+    #[serde(default)]
+    pub held: Vec<(usize, f64)>,
 }
 
 impl MethodValues {
@@ -219,6 +255,8 @@ impl MethodValues {
         values.sort_by_key(|(i, _)| *i);
         let done: Vec<f64> = values.iter().filter_map(|(_, v)| *v).collect();
         let (mean, variance) = mean_variance(&done);
+        let mut held = self.held.clone();
+        held.sort_by_key(|(i, _)| *i);
         MethodStats {
             name: self.name.clone(),
             mean,
@@ -228,6 +266,8 @@ impl MethodValues {
             completed: done.len(),
             samples: values.len(),
             protocol: protocol_name(&self.protocol),
+            held_worlds: held.len(),
+            held_s: held.iter().map(|(_, s)| s).sum(),
         }
     }
 }
@@ -458,7 +498,30 @@ pub fn sample_world(
     i: usize,
     steps: usize,
 ) -> Vec<Vec<Point2<f64>>> {
-    crate::predict::world_trajectories(scenario, world_seed(seed, i), steps)
+    sample_shifted_world(scenario, WorldShift::NONE, seed, i, steps)
+}
+
+/// [`sample_world`] in a world shifted by `shift` (faster or noisier targets).
+pub fn sample_shifted_world(
+    scenario: &Scenario,
+    shift: WorldShift,
+    seed: u64,
+    i: usize,
+    steps: usize,
+) -> Vec<Vec<Point2<f64>>> {
+    let noisy;
+    let world = if shift.noise == 1.0 {
+        scenario
+    } else {
+        noisy = scenario.with_waypoint_noise_factor(shift.noise);
+        &noisy
+    };
+    crate::predict::trajectory::world_trajectories_with(
+        world,
+        world_seed(seed, i),
+        steps,
+        shift.speed,
+    )
 }
 
 /// Steps of the worlds of a comparison (the mission time plus the prediction horizon).
@@ -497,7 +560,7 @@ pub fn compare_values(
     let truths: Vec<Vec<Vec<Point2<f64>>>> = match opts.mode {
         Mode::T0 => worlds
             .iter()
-            .map(|&i| sample_world(scenario, opts.seed, i, steps))
+            .map(|&i| sample_shifted_world(scenario, opts.world, opts.seed, i, steps))
             .collect(),
         Mode::Online => Vec::new(),
     };
@@ -513,9 +576,14 @@ pub fn compare_values(
         let protocol = opts.protocol.for_method(method).name();
         let planned = t0_outcome(scenario, backend, method, opts, steps, &truths, stop, tick)?;
         let result = planned.search;
-        // Per world: None when skipped after `stop`, Some(None) when incomplete.
-        let values: Vec<Option<Option<f64>>> = match opts.mode {
-            Mode::T0 => planned.values.into_iter().map(|v| v.map(Some)).collect(),
+        // Per world: None when skipped after `stop`, Some((None, _)) when incomplete, with
+        // the seconds its robots were held.
+        let values: Vec<Option<(Option<f64>, f64)>> = match opts.mode {
+            Mode::T0 => planned
+                .values
+                .into_iter()
+                .map(|v| v.map(|v| (Some(v), 0.0)))
+                .collect(),
             Mode::Online => worlds
                 .par_iter()
                 .map(|&i| {
@@ -529,6 +597,11 @@ pub fn compare_values(
                 })
                 .collect::<Result<Vec<_>, ExperimentError>>()?,
         };
+        let held = worlds
+            .iter()
+            .zip(&values)
+            .filter_map(|(&i, v)| v.filter(|(_, held)| *held > 0.0).map(|(_, held)| (i, held)))
+            .collect();
         rows.push(MethodValues {
             name: method.name().to_string(),
             protocol: protocol.to_string(),
@@ -537,15 +610,18 @@ pub fn compare_values(
             values: worlds
                 .iter()
                 .zip(values)
-                .filter_map(|(&i, v)| v.map(|v| (i, v)))
+                .filter_map(|(&i, v)| v.map(|(v, _)| (i, v)))
                 .collect(),
+            held,
         });
     }
     Ok(rows)
 }
 
 /// One online run of `method` in world `seed`: its average makespan (over the run's
-/// objective units) if every subtask completed.
+/// objective units) if every subtask completed, and how long its robots were held after
+/// planning failures (the loop holds and retries as a live bridge does; it never ends the
+/// run, so one world's infeasible moment does not end the experiment).
 fn online_sample(
     scenario: &Scenario,
     backend: &dyn Backend,
@@ -553,19 +629,24 @@ fn online_sample(
     compare: &CompareOptions,
     seed: u64,
     steps: usize,
-) -> Result<Option<f64>, ExperimentError> {
-    let mut world = SimWorld::new(scenario, seed, steps, Vec::new());
-    let (opts, setup) = configure(method, scenario, compare, world.truth())?;
+) -> Result<(Option<f64>, f64), ExperimentError> {
+    let noisy = scenario.with_waypoint_noise_factor(compare.world.noise);
+    let mut world =
+        SimWorld::with_speed_factor(&noisy, seed, steps, Vec::new(), compare.world.speed);
+    let (mut opts, setup) = configure(method, scenario, compare, world.truth())?;
+    opts.on_planning_failure = crate::online::PlanningFailure::Hold;
     let objective = opts.objective;
     let report = planner(scenario, backend, setup, opts)?.run(&mut world, &mut |_| {})?;
     let value = match objective {
         crate::batch::Objective::Subtasks => report.average_makespan,
         crate::batch::Objective::Tasks => report.task_average_makespan,
     };
-    Ok(
+    let held = report.held.iter().map(|h| h.seconds).sum();
+    Ok((
         (report.subtasks_completed == report.subtasks_total && report.trace_accepted)
             .then_some(value),
-    )
+        held,
+    ))
 }
 
 /// Search settings for experiment runs.

@@ -82,6 +82,8 @@ pub struct QualityOptions {
     pub bootstrap: usize,
     /// Seed of the bootstrap.
     pub bootstrap_seed: u64,
+    /// How the sampled worlds depart from the generated scenes' models.
+    pub world: experiments::WorldShift,
 }
 
 /// Why a benchmark stopped.
@@ -242,7 +244,7 @@ fn run_layout(
 ) -> Result<Vec<LayoutRun>, QualityError> {
     let steps = experiments::world_steps(scenario, &compare.run);
     let truths: Vec<_> = (0..opts.worlds)
-        .map(|i| experiments::sample_world(scenario, compare.seed, i, steps))
+        .map(|i| experiments::sample_shifted_world(scenario, opts.world, compare.seed, i, steps))
         .collect();
     let robots = scenario.robots.len();
     let mut runs = Vec::new();
@@ -407,6 +409,7 @@ pub fn run_cell_part(
             shard: Shard::WHOLE,
             // Generated layouts are many and used once: their predictors are not trained.
             weights: None,
+            world: opts.world,
         };
         match run_layout(&scenario, backend, opts, &compare, stop) {
             Ok(runs) => per_layout.push((l, runs)),

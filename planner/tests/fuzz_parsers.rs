@@ -374,6 +374,7 @@ fn report() -> RunReport {
         }],
         end_time: 20.0,
         failures: vec![("Ui2".into(), 7.5)],
+        held: Vec::new(),
         coverage: vec![("a1".into(), 0.9)],
         joint_coverage: vec![],
         adaptive_delta: vec![],

@@ -252,6 +252,14 @@ fn planning_failures_hold_the_robots_and_planning_resumes() {
     let resumed = held.kinds("resumed");
     assert_eq!(resumed.len(), 1);
     assert_eq!((resumed[0].1, resumed[0].2.as_str()), (15.0, "15"));
+    // The report lists the hold: from 0 s, for 15 s, and why.
+    assert_eq!(report.held.len(), 1, "{:?}", report.held);
+    assert_eq!((report.held[0].from, report.held[0].seconds), (0.0, 15.0));
+    assert!(
+        report.held[0].reason.contains("not observed"),
+        "{:?}",
+        report.held
+    );
     // While held, nobody was sent anywhere.
     for (t, commands) in held.dispatched.iter().filter(|(t, _)| *t < 15.0) {
         assert!(

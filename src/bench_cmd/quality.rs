@@ -53,6 +53,8 @@ pub(crate) struct QualityArgs {
     /// Output directory for quality.json and quality.svg (rewritten after every cell).
     #[arg(long, default_value = "out/quality")]
     out: PathBuf,
+    #[command(flatten)]
+    world: crate::options::WorldShiftArgs,
     /// Print the JSON report on stdout instead of the tables.
     #[arg(long)]
     json: bool,
@@ -123,6 +125,7 @@ pub(super) fn run(args: QualityArgs) -> Result<()> {
         cs_worlds: args.cs_worlds.min(args.worlds),
         bootstrap: args.bootstrap,
         bootstrap_seed: args.layout_seed,
+        world: args.world.resolve()?,
     };
     let prepare = |scenario: &mut Scenario| {
         if let Some(z) = args.z {
@@ -233,6 +236,8 @@ pub(crate) fn merge(args: crate::options::MergeArgs) -> Result<()> {
         cs_worlds: 0,
         bootstrap: first.bootstrap,
         bootstrap_seed: first.bootstrap_seed,
+        // The worlds are in the parts already; the summary does not draw any.
+        world: planner::experiments::WorldShift::NONE,
     };
     // A part stopped by Ctrl-C may hold fewer cells; the merged report has those all hold.
     let cells = parts.iter().map(|p| p.cells.len()).min().unwrap_or(0);
@@ -261,6 +266,8 @@ fn header(args: &QualityArgs) -> serde_json::Value {
         "objective": args.planner.objective,
         "rollout": args.planner.rollout,
         "polish": !args.planner.no_polish,
+        "world_speed": args.world.world_speed,
+        "world_noise": args.world.world_noise,
         "protocol": "t0: each method plans once and executes open-loop",
     })
 }

@@ -384,3 +384,38 @@ pub(crate) struct MergeArgs {
     #[arg(long, default_value = "out/quality")]
     pub(crate) out: PathBuf,
 }
+
+/// `--world-speed` and `--world-noise` of `compare` and `bench quality`: sampled worlds that
+/// depart from the motion models the predictors were trained and calibrated on.
+#[derive(clap::Args, Debug, Clone)]
+pub(crate) struct WorldShiftArgs {
+    /// Multiply every target speed drawn in the sampled worlds by this factor (the predictors
+    /// and their regions still assume the scene's models), e.g. 1.5.
+    #[arg(long, default_value_t = 1.0)]
+    pub world_speed: f64,
+    /// Multiply every target's waypoint noise in the sampled worlds by this factor, e.g. 3.
+    #[arg(long, default_value_t = 1.0)]
+    pub world_noise: f64,
+}
+
+impl WorldShiftArgs {
+    /// The shift, with each factor checked (finite and positive; noise may be 0).
+    pub(crate) fn resolve(&self) -> Result<planner::experiments::WorldShift> {
+        if !(self.world_speed > 0.0 && self.world_speed.is_finite()) {
+            bail!(
+                "--world-speed {}: expected a positive, finite factor",
+                self.world_speed
+            );
+        }
+        if !(self.world_noise >= 0.0 && self.world_noise.is_finite()) {
+            bail!(
+                "--world-noise {}: expected a non-negative, finite factor",
+                self.world_noise
+            );
+        }
+        Ok(planner::experiments::WorldShift {
+            speed: self.world_speed,
+            noise: self.world_noise,
+        })
+    }
+}

@@ -66,6 +66,7 @@ pub(crate) fn summary_json(report: &RunReport, gantt: &Path) -> serde_json::Valu
         "completion_times": report.completion_times,
         "executed": report.executed,
         "failures": report.failures,
+        "held": report.held,
         "coverage": report.coverage,
         "joint_coverage": report.joint_coverage,
         "adaptive_delta": report.adaptive_delta,
@@ -120,6 +121,12 @@ pub(crate) fn print_report(report: &RunReport, gantt: &Path) {
     }
     for (name, t) in &report.failures {
         println!("  robot {name} failed at {t:.0} s");
+    }
+    for h in &report.held {
+        println!(
+            "  robots held {:.1} s from {:.0} s: planning failed ({})",
+            h.seconds, h.from, h.reason
+        );
     }
     println!("Gantt chart: {}", gantt.display());
 }

@@ -42,7 +42,7 @@ pub use options::{
     MAX_WORLD_STEPS, OptionError, PlanningFailure, ReplanEvent, ReplanProtocol, ReplanReason,
     RunOptions, Sampling,
 };
-pub use report::{ExecutedSubtask, RunReport, task_average};
+pub use report::{ExecutedSubtask, HeldSpan, RunReport, task_average};
 pub use sim_world::SimWorld;
 
 /// Why the online loop, or building its planner, failed.
@@ -123,6 +123,8 @@ pub struct OnlinePlanner<'a> {
     robot_seen: Vec<bool>,
     /// Since when, and why, planning has failed and the robots are held.
     holding: Option<(f64, String)>,
+    /// The holds that ended (for the report).
+    held: Vec<report::HeldSpan>,
     alive: Vec<bool>,
     released_tasks: Vec<bool>,
     fired_rules: Vec<bool>,
@@ -308,6 +310,7 @@ impl<'a> OnlinePlanner<'a> {
             robot_pos: scenario.robots.iter().map(|r| r.initial).collect(),
             robot_seen: vec![false; n],
             holding: None,
+            held: Vec::new(),
             alive: vec![true; n],
             released_tasks: vec![false; scenario.tasks.len()],
             fired_rules: vec![false; scenario.rules.len()],
@@ -365,10 +368,15 @@ impl<'a> OnlinePlanner<'a> {
             };
             match planned {
                 Ok(()) => {
-                    if let Some((since, _)) = self.holding.take() {
+                    if let Some((since, reason)) = self.holding.take() {
                         link.report(&RunEvent::Resumed {
                             time: t,
                             held_for: t - since,
+                        });
+                        self.held.push(report::HeldSpan {
+                            from: since,
+                            seconds: t - since,
+                            reason,
                         });
                     }
                 }

@@ -20,6 +20,17 @@ pub struct ExecutedSubtask {
     pub robots: Vec<String>,
 }
 
+/// A time the robots were held because planning failed ([`super::PlanningFailure::Hold`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct HeldSpan {
+    /// When holding began, s.
+    pub from: f64,
+    /// How long it lasted, s (up to the end of the run if it never resumed).
+    pub seconds: f64,
+    /// Why planning failed (the last reason the hold gave).
+    pub reason: String,
+}
+
 /// What a run produced.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct RunReport {
@@ -48,6 +59,8 @@ pub struct RunReport {
     pub end_time: f64,
     /// Robots that failed, with the time.
     pub failures: Vec<(String, f64)>,
+    /// Every time the robots were held because planning failed, in order.
+    pub held: Vec<HeldSpan>,
     /// Realised coverage of the CP regions per target (fraction of checked steps inside).
     pub coverage: Vec<(String, f64)>,
     /// Realised *joint* coverage per target: the fraction of checked predictions whose every
@@ -143,6 +156,16 @@ impl OnlinePlanner<'_> {
             executed,
             end_time: t,
             failures: self.failures.clone(),
+            held: self
+                .held
+                .iter()
+                .cloned()
+                .chain(self.holding.as_ref().map(|(since, why)| HeldSpan {
+                    from: *since,
+                    seconds: t - since,
+                    reason: why.clone(),
+                }))
+                .collect(),
             coverage: self.coverage.step_coverage(&target_names),
             joint_coverage: self.coverage.joint_coverage(&target_names),
             adaptive_delta: self.coverage.adaptive_delta(&target_names),

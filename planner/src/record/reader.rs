@@ -405,6 +405,25 @@ fn pairs(v: &Value, key: &str) -> Result<Vec<(String, f64)>, String> {
 }
 
 /// [`pairs`], or none when `key` is absent.
+/// The report's `held` spans (none when absent).
+fn held_spans(v: &Value) -> Result<Vec<crate::online::HeldSpan>, String> {
+    let Some(spans) = v.get("held") else {
+        return Ok(Vec::new());
+    };
+    spans
+        .as_array()
+        .ok_or("`held` is not an array")?
+        .iter()
+        .map(|s| {
+            Ok(crate::online::HeldSpan {
+                from: number(s, "from")?,
+                seconds: number(s, "seconds")?,
+                reason: text(s, "reason")?,
+            })
+        })
+        .collect()
+}
+
 fn optional_pairs(v: &Value, key: &str) -> Result<Vec<(String, f64)>, String> {
     if v.get(key).is_none() {
         return Ok(Vec::new());
@@ -487,6 +506,8 @@ fn decode_report(
         executed,
         end_time: number(v, "end_time")?,
         failures: pairs(v, "failures")?,
+        // Absent in recordings made before holds were reported.
+        held: held_spans(v)?,
         coverage: pairs(v, "coverage")?,
         // Absent in recordings made before they were reported.
         joint_coverage: optional_pairs(v, "joint_coverage")?,

@@ -397,6 +397,21 @@ impl Default for Params {
 }
 
 impl Scenario {
+    /// The same scene with every target's waypoint noise multiplied by `factor`: a world
+    /// noisier (or calmer) than the one its predictors were trained and calibrated on, for
+    /// misspecification experiments. Only the worlds are drawn from it; planners keep the scene.
+    pub fn with_waypoint_noise_factor(&self, factor: f64) -> Scenario {
+        let mut s = self.clone();
+        for t in &mut s.targets {
+            match &mut t.motion {
+                Motion::Piecewise(route) | Motion::Smooth(route) => route.waypoint_noise *= factor,
+                Motion::Graph(graph) => graph.waypoint_noise *= factor,
+                Motion::Static { .. } | Motion::Unknown { .. } => {}
+            }
+        }
+        s
+    }
+
     /// Loads a scenario by embedded name (`scene-1`, …) or, failing that, as a TOML file path.
     pub fn load(name_or_path: &str) -> Result<Scenario, SceneError> {
         match builtin_source(name_or_path) {
