@@ -41,7 +41,7 @@ fn parse(formula: &str, scene: &Option<String>) -> Result<ltl::CoSafe> {
     match scene {
         Some(name) => {
             let s = Scenario::load(name)?;
-            planner::tasks::check_task_formula(&s, formula).map_err(|e| anyhow!("formula {e}"))
+            planner::scene::check_task_formula(&s, formula).map_err(|e| anyhow!("formula {e}"))
         }
         None => ltl::parse_co_safe(formula).map_err(|e| anyhow!("formula {e}")),
     }

@@ -22,11 +22,12 @@ pub mod wgpu_backend;
 
 pub use layout::KernelShape;
 pub use obstacle_map::ObstacleMap;
+pub use problem::Sample;
 pub use problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, NO_RESIDUAL, PlanRequest, Problem,
     ProblemError, RobotState, RolloutOrder, SubtaskSpec, TargetTrack, TaskTerm, group_of,
 };
-pub use sim::{PlanOutcome, Sample};
+pub use sim::PlanOutcome;
 #[cfg(feature = "wgpu")]
 pub use wgpu_backend::{
     ArrivalQuery, BackendChoice, GpuInitError, GpuStats, Kernels, MAX_GPU_SAMPLES, Selected,

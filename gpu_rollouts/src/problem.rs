@@ -257,13 +257,13 @@ impl Problem {
     }
 
     /// Sample `s` of target `m`: its disc offset and residual path.
-    pub fn sample(&self, s: usize, m: usize) -> crate::sim::Sample<'_> {
+    pub fn sample(&self, s: usize, m: usize) -> Sample<'_> {
         let i = s * self.targets.len() + m;
         let residual = match self.sample_residuals.get(i) {
             Some(&r) if r != NO_RESIDUAL => Some(self.residual_paths[r as usize].as_slice()),
             _ => None,
         };
-        crate::sim::Sample {
+        Sample {
             offset: self.sample_offsets[i],
             residual,
         }
@@ -465,6 +465,32 @@ impl Problem {
             assigned |= 1 << j;
         }
         Ok(())
+    }
+}
+
+/// How one sampled world moves one target away from its forecast (see the notes of
+/// [`crate::sim`]): the data of a sample, which the simulation reads.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sample<'a> {
+    /// Offset in units of the CP radius.
+    pub offset: [f32; 2],
+    /// Deviation per step, added after the offset (one per track step).
+    pub residual: Option<&'a [[f32; 2]]>,
+}
+
+impl Sample<'_> {
+    /// The forecast itself (the nominal schedule, the plan model).
+    pub const NONE: Sample<'static> = Sample {
+        offset: [0.0, 0.0],
+        residual: None,
+    };
+
+    /// A disc offset only.
+    pub fn disc(offset: [f32; 2]) -> Sample<'static> {
+        Sample {
+            offset,
+            residual: None,
+        }
     }
 }
 

@@ -49,6 +49,7 @@
 use rayon::prelude::*;
 
 use crate::obstacle_map::PathsFrom;
+pub use crate::problem::Sample;
 use crate::problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, ProblemError,
     RobotState, RolloutOrder, TargetTrack,
@@ -125,31 +126,6 @@ impl SimState {
             s.free_at[n] = r.free_at.max(problem.t0);
         }
         s
-    }
-}
-
-/// How one sampled world moves one target away from its forecast (see the module notes).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Sample<'a> {
-    /// Offset in units of the CP radius.
-    pub offset: [f32; 2],
-    /// Deviation per step, added after the offset (one per track step).
-    pub residual: Option<&'a [[f32; 2]]>,
-}
-
-impl Sample<'_> {
-    /// The forecast itself (the nominal schedule, the plan model).
-    pub const NONE: Sample<'static> = Sample {
-        offset: [0.0, 0.0],
-        residual: None,
-    };
-
-    /// A disc offset only.
-    pub fn disc(offset: [f32; 2]) -> Sample<'static> {
-        Sample {
-            offset,
-            residual: None,
-        }
     }
 }
 

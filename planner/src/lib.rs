@@ -44,5 +44,4 @@ pub mod record;
 #[cfg(feature = "plots")]
 pub mod report;
 pub mod scene;
-pub mod tasks;
 pub mod tracking;

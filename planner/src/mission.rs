@@ -101,7 +101,7 @@ impl Mission {
             message,
         };
         let cosafe =
-            crate::tasks::check_task_formula(scenario, formula).map_err(|e| err(e.to_string()))?;
+            crate::scene::check_task_formula(scenario, formula).map_err(|e| err(e.to_string()))?;
         let task = self.tasks.len();
         let poset = RPoset::for_formula(&cosafe, task).map_err(|e| err(e.to_string()))?;
         let base = self.subtasks.len();

@@ -6,7 +6,6 @@ use std::fmt;
 use std::str::FromStr;
 
 use super::ast::{BinaryOp, Formula, FormulaKind, UnaryOp};
-use super::dfa::{AutomatonError, Dfa};
 use super::error::LtlError;
 
 /// The largest negation normal form accepted, in nodes.
@@ -70,11 +69,6 @@ impl CoSafe {
         let mut found = BTreeSet::new();
         collect_negated(&self.nnf, &mut found);
         found.into_iter().collect()
-    }
-
-    /// The deterministic automaton of good prefixes (see [`Dfa`]).
-    pub fn automaton(&self) -> Result<Dfa, AutomatonError> {
-        Dfa::new(self)
     }
 }
 

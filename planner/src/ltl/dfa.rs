@@ -13,10 +13,9 @@
 use std::collections::{HashMap, VecDeque};
 use std::fmt;
 
-use thiserror::Error;
-
 use super::ast::Formula;
 use super::cosafe::CoSafe;
+pub use super::error::AutomatonError;
 use super::guard::Guard;
 use super::letter::{Letter, PropSet, Word};
 use super::residual::{Arena, Dnf};
@@ -29,60 +28,6 @@ pub const MAX_CARE_PROPOSITIONS: usize = 16;
 pub const MAX_STATES: usize = 4096;
 /// Most (state, letter) progressions computed while building one automaton.
 pub const MAX_TRANSITIONS: usize = 1 << 20;
-
-/// Why an automaton could not be built.
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-pub enum AutomatonError {
-    /// More propositions than a [`Letter`] holds.
-    #[error("the formula has {count} propositions; an automaton handles at most {limit}")]
-    TooManyPropositions {
-        /// Propositions in the formula.
-        count: usize,
-        /// [`MAX_PROPOSITIONS`].
-        limit: usize,
-    },
-    /// A state reads too many propositions at once.
-    #[error(
-        "the residual `{residual}` reads {count} propositions at once; at most {limit} are \
-         enumerated per state (split the task into conjuncts)"
-    )]
-    TooManyLetters {
-        /// The residual formula of that state.
-        residual: String,
-        /// How many propositions it reads.
-        count: usize,
-        /// [`MAX_CARE_PROPOSITIONS`].
-        limit: usize,
-    },
-    /// Too many states.
-    #[error("the automaton would have more than {limit} states")]
-    TooManyStates {
-        /// [`MAX_STATES`].
-        limit: usize,
-    },
-    /// Too many transitions to compute.
-    #[error(
-        "the automaton would need more than {limit} transitions (too many propositions read \
-         together; split the task into conjuncts)"
-    )]
-    TooManyTransitions {
-        /// [`MAX_TRANSITIONS`].
-        limit: usize,
-    },
-    /// A residual formula grew too large.
-    #[error("a residual formula would have more than {limit} disjuncts")]
-    ResidualTooLarge {
-        /// The clause limit.
-        limit: usize,
-    },
-    /// The negation normal form contained an operator outside the co-safe fragment (cannot
-    /// happen for a [`CoSafe`]).
-    #[error("internal error: `{formula}` is outside the co-safe fragment")]
-    NotCoSafe {
-        /// The offending subformula.
-        formula: String,
-    },
-}
 
 /// What a state means for acceptance.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -515,5 +460,13 @@ impl fmt::Display for Dfa {
             writeln!(f, "  s{} -> s{} [{}]", edge.from, edge.to, edge.guard)?;
         }
         Ok(())
+    }
+}
+/// The automaton of a formula, built here so that the fragment ([`CoSafe`]) knows nothing of
+/// automata.
+impl CoSafe {
+    /// The deterministic automaton of good prefixes (see [`Dfa`]).
+    pub fn automaton(&self) -> Result<Dfa, AutomatonError> {
+        Dfa::new(self)
     }
 }

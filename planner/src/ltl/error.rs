@@ -56,3 +56,57 @@ impl LtlError {
         }
     }
 }
+
+/// Why an automaton could not be built.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum AutomatonError {
+    /// More propositions than a [`Letter`](super::Letter) holds.
+    #[error("the formula has {count} propositions; an automaton handles at most {limit}")]
+    TooManyPropositions {
+        /// Propositions in the formula.
+        count: usize,
+        /// [`MAX_PROPOSITIONS`](super::MAX_PROPOSITIONS).
+        limit: usize,
+    },
+    /// A state reads too many propositions at once.
+    #[error(
+        "the residual `{residual}` reads {count} propositions at once; at most {limit} are \
+         enumerated per state (split the task into conjuncts)"
+    )]
+    TooManyLetters {
+        /// The residual formula of that state.
+        residual: String,
+        /// How many propositions it reads.
+        count: usize,
+        /// [`MAX_CARE_PROPOSITIONS`](super::MAX_CARE_PROPOSITIONS).
+        limit: usize,
+    },
+    /// Too many states.
+    #[error("the automaton would have more than {limit} states")]
+    TooManyStates {
+        /// [`MAX_STATES`](super::MAX_STATES).
+        limit: usize,
+    },
+    /// Too many transitions to compute.
+    #[error(
+        "the automaton would need more than {limit} transitions (too many propositions read \
+         together; split the task into conjuncts)"
+    )]
+    TooManyTransitions {
+        /// [`MAX_TRANSITIONS`](super::MAX_TRANSITIONS).
+        limit: usize,
+    },
+    /// A residual formula grew too large.
+    #[error("a residual formula would have more than {limit} disjuncts")]
+    ResidualTooLarge {
+        /// The clause limit.
+        limit: usize,
+    },
+    /// The negation normal form contained an operator outside the co-safe fragment (cannot
+    /// happen for a [`CoSafe`](super::CoSafe)).
+    #[error("internal error: `{formula}` is outside the co-safe fragment")]
+    NotCoSafe {
+        /// The offending subformula.
+        formula: String,
+    },
+}

@@ -10,7 +10,7 @@
 use std::collections::HashMap;
 
 use super::ast::{BinaryOp, Formula, FormulaKind, UnaryOp};
-use super::dfa::AutomatonError;
+use super::error::AutomatonError;
 use super::letter::Letter;
 
 /// Index of a node in the arena.

@@ -1180,7 +1180,7 @@ fn check_formula(
 ) -> Result<(), SceneError> {
     // The formula text starts one character after the opening quote of the TOML string.
     let base = formula.span().start + 1;
-    crate::tasks::check_task_formula(scenario, formula.get_ref())
+    super::check_task_formula(scenario, formula.get_ref())
         .map(|_| ())
         .map_err(|e| {
             let offset = base + e.column.saturating_sub(1);

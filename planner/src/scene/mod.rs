@@ -8,10 +8,12 @@
 mod builtin;
 mod file;
 mod generate;
+mod task_formula;
 
 pub use builtin::{BUILTIN_SCENES, builtin_names, builtin_source};
 pub use file::{SceneError, SceneErrorKind, validate_params};
 pub use generate::{GenerateError, GeneratedScene, GeneratorParams, generate};
+pub use task_formula::{FormulaError, check_propositions, check_task_formula};
 
 use nalgebra::{Isometry3, Point2};
 use serde::Serialize;

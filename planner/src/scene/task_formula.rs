@@ -1,7 +1,7 @@
-//! Tasks of a scene as the planner sees them: formulas checked against the scene's propositions.
+//! A scene's task formulas checked against its propositions (`<collaboration>_<target>`).
 
+use super::Scenario;
 use crate::ltl::{CoSafe, Formula};
-use crate::scene::Scenario;
 
 /// A problem with a task formula, with its 1-based column in the formula text.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
