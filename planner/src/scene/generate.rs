@@ -28,7 +28,9 @@ use rand::{RngExt, SeedableRng};
 use super::{Scenario, SceneError};
 use crate::geometry::{point_in_polygon, segments_cross};
 use crate::mission::{Mission, TaskError};
-use crate::predict::trajectory::TrajectoryRng;
+
+/// The generator's random source (portable and reproducible, as the trajectories' is).
+type GeneratorRng = rand::rngs::Xoshiro256PlusPlus;
 
 /// Knobs of one generated layout (the sweep axes of the quality benchmark).
 #[derive(Debug, Clone, PartialEq)]
@@ -164,7 +166,7 @@ pub fn generate(params: &GeneratorParams) -> Result<GeneratedScene, GenerateErro
     params.validate()?;
     let seed = params.seed;
     // A fixed salt keeps the layout stream apart from other users of the same seed.
-    let mut rng = TrajectoryRng::seed_from_u64(seed ^ 0x6765_6e65_7261_7465);
+    let mut rng = GeneratorRng::seed_from_u64(seed ^ 0x6765_6e65_7261_7465);
     let layout = Layout::draw(&mut rng).ok_or(GenerateError::Exhausted {
         seed,
         what: "no layout of obstacles, bases and target graphs fits the workspace",
@@ -222,7 +224,7 @@ fn round_pt(p: P) -> P {
 
 /// A time off the 10 s grid (and off the 1 s grid): `10·k + i + d/10` with `i` in 1..=8 and
 /// `d` in 1..=9, between `lo` and about `hi`.
-fn off_grid(rng: &mut TrajectoryRng, lo: u32, hi: u32) -> f64 {
+fn off_grid(rng: &mut GeneratorRng, lo: u32, hi: u32) -> f64 {
     let tens = rng.random_range(lo / 10..hi.div_ceil(10).max(lo / 10 + 1));
     let units = rng.random_range(1..=8u32);
     let tenths = rng.random_range(1..=9u32);
@@ -304,7 +306,7 @@ struct Layout {
 }
 
 impl Layout {
-    fn draw(rng: &mut TrajectoryRng) -> Option<Layout> {
+    fn draw(rng: &mut GeneratorRng) -> Option<Layout> {
         let size = 800.0 + 10.0 * f64::from(rng.random_range(0..=40u32));
         let obstacles = draw_obstacles(rng, size);
         let (robots, clusters) = draw_robots(rng, size, &obstacles)?;
@@ -340,7 +342,7 @@ fn clear_of(obstacles: &[Obstacle], p: &P, margin: f64) -> bool {
 }
 
 /// 2–4 convex polygons (vertices on an ellipse, in angular order), apart from each other.
-fn draw_obstacles(rng: &mut TrajectoryRng, size: f64) -> Vec<Obstacle> {
+fn draw_obstacles(rng: &mut GeneratorRng, size: f64) -> Vec<Obstacle> {
     let want = rng.random_range(2..=4usize);
     let mut out: Vec<Obstacle> = Vec::new();
     for _ in 0..400 {
@@ -382,7 +384,7 @@ fn draw_obstacles(rng: &mut TrajectoryRng, size: f64) -> Vec<Obstacle> {
 
 /// 8–14 robots (at least two of each type) at bases in 2–4 clusters clear of the obstacles.
 fn draw_robots(
-    rng: &mut TrajectoryRng,
+    rng: &mut GeneratorRng,
     size: f64,
     obstacles: &[Obstacle],
 ) -> Option<(Vec<RobotAt>, usize)> {
@@ -436,7 +438,7 @@ fn draw_robots(
 
 /// 1–3 static patrol regions clear of the obstacles and of each other.
 fn draw_statics(
-    rng: &mut TrajectoryRng,
+    rng: &mut GeneratorRng,
     size: f64,
     obstacles: &[Obstacle],
     robots: &[RobotAt],
@@ -467,7 +469,7 @@ fn draw_statics(
 
 /// A tree of 3–4 levels from a start node, with at least one junction of 2–3 continuations.
 fn draw_graph(
-    rng: &mut TrajectoryRng,
+    rng: &mut GeneratorRng,
     size: f64,
     obstacles: &[Obstacle],
     ground: bool,
@@ -553,7 +555,7 @@ struct TaskSet {
 }
 
 impl TaskSet {
-    fn draw(rng: &mut TrajectoryRng, layout: &Layout) -> TaskSet {
+    fn draw(rng: &mut GeneratorRng, layout: &Layout) -> TaskSet {
         let late = rng.random_range(0..layout.moving.len());
         let release = off_grid(rng, 20, 110);
         let event_at = off_grid(rng, 40, 150);
