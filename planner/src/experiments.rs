@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use crate::baselines::Method;
 use crate::online::{OnlinePlanner, ReplanProtocol, RunOptions, SimWorld};
 use crate::predict::shipped::PredictorChoice;
-use crate::predict::{Oracle, PredictError, Predictor, check_history};
+use crate::predict::{Frozen, Oracle, Predictor};
 use crate::scene::Scenario;
 use gpu_rollouts::sim::{average_makespan, executed_schedule};
 use gpu_rollouts::{Backend, Problem, TargetTrack};
@@ -25,26 +25,6 @@ pub enum Mode {
     T0,
     /// Run the whole online loop in each sampled world.
     Online,
-}
-
-/// The NTP predictor: targets stay where they were last seen.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Frozen;
-
-impl Predictor for Frozen {
-    fn name(&self) -> &str {
-        "frozen"
-    }
-
-    fn predict(
-        &self,
-        target: usize,
-        history: &[Point2<f64>],
-        horizon: usize,
-    ) -> Result<Vec<Point2<f64>>, PredictError> {
-        check_history(target, history)?;
-        Ok(vec![history[history.len() - 1]; horizon])
-    }
 }
 
 /// Mean and unbiased sample variance (n − 1 in the denominator; 0 for fewer than 2 values).

@@ -8,9 +8,9 @@ use gpu_rollouts::{
     Assignment, CpuBackend, ObstacleMap, Problem, RobotState, SubtaskSpec, TargetTrack,
 };
 use planner::baselines::{self, SearchMethod};
-use planner::experiments::Frozen;
 use planner::mcts::MctsParams;
 use planner::online::{OnlinePlanner, RunOptions, SimWorld};
+use planner::predict::Frozen;
 use planner::scene::Scenario;
 
 fn params(iterations: usize) -> MctsParams {

@@ -206,6 +206,26 @@ impl Predictor for ConstantVelocity {
     }
 }
 
+/// The NTP predictor: targets stay where they were last seen.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Frozen;
+
+impl Predictor for Frozen {
+    fn name(&self) -> &str {
+        "frozen"
+    }
+
+    fn predict(
+        &self,
+        target: usize,
+        history: &[Point2<f64>],
+        horizon: usize,
+    ) -> Result<Vec<Point2<f64>>, PredictError> {
+        check_history(target, history)?;
+        Ok(vec![history[history.len() - 1]; horizon])
+    }
+}
+
 /// The clairvoyant predictor: returns the true future (for the CS baseline and tests).
 #[derive(Debug, Clone)]
 pub struct Oracle {
