@@ -3,6 +3,8 @@
 //! [`Forecast`] `{Ŷ, G, v*}` with a joint coverage guarantee over the horizon.
 
 pub mod adaptive;
+#[cfg(feature = "rnn")]
+pub mod cache;
 pub mod conformal;
 pub mod dataset;
 pub mod eval;
