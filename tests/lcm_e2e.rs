@@ -79,6 +79,35 @@ fn interrupt(child: &mut std::process::Child) {
     let _ = child.wait();
 }
 
+/// Waits until the LCM log at `path` holds `(dispatches, statuses)` of the bridge's messages
+/// (a partly written last event counts as not there yet); gives the counts seen if `limit`
+/// passes first.
+fn wait_logged(path: &Path, sent: (u64, u64), limit: Duration) -> Result<(), (u64, u64)> {
+    let end = Instant::now() + limit;
+    loop {
+        let mut seen = (0, 0);
+        if let Ok(reader) = lcm_bridge::LogReader::open(path) {
+            for event in reader.map_while(Result::ok) {
+                if event
+                    .channel
+                    .starts_with(lcm_bridge::channels::DISPATCH_PREFIX)
+                {
+                    seen.0 += 1;
+                } else if event.channel == lcm_bridge::channels::PLANNER_STATUS {
+                    seen.1 += 1;
+                }
+            }
+        }
+        if seen.0 >= sent.0 && seen.1 >= sent.1 {
+            return Ok(());
+        }
+        if Instant::now() >= end {
+            return Err(seen);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 fn scene_toml() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("planner/scenes/lab.toml")
 }
@@ -183,8 +212,15 @@ fn lab_over_lcm_with_python_world_client_and_replay() {
     let summary: Value = serde_json::from_slice(&output.stdout)
         .unwrap_or_else(|e| panic!("bridge JSON: {e}; stderr: {stderr}"));
     let lines = world.until("DONE", Duration::from_secs(30));
-    // Let the logger write what is still in flight (the last dispatches) before stopping it.
-    std::thread::sleep(Duration::from_secs(1));
+    // Stop the logger once its file holds every dispatch and status the bridge says it sent
+    // (the last ones may still be in flight when the bridge exits).
+    let sent = (
+        summary["link"]["dispatches"].as_u64().unwrap(),
+        summary["link"]["statuses"].as_u64().unwrap(),
+    );
+    if let Err(logged) = wait_logged(&log, sent, Duration::from_secs(20)) {
+        eprintln!("note: the log holds {logged:?} of {sent:?} dispatches and statuses");
+    }
     interrupt(&mut logger.child);
 
     // The bridge planned and completed everything, the submitted task included.
