@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 
 use nalgebra::{Point3, Vector3};
 
-use super::tasks::TaskTable;
+use super::task_table::TaskTable;
 use super::{
     DispatchSchedule, LoopRate, NOTICE_SUMMARY_PERIOD, NoticeLimiter, Step, TrackedBody,
     staleness_notices, trouble_notice,
@@ -389,7 +389,7 @@ impl BridgeCore {
 mod tests {
     use super::*;
     use crate::bridge_common::StepKind;
-    use crate::bridge_common::tasks::TaskState;
+    use crate::bridge_common::task_table::TaskState;
 
     fn core() -> BridgeCore {
         let s = Scenario::load("lab").unwrap();

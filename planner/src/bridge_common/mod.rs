@@ -1,6 +1,6 @@
 //! What the middleware links (`lcm_bridge::LcmLink`, `ros1_bridge::Ros1Link`) share: the
 //! bridge core ([`link_core::BridgeCore`]: bodies, failures, dispatch schedules, the plan in
-//! force, notices), the task table with its one state machine ([`tasks::TaskTable`]), the
+//! force, notices), the task table with its one state machine ([`task_table::TaskTable`]), the
 //! settings every bridge has ([`BridgeSettings`]), what a bridge link offers the command that
 //! ran it ([`BridgeLink`]), and their parts: the loop's time base, the check of their
 //! settings, the step each robot is sent, when a dispatch is (re)published, the loop-rate
@@ -8,10 +8,10 @@
 //!
 //! Each bridge keeps only its bus: decoding, publishing and its sync policy. A [`Step`] is
 //! mapped onto the bridge's dispatch message, with its own constants for [`StepKind`]; a
-//! [`tasks::Transition`] onto its task reply or event.
+//! [`task_table::Transition`] onto its task reply or event.
 
 pub mod link_core;
-pub mod tasks;
+pub mod task_table;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -22,7 +22,7 @@ use nalgebra::Point3;
 use crate::online::{Command, Link, LinkError, RunEvent, RunReport};
 use crate::scene::Scenario;
 use crate::tracking::BodyTrack;
-use tasks::TaskEntry;
+use task_table::TaskEntry;
 
 /// Slack on period comparisons, s.
 const PERIOD_SLACK: f64 = 1e-9;
