@@ -258,6 +258,30 @@ type = "odometry"
 target = "a2"
 "#;
 
+/// The rospy world's bodies (as [`MAP`] maps them) and each robot's goal and dispatch topics,
+/// for the lab scene.
+fn lab_world_topics() -> (Json, serde_json::Map<String, Json>) {
+    let bodies = json!([
+        {"topic": "/vrpn_client_node/Ut1/pose", "type": "pose", "name": "Ut1"},
+        {"topic": "/vrpn_client_node/Ut2/pose", "type": "pose", "name": "Ut2"},
+        {"topic": "/vrpn_client_node/Ui1/pose", "type": "pose", "name": "Ui1"},
+        {"topic": "/vrpn_client_node/Ui2/pose", "type": "pose", "name": "Ui2"},
+        {"topic": "/vrpn_client_node/ugv_a1/pose", "type": "pose", "name": "a1"},
+        {"topic": "/a2_ugv/odom", "type": "odometry", "name": "a2"},
+    ]);
+    let robots = ["Ut1", "Ut2", "Ui1", "Ui2"]
+        .iter()
+        .map(|r| {
+            (
+                r.to_string(),
+                json!({"goal": format!("/{r}/move_base_simple/goal"),
+                       "dispatch": format!("/{r}/umbrella/dispatch")}),
+            )
+        })
+        .collect();
+    (bodies, robots)
+}
+
 #[test]
 fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
     if !peers_present() {
@@ -318,24 +342,7 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
         c
     });
 
-    let bodies = json!([
-        {"topic": "/vrpn_client_node/Ut1/pose", "type": "pose", "name": "Ut1"},
-        {"topic": "/vrpn_client_node/Ut2/pose", "type": "pose", "name": "Ut2"},
-        {"topic": "/vrpn_client_node/Ui1/pose", "type": "pose", "name": "Ui1"},
-        {"topic": "/vrpn_client_node/Ui2/pose", "type": "pose", "name": "Ui2"},
-        {"topic": "/vrpn_client_node/ugv_a1/pose", "type": "pose", "name": "a1"},
-        {"topic": "/a2_ugv/odom", "type": "odometry", "name": "a2"},
-    ]);
-    let robots: serde_json::Map<String, Json> = ["Ut1", "Ut2", "Ui1", "Ui2"]
-        .iter()
-        .map(|r| {
-            (
-                r.to_string(),
-                json!({"goal": format!("/{r}/move_base_simple/goal"),
-                       "dispatch": format!("/{r}/umbrella/dispatch")}),
-            )
-        })
-        .collect();
+    let (bodies, robots) = lab_world_topics();
     let config = json!({
         "scene": root().join("planner/scenes/lab.toml"),
         "msg_dir": msg_dir,
@@ -957,24 +964,7 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
     }
 
     // The rospy world plays the robots, lock-stepped with the node's /diagnostics.
-    let bodies = json!([
-        {"topic": "/vrpn_client_node/Ut1/pose", "type": "pose", "name": "Ut1"},
-        {"topic": "/vrpn_client_node/Ut2/pose", "type": "pose", "name": "Ut2"},
-        {"topic": "/vrpn_client_node/Ui1/pose", "type": "pose", "name": "Ui1"},
-        {"topic": "/vrpn_client_node/Ui2/pose", "type": "pose", "name": "Ui2"},
-        {"topic": "/vrpn_client_node/ugv_a1/pose", "type": "pose", "name": "a1"},
-        {"topic": "/a2_ugv/odom", "type": "odometry", "name": "a2"},
-    ]);
-    let robots: serde_json::Map<String, Json> = ["Ut1", "Ut2", "Ui1", "Ui2"]
-        .iter()
-        .map(|r| {
-            (
-                r.to_string(),
-                json!({"goal": format!("/{r}/move_base_simple/goal"),
-                       "dispatch": format!("/{r}/umbrella/dispatch")}),
-            )
-        })
-        .collect();
+    let (bodies, robots) = lab_world_topics();
     let world_cfg = json!({
         "scene": root().join("planner/scenes/lab.toml"),
         "msg_dir": root().join("ros1_bridge/msg/umbrella_msgs"),
