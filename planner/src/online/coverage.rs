@@ -57,17 +57,15 @@ impl CoverageMonitor {
         self.pending.retain(|c| c.target != m);
     }
 
-    /// Checks the predictions due at step `k` against the histories (`histories[m][i]` is
-    /// step `origins[m] + i`); a prediction is resolved once its last checked step arrived.
-    pub(super) fn resolve(&mut self, k: usize, histories: &[Vec<Point2<f64>>], origins: &[usize]) {
+    /// Checks the predictions due at step `k` against the targets' histories; a prediction is resolved once its last checked step arrived.
+    pub(super) fn resolve(&mut self, k: usize, targets: &super::TargetBook) {
         let mut still = Vec::new();
         for mut p in std::mem::take(&mut self.pending) {
             let m = p.target;
             for &(due, centre, radius) in &p.checks {
                 if due == k {
                     // The history may have restarted after a jump: no truth, no check.
-                    let Some(&truth) = k.checked_sub(origins[m]).and_then(|i| histories[m].get(i))
-                    else {
+                    let Some(truth) = targets.at_step(super::TargetId(m), k) else {
                         continue;
                     };
                     let inside = (truth - centre).norm() <= radius;

@@ -1,23 +1,23 @@
 //! Executing the plan: subtasks start when their whole group is at the target (partial
 //! synchronisation), finish when their duration elapsed, and every robot gets its command.
 
-use super::{Command, Link, OnlinePlanner, RunEvent};
+use super::{Command, OnlinePlanner, RobotId, StepEvent, TargetId};
 use crate::mission::SubtaskStatus;
 
 impl OnlinePlanner<'_> {
     /// Finishes subtasks whose duration elapsed; returns those that finished now.
-    pub(super) fn advance_execution(&mut self, t: f64, link: &mut dyn Link) -> Vec<usize> {
+    pub(super) fn advance_execution(&mut self, t: f64) -> Vec<usize> {
         let mut completed = Vec::new();
         for (i, s) in self.mission.subtasks.iter_mut().enumerate() {
             if let SubtaskStatus::InProgress { start, robots, .. } = &s.status {
-                let end = start + self.scenario.collaborations[s.collaboration].duration;
+                let end = start + self.ctx.scenario.collaborations[s.collaboration].duration;
                 if end <= t + 1e-9 {
                     let robots = robots.clone();
-                    link.report(&RunEvent::Completed {
+                    self.events.push(StepEvent::Completed {
                         time: end,
                         subtask: i,
-                        proposition: &s.proposition,
-                        robots: &robots,
+                        proposition: s.proposition.clone(),
+                        robots: robots.clone(),
                     });
                     s.status = SubtaskStatus::Done {
                         start: *start,
@@ -30,44 +30,30 @@ impl OnlinePlanner<'_> {
         }
         if !completed.is_empty() {
             self.plan
+                .steps
                 .retain(|(id, _)| self.mission.subtasks[*id].status == SubtaskStatus::Pending);
         }
         completed
-    }
-
-    /// The first not-yet-started subtask of robot `n`'s local plan.
-    pub(super) fn current_of(&self, n: usize) -> Option<(usize, String)> {
-        self.plan
-            .iter()
-            .find(|(_, g)| g.iter().any(|(r, _)| *r == n))
-            .map(|(id, g)| {
-                (
-                    *id,
-                    g.iter()
-                        .find(|(r, _)| *r == n)
-                        .map(|(_, a)| a.clone())
-                        .unwrap_or_default(),
-                )
-            })
     }
 
     pub(super) fn in_progress_of(&self, n: usize) -> Option<usize> {
         self.mission.subtasks.iter().position(|s| matches!(&s.status, SubtaskStatus::InProgress { robots, .. } if robots.contains(&n)))
     }
 
-    pub(super) fn start_ready(&mut self, t: f64, link: &mut dyn Link) {
-        let prox = self.scenario.params.proximity;
+    pub(super) fn start_ready(&mut self, t: f64) {
+        let prox = self.ctx.scenario.params.proximity;
         let mut started = Vec::new();
-        for (id, group) in &self.plan {
+        for (id, group) in &self.plan.steps {
             let s = &self.mission.subtasks[*id];
-            let target_pos = *self.histories[s.target]
-                .last()
-                .unwrap_or(&self.scenario.targets[s.target].motion.start());
+            let target_pos = self
+                .targets
+                .position(TargetId(s.target))
+                .unwrap_or(self.ctx.scenario.targets[s.target].motion.start());
             let all_here = group.iter().all(|(n, _)| {
-                self.alive[*n]
+                self.fleet.alive(RobotId(*n))
                     && self.in_progress_of(*n).is_none()
-                    && self.current_of(*n).map(|c| c.0) == Some(*id)
-                    && (self.robot_pos[*n] - target_pos).norm() <= prox + 1e-9
+                    && self.plan.current_of(RobotId(*n)).map(|c| c.0) == Some(*id)
+                    && (self.fleet.position(RobotId(*n)) - target_pos).norm() <= prox + 1e-9
             });
             let preds_started = self
                 .mission
@@ -81,33 +67,33 @@ impl OnlinePlanner<'_> {
             }) && !started
                 .iter()
                 .any(|(o, _)| self.mission.exclusive_with(*id).any(|e| e == *o));
-            let appeared = self.scenario.targets[s.target].appears_at <= t;
+            let appeared = self.ctx.scenario.targets[s.target].appears_at <= t;
             if all_here && preds_started && exclusive_free && appeared {
                 started.push((*id, group.clone()));
             }
         }
         for (id, group) in started {
             let (robots, actions): (Vec<usize>, Vec<String>) = group.into_iter().unzip();
-            link.report(&RunEvent::Started {
+            self.events.push(StepEvent::Started {
                 time: t,
                 subtask: id,
-                proposition: &self.mission.subtasks[id].proposition,
-                robots: &robots,
+                proposition: self.mission.subtasks[id].proposition.clone(),
+                robots: robots.clone(),
             });
             self.mission.subtasks[id].status = SubtaskStatus::InProgress {
                 start: t,
                 robots,
                 actions,
             };
-            self.plan.retain(|(p, _)| *p != id);
+            self.plan.steps.retain(|(p, _)| *p != id);
         }
     }
 
     pub(super) fn commands(&self, _t: f64) -> Vec<Command> {
-        let prox = self.scenario.params.proximity;
-        (0..self.scenario.robots.len())
+        let prox = self.ctx.scenario.params.proximity;
+        (0..self.ctx.scenario.robots.len())
             .map(|n| {
-                if !self.alive[n] {
+                if !self.fleet.alive(RobotId(n)) {
                     return Command::Idle;
                 }
                 if let Some(id) = self.in_progress_of(n) {
@@ -128,13 +114,14 @@ impl OnlinePlanner<'_> {
                         action,
                     };
                 }
-                match self.current_of(n) {
+                match self.plan.current_of(RobotId(n)) {
                     None => Command::Idle,
                     Some((id, _)) => {
                         let m = self.mission.subtasks[id].target;
-                        let at = self.histories[m]
-                            .last()
-                            .is_some_and(|p| (self.robot_pos[n] - p).norm() <= prox);
+                        let at = self
+                            .targets
+                            .position(TargetId(m))
+                            .is_some_and(|p| (self.fleet.position(RobotId(n)) - p).norm() <= prox);
                         if at {
                             Command::Wait {
                                 target: m,

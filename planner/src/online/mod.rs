@@ -16,15 +16,23 @@
 //! `observe` (ingesting an observation), `replan` (problems, η*_t and searches), `execute`
 //! (starting, finishing and commanding), `coverage` (online coverage and ACI) and [`report`].
 
+mod context;
 mod coverage;
 pub mod decorators;
+mod events;
 mod execute;
+mod fleet;
+mod forecaster;
+mod ids;
 pub mod link;
 mod observe;
 mod options;
+mod plan_in_force;
+mod releases;
 mod replan;
 pub mod report;
 pub mod sim_world;
+mod targets;
 
 use nalgebra::Point2;
 
@@ -32,18 +40,25 @@ use crate::mcts::SearchResult;
 use crate::mission::{Mission, SubtaskStatus};
 use crate::predict::{Calibration, Predictor, max_observed_speed_over};
 use crate::scene::Scenario;
-use gpu_rollouts::{Backend, ObstacleMap};
+use gpu_rollouts::Backend;
 
 use crate::batch::{self, PlanningProblem};
-use coverage::CoverageMonitor;
+pub use context::Context;
 pub use decorators::{Interruptible, PaceError, Paced};
+pub use events::StepEvent;
+pub use fleet::{Fleet, RobotState};
+pub use forecaster::Forecaster;
+pub use ids::{RobotId, TargetId};
 pub use link::{Command, Link, LinkError, Observation, ObservationError, RunEvent};
 pub use options::{
     MAX_WORLD_STEPS, OptionError, PlanningFailure, ReplanEvent, ReplanProtocol, ReplanReason,
     RunOptions, Sampling,
 };
+pub use plan_in_force::{Plan, PlanInForce};
+pub use releases::Releases;
 pub use report::{ExecutedSubtask, HeldSpan, RunReport, task_average};
 pub use sim_world::SimWorld;
+pub use targets::{Sighting, TargetBook, TargetTrack};
 
 /// Why the online loop, or building its planner, failed.
 #[derive(Debug, thiserror::Error)]
@@ -87,55 +102,36 @@ pub enum OnlineError {
 
 /// The online planner state.
 pub struct OnlinePlanner<'a> {
-    scenario: &'a Scenario,
-    backend: &'a dyn Backend,
-    predictor: Box<dyn Predictor + 'a>,
-    calibration: Vec<Calibration>,
-    /// Per target: the predictor's error paths on calibration trajectories, when the run
-    /// samples residuals ([`Sampling::Residual`]) and the target has a motion model.
-    residual_banks: Vec<Option<crate::predict::ResidualBank>>,
-    opts: RunOptions,
-    map: ObstacleMap,
+    /// The scene, backend, options and obstacle map.
+    ctx: Context<'a>,
+    /// The predictor, its regions and their coverage.
+    forecaster: Forecaster<'a>,
     /// The mission.
     pub mission: Mission,
-    /// Current plan: ordered (mission subtask, robots with actions).
-    plan: Vec<(usize, Vec<(usize, String)>)>,
-    /// η* of the current plan over every subtask not done (those in progress as fixed terms;
-    /// see [`OnlinePlanner::whole_plan_value`]).
-    eta_star: f64,
-    /// Seed of the sample offsets of the current plan's problem: the plan is re-evaluated on
-    /// the same offsets for its whole life (common random numbers), so η*_t moves only when
-    /// the forecasts or the execution do.
-    plan_seed: Option<u64>,
-    /// Per target: one position per step since its first real observation (or its last jump);
-    /// empty while a moving target has not been seen.
-    histories: Vec<Vec<Point2<f64>>>,
-    /// Per target: the step of `histories[m][0]`.
-    history_origin: Vec<usize>,
-    /// Per target: the step and position of its last real observation.
-    last_seen: Vec<Option<(usize, Point2<f64>)>>,
-    /// Per target: whether waiting on it was reported.
-    awaited: Vec<bool>,
-    /// Per target: every known position per step, for the report's plots.
-    target_tracks: Vec<Vec<Point2<f64>>>,
-    robot_pos: Vec<Point2<f64>>,
-    /// Per robot: whether a position was ever observed (unseen robots get no work).
-    robot_seen: Vec<bool>,
-    /// Since when, and why, planning has failed and the robots are held.
-    holding: Option<(f64, String)>,
-    /// The holds that ended (for the report).
-    held: Vec<report::HeldSpan>,
-    alive: Vec<bool>,
-    released_tasks: Vec<bool>,
-    fired_rules: Vec<bool>,
-    observed: std::collections::BTreeSet<String>,
-    replans: Vec<ReplanEvent>,
-    failures: Vec<(String, f64)>,
-    /// Realised coverage of the regions, and ACI when [`RunOptions::adaptive`] is set.
-    coverage: CoverageMonitor,
-    robot_tracks: Vec<Vec<Point2<f64>>>,
-    last_periodic: f64,
-    search_counter: u64,
+    /// What the loop has seen of each target.
+    targets: TargetBook,
+    /// What the loop knows of each robot.
+    fleet: Fleet,
+    /// The plan in force and the replanning history.
+    plan: PlanInForce,
+    /// The tasks and rules released so far.
+    releases: Releases,
+    /// Events of the step under way, in the order they happened.
+    events: Vec<StepEvent>,
+}
+
+/// What one [`OnlinePlanner::step`] decided.
+#[derive(Debug, Clone)]
+pub struct StepOutput {
+    /// One command per robot, to dispatch now.
+    pub commands: Vec<Command>,
+    /// What the step decided or saw, in order (report them before dispatching).
+    pub events: Vec<StepEvent>,
+    /// Progress after the step.
+    pub progress: Progress,
+    /// Whether the run is over (the mission is complete with nothing left to release, or
+    /// the time is up): [`OnlinePlanner::report`] gives its report.
+    pub finished: bool,
 }
 
 /// Per-step progress for displays.
@@ -241,172 +237,144 @@ impl<'a> OnlinePlanner<'a> {
                 horizon,
             });
         }
-        let n = scenario.robots.len();
-        let adaptive = match opts.adaptive {
-            None => Vec::new(),
-            Some(gamma) => {
-                if !(gamma > 0.0 && gamma < 1.0) {
-                    return Err(OnlineError::AdaptiveStep(gamma));
-                }
-                let layout = crate::predict::Layout::for_scenario(scenario);
-                (0..scenario.targets.len())
-                    .map(|m| {
-                        // Static targets need no regions; those without a motion model
-                        // keep their worst-case ones (there is nothing to calibrate on).
-                        if !scenario.targets[m].moves_by_model() {
-                            return Ok(None);
-                        }
-                        crate::predict::eval::score_table(
-                            scenario,
-                            predictor.as_ref(),
-                            m,
-                            opts.calibration_size,
-                            crate::predict::dataset::DEFAULT_DATA_SEED,
-                            &layout.times,
-                        )
-                        .map(|table| {
-                            Some(crate::predict::AdaptiveRegions::new(
-                                table,
-                                opts.region_rule,
-                                scenario.params.delta,
-                                gamma,
-                            ))
-                        })
-                    })
-                    .collect::<Result<Vec<_>, _>>()?
-            }
-        };
-        let residual_banks = (0..scenario.targets.len())
-            .map(|m| {
-                (opts.sampling == Sampling::Residual
-                    && opts.use_regions
-                    && scenario.targets[m].moves_by_model())
-                .then(|| {
-                    crate::predict::ResidualBank::new(
-                        scenario,
-                        m,
-                        crate::predict::residuals::RESIDUAL_PATHS.min(opts.calibration_size),
-                        crate::predict::dataset::DEFAULT_DATA_SEED,
-                    )
-                })
-            })
-            .collect();
+        let forecaster = Forecaster::new(scenario, predictor, calibration, &opts)?;
         Ok(OnlinePlanner {
-            scenario,
-            backend,
-            predictor,
-            calibration,
-            residual_banks,
-            map: batch::obstacle_map(scenario),
+            ctx: Context {
+                scenario,
+                backend,
+                map: batch::obstacle_map(scenario),
+                opts,
+            },
+            forecaster,
             mission: Mission::default(),
-            plan: Vec::new(),
-            eta_star: f64::INFINITY,
-            plan_seed: None,
-            histories: vec![Vec::new(); scenario.targets.len()],
-            history_origin: vec![0; scenario.targets.len()],
-            last_seen: vec![None; scenario.targets.len()],
-            awaited: vec![false; scenario.targets.len()],
-            target_tracks: vec![Vec::new(); scenario.targets.len()],
-            robot_pos: scenario.robots.iter().map(|r| r.initial).collect(),
-            robot_seen: vec![false; n],
-            holding: None,
-            held: Vec::new(),
-            alive: vec![true; n],
-            released_tasks: vec![false; scenario.tasks.len()],
-            fired_rules: vec![false; scenario.rules.len()],
-            observed: Default::default(),
-            replans: Vec::new(),
-            failures: Vec::new(),
-            coverage: CoverageMonitor::new(scenario.targets.len(), adaptive),
-            robot_tracks: vec![Vec::new(); n],
-            last_periodic: 0.0,
-            search_counter: 0,
-            opts,
+            targets: TargetBook::new(scenario.targets.len()),
+            fleet: Fleet::new(scenario),
+            plan: PlanInForce::default(),
+            releases: Releases::new(scenario),
+            events: Vec::new(),
         })
     }
 
-    /// Runs the whole mission against `link`, calling `progress` once per step.
+    /// Runs the whole mission against `link`, calling `progress` once per step: each step
+    /// observes, [`steps`](OnlinePlanner::step), reports the step's events in order and
+    /// dispatches its commands.
     pub fn run(
         &mut self,
         link: &mut dyn Link,
         progress: &mut dyn FnMut(&Progress),
     ) -> Result<RunReport, OnlineError> {
-        let dt = self.scenario.params.dt;
+        let dt = self.ctx.scenario.params.dt;
         let mut k = 0usize;
         loop {
             let t = k as f64 * dt;
             let obs = link.observe(t)?;
-            obs.check(self.scenario, t)?;
-            let newly_observed = self.ingest(t, &obs, link);
-            let mut trigger: Option<ReplanReason> = if k == 0 {
-                Some(ReplanReason::Initial)
-            } else if newly_observed {
-                Some(ReplanReason::Observed)
-            } else {
-                None
-            };
-            if self.apply_failures(t, &obs, link) {
-                trigger = Some(ReplanReason::RobotFailure);
-            }
-            if self.release(t, &obs, link)? && k > 0 {
-                trigger = Some(ReplanReason::NewTask);
-            }
-            let completed = self.advance_execution(t, link);
-            self.update_eta(&completed, dt, k);
-            if k > 0 && self.opts.periodic.is_some() {
-                // P10: new tasks and failures wait for the next periodic replanning.
-                trigger = None;
-            }
-            if self.holding.is_some() {
-                // Held after a planning failure: try again every step.
-                trigger = Some(ReplanReason::Recovery);
-            }
-            self.report_awaited(t, link);
-            let planned = match trigger {
-                Some(reason) => self.replan(t, k, reason, true, link),
-                None => self.maybe_replan(t, k, link),
-            };
-            match planned {
-                Ok(()) => {
-                    if let Some((since, reason)) = self.holding.take() {
-                        link.report(&RunEvent::Resumed {
-                            time: t,
-                            held_for: t - since,
-                        });
-                        self.held.push(report::HeldSpan {
-                            from: since,
-                            seconds: t - since,
-                            reason,
-                        });
+            let out = match self.step(t, &obs) {
+                Ok(out) => out,
+                Err(e) => {
+                    // What the failed step saw before it failed is reported all the same.
+                    for event in self.take_events() {
+                        link.report(&event.as_run_event());
                     }
+                    return Err(e);
                 }
-                Err(e) => match self.opts.on_planning_failure {
-                    PlanningFailure::Stop => return Err(e),
-                    PlanningFailure::Hold => self.hold(t, e.to_string(), link),
-                },
+            };
+            for event in &out.events {
+                link.report(&event.as_run_event());
             }
-            self.start_ready(t, link);
-            let commands = self.commands(t);
-            link.dispatch(t, &commands)?;
-            progress(&Progress {
-                time: t,
-                done: self
-                    .mission
-                    .subtasks
-                    .iter()
-                    .filter(|s| matches!(s.status, SubtaskStatus::Done { .. }))
-                    .count(),
-                total: self.mission.subtasks.len(),
-                eta: self.eta_star,
-                holding: self.holding.as_ref().map(|(_, why)| why.clone()),
-            });
-            let releases_left = self.released_tasks.iter().any(|r| !r)
-                || self.scenario.events.iter().any(|e| e.at > t);
-            let done = self.mission.complete() && !releases_left && !self.opts.keep_running;
-            if done || t >= self.opts.max_time {
+            link.dispatch(t, &out.commands)?;
+            progress(&out.progress);
+            if out.finished {
                 return Ok(self.report(t));
             }
             k += 1;
+        }
+    }
+
+    /// One step of the loop at mission time `time` (step `time / dt`, from 0) on `obs`: takes
+    /// the observation in, applies failures, releases tasks, advances execution, replans as
+    /// Alg. 2 says (holding the robots on a planning failure with
+    /// [`PlanningFailure::Hold`]), starts the subtasks ready and commands every robot. Does
+    /// no I/O. On an error, the events the step produced before it stay for
+    /// [`OnlinePlanner::take_events`].
+    pub fn step(&mut self, time: f64, obs: &Observation) -> Result<StepOutput, OnlineError> {
+        let t = time;
+        let dt = self.ctx.scenario.params.dt;
+        let k = (t / dt).round() as usize;
+        self.events.clear();
+        obs.check(self.ctx.scenario, t)?;
+        let newly_observed = self.ingest(t, obs);
+        let mut trigger: Option<ReplanReason> = if k == 0 {
+            Some(ReplanReason::Initial)
+        } else if newly_observed {
+            Some(ReplanReason::Observed)
+        } else {
+            None
+        };
+        if self.apply_failures(t, obs) {
+            trigger = Some(ReplanReason::RobotFailure);
+        }
+        if self.release(t, obs)? && k > 0 {
+            trigger = Some(ReplanReason::NewTask);
+        }
+        let completed = self.advance_execution(t);
+        self.update_eta(&completed, dt, k);
+        if k > 0 && self.ctx.opts.periodic.is_some() {
+            // P10: new tasks and failures wait for the next periodic replanning.
+            trigger = None;
+        }
+        if self.plan.holding().is_some() {
+            // Held after a planning failure: try again every step.
+            trigger = Some(ReplanReason::Recovery);
+        }
+        self.report_awaited(t);
+        let planned = match trigger {
+            Some(reason) => self.replan(t, k, reason, true),
+            None => self.maybe_replan(t, k),
+        };
+        match planned {
+            Ok(()) => {
+                if let Some(held_for) = self.plan.resume(t) {
+                    self.events.push(StepEvent::Resumed { time: t, held_for });
+                }
+            }
+            Err(e) => match self.ctx.opts.on_planning_failure {
+                PlanningFailure::Stop => return Err(e),
+                PlanningFailure::Hold => self.hold(t, e.to_string()),
+            },
+        }
+        self.start_ready(t);
+        let commands = self.commands(t);
+        let progress = Progress {
+            time: t,
+            done: self
+                .mission
+                .subtasks
+                .iter()
+                .filter(|s| matches!(s.status, SubtaskStatus::Done { .. }))
+                .count(),
+            total: self.mission.subtasks.len(),
+            eta: self.plan.eta_star,
+            holding: self.plan.holding().map(str::to_string),
+        };
+        let releases_left = self.releases.pending(self.ctx.scenario, t);
+        let done = self.mission.complete() && !releases_left && !self.ctx.opts.keep_running;
+        Ok(StepOutput {
+            commands,
+            events: self.take_events(),
+            progress,
+            finished: done || t >= self.ctx.opts.max_time,
+        })
+    }
+
+    /// Takes the events produced since the last step began (those of a step that failed).
+    pub fn take_events(&mut self) -> Vec<StepEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Reports every pending event to `link`, in order.
+    fn report_events(&mut self, link: &mut dyn Link) {
+        for event in self.take_events() {
+            link.report(&event.as_run_event());
         }
     }
 
@@ -417,11 +385,11 @@ impl<'a> OnlinePlanner<'a> {
     ) -> Result<(PlanningProblem, SearchResult), OnlineError> {
         let pp = self.initial_problem(link)?;
         let result = crate::baselines::search(
-            self.opts.search,
+            self.ctx.opts.search,
             &pp.problem,
             &pp.vstar,
-            self.backend,
-            &self.opts.mcts,
+            self.ctx.backend,
+            &self.ctx.opts.mcts,
         )?;
         Ok((pp, result))
     }
@@ -429,16 +397,19 @@ impl<'a> OnlinePlanner<'a> {
     /// Observes t = 0, releases the static tasks and builds the flat problem of the first search.
     pub fn initial_problem(&mut self, link: &mut dyn Link) -> Result<PlanningProblem, OnlineError> {
         let obs = link.observe(0.0)?;
-        obs.check(self.scenario, 0.0)?;
-        self.ingest(0.0, &obs, link);
-        self.release(0.0, &obs, link)?;
+        obs.check(self.ctx.scenario, 0.0)?;
+        self.events.clear();
+        self.ingest(0.0, &obs);
+        let released = self.release(0.0, &obs);
+        self.report_events(link);
+        released?;
         let forecasts = self.forecasts(0);
         self.build(0.0, &forecasts)
     }
 
     /// Plans once at t = 0 in the scene's simulated world (`umbrella plan`).
     pub fn initial_plan(&mut self) -> Result<crate::plan::InitialPlan, OnlineError> {
-        let scenario = self.scenario;
+        let scenario = self.ctx.scenario;
         let mut world = SimWorld::new(
             scenario,
             scenario.params.seed,
@@ -456,27 +427,19 @@ impl<'a> OnlinePlanner<'a> {
 
     /// Drops the plan and holds the robots after a planning failure; reports why when holding
     /// starts or its reason changes.
-    fn hold(&mut self, t: f64, reason: String, link: &mut dyn Link) {
-        let unseen: Vec<&str> = (0..self.scenario.robots.len())
-            .filter(|&n| self.alive[n] && !self.robot_seen[n])
-            .map(|n| self.scenario.robots[n].name.as_str())
+    fn hold(&mut self, t: f64, reason: String) {
+        let unseen: Vec<&str> = (0..self.fleet.len())
+            .filter(|&n| self.fleet.alive(RobotId(n)) && !self.fleet.seen(RobotId(n)))
+            .map(|n| self.ctx.scenario.robots[n].name.as_str())
             .collect();
         let reason = if unseen.is_empty() {
             reason
         } else {
             format!("{reason}; robots not observed yet: {}", unseen.join(", "))
         };
-        self.plan.clear();
-        self.eta_star = f64::INFINITY;
-        let changed = self.holding.as_ref().is_none_or(|(_, why)| *why != reason);
-        if changed {
-            link.report(&RunEvent::Holding {
-                time: t,
-                reason: &reason,
-            });
+        if self.plan.hold(t, reason.clone()) {
+            self.events.push(StepEvent::Holding { time: t, reason });
         }
-        let since = self.holding.as_ref().map_or(t, |(since, _)| *since);
-        self.holding = Some((since, reason));
     }
 }
 

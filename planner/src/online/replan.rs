@@ -2,8 +2,8 @@
 //! plan is re-evaluated on it (η*_t), and a search replaces the plan when Alg. 2 says so.
 
 use super::{
-    Link, OnlineError, OnlinePlanner, ReplanEvent, ReplanProtocol, ReplanReason, RunEvent,
-    recent_top_speed,
+    OnlineError, OnlinePlanner, ReplanEvent, ReplanProtocol, ReplanReason, RobotId, StepEvent,
+    TargetId,
 };
 use crate::batch::{self, BuildOptions, Objective, PlanningProblem, RobotSnapshot};
 use crate::mcts::SearchResult;
@@ -14,70 +14,22 @@ use gpu_rollouts::{Assignment, PlanRequest};
 impl OnlinePlanner<'_> {
     /// Forecasts of every target at step `k` from the histories.
     pub(super) fn forecasts(&self, k: usize) -> Vec<Forecast> {
-        let horizon = self.scenario.horizon_steps();
-        let dt = self.scenario.params.dt;
-        (0..self.scenario.targets.len())
-            .map(|m| {
-                let hist = &self.histories[m];
-                let origin = hist
-                    .last()
-                    .copied()
-                    .unwrap_or_else(|| self.scenario.targets[m].motion.start());
-                let path = self
-                    .predictor
-                    .predict(m, hist, horizon)
-                    .unwrap_or_else(|_| vec![origin; horizon]);
-                let radius = if self.scenario.targets[m].is_static() {
-                    vec![0.0; horizon]
-                } else if let Some(aci) = self.coverage.adaptive(m) {
-                    aci.planning_radii_at(k)
-                } else {
-                    self.calibration[m].radii_at(k).to_vec()
-                };
-                // v*: the fastest speed seen so far, and never below the slowest speed the
-                // scene's motion model allows (the velocity known at t = 0, V_0 in the paper).
-                let prior = self.scenario.targets[m]
-                    .motion
-                    .speed_bounds()
-                    .map_or(0.0, |b| b.0);
-                // The error paths that stay inside this forecast's region (a predictor that
-                // fails on its calibration data leaves the target with disc samples).
-                let residuals = match &self.residual_banks[m] {
-                    Some(bank) => bank
-                        .at(self.predictor.as_ref(), k)
-                        .map(|paths| {
-                            paths
-                                .iter()
-                                .filter(|p| crate::predict::residuals::inside(p, &radius))
-                                .cloned()
-                                .collect()
-                        })
-                        .unwrap_or_default(),
-                    None => Vec::new(),
-                };
-                Forecast {
-                    origin,
-                    path,
-                    radius,
-                    max_speed: recent_top_speed(hist, dt).max(prior),
-                    residuals,
-                }
-            })
-            .collect()
+        self.forecaster
+            .forecasts(self.ctx.scenario, k, &self.targets)
     }
 
     pub(super) fn snapshots(&self, t: f64, forecasts: &[Forecast]) -> Vec<RobotSnapshot> {
-        let dt = self.scenario.params.dt;
-        let mut snaps: Vec<RobotSnapshot> = (0..self.scenario.robots.len())
+        let dt = self.ctx.scenario.params.dt;
+        let mut snaps: Vec<RobotSnapshot> = (0..self.ctx.scenario.robots.len())
             .map(|n| RobotSnapshot {
-                alive: self.alive[n] && self.robot_seen[n],
+                alive: self.fleet.alive(RobotId(n)) && self.fleet.seen(RobotId(n)),
                 free_at: t,
-                free_position: self.robot_pos[n],
+                free_position: self.fleet.position(RobotId(n)),
             })
             .collect();
         for s in &self.mission.subtasks {
             if let SubtaskStatus::InProgress { start, robots, .. } = &s.status {
-                let end = start + self.scenario.collaborations[s.collaboration].duration;
+                let end = start + self.ctx.scenario.collaborations[s.collaboration].duration;
                 let h = ((end - t) / dt).round().max(1.0) as usize;
                 let f = &forecasts[s.target];
                 let pos = f
@@ -97,7 +49,7 @@ impl OnlinePlanner<'_> {
 
     /// Whether target `m` is a moving target not observed yet (its subtasks wait).
     pub(super) fn unseen(&self, m: usize) -> bool {
-        !self.scenario.targets[m].is_static() && self.histories[m].is_empty()
+        !self.ctx.scenario.targets[m].is_static() && self.targets.history(TargetId(m)).is_empty()
     }
 
     /// The pending subtasks that can be planned now: not those on a target not observed yet,
@@ -129,9 +81,9 @@ impl OnlinePlanner<'_> {
     }
 
     /// Reports, once per target, that pending subtasks wait for its first observation.
-    pub(super) fn report_awaited(&mut self, t: f64, link: &mut dyn Link) {
-        for m in 0..self.scenario.targets.len() {
-            if self.awaited[m] || !self.unseen(m) {
+    pub(super) fn report_awaited(&mut self, t: f64) {
+        for m in 0..self.ctx.scenario.targets.len() {
+            if self.targets.get(TargetId(m)).awaited || !self.unseen(m) {
                 continue;
             }
             let subtasks = self
@@ -141,8 +93,8 @@ impl OnlinePlanner<'_> {
                 .filter(|&id| self.mission.subtasks[id].target == m)
                 .count();
             if subtasks > 0 {
-                self.awaited[m] = true;
-                link.report(&RunEvent::TargetAwaited {
+                self.targets.mark_awaited(TargetId(m));
+                self.events.push(StepEvent::TargetAwaited {
                     time: t,
                     target: m,
                     subtasks,
@@ -157,8 +109,7 @@ impl OnlinePlanner<'_> {
         t: f64,
         forecasts: &[Forecast],
     ) -> Result<PlanningProblem, OnlineError> {
-        self.search_counter += 1;
-        let seed = self.opts.mcts.seed ^ self.search_counter.wrapping_mul(0x9E37_79B9);
+        let seed = self.plan.next_search_seed(self.ctx.opts.mcts.seed);
         self.build_with_seed(t, forecasts, seed)
     }
 
@@ -169,8 +120,8 @@ impl OnlinePlanner<'_> {
         t: f64,
         forecasts: &[Forecast],
     ) -> Result<PlanningProblem, OnlineError> {
-        match self.plan_seed {
-            Some(seed) if !self.plan.is_empty() => self.build_with_seed(t, forecasts, seed),
+        match self.plan.seed {
+            Some(seed) if !self.plan.steps.is_empty() => self.build_with_seed(t, forecasts, seed),
             _ => self.build(t, forecasts),
         }
     }
@@ -185,19 +136,19 @@ impl OnlinePlanner<'_> {
         let opts = BuildOptions {
             t0: t,
             seed,
-            use_regions: self.opts.use_regions,
-            weighted: self.opts.weighted,
-            execution: self.opts.execution,
-            objective: self.opts.objective,
-            rollout: self.opts.rollout,
+            use_regions: self.ctx.opts.use_regions,
+            weighted: self.ctx.opts.weighted,
+            execution: self.ctx.opts.execution,
+            objective: self.ctx.opts.objective,
+            rollout: self.ctx.opts.rollout,
         };
         batch::build_for(
-            self.scenario,
+            self.ctx.scenario,
             &self.mission,
             self.plannable(),
             &snaps,
             forecasts,
-            &self.map,
+            &self.ctx.map,
             &opts,
         )
         .map_err(OnlineError::from)
@@ -206,7 +157,7 @@ impl OnlinePlanner<'_> {
     /// The current plan as assignments of `pp`, if every step is still feasible.
     pub(super) fn current_assignments(&self, pp: &PlanningProblem) -> Option<Vec<Assignment>> {
         let mut out = Vec::new();
-        for (id, group) in &self.plan {
+        for (id, group) in &self.plan.steps {
             let Some(j) = pp.subtask_ids.iter().position(|x| x == id) else {
                 continue; // started or done since
             };
@@ -230,6 +181,7 @@ impl OnlinePlanner<'_> {
         assigned: Vec<Assignment>,
     ) -> Result<(f64, f64), OnlineError> {
         let out = self
+            .ctx
             .backend
             .run(&pp.problem, &[PlanRequest { assigned, seed: 0 }])?;
         Ok((
@@ -241,7 +193,7 @@ impl OnlinePlanner<'_> {
     /// Weight of a mission subtask in the objective (its task's priority when the run
     /// optimises the weighted makespan).
     pub(super) fn weight_of(&self, id: usize) -> f64 {
-        if self.opts.weighted {
+        if self.ctx.opts.weighted {
             self.mission.tasks[self.mission.subtasks[id].task].priority
         } else {
             1.0
@@ -259,8 +211,8 @@ impl OnlinePlanner<'_> {
                 if self.mission.tasks[s.task].cancelled {
                     continue;
                 }
-                let end = start + self.scenario.collaborations[s.collaboration].duration;
-                let (unit, w) = match self.opts.objective {
+                let end = start + self.ctx.scenario.collaborations[s.collaboration].duration;
+                let (unit, w) = match self.ctx.opts.objective {
                     Objective::Subtasks => (id, self.weight_of(id)),
                     Objective::Tasks => (s.task, self.weight_of(id)),
                 };
@@ -268,7 +220,7 @@ impl OnlinePlanner<'_> {
                 slot.0 = slot.0.max(end);
             }
         }
-        if self.opts.objective == Objective::Tasks {
+        if self.ctx.opts.objective == Objective::Tasks {
             for &id in planned {
                 ends.remove(&self.mission.subtasks[id].task);
             }
@@ -289,7 +241,7 @@ impl OnlinePlanner<'_> {
             ) && !self.mission.tasks[self.mission.subtasks[id].task].cancelled
                 || plannable.contains(&id)
         };
-        match self.opts.objective {
+        match self.ctx.opts.objective {
             Objective::Subtasks => (0..self.mission.subtasks.len())
                 .filter(|&id| live(id))
                 .map(|id| self.weight_of(id))
@@ -326,8 +278,8 @@ impl OnlinePlanner<'_> {
     }
 
     pub(super) fn adopt(&mut self, pp: &PlanningProblem, result: &SearchResult) {
-        self.plan_seed = Some(pp.seed);
-        self.plan = result
+        self.plan.seed = Some(pp.seed);
+        self.plan.steps = result
             .best
             .iter()
             .map(|a| {
@@ -337,7 +289,7 @@ impl OnlinePlanner<'_> {
                 )
             })
             .collect();
-        self.eta_star = self.whole_plan_value(pp, result.eta as f64);
+        self.plan.eta_star = self.whole_plan_value(pp, result.eta as f64);
     }
 
     pub(super) fn replan(
@@ -346,10 +298,9 @@ impl OnlinePlanner<'_> {
         k: usize,
         reason: ReplanReason,
         force: bool,
-        link: &mut dyn Link,
     ) -> Result<(), OnlineError> {
         if self.plannable().is_empty() {
-            self.plan.clear();
+            self.plan.steps.clear();
             return Ok(());
         }
         let forecasts = self.forecasts(k);
@@ -366,7 +317,6 @@ impl OnlinePlanner<'_> {
             &pp,
             &forecasts,
             scored_current,
-            link,
         )
     }
 
@@ -381,18 +331,20 @@ impl OnlinePlanner<'_> {
         pp: &PlanningProblem,
         forecasts: &[Forecast],
         current: (f64, f64),
-        link: &mut dyn Link,
     ) -> Result<(), OnlineError> {
         let (eta_current, mean_current) = current;
-        link.report(&RunEvent::Forecasts { time: t, forecasts });
-        let mut params = self.opts.mcts.clone();
-        params.seed ^= self.search_counter;
+        self.events.push(StepEvent::Forecasts {
+            time: t,
+            forecasts: forecasts.to_vec(),
+        });
+        let mut params = self.ctx.opts.mcts.clone();
+        params.seed ^= self.plan.searches;
         let started = std::time::Instant::now();
         let result = crate::baselines::search(
-            self.opts.search,
+            self.ctx.opts.search,
             &pp.problem,
             &pp.vstar,
-            self.backend,
+            self.ctx.backend,
             &params,
         )?;
         let eta_new = self.whole_plan_value(pp, result.eta as f64);
@@ -401,7 +353,7 @@ impl OnlinePlanner<'_> {
             self.adopt(pp, &result);
         }
         // Rejected: the current plan and its η* stay (Alg. 2); η* keeps decreasing with time.
-        self.replans.push(ReplanEvent {
+        self.plan.replans.push(ReplanEvent {
             time: t,
             reason,
             adopted,
@@ -413,28 +365,23 @@ impl OnlinePlanner<'_> {
             pending: pp.subtask_ids.len(),
             search_s: started.elapsed().as_secs_f64(),
         });
-        if let Some(event) = self.replans.last() {
-            link.report(&RunEvent::Replanned {
-                event,
-                plan: &self.plan,
+        if let Some(event) = self.plan.replans.last() {
+            self.events.push(StepEvent::Replanned {
+                event: event.clone(),
+                plan: self.plan.steps.clone(),
             });
         }
         Ok(())
     }
 
-    pub(super) fn maybe_replan(
-        &mut self,
-        t: f64,
-        k: usize,
-        link: &mut dyn Link,
-    ) -> Result<(), OnlineError> {
+    pub(super) fn maybe_replan(&mut self, t: f64, k: usize) -> Result<(), OnlineError> {
         if self.plannable().is_empty() {
             return Ok(());
         }
-        if let Some(period) = self.opts.periodic {
-            if t - self.last_periodic >= period - 1e-9 {
-                self.last_periodic = t;
-                return self.replan(t, k, ReplanReason::Periodic, false, link);
+        if let Some(period) = self.ctx.opts.periodic {
+            if t - self.plan.last_periodic >= period - 1e-9 {
+                self.plan.last_periodic = t;
+                return self.replan(t, k, ReplanReason::Periodic, false);
             }
             return Ok(());
         }
@@ -448,24 +395,15 @@ impl OnlinePlanner<'_> {
                 &pp,
                 &forecasts,
                 (f64::INFINITY, f64::INFINITY),
-                link,
             );
         };
-        if self.opts.protocol == ReplanProtocol::EventOnly {
+        if self.ctx.opts.protocol == ReplanProtocol::EventOnly {
             return Ok(());
         }
         let scored = self.evaluate(&pp, current)?;
-        if scored.0 > (1.0 + self.scenario.params.gamma) * self.eta_star {
+        if scored.0 > (1.0 + self.ctx.scenario.params.gamma) * self.plan.eta_star {
             // Search on the problem just evaluated: same forecasts, same samples as η*_t.
-            self.search_and_adopt(
-                t,
-                ReplanReason::Degradation,
-                false,
-                &pp,
-                &forecasts,
-                scored,
-                link,
-            )?;
+            self.search_and_adopt(t, ReplanReason::Degradation, false, &pp, &forecasts, scored)?;
         }
         Ok(())
     }
@@ -474,15 +412,15 @@ impl OnlinePlanner<'_> {
     /// η ← η·r/(r − c), r the (weight of the) subtasks counted before. The subtasks counted
     /// are those η*_t averages over: in progress, or pending and plannable.
     pub(super) fn update_eta(&mut self, completed: &[usize], dt: f64, k: usize) {
-        if k == 0 || !self.eta_star.is_finite() {
+        if k == 0 || !self.plan.eta_star.is_finite() {
             return;
         }
-        self.eta_star = (self.eta_star - dt).max(0.0);
+        self.plan.eta_star = (self.plan.eta_star - dt).max(0.0);
         if completed.is_empty() {
             return;
         }
         let after = self.live_weight();
-        let done: f64 = match self.opts.objective {
+        let done: f64 = match self.ctx.opts.objective {
             Objective::Subtasks => completed.iter().map(|&id| self.weight_of(id)).sum(),
             // The tasks this step completed: those of the completed subtasks with nothing
             // left to do.
@@ -500,7 +438,7 @@ impl OnlinePlanner<'_> {
             }
         };
         if after > 0.0 {
-            self.eta_star *= (after + done) / after;
+            self.plan.eta_star *= (after + done) / after;
         }
     }
 }

@@ -89,8 +89,10 @@ pub fn task_average(completion_times: &std::collections::BTreeMap<String, f64>) 
 }
 
 impl OnlinePlanner<'_> {
-    pub(super) fn report(&self, t: f64) -> RunReport {
+    /// The report of the run so far, ending at `t`.
+    pub fn report(&self, t: f64) -> RunReport {
         let target_names: Vec<String> = self
+            .ctx
             .scenario
             .targets
             .iter()
@@ -99,7 +101,7 @@ impl OnlinePlanner<'_> {
         let names = |robots: &[usize]| {
             robots
                 .iter()
-                .map(|&n| self.scenario.robots[n].name.clone())
+                .map(|&n| self.ctx.scenario.robots[n].name.clone())
                 .collect()
         };
         let mut executed = Vec::new();
@@ -145,32 +147,23 @@ impl OnlinePlanner<'_> {
         let trace_accepted = self.mission.complete()
             && crate::poset::check_trace(&formulas, &trace).unwrap_or(false);
         RunReport {
-            scene: self.scenario.name.clone(),
+            scene: self.ctx.scenario.name.clone(),
             average_makespan: if weights > 0.0 { sum / weights } else { 0.0 },
             task_average_makespan,
             subtasks_completed: executed.len(),
             subtasks_total: self.mission.subtasks.len(),
             trace_accepted,
-            replans: self.replans.clone(),
+            replans: self.plan.replans.clone(),
             completion_times,
             executed,
             end_time: t,
-            failures: self.failures.clone(),
-            held: self
-                .held
-                .iter()
-                .cloned()
-                .chain(self.holding.as_ref().map(|(since, why)| HeldSpan {
-                    from: *since,
-                    seconds: t - since,
-                    reason: why.clone(),
-                }))
-                .collect(),
-            coverage: self.coverage.step_coverage(&target_names),
-            joint_coverage: self.coverage.joint_coverage(&target_names),
-            adaptive_delta: self.coverage.adaptive_delta(&target_names),
-            robot_tracks: self.robot_tracks.clone(),
-            target_tracks: self.target_tracks.clone(),
+            failures: self.fleet.failures().to_vec(),
+            held: self.plan.held_spans(t),
+            coverage: self.forecaster.coverage().step_coverage(&target_names),
+            joint_coverage: self.forecaster.coverage().joint_coverage(&target_names),
+            adaptive_delta: self.forecaster.coverage().adaptive_delta(&target_names),
+            robot_tracks: self.fleet.tracks(),
+            target_tracks: self.targets.tracks(),
         }
     }
 }
