@@ -1,8 +1,9 @@
 //! The online receding-horizon loop (paper Alg. 2) and the simulated world.
 //!
-//! The loop talks to the outside world only through [`Link`]: it dispatches one [`Command`] per
-//! robot and receives an [`Observation`] per step. The simulated world, the LCM and ROS 1
-//! bridges and replay all implement it.
+//! [`OnlinePlanner::step`] is one step of the loop and does no I/O: an [`Observation`] in, one
+//! [`Command`] per robot and the [`StepEvent`]s out. [`OnlinePlanner::run`] drives it against
+//! a [`Link`] (observe, step, report the events in order, dispatch); the simulated world, the
+//! LCM and ROS 1 bridges and replay all implement it.
 //!
 //! Each step: observe; append target positions to their histories; apply robot failures (a
 //! subtask in progress loses its group and is rescheduled); release timed tasks and reactive
@@ -12,9 +13,12 @@
 //! replan on new tasks or failures, or when the current plan's re-evaluation η*_t exceeds
 //! (1+γ)η* (adopting the new plan only if it is better); dispatch.
 //!
-//! The loop's stages live in files of their own: [`link`] (the contract), [`sim_world`],
-//! `observe` (ingesting an observation), `replan` (problems, η*_t and searches), `execute`
-//! (starting, finishing and commanding), `coverage` (online coverage and ACI) and [`report`].
+//! The loop's state is a few owned types, each in its own file: [`Context`] (scene, backend,
+//! options, map), [`Forecaster`] (predictor, regions, coverage), [`TargetBook`], [`Fleet`],
+//! [`PlanInForce`] and [`Releases`]. Its stages live in files of their own: [`link`] (the
+//! contract), [`sim_world`], `observe` (ingesting an observation), `replan` (problems, η*_t
+//! and searches), `execute` (starting, finishing and commanding), `coverage` (online coverage
+//! and ACI) and [`report`].
 
 mod context;
 mod coverage;
