@@ -17,5 +17,9 @@ for crate in lcm_bridge ros1_bridge; do
     fi
 done
 cargo check -q -p lcm_bridge -p ros1_bridge --no-default-features
-[ "$status" -eq 0 ] && echo "light crates: lcm_bridge and ros1_bridge build without candle, plotters, wgpu and naga; their wire layers without the planner"
+# The planner, and the rollout engine without its wgpu backend, build on their own (a feature
+# that only the workspace's unification turned on would break them).
+cargo check -q -p planner
+cargo check -q -p gpu_rollouts --no-default-features
+[ "$status" -eq 0 ] && echo "light crates: lcm_bridge and ros1_bridge build without candle, plotters, wgpu and naga; their wire layers without the planner; the planner and gpu_rollouts build without wgpu"
 exit "$status"

@@ -256,6 +256,7 @@ fn rendezvous(problem: &Problem, n: usize, p: [f32; 2], free: f32, m: usize) -> 
 /// planning time, on the forecast `problem.targets`, with that state's free time: what the
 /// first arrival of a robot computes in every sample of every plan. The GPU kernels read
 /// these instead of computing them again (the device holds no plan tracks).
+#[cfg(feature = "wgpu")]
 pub(crate) fn first_legs(problem: &Problem) -> Vec<(f32, Leg)> {
     let initial = SimState::initial(problem);
     (0..problem.robots.len())
