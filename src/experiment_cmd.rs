@@ -12,7 +12,6 @@ use planner::experiments::{
 };
 use planner::predict::shipped::PredictorChoice;
 use planner::scene::Scenario;
-use plotters::prelude::*;
 
 /// Options of `umbrella compare`.
 #[derive(Args)]
@@ -468,7 +467,7 @@ pub(crate) fn convergence(args: ConvergenceArgs) -> Result<()> {
     }
     std::fs::write(args.out.join("convergence.csv"), csv)?;
     let svg = args.out.join("convergence.svg");
-    draw(&curves, args.budget, &svg)?;
+    planner::report::convergence_svg(&curves, args.budget, &svg)?;
     for c in &curves {
         let last = c.points.last().map_or(f64::NAN, |p| p.1);
         println!(
@@ -484,75 +483,5 @@ pub(crate) fn convergence(args: ConvergenceArgs) -> Result<()> {
         svg.display(),
         args.out.join("convergence.csv").display()
     );
-    Ok(())
-}
-
-fn draw(
-    curves: &[experiments::ConvergenceCurve],
-    budget: f64,
-    path: &std::path::Path,
-) -> Result<()> {
-    let root = SVGBackend::new(path, (900, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let (lo, hi) = curves
-        .iter()
-        .flat_map(|c| c.points.iter().map(|p| p.1))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), e| {
-            (a.min(e), b.max(e))
-        });
-    let (lo, hi) = if lo.is_finite() {
-        (lo * 0.95, hi * 1.05)
-    } else {
-        (0.0, 1.0)
-    };
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "CP-MCTS convergence at t = 0 (η* over search time)",
-            ("sans-serif", 18),
-        )
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.0..budget.max(1e-3), lo..hi)
-        .map_err(|e| anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc("search time [s]")
-        .y_desc("η* [s]")
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    for (i, c) in curves.iter().enumerate() {
-        let colour = Palette99::pick(i).to_rgba();
-        let mut pts: Vec<(f64, f64)> = Vec::new();
-        for w in c.points.windows(2) {
-            pts.push(w[0]);
-            pts.push((w[1].0, w[0].1));
-        }
-        if let Some(&last) = c.points.last() {
-            pts.push(last);
-            pts.push((budget, last.1));
-        }
-        let style = if c.zeta {
-            colour.stroke_width(2)
-        } else {
-            colour.stroke_width(1)
-        };
-        chart
-            .draw_series(LineSeries::new(pts, style))
-            .map_err(|e| anyhow!("{e}"))?
-            .label(format!(
-                "ε = {:.1}, ζ {}",
-                c.epsilon,
-                if c.zeta { "on" } else { "off" }
-            ))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
-    }
-    chart
-        .configure_series_labels()
-        .border_style(BLACK)
-        .background_style(WHITE)
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }

@@ -14,12 +14,11 @@ use planner::predict::eval::{
 };
 use planner::predict::shipped::{Selected, WEIGHTS_DIR, select, weights_path};
 use planner::predict::{
-    Calibration, CalibrationSpec, DataSet, Layout, PredictError, Predictor, RegionRule, RnnKind,
-    ScoreTable, Split, TrainOptions,
+    Calibration, CalibrationSpec, DataSet, Layout, PredictError, RegionRule, RnnKind, ScoreTable,
+    Split, TrainOptions,
     rnn::{RnnPredictor, ShippedCalibration, TrainProgress},
 };
 use planner::scene::{Scenario, builtin_names};
-use plotters::prelude::*;
 use ros1_bridge::bag::{ImportOptions, import_datasets};
 
 use crate::session::predictor_choice;
@@ -328,7 +327,7 @@ pub(crate) fn run(cmd: PredictCmd) -> Result<()> {
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("cannot create {}", dir.display()))?;
             }
-            plot(
+            planner::report::predictions_svg(
                 &scenario,
                 sel.predictor.as_ref(),
                 time,
@@ -579,133 +578,6 @@ fn save_calibrated(
         started.elapsed().as_secs_f64() - trained,
         path.display()
     );
-    Ok(())
-}
-
-const COLORS: [RGBColor; 4] = [
-    RGBColor(31, 119, 180),
-    RGBColor(214, 39, 40),
-    RGBColor(44, 160, 44),
-    RGBColor(148, 103, 189),
-];
-
-fn plot(
-    scenario: &Scenario,
-    predictor: &dyn Predictor,
-    time: f64,
-    count: usize,
-    test_seed: u64,
-    out: &Path,
-) -> Result<()> {
-    let layout = Layout::for_scenario(scenario);
-    let t = (time / layout.dt).round() as usize;
-    let w = &scenario.workspace;
-    let root = SVGBackend::new(out, (900, 900)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!(
-                "{}: {} predictions at t = {time} s with normalised regions (δ = {})",
-                scenario.name,
-                predictor.name(),
-                scenario.params.delta
-            ),
-            ("sans-serif", 16),
-        )
-        .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(40)
-        .build_cartesian_2d(w.min.x..w.max.x, w.min.y..w.max.y)
-        .map_err(|e| anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc("x [m]")
-        .y_desc("y [m]")
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    for o in &scenario.obstacles {
-        let pts: Vec<(f64, f64)> = o.polygon.iter().map(|p| (p.x, p.y)).collect();
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                pts,
-                RGBColor(200, 200, 200).filled(),
-            )))
-            .map_err(|e| anyhow!("{e}"))?;
-    }
-    let block = layout.block;
-    for (c, m) in (0..scenario.targets.len())
-        .filter(|&m| !scenario.targets[m].is_static())
-        .enumerate()
-    {
-        let color = COLORS[c % COLORS.len()];
-        let table = score_table(
-            scenario,
-            predictor,
-            m,
-            DATASET_SIZE,
-            DEFAULT_DATA_SEED,
-            &[t],
-        )?;
-        let radii = table.radii(0, RegionRule::Normalized, scenario.params.delta);
-        let test = DataSet::generate(scenario, m, Split::Test(test_seed), count, 0);
-        for (i, y) in test.trajectories.iter().enumerate() {
-            let hist = &y[..=t.min(y.len() - 1)];
-            let pred = predictor.predict(m, hist, layout.horizon)?;
-            let future: Vec<(f64, f64)> = y[t..(t + layout.horizon + 1).min(y.len())]
-                .iter()
-                .map(|p| (p.x, p.y))
-                .collect();
-            let past: Vec<(f64, f64)> = hist.iter().map(|p| (p.x, p.y)).collect();
-            for (h, p) in pred.iter().enumerate().skip(block - 1).step_by(block) {
-                let r = radii[h];
-                if r.is_finite() {
-                    let ring: Vec<(f64, f64)> = (0..=24)
-                        .map(|k| {
-                            let a = k as f64 / 24.0 * std::f64::consts::TAU;
-                            (p.x + r * a.cos(), p.y + r * a.sin())
-                        })
-                        .collect();
-                    chart
-                        .draw_series(std::iter::once(Polygon::new(
-                            ring,
-                            color.mix(0.06).filled(),
-                        )))
-                        .map_err(|e| anyhow!("{e}"))?;
-                }
-            }
-            let origin = hist[hist.len() - 1];
-            let pred_line: Vec<(f64, f64)> = std::iter::once((origin.x, origin.y))
-                .chain(pred.iter().map(|p| (p.x, p.y)))
-                .collect();
-            chart
-                .draw_series(LineSeries::new(past, BLACK.mix(0.6).stroke_width(1)))
-                .map_err(|e| anyhow!("{e}"))?;
-            let truth = chart
-                .draw_series(LineSeries::new(future, color.stroke_width(2)))
-                .map_err(|e| anyhow!("{e}"))?;
-            if i == 0 {
-                let name = scenario.targets[m].name.clone();
-                truth
-                    .label(format!("{name}: truth (solid), prediction (dashed)"))
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-            }
-            chart
-                .draw_series(DashedLineSeries::new(
-                    pred_line,
-                    6,
-                    4,
-                    color.stroke_width(2),
-                ))
-                .map_err(|e| anyhow!("{e}"))?;
-        }
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
 

@@ -11,7 +11,6 @@ use planner::experiments;
 use planner::experiments::Shard;
 use planner::quality::{self, Cell, CellReport, CellRuns, QualityOptions};
 use planner::scene::Scenario;
-use plotters::prelude::*;
 
 /// Options of `bench quality`.
 #[derive(clap::Args)]
@@ -284,7 +283,10 @@ fn write_outputs(out: &Path, header: &serde_json::Value, reports: &[CellReport])
         out.join("quality.json"),
         serde_json::to_string_pretty(&report_json(header, reports))?,
     )?;
-    draw(reports, &out.join("quality.svg"))
+    Ok(planner::report::quality_svg(
+        reports,
+        &out.join("quality.svg"),
+    )?)
 }
 
 fn print_tables(reports: &[CellReport]) {
@@ -340,119 +342,4 @@ fn print_tables(reports: &[CellReport]) {
             );
         }
     }
-}
-
-/// One plotted point: (uncertainty level, reduction %, lower and upper end of its interval).
-type Point = (f64, f64, f64, f64);
-
-/// Reduction of the mean and of the variance against NTP (with the mean's 95 % interval as
-/// error bars), against the uncertainty level, one line per speed fraction.
-fn draw(reports: &[CellReport], path: &Path) -> Result<()> {
-    let root = SVGBackend::new(path, (1000, 450)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let panels = root.split_evenly((1, 2));
-    let baseline = "NTP";
-    let mut speeds: Vec<f64> = reports.iter().map(|r| r.cell.speed_fraction).collect();
-    speeds.sort_by(f64::total_cmp);
-    speeds.dedup();
-    let max_level = reports
-        .iter()
-        .map(|r| r.cell.level)
-        .max()
-        .unwrap_or(1)
-        .max(1);
-    for (panel, variance) in panels.iter().zip([false, true]) {
-        // (level, reduction %, lo %, hi %) per speed fraction.
-        let series: Vec<(f64, Vec<Point>)> = speeds
-            .iter()
-            .map(|&v| {
-                let pts = reports
-                    .iter()
-                    .filter(|r| r.cell.speed_fraction == v)
-                    .filter_map(|r| {
-                        let d = r.differences.iter().find(|d| d.baseline == baseline)?;
-                        let base = r.methods.iter().find(|m| m.name == baseline)?;
-                        let x = r.cell.level as f64;
-                        Some(if variance {
-                            let pct = |dv: f64| -100.0 * dv / base.variance.max(1e-12);
-                            (
-                                x,
-                                d.variance_reduction_pct,
-                                pct(d.variance.hi),
-                                pct(d.variance.lo),
-                            )
-                        } else {
-                            let pct = |dm: f64| -100.0 * dm / base.mean.max(1e-12);
-                            (x, d.mean_reduction_pct, pct(d.mean.hi), pct(d.mean.lo))
-                        })
-                    })
-                    .collect();
-                (v, pts)
-            })
-            .collect();
-        let (lo, hi) = series
-            .iter()
-            .flat_map(|(_, p)| p.iter().flat_map(|q| [q.2, q.3]))
-            .filter(|x| x.is_finite())
-            .fold((0.0f64, 0.0f64), |(a, b), x| (a.min(x), b.max(x)));
-        let pad = ((hi - lo) * 0.1).max(1.0);
-        let mut chart = ChartBuilder::on(panel)
-            .caption(
-                if variance {
-                    format!("variance reduction vs {baseline} [%]")
-                } else {
-                    format!("mean reduction vs {baseline} [%] (95 % CI)")
-                },
-                ("sans-serif", 16),
-            )
-            .margin(12)
-            .x_label_area_size(35)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.5..max_level as f64 + 0.5, (lo - pad)..(hi + pad))
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .configure_mesh()
-            .x_desc("uncertainty level (waypoint noise, speed spread)")
-            .x_labels(max_level)
-            .draw()
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .draw_series(LineSeries::new(
-                [(0.5, 0.0), (max_level as f64 + 0.5, 0.0)],
-                BLACK.mix(0.4),
-            ))
-            .map_err(|e| anyhow!("{e}"))?;
-        for (i, (v, pts)) in series.iter().enumerate() {
-            let colour = Palette99::pick(i).to_rgba();
-            chart
-                .draw_series(LineSeries::new(
-                    pts.iter().map(|p| (p.0, p.1)),
-                    colour.stroke_width(2),
-                ))
-                .map_err(|e| anyhow!("{e}"))?
-                .label(format!("target speed ×{v}"))
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
-                });
-            if !variance {
-                chart
-                    .draw_series(
-                        pts.iter()
-                            .filter(|p| p.2.is_finite() && p.3.is_finite())
-                            .map(|p| {
-                                ErrorBar::new_vertical(p.0, p.2, p.1, p.3, colour.filled(), 8)
-                            }),
-                    )
-                    .map_err(|e| anyhow!("{e}"))?;
-            }
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| anyhow!("{e}"))?;
-    }
-    root.present().map_err(|e| anyhow!("{e}"))?;
-    Ok(())
 }

@@ -1,15 +1,19 @@
-//! Visual reports of a run: the Gantt chart (`gantt.svg`/`.png`, like the paper's Fig. 4) and
+//! Figures. Of a run: the Gantt chart (`gantt.svg`/`.png`, like the paper's Fig. 4) and
 //! the workspace plot (`trajectories.svg`/`.png`, like the top of Fig. 1), drawn with plotters
 //! from a [`RunReport`] (live, or read back from a recording with
-//! [`Recording::run_report`](crate::record::Recording::run_report)).
+//! [`Recording::run_report`](crate::record::Recording::run_report)). Of the experiments:
+//! `bench quality`'s reductions, the convergence curves and the prediction plot.
 //!
 //! SVGs need no fonts (text stays text). PNGs are rendered with plotters' bitmap backend and
 //! text rasterised from an embedded DejaVu Sans (`src/report/font/`, Bitstream Vera licence,
 //! free to redistribute), so the default build needs no system font libraries.
 
 mod bitmap;
+mod figures;
 mod gantt;
 mod trajectories;
+
+pub use figures::{convergence_svg, predictions_svg, quality_svg};
 
 use std::path::{Path, PathBuf};
 
@@ -44,6 +48,9 @@ pub enum ReportError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// The figure's data could not be computed (a prediction or a calibration failed).
+    #[error(transparent)]
+    Predict(#[from] crate::predict::PredictError),
     /// Plotting failed.
     #[error("{path}: cannot draw: {why}")]
     Draw {
