@@ -148,6 +148,16 @@ impl WorldShift {
         speed: 1.0,
         noise: 1.0,
     };
+
+    /// The scene the worlds are drawn from: `scenario` with its waypoint noise scaled (itself,
+    /// not a copy, when the noise is not shifted). The speed is applied as worlds are drawn.
+    pub fn world_scene(self, scenario: &Scenario) -> std::borrow::Cow<'_, Scenario> {
+        if self.noise == 1.0 {
+            std::borrow::Cow::Borrowed(scenario)
+        } else {
+            std::borrow::Cow::Owned(scenario.with_waypoint_noise_factor(self.noise))
+        }
+    }
 }
 
 impl Default for WorldShift {
@@ -489,15 +499,8 @@ pub fn sample_shifted_world(
     i: usize,
     steps: usize,
 ) -> Vec<Vec<Point2<f64>>> {
-    let noisy;
-    let world = if shift.noise == 1.0 {
-        scenario
-    } else {
-        noisy = scenario.with_waypoint_noise_factor(shift.noise);
-        &noisy
-    };
     crate::predict::trajectory::world_trajectories_with(
-        world,
+        &shift.world_scene(scenario),
         world_seed(seed, i),
         steps,
         shift.speed,
@@ -610,9 +613,9 @@ fn online_sample(
     seed: u64,
     steps: usize,
 ) -> Result<(Option<f64>, f64), ExperimentError> {
-    let noisy = scenario.with_waypoint_noise_factor(compare.world.noise);
-    let mut world =
-        SimWorld::with_speed_factor(&noisy, seed, steps, Vec::new(), compare.world.speed);
+    let shift = compare.world;
+    let world_scene = shift.world_scene(scenario);
+    let mut world = SimWorld::with_speed_factor(&world_scene, seed, steps, Vec::new(), shift.speed);
     let (mut opts, setup) = configure(method, scenario, compare, world.truth())?;
     opts.on_planning_failure = crate::online::PlanningFailure::Hold;
     let objective = opts.objective;
