@@ -43,14 +43,21 @@ enum Offer {
     Other,
 }
 
-/// The values of every `Sec-WebSocket-Protocol` header of an HTTP head (names are
-/// case-insensitive; a header may list several values, comma-separated).
+/// The value of a header line if it is a `Sec-WebSocket-Protocol` header (names are
+/// case-insensitive).
+fn protocol_header(line: &str) -> Option<&str> {
+    line.split_once(':')
+        .filter(|(name, _)| name.trim().eq_ignore_ascii_case("sec-websocket-protocol"))
+        .map(|(_, values)| values)
+}
+
+/// The values of every `Sec-WebSocket-Protocol` header of an HTTP head (a header may list
+/// several values, comma-separated).
 fn subprotocol_values(head: &str) -> impl Iterator<Item = &str> {
     head.split("\r\n")
         .skip(1)
-        .filter_map(|line| line.split_once(':'))
-        .filter(|(name, _)| name.trim().eq_ignore_ascii_case("sec-websocket-protocol"))
-        .flat_map(|(_, values)| values.split(','))
+        .filter_map(protocol_header)
+        .flat_map(|values| values.split(','))
         .map(str::trim)
 }
 
@@ -71,10 +78,7 @@ fn with_subprotocol(head: &str, value: &str) -> String {
     let mut lines: Vec<String> = Vec::new();
     let mut replaced = false;
     for (i, line) in head.trim_end_matches("\r\n").split("\r\n").enumerate() {
-        let is_protocol = i > 0
-            && line.split_once(':').is_some_and(|(name, _)| {
-                name.trim().eq_ignore_ascii_case("sec-websocket-protocol")
-            });
+        let is_protocol = i > 0 && protocol_header(line).is_some();
         if !is_protocol {
             lines.push(line.to_string());
         } else if !replaced {
