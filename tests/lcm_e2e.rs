@@ -42,6 +42,11 @@ target = "a2"
 "#;
 
 const ITERATIONS: &str = "30";
+
+/// Held by the tests that run a bridge, one at a time: a second bridge's start-up (predictor
+/// and calibration) on these 2 cores starves the lab run's lcm-logger, and UDP drops what a
+/// starved receiver does not read (the lab test checks that the log holds every dispatch).
+static ONE_BRIDGE: std::sync::Mutex<()> = std::sync::Mutex::new(());
 const BUDGET: &str = "30";
 
 fn logger() -> Option<String> {
@@ -129,6 +134,7 @@ fn replay(log: &Path, out: &Path) -> (bool, Value, String) {
 
 #[test]
 fn lab_over_lcm_with_python_world_client_and_replay() {
+    let _one = ONE_BRIDGE.lock().unwrap_or_else(|e| e.into_inner());
     let (Some(py), Some(types), Some(logger)) = (python(), python_types(), logger()) else {
         return;
     };
@@ -435,6 +441,7 @@ fn replay_needs_a_bridge_log_and_bad_maps_are_named() {
 
 #[test]
 fn ctrl_c_while_waiting_for_mocap_stops_the_bridge_at_once() {
+    let _one = ONE_BRIDGE.lock().unwrap_or_else(|e| e.into_inner());
     // A mocap-clock bridge whose mocap never comes waits up to --idle-timeout (60 s here) for
     // the first frame. Ctrl-C then ends it at once.
     let url = udpm_url(unique_port());
