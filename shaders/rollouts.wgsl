@@ -476,6 +476,9 @@ fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> 
     if P.execution == 0u {
         return arrival(n, p, free, m, sample);
     }
+    if P.execution == 2u {
+        return pursued_arrival(n, p, free, m, sample);
+    }
     let r = robot(n);
     let w = P.off_legs + (n * P.n_targets + m) * LEG_WORDS;
     var q: vec2<f32>;
@@ -529,6 +532,92 @@ fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> 
         }
     }
     return arrival(n, q, reached, m, sample);
+}
+
+// `sim::pursuit_step`'s node distances from the goal of the step (`ObstacleMap::from_source`).
+var<private> goal_to_node: array<f32, MAX_NODES>;
+
+/// `ObstacleMap::from_source(goal)` into `goal_to_node`.
+fn build_goal(goal: vec2<f32>) {
+    let v = P.n_nodes;
+    for (var w = 0u; w < MAX_NODES; w++) {
+        goal_to_node[w] = FAR;
+    }
+    for (var u = 0u; u < v; u++) {
+        let nu = node(u);
+        if visible(goal, nu) {
+            let first = distance2(goal, nu);
+            let row = P.off_dist + u * v;
+            for (var w = 0u; w < v; w++) {
+                goal_to_node[w] = min(goal_to_node[w], first + pf(row + w));
+            }
+        }
+    }
+}
+
+/// `sim::next_corner` on `goal_to_node`: the corner in `xy`, `z` 1 when there is one.
+fn next_corner(x: vec2<f32>) -> vec3<f32> {
+    var best = FAR;
+    var corner = vec3<f32>(0.0, 0.0, 0.0);
+    for (var u = 0u; u < P.n_nodes; u++) {
+        let nu = node(u);
+        let first = distance2(x, nu);
+        let total = first + goal_to_node[u];
+        if total < best && first > CORNER_REACHED && visible(x, nu) {
+            best = total;
+            corner = vec3<f32>(nu, 1.0);
+        }
+    }
+    return corner;
+}
+
+/// `sim::pursuit_step`.
+fn pursuit_step(ground: bool, speed: f32, x_in: vec2<f32>, goal: vec2<f32>) -> vec2<f32> {
+    var left = xmul(speed, P.dt);
+    var x = x_in;
+    let around = ground && P.n_edges != 0u;
+    var goal_ready = false;
+    for (var i = 0u; i < MAX_CORNERS_PER_STEP; i++) {
+        var waypoint = goal;
+        if around && !visible(x, goal) {
+            if !goal_ready {
+                build_goal(goal);
+                goal_ready = true;
+            }
+            let c = next_corner(x);
+            if c.z != 0.0 {
+                waypoint = c.xy;
+            }
+        }
+        let d = distance2(x, waypoint);
+        if d > left {
+            let f = left / d;
+            return vec2<f32>(x.x + xmul(waypoint.x - x.x, f), x.y + xmul(waypoint.y - x.y, f));
+        }
+        left = left - d;
+        x = waypoint;
+        if all(waypoint == goal) {
+            break;
+        }
+    }
+    return x;
+}
+
+/// `sim::pursued_arrival`.
+fn pursued_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
+    let r = robot(n);
+    let end = P.steps + PURSUIT_STEPS_PAST_TRACK;
+    var h = to_u32(ceil((free - P.t0) / P.dt));
+    var x = p;
+    while h < end {
+        let y = target_at(m, h, sample);
+        if distance2(x, y) <= P.proximity {
+            break;
+        }
+        x = pursuit_step(r.ground, r.speed, x, y);
+        h += 1u;
+    }
+    return P.t0 + xmul(f32(h), P.dt);
 }
 
 /// `start_time`.

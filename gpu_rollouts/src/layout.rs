@@ -76,7 +76,7 @@ uniform! {
         out_stride: u32,
         /// Always 0; see `xmul` in the WGSL.
         zero: u32,
-        /// `Execution`: 0 intercept, 1 rendezvous.
+        /// `Execution`: 0 intercept, 1 rendezvous, 2 pursuit.
         execution: u32,
         /// Iterations of the loop-limit probe that ends every invocation (2 on software
         /// adapters, 0: none; see `cut_short` in the WGSL).
@@ -255,9 +255,23 @@ pub fn wgsl_prelude(shape: &KernelShape) -> String {
         ("PLANS_PER_GROUP", shape.plans_per_group()),
     ];
     let records = RECORD_WORDS.iter().map(|(n, v)| (*n, *v as u32));
-    for (name, value) in records.chain(lengths) {
+    let motion = [
+        (
+            "MAX_CORNERS_PER_STEP",
+            crate::sim::MAX_CORNERS_PER_STEP as u32,
+        ),
+        (
+            "PURSUIT_STEPS_PAST_TRACK",
+            crate::sim::PURSUIT_STEPS_PAST_TRACK as u32,
+        ),
+    ];
+    for (name, value) in records.chain(lengths).chain(motion) {
         s.push_str(&format!("const {name}: u32 = {value}u;\n"));
     }
+    s.push_str(&format!(
+        "const CORNER_REACHED: f32 = {:?};\n",
+        crate::sim::CORNER_REACHED
+    ));
     s
 }
 

@@ -90,6 +90,12 @@ pub enum Execution {
     /// as if it knew that path's future: prediction error never costs travel (the model
     /// before 2026-12).
     Intercept,
+    /// A robot pursues the actual target as it is observed (the paper's assumption: perfect
+    /// observations, continuously available): every step it moves at full speed toward where
+    /// the target is at the start of the step, around obstacles on the ground, and it has
+    /// arrived at the first step at which it is within proximity ([`crate::sim::pursuit_step`]).
+    /// What a simulated or live world does with a `GoTo` command.
+    Pursuit,
 }
 
 impl Execution {
@@ -98,14 +104,19 @@ impl Execution {
         match self {
             Execution::Rendezvous => "rendezvous",
             Execution::Intercept => "intercept",
+            Execution::Pursuit => "pursuit",
         }
     }
 
     /// Parses [`Execution::name`].
     pub fn parse(name: &str) -> Option<Execution> {
-        [Execution::Rendezvous, Execution::Intercept]
-            .into_iter()
-            .find(|e| e.name() == name)
+        [
+            Execution::Rendezvous,
+            Execution::Intercept,
+            Execution::Pursuit,
+        ]
+        .into_iter()
+        .find(|e| e.name() == name)
     }
 }
 

@@ -25,8 +25,13 @@
 //! rendezvous) pursues from the first step at which the actual target is within the radius of
 //! where it is on the leg (a ground robot around obstacles senses only at the rendezvous). Under
 //! `Intercept` it meets the actual target by the arrival rule from where it is, as if it knew
-//! that target's future. The same model runs in both places, so under a perfect forecast a
-//! plan's Eval value is its realised makespan.
+//! that target's future. Under `Pursuit` (what the simulated world does with a `GoTo`) it
+//! pursues the actual target as it is observed: every step it moves at full speed toward
+//! where the target is at the start of the step ([`pursuit_step`]: straight, or along the
+//! shortest path around obstacles on the ground), and it arrives at the first step at which
+//! it is within proximity; a pursuer lags a step behind, so it closes only on a target that
+//! moves less than the proximity in a step. The same model runs in both places, so under a
+//! perfect forecast a plan's Eval value is its realised makespan.
 //!
 //! **Samples.** Sample `s` of target `m` is `Ŷ_m(h) + G_m(h)·o[s][m] + r_{s,m}(h)`: one offset
 //! `o` per sample and target, uniform in the unit disc, and an optional residual path `r` (a
@@ -48,7 +53,7 @@
 
 use rayon::prelude::*;
 
-use crate::obstacle_map::PathsFrom;
+use crate::obstacle_map::{FAR, MAX_NODES, ObstacleMap, PathsFrom};
 pub use crate::problem::Sample;
 use crate::problem::{
     Assignment, Execution, MAX_ROBOTS, MAX_SUBTASKS, PlanRequest, Problem, ProblemError,
@@ -227,7 +232,107 @@ fn executed_arrival_via(
     match problem.execution {
         Execution::Intercept => arrival(problem, n, p, free, m, sample),
         Execution::Rendezvous => meet(problem, n, m, sample, p, free, leg()),
+        Execution::Pursuit => pursued_arrival(problem, n, p, free, m, sample),
     }
+}
+
+/// Most corners a robot turns within one step of [`pursuit_step`].
+pub const MAX_CORNERS_PER_STEP: usize = 4;
+
+/// Where a robot at `x` is `dt` later when it pursues `goal` (the target where it was seen at
+/// the start of the step) at `speed`: straight for a UAV or a ground robot that sees `goal`,
+/// otherwise along its shortest path around the obstacles, turning at most
+/// [`MAX_CORNERS_PER_STEP`] corners in the step; it stops at `goal` when that is nearer
+/// than the step. The one motion rule of [`Execution::Pursuit`], for Eval and for the
+/// simulated world alike.
+pub fn pursuit_step(
+    map: &ObstacleMap,
+    ground: bool,
+    speed: f32,
+    dt: f32,
+    x: [f32; 2],
+    goal: [f32; 2],
+) -> [f32; 2] {
+    let mut left = speed * dt;
+    let mut x = x;
+    let around = ground && !map.edges.is_empty();
+    let mut from_goal = None;
+    for _ in 0..MAX_CORNERS_PER_STEP {
+        let waypoint = if around && !map.visible(x, goal) {
+            let to_node = &from_goal
+                .get_or_insert_with(|| map.from_source(goal))
+                .to_node;
+            next_corner(map, to_node, x).unwrap_or(goal)
+        } else {
+            goal
+        };
+        let d = crate::obstacle_map::distance(x, waypoint);
+        if d > left {
+            let f = left / d;
+            return [
+                x[0] + (waypoint[0] - x[0]) * f,
+                x[1] + (waypoint[1] - x[1]) * f,
+            ];
+        }
+        left -= d;
+        x = waypoint;
+        if waypoint == goal {
+            break;
+        }
+    }
+    x
+}
+
+/// The first corner of the shortest path from `x` to a goal whose node distances are
+/// `to_node`: the node `u` that `x` sees (other than where `x` is) with the least
+/// `|x u| + to_node[u]`, the first one on ties. None: `x` sees no node that leads to the goal.
+fn next_corner(map: &ObstacleMap, to_node: &[f32; MAX_NODES], x: [f32; 2]) -> Option<[f32; 2]> {
+    let mut best = FAR;
+    let mut corner = None;
+    for (u, &node) in map.nodes.iter().enumerate().take(MAX_NODES) {
+        let first = crate::obstacle_map::distance(x, node);
+        let total = first + to_node[u];
+        // Visibility, the costly test, only for a node that would improve on the best.
+        if total < best && first > CORNER_REACHED && map.visible(x, node) {
+            best = total;
+            corner = Some(node);
+        }
+    }
+    corner
+}
+
+/// A robot this near a corner is at it (it turns there rather than heading for it again), m.
+pub const CORNER_REACHED: f32 = 1e-3;
+
+/// Most steps a pursuit runs past the end of the target's track (where the target rests) before
+/// the robot is taken to have arrived: far more than any reachable rest point needs.
+pub const PURSUIT_STEPS_PAST_TRACK: usize = 1 << 16;
+
+/// Under [`Execution::Pursuit`]: the first step time from `free` at which robot `n`, pursuing
+/// target `m` of `sample` from `p`, is within proximity of it (see [`pursuit_step`]).
+fn pursued_arrival(
+    problem: &Problem,
+    n: usize,
+    p: [f32; 2],
+    free: f32,
+    m: usize,
+    sample: Sample,
+) -> f32 {
+    let r = &problem.robots[n];
+    let track = &problem.targets[m];
+    let (t0, dt, prox) = (problem.t0, problem.dt, problem.proximity);
+    let end = track.path.len().saturating_add(PURSUIT_STEPS_PAST_TRACK);
+    let mut h = ceil_index((free - t0) / dt);
+    let mut x = p;
+    while h < end {
+        let y = track_at(track, h, sample);
+        if crate::obstacle_map::distance(x, y) <= prox {
+            break;
+        }
+        x = pursuit_step(&problem.obstacles, r.ground, r.speed, dt, x, y);
+        h += 1;
+    }
+    t0 + h as f32 * dt
 }
 
 /// A robot's leg to its rendezvous under [`Execution::Rendezvous`]: it depends on the forecast

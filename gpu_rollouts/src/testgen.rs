@@ -157,11 +157,11 @@ pub fn random_problem(seed: u32, samples: u32) -> Problem {
         samples,
         alpha: [0.05f32, 0.1, 0.25, 1.0][r.below(4) as usize],
         epsilon: [0.0f32, 0.1, 0.3, 1.0][r.below(4) as usize],
-        execution: if r.below(2) == 0 {
-            crate::problem::Execution::Rendezvous
-        } else {
-            crate::problem::Execution::Intercept
-        },
+        execution: [
+            crate::problem::Execution::Rendezvous,
+            crate::problem::Execution::Intercept,
+            crate::problem::Execution::Pursuit,
+        ][r.below(3) as usize],
         plan_tracks: None,
         sensing_radius: 0.0,
         rollout: crate::problem::RolloutOrder::Uniform,

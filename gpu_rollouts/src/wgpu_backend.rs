@@ -908,7 +908,11 @@ impl FlatProblem {
             n_tasks: u(problem.tasks.len()),
             sensing_radius: problem.sensing_radius,
             off_tasks: u(off_tasks),
-            execution: u32::from(problem.execution == crate::problem::Execution::Rendezvous),
+            execution: match problem.execution {
+                crate::problem::Execution::Intercept => 0,
+                crate::problem::Execution::Rendezvous => 1,
+                crate::problem::Execution::Pursuit => 2,
+            },
             rollout: u32::from(problem.rollout == crate::problem::RolloutOrder::Earliest),
             off_legs: u(off_legs),
             ..Params::default()

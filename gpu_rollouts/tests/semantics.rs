@@ -471,12 +471,14 @@ fn a_sensing_radius_starts_the_pursuit_on_the_way_to_the_rendezvous() {
 
 #[test]
 fn under_a_perfect_forecast_eval_is_the_realised_makespan() {
-    // Forecast = truth, no regions: Eval's samples, the nominal schedule and an executed
-    // world all agree, for both execution models.
+    // Forecast = truth, no regions: Eval's samples and an executed world agree for every
+    // execution model, and the nominal schedule (the plan model, optimal interception) too
+    // for the two that intercept.
     let (_, truth) = mispredicted();
     for execution in [
         gpu_rollouts::Execution::Rendezvous,
         gpu_rollouts::Execution::Intercept,
+        gpu_rollouts::Execution::Pursuit,
     ] {
         let mut p = problem(
             vec![robot(0.0, 0.0, 10.0, false), robot(0.0, 50.0, 10.0, false)],
@@ -496,7 +498,12 @@ fn under_a_perfect_forecast_eval_is_the_realised_makespan() {
             sim::average_makespan(&world, &sim::executed_schedule(&world, &plan.assigned));
         assert_eq!(eval.cvar, realised, "{execution:?}");
         assert_eq!(eval.mean, realised, "{execution:?}");
-        assert_eq!(eval.nominal, realised, "{execution:?}");
+        if execution == gpu_rollouts::Execution::Pursuit {
+            // Pursuing what it sees, a robot is never earlier than one that intercepts.
+            assert!(eval.nominal <= realised, "{execution:?}");
+        } else {
+            assert_eq!(eval.nominal, realised, "{execution:?}");
+        }
     }
 }
 
@@ -626,4 +633,92 @@ fn sharing_rendezvous_legs_across_samples_changes_no_loss() {
         }
     }
     assert_eq!(checked, 24 * 6);
+}
+
+/// Pursuit by its definition, for a UAV, in f64: every step the robot moves `speed·dt` toward
+/// where the target is at the start of the step (stopping on it), and it has arrived at the
+/// first step at which it is within proximity.
+fn pursuit_by_definition(p: &Problem, n: usize, m: usize) -> f32 {
+    let r = &p.robots[n];
+    let track = &p.targets[m].path;
+    let (mut x, mut y) = (r.position[0] as f64, r.position[1] as f64);
+    for h in 0.. {
+        let q = track[h.min(track.len() - 1)];
+        let (dx, dy) = (q[0] as f64 - x, q[1] as f64 - y);
+        let d = dx.hypot(dy);
+        if d <= p.proximity as f64 {
+            return p.t0 + h as f32 * p.dt;
+        }
+        let step = (r.speed * p.dt) as f64;
+        if d <= step {
+            (x, y) = (q[0] as f64, q[1] as f64);
+        } else {
+            (x, y) = (x + dx * step / d, y + dy * step / d);
+        }
+    }
+    unreachable!()
+}
+
+#[test]
+fn pursuit_chases_what_it_sees_and_is_never_earlier_than_interception() {
+    let (_, mut world) = mispredicted_world();
+    // A pursuer lags one step behind what it sees: it closes only on a target that moves
+    // less than the proximity in a step (here 5 m).
+    world.proximity = 6.0;
+    let plan = [a(0, 0)];
+    let start_under = |world: &mut Problem, execution| {
+        world.execution = execution;
+        sim::executed_schedule(world, &plan).start[0]
+    };
+    let intercepted = start_under(&mut world, gpu_rollouts::Execution::Intercept);
+    let blind = start_under(&mut world, gpu_rollouts::Execution::Rendezvous);
+    let pursued = start_under(&mut world, gpu_rollouts::Execution::Pursuit);
+    assert_eq!(pursued, pursuit_by_definition(&world, 0, 0));
+    // Chasing the seen position costs time against flying to where the target will be, and
+    // gains against flying blind to the forecast's rendezvous.
+    assert_eq!((intercepted, blind), (11.0, 18.0));
+    assert!(
+        pursued > intercepted && pursued < blind,
+        "pursued arrival {pursued}"
+    );
+    // Moving farther than the proximity in a step, the target is caught only once it rests
+    // at the end of its track.
+    world.proximity = 1.0;
+    let never = start_under(&mut world, gpu_rollouts::Execution::Pursuit);
+    assert!(never >= 60.0, "pursued arrival {never}");
+    // A target at rest: pursuit is the straight flight, the arrival rule's answer.
+    let mut still = world.clone();
+    still.targets = vec![static_target(100.0, 0.0, 60)];
+    assert_eq!(sim::executed_schedule(&still, &plan).start[0], 10.0);
+}
+
+#[test]
+fn a_pursuing_ground_robot_follows_the_shortest_path_around_a_wall() {
+    // The wall of `ground_robots_go_around_obstacles_uavs_fly_over`: a ground robot pursuing
+    // a target at rest behind it turns the wall's corners within its steps, so it arrives when
+    // the shortest path allows, as the arrival rule says; the UAV flies over.
+    let wall = vec![[10.0, -20.0], [12.0, -20.0], [12.0, 20.0], [10.0, 20.0]];
+    let mut p = problem(
+        vec![robot(0.0, 0.0, 1.0, true), robot(0.0, 0.0, 1.0, false)],
+        vec![subtask(0, 1.0, (0, 1)), subtask(0, 1.0, (1, 1))],
+        vec![0b01, 0b10],
+        vec![static_target(22.0, 0.0, 400)],
+    );
+    p.obstacles = ObstacleMap::new(&[wall], 0.5);
+    p.execution = gpu_rollouts::Execution::Pursuit;
+    let pursued = sim::executed_schedule(&p, &[a(0, 0), a(1, 1)]);
+    let rule = |n| sim::arrival(&p, n, [0.0, 0.0], 0.0, 0, Sample::NONE);
+    assert_eq!(pursued.start[0], rule(0));
+    assert_eq!(pursued.start[1], rule(1));
+    // Every step of the way stays clear of the wall.
+    let mut x = [0.0f32, 0.0];
+    for _ in 0..60 {
+        let next = sim::pursuit_step(&p.obstacles, true, 1.0, 1.0, x, [22.0, 0.0]);
+        assert!(
+            p.obstacles.visible(x, next),
+            "{x:?} → {next:?} crosses the wall"
+        );
+        x = next;
+    }
+    assert!(gpu_rollouts::obstacle_map::distance(x, [22.0, 0.0]) < 1e-3);
 }

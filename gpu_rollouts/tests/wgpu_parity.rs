@@ -164,6 +164,7 @@ fn under_a_perfect_forecast_the_device_eval_is_the_realised_makespan() {
         for execution in [
             gpu_rollouts::Execution::Rendezvous,
             gpu_rollouts::Execution::Intercept,
+            gpu_rollouts::Execution::Pursuit,
         ] {
             problem.execution = execution;
             let plans = random_plans(&problem, seed, 6);
@@ -367,6 +368,12 @@ fn the_wide_evaluation_shares_workgroups_among_plans_when_z_is_small() {
         let mut problem = random_problem(700 + seed, samples);
         if seed % 2 == 1 {
             problem.obstacles = cluttered_map(seed);
+            // Ground pursuit steps through a cluttered map past lavapipe's loop limit per
+            // invocation (its batches then run on the CPU, counted): this test is about the
+            // workgroup layout, which every execution model shares.
+            if problem.execution == gpu_rollouts::Execution::Pursuit {
+                problem.execution = gpu_rollouts::Execution::Intercept;
+            }
         }
         let plans = random_plans(&problem, seed, count);
         let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
@@ -552,4 +559,24 @@ fn a_device_slower_than_one_wait_is_waited_for_not_dropped() {
         // A software adapter never finishes a chunk within 1 µs.
         assert!(stats.slow_waits > 0, "{stats:?}");
     }
+}
+
+#[test]
+fn pursuit_runs_on_the_device_as_on_the_cpu() {
+    // Every robot pursues what it sees, step by step (`sim::pursuit_step`), on random problems
+    // with and without obstacles: the device's outcomes are the CPU's, and every batch ran
+    // on the device.
+    let Some(gpu) = gpu() else { return };
+    let _ = gpu.take_stats();
+    for seed in 0..6u32 {
+        let mut problem = random_problem(900 + seed, 8);
+        problem.execution = gpu_rollouts::Execution::Pursuit;
+        let plans = random_plans(&problem, seed, 8);
+        let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
+        let g = gpu.run(&problem, &plans).expect("gpu");
+        assert_parity(&format!("pursuit, problem {seed}"), &cpu, &g);
+    }
+    let stats = gpu.take_stats();
+    assert_eq!(stats.cpu_plans, 0, "{stats:?}");
+    assert_eq!(gpu.failure(), None);
 }
