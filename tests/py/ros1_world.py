@@ -1,17 +1,18 @@
 #!/usr/bin/env python3
-"""A simulated lab over real ROS 1 (rospy), for `umbrella bridge ros1`'s end-to-end test.
+"""The simulated lab over real ROS 1 (rospy), for `umbrella bridge ros1`'s end-to-end test.
 
     ros1_world.py CONFIG_JSON        (ROS_MASTER_URI in the environment)
+    ros1_world.py --gen MSG_DIR GEN_DIR      only generate the umbrella_msgs modules
 
 Generates the umbrella_msgs Python modules from the repo's .msg/.srv files with Debian's genpy
-(as a rospy user would), joins the graph as /umbrella_world, publishes mocap poses for every
-mapped body (geometry_msgs/PoseStamped or nav_msgs/Odometry) stamped t0 + k dt, waits for the
-bridge's /diagnostics stamped with that time (and until every dispatch and goal it announced
-has arrived), calls the task services that are due, then moves: each robot flies at its
-type's max speed toward its latest move_base_simple/goal, the UGVs drive their loops.
+(as a rospy user would), joins the graph as /umbrella_world and plays the world of sim_world.py
+(beside this file): mocap poses for every mapped body (geometry_msgs/PoseStamped or
+nav_msgs/Odometry) stamped t0 + k dt; a step is done when the bridge's /diagnostics carries that
+stamp and every dispatch and goal it announced has arrived; each robot flies toward its latest
+move_base_simple/goal.
 
-CONFIG_JSON:
-  scene       scene TOML path
+CONFIG_JSON: the world's keys (sim_world.py: scene, first_wait, step_wait (default 2),
+retries (default 2), max_steps, and the faults), and:
   msg_dir     ros1_bridge/msg/umbrella_msgs
   gen_dir     where to generate the Python modules
   bodies      [{"topic": str, "type": "pose"|"odometry", "name": robot or target}]
@@ -21,38 +22,25 @@ CONFIG_JSON:
   calls       [{"at": s, "service": "submit_task"|"cancel_task"|"list_tasks", ...args}]
   topic_msgs  [{"at": s, "topic": str, "data": str}]: std_msgs/String messages to publish
   pose_subscribers  connections each pose publisher waits for (the bridge, a recorder)
-  first_wait, step_wait, retries, max_steps
+  junk_every  every this many steps, connect to the bridge's TCPROS and XML-RPC ports and send
+              garbage
 
-Optional faults, for the hostile-lab soak (seeded by `seed`):
-  mocap_hz   poses per second per body (default one per loop step); each step publishes
-             the poses from the previous step's time to its own
-  drop, duplicate   probability that a pose is not sent / sent twice
-  jitter_s   pose stamps move by up to this many seconds either way
-  vanish     [{"body": name, "from": s, "to": s}]: no poses for the body in that window
-  teleport   [{"target": name, "at": s, "waypoint": i}]: the UGV is carried to waypoint i
-  junk_every every this many steps, connect to the bridge's TCPROS and XML-RPC ports and send
-             garbage
-  pause_at   [s, ...]: print {"ev": "pause", "at": s} and wait until the file
-             `resume_file` + ".<i>" exists (the test restarts the master meanwhile)
-
-Prints JSON lines ("dispatch", "call", "event", "summary"), then DONE.
+Prints JSON lines ("dispatch", "call", "event", "topic_msg", and the world's), then a
+"summary", then DONE.
 """
 
 import json
-import math
 import os
-import random
 import socket
 import subprocess
 import sys
 import threading
 import time
-import tomllib
+import types
 
-
-def out(obj):
-    sys.stdout.write(json.dumps(obj) + "\n")
-    sys.stdout.flush()
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import sim_world  # noqa: E402
+from sim_world import Schedule, out  # noqa: E402
 
 
 def generate(msg_dir, gen_dir):
@@ -69,30 +57,8 @@ def generate(msg_dir, gen_dir):
     sys.path.insert(0, gen_dir)
 
 
-class Route:
-    def __init__(self, waypoints, speed):
-        self.w = [tuple(p) for p in waypoints]
-        self.speed = speed
-        self.pos = self.w[0]
-        self.next = 1 % len(self.w)
-
-    def step(self, dt):
-        left = self.speed * dt
-        while left > 1e-12 and len(self.w) > 1:
-            gx, gy = self.w[self.next]
-            dx, dy = gx - self.pos[0], gy - self.pos[1]
-            d = math.hypot(dx, dy)
-            if d <= left:
-                self.pos = (gx, gy)
-                left -= d
-                self.next = (self.next + 1) % len(self.w)
-            else:
-                self.pos = (self.pos[0] + dx * left / d, self.pos[1] + dy * left / d)
-                left = 0.0
-
-
 def main():
-    if sys.argv[1] == "--gen":  # ros1_world.py --gen MSG_DIR GEN_DIR: only generate
+    if sys.argv[1] == "--gen":
         generate(sys.argv[2], sys.argv[3])
         return
     cfg = json.loads(sys.argv[1])
@@ -101,34 +67,25 @@ def main():
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
+    from std_msgs.msg import String
     from umbrella_msgs.msg import Dispatch, PlanSummary, TaskEvent
     from umbrella_msgs.srv import CancelTask, ListTasks, SubmitTask
+    from visualization_msgs.msg import MarkerArray
 
-    with open(cfg["scene"], "rb") as f:
-        scene = tomllib.load(f)
-    dt = scene["params"]["dt"]
-    tx, ty, tz = scene.get("mocap", {}).get("translation", [0.0, 0.0, 0.0])
-
-    def to_mocap(x, y, z):  # the lab scene has no yaw
-        return (x - tx, y - ty, z - tz)
-
-    speeds = {t["name"]: t["max_speed"] for t in scene["robot_types"]}
-    robots = {}
-    for r in scene["robots"]:
-        x, y, z = to_mocap(r["position"][0], r["position"][1], 1.0)
-        robots[r["name"]] = {"pos": [x, y, z], "speed": speeds[r["type"]], "goal": None}
-    routes = {t["name"]: Route(t["motion"]["waypoints"], t["motion"]["speed"])
-              for t in scene["targets"] if t["motion"]["model"] in ("piecewise", "smooth")}
+    lab = sim_world.Lab(cfg, sent="poses", counters=("junk",), step_wait=2.0, retries=2)
+    world = lab.world
 
     rospy.init_node("umbrella_world", anonymous=False, disable_signals=True)
     lock = threading.Condition()
+    goals = {name: None for name in world.robots}  # scene frame
     st = {"diag_stamp": None, "dispatches_sent": 0, "goals_sent": 0, "dispatches": 0,
-          "goals": 0, "events": [], "plans": 0, "last_status": None, "markers": 0}
+          "goals": 0, "plans": 0, "last_status": None, "markers": 0}
 
     def on_goal(name):
         def cb(msg):
+            p = msg.pose.position  # the mocap frame
             with lock:
-                robots[name]["goal"] = (msg.pose.position.x, msg.pose.position.y, msg.pose.position.z)
+                goals[name] = world.from_mocap((p.x, p.y, p.z))
                 st["goals"] += 1
                 lock.notify_all()
         return cb
@@ -180,12 +137,10 @@ def main():
     node = cfg["node"]
     subs.append(rospy.Subscriber(node + "/events", TaskEvent, on_event))
     subs.append(rospy.Subscriber(node + "/plan", PlanSummary, on_plan))
-    from visualization_msgs.msg import MarkerArray
     subs.append(rospy.Subscriber(node + "/markers", MarkerArray, on_markers))
-    from std_msgs.msg import String
-    notes = sorted(cfg.get("topic_msgs", []), key=lambda m: m["at"])
+    notes = Schedule(cfg.get("topic_msgs", []))
     note_pubs = {t: rospy.Publisher(t, String, queue_size=10, latch=False)
-                 for t in sorted({m["topic"] for m in notes})}
+                 for t in sorted({m["topic"] for m in notes.entries})}
     pubs = []
     for b in cfg["bodies"]:
         cls = Odometry if b["type"] == "odometry" else PoseStamped
@@ -209,31 +164,55 @@ def main():
         "list_tasks": rospy.ServiceProxy(node + "/list_tasks", ListTasks),
     }
 
-    prev = {}  # body name -> mocap position at the previous step (poses in between interpolate)
-
-    def position(n):
-        if n in robots:
-            return tuple(robots[n]["pos"])
-        return to_mocap(routes[n].pos[0], routes[n].pos[1], 0.0)
+    def stamp_at(t):
+        return rospy.Time.from_sec(cfg["t0"]) + rospy.Duration.from_sec(t)
 
     def pose_msg(b, cls, stamp, frac=1.0):
-        n = b["name"]
-        x, y, z = position(n)
-        if frac < 1.0 and n in prev:
-            px, py, pz = prev[n]
-            x, y, z = px + (x - px) * frac, py + (y - py) * frac, pz + (z - pz) * frac
+        p = world.mocap_position(b["name"], frac)
+        if p is None:
+            raise KeyError("body %r is neither a robot nor a moving target" % b["name"])
         m = cls()
         m.header.stamp = stamp
         m.header.frame_id = "world"
         pose = m.pose.pose if cls is Odometry else m.pose
-        pose.position.x, pose.position.y, pose.position.z = x, y, z
+        pose.position.x, pose.position.y, pose.position.z = p
         pose.orientation.w = 1.0
         return m
 
-    def publish(k):
-        stamp = rospy.Time.from_sec(cfg["t0"]) + rospy.Duration.from_sec(k * dt)
+    def stream(k, j, ts, frac):
         for b, cls, p in pubs:
-            if hidden(b["name"], k * dt):
+            if lab.hidden(b["name"], ts):
+                continue
+            lab.emit(ts, lambda stamp: pose_msg(b, cls, stamp_at(stamp), frac), p.publish)
+
+    def junk():
+        """Garbage to the bridge's slave API and TCPROS server."""
+        import xmlrpc.client
+        try:
+            master = xmlrpc.client.ServerProxy(os.environ["ROS_MASTER_URI"])
+            code, _, uri = master.lookupNode("/umbrella_world", node)
+            if code != 1:
+                return
+            host, port = uri.split("//")[1].rstrip("/").split(":")
+            slave = xmlrpc.client.ServerProxy(uri)
+            code, _, proto = slave.requestTopic("/umbrella_world", node + "/plan", [["TCPROS"]])
+            targets = [(host, int(port), b"POST / HTTP/1.1\r\nContent-Length: 12\r\n\r\n<methodCall"),
+                       (proto[1], int(proto[2]), bytes(lab.rng.randrange(256) for _ in range(64)))]
+            for h, p, data in targets:
+                with socket.create_connection((h, p), timeout=1.0) as c:
+                    c.sendall(data)
+                lab.faults["junk"] += 1
+        except Exception as e:  # the bridge may be busy; never fatal for the world
+            out({"ev": "junk_error", "error": repr(e)})
+
+    def before_step(k):
+        if cfg.get("junk_every") and k > 0 and k % cfg["junk_every"] == 0:
+            junk()
+
+    def publish_step(k):
+        stamp = stamp_at(k * lab.dt)
+        for b, cls, p in pubs:
+            if lab.hidden(b["name"], k * lab.dt):
                 continue
             p.publish(pose_msg(b, cls, stamp))
         return stamp.to_nsec()
@@ -250,102 +229,10 @@ def main():
                     return False
                 lock.wait(left)
 
-    rng = random.Random(cfg.get("seed", 0))
-    per_step = max(1, int(round(cfg.get("mocap_hz", 1.0 / dt) * dt)))
-    vanish = cfg.get("vanish", [])
-    teleports = sorted(cfg.get("teleport", []), key=lambda e: e["at"])
-    pauses = sorted(cfg.get("pause_at", []))
-    faults = {"poses": 0, "dropped": 0, "duplicated": 0, "junk": 0, "teleports": 0, "pauses": 0}
+    calls = Schedule(cfg.get("calls", []))
 
-    def hidden(name, t):
-        return any(v["body"] == name and v["from"] <= t < v["to"] for v in vanish)
-
-    def stream(k):
-        """The poses between step k-1 and step k, with their faults."""
-        for j in range(1, per_step):
-            ts = (k - 1) * dt + j * dt / per_step
-            for b, cls, p in pubs:
-                n = b["name"]
-                if hidden(n, ts):
-                    continue
-                if rng.random() < cfg.get("drop", 0.0):
-                    faults["dropped"] += 1
-                    continue
-                jitter = rng.uniform(-1.0, 1.0) * cfg.get("jitter_s", 0.0)
-                stamp = rospy.Time.from_sec(cfg["t0"]) + rospy.Duration.from_sec(ts + jitter)
-                m = pose_msg(b, cls, stamp, j / per_step)
-                p.publish(m)
-                faults["poses"] += 1
-                if rng.random() < cfg.get("duplicate", 0.0):
-                    p.publish(m)
-                    faults["duplicated"] += 1
-
-    def junk():
-        """Garbage to the bridge's slave API and TCPROS server."""
-        import xmlrpc.client
-        try:
-            master = xmlrpc.client.ServerProxy(os.environ["ROS_MASTER_URI"])
-            code, _, uri = master.lookupNode("/umbrella_world", node)
-            if code != 1:
-                return
-            host, port = uri.split("//")[1].rstrip("/").split(":")
-            slave = xmlrpc.client.ServerProxy(uri)
-            code, _, proto = slave.requestTopic("/umbrella_world", node + "/plan", [["TCPROS"]])
-            targets = [(host, int(port), b"POST / HTTP/1.1\r\nContent-Length: 12\r\n\r\n<methodCall"),
-                       (proto[1], int(proto[2]), bytes(rng.randrange(256) for _ in range(64)))]
-            for h, p, data in targets:
-                with socket.create_connection((h, p), timeout=1.0) as c:
-                    c.sendall(data)
-                faults["junk"] += 1
-        except Exception as e:  # the bridge may be busy; never fatal for the world
-            out({"ev": "junk_error", "error": repr(e)})
-
-    calls = sorted(cfg.get("calls", []), key=lambda c: c["at"])
-    made = 0
-    k = 0
-    ended = False
-    while k < cfg.get("max_steps", 100000) and not ended:
-        wait = cfg.get("first_wait", 60.0) if k == 0 else cfg.get("step_wait", 2.0)
-        if k > 0 and per_step > 1:
-            stream(k)
-        if cfg.get("junk_every") and k > 0 and k % cfg["junk_every"] == 0:
-            junk()
-        tries = 0
-        while True:
-            stamp = publish(k)
-            if wait_step(stamp, wait):
-                break
-            tries += 1
-            if tries > (0 if k == 0 else cfg.get("retries", 2)):
-                ended = True
-                break
-        if ended:
-            break
-        t = k * dt
-        while pauses and pauses[0] <= t + 1e-9:
-            pauses.pop(0)
-            out({"ev": "pause", "at": t})
-            resume = "%s.%d" % (cfg["resume_file"], faults["pauses"])
-            faults["pauses"] += 1
-            end = time.monotonic() + 120.0
-            while not os.path.exists(resume) and time.monotonic() < end:
-                time.sleep(0.05)
-        for b in cfg["bodies"]:
-            prev[b["name"]] = position(b["name"])
-        while teleports and teleports[0]["at"] <= t + 1e-9:
-            e = teleports.pop(0)
-            route = routes[e["target"]]
-            i = e["waypoint"]
-            if i == "farthest":
-                i = max(range(len(route.w)), key=lambda j: math.dist(route.w[j], route.pos))
-            route.pos = route.w[i % len(route.w)]
-            route.next = (i + 1) % len(route.w)
-            prev[e["target"]] = to_mocap(route.pos[0], route.pos[1], 0.0)  # carried: a jump
-            faults["teleports"] += 1
-            out({"ev": "teleport", "at": t, "target": e["target"]})
-        while made < len(calls) and calls[made]["at"] <= t + 1e-9:
-            c = calls[made]
-            made += 1
+    def due(k, t):
+        for c in calls.due(t):
             try:
                 if c["service"] == "submit_task":
                     r = proxies["submit_task"](c["formula"], c.get("priority", 0))
@@ -360,33 +247,27 @@ def main():
             except Exception as e:  # reported; the Rust side asserts
                 res = {"exception": repr(e)}
             out(dict({"ev": "call", "at": t, "service": c["service"]}, **res))
-        while notes and notes[0]["at"] <= t + 1e-9:
-            m = notes.pop(0)
+        for m in notes.due(t):
             note_pubs[m["topic"]].publish(String(data=m["data"]))
             out({"ev": "topic_msg", "at": t, "topic": m["topic"], "data": m["data"]})
+
+    def current_goals():
         with lock:
-            goals = {n: r["goal"] for n, r in robots.items()}
-        for n, r in robots.items():
-            g = goals[n]
-            if g is None:
-                continue
-            x, y, z = r["pos"]
-            d = math.sqrt((g[0] - x) ** 2 + (g[1] - y) ** 2 + (g[2] - z) ** 2)
-            step = r["speed"] * dt
-            r["pos"] = list(g) if d <= step else [x + (g[0] - x) * step / d,
-                                                  y + (g[1] - y) * step / d,
-                                                  z + (g[2] - z) * step / d]
-        for route in routes.values():
-            route.step(dt)
-        k += 1
-    time.sleep(0.3)
-    with lock:
-        out({"ev": "summary", "steps": k, "dispatches": st["dispatches"], "goals": st["goals"],
-             "dispatches_sent": st["dispatches_sent"], "goals_sent": st["goals_sent"],
-             "plans": st["plans"], "markers": st["markers"], "marker_ns": st.get("marker_ns"),
-             "calls_made": made, "last_status": st["last_status"], "faults": faults,
-             "holding_statuses": st.get("holding_statuses", 0)})
-    print("DONE", flush=True)
+            return dict(goals)
+
+    def summary():
+        time.sleep(0.3)  # late messages
+        with lock:
+            return {"dispatches": st["dispatches"], "goals": st["goals"],
+                    "dispatches_sent": st["dispatches_sent"], "goals_sent": st["goals_sent"],
+                    "plans": st["plans"], "markers": st["markers"],
+                    "marker_ns": st.get("marker_ns"), "calls_made": calls.taken,
+                    "last_status": st["last_status"],
+                    "holding_statuses": st.get("holding_statuses", 0)}
+
+    lab.run(types.SimpleNamespace(stream=stream, before_step=before_step,
+                                  publish_step=publish_step, wait_step=wait_step, due=due,
+                                  goals=current_goals, summary=summary))
     rospy.signal_shutdown("done")
 
 
