@@ -22,9 +22,10 @@ use serde_json::Value;
 
 #[path = "../ros1_bridge/tests/common/mod.rs"]
 mod common;
+use common::graph::{Reaper, ros_env, start_rosmaster};
 use common::{
-    Reaper, assert_same_messages, msg_dir, oracle, our_entries, py_dir, recorder, require, ros_env,
-    rosbag_cli, rosbags_python, run as run_cmd, sort_entries, start_rosmaster,
+    assert_same_messages, msg_dir, oracle, our_entries, py_dir, recorder, require, rosbag_cli,
+    rosbags_python, run as run_cmd, sort_entries,
 };
 
 fn umbrella(args: &[&str]) -> Output {

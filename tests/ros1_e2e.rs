@@ -8,18 +8,20 @@
 //! The bridge runs on the mocap clock, lock-stepped with the world, so the ~100 s mission takes
 //! seconds. Missing peers fail under `CI` and are skipped otherwise.
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{self, Receiver};
-use std::sync::{Arc, Mutex};
+#[path = "../ros1_bridge/tests/common/mod.rs"]
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::graph::{
+    LAB_MAP, Proc, ROSMASTER, ROSPY, free_port, lab_world_config, lookup_node, master_uri,
+    repo_root, ros_env, rosmaster_on, rospy_world, services, subscribers, world_script,
+};
 use ros1_bridge::node::call;
 use ros1_bridge::node::xmlrpc::Value;
 use serde_json::{Value as Json, json};
-
-const PY: &str = "/usr/bin/python3";
 
 fn peers_present() -> bool {
     let ok = |c: &mut Command| {
@@ -37,7 +39,7 @@ fn peers_present() -> bool {
             return false;
         }
     }
-    if !ok(Command::new(PY).args([
+    if !ok(Command::new(ROSPY).args([
         "-c",
         "import rospy, rostopic, genpy, geometry_msgs.msg, nav_msgs.msg, \
          diagnostic_msgs.msg, visualization_msgs.msg",
@@ -52,236 +54,6 @@ fn peers_present() -> bool {
     true
 }
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// A child whose output lines are collected; killed on drop.
-struct Proc {
-    child: Child,
-    lines: Receiver<String>,
-    stderr: Arc<Mutex<String>>,
-}
-
-impl Proc {
-    fn spawn(mut cmd: Command) -> Proc {
-        let mut child = cmd
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn");
-        let (tx, lines) = mpsc::channel();
-        let out = child.stdout.take().unwrap();
-        std::thread::spawn(move || {
-            for l in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send(l).is_err() {
-                    break;
-                }
-            }
-        });
-        let stderr = Arc::new(Mutex::new(String::new()));
-        let sink = stderr.clone();
-        let err = child.stderr.take().unwrap();
-        std::thread::spawn(move || {
-            for l in BufReader::new(err).lines().map_while(Result::ok) {
-                let mut s = sink.lock().unwrap();
-                s.push_str(&l);
-                s.push('\n');
-            }
-        });
-        Proc {
-            child,
-            lines,
-            stderr,
-        }
-    }
-
-    fn stderr(&self) -> String {
-        self.stderr.lock().unwrap().clone()
-    }
-
-    /// Lines until `marker` (exclusive), waiting at most `t`.
-    fn until(&self, marker: &str, t: Duration) -> Vec<String> {
-        let end = Instant::now() + t;
-        let mut v = Vec::new();
-        loop {
-            match self
-                .lines
-                .recv_timeout(end.saturating_duration_since(Instant::now()))
-            {
-                Ok(l) if l == marker => return v,
-                Ok(l) => v.push(l),
-                Err(_) => panic!(
-                    "no {marker:?} in {t:?}; lines: {v:?}\nstderr:\n{}",
-                    self.stderr()
-                ),
-            }
-        }
-    }
-
-    fn wait(&mut self, t: Duration, what: &str) -> std::process::ExitStatus {
-        let end = Instant::now() + t;
-        loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                return s;
-            }
-            assert!(
-                Instant::now() < end,
-                "{what} did not finish in {t:?}; stderr:\n{}",
-                self.stderr()
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    fn all_stdout(&self) -> String {
-        let mut s = String::new();
-        while let Ok(l) = self.lines.try_recv() {
-            s.push_str(&l);
-            s.push('\n');
-        }
-        s
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// Debian's rosmaster on `port`, with its logs in `home`; waits until it answers.
-fn rosmaster(port: u16, home: &Path) -> Proc {
-    let mut c = Command::new("/usr/bin/rosmaster");
-    c.args(["--core", "-p", &port.to_string()])
-        .env("ROS_HOME", home)
-        .env("ROS_LOG_DIR", home.join("log"));
-    let p = Proc::spawn(c);
-    let uri = master_uri(port);
-    let end = Instant::now() + Duration::from_secs(20);
-    while call(&uri, "getPid", &["/test".into()], Duration::from_secs(1)).is_err() {
-        assert!(
-            Instant::now() < end,
-            "rosmaster did not start: {}",
-            p.stderr()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    p
-}
-
-fn master_uri(port: u16) -> String {
-    format!("http://127.0.0.1:{port}/")
-}
-
-fn ros_env(c: &mut Command, port: u16, home: &Path) {
-    c.env("ROS_MASTER_URI", master_uri(port))
-        .env("ROS_HOME", home)
-        .env("ROS_LOG_DIR", home.join("log"))
-        .env("ROS_HOSTNAME", "127.0.0.1")
-        .env("PYTHONUNBUFFERED", "1");
-}
-
-/// Nodes subscribed to `topic` (`getSystemState`).
-fn subscribers(port: u16, topic: &str) -> Vec<String> {
-    match call(
-        &master_uri(port),
-        "getSystemState",
-        &["/test".into()],
-        Duration::from_secs(2),
-    ) {
-        Ok((1, _, Value::Array(a))) if a.len() == 3 => a[1]
-            .as_array()
-            .unwrap_or(&[])
-            .iter()
-            .filter_map(|e| {
-                let e = e.as_array()?;
-                (e.first()?.as_str()? == topic).then(|| {
-                    e.get(1)
-                        .and_then(Value::as_array)
-                        .unwrap_or(&[])
-                        .iter()
-                        .filter_map(|n| n.as_str().map(str::to_string))
-                        .collect::<Vec<_>>()
-                })
-            })
-            .flatten()
-            .collect(),
-        _ => Vec::new(),
-    }
-}
-
-/// Services registered with the master (`getSystemState`).
-fn services(port: u16) -> Vec<String> {
-    match call(
-        &master_uri(port),
-        "getSystemState",
-        &["/test".into()],
-        Duration::from_secs(2),
-    ) {
-        Ok((1, _, Value::Array(a))) if a.len() == 3 => a[2]
-            .as_array()
-            .unwrap_or(&[])
-            .iter()
-            .filter_map(|e| e.as_array()?.first()?.as_str().map(str::to_string))
-            .collect(),
-        _ => Vec::new(),
-    }
-}
-
-const MAP: &str = r#"# lab bodies: vrpn_client_ros for the UAVs and a1, an Odometry for a2
-convention = "vrpn"
-[[body]]
-robot = "Ut1"
-[[body]]
-robot = "Ut2"
-[[body]]
-robot = "Ui1"
-[[body]]
-robot = "Ui2"
-[[body]]
-name = "ugv_a1"
-target = "a1"
-[[body]]
-topic = "/a2_ugv/odom"
-type = "odometry"
-target = "a2"
-"#;
-
-/// The rospy world's bodies (as [`MAP`] maps them) and each robot's goal and dispatch topics,
-/// for the lab scene.
-fn lab_world_topics() -> (Json, serde_json::Map<String, Json>) {
-    let bodies = json!([
-        {"topic": "/vrpn_client_node/Ut1/pose", "type": "pose", "name": "Ut1"},
-        {"topic": "/vrpn_client_node/Ut2/pose", "type": "pose", "name": "Ut2"},
-        {"topic": "/vrpn_client_node/Ui1/pose", "type": "pose", "name": "Ui1"},
-        {"topic": "/vrpn_client_node/Ui2/pose", "type": "pose", "name": "Ui2"},
-        {"topic": "/vrpn_client_node/ugv_a1/pose", "type": "pose", "name": "a1"},
-        {"topic": "/a2_ugv/odom", "type": "odometry", "name": "a2"},
-    ]);
-    let robots = ["Ut1", "Ut2", "Ui1", "Ui2"]
-        .iter()
-        .map(|r| {
-            (
-                r.to_string(),
-                json!({"goal": format!("/{r}/move_base_simple/goal"),
-                       "dispatch": format!("/{r}/umbrella/dispatch")}),
-            )
-        })
-        .collect();
-    (bodies, robots)
-}
-
 #[test]
 fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
     if !peers_present() {
@@ -291,7 +63,7 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
     let home = dir.path().join("ros_home");
     std::fs::create_dir_all(&home).unwrap();
     let port = free_port();
-    let _master = rosmaster(port, &home);
+    let _master = rosmaster_on(ROSMASTER, port, &home);
     let uri = master_uri(port);
     // A private parameter the CLI does not override.
     call(
@@ -307,10 +79,9 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
     .unwrap();
 
     let gen_dir = dir.path().join("py");
-    let msg_dir = root().join("ros1_bridge/msg/umbrella_msgs");
-    let world_py = root().join("tests/py/ros1_world.py");
-    let st = Command::new(PY)
-        .arg(&world_py)
+    let msg_dir = repo_root().join("ros1_bridge/msg/umbrella_msgs");
+    let st = Command::new(ROSPY)
+        .arg(world_script())
         .arg("--gen")
         .arg(&msg_dir)
         .arg(&gen_dir)
@@ -319,7 +90,7 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
     assert!(st.success(), "genpy could not generate umbrella_msgs");
 
     let map = dir.path().join("map.toml");
-    std::fs::write(&map, MAP).unwrap();
+    std::fs::write(&map, LAB_MAP).unwrap();
     let out = dir.path().join("out");
     let mut bridge = Proc::spawn({
         let mut c = Command::new(env!("CARGO_BIN_EXE_umbrella"));
@@ -338,35 +109,32 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
             .arg(&out)
             // The live view on a free port (its protocol is tested in record_cli).
             .args(["--foxglove", ":0"]);
-        ros_env(&mut c, port, &home);
+        ros_env(&mut c, &home, port);
         c
     });
 
-    let (bodies, robots) = lab_world_topics();
-    let config = json!({
-        "scene": root().join("planner/scenes/lab.toml"),
-        "msg_dir": msg_dir,
-        "gen_dir": dir.path().join("py_world"),
-        "bodies": bodies,
-        "robots": robots,
-        "node": "/umbrella",
-        "t0": 1_700_000_000.0,
-        "calls": [
-            {"at": 5.0, "service": "submit_task", "formula": "F (scout_s2 & F scout_s1)", "priority": 2},
-            {"at": 5.0, "service": "submit_task", "formula": "F (scout_s1 & ", "priority": 0},
-            {"at": 6.0, "service": "list_tasks"},
-            {"at": 6.0, "service": "cancel_task", "task_id": 99},
-        ],
-        "topic_msgs": [
-            {"at": 8.0, "topic": "/umbrella/task_release", "data": "F scout_s3"},
-            {"at": 30.0, "topic": "/umbrella/robot_failure", "data": "Ut2"},
-        ],
-        "pose_subscribers": 2,
-        "first_wait": 60.0,
-        "step_wait": 1.0,
-        "retries": 1,
-        "max_steps": 1000,
-    });
+    let config = lab_world_config(
+        &dir.path().join("py_world"),
+        "/umbrella",
+        json!({
+            "t0": 1_700_000_000.0,
+            "calls": [
+                {"at": 5.0, "service": "submit_task", "formula": "F (scout_s2 & F scout_s1)", "priority": 2},
+                {"at": 5.0, "service": "submit_task", "formula": "F (scout_s1 & ", "priority": 0},
+                {"at": 6.0, "service": "list_tasks"},
+                {"at": 6.0, "service": "cancel_task", "task_id": 99},
+            ],
+            "topic_msgs": [
+                {"at": 8.0, "topic": "/umbrella/task_release", "data": "F scout_s3"},
+                {"at": 30.0, "topic": "/umbrella/robot_failure", "data": "Ut2"},
+            ],
+            "pose_subscribers": 2,
+            "first_wait": 60.0,
+            "step_wait": 1.0,
+            "retries": 1,
+            "max_steps": 1000,
+        }),
+    );
     // Debian's rosbag record captures our topics.
     let bag = dir.path().join("run.bag");
     let mut recorder = Proc::spawn({
@@ -384,7 +152,7 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
             "/vrpn_client_node/ugv_a1/pose",
             "/a2_ugv/odom",
         ]);
-        ros_env(&mut c, port, &home);
+        ros_env(&mut c, &home, port);
         c
     });
     let end = Instant::now() + Duration::from_secs(20);
@@ -399,24 +167,19 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    let world = Proc::spawn({
-        let mut c = Command::new(PY);
-        c.arg(&world_py).arg(config.to_string());
-        ros_env(&mut c, port, &home);
-        c
-    });
+    let mut world = rospy_world(&home, port, &config);
     // rostopic (rospy) decodes our dispatches with the genpy-generated umbrella_msgs.
-    let echo = Proc::spawn({
+    let mut echo = Proc::spawn({
         let mut c = Command::new("/usr/bin/rostopic");
         c.args(["echo", "-n", "1", "/Ut1/umbrella/dispatch"])
             .env("PYTHONPATH", &gen_dir);
-        ros_env(&mut c, port, &home);
+        ros_env(&mut c, &home, port);
         c
     });
 
     let started = Instant::now();
     let status = bridge.wait(Duration::from_secs(300), "umbrella bridge ros1");
-    let stdout = bridge.all_stdout();
+    let stdout = bridge.drain(Duration::from_secs(2));
     assert!(status.success(), "bridge failed: {}", bridge.stderr());
     let summary: Json = serde_json::from_str(&stdout)
         .unwrap_or_else(|e| panic!("bridge JSON: {e}: {stdout}\nstderr: {}", bridge.stderr()));
@@ -427,13 +190,12 @@ fn lab_over_ros1_with_rospy_world_services_and_rostopic() {
         .filter(|l| l.starts_with('{'))
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    let mut echo = echo;
     echo.wait(Duration::from_secs(20), "rostopic echo");
-    let echoed = echo.all_stdout();
+    let echoed = echo.drain(Duration::from_secs(2));
     // `rosbag record` is a wrapper around the recorder: interrupt its whole process group,
     // then wait for the recorder to close the bag (it renames run.bag.active).
     let _ = Command::new("kill")
-        .args(["-INT", "--", &format!("-{}", recorder.child.id())])
+        .args(["-INT", "--", &format!("-{}", recorder.id())])
         .status();
     recorder.wait(Duration::from_secs(20), "rosbag record");
     let end = Instant::now() + Duration::from_secs(20);
@@ -683,7 +445,7 @@ fn waits_for_the_master_reregisters_after_a_restart_and_drops_bad_publishers() {
     )
     .unwrap();
     // The bridge starts first: no master yet.
-    let bridge = Proc::spawn({
+    let mut bridge = Proc::spawn({
         let mut c = Command::new(env!("CARGO_BIN_EXE_umbrella"));
         c.args([
             "bridge",
@@ -697,7 +459,7 @@ fn waits_for_the_master_reregisters_after_a_restart_and_drops_bad_publishers() {
         .arg(&map)
         .args(["--iterations", "5", "--max-time", "60", "--json", "--out"])
         .arg(&out);
-        ros_env(&mut c, port, &home);
+        ros_env(&mut c, &home, port);
         c
     });
     let end = Instant::now() + Duration::from_secs(20);
@@ -716,26 +478,14 @@ fn waits_for_the_master_reregisters_after_a_restart_and_drops_bad_publishers() {
             std::thread::sleep(Duration::from_millis(100));
         }
     };
-    let mut master = rosmaster(port, &home);
+    let master = rosmaster_on(ROSMASTER, port, &home);
     wait_service("registered once the master is up");
     assert!(bridge.stderr().contains("is up"), "{}", bridge.stderr());
 
-    // Restart the master: the bridge registers everything again.
-    let _ = master.child.kill();
-    let _ = master.child.wait();
-    let end = Instant::now() + Duration::from_secs(10);
-    while call(
-        &master_uri(port),
-        "getPid",
-        &["/t".into()],
-        Duration::from_millis(200),
-    )
-    .is_ok()
-    {
-        assert!(Instant::now() < end);
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let _master = rosmaster(port, &home);
+    // Restart the master: the bridge registers everything again. Dropping the master kills it
+    // and waits for it, so its port is free.
+    drop(master);
+    let _master = rosmaster_on(ROSMASTER, port, &home);
     wait_service("registered again after the master restarted");
     let end = Instant::now() + Duration::from_secs(10);
     while !bridge.stderr().contains("registered") {
@@ -748,7 +498,7 @@ fn waits_for_the_master_reregisters_after_a_restart_and_drops_bad_publishers() {
     let mut echo = Proc::spawn({
         let mut c = Command::new("/usr/bin/rostopic");
         c.args(["echo", "-n", "6", "/Ut1/mavros/setpoint_position/local"]);
-        ros_env(&mut c, port, &home);
+        ros_env(&mut c, &home, port);
         c
     });
     let t0 = Instant::now();
@@ -756,7 +506,7 @@ fn waits_for_the_master_reregisters_after_a_restart_and_drops_bad_publishers() {
         Duration::from_secs(20),
         "rostopic echo of the streamed goal",
     );
-    let echoed = echo.all_stdout();
+    let echoed = echo.drain(Duration::from_secs(2));
     assert!(st.success(), "{echoed} {}", echo.stderr());
     assert_eq!(echoed.matches("frame_id: \"world\"").count(), 6, "{echoed}");
     // Their stamps span well under the 5 s six unstreamed goals would need.
@@ -783,9 +533,9 @@ fn waits_for_the_master_reregisters_after_a_restart_and_drops_bad_publishers() {
     );
 
     // Publishers with a wrong md5sum and a malformed frame are dropped with a clear line.
-    let bad = Proc::spawn({
-        let mut c = Command::new(PY);
-        c.arg(root().join("tests/py/ros1_bad_publisher.py"))
+    let mut bad = Proc::spawn({
+        let mut c = Command::new(ROSPY);
+        c.arg(repo_root().join("tests/py/ros1_bad_publisher.py"))
             .arg(master_uri(port))
             .arg("/vrpn_client_node/Ut1/pose")
             .arg("/vrpn_client_node/a1/pose");
@@ -801,27 +551,13 @@ fn waits_for_the_master_reregisters_after_a_restart_and_drops_bad_publishers() {
         assert!(Instant::now() < end, "no drop messages: {e}");
         std::thread::sleep(Duration::from_millis(100));
     }
-    let mut bridge = bridge;
     assert!(
-        bridge.child.try_wait().unwrap().is_none(),
+        bridge.try_wait().is_none(),
         "the bridge survived: {}",
         bridge.stderr()
     );
     let e = bridge.stderr();
     assert!(!e.contains("panicked"), "{e}");
-}
-
-/// The node `node`'s slave API URI from the master (`lookupNode`), if it is registered.
-fn lookup_node(port: u16, node: &str) -> Option<String> {
-    match call(
-        &master_uri(port),
-        "lookupNode",
-        &["/test".into(), node.into()],
-        Duration::from_secs(2),
-    ) {
-        Ok((1, _, Value::Str(uri))) => Some(uri),
-        _ => None,
-    }
 }
 
 /// Whether process `pid` is gone (or a zombie nobody reaped).
@@ -863,9 +599,9 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
     let home = dir.path().join("ros_home");
     std::fs::create_dir_all(&home).unwrap();
     let port = free_port();
-    let _master = rosmaster(port, &home);
+    let _master = rosmaster_on(ROSMASTER, port, &home);
     let map = dir.path().join("map.toml");
-    std::fs::write(&map, MAP).unwrap();
+    std::fs::write(&map, LAB_MAP).unwrap();
     let out = dir.path().join("out");
     // Options from rosparam: the wrapper turns each into its flag (`~stale_after` the bridge
     // would also read itself; `~foxglove`, `~keep_running` and `~out` only the wrapper).
@@ -883,7 +619,7 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
 
     // The wrapper's errors name what is wrong and exit 2: no binary, a parameter that is no
     // flag (a namespace).
-    let wrapper = root().join("ros1_bridge/msg/umbrella_msgs/scripts/umbrella_bridge");
+    let wrapper = repo_root().join("ros1_bridge/msg/umbrella_msgs/scripts/umbrella_bridge");
     call(
         &master_uri(port),
         "setParam",
@@ -899,9 +635,9 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
         ),
     ] {
         let args = [format!("--bin={bin}"), "__name:=bad".into()];
-        let mut c = Command::new(PY);
+        let mut c = Command::new(ROSPY);
         c.arg(&wrapper).args(&args);
-        ros_env(&mut c, port, &home);
+        ros_env(&mut c, &home, port);
         let o = c.output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
@@ -923,8 +659,8 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
         .arg(format!("map:={}", map.display()))
         .arg(format!("config:={}", config.display()))
         .arg(format!("bin:={}", env!("CARGO_BIN_EXE_umbrella")))
-        .env("ROS_PACKAGE_PATH", root().join("ros1_bridge/msg"));
-        ros_env(&mut c, port, &home);
+        .env("ROS_PACKAGE_PATH", repo_root().join("ros1_bridge/msg"));
+        ros_env(&mut c, &home, port);
         c
     });
 
@@ -936,10 +672,10 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
             break uri;
         }
         assert!(
-            Instant::now() < end && launch.child.try_wait().unwrap().is_none(),
+            Instant::now() < end && launch.try_wait().is_none(),
             "{node} did not register; roslaunch stderr:\n{}\nstdout:\n{}",
             launch.stderr(),
-            launch.all_stdout()
+            launch.drain(Duration::ZERO)
         );
         std::thread::sleep(Duration::from_millis(100));
     };
@@ -964,45 +700,33 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
     }
 
     // The rospy world plays the robots, lock-stepped with the node's /diagnostics.
-    let (bodies, robots) = lab_world_topics();
-    let world_cfg = json!({
-        "scene": root().join("planner/scenes/lab.toml"),
-        "msg_dir": root().join("ros1_bridge/msg/umbrella_msgs"),
-        "gen_dir": dir.path().join("py_world"),
-        "bodies": bodies,
-        "robots": robots,
-        "node": node,
-        "t0": 1_700_000_000.0,
-        "pose_subscribers": 1,
-        "first_wait": 60.0,
-        "step_wait": 1.0,
-        "retries": 1,
-        "max_steps": 100_000,
-    });
-    let world = Proc::spawn({
-        let mut c = Command::new(PY);
-        c.arg(root().join("tests/py/ros1_world.py"))
-            .arg(world_cfg.to_string());
-        ros_env(&mut c, port, &home);
-        c
-    });
+    let world_cfg = lab_world_config(
+        &dir.path().join("py_world"),
+        node,
+        json!({
+            "t0": 1_700_000_000.0,
+            "pose_subscribers": 1,
+            "first_wait": 60.0,
+            "step_wait": 1.0,
+            "retries": 1,
+            "max_steps": 100_000,
+        }),
+    );
+    let mut world = rospy_world(&home, port, &world_cfg);
     // Mid-mission (keep_running: the node would not end by itself): every robot has had a
     // dispatch, and the world has been stepping on the node's /diagnostics.
     let mut seen = std::collections::BTreeSet::new();
     let end = Instant::now() + Duration::from_secs(120);
     while seen.len() < 4 {
-        match world
-            .lines
-            .recv_timeout(end.saturating_duration_since(Instant::now()))
-        {
-            Ok(l) => {
+        match world.next_line(end) {
+            Some(l) => {
                 if let Ok(d) = serde_json::from_str::<Json>(&l)
                     && d["ev"] == "dispatch"
                 {
                     seen.insert(d["robot"].as_str().unwrap().to_string());
                 }
             }
-            Err(_) => panic!(
+            None => panic!(
                 "dispatches reached only {seen:?}; world stderr:\n{}\nroslaunch stderr:\n{}",
                 world.stderr(),
                 launch.stderr()
@@ -1014,7 +738,7 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
     // unregisters and exits; roslaunch then exits (it would escalate to SIGTERM after 15 s).
     let interrupted = Instant::now();
     let st = Command::new("kill")
-        .args(["-INT", &launch.child.id().to_string()])
+        .args(["-INT", &launch.id().to_string()])
         .status()
         .unwrap();
     assert!(st.success());
@@ -1029,15 +753,8 @@ fn roslaunch_starts_runs_and_stops_the_bridge() {
         "roslaunch took {stopped:?} to stop the bridge"
     );
     // The output pipes close when roslaunch and the node are gone: read them to the end.
-    let mut launch_out = String::new();
     let end = Instant::now() + Duration::from_secs(10);
-    while let Ok(l) = launch
-        .lines
-        .recv_timeout(end.saturating_duration_since(Instant::now()))
-    {
-        launch_out.push_str(&l);
-        launch_out.push('\n');
-    }
+    let launch_out = launch.drain(Duration::from_secs(10));
     while !launch.stderr().contains("interrupted: stopping cleanly") && Instant::now() < end {
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -1110,9 +827,9 @@ fn ctrl_c_while_waiting_for_mocap_stops_the_bridge_at_once_and_unregisters_it() 
     let home = dir.path().join("ros_home");
     std::fs::create_dir_all(&home).unwrap();
     let port = free_port();
-    let _master = rosmaster(port, &home);
+    let _master = rosmaster_on(ROSMASTER, port, &home);
     let map = dir.path().join("map.toml");
-    std::fs::write(&map, MAP).unwrap();
+    std::fs::write(&map, LAB_MAP).unwrap();
     let mut bridge = Proc::spawn({
         let mut c = Command::new(env!("CARGO_BIN_EXE_umbrella"));
         c.args(["bridge", "ros1", "--scene", "lab", "--clock", "mocap"])
@@ -1121,7 +838,7 @@ fn ctrl_c_while_waiting_for_mocap_stops_the_bridge_at_once_and_unregisters_it() 
             .args(["--name", "/waiting", "--iterations", "5"])
             .args(["--idle-timeout", "60", "--out"])
             .arg(dir.path().join("out"));
-        ros_env(&mut c, port, &home);
+        ros_env(&mut c, &home, port);
         c
     });
     let end = Instant::now() + Duration::from_secs(60);
@@ -1135,7 +852,7 @@ fn ctrl_c_while_waiting_for_mocap_stops_the_bridge_at_once_and_unregisters_it() 
     }
     let pressed = Instant::now();
     let kill = Command::new("kill")
-        .args(["-INT", &bridge.child.id().to_string()])
+        .args(["-INT", &bridge.id().to_string()])
         .status()
         .unwrap();
     assert!(kill.success());

@@ -14,48 +14,25 @@
 #[path = "../ros1_bridge/tests/common/mod.rs"]
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{self, Receiver};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{Reaper, free_port, ros_env};
+use common::graph::{
+    LAB_MAP, Proc, ROSMASTER, ROSPY, free_port, lab_world_config, master_uri, repo_root, ros_env,
+    rosmaster_on, rospy_world, services,
+};
 use serde_json::{Value, json};
 
-const PY: &str = "/usr/bin/python3";
 const MISSION_S: f64 = 600.0;
 const RESTART_AT: f64 = 230.0;
 
-const MAP: &str = r#"# vrpn_client_ros for the UAVs and a1, an Odometry for a2
-convention = "vrpn"
-[[body]]
-robot = "Ut1"
-[[body]]
-robot = "Ut2"
-[[body]]
-robot = "Ui1"
-[[body]]
-robot = "Ui2"
-[[body]]
-name = "ugv_a1"
-target = "a1"
-[[body]]
-topic = "/a2_ugv/odom"
-type = "odometry"
-target = "a2"
-"#;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
 fn peers_present() -> bool {
-    if !Path::new("/usr/bin/rosmaster").exists() {
+    if !Path::new(ROSMASTER).exists() {
         test_support::missing_peer("Debian rosmaster", "apt-get install ros-core");
         return false;
     }
-    let ok = Command::new(PY)
+    let ok = Command::new(ROSPY)
         .args([
             "-c",
             "import rospy, genpy, geometry_msgs.msg, nav_msgs.msg, diagnostic_msgs.msg, \
@@ -74,93 +51,12 @@ fn peers_present() -> bool {
     ok
 }
 
-/// `rosmaster --core` on `port`, accepting connections.
-fn rosmaster(port: u16, home: &Path) -> Reaper {
-    let reaper = Reaper(
-        ros_env(&mut Command::new("/usr/bin/rosmaster"), home, port)
-            .args(["--core", "-p", &port.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let start = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(start.elapsed() < Duration::from_secs(15), "rosmaster down");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    reaper
-}
-
-/// Services registered with the master on `port`.
-fn services(port: u16) -> Vec<String> {
-    let uri = format!("http://127.0.0.1:{port}");
-    let Ok(state) = ros1_bridge::node::call(
-        &uri,
-        "getSystemState",
-        &["/soak".into()],
-        Duration::from_secs(2),
-    ) else {
-        return Vec::new();
-    };
-    let text = format!("{state:?}");
+/// Whether the bridge's three task services are registered with the master on `port`.
+fn bridge_services_up(port: u16) -> bool {
+    let up = services(port);
     ["submit_task", "cancel_task", "list_tasks"]
         .iter()
-        .filter(|s| text.contains(&format!("/umbrella/{s}")))
-        .map(|s| s.to_string())
-        .collect()
-}
-
-/// A child whose stdout lines arrive on a channel.
-struct Lines {
-    child: Reaper,
-    rx: Receiver<String>,
-    seen: Vec<String>,
-}
-
-impl Lines {
-    fn spawn(mut cmd: Command, stderr: Stdio) -> Lines {
-        let mut child: Child = cmd.stdout(Stdio::piped()).stderr(stderr).spawn().unwrap();
-        let (tx, rx) = mpsc::channel();
-        let stdout = child.stdout.take().unwrap();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                let _ = tx.send(line);
-            }
-        });
-        Lines {
-            child: Reaper(child),
-            rx,
-            seen: Vec::new(),
-        }
-    }
-
-    /// Collects the remaining lines until stdout closes (or `limit` passes).
-    fn drain(&mut self, limit: Duration) {
-        let end = Instant::now() + limit;
-        while let Ok(l) = self
-            .rx
-            .recv_timeout(end.saturating_duration_since(Instant::now()))
-        {
-            self.seen.push(l);
-        }
-    }
-
-    /// Waits for a line containing `marker`.
-    fn until(&mut self, marker: &str, limit: Duration) -> bool {
-        let end = Instant::now() + limit;
-        while let Ok(l) = self
-            .rx
-            .recv_timeout(end.saturating_duration_since(Instant::now()))
-        {
-            let hit = l.contains(marker);
-            self.seen.push(l);
-            if hit {
-                return true;
-            }
-        }
-        false
-    }
+        .all(|s| up.contains(&format!("/umbrella/{s}")))
 }
 
 #[test]
@@ -172,66 +68,41 @@ fn hostile_lab_soak_over_ros1_for_ten_simulated_minutes() {
     let home = dir.path().join("ros_home");
     std::fs::create_dir_all(&home).unwrap();
     let port = free_port();
-    let mut master = Some(rosmaster(port, &home));
-    let uri = format!("http://127.0.0.1:{port}");
+    let mut master = Some(rosmaster_on(ROSMASTER, port, &home));
+    let uri = master_uri(port);
 
     // Publishers that break the protocol on two mocap topics.
-    let mut bad = Lines::spawn(
-        {
-            let mut c = Command::new(PY);
-            c.arg(root().join("tests/py/ros1_bad_publisher.py"))
-                .arg(&uri)
-                .arg("/vrpn_client_node/Ut1/pose")
-                .arg("/vrpn_client_node/ugv_a1/pose");
-            c
-        },
-        Stdio::null(),
-    );
-    assert!(bad.until("READY", Duration::from_secs(20)));
+    let mut bad = Proc::spawn({
+        let mut c = Command::new(ROSPY);
+        c.arg(repo_root().join("tests/py/ros1_bad_publisher.py"))
+            .arg(&uri)
+            .arg("/vrpn_client_node/Ut1/pose")
+            .arg("/vrpn_client_node/ugv_a1/pose");
+        c
+    });
+    bad.until("READY", Duration::from_secs(20));
 
     let map = dir.path().join("map.toml");
-    std::fs::write(&map, MAP).unwrap();
+    std::fs::write(&map, LAB_MAP).unwrap();
     let out = dir.path().join("out");
-    let stderr_path = dir.path().join("bridge.stderr");
-    let mut bridge = Lines::spawn(
-        {
-            let mut c = Command::new(env!("CARGO_BIN_EXE_umbrella"));
-            c.args(["bridge", "ros1", "--scene", "lab", "--clock", "mocap"])
-                .args(["--master", &uri, "--map"])
-                .arg(&map)
-                .args(["--iterations", "20", "--budget", "30", "--keep-running"])
-                .args([
-                    "--idle-timeout",
-                    "120",
-                    "--max-time",
-                    &MISSION_S.to_string(),
-                ])
-                .args(["--json", "--out"])
-                .arg(&out);
-            ros_env(&mut c, &home, port);
-            c
-        },
-        Stdio::from(std::fs::File::create(&stderr_path).unwrap()),
-    );
+    let mut bridge = Proc::spawn({
+        let mut c = Command::new(env!("CARGO_BIN_EXE_umbrella"));
+        c.args(["bridge", "ros1", "--scene", "lab", "--clock", "mocap"])
+            .args(["--master", &uri, "--map"])
+            .arg(&map)
+            .args(["--iterations", "20", "--budget", "30", "--keep-running"])
+            .args([
+                "--idle-timeout",
+                "120",
+                "--max-time",
+                &MISSION_S.to_string(),
+            ])
+            .args(["--json", "--out"])
+            .arg(&out);
+        ros_env(&mut c, &home, port);
+        c
+    });
 
-    let bodies = json!([
-        {"topic": "/vrpn_client_node/Ut1/pose", "type": "pose", "name": "Ut1"},
-        {"topic": "/vrpn_client_node/Ut2/pose", "type": "pose", "name": "Ut2"},
-        {"topic": "/vrpn_client_node/Ui1/pose", "type": "pose", "name": "Ui1"},
-        {"topic": "/vrpn_client_node/Ui2/pose", "type": "pose", "name": "Ui2"},
-        {"topic": "/vrpn_client_node/ugv_a1/pose", "type": "pose", "name": "a1"},
-        {"topic": "/a2_ugv/odom", "type": "odometry", "name": "a2"},
-    ]);
-    let robots: serde_json::Map<String, Value> = ["Ut1", "Ut2", "Ui1", "Ui2"]
-        .iter()
-        .map(|r| {
-            (
-                r.to_string(),
-                json!({"goal": format!("/{r}/move_base_simple/goal"),
-                       "dispatch": format!("/{r}/umbrella/dispatch")}),
-            )
-        })
-        .collect();
     let formulas = [
         "F scout_s1",
         "F (scout_s2 & F scout_s3)",
@@ -246,61 +117,50 @@ fn hostile_lab_soak_over_ros1_for_ten_simulated_minutes() {
         .collect();
     calls.push(json!({"at": 130.0, "service": "submit_task", "formula": "F (scout_s1 &"}));
     let resume = dir.path().join("resume");
-    let config = json!({
-        "scene": root().join("planner/scenes/lab.toml"),
-        "msg_dir": root().join("ros1_bridge/msg/umbrella_msgs"),
-        "gen_dir": dir.path().join("py_world"),
-        "bodies": bodies,
-        "robots": robots,
-        "node": "/umbrella",
-        "t0": 1_750_000_000.0,
-        "calls": calls,
-        "topic_msgs": [{"at": 210.0, "topic": "/umbrella/robot_failure", "data": "Ui2"}],
-        "pose_subscribers": 1,
-        "first_wait": 60.0,
-        "step_wait": 2.0,
-        "retries": 3,
-        "max_steps": (MISSION_S / 0.5) as usize + 20,
-        "seed": 11,
-        "mocap_hz": 100.0,
-        "drop": 0.05,
-        "duplicate": 0.02,
-        "jitter_s": 0.006,
-        "vanish": [
-            // The trackers are switched on late: planning is infeasible until then.
-            {"body": "Ut1", "from": 0.0, "to": 5.0},
-            {"body": "Ut2", "from": 0.0, "to": 5.0},
-            {"body": "Ut2", "from": 40.0, "to": 43.0},
-            {"body": "a2", "from": 150.0, "to": 154.0},
-        ],
-        "teleport": [{"target": "a1", "at": 260.0, "waypoint": "farthest"}],
-        "junk_every": 40,
-        "pause_at": [RESTART_AT],
-        "resume_file": resume,
-    });
-    let started = Instant::now();
-    let mut world = Lines::spawn(
-        {
-            let mut c = Command::new(PY);
-            c.arg(root().join("tests/py/ros1_world.py"))
-                .arg(config.to_string());
-            ros_env(&mut c, &home, port);
-            c
-        },
-        Stdio::inherit(),
+    let config = lab_world_config(
+        &dir.path().join("py_world"),
+        "/umbrella",
+        json!({
+            "t0": 1_750_000_000.0,
+            "calls": calls,
+            "topic_msgs": [{"at": 210.0, "topic": "/umbrella/robot_failure", "data": "Ui2"}],
+            "pose_subscribers": 1,
+            "first_wait": 60.0,
+            "step_wait": 2.0,
+            "retries": 3,
+            "max_steps": (MISSION_S / 0.5) as usize + 20,
+            "seed": 11,
+            "mocap_hz": 100.0,
+            "drop": 0.05,
+            "duplicate": 0.02,
+            "jitter_s": 0.006,
+            "vanish": [
+                // The trackers are switched on late: planning is infeasible until then.
+                {"body": "Ut1", "from": 0.0, "to": 5.0},
+                {"body": "Ut2", "from": 0.0, "to": 5.0},
+                {"body": "Ut2", "from": 40.0, "to": 43.0},
+                {"body": "a2", "from": 150.0, "to": 154.0},
+            ],
+            "teleport": [{"target": "a1", "at": 260.0, "waypoint": "farthest"}],
+            "junk_every": 40,
+            "pause_at": [RESTART_AT],
+            "resume_file": resume,
+        }),
     );
+    let started = Instant::now();
+    let mut world = rospy_world(&home, port, &config);
 
     // The master dies and comes back while the world holds still.
-    assert!(
-        world.until("\"pause\"", Duration::from_secs(600)),
-        "the world never reached t = {RESTART_AT} s: {:?}",
-        world.seen.last()
+    world.until_matching(
+        &format!("pause at t = {RESTART_AT} s"),
+        Duration::from_secs(600),
+        |l| l.contains("\"pause\""),
     );
     // The reaper kills and waits for the old master, so its port is free.
     drop(master.take());
-    master = Some(rosmaster(port, &home));
+    master = Some(rosmaster_on(ROSMASTER, port, &home));
     let end = Instant::now() + Duration::from_secs(30);
-    while services(port).len() < 3 {
+    while !bridge_services_up(port) {
         assert!(
             Instant::now() < end,
             "the bridge did not register again with the restarted master"
@@ -309,24 +169,14 @@ fn hostile_lab_soak_over_ros1_for_ten_simulated_minutes() {
     }
     std::fs::write(format!("{}.0", resume.display()), "").unwrap();
 
-    assert!(
-        world.until("DONE", Duration::from_secs(900)),
-        "world did not finish"
-    );
-    let end = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(s) = bridge.child.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < end, "the bridge did not end");
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    bridge.drain(Duration::from_secs(2));
+    world.until("DONE", Duration::from_secs(900));
+    let status = bridge.wait(Duration::from_secs(60), "the bridge");
+    let stdout = bridge.drain(Duration::from_secs(2));
     let wall = started.elapsed();
-    let stderr = std::fs::read_to_string(&stderr_path).unwrap();
+    let stderr = bridge.stderr();
     assert!(status.success(), "bridge failed: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
-    let summary: Value = serde_json::from_str(&bridge.seen.join("\n"))
+    let summary: Value = serde_json::from_str(&stdout)
         .unwrap_or_else(|e| panic!("bridge JSON: {e}; stderr: {stderr}"));
     let lines: Vec<Value> = world
         .seen

@@ -8,6 +8,7 @@ mod common;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::graph::{Reaper, ros_env, start_rosmaster};
 use common::*;
 use ros1_bridge::msgs::umbrella_msgs::Dispatch;
 use ros1_bridge::{BagReader, RosMessage};

@@ -1,14 +1,15 @@
 //! Shared helpers of the ros1_bridge integration tests: peer discovery (skip locally, fail under
-//! CI), running the Python oracles, JSON views of decoded messages, and a sample bag. The root
-//! crate's bag CLI test includes this module too (`#[path]`), so paths are found from either
-//! manifest.
+//! CI), running the Python oracles, JSON views of decoded messages, and a sample bag; and, in
+//! [`graph`], the harness of the tests that run a live ROS graph. The root crate's bag CLI,
+//! bridge end-to-end and soak tests include this module too (`#[path]`), so paths are found
+//! from either manifest.
 #![allow(dead_code)]
 
-use std::net::{TcpListener, TcpStream};
+pub(crate) mod graph;
+
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::OnceLock;
-use std::time::{Duration, Instant};
 
 use ros1_bridge::bag::BagMessage;
 use ros1_bridge::msgs::geometry_msgs::{
@@ -99,62 +100,10 @@ pub(crate) fn rosbag_cli() -> Option<String> {
     .clone()
 }
 
-/// Kills (by pid) and reaps a child a test started, when dropped.
-pub(crate) struct Reaper(pub Child);
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        if let Ok(None) = self.0.try_wait() {
-            let _ = self.0.kill();
-        }
-        let _ = self.0.wait();
-    }
-}
-
-/// A TCP port free right now (for a rosmaster).
-pub(crate) fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// ros_comm's C++ recorder (`rosbag record`; `ROSBAG_RECORD` overrides the path).
 pub(crate) fn recorder() -> Option<String> {
     let p = std::env::var("ROSBAG_RECORD").unwrap_or_else(|_| "/usr/lib/rosbag/record".into());
     Path::new(&p).exists().then_some(p)
-}
-
-/// `cmd` talking to the master on `port`, with its ROS home (and logs) in `home`.
-pub(crate) fn ros_env<'a>(cmd: &'a mut Command, home: &Path, port: u16) -> &'a mut Command {
-    cmd.env("ROS_MASTER_URI", format!("http://127.0.0.1:{port}"))
-        .env("ROS_IP", "127.0.0.1")
-        .env_remove("ROS_HOSTNAME")
-        .env("ROS_HOME", home)
-        .env("ROS_LOG_DIR", home.join("log"))
-}
-
-/// Starts `rosmaster --core` (the binary `master`) on a free port with its ROS home in `home`,
-/// and waits (at most 15 s) until it accepts connections.
-pub(crate) fn start_rosmaster(master: &str, home: &Path) -> (Reaper, u16) {
-    let port = free_port();
-    let reaper = Reaper(
-        ros_env(&mut Command::new(master), home, port)
-            .args(["--core", "-p", &port.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let start = Instant::now();
-    while TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            start.elapsed() < Duration::from_secs(15),
-            "rosmaster did not come up"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    (reaper, port)
 }
 
 /// Run a command, panic with its stderr on failure, return stdout.
