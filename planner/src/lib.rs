@@ -32,6 +32,7 @@ pub mod batch;
 pub mod bridge_common;
 pub mod experiments;
 pub mod geometry;
+pub mod judge;
 pub mod ltl;
 pub mod mcts;
 pub mod mission;
