@@ -132,7 +132,8 @@ pub(crate) fn run(args: RunArgs) -> Result<()> {
         steps,
         failures,
         args.world_speed,
-    );
+    )
+    .with_execution(opts.execution);
     let world = Paced::new(world, args.pace).map_err(|e| anyhow!("--{e}"))?;
     let config = RunConfig::new(command, &scenario, &args.search, priorities, &opts);
     let metadata = session::run_metadata(

@@ -261,7 +261,9 @@ fn scale_runs_a_scaled_scene() {
 
 #[test]
 fn region_rule_sampling_objective_and_protocol_reach_the_planner() {
-    // `plan`'s η on the lab scene with one flag set.
+    // `plan`'s η on the lab scene with one flag set. Rendezvous legs end at continuous
+    // times, so every change of the sampled worlds shows in η; a pursuit's arrivals fall on
+    // the lab's steps, which slow targets' small differences may not move.
     let eta_with = |flag: &str, value: &str| {
         json(&[
             "plan",
@@ -269,6 +271,8 @@ fn region_rule_sampling_objective_and_protocol_reach_the_planner() {
             "lab",
             "--iterations",
             "20",
+            "--execution",
+            "rendezvous",
             flag,
             value,
             "--json",
@@ -357,7 +361,7 @@ fn bench_quality_pairs_methods_on_generated_layouts() {
     let cell = &v["cells"][0];
     assert_eq!(cell["layouts"], 2, "{cell}");
     assert_eq!(cell["complete"], true);
-    assert_eq!(v["execution"], "rendezvous");
+    assert_eq!(v["execution"], "pursuit");
     let names: Vec<&str> = cell["methods"]
         .as_array()
         .expect("methods")

@@ -155,6 +155,9 @@ fn the_rollout_benchmark_reports_its_json_keys_on_both_backends() {
                 "50,8",
                 "--repeat",
                 "1",
+                // Scene-1's pursuit passes lavapipe's loop limit, which this benchmark refuses.
+                "--execution",
+                "rendezvous",
                 "--json",
             ],
             &[],

@@ -167,8 +167,8 @@ fn replay_reproduces_a_recorded_run_of_either_version_and_fails_on_a_tampered_co
     // The replay rebuilds the run from the recorded configuration, never from the arguments:
     // arguments no command line accepts (a flag renamed since) change nothing…
     // …and a version-1 recording, which has only its arguments, is rebuilt from those. Version
-    // 1 searched without transpositions or polish, sampled disc offsets and rolled out
-    // uniformly, so its stand-in is a run that did.
+    // 1 searched without transpositions or polish, sampled disc offsets, rolled out
+    // uniformly and executed rendezvous legs, so its stand-in is a run that did.
     let v1_dir = dir.path().join("run-v1");
     let v1_summary = recorded_run(
         &v1_dir,
@@ -181,6 +181,8 @@ fn replay_reproduces_a_recorded_run_of_either_version_and_fails_on_a_tampered_co
             "disc",
             "--rollout",
             "uniform",
+            "--execution",
+            "rendezvous",
         ],
     );
     let v1_file = v1_dir.join("run.mcap");

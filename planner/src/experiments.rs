@@ -10,12 +10,12 @@ use nalgebra::Point2;
 use rayon::prelude::*;
 
 use crate::baselines::Method;
+use crate::judge::judge_plan;
 use crate::online::{OnlinePlanner, ReplanProtocol, RunOptions, SimWorld};
 use crate::predict::shipped::PredictorChoice;
 use crate::predict::{Frozen, Oracle, Predictor};
 use crate::scene::Scenario;
-use gpu_rollouts::sim::{average_makespan, executed_schedule};
-use gpu_rollouts::{Backend, Problem, TargetTrack};
+use gpu_rollouts::Backend;
 
 /// Where the comparison plans.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -386,44 +386,22 @@ pub fn planner<'a>(
     .map_err(ExperimentError::from)
 }
 
-/// The average makespan of executing `assignment` open-loop in the world `truth`.
-pub fn execute_open_loop(
-    problem: &Problem,
+/// The average makespan of the t = 0 plan `plan` of `pp` executed open loop in `SimWorld` on
+/// the target paths `truth`, step by step, robots moving by `execution` ([`judge_plan`]);
+/// None when the world's steps ran out before every subtask ended.
+pub fn judge_t0_plan(
+    scenario: &Scenario,
+    pp: &crate::batch::PlanningProblem,
+    plan: &[gpu_rollouts::Assignment],
     truth: &[Vec<Point2<f64>>],
-    dt: f64,
-    assignment: &[gpu_rollouts::Assignment],
-) -> f64 {
-    let mut world = problem.clone();
+    execution: gpu_rollouts::Execution,
+) -> Option<f64> {
     let steps = truth.iter().map(Vec::len).max().unwrap_or(1);
-    let k0 = (problem.t0 as f64 / dt).round() as usize;
-    let true_tracks = truth
-        .iter()
-        .map(|tr| {
-            let path: Vec<[f32; 2]> = (k0..steps.max(k0 + 1))
-                .map(|k| {
-                    let p = tr[k.min(tr.len() - 1)];
-                    [p.x as f32, p.y as f32]
-                })
-                .collect();
-            let max_speed = path
-                .windows(2)
-                .map(|w| gpu_rollouts::obstacle_map::distance(w[0], w[1]) / dt as f32)
-                .fold(0.0, f32::max);
-            TargetTrack {
-                radius: vec![0.0; path.len()],
-                path,
-                max_speed,
-            }
-        })
-        .collect();
-    // Robots head for the rendezvous points of the forecast they planned on (unless the
-    // problem's execution is `Intercept`) and meet the true targets from there.
-    world.plan_tracks = Some(std::mem::replace(&mut world.targets, true_tracks));
-    world.samples = 1;
-    world.sample_offsets = vec![[0.0, 0.0]; world.targets.len()];
-    world.residual_paths.clear();
-    world.sample_residuals.clear();
-    average_makespan(&world, &executed_schedule(&world, assignment)) as f64
+    let mut world =
+        SimWorld::with_truth(scenario, truth.to_vec(), Vec::new()).with_execution(execution);
+    judge_plan(pp, plan, &mut world, scenario.params.dt, steps)
+        .ok()
+        .and_then(|judged| judged.average_makespan)
 }
 
 /// One method planned once at t = 0 and executed open-loop in sampled worlds.
@@ -434,36 +412,37 @@ pub struct T0Outcome {
     /// The t = 0 search.
     pub search: crate::mcts::SearchResult,
     /// Realised average makespan per world, in the order of the worlds given (None: skipped
-    /// after `stop`).
-    pub values: Vec<Option<f64>>,
+    /// after `stop`; Some(None): the plan did not finish in that world).
+    pub values: Vec<Option<Option<f64>>>,
 }
 
-/// Plans `method` once at t = 0 on the world `opts.seed` (the planning world: what the
-/// methods observe at t = 0, `steps` long) and executes the plan open-loop in each of
-/// `truths`.
+/// Plans `method` once at t = 0 on `planning_world` (what the methods observe at t = 0, and
+/// what CS's oracle knows) and judges the plan open loop in each of `truths`
+/// ([`judge_t0_plan`]).
 #[allow(clippy::too_many_arguments)]
 pub fn t0_outcome(
     scenario: &Scenario,
     backend: &dyn Backend,
     method: Method,
     opts: &CompareOptions,
-    steps: usize,
+    planning_world: &[Vec<Point2<f64>>],
     truths: &[Vec<Vec<Point2<f64>>>],
     stop: &std::sync::atomic::AtomicBool,
     tick: &(dyn Fn() + Sync),
 ) -> Result<T0Outcome, ExperimentError> {
     use std::sync::atomic::Ordering;
-    let planning_world = crate::predict::world_trajectories(scenario, opts.seed, steps);
-    let (run_opts, setup) = configure(method, scenario, opts, &planning_world)?;
-    let mut link = SimWorld::new(scenario, opts.seed, steps, Vec::new());
+    let (run_opts, setup) = configure(method, scenario, opts, planning_world)?;
+    let execution = run_opts.execution;
+    let mut link = SimWorld::with_truth(scenario, planning_world.to_vec(), Vec::new());
     let (pp, result) = planner(scenario, backend, setup, run_opts)?.initial_search(&mut link)?;
+    let world_scene = opts.world.world_scene(scenario);
     let values = truths
         .par_iter()
         .map(|truth| {
             if stop.load(Ordering::Relaxed) {
                 return None;
             }
-            let v = execute_open_loop(&pp.problem, truth, scenario.params.dt, &result.best);
+            let v = judge_t0_plan(&world_scene, &pp, &result.best, truth, execution);
             tick();
             Some(v)
         })
@@ -489,6 +468,27 @@ pub fn sample_world(
     steps: usize,
 ) -> Vec<Vec<Point2<f64>>> {
     sample_shifted_world(scenario, WorldShift::NONE, seed, i, steps)
+}
+
+/// World `i` of a t = 0 comparison: [`sample_shifted_world`] conditioned on the planning
+/// world `observed` at t = 0 (each target seen then starts where it was seen; what it does
+/// next is drawn afresh), so that the plan is judged in worlds that continue what it was
+/// planned on.
+pub fn sample_world_after(
+    scenario: &Scenario,
+    shift: WorldShift,
+    observed: &[Vec<Point2<f64>>],
+    seed: u64,
+    i: usize,
+    steps: usize,
+) -> Vec<Vec<Point2<f64>>> {
+    crate::predict::trajectory::world_trajectories_after(
+        &shift.world_scene(scenario),
+        observed,
+        world_seed(seed, i),
+        steps,
+        shift.speed,
+    )
 }
 
 /// [`sample_world`] in a world shifted by `shift` (faster or noisier targets).
@@ -540,10 +540,13 @@ pub fn compare_values(
     use std::sync::atomic::Ordering;
     let steps = world_steps(scenario, &opts.run);
     let worlds: Vec<usize> = (0..opts.samples).filter(|&i| opts.shard.owns(i)).collect();
+    let planning_world = crate::predict::world_trajectories(scenario, opts.seed, steps);
     let truths: Vec<Vec<Vec<Point2<f64>>>> = match opts.mode {
         Mode::T0 => worlds
             .iter()
-            .map(|&i| sample_shifted_world(scenario, opts.world, opts.seed, i, steps))
+            .map(|&i| {
+                sample_world_after(scenario, opts.world, &planning_world, opts.seed, i, steps)
+            })
             .collect(),
         Mode::Online => Vec::new(),
     };
@@ -557,7 +560,16 @@ pub fn compare_values(
         }
         // The t = 0 plan (also gives the solution times in online mode).
         let protocol = opts.protocol.for_method(method).name();
-        let planned = t0_outcome(scenario, backend, method, opts, steps, &truths, stop, tick)?;
+        let planned = t0_outcome(
+            scenario,
+            backend,
+            method,
+            opts,
+            &planning_world,
+            &truths,
+            stop,
+            tick,
+        )?;
         let result = planned.search;
         // Per world: None when skipped after `stop`, Some((None, _)) when incomplete, with
         // the seconds its robots were held.
@@ -565,7 +577,7 @@ pub fn compare_values(
             Mode::T0 => planned
                 .values
                 .into_iter()
-                .map(|v| v.map(|v| (Some(v), 0.0)))
+                .map(|v| v.map(|v| (v, 0.0)))
                 .collect(),
             Mode::Online => worlds
                 .par_iter()
@@ -615,8 +627,9 @@ fn online_sample(
 ) -> Result<(Option<f64>, f64), ExperimentError> {
     let shift = compare.world;
     let world_scene = shift.world_scene(scenario);
-    let mut world = SimWorld::with_speed_factor(&world_scene, seed, steps, Vec::new(), shift.speed);
+    let world = SimWorld::with_speed_factor(&world_scene, seed, steps, Vec::new(), shift.speed);
     let (mut opts, setup) = configure(method, scenario, compare, world.truth())?;
+    let mut world = world.with_execution(opts.execution);
     opts.on_planning_failure = crate::online::PlanningFailure::Hold;
     let objective = opts.objective;
     let report = planner(scenario, backend, setup, opts)?.run(&mut world, &mut |_| {})?;

@@ -225,7 +225,7 @@ fn layout_run(outcome: &T0Outcome, robots: usize, run: &RunOptions) -> LayoutRun
         .max_iterations
         .is_some_and(|cap| s.iterations >= cap);
     LayoutRun {
-        values: outcome.values.clone(),
+        values: outcome.values.iter().map(|v| v.flatten()).collect(),
         plan: plan_signature(outcome, robots),
         first_solution_s: s.first_solution.as_secs_f64(),
         last_improvement_s: s.last_improvement.as_secs_f64(),
@@ -243,8 +243,19 @@ fn run_layout(
     stop: &AtomicBool,
 ) -> Result<Vec<LayoutRun>, QualityError> {
     let steps = experiments::world_steps(scenario, &compare.run);
+    // Every method but CS plans on one world and is judged in worlds that continue it.
+    let planning_world = crate::predict::world_trajectories(scenario, compare.seed, steps);
     let truths: Vec<_> = (0..opts.worlds)
-        .map(|i| experiments::sample_shifted_world(scenario, opts.world, compare.seed, i, steps))
+        .map(|i| {
+            experiments::sample_world_after(
+                scenario,
+                opts.world,
+                &planning_world,
+                compare.seed,
+                i,
+                steps,
+            )
+        })
         .collect();
     let robots = scenario.robots.len();
     let mut runs = Vec::new();
@@ -257,20 +268,18 @@ fn run_layout(
             let mut values = vec![None; opts.worlds];
             let mut first: Option<LayoutRun> = None;
             for (i, truth) in truths.iter().enumerate().take(opts.cs_worlds) {
-                let mut per_world = compare.clone();
-                // Its planning world is world i.
-                per_world.seed = experiments::world_seed(compare.seed, i);
+                // Its planning world is world i: it knows that world's future.
                 let out = experiments::t0_outcome(
                     scenario,
                     backend,
                     method,
-                    &per_world,
-                    steps,
+                    compare,
+                    truth,
                     std::slice::from_ref(truth),
                     stop,
                     &|| {},
                 )?;
-                values[i] = out.values[0];
+                values[i] = out.values[0].flatten();
                 if first.is_none() {
                     first = Some(layout_run(&out, robots, &compare.run));
                 }
@@ -287,7 +296,7 @@ fn run_layout(
             backend,
             method,
             compare,
-            steps,
+            &planning_world,
             &truths,
             stop,
             &|| {},

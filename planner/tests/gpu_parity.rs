@@ -12,7 +12,7 @@
 use std::time::Duration;
 
 use gpu_rollouts::testgen::random_plans;
-use gpu_rollouts::{Backend, CpuBackend, RolloutOrder, WgpuBackend};
+use gpu_rollouts::{Backend, CpuBackend, Execution, RolloutOrder, WgpuBackend};
 use planner::batch::PlanningProblem;
 use planner::mcts::{MctsParams, search_with_leaf_batch};
 use planner::online::{OnlinePlanner, RunOptions, SimWorld};
@@ -62,11 +62,25 @@ fn problem_of(scenario: &Scenario, seed: u64) -> PlanningProblem {
     problem_with(scenario, seed, RolloutOrder::Earliest)
 }
 
+/// The scene's problem at t = 0 with `rollout` and rendezvous execution: its legs end at
+/// continuous times, and a plan of an embedded scene stays within llvmpipe's loop limit under
+/// it (pursuit, the default, steps every robot through every step of its way: see
+/// [`pursuit_on_the_embedded_scenes_answers_as_the_cpu`]).
 fn problem_with(scenario: &Scenario, seed: u64, rollout: RolloutOrder) -> PlanningProblem {
+    problem_under(scenario, seed, rollout, Execution::Rendezvous)
+}
+
+fn problem_under(
+    scenario: &Scenario,
+    seed: u64,
+    rollout: RolloutOrder,
+    execution: Execution,
+) -> PlanningProblem {
     let mut world = SimWorld::new(scenario, seed, scenario.horizon_steps() + 1, Vec::new());
     let mut opts = RunOptions::for_scenario(scenario);
     opts.calibration_size = 200;
     opts.rollout = rollout;
+    opts.execution = execution;
     let mut planner = OnlinePlanner::new(scenario, &CpuBackend, opts).expect("planner");
     planner
         .initial_problem(&mut world)
@@ -231,4 +245,39 @@ fn both_rollout_orders_run_on_the_device_and_answer_as_the_cpu() {
         );
     }
     assert_eq!(gpu.failure(), None);
+}
+
+/// Under pursuit every robot steps through every step of its way (`sim::pursuit_step`), with
+/// a visibility test per step on the ground: on the embedded scenes that takes most plans past
+/// llvmpipe's loop limit, so on a software adapter those batches run on the CPU (counted as
+/// cut short); on any other adapter every batch runs on the device. Either way the answers are
+/// the CPU's.
+#[test]
+fn pursuit_on_the_embedded_scenes_answers_as_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let _ = gpu.take_stats();
+    for name in ["scene-1", "scene-2", "lab"] {
+        let scenario = Scenario::load(name).expect("embedded scene");
+        let pp = problem_under(&scenario, 3, RolloutOrder::Earliest, Execution::Pursuit);
+        assert_eq!(pp.problem.execution, Execution::Pursuit);
+        let plans = random_plans(&pp.problem, 11, 12);
+        let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
+        let g = gpu.run(&pp.problem, &plans).expect("gpu");
+        for (c, d) in cpu.iter().zip(&g) {
+            assert_eq!(c.assignment, d.assignment, "{name}");
+            assert!(close(c.cvar, d.cvar) && close(c.mean, d.mean), "{name}");
+        }
+    }
+    let stats = gpu.take_stats();
+    assert_eq!(gpu.failure(), None, "the device is kept");
+    if gpu.is_software() {
+        assert_eq!(
+            stats.cpu_plans > 0,
+            stats.cut_short_batches > 0,
+            "{stats:?}"
+        );
+        eprintln!("pursuit on lavapipe: {stats:?}");
+    } else {
+        assert_eq!(stats.cpu_plans, 0, "{stats:?}");
+    }
 }

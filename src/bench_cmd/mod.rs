@@ -57,6 +57,9 @@ pub(crate) struct RolloutArgs {
     /// CPU instead.
     #[arg(long, default_value = "earliest", value_parser = ["earliest", "uniform"])]
     rollout: String,
+    /// How robots reach their targets in Eval's sampled worlds (see `run --execution`).
+    #[arg(long, default_value = "pursuit", value_parser = ["pursuit", "intercept", "rendezvous"])]
+    execution: String,
     /// Print one JSON object per batch size.
     #[arg(long)]
     json: bool,
@@ -187,6 +190,8 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
     }
     let mut pp = problem_at_t0(&args.scene, args.seed, Some(largest))?;
     pp.problem.rollout = crate::options::rollout_order(&args.rollout)?;
+    pp.problem.execution = gpu_rollouts::Execution::parse(&args.execution)
+        .ok_or_else(|| anyhow!("--execution {}: unknown", args.execution))?;
     let (backend, gpu) = bench_backend(&args.backend)?;
     let adapter = match &gpu {
         Some(g) => g.adapter_name().to_string(),

@@ -66,10 +66,12 @@ pub(crate) struct PlannerArgs {
     /// failure level follows its realised coverage during the run. Off: fixed regions at δ.
     #[arg(long, value_name = "GAMMA")]
     pub adaptive_cp: Option<f64>,
-    /// How robots reach moving targets in Eval's sampled worlds and in open-loop executions:
-    /// `rendezvous` (head for the forecast's meeting point, then meet the actual target) or
-    /// `intercept` (meet the actual target as if its future were known; the old model).
-    #[arg(long, default_value = "rendezvous", value_parser = ["rendezvous", "intercept"])]
+    /// How robots reach moving targets, in Eval's sampled worlds and in the simulated worlds
+    /// alike: `pursuit` (every step toward where the target is seen: the paper's perfect
+    /// observations), `intercept` (meet the actual target as if its future were known) or
+    /// `rendezvous` (head for the forecast's meeting point, then meet the actual target; the
+    /// simulated world, whose commands carry no meeting point, moves robots by pursuit).
+    #[arg(long, default_value = "pursuit", value_parser = ["pursuit", "intercept", "rendezvous"])]
     pub execution: String,
     /// How Eval's sampled worlds deviate from a target's forecast: `residual` (the
     /// predictor's own error paths on calibration trajectories that stayed inside the region)
@@ -118,7 +120,7 @@ impl PlannerArgs {
         opts.region_rule = region_rule(&self.region_rule)?;
         opts.execution = gpu_rollouts::Execution::parse(&self.execution).ok_or_else(|| {
             anyhow!(
-                "--execution {}: expected rendezvous or intercept",
+                "--execution {}: expected pursuit, intercept or rendezvous",
                 self.execution
             )
         })?;

@@ -135,8 +135,8 @@ pub struct RunOptions {
     pub keep_running: bool,
     /// Whether the degradation trigger runs (Alg. 2) or only events replan.
     pub protocol: ReplanProtocol,
-    /// How robots reach moving targets in the sampled worlds of Eval (and in open-loop
-    /// executions of the experiments).
+    /// How robots reach moving targets in the sampled worlds of Eval, and how the simulated
+    /// worlds of `run` and the experiments move them (one model for both; pursuit by default).
     pub execution: gpu_rollouts::Execution,
     /// How the sampled worlds of Eval deviate from the forecast (recordings made before this
     /// option replay with discs, as they ran).
@@ -279,7 +279,7 @@ impl RunOptions {
             on_planning_failure: PlanningFailure::Stop,
             keep_running: false,
             protocol: ReplanProtocol::Full,
-            execution: gpu_rollouts::Execution::Rendezvous,
+            execution: gpu_rollouts::Execution::Pursuit,
             sampling: Sampling::Residual,
             objective: crate::batch::Objective::Subtasks,
             rollout: gpu_rollouts::RolloutOrder::Earliest,

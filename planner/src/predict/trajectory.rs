@@ -42,6 +42,8 @@ pub struct TrajectoryModel {
     dt: f64,
     steps: usize,
     speed_factor: f64,
+    /// Where every draw starts, when conditioned on an observed start.
+    start: Option<Point2<f64>>,
 }
 
 impl TrajectoryModel {
@@ -64,6 +66,7 @@ impl TrajectoryModel {
             dt,
             steps,
             speed_factor: 1.0,
+            start: None,
         }
     }
 
@@ -71,6 +74,13 @@ impl TrajectoryModel {
     /// e.g. faster targets, for distribution-shift experiments).
     pub fn with_speed_factor(mut self, factor: f64) -> TrajectoryModel {
         self.speed_factor = factor;
+        self
+    }
+
+    /// The model conditioned on the target starting at `start` (its observed position when it
+    /// appears): every draw begins there, and the rest of the route is drawn as before.
+    pub fn starting_at(mut self, start: Point2<f64>) -> TrajectoryModel {
+        self.start = Some(start);
         self
     }
 
@@ -132,7 +142,9 @@ impl TrajectoryModel {
         for (i, w) in route.waypoints.iter().enumerate() {
             let mut chosen = *w;
             for _ in 0..8 {
-                let candidate = if i == 0 || i == last {
+                let candidate = if let (0, Some(start)) = (i, self.start) {
+                    start
+                } else if i == 0 || i == last {
                     w + disc(rng, route.region_radius)
                 } else {
                     match &noise {
@@ -190,9 +202,12 @@ impl TrajectoryModel {
         let speed = speed.max(1e-9);
         let mut node = graph.start;
         let start_nominal = graph.nodes[node].position;
-        let mut here = self
-            .draw_near(None, &start_nominal, Some(graph.region_radius), None, rng)
-            .unwrap_or(start_nominal);
+        let mut here = match self.start {
+            Some(start) => start,
+            None => self
+                .draw_near(None, &start_nominal, Some(graph.region_radius), None, rng)
+                .unwrap_or(start_nominal),
+        };
         let mut t = 0.0;
         let mut keys = vec![(0.0, here)];
         let go = |keys: &mut Vec<(f64, Point2<f64>)>, t: &mut f64, to: Point2<f64>| {
@@ -361,6 +376,33 @@ pub fn world_trajectories_with(
         .map(|m| {
             let model = TrajectoryModel::new(scenario, m, scenario.params.dt, steps)
                 .with_speed_factor(speed_factor);
+            let mut rng = TrajectoryRng::seed_from_u64(
+                seed.wrapping_mul(31).wrapping_add(m as u64 * 1_000_003),
+            );
+            model.sample(&mut rng)
+        })
+        .collect()
+}
+
+/// [`world_trajectories_with`] conditioned on what was observed at t = 0: every target that
+/// has appeared by then (`appears_at ≤ 0`) starts where `observed` was at t = 0, and its
+/// route after that is drawn from `seed`.
+pub fn world_trajectories_after(
+    scenario: &Scenario,
+    observed: &[Trajectory],
+    seed: u64,
+    steps: usize,
+    speed_factor: f64,
+) -> Vec<Trajectory> {
+    (0..scenario.targets.len())
+        .map(|m| {
+            let mut model = TrajectoryModel::new(scenario, m, scenario.params.dt, steps)
+                .with_speed_factor(speed_factor);
+            if scenario.targets[m].appears_at <= 0.0
+                && let Some(start) = observed.get(m).and_then(|tr| tr.first())
+            {
+                model = model.starting_at(*start);
+            }
             let mut rng = TrajectoryRng::seed_from_u64(
                 seed.wrapping_mul(31).wrapping_add(m as u64 * 1_000_003),
             );
