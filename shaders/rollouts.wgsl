@@ -571,9 +571,9 @@ fn next_corner(x: vec2<f32>) -> vec3<f32> {
     return corner;
 }
 
-/// `sim::pursuit_step`.
-fn pursuit_step(ground: bool, speed: f32, x_in: vec2<f32>, goal: vec2<f32>) -> vec2<f32> {
-    var left = xmul(speed, P.dt);
+/// `sim::pursuit_step` over `span` seconds.
+fn pursuit_step(ground: bool, speed: f32, span: f32, x_in: vec2<f32>, goal: vec2<f32>) -> vec2<f32> {
+    var left = xmul(speed, span);
     var x = x_in;
     let around = ground && P.n_edges != 0u;
     var goal_ready = false;
@@ -609,13 +609,23 @@ fn pursued_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f
     let end = P.steps + PURSUIT_STEPS_PAST_TRACK;
     var h = to_u32(ceil((free - P.t0) / P.dt));
     var x = p;
+    let step = xmul(r.speed, P.dt);
     while h < end {
         let y = target_at(m, h, sample);
-        if distance2(x, y) <= P.proximity {
+        let d = distance2(x, y);
+        if d <= P.proximity {
             break;
         }
-        x = pursuit_step(r.ground, r.speed, x, y);
-        h += 1u;
+        // Steps of a target at rest taken as one (see `sim::pursued_arrival`).
+        var jump = 1u;
+        let safe = (d - P.proximity) / step;
+        while jump < PURSUIT_MAX_JUMP && f32(jump + 1u) < safe
+            && all(target_at(m, h + jump, sample) == y) {
+            jump += 1u;
+        }
+        let span = xmul(P.dt, f32(jump));
+        x = pursuit_step(r.ground, r.speed, span, x, y);
+        h += jump;
     }
     return P.t0 + xmul(f32(h), P.dt);
 }

@@ -260,6 +260,7 @@ pub fn wgsl_prelude(shape: &KernelShape) -> String {
             "MAX_CORNERS_PER_STEP",
             crate::sim::MAX_CORNERS_PER_STEP as u32,
         ),
+        ("PURSUIT_MAX_JUMP", crate::sim::PURSUIT_MAX_JUMP as u32),
         (
             "PURSUIT_STEPS_PAST_TRACK",
             crate::sim::PURSUIT_STEPS_PAST_TRACK as u32,

@@ -253,16 +253,45 @@ pub fn pursuit_step(
     x: [f32; 2],
     goal: [f32; 2],
 ) -> [f32; 2] {
+    pursuit_step_with(map, ground, speed, dt, x, goal, &mut GoalPaths::default())
+}
+
+/// The node distances from the last goal a pursuit went around obstacles to (a pure cache:
+/// a target at rest keeps its goal from step to step).
+#[derive(Debug, Clone, Default)]
+struct GoalPaths {
+    goal: Option<[u32; 2]>,
+    to_node: Option<Box<[f32; MAX_NODES]>>,
+}
+
+impl GoalPaths {
+    /// `map.from_source(goal).to_node`, found once per goal.
+    fn distances(&mut self, map: &ObstacleMap, goal: [f32; 2]) -> &[f32; MAX_NODES] {
+        let key = [goal[0].to_bits(), goal[1].to_bits()];
+        if self.goal != Some(key) || self.to_node.is_none() {
+            self.goal = Some(key);
+            self.to_node = Some(Box::new(map.from_source(goal).to_node));
+        }
+        self.to_node.as_deref().expect("just set")
+    }
+}
+
+/// [`pursuit_step`] with the goal's node distances from `paths`.
+fn pursuit_step_with(
+    map: &ObstacleMap,
+    ground: bool,
+    speed: f32,
+    dt: f32,
+    x: [f32; 2],
+    goal: [f32; 2],
+    paths: &mut GoalPaths,
+) -> [f32; 2] {
     let mut left = speed * dt;
     let mut x = x;
     let around = ground && !map.edges.is_empty();
-    let mut from_goal = None;
     for _ in 0..MAX_CORNERS_PER_STEP {
         let waypoint = if around && !map.visible(x, goal) {
-            let to_node = &from_goal
-                .get_or_insert_with(|| map.from_source(goal))
-                .to_node;
-            next_corner(map, to_node, x).unwrap_or(goal)
+            next_corner(map, paths.distances(map, goal), x).unwrap_or(goal)
         } else {
             goal
         };
@@ -286,23 +315,39 @@ pub fn pursuit_step(
 /// The first corner of the shortest path from `x` to a goal whose node distances are
 /// `to_node`: the node `u` that `x` sees (other than where `x` is) with the least
 /// `|x u| + to_node[u]`, the first one on ties. None: `x` sees no node that leads to the goal.
+/// (The WGSL scans the nodes in order; here they are tried by increasing length, so that the
+/// first one visible is the answer and few visibility tests are made: the same node.)
 fn next_corner(map: &ObstacleMap, to_node: &[f32; MAX_NODES], x: [f32; 2]) -> Option<[f32; 2]> {
-    let mut best = FAR;
-    let mut corner = None;
-    for (u, &node) in map.nodes.iter().enumerate().take(MAX_NODES) {
+    let count = map.nodes.len().min(MAX_NODES);
+    let mut total = [FAR; MAX_NODES];
+    for (u, &node) in map.nodes.iter().enumerate().take(count) {
         let first = crate::obstacle_map::distance(x, node);
-        let total = first + to_node[u];
-        // Visibility, the costly test, only for a node that would improve on the best.
-        if total < best && first > CORNER_REACHED && map.visible(x, node) {
-            best = total;
-            corner = Some(node);
+        if first > CORNER_REACHED {
+            total[u] = first + to_node[u];
         }
     }
-    corner
+    // The shortest candidate left (the first on ties), until one is visible.
+    loop {
+        let (u, &best) = total[..count]
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(b.1))?;
+        if !(best < FAR) {
+            return None;
+        }
+        if map.visible(x, map.nodes[u]) {
+            return Some(map.nodes[u]);
+        }
+        total[u] = FAR;
+    }
 }
 
 /// A robot this near a corner is at it (it turns there rather than heading for it again), m.
 pub const CORNER_REACHED: f32 = 1e-3;
+
+/// Most steps of a pursuit of a target at rest that Eval takes as one (see
+/// [`pursued_arrival`]).
+pub const PURSUIT_MAX_JUMP: usize = 8;
 
 /// Most steps a pursuit runs past the end of the target's track (where the target rests) before
 /// the robot is taken to have arrived: far more than any reachable rest point needs.
@@ -324,13 +369,36 @@ fn pursued_arrival(
     let end = track.path.len().saturating_add(PURSUIT_STEPS_PAST_TRACK);
     let mut h = ceil_index((free - t0) / dt);
     let mut x = p;
+    let mut paths = GoalPaths::default();
+    let step = r.speed * dt;
     while h < end {
         let y = track_at(track, h, sample);
-        if crate::obstacle_map::distance(x, y) <= prox {
+        let d = crate::obstacle_map::distance(x, y);
+        if d <= prox {
             break;
         }
-        x = pursuit_step(&problem.obstacles, r.ground, r.speed, dt, x, y);
-        h += 1;
+        // While the target stands still the robot heads the same way step after step, so
+        // those steps are taken as one, as long as they cannot bring it within proximity
+        // (its straight distance shrinks by at most a step's travel per step).
+        let mut jump = 1;
+        let safe = (d - prox) / step;
+        while jump < PURSUIT_MAX_JUMP
+            && ((jump + 1) as f32) < safe
+            && track_at(track, h + jump, sample) == y
+        {
+            jump += 1;
+        }
+        let span = dt * jump as f32;
+        x = pursuit_step_with(
+            &problem.obstacles,
+            r.ground,
+            r.speed,
+            span,
+            x,
+            y,
+            &mut paths,
+        );
+        h += jump;
     }
     t0 + h as f32 * dt
 }
