@@ -449,6 +449,61 @@ fn bench_quality_pairs_methods_on_generated_layouts() {
 }
 
 #[test]
+fn bench_quality_online_runs_the_loop_in_every_world() {
+    // One layout, two worlds: online, every method runs Alg. 2 in each world, which a t = 0
+    // plan judged open loop in the same cell does not reproduce.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().to_str().expect("utf-8 path");
+    let run = |mode: &str| {
+        json(&[
+            "bench",
+            "quality",
+            "--mode",
+            mode,
+            "--layouts",
+            "1",
+            "--worlds",
+            "2",
+            "--cells",
+            "0.6:40:0.25",
+            "--methods",
+            "Ours,NTP",
+            "--iterations",
+            "10",
+            "--bootstrap",
+            "100",
+            "--out",
+            out,
+            "--json",
+        ])
+    };
+    let online = run("online");
+    assert_eq!(online["mode"], "online");
+    // Per method: the worlds it completed (an online run whose trace the tasks reject is left
+    // out, as in `compare --mode online`) and their mean.
+    let means = |v: &Value| -> Vec<(u64, Option<f64>)> {
+        let cell = &v["cells"][0];
+        assert_eq!(cell["complete"], true, "{cell}");
+        cell["methods"]
+            .as_array()
+            .expect("methods")
+            .iter()
+            .map(|m| {
+                assert!(
+                    m["first_solution_s"].as_f64().expect("search ran") > 0.0,
+                    "{m}"
+                );
+                (m["worlds"].as_u64().expect("worlds"), m["mean"].as_f64())
+            })
+            .collect()
+    };
+    let (online_means, t0_means) = (means(&online), means(&run("t0")));
+    assert_eq!(t0_means.iter().map(|m| m.0).collect::<Vec<_>>(), [2, 2]);
+    assert!(online_means.iter().all(|m| m.0 <= 2), "{online_means:?}");
+    assert_ne!(online_means, t0_means, "online and t0 gave the same values");
+}
+
+#[test]
 fn sharded_comparisons_merge_into_the_whole() {
     let dir = tempfile::tempdir().unwrap();
     let base = [

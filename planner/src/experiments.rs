@@ -617,7 +617,7 @@ pub fn compare_values(
 /// objective units) if every subtask completed, and how long its robots were held after
 /// planning failures (the loop holds and retries as a live bridge does; it never ends the
 /// run, so one world's infeasible moment does not end the experiment).
-fn online_sample(
+pub fn online_sample(
     scenario: &Scenario,
     backend: &dyn Backend,
     method: Method,

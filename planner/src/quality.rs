@@ -84,6 +84,9 @@ pub struct QualityOptions {
     pub bootstrap_seed: u64,
     /// How the sampled worlds depart from the generated scenes' models.
     pub world: experiments::WorldShift,
+    /// `T0`: every method plans once and its plan is judged open loop in each world;
+    /// `Online`: every method runs the whole online loop (Alg. 2) in each world.
+    pub mode: Mode,
 }
 
 /// Why a benchmark stopped.
@@ -243,6 +246,9 @@ fn run_layout(
     stop: &AtomicBool,
 ) -> Result<Vec<LayoutRun>, QualityError> {
     let steps = experiments::world_steps(scenario, &compare.run);
+    if opts.mode == Mode::Online {
+        return run_layout_online(scenario, backend, opts, compare, steps, stop);
+    }
     // Every method but CS plans on one world and is judged in worlds that continue it.
     let planning_world = crate::predict::world_trajectories(scenario, compare.seed, steps);
     let truths: Vec<_> = (0..opts.worlds)
@@ -302,6 +308,61 @@ fn run_layout(
             &|| {},
         )?;
         runs.push(layout_run(&out, robots, &compare.run));
+    }
+    Ok(runs)
+}
+
+/// [`run_layout`] in online mode: each method runs the online loop in each world
+/// ([`experiments::online_sample`]; CS in the first `cs_worlds`), and its t = 0 search on the
+/// planning world gives the plan signature and the search statistics.
+fn run_layout_online(
+    scenario: &Scenario,
+    backend: &dyn Backend,
+    opts: &QualityOptions,
+    compare: &CompareOptions,
+    steps: usize,
+    stop: &AtomicBool,
+) -> Result<Vec<LayoutRun>, QualityError> {
+    use rayon::prelude::*;
+    let planning_world = crate::predict::world_trajectories(scenario, compare.seed, steps);
+    let robots = scenario.robots.len();
+    let mut runs = Vec::new();
+    for &method in &opts.methods {
+        if stop.load(Ordering::Relaxed) {
+            return Err(QualityError::Interrupted);
+        }
+        let planned = experiments::t0_outcome(
+            scenario,
+            backend,
+            method,
+            compare,
+            &planning_world,
+            &[],
+            stop,
+            &|| {},
+        )?;
+        let mut run = layout_run(&planned, robots, &compare.run);
+        let worlds = if method == Method::Cs {
+            opts.cs_worlds
+        } else {
+            opts.worlds
+        };
+        let values: Vec<Option<f64>> = (0..opts.worlds)
+            .into_par_iter()
+            .map(|i| {
+                if i >= worlds || stop.load(Ordering::Relaxed) {
+                    return Ok(None);
+                }
+                let seed = experiments::world_seed(compare.seed, i);
+                experiments::online_sample(scenario, backend, method, compare, seed, steps)
+                    .map(|(value, _held)| value)
+            })
+            .collect::<Result<_, experiments::ExperimentError>>()?;
+        if stop.load(Ordering::Relaxed) {
+            return Err(QualityError::Interrupted);
+        }
+        run.values = values;
+        runs.push(run);
     }
     Ok(runs)
 }

@@ -54,6 +54,11 @@ pub(crate) struct QualityArgs {
     out: PathBuf,
     #[command(flatten)]
     world: crate::options::WorldShiftArgs,
+    /// `t0`: every method plans once and its plan is judged open loop in each world (in the
+    /// simulated world, step by step); `online`: every method runs the whole online loop
+    /// (Alg. 2) in each world.
+    #[arg(long, default_value = "t0", value_parser = ["t0", "online"])]
+    mode: String,
     /// Print the JSON report on stdout instead of the tables.
     #[arg(long)]
     json: bool,
@@ -125,6 +130,11 @@ pub(super) fn run(args: QualityArgs) -> Result<()> {
         bootstrap: args.bootstrap,
         bootstrap_seed: args.layout_seed,
         world: args.world.resolve()?,
+        mode: if args.mode == "online" {
+            experiments::Mode::Online
+        } else {
+            experiments::Mode::T0
+        },
     };
     let prepare = |scenario: &mut Scenario| {
         if let Some(z) = args.z {
@@ -237,6 +247,7 @@ pub(crate) fn merge(args: crate::options::MergeArgs) -> Result<()> {
         bootstrap_seed: first.bootstrap_seed,
         // The worlds are in the parts already; the summary does not draw any.
         world: planner::experiments::WorldShift::NONE,
+        mode: planner::experiments::Mode::T0,
     };
     // A part stopped by Ctrl-C may hold fewer cells; the merged report has those all hold.
     let cells = parts.iter().map(|p| p.cells.len()).min().unwrap_or(0);
@@ -259,7 +270,7 @@ fn header(args: &QualityArgs) -> serde_json::Value {
         "budget_s": args.budget,
         "cs_worlds": args.cs_worlds,
         "region_rule": args.planner.region_rule,
-        "mode": "t0",
+        "mode": args.mode,
         "execution": args.planner.execution,
         "sampling": args.planner.sampling,
         "objective": args.planner.objective,
@@ -267,7 +278,11 @@ fn header(args: &QualityArgs) -> serde_json::Value {
         "polish": !args.planner.no_polish,
         "world_speed": args.world.world_speed,
         "world_noise": args.world.world_noise,
-        "protocol": "t0: each method plans once and executes open-loop",
+        "protocol": if args.mode == "online" {
+            "online: each method runs the online loop (Alg. 2) in each world"
+        } else {
+            "t0: each method plans once; its plan is judged open loop in the simulated world"
+        },
     })
 }
 
