@@ -75,8 +75,8 @@ fn main() {
     for (pkg, name, path) in &msgs {
         let _ = writeln!(
             out,
-            "    ({pkg:?}, {name:?}, include_str!({:?})),",
-            path.display().to_string()
+            "    ({pkg:?}, {name:?}, include_str!(concat!(env!(\"CARGO_MANIFEST_DIR\"), {:?}))),",
+            in_crate(&manifest, path)
         );
     }
     out.push_str(
@@ -86,8 +86,8 @@ fn main() {
     for (pkg, name, path) in &srvs {
         let _ = writeln!(
             out,
-            "    ({pkg:?}, {name:?}, include_str!({:?})),",
-            path.display().to_string()
+            "    ({pkg:?}, {name:?}, include_str!(concat!(env!(\"CARGO_MANIFEST_DIR\"), {:?}))),",
+            in_crate(&manifest, path)
         );
     }
     out.push_str("];\n\n");
@@ -128,4 +128,14 @@ fn main() {
     for (file, text) in build_types::emit(&reg, &names(&msgs), &names(&srvs), const_name) {
         fs::write(out_dir.join(file), text).unwrap();
     }
+}
+
+/// `path` as `/…` below the crate's directory: the generated code names its sources through
+/// `CARGO_MANIFEST_DIR`, so a build directory shared by two checkouts never reads another
+/// checkout's files.
+fn in_crate(manifest: &Path, path: &Path) -> String {
+    let relative = path
+        .strip_prefix(manifest)
+        .unwrap_or_else(|_| panic!("{} is outside the crate", path.display()));
+    format!("/{}", relative.display())
 }
