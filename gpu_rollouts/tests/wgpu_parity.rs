@@ -152,8 +152,11 @@ fn problems_beyond_64_robots_with_many_groups_match_the_cpu_reference() {
 fn under_a_perfect_forecast_the_device_eval_is_the_realised_makespan() {
     // No regions: every sample is the forecast, and the forecast is the world. The device's
     // Eval must then equal the CPU's execution of the completed plan in that world, under
-    // both execution models.
-    let Some(gpu) = gpu() else { return };
+    // every execution model. Its own backend: a pursuit batch past llvmpipe's loop limit
+    // (run on the CPU, counted) stays out of the other tests' statistics.
+    let Some(gpu) = gpu_with(WgpuOptions::default()) else {
+        return;
+    };
     for seed in 0..8u32 {
         let mut problem = random_problem(seed, 4);
         for t in &mut problem.targets {
@@ -565,9 +568,11 @@ fn a_device_slower_than_one_wait_is_waited_for_not_dropped() {
 fn pursuit_runs_on_the_device_as_on_the_cpu() {
     // Every robot pursues what it sees, step by step (`sim::pursuit_step`), on random problems
     // with and without obstacles: the device's outcomes are the CPU's, and every batch ran
-    // on the device.
-    let Some(gpu) = gpu() else { return };
-    let _ = gpu.take_stats();
+    // on the device. Its own backend: its statistics are its batches' alone, and a batch it
+    // passes llvmpipe's loop limit with is no other test's.
+    let Some(gpu) = gpu_with(WgpuOptions::default()) else {
+        return;
+    };
     for seed in 0..6u32 {
         let mut problem = random_problem(900 + seed, 8);
         problem.execution = gpu_rollouts::Execution::Pursuit;

@@ -372,21 +372,12 @@ pub fn world_trajectories_with(
     steps: usize,
     speed_factor: f64,
 ) -> Vec<Trajectory> {
-    (0..scenario.targets.len())
-        .map(|m| {
-            let model = TrajectoryModel::new(scenario, m, scenario.params.dt, steps)
-                .with_speed_factor(speed_factor);
-            let mut rng = TrajectoryRng::seed_from_u64(
-                seed.wrapping_mul(31).wrapping_add(m as u64 * 1_000_003),
-            );
-            model.sample(&mut rng)
-        })
-        .collect()
+    world_trajectories_after(scenario, &[], seed, steps, speed_factor)
 }
 
 /// [`world_trajectories_with`] conditioned on what was observed at t = 0: every target that
 /// has appeared by then (`appears_at ≤ 0`) starts where `observed` was at t = 0, and its
-/// route after that is drawn from `seed`.
+/// route after that is drawn from `seed` (no observation: nothing is conditioned).
 pub fn world_trajectories_after(
     scenario: &Scenario,
     observed: &[Trajectory],
