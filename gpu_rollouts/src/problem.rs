@@ -75,6 +75,22 @@ pub struct TargetTrack {
     pub max_speed: f32,
 }
 
+impl TargetTrack {
+    /// A path known exactly (a true path, not a forecast): no region, and the fastest speed
+    /// between its steps `dt` apart as the bound.
+    pub fn known(path: Vec<[f32; 2]>, dt: f32) -> TargetTrack {
+        let max_speed = path
+            .windows(2)
+            .map(|w| crate::obstacle_map::distance(w[0], w[1]) / dt)
+            .fold(0.0, f32::max);
+        TargetTrack {
+            radius: vec![0.0; path.len()],
+            path,
+            max_speed,
+        }
+    }
+}
+
 /// How robots reach their targets when a plan is executed: in every sampled world of Eval,
 /// and in the open-loop execution of a plan in a true world (one model for both, so that under
 /// a perfect predictor a plan's Eval value is its realised makespan).

@@ -259,20 +259,19 @@ pub fn pursuit_step(
 /// The node distances from the last goal a pursuit went around obstacles to (a pure cache:
 /// a target at rest keeps its goal from step to step).
 #[derive(Debug, Clone, Default)]
-struct GoalPaths {
-    goal: Option<[u32; 2]>,
-    to_node: Option<Box<[f32; MAX_NODES]>>,
-}
+struct GoalPaths(Option<([u32; 2], Box<[f32; MAX_NODES]>)>);
 
 impl GoalPaths {
     /// `map.from_source(goal).to_node`, found once per goal.
     fn distances(&mut self, map: &ObstacleMap, goal: [f32; 2]) -> &[f32; MAX_NODES] {
         let key = [goal[0].to_bits(), goal[1].to_bits()];
-        if self.goal != Some(key) || self.to_node.is_none() {
-            self.goal = Some(key);
-            self.to_node = Some(Box::new(map.from_source(goal).to_node));
+        if self.0.as_ref().is_some_and(|(seen, _)| *seen != key) {
+            self.0 = None;
         }
-        self.to_node.as_deref().expect("just set")
+        &self
+            .0
+            .get_or_insert_with(|| (key, Box::new(map.from_source(goal).to_node)))
+            .1
     }
 }
 

@@ -44,18 +44,7 @@ fn on_truth(problem: &Problem, truth: &[Vec<Point2<f64>>], execution: Execution)
     let dt = problem.dt;
     world.targets = truth
         .iter()
-        .map(|tr| {
-            let path: Vec<[f32; 2]> = tr.iter().map(|p| [p.x as f32, p.y as f32]).collect();
-            let max_speed = path
-                .windows(2)
-                .map(|w| gpu_rollouts::obstacle_map::distance(w[0], w[1]) / dt)
-                .fold(0.0, f32::max);
-            TargetTrack {
-                radius: vec![0.0; path.len()],
-                path,
-                max_speed,
-            }
-        })
+        .map(|tr| TargetTrack::known(tr.iter().map(|p| [p.x as f32, p.y as f32]).collect(), dt))
         .collect();
     world.execution = execution;
     world.samples = 1;

@@ -125,16 +125,8 @@ impl SimWorld {
             .truth
             .iter()
             .map(|tr| {
-                let path: Vec<[f32; 2]> = tr.iter().map(|p| [p.x as f32, p.y as f32]).collect();
-                let max_speed = path
-                    .windows(2)
-                    .map(|w| gpu_rollouts::obstacle_map::distance(w[0], w[1]) / dt as f32)
-                    .fold(0.0, f32::max);
-                TargetTrack {
-                    radius: vec![0.0; path.len()],
-                    path,
-                    max_speed,
-                }
+                let path = tr.iter().map(|p| [p.x as f32, p.y as f32]).collect();
+                TargetTrack::known(path, dt as f32)
             })
             .collect::<Vec<_>>();
         Problem {
