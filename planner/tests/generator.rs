@@ -612,3 +612,51 @@ edges = [
         "{e}"
     );
 }
+
+/// The generator's missions put a proposition that one task negates into another task
+/// (`order-x-y` forbids `monitor_y` that `m-y` makes true; `pre-x` forbids `film_x` that
+/// `f-x` makes true). The tasks share one word, so the planner must order such subtasks across
+/// tasks: every online run in the simulated world completes with every task, each judged from
+/// its release on, accepted.
+#[test]
+fn online_runs_on_generated_scenes_satisfy_every_task_on_the_one_word() {
+    let mut clashing = 0;
+    for seed in [3, 4, 5, 6] {
+        let s = generate(&GeneratorParams {
+            seed,
+            ..GeneratorParams::default()
+        })
+        .expect("generates")
+        .scenario;
+        let mut mission = Mission::default();
+        for task in &s.tasks {
+            mission
+                .release(&s, &task.name, &task.formula, task.release, task.priority)
+                .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        }
+        let across = mission
+            .precedence
+            .iter()
+            .filter(|&&(a, b)| mission.subtasks[a].task != mission.subtasks[b].task)
+            .count();
+        clashing += usize::from(across > 0);
+        let mut opts = RunOptions::for_scenario(&s);
+        opts.mcts.max_iterations = Some(20);
+        opts.calibration_size = 60;
+        let steps = planner::experiments::world_steps(&s, &opts);
+        let mut world = planner::online::SimWorld::new(&s, seed, steps, Vec::new())
+            .with_execution(opts.execution);
+        let report = planner::online::OnlinePlanner::new(&s, &CpuBackend, opts)
+            .and_then(|mut p| p.run(&mut world, &mut |_| {}))
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert_eq!(
+            report.subtasks_completed, report.subtasks_total,
+            "seed {seed}"
+        );
+        assert!(report.trace_accepted, "seed {seed}: {:?}", report.executed);
+    }
+    assert!(
+        clashing >= 2,
+        "only {clashing} of the scenes have tasks that clash"
+    );
+}

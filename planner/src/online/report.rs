@@ -47,7 +47,8 @@ pub struct RunReport {
     pub subtasks_completed: usize,
     /// Subtasks released.
     pub subtasks_total: usize,
-    /// Whether every task formula accepts the executed trace.
+    /// Whether every task formula accepts the executed trace, each from its release time on
+    /// ([`crate::poset::check_released`]).
     pub trace_accepted: bool,
     /// Replanning events.
     pub replans: Vec<ReplanEvent>,
@@ -137,15 +138,15 @@ impl OnlinePlanner<'_> {
             .iter()
             .map(|e| crate::poset::TraceEntry::new([e.proposition.clone()], e.start, e.end))
             .collect();
-        let formulas: Vec<crate::ltl::CoSafe> = self
+        let released: Vec<(crate::ltl::CoSafe, f64)> = self
             .mission
             .tasks
             .iter()
             .filter(|t| !t.cancelled)
-            .map(|t| t.formula.clone())
+            .map(|t| (t.formula.clone(), t.release))
             .collect();
         let trace_accepted = self.mission.complete()
-            && crate::poset::check_trace(&formulas, &trace).unwrap_or(false);
+            && crate::poset::check_released(&released, &trace).unwrap_or(false);
         RunReport {
             scene: self.ctx.scenario.name.clone(),
             average_makespan: if weights > 0.0 { sum / weights } else { 0.0 },

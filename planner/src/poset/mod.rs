@@ -28,8 +28,13 @@
 //! that pin exact steps, e.g. `X a` or `a & X b`, have no R-poset: no relation between
 //! start times can force a letter to come exactly next; they are refused with
 //! [`PosetError::NoGuaranteedPoset`].
+//!
+//! Tasks share one word, so a subtask of one task may falsify another whose formula negates
+//! its proposition; [`guard_candidates`] finds the relations across tasks that prevent it
+//! (used by [`crate::mission::Mission::release`]).
 
 mod build;
+mod cross;
 mod path;
 mod trace;
 mod verify;
@@ -40,7 +45,10 @@ use thiserror::Error;
 
 use crate::ltl::{AutomatonError, CoSafe, Dfa};
 
-pub use trace::{TraceEntry, check_trace, check_trace_with, trace_word};
+pub use cross::{Guard, GuardProblem, MAX_GUARDED, guard_candidates};
+pub use trace::{
+    TraceEntry, check_released, check_trace, check_trace_with, trace_word, trace_word_from,
+};
 
 /// Most subtasks in the poset of one task (the verification is exponential in it).
 pub const MAX_SUBTASKS: usize = 8;

@@ -36,6 +36,14 @@ impl TraceEntry {
 /// formulas with `X`, and keeping them is what an observer sampling at every instant sees.
 /// The empty trace gives the empty word.
 pub fn trace_word(trace: &[TraceEntry]) -> Result<Word, PosetError> {
+    trace_word_from(trace, f64::NEG_INFINITY)
+}
+
+/// The induced word of the part of a trace from time `from` on: as [`trace_word`], with only
+/// the instants at or after `from`, and `from` itself when an entry runs across it (so the
+/// first letter holds what is already running). This is the word a task released at `from`
+/// is judged on.
+pub fn trace_word_from(trace: &[TraceEntry], from: f64) -> Result<Word, PosetError> {
     for (index, entry) in trace.iter().enumerate() {
         let valid = entry.start.is_finite() && entry.end.is_finite() && entry.end > entry.start;
         if !valid {
@@ -46,7 +54,14 @@ pub fn trace_word(trace: &[TraceEntry]) -> Result<Word, PosetError> {
             });
         }
     }
-    let mut instants: Vec<f64> = trace.iter().flat_map(|e| [e.start, e.end]).collect();
+    let mut instants: Vec<f64> = trace
+        .iter()
+        .flat_map(|e| [e.start, e.end])
+        .filter(|&t| t >= from)
+        .collect();
+    if trace.iter().any(|e| e.start < from && from < e.end) {
+        instants.push(from);
+    }
     instants.sort_by(f64::total_cmp);
     instants.dedup();
     let letters = instants
@@ -84,4 +99,23 @@ pub fn check_trace(formulas: &[CoSafe], trace: &[TraceEntry]) -> Result<bool, Po
 pub fn check_trace_with(automata: &[Dfa], trace: &[TraceEntry]) -> Result<bool, PosetError> {
     let word = trace_word(trace)?;
     Ok(automata.iter().all(|dfa| dfa.accepts_word(&word)))
+}
+
+/// Whether each task's word, from its release time on ([`trace_word_from`]), is a good prefix
+/// of its formula: the check for a mission whose tasks arrive online. `tasks` pairs each
+/// formula with its release time; task `i` of an error is the index into `tasks`.
+pub fn check_released(tasks: &[(CoSafe, f64)], trace: &[TraceEntry]) -> Result<bool, PosetError> {
+    for (task, (formula, release)) in tasks.iter().enumerate() {
+        let dfa = formula
+            .automaton()
+            .map_err(|source| PosetError::Automaton {
+                task,
+                formula: formula.to_string(),
+                source,
+            })?;
+        if !dfa.accepts_word(&trace_word_from(trace, *release)?) {
+            return Ok(false);
+        }
+    }
+    Ok(true)
 }
