@@ -143,6 +143,34 @@ fn match_slots(
     .then_some(acc)
 }
 
+/// The fastest a sampled target may move, m/s: its v* (the fastest it was seen to move, at
+/// least its motion model's slowest speed) or the fastest speed of its motion model, whichever
+/// is higher. Under a world faster than the model, v* follows what is seen.
+pub fn sample_speed_cap(scenario: &Scenario, m: usize, forecast: &Forecast) -> f32 {
+    let model = scenario.targets[m]
+        .motion
+        .speed_bounds()
+        .map_or(0.0, |bounds| bounds.1);
+    forecast.max_speed.max(model) as f32
+}
+
+/// Rewrites the deviations `residual` of a sample from the forecast `path` so that the sampled
+/// positions `path[h] + residual[h]` never move more than `step` per step: a longer step is
+/// shortened toward the uncapped position. Step 0 (now) is kept.
+fn cap_sample_speed(path: &[[f32; 2]], residual: &mut [[f32; 2]], step: f32) {
+    let at = |h: usize, r: &[[f32; 2]]| [path[h][0] + r[h][0], path[h][1] + r[h][1]];
+    for h in 1..residual.len().min(path.len()) {
+        let (from, to) = (at(h - 1, residual), at(h, residual));
+        let d = [to[0] - from[0], to[1] - from[1]];
+        let length = (d[0] * d[0] + d[1] * d[1]).sqrt();
+        if length > step {
+            let k = step / length;
+            let capped = [from[0] + d[0] * k, from[1] + d[1] * k];
+            residual[h] = [capped[0] - path[h][0], capped[1] - path[h][1]];
+        }
+    }
+}
+
 /// Draws `samples × targets` offsets uniform in the unit disc from `seed`.
 pub fn sample_offsets(seed: u64, samples: usize, targets: usize) -> Vec<[f32; 2]> {
     let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x5EED_0FF5_E75E_ED00);
@@ -161,12 +189,19 @@ pub fn sample_offsets(seed: u64, samples: usize, targets: usize) -> Vec<[f32; 2]
 /// are padded to `steps` (step 0, now, deviates by nothing; past the forecast the last error
 /// holds), and each target's speed bound is raised to cover its sampled paths. Returns the
 /// drawn paths (each once) and the per-sample index, both empty when no forecast has paths.
+///
+/// A sampled target never moves faster than `speed_caps[m]` (see [`sample_speed_cap`]): an
+/// error path measured on another trajectory, added to this forecast, can add up to speeds no
+/// target of the scene reaches, and a pursuer that the feasibility rule (Remark 1) deemed fast
+/// enough would then chase it to the end of the track. Where a step of the sum is longer than
+/// the cap allows, the sample moves the cap's distance toward the summed position instead.
 fn draw_residuals(
     seed: u64,
     forecasts: &[Forecast],
     offsets: &mut [[f32; 2]],
     tracks: &mut [TargetTrack],
     dt: f32,
+    speed_caps: &[f32],
 ) -> (Vec<Vec<[f32; 2]>>, Vec<u32>) {
     if forecasts.iter().all(|f| f.residuals.is_empty()) {
         return (Vec::new(), Vec::new());
@@ -191,6 +226,7 @@ fn draw_residuals(
             path.extend(errors.iter().map(|e| [e.x as f32, e.y as f32]));
             path.resize(steps, *path.last().unwrap_or(&[0.0, 0.0]));
             path.truncate(steps);
+            cap_sample_speed(&tracks[m].path, &mut path, speed_caps[m] * dt);
             paths.push(path);
             (paths.len() - 1) as u32
         });
@@ -435,12 +471,16 @@ pub fn build_for(
 
     let mut targets = targets;
     let mut offsets = sample_offsets(opts.seed, p.samples as usize, forecasts.len());
+    let speed_caps: Vec<f32> = (0..forecasts.len())
+        .map(|m| sample_speed_cap(scenario, m, &forecasts[m]))
+        .collect();
     let (residual_paths, sample_residuals) = draw_residuals(
         opts.seed,
         forecasts,
         &mut offsets,
         &mut targets,
         p.dt as f32,
+        &speed_caps,
     );
     let problem = Problem {
         t0: opts.t0 as f32,
@@ -516,5 +556,41 @@ fn track(
         path,
         radius,
         max_speed,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cap_sample_speed;
+
+    fn step(a: [f32; 2], b: [f32; 2]) -> f32 {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+    }
+
+    #[test]
+    fn a_sample_never_outruns_the_cap_and_rejoins_its_uncapped_path() {
+        // A forecast moving 3 m per step along x; the error path jumps 20 m sideways at step 2
+        // and stays there (an error measured on another trajectory).
+        let path: Vec<[f32; 2]> = (0..12).map(|h| [3.0 * h as f32, 0.0]).collect();
+        let uncapped: Vec<[f32; 2]> = (0..12)
+            .map(|h| if h >= 2 { [0.0, 20.0] } else { [0.0, 0.0] })
+            .collect();
+        let mut residual = uncapped.clone();
+        cap_sample_speed(&path, &mut residual, 5.0);
+        let at = |r: &[[f32; 2]], h: usize| [path[h][0] + r[h][0], path[h][1] + r[h][1]];
+        assert_eq!(residual[0], [0.0, 0.0]);
+        assert_eq!(residual[1], uncapped[1], "a step within the cap is kept");
+        for h in 1..path.len() {
+            assert!(
+                step(at(&residual, h - 1), at(&residual, h)) <= 5.0 + 1e-4,
+                "step {h}"
+            );
+        }
+        assert!(
+            step(at(&residual, 2), at(&uncapped, 2)) > 1.0,
+            "the jump was shortened"
+        );
+        // Moving at the cap toward the uncapped positions, it catches up with them.
+        assert!(step(at(&residual, 11), at(&uncapped, 11)) < 1e-3);
     }
 }
