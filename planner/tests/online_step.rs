@@ -120,3 +120,61 @@ fn step_holds_while_trackers_are_unobserved_and_resumes_with_commands() {
     assert_eq!(report.held.len(), 1, "{:?}", report.held);
     assert_eq!((report.held[0].from, report.held[0].seconds), (0.0, 15.0));
 }
+
+/// A scene task that no order reconciles with one already released (each forbids what the
+/// other must do first) is rejected with the reason at its release; the step goes on and the
+/// other tasks are planned.
+#[test]
+fn a_scene_task_that_conflicts_with_another_is_rejected_and_the_run_goes_on() {
+    let mut s = Scenario::load("scene-1").expect("scene-1");
+    for (name, formula) in [
+        ("film-after-monitor", "(!film_a U monitor_a) & F film_a"),
+        ("monitor-after-film", "(!monitor_a U film_a) & F monitor_a"),
+    ] {
+        s.tasks.push(planner::scene::TaskSpec {
+            name: name.to_string(),
+            formula: formula.to_string(),
+            release: 0.0,
+            priority: 1.0,
+        });
+    }
+    let mut opts = RunOptions::for_scenario(&s);
+    opts.mcts.max_iterations = Some(10);
+    opts.calibration_size = 60;
+    let mut planner =
+        OnlinePlanner::with_predictor(&s, &CpuBackend, Box::new(ConstantVelocity::default()), opts)
+            .expect("planner");
+    let out = planner
+        .step(0.0, &observation(&s, &[], 0.0))
+        .expect("a refused task does not fail the step");
+    let rejected: Vec<(&str, &str)> = out
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            StepEvent::Rejected { task, error, .. } => Some((task.as_str(), error.as_str())),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(rejected.len(), 1, "{rejected:?}");
+    assert_eq!(rejected[0].0, "monitor-after-film");
+    assert!(
+        rejected[0].1.contains("`film-after-monitor`"),
+        "{}",
+        rejected[0].1
+    );
+    let released = out
+        .events
+        .iter()
+        .filter(|e| matches!(e, StepEvent::Released { .. }))
+        .count();
+    let due = s.tasks.iter().filter(|t| t.release <= 0.0).count();
+    assert_eq!(
+        released,
+        due - 1,
+        "every task due at t = 0 but the refused one"
+    );
+    assert!(
+        out.commands.iter().any(|c| *c != Command::Idle),
+        "the other tasks are planned"
+    );
+}

@@ -73,45 +73,16 @@ impl OnlinePlanner<'_> {
         let mut any = false;
         for (i, task) in scenario.tasks.iter().enumerate() {
             if self.releases.take_task(scenario, i, t) {
-                self.mission
-                    .release(scenario, &task.name, &task.formula, t, task.priority)?;
-                self.events.push(StepEvent::Released {
-                    time: t,
-                    task: task.name.clone(),
-                    formula: task.formula.clone(),
-                });
-                any = true;
+                any |= self.release_one(t, &task.name, &task.formula, task.priority);
             }
         }
         for (i, rule) in scenario.rules.iter().enumerate() {
             if self.releases.take_rule(scenario, i) {
-                self.mission
-                    .release(scenario, &rule.name, &rule.then, t, rule.priority)?;
-                self.events.push(StepEvent::Released {
-                    time: t,
-                    task: rule.name.clone(),
-                    formula: rule.then.clone(),
-                });
-                any = true;
+                any |= self.release_one(t, &rule.name, &rule.then, rule.priority);
             }
         }
         for (name, formula, priority) in &obs.submissions {
-            // A rejected submission loses nothing already accepted; the link hears why.
-            match self.mission.release(scenario, name, formula, t, *priority) {
-                Ok(_) => {
-                    self.events.push(StepEvent::Released {
-                        time: t,
-                        task: name.clone(),
-                        formula: formula.clone(),
-                    });
-                    any = true;
-                }
-                Err(e) => self.events.push(StepEvent::Rejected {
-                    time: t,
-                    task: name.clone(),
-                    error: e.to_string(),
-                }),
-            }
+            any |= self.release_one(t, name, formula, *priority);
         }
         if !obs.cancellations.is_empty() {
             for task in &mut self.mission.tasks {
@@ -123,5 +94,31 @@ impl OnlinePlanner<'_> {
                 .retain(|(id, _)| !mission.tasks[mission.subtasks[*id].task].cancelled);
         }
         Ok(any)
+    }
+
+    /// Adds one task to the mission and reports it: [`StepEvent::Released`], or
+    /// [`StepEvent::Rejected`] with the reason when the mission refuses it (a submission with a
+    /// bad formula, a task that no order reconciles with one already released). A refused task
+    /// loses nothing already accepted and the run goes on. Returns whether it was added.
+    fn release_one(&mut self, t: f64, name: &str, formula: &str, priority: f64) -> bool {
+        let scenario = self.ctx.scenario;
+        match self.mission.release(scenario, name, formula, t, priority) {
+            Ok(_) => {
+                self.events.push(StepEvent::Released {
+                    time: t,
+                    task: name.to_string(),
+                    formula: formula.to_string(),
+                });
+                true
+            }
+            Err(e) => {
+                self.events.push(StepEvent::Rejected {
+                    time: t,
+                    task: name.to_string(),
+                    error: e.to_string(),
+                });
+                false
+            }
+        }
     }
 }
