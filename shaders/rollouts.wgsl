@@ -77,6 +77,42 @@ fn to_u32(x: f32) -> u32 {
     return u32(x);
 }
 
+// ---- arithmetic a device may round differently ------------------------------------------
+//
+// Vulkan lets a device round f32 division to within 2.5 ulp and sqrt to within what
+// `1 / inversesqrt` gives; add, subtract and multiply are correctly rounded (with `xmul`
+// against fusing). Every division and sqrt of the kernels goes through `q_div` and `q_sqrt`:
+// plain operations in the exact build, and in the lossy build (`LOSSY_ARITHMETIC`, declared
+// by the host: `layout::Arithmetic`) the correctly rounded result moved by -2..=2 ulp, chosen
+// by a hash of the operands, so that lavapipe (which rounds like the CPU) stands in for a
+// device that uses that freedom. No decision of the kernels may hang on those last bits
+// (see `sim::TIE`).
+
+/// `a / b` as a device may round it.
+fn q_div(a: f32, b: f32) -> f32 {
+    return lossy(a / b, bitcast<u32>(a), bitcast<u32>(b));
+}
+
+/// `sqrt(x)` as a device may round it.
+fn q_sqrt(x: f32) -> f32 {
+    return lossy(sqrt(x), bitcast<u32>(x), 0x9e3779b9u);
+}
+
+/// `x` in the exact build; in the lossy build `x` moved by -2..=2 ulp (a hash of the operand
+/// bits `a`, `b` picks how far). Zero, the largest magnitudes, infinities and NaN stay.
+fn lossy(x: f32, a: u32, b: u32) -> f32 {
+    if !LOSSY_ARITHMETIC {
+        return x;
+    }
+    let bits = bitcast<u32>(x);
+    let magnitude = bits & 0x7fffffffu;
+    if magnitude < 3u || magnitude >= 0x7f7ffffdu {
+        return x;
+    }
+    let ulps = i32(pcg_hash(a ^ pcg_hash(b ^ 0x2545f491u)) % 5u) - 2;
+    return bitcast<f32>(u32(i32(bits) + ulps));
+}
+
 // ---- the loop limit of software adapters ------------------------------------------------
 //
 // Mesa's llvmpipe (lavapipe) ends every loop of an invocation once the invocation has run
@@ -232,7 +268,7 @@ fn cross2(a: vec2<f32>, b: vec2<f32>) -> f32 {
 /// `obstacle_map::distance`.
 fn distance2(a: vec2<f32>, b: vec2<f32>) -> f32 {
     let d = vec2<f32>(a.x - b.x, a.y - b.y);
-    return sqrt(xmul(d.x, d.x) + xmul(d.y, d.y));
+    return q_sqrt(xmul(d.x, d.x) + xmul(d.y, d.y));
 }
 
 /// `obstacle_map::segments_cross`.
@@ -398,7 +434,7 @@ fn target_at(m: u32, h: u32, sample: Sample) -> vec2<f32> {
 
 /// `step_of`.
 fn step_of(t: f32) -> u32 {
-    let h = round_away((t - P.t0) / P.dt);
+    let h = round_away(q_div(t - P.t0, P.dt));
     if h <= 0.0 {
         return 0u;
     }
@@ -421,7 +457,7 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     let dt = P.dt;
     let prox = P.proximity;
     let v = r.speed;
-    let first = to_u32(ceil((free - t0) / dt));
+    let first = to_u32(ceil(q_div(free - t0, dt)));
     let with_source = r.ground && P.n_edges != 0u;
     if with_source {
         from_source(p);
@@ -442,7 +478,7 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
             }
             h += 1u;
         } else {
-            let apart = (d - reach) / closing;
+            let apart = q_div(d - reach, closing);
             var jump = 1u;
             if apart >= 2.0 {
                 jump = to_u32(apart) - 1u;
@@ -465,7 +501,7 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     let q = target_at(m, last, sample);
     let d = travel(with_source, p, q);
     let t_last = t0 + xmul(f32(last), dt);
-    return max(max(free + max(d - prox, 0.0) / v, t_last), free);
+    return max(max(free + q_div(max(d - prox, 0.0), v), t_last), free);
 }
 
 /// `executed_arrival` (the device never holds plan tracks: the forecast is the track): the
@@ -496,7 +532,7 @@ fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> 
         q = target_at(m, step_of(planned), no_sample());
         // `arrival` left the obstacle distances from `p` prepared for a ground robot.
         let with_source = r.ground && P.n_edges != 0u;
-        reached = free + max(travel(with_source, p, q) - P.proximity, 0.0) / r.speed;
+        reached = free + q_div(max(travel(with_source, p, q) - P.proximity, 0.0), r.speed);
         senses = P.sensing_radius > 0.0 && (!r.ground || visible(p, q));
     }
     // `sensed_on_the_way`.
@@ -504,7 +540,7 @@ fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> 
         let v = r.speed;
         let leg = distance2(p, q);
         let closing = xmul(v + pf(P.off_max_speed + m), P.dt);
-        var h = to_u32(ceil((free - P.t0) / P.dt));
+        var h = to_u32(ceil(q_div(free - P.t0, P.dt)));
         loop {
             let t = P.t0 + xmul(f32(h), P.dt);
             if !(t < reached) {
@@ -512,14 +548,14 @@ fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> 
             }
             var along = 1.0;
             if leg > 0.0 {
-                along = min(xmul(v, t - free) / leg, 1.0);
+                along = min(q_div(xmul(v, t - free), leg), 1.0);
             }
             let x = vec2<f32>(p.x + xmul(q.x - p.x, along), p.y + xmul(q.y - p.y, along));
             let d = distance2(x, target_at(m, h, sample));
             if d <= P.sensing_radius {
                 return arrival(n, x, t, m, sample);
             }
-            let apart = (d - P.sensing_radius) / closing;
+            let apart = q_div(d - P.sensing_radius, closing);
             var jump = 1u;
             if apart >= 2.0 {
                 jump = to_u32(apart) - 1u;
@@ -591,7 +627,7 @@ fn pursuit_step(ground: bool, speed: f32, span: f32, x_in: vec2<f32>, goal: vec2
         }
         let d = distance2(x, waypoint);
         if d > left {
-            let f = left / d;
+            let f = q_div(left, d);
             return vec2<f32>(x.x + xmul(waypoint.x - x.x, f), x.y + xmul(waypoint.y - x.y, f));
         }
         left = left - d;
@@ -607,7 +643,7 @@ fn pursuit_step(ground: bool, speed: f32, span: f32, x_in: vec2<f32>, goal: vec2
 fn pursued_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     let r = robot(n);
     let end = P.steps + PURSUIT_STEPS_PAST_TRACK;
-    var h = to_u32(ceil((free - P.t0) / P.dt));
+    var h = to_u32(ceil(q_div(free - P.t0, P.dt)));
     var x = p;
     let step = xmul(r.speed, P.dt);
     while h < end {
@@ -618,7 +654,7 @@ fn pursued_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f
         }
         // Steps of a target at rest taken as one (see `sim::pursued_arrival`).
         var jump = 1u;
-        let safe = (d - P.proximity) / step;
+        let safe = q_div(d - P.proximity, step);
         while jump < PURSUIT_MAX_JUMP && f32(jump + 1u) < safe
             && all(target_at(m, h + jump, sample) == y) {
             jump += 1u;
@@ -715,7 +751,7 @@ fn average_makespan() -> f32 {
         }
     }
     if weights > 0.0 {
-        return sum / weights;
+        return q_div(sum, weights);
     }
     return 0.0;
 }
@@ -989,7 +1025,7 @@ fn evaluate(
         for (var i = 0u; i < z; i++) {
             total = total + losses[lb + i];
         }
-        let mean = total / f32(max(z, 1u));
+        let mean = q_div(total, f32(max(z, 1u)));
         var sum = 0.0;
         for (var i = 0u; i < whole; i++) {
             sum = sum + sorted[tb + i];
@@ -997,7 +1033,7 @@ fn evaluate(
         if whole < z {
             sum = sum + xmul(k - f32(whole), sorted[tb + whole]);
         }
-        outs[ob] = bitcast<u32>(sum / k);
+        outs[ob] = bitcast<u32>(q_div(sum, k));
         outs[ob + 1u] = bitcast<u32>(mean);
         if cut_short() || atomicLoad(&lanes_over) != 0u {
             outs[ob] = NAN_BITS;
@@ -1086,7 +1122,7 @@ fn reduce_single(@builtin(workgroup_id) wid: vec3<u32>) {
     for (var i = 0u; i < z; i++) {
         total = total + scratch[base + i];
     }
-    let mean = total / f32(max(z, 1u));
+    let mean = q_div(total, f32(max(z, 1u)));
     let k = tail_k(z);
     let whole = tail_whole(k, z);
     var sum = 0.0;
@@ -1097,7 +1133,7 @@ fn reduce_single(@builtin(workgroup_id) wid: vec3<u32>) {
         sum = sum + xmul(k - f32(whole), scratch[base + z + whole]);
     }
     let ob = plan * P.out_stride;
-    outs[ob] = bitcast<u32>(sum / k);
+    outs[ob] = bitcast<u32>(q_div(sum, k));
     outs[ob + 1u] = bitcast<u32>(mean);
     if cut_short() || mean != mean || scratch[base + 2u * z] != 0.0 {
         outs[ob] = NAN_BITS;

@@ -234,9 +234,41 @@ impl KernelShape {
     }
 }
 
-/// The WGSL declarations of [`Params`], the record sizes and the array lengths of `shape`,
-/// generated from this module.
-pub fn wgsl_prelude(shape: &KernelShape) -> String {
+/// How the kernels round their divisions and square roots (`q_div`, `q_sqrt` in the WGSL).
+///
+/// Vulkan lets a device round f32 division to within 2.5 ulp and take sqrt from
+/// `1 / inversesqrt` (not correctly rounded); hardware drivers use that freedom, while Mesa's
+/// lavapipe rounds like the CPU. The lossy build lets lavapipe stand in for such a device in
+/// CI: every division and sqrt result is moved by up to 2 ulp (a hash of its operands picks
+/// how far, so a run is deterministic), and the kernels must still take every decision the
+/// CPU takes and give each plan's η within [`crate::sim::ETA_TOLERANCE`] of the CPU's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Arithmetic {
+    /// The device's own operations (correctly rounded on lavapipe).
+    #[default]
+    Exact,
+    /// Division and sqrt moved by up to 2 ulp (a stand-in for hardware on lavapipe).
+    Lossy,
+}
+
+impl Arithmetic {
+    /// The environment variable that picks the lossy build for scripts
+    /// (`UMBRELLA_GPU_ARITHMETIC=lossy`).
+    pub const ENV: &'static str = "UMBRELLA_GPU_ARITHMETIC";
+
+    /// [`Arithmetic::ENV`]'s choice: `lossy` (any case) is [`Arithmetic::Lossy`], anything
+    /// else (or nothing) [`Arithmetic::Exact`].
+    pub fn from_env() -> Arithmetic {
+        match std::env::var(Self::ENV) {
+            Ok(v) if v.trim().eq_ignore_ascii_case("lossy") => Arithmetic::Lossy,
+            _ => Arithmetic::Exact,
+        }
+    }
+}
+
+/// The WGSL declarations of [`Params`], the record sizes, the array lengths of `shape` and
+/// the rounding of `arithmetic`, generated from this module.
+pub fn wgsl_prelude(shape: &KernelShape, arithmetic: Arithmetic) -> String {
     let mut s = String::from(
         "// Generated from gpu_rollouts/src/layout.rs at start-up: do not declare these here.\n\
          struct Params {\n",
@@ -273,6 +305,10 @@ pub fn wgsl_prelude(shape: &KernelShape) -> String {
         "const CORNER_REACHED: f32 = {:?};\n",
         crate::sim::CORNER_REACHED
     ));
+    s.push_str(&format!(
+        "const LOSSY_ARITHMETIC: bool = {};\n",
+        arithmetic == Arithmetic::Lossy
+    ));
     s
 }
 
@@ -308,7 +344,7 @@ mod tests {
     #[test]
     fn the_prelude_declares_every_field_record_size_and_length() {
         let shape = KernelShape::new(96, 33, 20, 50, 0.1);
-        let wgsl = wgsl_prelude(&shape);
+        let wgsl = wgsl_prelude(&shape, Arithmetic::Exact);
         assert!(wgsl.contains("struct Params {\n    t0: f32,\n    dt: f32,"));
         assert!(wgsl.contains("    limit_probe: u32,\n"));
         assert!(wgsl.contains("    rollout: u32,\n    off_legs: u32,\n"));
@@ -322,6 +358,9 @@ mod tests {
         // α·z = 5: five whole losses and the sixth, rounded up to 8.
         assert!(wgsl.contains("const TAIL_CAP: u32 = 8u;"));
         assert!(wgsl.contains("const PLANS_PER_GROUP: u32 = 1u;"));
+        assert!(wgsl.contains("const LOSSY_ARITHMETIC: bool = false;"));
+        let lossy = wgsl_prelude(&shape, Arithmetic::Lossy);
+        assert!(lossy.contains("const LOSSY_ARITHMETIC: bool = true;"));
     }
 
     #[test]

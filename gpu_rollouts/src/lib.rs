@@ -20,7 +20,7 @@ pub mod testgen;
 #[cfg(feature = "wgpu")]
 pub mod wgpu_backend;
 
-pub use layout::KernelShape;
+pub use layout::{Arithmetic, KernelShape};
 pub use obstacle_map::ObstacleMap;
 pub use problem::Sample;
 pub use problem::{

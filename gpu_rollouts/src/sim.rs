@@ -60,6 +60,11 @@ use crate::problem::{
     RobotState, RolloutOrder, TargetTrack,
 };
 
+/// How far a device's η (CVaR), mean and nominal makespan of a plan may be from the CPU
+/// reference's, relative: `|device − cpu| ≤ ETA_TOLERANCE · max(|cpu|, |device|, 1)`, with the
+/// same completed assignment. See ARCHITECTURE.md, "GPU parity".
+pub const ETA_TOLERANCE: f32 = 1e-4;
+
 /// One round of the PCG hash (Jarzynski & Olano 2020): a good 32-bit mixer, cheap in WGSL.
 pub fn pcg_hash(x: u32) -> u32 {
     let state = x.wrapping_mul(747_796_405).wrapping_add(2_891_336_453);

@@ -289,6 +289,64 @@ pub fn wide_problem(seed: u32, samples: u32) -> Problem {
     p
 }
 
+/// A problem on round numbers, as a scene written by hand is: [`random_problem`]'s shapes with
+/// positions on a 20 m grid, integer speeds, the planning time, free times, durations and
+/// earliest starts on the step grid, integer proximity and sensing radius, targets at rest or
+/// moving along an axis by a whole number of metres a step (no residual paths). Exact ties
+/// abound: a robot within proximity at exactly a step (`d = v·(t − free) + proximity`, as
+/// Gs2 to s2 in scene-1: 680 = 5·134 + 10), free exactly at a step, groups starting at the
+/// same time. A device whose division or sqrt is off in the last bit must still decide them
+/// as the CPU does.
+pub fn grid_problem(seed: u32, samples: u32) -> Problem {
+    let mut p = random_problem(seed, samples);
+    let mut r = Rng(Stream::new(seed ^ 0x6a09_e667));
+    let dt = p.dt;
+    let on_grid = |x: f32| (x / 20.0).round() * 20.0;
+    let steps_of = |r: &mut Rng, most: u32| dt * r.below(most) as f32;
+    p.t0 = steps_of(&mut r, 40);
+    p.proximity = (1 + r.below(10)) as f32;
+    for robot in &mut p.robots {
+        robot.position = robot.position.map(on_grid);
+        robot.speed = (1 + r.below(6)) as f32;
+        robot.free_at = if r.f() < 0.3 {
+            p.t0 + steps_of(&mut r, 10)
+        } else {
+            0.0
+        };
+    }
+    for s in &mut p.subtasks {
+        s.duration = dt * (1 + r.below(12)) as f32;
+        if s.earliest_start > 0.0 {
+            s.earliest_start = p.t0 + steps_of(&mut r, 30);
+        }
+    }
+    let steps = p.steps();
+    for track in &mut p.targets {
+        let start = track.path[0].map(on_grid);
+        let moving = r.f() < 0.5;
+        let (step, axis) = (r.below(3) as f32, r.below(2) as usize);
+        track.path = (0..steps)
+            .map(|h| {
+                let mut q = start;
+                if moving {
+                    q[axis] += step * h as f32;
+                }
+                q
+            })
+            .collect();
+        track.radius = (0..steps)
+            .map(|h| if moving { 0.5 * (h / 10) as f32 } else { 0.0 })
+            .collect();
+        track.max_speed = (step + 0.5) / dt;
+    }
+    p.residual_paths.clear();
+    p.sample_residuals.clear();
+    if p.sensing_radius > 0.0 {
+        p.sensing_radius = 10.0 * (1 + r.below(6)) as f32;
+    }
+    p
+}
+
 /// Random plans: prefixes in a valid (precedence-respecting) order, random groups and seeds.
 pub fn random_plans(problem: &Problem, seed: u32, count: usize) -> Vec<PlanRequest> {
     let mut r = Rng(Stream::new(seed ^ 0x9e37_79b9));

@@ -4,19 +4,52 @@
 //! installed by `scripts/install-test-deps.sh`) is enough. Without one these tests fail under
 //! CI and print "skipped: …" otherwise (`test_support::require_peer`).
 //!
-//! Tolerance: completed assignments must be identical; CVaR, mean and nominal makespans must
-//! agree within 1e-4 relative (on lavapipe they are bit-identical, which the tests report).
+//! Tolerance (`sim::ETA_TOLERANCE`, ARCHITECTURE.md "GPU parity"): completed assignments must
+//! be identical; CVaR, mean and nominal makespans must agree within 1e-4 relative. In the
+//! exact build on a software adapter (lavapipe rounds like the CPU) they must be
+//! bit-identical; in the lossy build (`Arithmetic::Lossy`, division and sqrt off by up to 2
+//! ulp, a stand-in for hardware) and on hardware only the tolerance holds.
 
 use std::sync::OnceLock;
 
-use gpu_rollouts::testgen::{Rng, cluttered_map, random_plans, random_problem, wide_problem};
+use gpu_rollouts::testgen::{
+    Rng, cluttered_map, grid_problem, random_plans, random_problem, wide_problem,
+};
 use gpu_rollouts::{
-    ArrivalQuery, Assignment, Backend, CpuBackend, PlanOutcome, PlanRequest, Problem, WgpuBackend,
-    WgpuOptions,
+    Arithmetic, ArrivalQuery, Assignment, Backend, CpuBackend, PlanOutcome, PlanRequest, Problem,
+    WgpuBackend, WgpuOptions,
 };
 
 /// Relative tolerance on CVaR and makespans.
-const TOLERANCE: f32 = 1e-4;
+const TOLERANCE: f32 = gpu_rollouts::sim::ETA_TOLERANCE;
+
+/// Whether `gpu` must give the CPU's results bit for bit: the exact build on a software
+/// adapter, which rounds every operation as the CPU does.
+fn bit_exact(gpu: &WgpuBackend) -> bool {
+    gpu.is_software() && gpu.arithmetic() == Arithmetic::Exact
+}
+
+/// Asserts that no batch of `gpu` left the device: no plan ran on the CPU (on a software
+/// adapter, `allowed_cut_short` batches past its loop limit may, counted as such), no spot
+/// check disputed a plan, and the device was not given up.
+fn assert_on_device(gpu: &WgpuBackend, allowed_cut_short: u64) {
+    let stats = gpu.stats();
+    assert_eq!(gpu.failure(), None, "the device was given up: {stats:?}");
+    assert_eq!(stats.disputed_plans, 0, "{stats:?}");
+    if gpu.is_software() && allowed_cut_short > 0 {
+        assert!(stats.cut_short_batches <= allowed_cut_short, "{stats:?}");
+        assert_eq!(
+            stats.cut_short_batches == 0,
+            stats.cpu_plans == 0,
+            "{stats:?}"
+        );
+    } else {
+        assert_eq!(
+            stats.cpu_plans, 0,
+            "a batch fell back to the CPU: {stats:?}"
+        );
+    }
+}
 
 fn gpu() -> Option<&'static WgpuBackend> {
     static GPU: OnceLock<Option<WgpuBackend>> = OnceLock::new();
@@ -589,5 +622,123 @@ fn pursuit_runs_on_the_device_as_on_the_cpu() {
         assert!(stats.cpu_plans <= 8 * stats.cut_short_batches, "{stats:?}");
     } else {
         assert_eq!(stats.cpu_plans, 0, "{stats:?}");
+    }
+}
+
+/// The plans of `problems` on `gpu` against the CPU: assignments identical, values within the
+/// tolerance (bit for bit where [`bit_exact`]); returns (plans, bit-identical plans).
+fn parity_on(
+    gpu: &WgpuBackend,
+    what: &str,
+    problems: &[(Problem, Vec<PlanRequest>)],
+) -> (usize, usize) {
+    let (mut total, mut exact) = (0, 0);
+    for (k, (problem, plans)) in problems.iter().enumerate() {
+        let cpu = CpuBackend.run(problem, plans).expect("cpu");
+        let g = gpu.run(problem, plans).expect("gpu");
+        let (t, e) = assert_parity(&format!("{what} {k} ({:?})", problem.execution), &cpu, &g);
+        total += t;
+        exact += e;
+    }
+    if bit_exact(gpu) {
+        assert_eq!(
+            exact, total,
+            "{what}: the exact build on a software adapter is bit-exact"
+        );
+    }
+    (total, exact)
+}
+
+/// Problems on round numbers (`testgen::grid_problem`), where exact geometric ties are the rule:
+/// under every execution model, with and without a cluttered map (no pursuit there: it steps
+/// past llvmpipe's loop limit), small z.
+fn grid_cases() -> Vec<(Problem, Vec<PlanRequest>)> {
+    (0..9u32)
+        .map(|seed| {
+            let mut problem = grid_problem(3100 + seed, [4u32, 16, 33][seed as usize % 3]);
+            problem.execution = [
+                gpu_rollouts::Execution::Pursuit,
+                gpu_rollouts::Execution::Rendezvous,
+                gpu_rollouts::Execution::Intercept,
+            ][seed as usize % 3];
+            if seed % 3 != 0 && seed % 2 == 1 {
+                problem.obstacles = cluttered_map(seed);
+            }
+            problem.validate().expect("grid problems are valid");
+            let plans = random_plans(&problem, seed, 12);
+            (problem, plans)
+        })
+        .collect()
+}
+
+#[test]
+fn ties_on_round_numbers_are_decided_alike_in_the_exact_build() {
+    let Some(gpu) = gpu_with(WgpuOptions {
+        arithmetic: Arithmetic::Exact,
+        ..WgpuOptions::default()
+    }) else {
+        return;
+    };
+    let (total, exact) = parity_on(&gpu, "grid problem", &grid_cases());
+    eprintln!(
+        "exact build: {exact}/{total} grid plans bit-identical on {}",
+        gpu.adapter_name()
+    );
+    assert_on_device(&gpu, 0);
+}
+
+#[test]
+fn the_lossy_build_keeps_the_device_and_the_cpus_decisions() {
+    // Division and sqrt off by up to 2 ulp (as Vulkan allows a device): on problems where
+    // exact ties are the rule and on random ones, the device stays on (self-check passed,
+    // no spot-check dispute, no plan on the CPU), every completed assignment is the CPU's and
+    // every η within the tolerance; and the perturbation shows (results not all bit-equal).
+    let Some(gpu) = gpu_with(WgpuOptions {
+        arithmetic: Arithmetic::Lossy,
+        ..WgpuOptions::default()
+    }) else {
+        return;
+    };
+    assert_eq!(gpu.arithmetic(), Arithmetic::Lossy);
+    assert!(gpu.self_check().contains("passed"), "{}", gpu.self_check());
+    let mut cases = grid_cases();
+    for seed in 0..6u32 {
+        let mut problem = random_problem(3200 + seed, [7u32, 50][seed as usize % 2]);
+        if seed % 2 == 1 && problem.execution != gpu_rollouts::Execution::Pursuit {
+            problem.obstacles = cluttered_map(seed);
+        }
+        let plans = random_plans(&problem, seed, 12);
+        cases.push((problem, plans));
+    }
+    let (total, exact) = parity_on(&gpu, "lossy", &cases);
+    eprintln!(
+        "lossy build: {exact}/{total} plans bit-identical on {}",
+        gpu.adapter_name()
+    );
+    assert!(exact < total, "the lossy build changed no result");
+    assert_on_device(&gpu, 0);
+    // Single arrivals from grid points at step times: the same step, every time.
+    let (problem, _) = &grid_cases()[1];
+    let mut r = Rng::new(7);
+    let queries: Vec<ArrivalQuery> = (0..400)
+        .map(|_| ArrivalQuery {
+            robot: r.below(problem.robots.len() as u32),
+            position: [20.0 * r.below(11) as f32, 20.0 * r.below(11) as f32],
+            free: problem.t0 + problem.dt * r.below(20) as f32,
+            target: r.below(problem.targets.len() as u32),
+            sample: (r.f() < 0.5).then(|| r.below(problem.samples)),
+        })
+        .collect();
+    let got = gpu.probe_arrivals(problem, &queries).expect("probe");
+    for (q, (arrival, _)) in queries.iter().zip(got) {
+        let sample = q.sample.map_or(gpu_rollouts::Sample::NONE, |s| {
+            problem.sample(s as usize, q.target as usize)
+        });
+        let (n, m) = (q.robot as usize, q.target as usize);
+        let want = gpu_rollouts::sim::arrival(problem, n, q.position, q.free, m, sample);
+        assert!(
+            close(want, arrival),
+            "{q:?}: arrival cpu {want} gpu {arrival}"
+        );
     }
 }

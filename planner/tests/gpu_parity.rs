@@ -12,16 +12,22 @@
 use std::time::Duration;
 
 use gpu_rollouts::testgen::random_plans;
-use gpu_rollouts::{Backend, CpuBackend, Execution, RolloutOrder, WgpuBackend};
+use gpu_rollouts::{
+    Arithmetic, Backend, CpuBackend, Execution, RolloutOrder, WgpuBackend, WgpuOptions,
+};
 use planner::batch::PlanningProblem;
 use planner::mcts::{MctsParams, search_with_leaf_batch};
 use planner::online::{OnlinePlanner, RunOptions, SimWorld};
 use planner::scene::{Scenario, builtin_names};
 
-const TOLERANCE: f32 = 1e-4;
+const TOLERANCE: f32 = gpu_rollouts::sim::ETA_TOLERANCE;
 
 fn gpu() -> Option<WgpuBackend> {
-    match WgpuBackend::new() {
+    gpu_with(WgpuOptions::default())
+}
+
+fn gpu_with(options: WgpuOptions) -> Option<WgpuBackend> {
+    match WgpuBackend::with_options(options) {
         Ok(g) => Some(g),
         Err(e) => test_support::require_peer(
             None,
@@ -280,4 +286,73 @@ fn pursuit_on_the_embedded_scenes_answers_as_the_cpu() {
     } else {
         assert_eq!(stats.cpu_plans, 0, "{stats:?}");
     }
+}
+
+/// The lossy build (division and sqrt off by up to 2 ulp, a stand-in for hardware) on every
+/// embedded scene's problem at t = 0, where hand-written coordinates give exact ties (scene-1:
+/// Gs2 at (120, 60) to s2 at (120, 740) is 680 = 5·134 + 10, within proximity at exactly a
+/// step): every batch stays on the device, every completed assignment is the CPU's and every
+/// η within the tolerance; a leaf-batched search finds a plan whose η is within the tolerance
+/// of the CPU's.
+#[test]
+fn the_lossy_build_decides_every_scene_as_the_cpu() {
+    let Some(gpu) = gpu_with(WgpuOptions {
+        arithmetic: Arithmetic::Lossy,
+        ..WgpuOptions::default()
+    }) else {
+        return;
+    };
+    assert!(gpu.self_check().contains("passed"), "{}", gpu.self_check());
+    let (mut total, mut exact) = (0usize, 0usize);
+    for (k, name) in builtin_names().into_iter().enumerate() {
+        let pp = initial_problem(name, 7 + k as u64);
+        let plans = random_plans(&pp.problem, 1000 * k as u32, 24);
+        let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
+        let g = gpu.run(&pp.problem, &plans).expect("gpu");
+        for (i, (c, d)) in cpu.iter().zip(&g).enumerate() {
+            let at = format!("{name} plan {i}");
+            assert_eq!(c.assignment, d.assignment, "{at}: assignments differ");
+            for (what, x, y) in [
+                ("cvar", c.cvar, d.cvar),
+                ("mean", c.mean, d.mean),
+                ("nominal", c.nominal, d.nominal),
+            ] {
+                assert!(close(x, y), "{at}: {what} cpu {x} vs gpu {y}");
+            }
+            total += 1;
+            exact += usize::from(c == d);
+        }
+    }
+    eprintln!("lossy build: {exact}/{total} outcomes bit-identical");
+    assert!(exact < total, "the lossy build changed no result");
+    let pp = initial_problem("scene-1", 1);
+    let params = MctsParams {
+        budget: Duration::from_secs(600),
+        max_iterations: Some(32),
+        seed: 3,
+        ..MctsParams::default()
+    };
+    let on_cpu = search_with_leaf_batch(&pp.problem, &pp.vstar, &CpuBackend, &params, 16)
+        .expect("cpu search");
+    let on_gpu =
+        search_with_leaf_batch(&pp.problem, &pp.vstar, &gpu, &params, 16).expect("gpu search");
+    assert!(
+        close(on_cpu.eta, on_gpu.eta),
+        "η {} vs {}",
+        on_cpu.eta,
+        on_gpu.eta
+    );
+    eprintln!(
+        "lossy search: the same plan: {}, η {} vs {}",
+        on_cpu.best == on_gpu.best,
+        on_cpu.eta,
+        on_gpu.eta
+    );
+    let stats = gpu.take_stats();
+    assert_eq!(gpu.failure(), None, "the device was given up: {stats:?}");
+    assert_eq!(
+        stats.cpu_plans, 0,
+        "a batch fell back to the CPU: {stats:?}"
+    );
+    assert_eq!(stats.disputed_plans, 0, "{stats:?}");
 }
