@@ -98,6 +98,26 @@ fn q_sqrt(x: f32) -> f32 {
     return lossy(sqrt(x), bitcast<u32>(x), 0x9e3779b9u);
 }
 
+/// `sim::slack`: the margin of a decision on a value of magnitude `|x|` (see `sim::TIE`).
+fn slack(x: f32) -> f32 {
+    return xmul(TIE, clamp(abs(x), 1.0, F32_MAX));
+}
+
+/// `sim::widened`: `bound` widened by the margin of a distance to `q` compared with it.
+fn widened(bound: f32, q: vec2<f32>) -> f32 {
+    return bound + slack(max(abs(bound), max(abs(q.x), abs(q.y))));
+}
+
+/// `sim::clearly_earlier` (for a finite `b`).
+fn clearly_earlier(a: f32, b: f32) -> bool {
+    return a < b - slack(b);
+}
+
+/// `sim::first_step`: the first step at or after `free`, taken `slack(free)` early.
+fn first_step(free: f32) -> u32 {
+    return to_u32(ceil(q_div((free - slack(free)) - P.t0, P.dt)));
+}
+
 /// `x` in the exact build; in the lossy build `x` moved by -2..=2 ulp (a hash of the operand
 /// bits `a`, `b` picks how far). Zero, the largest magnitudes, infinities and NaN stay.
 fn lossy(x: f32, a: u32, b: u32) -> f32 {
@@ -434,7 +454,7 @@ fn target_at(m: u32, h: u32, sample: Sample) -> vec2<f32> {
 
 /// `step_of`.
 fn step_of(t: f32) -> u32 {
-    let h = round_away(q_div(t - P.t0, P.dt));
+    let h = round_away(q_div((t + slack(t)) - P.t0, P.dt));
     if h <= 0.0 {
         return 0u;
     }
@@ -457,7 +477,7 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     let dt = P.dt;
     let prox = P.proximity;
     let v = r.speed;
-    let first = to_u32(ceil(q_div(free - t0, dt)));
+    let first = first_step(free);
     let with_source = r.ground && P.n_edges != 0u;
     if with_source {
         from_source(p);
@@ -469,7 +489,7 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     for (var h = first; !met && h < steps;) {
         let t = t0 + xmul(f32(h), dt);
         let q = target_at(m, h, sample);
-        let reach = xmul(v, t - free) + prox;
+        let reach = widened(xmul(v, t - free) + prox, q);
         let d = distance2(p, q);
         if d <= reach {
             if travel(with_source, p, q) <= reach {
@@ -540,10 +560,11 @@ fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> 
         let v = r.speed;
         let leg = distance2(p, q);
         let closing = xmul(v + pf(P.off_max_speed + m), P.dt);
-        var h = to_u32(ceil(q_div(free - P.t0, P.dt)));
+        var h = first_step(free);
+        let before = reached - slack(reached);
         loop {
             let t = P.t0 + xmul(f32(h), P.dt);
-            if !(t < reached) {
+            if !(t < before) {
                 break;
             }
             var along = 1.0;
@@ -551,11 +572,13 @@ fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> 
                 along = min(q_div(xmul(v, t - free), leg), 1.0);
             }
             let x = vec2<f32>(p.x + xmul(q.x - p.x, along), p.y + xmul(q.y - p.y, along));
-            let d = distance2(x, target_at(m, h, sample));
-            if d <= P.sensing_radius {
+            let y = target_at(m, h, sample);
+            let d = distance2(x, y);
+            let radius = widened(P.sensing_radius, y);
+            if d <= radius {
                 return arrival(n, x, t, m, sample);
             }
-            let apart = q_div(d - P.sensing_radius, closing);
+            let apart = q_div(d - radius, closing);
             var jump = 1u;
             if apart >= 2.0 {
                 jump = to_u32(apart) - 1u;
@@ -594,6 +617,7 @@ fn build_goal(goal: vec2<f32>) {
 /// `sim::next_corner` on `goal_to_node`: the corner in `xy`, `z` 1 when there is one.
 fn next_corner(x: vec2<f32>) -> vec3<f32> {
     var best = FAR;
+    var at = 0u;
     var corner = vec3<f32>(0.0, 0.0, 0.0);
     for (var u = 0u; u < P.n_nodes; u++) {
         let nu = node(u);
@@ -601,7 +625,19 @@ fn next_corner(x: vec2<f32>) -> vec3<f32> {
         let total = first + goal_to_node[u];
         if total < best && first > CORNER_REACHED && visible(x, nu) {
             best = total;
+            at = u;
             corner = vec3<f32>(nu, 1.0);
+        }
+    }
+    // Ties within the margin: the first node before it that `x` sees.
+    if corner.z != 0.0 {
+        let limit = best + slack(best);
+        for (var w = 0u; w < at; w++) {
+            let nw = node(w);
+            let first = distance2(x, nw);
+            if first + goal_to_node[w] <= limit && first > CORNER_REACHED && visible(x, nw) {
+                return vec3<f32>(nw, 1.0);
+            }
         }
     }
     return corner;
@@ -643,18 +679,19 @@ fn pursuit_step(ground: bool, speed: f32, span: f32, x_in: vec2<f32>, goal: vec2
 fn pursued_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     let r = robot(n);
     let end = P.steps + PURSUIT_STEPS_PAST_TRACK;
-    var h = to_u32(ceil(q_div(free - P.t0, P.dt)));
+    var h = first_step(free);
     var x = p;
     let step = xmul(r.speed, P.dt);
     while h < end {
         let y = target_at(m, h, sample);
         let d = distance2(x, y);
-        if d <= P.proximity {
+        let prox = widened(P.proximity, y);
+        if d <= prox {
             break;
         }
         // Steps of a target at rest taken as one (see `sim::pursued_arrival`).
         var jump = 1u;
-        let safe = q_div(d - P.proximity, step);
+        let safe = q_div(d - prox, step);
         while jump < PURSUIT_MAX_JUMP && f32(jump + 1u) < safe
             && all(target_at(m, h + jump, sample) == y) {
             jump += 1u;
@@ -685,7 +722,7 @@ fn start_time(j: u32, latest_arrival: f32) -> f32 {
         while !is_zero(rest) {
             let i = lowest(rest);
             rest = clear_lowest(rest);
-            if start < st_end[i] && start + s.duration > st_start[i] {
+            if start < st_end[i] && start + s.duration > st_start[i] + slack(st_start[i]) {
                 start = st_end[i];
                 moved = true;
             }
@@ -822,7 +859,7 @@ fn earliest_group(j: u32) -> u32 {
         if !found || latest < best_latest {
             let start = start_time(j, latest);
             // `start < best.0` with best.0 starting at +∞ (a finite start beats +∞).
-            if (found && start < best_start) || (!found && start <= F32_MAX) {
+            if (found && clearly_earlier(start, best_start)) || (!found && start <= F32_MAX) {
                 best_start = start;
                 best_group = g;
                 best_latest = latest;
@@ -849,7 +886,7 @@ fn earliest_ready(ready: vec2<u32>) -> u32 {
         rest = clear_lowest(rest);
         let g = earliest_group(j);
         // `s < start` of the CPU, with +∞ for a subtask no group can start.
-        if earliest_found && (!found || earliest_at < start) {
+        if earliest_found && (!found || clearly_earlier(earliest_at, start)) {
             best = pack(j, g);
             found = true;
             start = earliest_at;

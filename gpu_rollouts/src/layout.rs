@@ -241,7 +241,8 @@ impl KernelShape {
 /// lavapipe rounds like the CPU. The lossy build lets lavapipe stand in for such a device in
 /// CI: every division and sqrt result is moved by up to 2 ulp (a hash of its operands picks
 /// how far, so a run is deterministic), and the kernels must still take every decision the
-/// CPU takes and give each plan's η within [`crate::sim::ETA_TOLERANCE`] of the CPU's.
+/// CPU takes (see [`crate::sim::TIE`]) and give each plan's η within
+/// [`crate::sim::ETA_TOLERANCE`] of the CPU's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum Arithmetic {
     /// The device's own operations (correctly rounded on lavapipe).
@@ -305,6 +306,7 @@ pub fn wgsl_prelude(shape: &KernelShape, arithmetic: Arithmetic) -> String {
         "const CORNER_REACHED: f32 = {:?};\n",
         crate::sim::CORNER_REACHED
     ));
+    s.push_str(&format!("const TIE: f32 = {:?};\n", crate::sim::TIE));
     s.push_str(&format!(
         "const LOSSY_ARITHMETIC: bool = {};\n",
         arithmetic == Arithmetic::Lossy
@@ -359,6 +361,9 @@ mod tests {
         assert!(wgsl.contains("const TAIL_CAP: u32 = 8u;"));
         assert!(wgsl.contains("const PLANS_PER_GROUP: u32 = 1u;"));
         assert!(wgsl.contains("const LOSSY_ARITHMETIC: bool = false;"));
+        // sim::TIE, written so that it reads back as the same f32 (2^-16).
+        assert!(wgsl.contains("const TIE: f32 = 1.5258789e-5;"));
+        assert_eq!("1.5258789e-5".parse::<f32>(), Ok(crate::sim::TIE));
         let lossy = wgsl_prelude(&shape, Arithmetic::Lossy);
         assert!(lossy.contains("const LOSSY_ARITHMETIC: bool = true;"));
     }

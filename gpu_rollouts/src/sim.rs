@@ -6,7 +6,9 @@
 //! the order they were appended to its local plan). Time is discretised at the problem's `dt`:
 //! a robot that is free at `free` at position `p` reaches target `m` at the first step time
 //! `t_h ≥ free` with `d(p, Y_m(t_h)) ≤ v·(t_h − free) + proximity`, where `d` is the straight
-//! distance for UAVs and the obstacle-aware distance for ground robots; it moves at max speed
+//! distance for UAVs and the obstacle-aware distance for ground robots (every such comparison
+//! with the margin of [`TIE`], so that no decision hangs on the last bit of a division or a
+//! square root, which a GPU may round differently); it moves at max speed
 //! toward where the target is, and then stays with the target. Past the end of the track the
 //! target rests at its last position. A subtask starts when every robot of its group has arrived
 //! (collaborators wait, a solo robot never waits for anyone), when its predecessors have
@@ -64,6 +66,56 @@ use crate::problem::{
 /// reference's, relative: `|device − cpu| ≤ ETA_TOLERANCE · max(|cpu|, |device|, 1)`, with the
 /// same completed assignment. See ARCHITECTURE.md, "GPU parity".
 pub const ETA_TOLERANCE: f32 = 1e-4;
+
+/// The relative margin of every decision taken on a value that a division or a square root
+/// fed (2^-16, about 1.5e-5): such a decision must not hang on the last bits, since a device
+/// may round division to within 2.5 ulp and sqrt loosely (Vulkan), where the CPU rounds
+/// correctly. Each comparison moves its boundary by [`slack`] of the magnitudes involved, the
+/// same way here and in the WGSL (which reads this constant from `layout::wgsl_prelude`):
+///
+/// - a step index from a time (`⌈(free − t0)/dt⌉`): `free` counts as `free − slack(free)`, so
+///   a free time at (or a few ulp past) a step time starts at that step ([`first_step`]);
+///   the step nearest a time rounds `t + slack(t)` ([`step_of`]);
+/// - a distance against a bound (`d ≤ reach` in the arrival rule, `d ≤ proximity` in
+///   pursuit, `d ≤ sensing radius`): the bound is [`widened`] by `TIE` of the larger of the
+///   bound and the coordinates measured to (what rounding a position can be off by);
+/// - a time before a time (`t < reached` on the way to a rendezvous): `t < reached −
+///   slack(reached)`;
+/// - the earliest start among groups and ready subtasks: a candidate replaces the best only
+///   when it is [`clearly_earlier`] (ties within the margin keep the first);
+/// - an exclusive interval is overlapped only by more than [`slack`] of its start;
+/// - the next corner of a pursuit: the first node (by index) whose path is within the margin
+///   of the shortest.
+///
+/// The exact ties that hand-written scenes are full of (scene-1: 680 m = 5·134 m + 10 m, a
+/// robot within proximity at exactly a step) then sit well inside the margin, and a device
+/// and the CPU disagree only where a value falls within a few ulp of a moved boundary, which
+/// no round number does.
+pub const TIE: f32 = 1.0 / 65536.0;
+
+/// The margin of a decision on a value of magnitude `|x|`: [`TIE`]`·|x|`, at least `TIE` (and
+/// finite for an infinite `x`).
+pub fn slack(x: f32) -> f32 {
+    TIE * x.abs().clamp(1.0, f32::MAX)
+}
+
+/// `bound` widened by the margin of a distance to `q` compared with it: [`TIE`] of the larger
+/// of the bound and `q`'s coordinates (see [`TIE`]).
+pub fn widened(bound: f32, q: [f32; 2]) -> f32 {
+    bound + slack(bound.abs().max(q[0].abs()).max(q[1].abs()))
+}
+
+/// Whether `a` is earlier than `b` by more than the margin ([`slack`] of `b`): how the
+/// earliest-start scans compare starts (`b` may be +∞: any finite `a` is then earlier).
+pub fn clearly_earlier(a: f32, b: f32) -> bool {
+    a < b - slack(b)
+}
+
+/// The first step index at or after `free` (clamped at 0), with `free` taken `slack(free)`
+/// early (see [`TIE`]): `⌈(free − slack(free) − t0)/dt⌉`.
+pub fn first_step(problem: &Problem, free: f32) -> usize {
+    ceil_index(((free - slack(free)) - problem.t0) / problem.dt)
+}
 
 /// One round of the PCG hash (Jarzynski & Olano 2020): a good 32-bit mixer, cheap in WGSL.
 pub fn pcg_hash(x: u32) -> u32 {
@@ -154,9 +206,10 @@ fn track_at(track: &TargetTrack, h: usize, sample: Sample) -> [f32; 2] {
     }
 }
 
-/// The step index nearest to time `t`, clamped to the track.
+/// The step index nearest to time `t`, clamped to the track; `t` is taken `slack(t)` late, so
+/// that a time halfway between two steps rounds up on every device (see [`TIE`]).
 pub fn step_of(problem: &Problem, t: f32) -> usize {
-    let h = ((t - problem.t0) / problem.dt).round();
+    let h = (((t + slack(t)) - problem.t0) / problem.dt).round();
     if h <= 0.0 {
         0
     } else {
@@ -317,10 +370,12 @@ fn pursuit_step_with(
 }
 
 /// The first corner of the shortest path from `x` to a goal whose node distances are
-/// `to_node`: the node `u` that `x` sees (other than where `x` is) with the least
-/// `|x u| + to_node[u]`, the first one on ties. None: `x` sees no node that leads to the goal.
-/// (The WGSL scans the nodes in order; here they are tried by increasing length, so that the
-/// first one visible is the answer and few visibility tests are made: the same node.)
+/// `to_node`: of the nodes `u` that `x` sees (other than where `x` is), the first (by index)
+/// whose `|x u| + to_node[u]` is within [`slack`] of the least (symmetric obstacles give
+/// paths of equal length, which rounding must not choose between). None: `x` sees no node
+/// that leads to the goal. (The WGSL scans the nodes in order; here they are tried by
+/// increasing length, so that the first one visible gives the least and few visibility tests
+/// are made: the same node.)
 fn next_corner(map: &ObstacleMap, to_node: &[f32; MAX_NODES], x: [f32; 2]) -> Option<[f32; 2]> {
     let count = map.nodes.len().min(MAX_NODES);
     let mut total = [FAR; MAX_NODES];
@@ -340,7 +395,11 @@ fn next_corner(map: &ObstacleMap, to_node: &[f32; MAX_NODES], x: [f32; 2]) -> Op
             return None;
         }
         if map.visible(x, map.nodes[u]) {
-            return Some(map.nodes[u]);
+            // A node before `u` within the margin of its length, if one is visible (those
+            // shorter than `u` are not: they were tried first).
+            let limit = best + slack(best);
+            let tied = (0..u).find(|&w| total[w] <= limit && map.visible(x, map.nodes[w]));
+            return Some(map.nodes[tied.unwrap_or(u)]);
         }
         total[u] = FAR;
     }
@@ -371,13 +430,14 @@ fn pursued_arrival(
     let track = &problem.targets[m];
     let (t0, dt, prox) = (problem.t0, problem.dt, problem.proximity);
     let end = track.path.len().saturating_add(PURSUIT_STEPS_PAST_TRACK);
-    let mut h = ceil_index((free - t0) / dt);
+    let mut h = first_step(problem, free);
     let mut x = p;
     let mut paths = GoalPaths::default();
     let step = r.speed * dt;
     while h < end {
         let y = track_at(track, h, sample);
         let d = crate::obstacle_map::distance(x, y);
+        let prox = widened(prox, y);
         if d <= prox {
             break;
         }
@@ -550,12 +610,13 @@ fn sensed_on_the_way(
     let track = &problem.targets[m];
     let (t0, dt, v) = (problem.t0, problem.dt, r.speed);
     let leg = crate::obstacle_map::distance(p, q);
-    let mut h = ceil_index((free - t0) / dt);
+    let mut h = first_step(problem, free);
+    let before = reached - slack(reached);
     // Step by step until the rendezvous, jumping while the target is far out of range: the
     // gap closes by at most `(v + max_speed)·dt` a step.
     loop {
         let t = t0 + h as f32 * dt;
-        if !(t < reached) {
+        if !(t < before) {
             return None;
         }
         let along = if leg > 0.0 {
@@ -564,7 +625,9 @@ fn sensed_on_the_way(
             1.0
         };
         let x = [p[0] + (q[0] - p[0]) * along, p[1] + (q[1] - p[1]) * along];
-        let d = crate::obstacle_map::distance(x, track_at(track, h, sample));
+        let y = track_at(track, h, sample);
+        let d = crate::obstacle_map::distance(x, y);
+        let radius = widened(radius, y);
         if d <= radius {
             return Some((x, t));
         }
@@ -605,15 +668,16 @@ fn arrival_on(
 ) -> f32 {
     let steps = track.path.len();
     let (t0, dt, prox, v) = (problem.t0, problem.dt, problem.proximity, r.speed);
-    let first = ceil_index((free - t0) / dt);
+    let first = first_step(problem, free);
     // Step by step, jumping ahead whenever the target is out of straight reach: the gap can
     // close by at most `(v + max_speed)·dt` a step (the target moves at most `max_speed`), so
     // the steps jumped over (with one step to spare against rounding) cannot be the answer.
+    // The reach is widened by the margin of `TIE`.
     let mut h = first;
     while h < steps {
         let t = t0 + h as f32 * dt;
         let q = track_at(track, h, sample);
-        let reach = v * (t - free) + prox;
+        let reach = widened(v * (t - free) + prox, q);
         let d = crate::obstacle_map::distance(p, q);
         if d <= reach {
             if travel_within(r, src, q, reach) {
@@ -651,7 +715,8 @@ pub fn start_time(problem: &Problem, state: &SimState, j: usize, latest_arrival:
         while rest != 0 {
             let i = rest.trailing_zeros() as usize;
             rest &= rest - 1;
-            if start < state.end[i] && start + s.duration > state.start[i] {
+            // Touching within the margin is not overlapping (see `TIE`).
+            if start < state.end[i] && start + s.duration > state.start[i] + slack(state.start[i]) {
                 start = state.end[i];
                 moved = true;
             }
@@ -786,10 +851,11 @@ pub fn executed_schedule(problem: &Problem, assigned: &[Assignment]) -> SimState
 /// Completes `plan` with the ε-greedy rollout of [`Problem::rollout`]:
 /// - `Uniform`: the next subtask is drawn uniformly among the ready ones; with probability ε
 ///   its group is drawn uniformly among the feasible groups, otherwise the group that can
-///   start it earliest on the predicted paths is taken (the first one on ties);
+///   start it earliest on the predicted paths is taken (the first one on ties, ties within
+///   the margin of [`TIE`] included);
 /// - `Earliest`: with probability ε a ready subtask and then one of its groups are drawn
 ///   uniformly; otherwise the ready subtask and group that start earliest on the predicted
-///   paths are taken (the lowest subtask, then the first group, on ties).
+///   paths are taken (the lowest subtask, then the first group, on ties within the margin).
 pub fn rollout(problem: &Problem, plan: &PlanRequest) -> Vec<Assignment> {
     let mut state = nominal_schedule(problem, &plan.assigned);
     rollout_from(problem, plan, &mut state, &GroupRuns::new(problem))
@@ -942,8 +1008,10 @@ impl ArrivalCache {
     }
 }
 
-/// The earliest start of subtask `j` on the predicted paths and the first group giving it
-/// (+∞ and the first group when no group can start it); `runs` are `problem`'s group runs.
+/// The earliest start of subtask `j` on the predicted paths and the group giving it: the
+/// groups in order, each replacing the best so far only when it starts [`clearly_earlier`]
+/// (so ties within the margin keep the first); +∞ and the first group when no group can
+/// start it. `runs` are `problem`'s group runs.
 fn earliest_start(
     problem: &Problem,
     state: &SimState,
@@ -977,7 +1045,7 @@ fn earliest_start(
         }
         if latest < best_latest {
             let start = start_time(problem, state, j, latest);
-            if start < best.0 {
+            if clearly_earlier(start, best.0) {
                 best = (start, g);
                 best_latest = latest;
             }
@@ -988,7 +1056,8 @@ fn earliest_start(
 }
 
 /// The ready subtask (of the bitset `ready`, not empty) and group that start earliest on the
-/// predicted paths: the lowest such subtask, with its first such group.
+/// predicted paths: the lowest such subtask, with its group, where a later subtask replaces
+/// the best so far only when it starts [`clearly_earlier`].
 fn earliest_ready(
     problem: &Problem,
     state: &SimState,
@@ -1004,7 +1073,7 @@ fn earliest_ready(
         let j = rest.trailing_zeros() as usize;
         rest &= rest - 1;
         let (s, g) = earliest_start(problem, state, j, arrivals, runs);
-        if s < start {
+        if clearly_earlier(s, start) {
             start = s;
             best = (j, g);
         }
@@ -1410,7 +1479,7 @@ mod tests {
                             .map(|n| arrivals.get(&problem, &state, n, sub.target as usize))
                             .fold(problem.t0, f32::max);
                         let start = start_time(&problem, &state, j, latest);
-                        if start < full.0 {
+                        if clearly_earlier(start, full.0) {
                             full = (start, g);
                         }
                     }

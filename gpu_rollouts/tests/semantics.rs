@@ -509,7 +509,8 @@ fn under_a_perfect_forecast_eval_is_the_realised_makespan() {
 
 /// The arrival rule as the module documents it, step by step with no shortcut: the first step
 /// `t_h ≥ free` at which the target is within `v·(t_h − free) + proximity` by the travel
-/// distance, else the rest past the track's end.
+/// distance (both comparisons with the margin of `sim::TIE`: `free` taken `slack(free)` early,
+/// the reach widened), else the rest past the track's end.
 fn arrival_by_definition(
     problem: &Problem,
     n: usize,
@@ -530,11 +531,11 @@ fn arrival_by_definition(
     };
     let (t0, dt, prox, v) = (problem.t0, problem.dt, problem.proximity, r.speed);
     let steps = problem.steps();
-    let first = ((free - t0) / dt).ceil().max(0.0) as usize;
+    let first = (((free - sim::slack(free)) - t0) / dt).ceil().max(0.0) as usize;
     for h in first..steps {
         let t = t0 + h as f32 * dt;
         let q = sim::target_at(problem, m, h, offset);
-        let reach = v * (t - free) + prox;
+        let reach = sim::widened(v * (t - free) + prox, q);
         if gpu_rollouts::obstacle_map::distance(p, q) <= reach && travel(q) <= reach {
             return t;
         }

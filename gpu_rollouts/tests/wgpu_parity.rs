@@ -632,14 +632,20 @@ fn parity_on(
     what: &str,
     problems: &[(Problem, Vec<PlanRequest>)],
 ) -> (usize, usize) {
-    let (mut total, mut exact) = (0, 0);
+    let (mut total, mut exact, mut worst) = (0, 0, 0.0f32);
     for (k, (problem, plans)) in problems.iter().enumerate() {
         let cpu = CpuBackend.run(problem, plans).expect("cpu");
         let g = gpu.run(problem, plans).expect("gpu");
         let (t, e) = assert_parity(&format!("{what} {k} ({:?})", problem.execution), &cpu, &g);
         total += t;
         exact += e;
+        for (c, d) in cpu.iter().zip(&g) {
+            for (x, y) in [(c.cvar, d.cvar), (c.mean, d.mean), (c.nominal, d.nominal)] {
+                worst = worst.max((x - y).abs() / x.abs().max(y.abs()).max(1.0));
+            }
+        }
     }
+    eprintln!("{what}: largest relative difference {worst:e} (tolerance {TOLERANCE:e})");
     if bit_exact(gpu) {
         assert_eq!(
             exact, total,
