@@ -10,7 +10,11 @@
 #   GPU_CHECK_SEARCH_S=5                    (seconds per search in `bench search`, default 10)
 #
 # Meant to take under 5 minutes once built on a GPU workstation; heavy sweeps stay in
-# `umbrella bench`. Exits non-zero when a parity test fails or the plans differ.
+# `umbrella bench`. Exits non-zero when a parity test fails, the plans differ, or a batch of
+# the GPU plan fell back to the CPU (a failed self-check, a spot-check dispute, a device
+# failure, an unsupported problem; only the counted batches past a software adapter's loop
+# limit are allowed). The parity tests fail on any such fallback too. UMBRELLA_GPU_ARITHMETIC=
+# lossy runs the kernels' lossy-arithmetic build (a stand-in for hardware rounding on lavapipe).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 report="${1:-out/gpu-check.json}"
@@ -59,6 +63,14 @@ print("true" if same else "false")
 PY
 )
 [ "$plans_equal" = true ] || failed=1
+# Fallbacks of the GPU plan: every line saying that batches ran on the CPU instead, or that a
+# spot check disputed plans, except a software adapter's (lavapipe's) loop limit.
+fallbacks=$(grep -E "on the CPU backend|falling back to the CPU|spot check found" \
+  "$work/plan-gpu.err" | grep -vc "software adapter whose loop limit" || true)
+if [ "$fallbacks" -ne 0 ]; then
+  failed=1
+  cat "$work/plan-gpu.err" >&2
+fi
 
 # Rollout throughput, both backends: one JSON object per (backend, z, batch); z = 4096 (the
 # kernels' largest, top-k CVaR) with a smaller batch so that the CPU side stays short.
@@ -95,6 +107,8 @@ cat >"$report" <<EOF
   "commit": "$(git rev-parse --short HEAD 2>/dev/null || echo unknown)",
   "tests": {${tests}},
   "plans_equal_for_seed_cap_and_leaf_batch": ${plans_equal},
+  "fallbacks": ${fallbacks},
+  "arithmetic": "${UMBRELLA_GPU_ARITHMETIC:-exact}",
   "bench_rollouts": [${bench}],
   "bench_search": $(cat "$work/search.json"),
   "notes": [${notes}]

@@ -121,6 +121,9 @@ fn first_step(free: f32) -> u32 {
 /// `x` in the exact build; in the lossy build `x` moved by -2..=2 ulp (a hash of the operand
 /// bits `a`, `b` picks how far). Zero, the largest magnitudes, infinities and NaN stay.
 fn lossy(x: f32, a: u32, b: u32) -> f32 {
+    if SKEWED_ARITHMETIC {
+        return xmul(x, 1.001); // a wrong device (`layout::Arithmetic::Skewed`), for tests
+    }
     if !LOSSY_ARITHMETIC {
         return x;
     }

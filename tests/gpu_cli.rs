@@ -89,6 +89,12 @@ fn an_online_run_on_the_gpu_completes_with_the_trace_accepted() {
         !err.contains("continuing on the CPU"),
         "the GPU failed: {err}"
     );
+    // No batch left the device but those past a software adapter's loop limit (counted):
+    // not for a failed self-check, an unsupported problem or a spot-check dispute.
+    assert!(
+        !err.contains("batches run on the CPU backend") && !err.contains("spot check found"),
+        "batches fell back to the CPU: {err}"
+    );
     let summary: Value = serde_json::from_slice(&o.stdout).expect("JSON summary");
     assert_eq!(summary["trace_accepted"], true, "{summary}");
     assert_eq!(summary["subtasks_completed"], summary["subtasks_total"]);

@@ -250,6 +250,9 @@ pub enum Arithmetic {
     Exact,
     /// Division and sqrt moved by up to 2 ulp (a stand-in for hardware on lavapipe).
     Lossy,
+    /// Division and sqrt 0.1 % high: a device that is really wrong, far beyond the tolerance
+    /// (for tests of the backend's spot check; never a device to plan with).
+    Skewed,
 }
 
 impl Arithmetic {
@@ -308,8 +311,9 @@ pub fn wgsl_prelude(shape: &KernelShape, arithmetic: Arithmetic) -> String {
     ));
     s.push_str(&format!("const TIE: f32 = {:?};\n", crate::sim::TIE));
     s.push_str(&format!(
-        "const LOSSY_ARITHMETIC: bool = {};\n",
-        arithmetic == Arithmetic::Lossy
+        "const LOSSY_ARITHMETIC: bool = {};\nconst SKEWED_ARITHMETIC: bool = {};\n",
+        arithmetic == Arithmetic::Lossy,
+        arithmetic == Arithmetic::Skewed
     ));
     s
 }

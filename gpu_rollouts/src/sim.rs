@@ -697,7 +697,8 @@ fn arrival_on(
 }
 
 /// Start time of subtask `j` once its group's last robot arrives at `latest_arrival`, given
-/// precedence and exclusion against what `state` has scheduled.
+/// precedence and exclusion against what `state` has scheduled (an exclusive interval counts
+/// as overlapped only when the subtask would end more than [`slack`] past its start).
 pub fn start_time(problem: &Problem, state: &SimState, j: usize, latest_arrival: f32) -> f32 {
     let s = &problem.subtasks[j];
     let mut start = s.earliest_start.max(latest_arrival);

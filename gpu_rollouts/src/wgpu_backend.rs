@@ -20,6 +20,12 @@
 //! * **Failure.** When the device is lost or reports an error, the backend says so once on
 //!   stderr, gives the device up and completes the batch (and every later one) on the
 //!   [`CpuBackend`]: results are the same, so the search loses nothing.
+//! * **Spot checks.** The first plans of each new problem are checked against the CPU
+//!   reference (same assignment, values within [`crate::sim::ETA_TOLERANCE`]). A disputed
+//!   plan takes the CPU's result, is counted ([`GpuStats::disputed_plans`]) and said once;
+//!   the device stays on (a rounding at the edge of a margin is not a wrong device) unless
+//!   [`SPOT_CHECK_STRIKES`] checks in a row find disputes. A chunk slower than one wait is
+//!   waited for again, never given up for being slow ([`WgpuOptions::timeout`]).
 
 use std::collections::VecDeque;
 use std::future::Future;
@@ -177,7 +183,10 @@ pub struct WgpuBackend {
     gpu: Mutex<Option<Gpu>>,
     failure: Arc<Mutex<Option<String>>>,
     stats: Mutex<GpuStats>,
-    warned: Mutex<bool>,
+    /// The kinds of fallback already said (see `WgpuBackend::warn_once`).
+    warned: Mutex<Vec<&'static str>>,
+    /// Whether the backend has said that a spot check disputed plans.
+    said_disputes: Mutex<bool>,
     self_check: String,
     arithmetic: Arithmetic,
 }
@@ -316,7 +325,8 @@ impl WgpuBackend {
             gpu: Mutex::new(usable.then_some(gpu)),
             failure,
             stats: Mutex::new(GpuStats::default()),
-            warned: Mutex::new(false),
+            warned: Mutex::new(Vec::new()),
+            said_disputes: Mutex::new(false),
             self_check,
             arithmetic,
         })
@@ -457,49 +467,110 @@ impl WgpuBackend {
             .cpu_plans += plans as u64;
     }
 
-    fn warn_once(&self, message: &str) {
+    /// Counts plans a spot check disputed (their CPU results were used) and says so once.
+    fn note_disputes(&self, plans: usize, first: &str) {
+        self.stats
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .disputed_plans += plans as u64;
+        let mut said = self.said_disputes.lock().unwrap_or_else(|e| e.into_inner());
+        if !*said {
+            *said = true;
+            eprintln!(
+                "note: GPU `{}`: a spot check found {plans} plan(s) off the CPU reference \
+                 beyond the tolerance ({first}); their CPU results are used and counted \
+                 (disputed_plans), and the device stays on unless {SPOT_CHECK_STRIKES} checks \
+                 in a row find this",
+                self.adapter
+            );
+        }
+    }
+
+    /// Says `message` on stderr the first time a fallback of this `kind` happens (one line per
+    /// kind: a batch past the loop limit said first does not hide a later device failure).
+    fn warn_once(&self, kind: &'static str, message: &str) {
         let mut warned = self.warned.lock().unwrap_or_else(|e| e.into_inner());
-        if !*warned {
+        if !warned.contains(&kind) {
             eprintln!("warning: {message}");
-            *warned = true;
+            warned.push(kind);
         }
     }
 }
 
 /// The first plans' results against the CPU reference (assignments equal, values within
-/// [`SPOT_CHECK_TOLERANCE`]), run on the first batch of every new problem: a kernel that is
-/// wrong on this problem's shape is caught before its plans steer a search.
+/// [`crate::sim::ETA_TOLERANCE`]), run on the first batch of every new problem: a kernel that
+/// is wrong on this problem's shape is caught before its plans steer a search. Returns the
+/// disputed plans (index in the batch, the CPU's outcome) and a description of the first.
 fn spot_check(
     problem: &Problem,
     plans: &[PlanRequest],
     outcomes: &[PlanOutcome],
-) -> Result<(), String> {
+) -> Result<(Vec<(usize, PlanOutcome)>, String), String> {
     let n = plans.len().min(SPOT_CHECK_PLANS);
     let want = CpuBackend
         .run(problem, &plans[..n])
         .map_err(|e| format!("the CPU reference failed: {e}"))?;
-    let close =
-        |a: f32, b: f32| (a - b).abs() <= SPOT_CHECK_TOLERANCE * a.abs().max(b.abs()).max(1.0);
-    for (i, (w, g)) in want.iter().zip(outcomes).enumerate() {
-        let same = w.assignment == g.assignment
-            && close(w.cvar, g.cvar)
-            && close(w.mean, g.mean)
-            && close(w.nominal, g.nominal);
-        if !same {
-            return Err(format!(
-                "the device's result for plan {i} differs from the CPU reference on this \
-                 problem (cvar {} vs {})",
-                g.cvar, w.cvar
-            ));
+    let mut disputed = Vec::new();
+    let mut first = String::new();
+    for (i, (w, g)) in want.into_iter().zip(outcomes).enumerate() {
+        if let Some(d) = crate::testgen::first_difference(
+            std::slice::from_ref(&w),
+            std::slice::from_ref(g),
+            crate::sim::ETA_TOLERANCE,
+        ) {
+            if first.is_empty() {
+                first = d.replacen("plan 0", &format!("plan {i}"), 1);
+            }
+            disputed.push((i, w));
         }
     }
-    Ok(())
+    Ok((disputed, first))
 }
 
 /// Plans of a new problem's first batch checked against the CPU reference.
 const SPOT_CHECK_PLANS: usize = 2;
-/// Relative tolerance of that check (f32 rounding on hardware; lavapipe is bit-identical).
-const SPOT_CHECK_TOLERANCE: f32 = 1e-4;
+
+/// Spot checks in a row (each on a new problem, or on the next batch of a problem whose check
+/// found a dispute) that must find a dispute before the device counts as wrong and is given
+/// up. One dispute is what a rounding at the edge of a margin gives (see `sim::TIE`); a wrong
+/// kernel disputes every check.
+const SPOT_CHECK_STRIKES: u32 = 3;
+
+/// Plans of the start-up self-check whose results may differ from the CPU reference (a
+/// rounding at the edge of a margin on hardware) before the kernels count as failed.
+const SELF_CHECK_DISPUTES_ALLOWED: usize = 1;
+
+/// What a spot check's finding means for the device (see [`SPOT_CHECK_STRIKES`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Verdict {
+    /// No dispute: the problem is checked.
+    Checked,
+    /// A dispute: the disputed plans take the CPU's results, the device stays, and the next
+    /// batch of the problem is checked again.
+    Disputed,
+    /// The last [`SPOT_CHECK_STRIKES`] checks all found disputes: the device is given up.
+    Wrong,
+}
+
+/// Consecutive spot checks that found a dispute.
+#[derive(Debug, Clone, Copy, Default)]
+struct Strikes(u32);
+
+impl Strikes {
+    /// Records a spot check that found `disputes` plans off.
+    fn record(&mut self, disputes: usize) -> Verdict {
+        if disputes == 0 {
+            self.0 = 0;
+            return Verdict::Checked;
+        }
+        self.0 += 1;
+        if self.0 >= SPOT_CHECK_STRIKES {
+            Verdict::Wrong
+        } else {
+            Verdict::Disputed
+        }
+    }
+}
 
 /// Problems in the start-up self-check: odd seeds use a cluttered obstacle map, and the last
 /// is a wide one (more than 64 robots, a two-robot subtask with 66 groups, z = 80 > 64).
@@ -555,6 +626,7 @@ fn failure_of(failure: &Mutex<Option<String>>) -> Option<String> {
 /// returns the plans checked or the first difference.
 fn self_check_kernels(gpu: &mut Gpu, failure: &Mutex<Option<String>>) -> Result<usize, String> {
     let mut plans_checked = 0;
+    let mut differences = Vec::new();
     for seed in 0..SELF_CHECK_PROBLEMS {
         let wide = seed + 1 == SELF_CHECK_PROBLEMS;
         let mut problem = if wide {
@@ -570,10 +642,26 @@ fn self_check_kernels(gpu: &mut Gpu, failure: &Mutex<Option<String>>) -> Result<
             .run(&problem, &plans)
             .map_err(|e| e.to_string())?;
         let (got, _, _) = gpu.run(&problem, &plans, failure)?;
-        if let Some(d) = crate::testgen::first_difference(&want, &got, 1e-4) {
-            return Err(format!("problem {seed}: {d}"));
+        for (w, g) in want.iter().zip(&got) {
+            let (w, g) = (std::slice::from_ref(w), std::slice::from_ref(g));
+            if let Some(d) = crate::testgen::first_difference(w, g, crate::sim::ETA_TOLERANCE) {
+                differences.push(format!("problem {seed}: {d}"));
+            }
+        }
+        if differences.len() > SELF_CHECK_DISPUTES_ALLOWED {
+            return Err(format!(
+                "{} plans differ from the CPU reference, the first: {}",
+                differences.len(),
+                differences[0]
+            ));
         }
         plans_checked += plans.len();
+    }
+    if let Some(d) = differences.first() {
+        eprintln!(
+            "note: GPU self-check: 1 of {plans_checked} plans differs from the CPU reference \
+             ({d}), as a rounding at the edge of a margin may; the kernels pass"
+        );
     }
     Ok(plans_checked)
 }
@@ -645,7 +733,10 @@ impl Backend for WgpuBackend {
             problem.validate_plan(i, p)?;
         }
         if let Some(why) = unsupported(problem)? {
-            self.warn_once(&format!("{why}; these batches run on the CPU backend"));
+            self.warn_once(
+                "unsupported",
+                &format!("{why}; these batches run on the CPU backend"),
+            );
             self.note_cpu(plans.len());
             return CpuBackend.run(problem, plans);
         }
@@ -655,7 +746,10 @@ impl Backend for WgpuBackend {
         let mut guard = self.lock_gpu();
         if let Some(why) = guard.as_ref().and_then(|g| g.too_large(problem)) {
             drop(guard);
-            self.warn_once(&format!("{why}; these batches run on the CPU backend"));
+            self.warn_once(
+                "unsupported",
+                &format!("{why}; these batches run on the CPU backend"),
+            );
             self.note_cpu(plans.len());
             return CpuBackend.run(problem, plans);
         }
@@ -688,11 +782,14 @@ impl Backend for WgpuBackend {
                 .any(|o| !(o.cvar.is_finite() && o.mean.is_finite() && o.nominal.is_finite()))
         {
             drop(guard);
-            self.warn_once(&format!(
-                "GPU `{}` is a software adapter whose loop limit ({LLVMPIPE_LOOP_LIMIT} \
+            self.warn_once(
+                "loop limit",
+                &format!(
+                    "GPU `{}` is a software adapter whose loop limit ({LLVMPIPE_LOOP_LIMIT} \
                  iterations per invocation) these plans exceed; they run on the CPU backend",
-                self.adapter
-            ));
+                    self.adapter
+                ),
+            );
             self.note_cpu(plans.len());
             self.stats
                 .lock()
@@ -702,13 +799,27 @@ impl Backend for WgpuBackend {
         }
         // A result that is not a complete plan extending its request is a device fault.
         let result = result.map(|r| {
-            r.and_then(|(outcomes, ns, chunks)| {
+            r.and_then(|(mut outcomes, ns, chunks)| {
                 complete_plans(problem, plans, &outcomes)?;
                 if let Some(gpu) = guard.as_mut()
                     && gpu.checked != Some(gpu.current)
                 {
-                    spot_check(problem, plans, &outcomes)?;
-                    gpu.checked = Some(gpu.current);
+                    let (disputed, first) = spot_check(problem, plans, &outcomes)?;
+                    match gpu.strikes.record(disputed.len()) {
+                        Verdict::Checked => gpu.checked = Some(gpu.current),
+                        Verdict::Disputed => {
+                            self.note_disputes(disputed.len(), &first);
+                            for (i, cpu) in disputed {
+                                outcomes[i] = cpu;
+                            }
+                        }
+                        Verdict::Wrong => {
+                            return Err(format!(
+                                "{SPOT_CHECK_STRIKES} spot checks in a row found results off \
+                                 the CPU reference beyond the tolerance ({first})"
+                            ));
+                        }
+                    }
                 }
                 Ok((outcomes, ns, chunks))
             })
@@ -723,10 +834,13 @@ impl Backend for WgpuBackend {
                     let mut f = self.failure.lock().unwrap_or_else(|e| e.into_inner());
                     f.get_or_insert(message.clone());
                 }
-                self.warn_once(&format!(
-                    "GPU `{}` failed ({message}); continuing on the CPU backend (same results)",
-                    self.adapter
-                ));
+                self.warn_once(
+                    "failed",
+                    &format!(
+                        "GPU `{}` failed ({message}); continuing on the CPU backend (same results)",
+                        self.adapter
+                    ),
+                );
                 self.note_cpu(plans.len());
                 CpuBackend.run(problem, plans)
             }
@@ -1069,6 +1183,8 @@ struct Gpu {
     /// The uniform of the uploaded problem once its first results passed [`spot_check`]
     /// (None since each upload): a changed problem or setting is checked again.
     checked: Option<Params>,
+    /// Spot checks in a row that found a dispute (see [`SPOT_CHECK_STRIKES`]).
+    strikes: Strikes,
     /// `Params::limit_probe` of every dispatch: [`SOFTWARE_LIMIT_PROBE`] on a software
     /// adapter, 0 (none) on a GPU.
     limit_probe: u32,
@@ -1157,6 +1273,7 @@ impl Gpu {
             slots: (0..ring).map(|_| None).collect(),
             current: Params::default(),
             checked: None,
+            strikes: Strikes::default(),
             limit_probe: if software { SOFTWARE_LIMIT_PROBE } else { 0 },
             said_slow: false,
             slow_waits: 0,
@@ -1904,6 +2021,20 @@ mod tests {
             }
             other => panic!("Params is {other:?}"),
         }
+    }
+
+    #[test]
+    fn only_disputes_in_a_row_make_a_device_wrong() {
+        let mut s = Strikes::default();
+        assert_eq!(s.record(0), Verdict::Checked);
+        assert_eq!(s.record(2), Verdict::Disputed);
+        assert_eq!(s.record(1), Verdict::Disputed);
+        // A clean check in between starts the count again.
+        assert_eq!(s.record(0), Verdict::Checked);
+        for _ in 1..SPOT_CHECK_STRIKES {
+            assert_eq!(s.record(1), Verdict::Disputed);
+        }
+        assert_eq!(s.record(1), Verdict::Wrong);
     }
 
     #[test]

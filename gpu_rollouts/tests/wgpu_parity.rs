@@ -23,6 +23,10 @@ use gpu_rollouts::{
 /// Relative tolerance on CVaR and makespans.
 const TOLERANCE: f32 = gpu_rollouts::sim::ETA_TOLERANCE;
 
+/// Batches of the tests that share [`gpu`] and may pass a software adapter's loop limit: the
+/// random problems' 40 and the wide problems' 6.
+const SHARED_BATCHES: u64 = 46;
+
 /// Whether `gpu` must give the CPU's results bit for bit: the exact build on a software
 /// adapter, which rounds every operation as the CPU does.
 fn bit_exact(gpu: &WgpuBackend) -> bool {
@@ -145,7 +149,15 @@ fn randomized_problems_match_the_cpu_reference() {
         earliest >= 8,
         "only {earliest} problems roll out earliest-first"
     );
-    assert_eq!(gpu.failure(), None);
+    if bit_exact(gpu) {
+        assert_eq!(
+            exact, total,
+            "the exact build on a software adapter is bit-exact"
+        );
+    }
+    // Pursuit through a cluttered map may pass llvmpipe's loop limit (counted, on the CPU);
+    // the shared backend's counts hold this test's and the other random batches'.
+    assert_on_device(gpu, SHARED_BATCHES);
 }
 
 #[test]
@@ -178,7 +190,15 @@ fn problems_beyond_64_robots_with_many_groups_match_the_cpu_reference() {
         "{exact}/{total} wide plans bit-identical on {}",
         gpu.adapter_name()
     );
-    assert_eq!(gpu.failure(), None);
+    if bit_exact(gpu) {
+        assert_eq!(
+            exact, total,
+            "the exact build on a software adapter is bit-exact"
+        );
+    }
+    // Pursuit through a cluttered map may pass llvmpipe's loop limit (counted, on the CPU);
+    // the shared backend's counts hold this test's and the other random batches'.
+    assert_on_device(gpu, SHARED_BATCHES);
 }
 
 #[test]
@@ -220,6 +240,8 @@ fn under_a_perfect_forecast_the_device_eval_is_the_realised_makespan() {
             }
         }
     }
+    // Only pursuit batches (one per problem) may pass a software adapter's loop limit.
+    assert_on_device(&gpu, 8);
 }
 
 #[test]
@@ -255,6 +277,7 @@ fn oversize_batches_are_split_and_stay_in_order() {
         &cpu,
         &gpu.run(&problem, &plans).expect("gpu"),
     );
+    assert_on_device(&gpu, 0);
 }
 
 #[test]
@@ -265,6 +288,7 @@ fn timestamps_measure_kernel_time_when_supported() {
     let problem = random_problem(77, 50);
     let plans = random_plans(&problem, 1, 64);
     gpu.run(&problem, &plans).expect("gpu");
+    assert_on_device(&gpu, 0);
     let stats = gpu.take_stats();
     assert_eq!(stats.batches, 1);
     assert!(stats.wall_ms > 0.0);
@@ -367,13 +391,17 @@ fn thousands_of_samples_run_on_the_device_with_a_top_k_cvar() {
         total += t;
         exact += e;
     }
-    let stats = gpu.take_stats();
-    assert_eq!(stats.cpu_plans, 0, "{stats:?}");
+    assert_on_device(&gpu, 0);
     eprintln!(
         "{exact}/{total} plans bit-identical at z up to 4096 on {}",
         gpu.adapter_name()
     );
-    assert_eq!(gpu.failure(), None);
+    if bit_exact(&gpu) {
+        assert_eq!(
+            exact, total,
+            "the exact build on a software adapter is bit-exact"
+        );
+    }
 }
 
 #[test]
@@ -416,8 +444,7 @@ fn the_wide_evaluation_shares_workgroups_among_plans_when_z_is_small() {
         let g = wide.run(&problem, &plans).expect("gpu");
         assert_parity(&format!("wide, z = {samples}, {count} plans"), &cpu, &g);
     }
-    let stats = wide.take_stats();
-    assert_eq!(stats.cpu_plans, 0, "{stats:?}");
+    assert_on_device(&wide, 0);
 }
 
 #[test]
@@ -509,6 +536,9 @@ fn the_start_up_self_check_guards_the_kernel_choice() {
         let g = wide.run(&problem, &plans).expect("gpu");
         assert_parity(&format!("forced wide, problem {seed}"), &cpu, &g);
     }
+    if wide.kernels() != "none" {
+        assert_on_device(&wide, 0);
+    }
     // Without the check, the requested kernels are kept as they are.
     let Some(unchecked) = gpu_with(WgpuOptions {
         kernels: gpu_rollouts::Kernels::SingleLane,
@@ -559,11 +589,7 @@ fn first_legs_follow_every_change_of_the_problem_between_batches() {
             assert_parity(&format!("seed {seed}, variant {i}"), &cpu, &g);
         }
     }
-    let stats = gpu.take_stats();
-    assert_eq!(
-        stats.cpu_plans, 0,
-        "every batch ran on the device: {stats:?}"
-    );
+    assert_on_device(&gpu, 0);
 }
 
 #[test]
@@ -588,8 +614,8 @@ fn a_device_slower_than_one_wait_is_waited_for_not_dropped() {
     let plans = random_plans(&problem, 5, 48);
     let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
     assert_parity("slow waits", &cpu, &gpu.run(&problem, &plans).expect("gpu"));
+    assert_on_device(&gpu, 0);
     let stats = gpu.take_stats();
-    assert_eq!(stats.cpu_plans, 0, "{stats:?}");
     assert_eq!(stats.plans, 48, "{stats:?}");
     if gpu.is_software() {
         // A software adapter never finishes a chunk within 1 µs.
@@ -614,15 +640,10 @@ fn pursuit_runs_on_the_device_as_on_the_cpu() {
         let g = gpu.run(&problem, &plans).expect("gpu");
         assert_parity(&format!("pursuit, problem {seed}"), &cpu, &g);
     }
+    // A large problem may pass llvmpipe's loop limit: only such batches leave the device.
+    assert_on_device(&gpu, 2);
     let stats = gpu.take_stats();
-    assert_eq!(gpu.failure(), None);
-    if gpu.is_software() {
-        // A large problem may pass llvmpipe's loop limit: only such batches leave the device.
-        assert!(stats.cut_short_batches <= 2, "{stats:?}");
-        assert!(stats.cpu_plans <= 8 * stats.cut_short_batches, "{stats:?}");
-    } else {
-        assert_eq!(stats.cpu_plans, 0, "{stats:?}");
-    }
+    assert!(stats.cpu_plans <= 8 * stats.cut_short_batches, "{stats:?}");
 }
 
 /// The plans of `problems` on `gpu` against the CPU: assignments identical, values within the
@@ -747,4 +768,51 @@ fn the_lossy_build_keeps_the_device_and_the_cpus_decisions() {
             "{q:?}: arrival cpu {want} gpu {arrival}"
         );
     }
+}
+
+#[test]
+fn a_disputed_spot_check_keeps_the_device_until_it_is_wrong_repeatedly() {
+    // A device 0.1 % off in every division and sqrt (`Arithmetic::Skewed`, far beyond the
+    // tolerance), its start-up self-check off. The first batch's spot check disputes its two
+    // checked plans: they come back with the CPU's results, are counted and said, and the
+    // device stays. The next batch of the problem is checked again; the third dispute in a row
+    // gives the device up, and that batch and every later one run on the CPU.
+    let Some(gpu) = gpu_with(WgpuOptions {
+        arithmetic: Arithmetic::Skewed,
+        self_check: false,
+        ..WgpuOptions::default()
+    }) else {
+        return;
+    };
+    let mut problem = random_problem(4711, 16);
+    problem.execution = gpu_rollouts::Execution::Intercept;
+    let plans = random_plans(&problem, 9, 6);
+    let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
+    for round in 1..=2u64 {
+        let g = gpu.run(&problem, &plans).expect("gpu");
+        assert_eq!(
+            g[..2],
+            cpu[..2],
+            "round {round}: the disputed plans are the CPU's"
+        );
+        assert!(
+            g[2..].iter().zip(&cpu[2..]).any(|(d, c)| d != c),
+            "round {round}: the unchecked plans are the device's"
+        );
+        let stats = gpu.stats();
+        assert_eq!(stats.disputed_plans, 2 * round, "{stats:?}");
+        assert_eq!(stats.cpu_plans, 0, "{stats:?}");
+        assert_eq!(
+            gpu.failure(),
+            None,
+            "round {round}: one dispute keeps the device"
+        );
+    }
+    assert_eq!(gpu.run(&problem, &plans).expect("falls back"), cpu);
+    let why = gpu
+        .failure()
+        .expect("three disputes in a row give the device up");
+    assert!(why.contains("spot checks in a row"), "{why}");
+    assert_eq!(gpu.take_stats().cpu_plans, 6);
+    assert_eq!(gpu.run(&problem, &plans).expect("cpu"), cpu);
 }

@@ -93,6 +93,27 @@ fn problem_under(
         .expect("problem at t = 0")
 }
 
+/// Asserts that every batch of `gpu` since its last `take_stats` ran on the device: none on
+/// the CPU except, on a software adapter, batches past its loop limit (counted as cut short)
+/// where `cut_short_allowed`; no spot-check dispute; the device kept.
+fn assert_on_device(gpu: &WgpuBackend, cut_short_allowed: bool) {
+    let stats = gpu.take_stats();
+    assert_eq!(gpu.failure(), None, "the device was given up: {stats:?}");
+    assert_eq!(stats.disputed_plans, 0, "{stats:?}");
+    if cut_short_allowed && gpu.is_software() {
+        assert_eq!(
+            stats.cpu_plans > 0,
+            stats.cut_short_batches > 0,
+            "{stats:?}"
+        );
+    } else {
+        assert_eq!(
+            stats.cpu_plans, 0,
+            "a batch fell back to the CPU: {stats:?}"
+        );
+    }
+}
+
 fn close(a: f32, b: f32) -> bool {
     (a - b).abs() <= TOLERANCE * a.abs().max(b.abs()).max(1.0)
 }
@@ -139,12 +160,13 @@ fn every_scene_gives_identical_assignments_on_gpu_and_cpu() {
         "{exact}/{total} outcomes bit-identical on {}",
         gpu.adapter_name()
     );
-    assert_eq!(gpu.failure(), None, "the device must not have failed");
-    assert_eq!(
-        gpu.take_stats().cpu_plans,
-        0,
-        "every batch ran on the device"
-    );
+    if gpu.is_software() && gpu.arithmetic() == Arithmetic::Exact {
+        assert_eq!(
+            exact, total,
+            "the exact build on a software adapter is bit-exact"
+        );
+    }
+    assert_on_device(&gpu, false);
 }
 
 #[test]
@@ -170,6 +192,7 @@ fn a_leaf_batched_search_finds_the_same_plan_on_both_backends() {
         on_cpu.eta,
         on_gpu.eta
     );
+    assert_on_device(&gpu, false);
 }
 
 #[test]
@@ -185,7 +208,8 @@ fn with_96_robots_the_gpu_backend_answers_as_the_cpu() {
     let cpu = CpuBackend.run(&pp.problem, &plans).expect("cpu");
     let g = gpu.run(&pp.problem, &plans).expect("gpu");
     assert_eq!(cpu, g, "the backend's answers equal the CPU's");
-    assert_eq!(gpu.failure(), None, "{:?}", gpu.failure());
+    // On lavapipe its rollouts pass llvmpipe's loop limit (counted, run on the CPU).
+    assert_on_device(&gpu, true);
 }
 
 /// On lavapipe, scene-1 with 96 robots takes the rollout kernel past llvmpipe's limit of 65535
@@ -303,7 +327,7 @@ fn the_lossy_build_decides_every_scene_as_the_cpu() {
         return;
     };
     assert!(gpu.self_check().contains("passed"), "{}", gpu.self_check());
-    let (mut total, mut exact) = (0usize, 0usize);
+    let (mut total, mut exact, mut worst) = (0usize, 0usize, 0.0f32);
     for (k, name) in builtin_names().into_iter().enumerate() {
         let pp = initial_problem(name, 7 + k as u64);
         let plans = random_plans(&pp.problem, 1000 * k as u32, 24);
@@ -318,12 +342,16 @@ fn the_lossy_build_decides_every_scene_as_the_cpu() {
                 ("nominal", c.nominal, d.nominal),
             ] {
                 assert!(close(x, y), "{at}: {what} cpu {x} vs gpu {y}");
+                worst = worst.max((x - y).abs() / x.abs().max(y.abs()).max(1.0));
             }
             total += 1;
             exact += usize::from(c == d);
         }
     }
-    eprintln!("lossy build: {exact}/{total} outcomes bit-identical");
+    eprintln!(
+        "lossy build: {exact}/{total} outcomes bit-identical, largest relative difference \
+         {worst:e} (tolerance {TOLERANCE:e})"
+    );
     assert!(exact < total, "the lossy build changed no result");
     let pp = initial_problem("scene-1", 1);
     let params = MctsParams {
@@ -348,11 +376,5 @@ fn the_lossy_build_decides_every_scene_as_the_cpu() {
         on_cpu.eta,
         on_gpu.eta
     );
-    let stats = gpu.take_stats();
-    assert_eq!(gpu.failure(), None, "the device was given up: {stats:?}");
-    assert_eq!(
-        stats.cpu_plans, 0,
-        "a batch fell back to the CPU: {stats:?}"
-    );
-    assert_eq!(stats.disputed_plans, 0, "{stats:?}");
+    assert_on_device(&gpu, false);
 }
