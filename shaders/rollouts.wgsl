@@ -105,7 +105,7 @@ fn slack(x: f32) -> f32 {
 
 /// `sim::widened`: `bound` widened by the margin of a distance to `q` compared with it.
 fn widened(bound: f32, q: vec2<f32>) -> f32 {
-    return bound + slack(max(abs(bound), max(abs(q.x), abs(q.y))));
+    return bound + xmul(TIE, ((1.0 + abs(bound)) + abs(q.x)) + abs(q.y));
 }
 
 /// `sim::clearly_earlier` (for a finite `b`).
@@ -489,10 +489,13 @@ fn arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     let closing = xmul(v + pf(P.off_max_speed + m), dt);
     var met = false;
     var when = 0.0;
+    // The reach widened as `arrival_on` widens it.
+    let scale = (1.0 + abs(p.x)) + abs(p.y);
     for (var h = first; !met && h < steps;) {
         let t = t0 + xmul(f32(h), dt);
         let q = target_at(m, h, sample);
-        let reach = widened(xmul(v, t - free) + prox, q);
+        let plain = xmul(v, t - free) + prox;
+        let reach = plain + xmul(TIE, scale + plain);
         let d = distance2(p, q);
         if d <= reach {
             if travel(with_source, p, q) <= reach {

@@ -77,8 +77,9 @@ pub const ETA_TOLERANCE: f32 = 1e-4;
 ///   a free time at (or a few ulp past) a step time starts at that step ([`first_step`]);
 ///   the step nearest a time rounds `t + slack(t)` ([`step_of`]);
 /// - a distance against a bound (`d ≤ reach` in the arrival rule, `d ≤ proximity` in
-///   pursuit, `d ≤ sensing radius`): the bound is [`widened`] by `TIE` of the larger of the
-///   bound and the coordinates measured to (what rounding a position can be off by);
+///   pursuit, `d ≤ sensing radius`): the bound is widened by `TIE` of the magnitudes of the
+///   bound and the coordinates measured to or from (what rounding a position can be off by):
+///   [`widened`], and in the arrival rule `reach + TIE·(1 + |p.x| + |p.y| + reach)`;
 /// - a time before a time (`t < reached` on the way to a rendezvous): `t < reached −
 ///   slack(reached)`;
 /// - the earliest start among groups and ready subtasks: a candidate replaces the best only
@@ -99,10 +100,12 @@ pub fn slack(x: f32) -> f32 {
     TIE * x.abs().clamp(1.0, f32::MAX)
 }
 
-/// `bound` widened by the margin of a distance to `q` compared with it: [`TIE`] of the larger
-/// of the bound and `q`'s coordinates (see [`TIE`]).
+/// `bound` widened by the margin of a distance to `q` compared with it: [`TIE`] of
+/// `1 + |bound| + |q.x| + |q.y|` (at least the bound's and the coordinates' magnitude, what
+/// rounding a position can be off by; a sum, not a max, as it is on the arrival rule's hot
+/// path). See [`TIE`].
 pub fn widened(bound: f32, q: [f32; 2]) -> f32 {
-    bound + slack(bound.abs().max(q[0].abs()).max(q[1].abs()))
+    bound + TIE * (((1.0 + bound.abs()) + q[0].abs()) + q[1].abs())
 }
 
 /// Whether `a` is earlier than `b` by more than the margin ([`slack`] of `b`): how the
@@ -672,12 +675,16 @@ fn arrival_on(
     // Step by step, jumping ahead whenever the target is out of straight reach: the gap can
     // close by at most `(v + max_speed)·dt` a step (the target moves at most `max_speed`), so
     // the steps jumped over (with one step to spare against rounding) cannot be the answer.
-    // The reach is widened by the margin of `TIE`.
+    // The reach is widened by the margin of `TIE`: TIE of `1 + |p.x| + |p.y| + reach` (at the
+    // boundary `d ≈ reach`, so this covers the rounding of `d` and of the start point; the
+    // start point's part is found once).
+    let scale = (1.0 + p[0].abs()) + p[1].abs();
     let mut h = first;
     while h < steps {
         let t = t0 + h as f32 * dt;
         let q = track_at(track, h, sample);
-        let reach = widened(v * (t - free) + prox, q);
+        let reach = v * (t - free) + prox;
+        let reach = reach + TIE * (scale + reach);
         let d = crate::obstacle_map::distance(p, q);
         if d <= reach {
             if travel_within(r, src, q, reach) {

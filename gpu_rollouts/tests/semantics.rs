@@ -510,7 +510,7 @@ fn under_a_perfect_forecast_eval_is_the_realised_makespan() {
 /// The arrival rule as the module documents it, step by step with no shortcut: the first step
 /// `t_h ≥ free` at which the target is within `v·(t_h − free) + proximity` by the travel
 /// distance (both comparisons with the margin of `sim::TIE`: `free` taken `slack(free)` early,
-/// the reach widened), else the rest past the track's end.
+/// the reach widened by TIE of `1 + |p.x| + |p.y| + reach`), else the rest past the track's end.
 fn arrival_by_definition(
     problem: &Problem,
     n: usize,
@@ -535,7 +535,8 @@ fn arrival_by_definition(
     for h in first..steps {
         let t = t0 + h as f32 * dt;
         let q = sim::target_at(problem, m, h, offset);
-        let reach = sim::widened(v * (t - free) + prox, q);
+        let reach = v * (t - free) + prox;
+        let reach = reach + sim::TIE * (((1.0 + p[0].abs()) + p[1].abs()) + reach);
         if gpu_rollouts::obstacle_map::distance(p, q) <= reach && travel(q) <= reach {
             return t;
         }
