@@ -406,22 +406,26 @@ pub fn first_difference(
     if want.len() != got.len() {
         return Some(format!("{} outcomes instead of {}", got.len(), want.len()));
     }
-    let close = |a: f32, b: f32| (a - b).abs() <= tolerance * a.abs().max(b.abs()).max(1.0);
-    for (i, (c, g)) in want.iter().zip(got).enumerate() {
-        if c.assignment != g.assignment {
-            return Some(format!("plan {i}: completed assignments differ"));
-        }
-        for (name, x, y) in [
-            ("cvar", c.cvar, g.cvar),
-            ("mean", c.mean, g.mean),
-            ("nominal", c.nominal, g.nominal),
-        ] {
-            if !close(x, y) {
-                return Some(format!("plan {i}: {name} {y} instead of {x}"));
-            }
-        }
+    want.iter().zip(got).enumerate().find_map(|(i, (c, g))| {
+        outcome_difference(c, g, tolerance).map(|d| format!("plan {i}: {d}"))
+    })
+}
+
+/// How one outcome `got` differs from the reference `want` (as [`first_difference`], for one
+/// plan): a different completed assignment, or a value off by more than `tolerance` relative.
+pub fn outcome_difference(want: &PlanOutcome, got: &PlanOutcome, tolerance: f32) -> Option<String> {
+    if want.assignment != got.assignment {
+        return Some("completed assignments differ".to_string());
     }
-    None
+    let close = |a: f32, b: f32| (a - b).abs() <= tolerance * a.abs().max(b.abs()).max(1.0);
+    [
+        ("cvar", want.cvar, got.cvar),
+        ("mean", want.mean, got.mean),
+        ("nominal", want.nominal, got.nominal),
+    ]
+    .into_iter()
+    .find(|&(_, x, y)| !close(x, y))
+    .map(|(name, x, y)| format!("{name} {y} instead of {x}"))
 }
 
 /// The CPU backend with only [`Backend::run`](crate::Backend::run): screened batches run in

@@ -513,13 +513,9 @@ fn spot_check(
     let mut disputed = Vec::new();
     let mut first = String::new();
     for (i, (w, g)) in want.into_iter().zip(outcomes).enumerate() {
-        if let Some(d) = crate::testgen::first_difference(
-            std::slice::from_ref(&w),
-            std::slice::from_ref(g),
-            crate::sim::ETA_TOLERANCE,
-        ) {
+        if let Some(d) = crate::testgen::outcome_difference(&w, g, crate::sim::ETA_TOLERANCE) {
             if first.is_empty() {
-                first = d.replacen("plan 0", &format!("plan {i}"), 1);
+                first = format!("plan {i}: {d}");
             }
             disputed.push((i, w));
         }

@@ -144,7 +144,7 @@ impl Mission {
             priority,
             cancelled: false,
         });
-        next.guard_across_tasks(task).map_err(err)?;
+        next.guard_across_tasks(task)?;
         *self = next;
         Ok(task)
     }
@@ -154,7 +154,12 @@ impl Mission {
     /// released task `new` takes part in (as the task negating or as the one making true); see
     /// [`crate::poset::guard_candidates`]. Fails, naming the other task, when every candidate
     /// would make the precedence cyclic.
-    fn guard_across_tasks(&mut self, new: usize) -> Result<(), String> {
+    fn guard_across_tasks(&mut self, new: usize) -> Result<(), TaskError> {
+        let name = self.tasks[new].name.clone();
+        let refuse = |message: String| TaskError {
+            task: name.clone(),
+            message,
+        };
         let in_new: Vec<usize> = (0..self.subtasks.len())
             .filter(|&i| self.subtasks[i].task == new)
             .collect();
@@ -214,7 +219,7 @@ impl Mission {
                     .collect(),
             };
             let candidates = crate::poset::guard_candidates(&problem)
-                .map_err(|e| format!("task `{}`: {e}", self.tasks[host].name))?;
+                .map_err(|e| refuse(format!("task `{}`: {e}", self.tasks[host].name)))?;
             let chosen = candidates.into_iter().find_map(|guard| {
                 let precedence: Vec<(usize, usize)> = guard
                     .precedence
@@ -249,9 +254,9 @@ impl Mission {
                         self.tasks[host].name
                     )
                 };
-                return Err(format!(
+                return Err(refuse(format!(
                     "{why}, and the planner finds no order of their subtasks that satisfies both"
-                ));
+                )));
             };
             for pair in precedence {
                 if !self.precedence.contains(&pair) {
