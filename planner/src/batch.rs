@@ -185,7 +185,8 @@ pub fn sample_offsets(seed: u64, samples: usize, targets: usize) -> Vec<[f32; 2]
 
 /// The residual samples of a problem: for every sample of every target whose forecast
 /// carries error paths, one of them drawn uniformly from `seed` (the same draws for every plan
-/// of the search: common random numbers). Those samples' disc offsets become zero, the paths
+/// of the search: common random numbers) and turned onto the forecast's heading (the paths
+/// are kept in their own forecast's track frame). Those samples' disc offsets become zero, the paths
 /// are padded to `steps` (step 0, now, deviates by nothing; past the forecast the last error
 /// holds), and each target's speed bound is raised to cover its sampled paths. Returns the
 /// drawn paths (each once) and the per-sample index, both empty when no forecast has paths.
@@ -223,7 +224,11 @@ fn draw_residuals(
             let errors = &choices[pick];
             let mut path = Vec::with_capacity(steps);
             path.push([0.0f32, 0.0]);
-            path.extend(errors.iter().map(|e| [e.x as f32, e.y as f32]));
+            let heading = forecasts[m].heading;
+            path.extend(errors.iter().map(|e| {
+                let e = crate::predict::residuals::to_world(*e, heading);
+                [e.x as f32, e.y as f32]
+            }));
             path.resize(steps, *path.last().unwrap_or(&[0.0, 0.0]));
             path.truncate(steps);
             cap_sample_speed(&tracks[m].path, &mut path, speed_caps[m] * dt);
@@ -561,7 +566,58 @@ fn track(
 
 #[cfg(test)]
 mod tests {
-    use super::cap_sample_speed;
+    use super::{cap_sample_speed, draw_residuals};
+    use crate::predict::Forecast;
+    use gpu_rollouts::TargetTrack;
+    use nalgebra::{Point2, Vector2};
+
+    #[test]
+    fn error_paths_turn_onto_the_forecast_heading() {
+        // A forecast heading north at 1 m per step; the one error path, in its own track frame,
+        // says "half a metre per step slower than forecast" (a target that slowed down).
+        let steps = 6;
+        let path: Vec<Point2<f64>> = (1..steps).map(|h| Point2::new(0.0, h as f64)).collect();
+        let slower: Vec<Vector2<f64>> = (1..steps)
+            .map(|h| Vector2::new(-0.5 * h as f64, 0.0))
+            .collect();
+        let forecast = |heading: Vector2<f64>| Forecast {
+            origin: Point2::origin(),
+            path: path.clone(),
+            radius: vec![f64::INFINITY; steps - 1],
+            max_speed: 1.0,
+            residuals: vec![slower.clone().into()],
+            heading,
+        };
+        let track = || TargetTrack {
+            path: (0..steps).map(|h| [0.0, h as f32]).collect(),
+            radius: vec![0.0; steps],
+            max_speed: 1.0,
+        };
+        let draw = |f: Forecast| {
+            let mut offsets = vec![[0.3f32, 0.3]; 2];
+            let mut tracks = vec![track()];
+            let (paths, index) = draw_residuals(9, &[f], &mut offsets, &mut tracks, 1.0, &[10.0]);
+            assert_eq!(index, vec![0, 0], "both samples draw the only path");
+            assert_eq!(
+                offsets,
+                vec![[0.0, 0.0]; 2],
+                "residual samples take no disc offset"
+            );
+            paths[0].clone()
+        };
+        // Turned onto north, the slowdown is along the track: the sample stays on the y axis.
+        let north = draw(forecast(Vector2::new(0.0, 1.0)));
+        for (h, e) in north.iter().enumerate() {
+            assert!(
+                e[0].abs() < 1e-6 && (e[1] + 0.5 * h as f32).abs() < 1e-5,
+                "{h}: {e:?}"
+            );
+        }
+        // Kept in the world's frame (+x), the same path is a drift to the west.
+        let world = draw(forecast(Vector2::x()));
+        assert!((world[steps - 1][0] + 0.5 * (steps - 1) as f32).abs() < 1e-5);
+        assert_eq!(world[steps - 1][1], 0.0);
+    }
 
     fn step(a: [f32; 2], b: [f32; 2]) -> f32 {
         ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()

@@ -79,6 +79,7 @@ fn write_run(path: &Path, steps: usize) -> (Scenario, record::RecordStats) {
             .collect(),
         max_speed: 6.5,
         residuals: Vec::new(),
+        heading: nalgebra::Vector2::x(),
     };
     for k in 0..steps {
         let t = k as f64;

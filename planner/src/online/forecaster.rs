@@ -150,9 +150,11 @@ impl<'a> Forecaster<'a> {
                         .unwrap_or_default(),
                     None => Vec::new(),
                 };
+                let heading = crate::predict::residuals::heading(origin, &path);
                 Forecast {
                     origin,
                     path,
+                    heading,
                     radius,
                     max_speed: recent_top_speed(hist, dt).max(prior),
                     residuals,

@@ -100,6 +100,23 @@ pub fn error_rows(
     t: usize,
     horizon: usize,
 ) -> Result<Vec<Vec<Vector2<f64>>>, PredictError> {
+    Ok(
+        forecasts_and_errors(predictor, target, trajectories, t, horizon)?
+            .into_iter()
+            .map(|(_, errors)| errors)
+            .collect(),
+    )
+}
+
+/// Per trajectory, the forecast `Ŷ_{t+1..t+H|t}` and its errors (see [`error_rows`]).
+#[allow(clippy::type_complexity)]
+pub fn forecasts_and_errors(
+    predictor: &dyn Predictor,
+    target: usize,
+    trajectories: &[Trajectory],
+    t: usize,
+    horizon: usize,
+) -> Result<Vec<(Vec<Point2<f64>>, Vec<Vector2<f64>>)>, PredictError> {
     let histories: Vec<&[Point2<f64>]> = trajectories
         .iter()
         .map(|y| &y[..=t.min(y.len() - 1)])
@@ -107,14 +124,16 @@ pub fn error_rows(
     let preds = predictor.predict_batch(target, &histories, horizon)?;
     Ok(trajectories
         .iter()
-        .zip(&preds)
+        .zip(preds)
         .map(|(y, pred)| {
             let t = t.min(y.len() - 1);
             let last = y[y.len() - 1];
-            pred.iter()
+            let errors = pred
+                .iter()
                 .enumerate()
                 .map(|(i, p)| y.get(t + 1 + i).copied().unwrap_or(last) - p)
-                .collect()
+                .collect();
+            (pred, errors)
         })
         .collect())
 }

@@ -64,7 +64,10 @@ pub struct Layout {
     pub block: usize,
     /// Longest supported history (steps): predictions at `t ≤ max_history − 1`.
     pub max_history: usize,
-    /// Calibration grid of prediction steps: every 10 s below the horizon, then every 100 s.
+    /// Calibration grid of prediction steps: every step in the first 10 s, every 10 s below
+    /// the horizon, then every 100 s. The first 10 s are where a predictor's history fills:
+    /// constant velocity stands still at step 0 and moves from step 1 on, so the regions and
+    /// error paths of step 0 do not describe its forecasts at steps 1–9.
     pub times: Vec<usize>,
 }
 
@@ -75,7 +78,10 @@ impl Layout {
         let horizon = scenario.horizon_steps();
         let steps_of = |s: f64| ((s / dt).round() as usize).max(1);
         let max_history = steps_of(PREDICTION_RANGE_S) + 1;
-        let mut times: Vec<usize> = (0..horizon).step_by(steps_of(GRID_FINE_S)).collect();
+        let fine = steps_of(GRID_FINE_S);
+        let mut times: Vec<usize> = (0..fine.min(horizon))
+            .chain((fine..horizon).step_by(fine))
+            .collect();
         let mut t = horizon;
         while t < max_history {
             times.push(t);
@@ -95,13 +101,13 @@ impl Layout {
         self.max_history + self.horizon
     }
 
-    /// Grid times inside the first horizon (where the targets of the embedded scenes move):
-    /// the prediction times of evaluations and tests.
+    /// Grid times inside the first horizon (where the targets of the embedded scenes move),
+    /// every 10 s: the prediction times of evaluations and tests.
     pub fn eval_times(&self) -> Vec<usize> {
         self.times
             .iter()
             .copied()
-            .filter(|&t| t < self.horizon)
+            .filter(|&t| t < self.horizon && t % self.block == 0)
             .collect()
     }
 }
@@ -361,7 +367,7 @@ mod tests {
         let s = Scenario::load("scene-1").expect("scene");
         let l = Layout::for_scenario(&s);
         assert_eq!((l.horizon, l.block, l.max_history), (300, 10, 1001));
-        assert_eq!(&l.times[..3], &[0, 10, 20]);
+        assert_eq!(&l.times[..12], &[0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 20]);
         assert_eq!(l.times.last(), Some(&1000));
         assert_eq!(l.eval_times().len(), 30);
     }

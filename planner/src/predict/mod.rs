@@ -279,7 +279,11 @@ pub struct Forecast {
     /// Error paths of the predictor on calibration trajectories, inside these radii at every
     /// step (one point per future step; see [`residuals`]). When not empty, Eval's sampled
     /// worlds of this target deviate from `path` by one of these instead of a disc offset.
+    /// They are kept in a forecast's track frame and turned by `heading` into this one's.
     pub residuals: Vec<ErrorPath>,
+    /// Unit direction of this forecast's first move ([`residuals::heading`]; +x when it does
+    /// not move): the along-track axis that `residuals` are turned onto.
+    pub heading: nalgebra::Vector2<f64>,
 }
 
 /// Maximum speed seen along a history sampled at `dt`.

@@ -9,12 +9,22 @@
 //! prediction time, the predictor's error path on each of them. The planner keeps the paths
 //! that stay inside the conformal region at every step ([`inside`]; the `1 − δ` share the
 //! guarantee covers) and draws the deviation of each sampled world from those.
+//!
+//! The paths are kept in the *track frame* of the forecast they were measured against
+//! (component along the forecast's first move, component to its left; [`heading`]), and a
+//! sampled world turns them into the frame of its own forecast ([`to_world`]). A target that
+//! slowed down or turned back on a calibration trajectory then slows down or turns back in the
+//! sample too, whatever its direction. Added in the world's frame, the same error path would
+//! carry the difference of the two trajectories' velocities as a drift: on a target heading
+//! north, the error of one that had been heading east, `Y − Ŷ`, adds a drift to the west and
+//! the south, up to twice the target's speed, in a straight line. The norms do not change, so
+//! the paths inside the conformal radii are the same in either frame.
 
 use std::sync::{Arc, OnceLock};
 
-use nalgebra::Vector2;
+use nalgebra::{Point2, Vector2};
 
-use super::conformal::error_rows;
+use super::conformal::forecasts_and_errors;
 use super::dataset::{DataSet, Layout, Split};
 use super::{PredictError, Predictor, Trajectory};
 use crate::scene::Scenario;
@@ -22,7 +32,8 @@ use crate::scene::Scenario;
 /// Calibration trajectories per target whose error paths the samples are drawn from.
 pub const RESIDUAL_PATHS: usize = 128;
 
-/// One error path: `Y − Ŷ` at the horizon steps `t+1..t+H`.
+/// One error path: `Y − Ŷ` at the horizon steps `t+1..t+H`, in the track frame of its forecast
+/// (see the module's documentation).
 pub type ErrorPath = Arc<[Vector2<f64>]>;
 
 /// The predictor's error paths on the calibration trajectories of one target, per grid
@@ -59,18 +70,50 @@ impl ResidualBank {
             return Ok(&[]);
         };
         cell.get_or_init(|| {
-            let rows = error_rows(
+            let rows = forecasts_and_errors(
                 predictor,
                 self.target,
                 &self.trajectories,
                 self.times[k],
                 self.horizon,
             )?;
-            Ok(rows.into_iter().map(ErrorPath::from).collect())
+            let t = self.times[k];
+            Ok(rows
+                .into_iter()
+                .zip(&self.trajectories)
+                .map(|((forecast, errors), y)| {
+                    let u = heading(y[t.min(y.len() - 1)], &forecast);
+                    errors.iter().map(|e| to_track(*e, u)).collect()
+                })
+                .collect())
         })
         .as_deref()
         .map_err(Clone::clone)
     }
+}
+
+/// A forecast moves less than this (m) over its whole horizon: it has no direction.
+const STILL: f64 = 1e-6;
+
+/// The unit direction of a forecast's first move away from `origin` (its first point that is
+/// more than a micrometre away), or +x when it never moves: the along-track axis of the
+/// frame its error paths are kept in.
+pub fn heading(origin: Point2<f64>, forecast: &[Point2<f64>]) -> Vector2<f64> {
+    forecast
+        .iter()
+        .map(|p| p - origin)
+        .find(|d| d.norm() > STILL)
+        .map_or(Vector2::x(), |d| d / d.norm())
+}
+
+/// An error `e` (world frame) in the track frame of heading `u`: (along, left).
+pub fn to_track(e: Vector2<f64>, u: Vector2<f64>) -> Vector2<f64> {
+    Vector2::new(e.dot(&u), u.x * e.y - u.y * e.x)
+}
+
+/// An error in the track frame of heading `u` back in the world frame ([`to_track`]'s inverse).
+pub fn to_world(e: Vector2<f64>, u: Vector2<f64>) -> Vector2<f64> {
+    Vector2::new(e.x * u.x - e.y * u.y, e.x * u.y + e.y * u.x)
 }
 
 /// Whether an error path stays within the radii at every step (a path longer than the radii
@@ -108,6 +151,50 @@ mod tests {
         assert!(std::ptr::eq(paths, again));
         let later = bank.at(&cv, layout.times[1]).expect("cv");
         assert_ne!(later[3][0], paths[3][0]);
+    }
+
+    #[test]
+    fn track_frame_paths_keep_the_errors_norms_and_turn_back_exactly() {
+        let u = Vector2::new(0.6, 0.8);
+        let e = Vector2::new(3.0, -1.0);
+        let t = to_track(e, u);
+        assert!((t.norm() - e.norm()).abs() < 1e-12);
+        assert!((to_world(t, u) - e).norm() < 1e-12);
+        // Along the heading is +x of the frame, its left +y.
+        assert!((to_track(u, u) - Vector2::x()).norm() < 1e-12);
+        assert!((to_track(Vector2::new(-0.8, 0.6), u) - Vector2::y()).norm() < 1e-12);
+        let o = Point2::new(1.0, 1.0);
+        assert_eq!(
+            heading(o, &[o, o]),
+            Vector2::x(),
+            "a still forecast has no direction"
+        );
+        let h = heading(o, &[o, Point2::new(1.0, 3.0)]);
+        assert!((h - Vector2::y()).norm() < 1e-12);
+
+        // The bank's paths have the norms of the errors, so the radii keep the same paths.
+        let scenario = crate::scene::Scenario::load("scene-1").expect("scene-1");
+        let m = (0..scenario.targets.len())
+            .find(|&m| scenario.targets[m].moves_by_model())
+            .expect("a moving target");
+        let bank = ResidualBank::new(&scenario, m, 8, 7);
+        let cv = ConstantVelocity::default();
+        let t = Layout::for_scenario(&scenario).times[12];
+        let paths = bank.at(&cv, t).expect("cv predicts");
+        let rows = super::super::conformal::error_rows(&cv, m, &bank.trajectories, t, 20)
+            .expect("cv predicts");
+        for (p, row) in paths.iter().zip(&rows) {
+            for (a, b) in p.iter().zip(row) {
+                assert!((a.norm() - b.norm()).abs() < 1e-9);
+            }
+        }
+        assert!(
+            paths
+                .iter()
+                .zip(&rows)
+                .any(|(p, row)| (p[5] - row[5]).norm() > 1e-6),
+            "a moving forecast's paths are turned"
+        );
     }
 
     #[test]
