@@ -64,6 +64,14 @@ pub trait Backend: Send + Sync {
         false
     }
 
+    /// Whether a search should send its screened batches ([`Backend::run_screened`]: the
+    /// polish's, small and mostly cut after a few samples on the CPU) to this backend (true)
+    /// or to the [`CpuBackend`] beside it (false: a device that runs every plan in full and
+    /// pays a fixed cost per call gains nothing from them, and the CPU is free meanwhile).
+    fn takes_screened_batches(&self) -> bool {
+        true
+    }
+
     /// Completes and evaluates every plan of the batch against `problem`.
     ///
     /// The result has one [`PlanOutcome`] per plan, in order, and depends only on the inputs
@@ -109,6 +117,9 @@ impl<B: Backend + ?Sized> Backend for std::sync::Arc<B> {
     }
     fn frees_the_cpu(&self) -> bool {
         (**self).frees_the_cpu()
+    }
+    fn takes_screened_batches(&self) -> bool {
+        (**self).takes_screened_batches()
     }
     fn run(
         &self,

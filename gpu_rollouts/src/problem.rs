@@ -313,6 +313,100 @@ impl Problem {
         }
     }
 
+    /// A 128-bit fingerprint of every field: two problems with the same fingerprint are, but
+    /// for a hash collision, the same problem. A backend that keeps a problem resident (the
+    /// wgpu backend's problem buffer) knows it by this instead of flattening it again and
+    /// comparing it word by word on every call. One pass over the problem's numbers, no
+    /// allocation.
+    pub fn fingerprint(&self) -> u128 {
+        // Destructured, so that a new field cannot be left out of the fingerprint.
+        let Problem {
+            t0,
+            dt,
+            proximity,
+            robots,
+            subtasks,
+            groups,
+            targets,
+            obstacles,
+            sample_offsets,
+            residual_paths,
+            sample_residuals,
+            tasks,
+            samples,
+            alpha,
+            epsilon,
+            rollout,
+            execution,
+            sensing_radius,
+            plan_tracks,
+        } = self;
+        let mut h = Fingerprint::default();
+        h.floats(&[*t0, *dt, *proximity, *alpha, *epsilon, *sensing_radius]);
+        h.words(&[*samples, *rollout as u32, *execution as u32]);
+        h.len(robots.len());
+        for r in robots {
+            h.floats(&[r.speed, r.position[0], r.position[1], r.free_at]);
+            h.word(u32::from(r.ground));
+        }
+        h.len(subtasks.len());
+        for s in subtasks {
+            h.word(s.target);
+            h.floats(&[s.duration, s.weight, s.earliest_start]);
+            h.u64(s.predecessors);
+            h.u64(s.exclusive);
+            h.words(&[s.group_start, s.group_count]);
+        }
+        h.len(groups.len());
+        for g in groups {
+            h.len(g.len());
+            h.words(g);
+        }
+        let track = |h: &mut Fingerprint, t: &TargetTrack| {
+            h.len(t.path.len());
+            h.points(&t.path);
+            h.len(t.radius.len());
+            h.floats(&t.radius);
+            h.floats(&[t.max_speed]);
+        };
+        h.len(targets.len());
+        for t in targets {
+            track(&mut h, t);
+        }
+        h.len(obstacles.edges.len());
+        for e in &obstacles.edges {
+            h.floats(e);
+        }
+        h.len(obstacles.nodes.len());
+        h.points(&obstacles.nodes);
+        h.len(obstacles.dist.len());
+        h.floats(&obstacles.dist);
+        h.len(sample_offsets.len());
+        h.points(sample_offsets);
+        h.len(residual_paths.len());
+        for path in residual_paths {
+            h.len(path.len());
+            h.points(path);
+        }
+        h.len(sample_residuals.len());
+        h.words(sample_residuals);
+        h.len(tasks.len());
+        for t in tasks {
+            h.floats(&[t.weight, t.floor]);
+            h.u64(t.subtasks);
+        }
+        match plan_tracks {
+            None => h.word(0),
+            Some(tracks) => {
+                h.len(tracks.len() + 1);
+                for t in tracks {
+                    track(&mut h, t);
+                }
+            }
+        }
+        h.finish()
+    }
+
     /// Checks sizes and indices so that backends can index without checks.
     pub fn validate(&self) -> Result<(), ProblemError> {
         let too_large = |what, count, limit| ProblemError::TooLarge { what, count, limit };
@@ -521,9 +615,133 @@ impl Sample<'_> {
     }
 }
 
+/// The running state of [`Problem::fingerprint`]: two independent 64-bit multiply-xor lanes
+/// over 32-bit words (FNV-1a-like and a golden-ratio mix), folded at the end.
+#[derive(Debug, Clone, Copy)]
+struct Fingerprint {
+    a: u64,
+    b: u64,
+}
+
+impl Default for Fingerprint {
+    fn default() -> Self {
+        Fingerprint {
+            a: 0xcbf2_9ce4_8422_2325,
+            b: 0x6a09_e667_f3bc_c909,
+        }
+    }
+}
+
+impl Fingerprint {
+    fn word(&mut self, w: u32) {
+        self.a = (self.a ^ u64::from(w)).wrapping_mul(0x0000_0100_0000_01b3);
+        self.b = (self.b.rotate_left(23) ^ u64::from(w)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    }
+    fn words(&mut self, ws: &[u32]) {
+        for &w in ws {
+            self.word(w);
+        }
+    }
+    fn floats(&mut self, xs: &[f32]) {
+        for x in xs {
+            self.word(x.to_bits());
+        }
+    }
+    fn points(&mut self, ps: &[[f32; 2]]) {
+        for p in ps {
+            self.floats(p);
+        }
+    }
+    fn u64(&mut self, x: u64) {
+        self.words(&[x as u32, (x >> 32) as u32]);
+    }
+    fn len(&mut self, n: usize) {
+        self.u64(n as u64);
+    }
+    fn finish(self) -> u128 {
+        // A final avalanche of each lane, so that nearby inputs spread over all bits.
+        let mix = |mut x: u64| {
+            x ^= x >> 33;
+            x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
+            x ^= x >> 33;
+            x = x.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+            x ^ (x >> 33)
+        };
+        (u128::from(mix(self.a)) << 64) | u128::from(mix(self.b))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use crate::testgen::random_problem;
+
+    #[test]
+    fn a_change_anywhere_changes_the_fingerprint() {
+        let mut base = random_problem(7, 16);
+        base.obstacles = crate::testgen::cluttered_map(1);
+        assert_eq!(base.fingerprint(), base.clone().fingerprint());
+        let last_bit = |x: &mut f32| *x = f32::from_bits(x.to_bits() ^ 1);
+        type Change = Box<dyn Fn(&mut super::Problem)>;
+        let changes: Vec<(&str, Change)> = vec![
+            ("t0", Box::new(|p| p.t0 += 1.0)),
+            (
+                "a robot's y, last bit",
+                Box::new(move |p| last_bit(&mut p.robots[0].position[1])),
+            ),
+            (
+                "a robot's ground flag",
+                Box::new(|p| p.robots[1].ground ^= true),
+            ),
+            (
+                "a predecessor",
+                Box::new(|p| p.subtasks[1].predecessors ^= 1 << 40),
+            ),
+            ("a group member", Box::new(|p| p.groups[0][0] ^= 1)),
+            (
+                "a track's radius",
+                Box::new(move |p| last_bit(&mut p.targets[0].radius[2])),
+            ),
+            (
+                "a graph distance",
+                Box::new(move |p| last_bit(&mut p.obstacles.dist[1])),
+            ),
+            (
+                "a sample offset",
+                Box::new(move |p| last_bit(&mut p.sample_offsets[3][0])),
+            ),
+            ("the samples", Box::new(|p| p.samples -= 1)),
+            (
+                "the execution",
+                Box::new(|p| {
+                    p.execution = match p.execution {
+                        super::Execution::Intercept => super::Execution::Pursuit,
+                        _ => super::Execution::Intercept,
+                    }
+                }),
+            ),
+            (
+                "the rollout order",
+                Box::new(|p| {
+                    p.rollout = match p.rollout {
+                        super::RolloutOrder::Uniform => super::RolloutOrder::Earliest,
+                        super::RolloutOrder::Earliest => super::RolloutOrder::Uniform,
+                    }
+                }),
+            ),
+            (
+                "plan tracks",
+                Box::new(|p| p.plan_tracks = Some(p.targets.clone())),
+            ),
+        ];
+        let mut seen = vec![base.fingerprint()];
+        for (what, change) in changes {
+            let mut p = base.clone();
+            change(&mut p);
+            let f = p.fingerprint();
+            assert!(!seen.contains(&f), "{what}: fingerprint unchanged");
+            seen.push(f);
+        }
+    }
 
     #[test]
     fn keeping_fewer_samples_keeps_the_problem_consistent() {

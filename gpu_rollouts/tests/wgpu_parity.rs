@@ -292,6 +292,10 @@ fn timestamps_measure_kernel_time_when_supported() {
     let stats = gpu.take_stats();
     assert_eq!(stats.batches, 1);
     assert!(stats.wall_ms > 0.0);
+    // The host's part of the call and its waits for the device split the call's time.
+    assert!(stats.host_ms > 0.0 && stats.wait_ms > 0.0, "{stats:?}");
+    assert!(stats.wait_ms <= stats.wall_ms, "{stats:?}");
+    assert_eq!(stats.max_in_flight, 1, "{stats:?}");
     if gpu.has_timestamps() {
         let ms = stats.gpu_ms.expect("timestamps were requested");
         assert!(ms > 0.0 && ms <= stats.wall_ms * 1.5, "{stats:?}");
@@ -552,11 +556,45 @@ fn the_start_up_self_check_guards_the_kernel_choice() {
 }
 
 #[test]
+fn calls_from_two_threads_at_once_are_both_in_flight_and_match_the_cpu() {
+    let Some(gpu) = gpu_with(WgpuOptions::default()) else {
+        return;
+    };
+    let mut problem = random_problem(91, 16);
+    // (Pursuit may pass a software adapter's loop limit on random problems.)
+    problem.execution = gpu_rollouts::Execution::Intercept;
+    let batches = [random_plans(&problem, 1, 24), random_plans(&problem, 2, 24)];
+    let start = std::sync::Barrier::new(2);
+    let results: Vec<Vec<PlanOutcome>> = std::thread::scope(|scope| {
+        let calls: Vec<_> = batches
+            .iter()
+            .map(|plans| {
+                let (gpu, problem, start) = (&gpu, &problem, &start);
+                scope.spawn(move || {
+                    start.wait();
+                    gpu.run(problem, plans).expect("gpu")
+                })
+            })
+            .collect();
+        calls.into_iter().map(|c| c.join().expect("call")).collect()
+    });
+    for (i, (plans, got)) in batches.iter().zip(&results).enumerate() {
+        let cpu = CpuBackend.run(&problem, plans).expect("cpu");
+        assert_parity(&format!("thread {i}"), &cpu, got);
+    }
+    assert_on_device(&gpu, 0);
+    let stats = gpu.take_stats();
+    assert_eq!(stats.batches, 2, "{stats:?}");
+    // Each call takes a few hundred ms on lavapipe, so the second enters while the first runs.
+    assert_eq!(stats.max_in_flight, 2, "{stats:?}");
+}
+
+#[test]
 fn first_legs_follow_every_change_of_the_problem_between_batches() {
-    // The backend keeps the uploaded problem's first legs while the problem stays the same.
-    // Batches that change only what the legs depend on besides the problem's words (the
-    // proximity, the sensing radius, the planning time), then change back, must each match
-    // the CPU.
+    // The backend keeps the uploaded problem (and its first legs) while its fingerprint stays
+    // the same. Batches that change only what the legs depend on besides the problem's words
+    // (the proximity, the sensing radius, the planning time), then change back, must each
+    // match the CPU.
     let Some(gpu) = gpu_with(WgpuOptions::default()) else {
         return;
     };

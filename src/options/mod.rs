@@ -186,9 +186,9 @@ pub(crate) struct SearchArgs {
     /// With a cap the plan does not depend on machine speed. 0 = time budget only.
     #[arg(long, default_value_t = 200)]
     pub iterations: usize,
-    /// Leaves per rollout batch of the search (default: the backend's, 1 on the CPU, 16 on
-    /// lavapipe, 256 on a GPU). The same seed, --iterations and --leaf-batch give the same
-    /// plan on every backend.
+    /// Plans per rollout batch of the search, leaves up to as many (default: the backend's, 1
+    /// on the CPU, 64 on lavapipe, 4096 on a GPU; see `MctsParams::fill_batches`). The same
+    /// seed, --iterations and --leaf-batch give the same plan on every backend.
     #[arg(long, value_name = "N")]
     pub leaf_batch: Option<usize>,
     /// Number of sampled target trajectories z (overrides the scene's).

@@ -186,7 +186,7 @@ fn self_check_kernels(gpu: &mut Gpu, failure: &Mutex<Option<String>>) -> Result<
         let want = CpuBackend
             .run(&problem, &plans)
             .map_err(CheckError::Reference)?;
-        let (got, _, _) = gpu.run(&problem, &plans, failure)?;
+        let (got, _, _) = gpu.run(&problem, problem.fingerprint(), &plans, failure)?;
         for (w, g) in want.iter().zip(&got) {
             let (w, g) = (std::slice::from_ref(w), std::slice::from_ref(g));
             if let Some(d) = crate::testgen::first_difference(w, g, crate::sim::ETA_TOLERANCE) {

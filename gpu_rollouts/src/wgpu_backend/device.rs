@@ -156,17 +156,17 @@ pub(super) struct Gpu {
     period_ns: f64,
     options: WgpuOptions,
     limits: wgpu::Limits,
-    problem_words: Vec<u32>,
-    /// The uniform of the uploaded problem (`problem_words`'s).
-    problem_params: Option<Params>,
+    /// The resident problem: its [`Problem::fingerprint`] and its uniform (the problem buffer
+    /// holds its words).
+    resident: Option<(u128, Params)>,
     problem_buffer: Option<wgpu::Buffer>,
     slots: Vec<Option<Slot>>,
-    /// The uniform of the problem the last batch ran (see `Gpu::run`).
-    pub(super) current: Params,
-    /// The uniform of the uploaded problem once its first results passed
+    /// The fingerprint of the problem the last batch ran (see `Gpu::run`).
+    pub(super) current: u128,
+    /// The fingerprint of the uploaded problem once its first results passed
     /// [`super::check::spot_check`]
     /// (None since each upload): a changed problem or setting is checked again.
-    pub(super) checked: Option<Params>,
+    pub(super) checked: Option<u128>,
     /// Spot checks in a row that found a dispute (see [`super::check::SPOT_CHECK_STRIKES`]).
     pub(super) strikes: Strikes,
     /// `Params::limit_probe` of every dispatch: [`SOFTWARE_LIMIT_PROBE`] on a software
@@ -176,6 +176,8 @@ pub(super) struct Gpu {
     said_slow: bool,
     /// Waits that ended with the chunk still running, since the last batch's stats.
     pub(super) slow_waits: u64,
+    /// Time spent waiting for chunks to finish, since the last batch's stats.
+    pub(super) waited: std::time::Duration,
 }
 
 /// Timestamps per chunk: the beginning and end of its two passes (rollout, evaluation).
@@ -251,16 +253,16 @@ impl Gpu {
             period_ns,
             options,
             limits,
-            problem_words: Vec::new(),
-            problem_params: None,
+            resident: None,
             problem_buffer: None,
             slots: (0..ring).map(|_| None).collect(),
-            current: Params::default(),
+            current: 0,
             checked: None,
             strikes: Strikes::default(),
             limit_probe: if software { SOFTWARE_LIMIT_PROBE } else { 0 },
             said_slow: false,
             slow_waits: 0,
+            waited: std::time::Duration::ZERO,
         }
     }
 
@@ -360,32 +362,22 @@ impl Gpu {
             .max(1)
     }
 
-    /// [`FlatProblem::new`], reusing the first legs of the uploaded problem when everything
-    /// they depend on (the words before them and the uniform) is the same: a search sends
-    /// one problem many times, and the legs cost more to compute than the rest to copy.
-    fn flatten(&self, problem: &Problem) -> FlatProblem {
-        let mut flat = FlatProblem::before_legs(problem);
-        let same =
-            self.problem_params == Some(flat.params) && self.problem_words.starts_with(&flat.words);
-        if same {
-            let at = flat.words.len();
-            flat.words.extend_from_slice(&self.problem_words[at..]);
-        } else {
-            flat.add_legs(problem);
+    /// Makes `problem` the resident one and returns its uniform: known by its fingerprint
+    /// `id` (see [`Problem::fingerprint`]), it is flattened and uploaded only when it is not
+    /// already resident. A new upload is spot-checked again ([`Gpu::checked`]).
+    fn ensure_problem(&mut self, problem: &Problem, id: u128) -> Result<Params, DeviceError> {
+        if let (Some((resident, params)), Some(_)) = (self.resident, &self.problem_buffer)
+            && resident == id
+        {
+            return Ok(params);
         }
-        flat
-    }
-
-    fn ensure_problem(&mut self, flat: &FlatProblem) -> Result<(), DeviceError> {
+        let flat = FlatProblem::new(problem);
         let bytes = flat.words.len() as u64 * 4;
         if bytes > self.limits.max_storage_buffer_binding_size {
             return Err(DeviceError::ProblemTooLarge {
                 bytes,
                 limit: self.limits.max_storage_buffer_binding_size,
             });
-        }
-        if self.problem_buffer.is_some() && self.problem_words == flat.words {
-            return Ok(());
         }
         let reuse = self
             .problem_buffer
@@ -406,10 +398,9 @@ impl Gpu {
             self.queue
                 .write_buffer(buffer, 0, bytemuck::cast_slice(&flat.words));
         }
-        self.problem_words.clone_from(&flat.words);
-        self.problem_params = Some(flat.params);
+        self.resident = Some((id, flat.params));
         self.checked = None;
-        Ok(())
+        Ok(flat.params)
     }
 
     fn ensure_slot(
@@ -518,7 +509,7 @@ impl Gpu {
     fn submit(
         &mut self,
         k: usize,
-        flat: &FlatProblem,
+        problem: &Params,
         words: &[u32],
         count: usize,
         first_plan: usize,
@@ -530,7 +521,7 @@ impl Gpu {
             k,
             count,
             (in_stride, out_stride),
-            self.scratch_of(&flat.params),
+            self.scratch_of(problem),
             cap,
         );
         let slot = self.slots[k].as_ref().expect("slot ready");
@@ -539,7 +530,7 @@ impl Gpu {
             in_stride: in_stride as u32,
             out_stride: out_stride as u32,
             limit_probe: self.limit_probe,
-            ..flat.params
+            ..*problem
         };
         self.queue
             .write_buffer(&slot.params, 0, bytemuck::bytes_of(&params));
@@ -554,7 +545,7 @@ impl Gpu {
         encoder.clear_buffer(&slot.outs, 0, Some((count * out_stride * 4) as u64));
         let shape = self.shape_of(&params);
         let n = count as u32;
-        let z = flat.params.samples;
+        let z = problem.samples;
         // Each pass: its kernels with their workgroup counts.
         let passes: Vec<Pass> = match kernel {
             Kernel::Plans if self.single_lane => vec![
@@ -682,6 +673,7 @@ impl Gpu {
                 }
             }
         }
+        self.waited += started.elapsed();
         if let Some(f) = failure_of(failure) {
             return Err(DeviceError::Failed(f));
         }
@@ -720,10 +712,9 @@ impl Gpu {
         queries: &[u32],
         failure: &Mutex<Option<String>>,
     ) -> Result<Vec<u32>, DeviceError> {
-        let flat = self.flatten(problem);
-        self.ensure_problem(&flat)?;
+        let params = self.ensure_problem(problem, problem.fingerprint())?;
         let count = queries.len() / PROBE_IN;
-        let cap = self.chunk_capacity(PROBE_IN, PROBE_OUT, self.scratch_of(&flat.params));
+        let cap = self.chunk_capacity(PROBE_IN, PROBE_OUT, self.scratch_of(&params));
         let mut out = vec![0u32; count * PROBE_OUT];
         let mut read = |i: usize, rec: &[u32]| {
             out[i * PROBE_OUT..(i + 1) * PROBE_OUT].copy_from_slice(&rec[..PROBE_OUT]);
@@ -731,28 +722,30 @@ impl Gpu {
         for (c, chunk) in queries.chunks(cap * PROBE_IN).enumerate() {
             let n = chunk.len() / PROBE_IN;
             let strides = (PROBE_IN, PROBE_OUT);
-            let p = self.submit(0, &flat, chunk, n, c * cap, strides, cap, Kernel::Probe);
+            let p = self.submit(0, &params, chunk, n, c * cap, strides, cap, Kernel::Probe);
             self.finish(p, &mut read, failure)?;
         }
         Ok(out)
     }
 
-    /// Runs a validated batch; returns the outcomes, the kernel time (ns) and the chunk count.
+    /// Runs a validated batch of `problem`, whose fingerprint is `id`; returns the outcomes, the kernel time (ns) and the chunk count.
     pub(super) fn run(
         &mut self,
         problem: &Problem,
+        id: u128,
         plans: &[PlanRequest],
         failure: &Mutex<Option<String>>,
     ) -> Result<(Vec<PlanOutcome>, Option<PassTimes>, usize), DeviceError> {
+        // The waits of this batch alone (not of the start-up self-check's, say).
+        self.waited = std::time::Duration::ZERO;
         if let Some(f) = failure_of(failure) {
             return Err(DeviceError::Failed(f));
         }
-        let flat = self.flatten(problem);
-        self.ensure_problem(&flat)?;
-        self.current = flat.params;
+        let params = self.ensure_problem(problem, id)?;
+        self.current = id;
         let n = problem.subtasks.len();
         let (in_stride, out_stride) = (IN_HEADER + n, OUT_HEADER + n);
-        let cap = self.chunk_capacity(in_stride, out_stride, self.scratch_of(&flat.params));
+        let cap = self.chunk_capacity(in_stride, out_stride, self.scratch_of(&params));
         let ring = self.slots.len();
         let mut out: Vec<Option<PlanOutcome>> = vec![None; plans.len()];
         let mut pending: VecDeque<Pending> = VecDeque::new();
@@ -792,7 +785,7 @@ impl Gpu {
             let k = c % ring;
             let p = self.submit(
                 k,
-                &flat,
+                &params,
                 &words,
                 chunk.len(),
                 c * cap,

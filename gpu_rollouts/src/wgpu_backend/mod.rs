@@ -14,8 +14,9 @@
 //!   workgroup memory are sized to the problem (robots, subtasks, graph nodes, z), rounded up
 //!   to powers of two; compiled pipelines are cached per shape.
 //! * **Layout.** The problem is one storage buffer of 32-bit words (see [`FlatProblem`]),
-//!   uploaded once and reused while the problem stays the same; plans and results are per
-//!   chunk. The chunk size comes from the device's limits (storage binding size, workgroups per
+//!   uploaded once and resident while the problem stays the same, which a call knows by the
+//!   problem's fingerprint ([`Problem::fingerprint`], one pass, no flattening); a problem
+//!   known that way is not validated again either. Plans and results are per chunk. The chunk size comes from the device's limits (storage binding size, workgroups per
 //!   dimension), so an oversize batch is split into several dispatches.
 //! * **Readback.** Chunks go round a ring of slots, each with its own input, output and staging
 //!   buffers: chunk k+1 is encoded and submitted before chunk k is read back, so the CPU never
@@ -69,6 +70,11 @@ pub fn shader_source(shape: &KernelShape, arithmetic: Arithmetic) -> String {
 pub const MAX_GPU_SAMPLES: u32 = 4096;
 /// A packed assignment is `subtask | group << 6`, so groups must fit in 26 bits.
 pub const MAX_GPU_GROUPS: usize = 1 << 26;
+/// Plans per call a search on a hardware GPU makes ([`Backend::preferred_leaf_batch`]): at
+/// z = 50, 2 · 10⁵ plan-samples.
+pub const HARDWARE_BATCH: usize = 4096;
+/// Plans per call a search on a software adapter (lavapipe) makes.
+pub const SOFTWARE_BATCH: usize = 64;
 /// Lanes per `evaluate` workgroup and invocations per `rollout` workgroup.
 pub(crate) const WORKGROUP: u32 = KernelShape::WORKGROUP;
 /// Words per plan record before its assignments: seed, prefix length.
@@ -151,6 +157,16 @@ pub struct GpuStats {
     pub evaluate_ms: Option<f64>,
     /// Wall time of the device batches (upload, dispatch, readback), ms.
     pub wall_ms: f64,
+    /// Of [`GpuStats::wall_ms`], the time the host waited for the device to finish a chunk, ms.
+    pub wait_ms: f64,
+    /// Time the device calls took on the host, ms: from entering [`Backend::run`] to its
+    /// return (validation, flattening and upload when the problem is new, packing, encoding,
+    /// readback, checks), less the waits for the device ([`GpuStats::wait_ms`]) and for
+    /// another call to leave it.
+    pub host_ms: f64,
+    /// The most calls that were inside [`Backend::run`] at once (a call waits for the one
+    /// before it to leave the device).
+    pub max_in_flight: u64,
     /// Plans that ran on the CPU instead (unsupported problem, device failure, or a batch
     /// past a software adapter's loop limit).
     pub cpu_plans: u64,
@@ -178,6 +194,32 @@ pub struct WgpuBackend {
     said_disputes: Mutex<bool>,
     self_check: String,
     arithmetic: Arithmetic,
+    /// The fingerprint of the last problem that passed validation and is supported.
+    validated: Mutex<Option<u128>>,
+    /// Calls inside [`Backend::run`] now.
+    in_flight: std::sync::atomic::AtomicU64,
+}
+
+/// One call inside [`Backend::run`] while it lives (see [`GpuStats::max_in_flight`]).
+struct InFlight<'a>(&'a WgpuBackend);
+
+impl<'a> InFlight<'a> {
+    fn enter(backend: &'a WgpuBackend) -> InFlight<'a> {
+        let now = 1 + backend
+            .in_flight
+            .fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let mut s = backend.stats.lock().unwrap_or_else(|e| e.into_inner());
+        s.max_in_flight = s.max_in_flight.max(now);
+        InFlight(backend)
+    }
+}
+
+impl Drop for InFlight<'_> {
+    fn drop(&mut self) {
+        self.0
+            .in_flight
+            .fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+    }
 }
 
 impl std::fmt::Debug for WgpuBackend {
@@ -252,6 +294,8 @@ impl WgpuBackend {
             said_disputes: Mutex::new(false),
             self_check,
             arithmetic,
+            validated: Mutex::new(None),
+            in_flight: Default::default(),
         })
     }
 
@@ -467,9 +511,13 @@ impl Backend for WgpuBackend {
             return 1;
         }
         match self.adapter_info.device_type {
-            // A software rasteriser (lavapipe) gains from moderate batches only.
-            wgpu::DeviceType::Cpu => 16,
-            _ => 256,
+            // A software rasteriser (lavapipe) is the CPU itself: moderate calls keep the
+            // search responsive and lose it little.
+            wgpu::DeviceType::Cpu => SOFTWARE_BATCH,
+            // A hardware device pays a fixed cost per call, and only thousands of plans at
+            // once fill it (see `MctsParams::fill_batches` for how a search makes the calls
+            // that size).
+            _ => HARDWARE_BATCH,
         }
     }
 
@@ -477,27 +525,47 @@ impl Backend for WgpuBackend {
         self.lock_gpu().is_some() && self.adapter_info.device_type != wgpu::DeviceType::Cpu
     }
 
+    /// No: the kernels run every plan's samples in full, so the polish's screened batches
+    /// cost the CPU backend (which screens them) a fraction of what they cost the device.
+    fn takes_screened_batches(&self) -> bool {
+        false
+    }
+
     fn run(
         &self,
         problem: &Problem,
         plans: &[PlanRequest],
     ) -> Result<Vec<PlanOutcome>, BackendError> {
-        problem.validate()?;
+        let entered = Instant::now();
+        let _flight = InFlight::enter(self);
+        // The problem is known by its fingerprint: one validated and supported before is not
+        // checked again (a search sends the same problem with every batch).
+        let id = problem.fingerprint();
+        let known = *self.validated.lock().unwrap_or_else(|e| e.into_inner()) == Some(id);
+        if !known {
+            problem.validate()?;
+        }
         for (i, p) in plans.iter().enumerate() {
             problem.validate_plan(i, p)?;
         }
-        if let Some(why) = unsupported(problem)? {
-            self.warn_once(
-                "unsupported",
-                &format!("{why}; these batches run on the CPU backend"),
-            );
-            self.note_cpu(plans.len());
-            return CpuBackend.run(problem, plans);
+        if !known {
+            if let Some(why) = unsupported(problem)? {
+                self.warn_once(
+                    "unsupported",
+                    &format!("{why}; these batches run on the CPU backend"),
+                );
+                self.note_cpu(plans.len());
+                return CpuBackend.run(problem, plans);
+            }
+            *self.validated.lock().unwrap_or_else(|e| e.into_inner()) = Some(id);
         }
         if plans.is_empty() {
             return Ok(Vec::new());
         }
+        let queued = Instant::now();
         let mut guard = self.lock_gpu();
+        // Time behind another call is neither the host's work nor the device's.
+        let queued = queued.elapsed();
         if let Some(why) = guard.as_ref().and_then(|g| g.too_large(problem)) {
             drop(guard);
             self.warn_once(
@@ -507,16 +575,19 @@ impl Backend for WgpuBackend {
             self.note_cpu(plans.len());
             return CpuBackend.run(problem, plans);
         }
+        let mut waited = Duration::ZERO;
         let result = match guard.as_mut() {
             Some(gpu) => {
                 let started = Instant::now();
-                let r = gpu.run(problem, plans, &self.failure);
+                let r = gpu.run(problem, id, plans, &self.failure);
+                waited = std::mem::take(&mut gpu.waited);
                 if let Ok((_, gpu_ns, chunks)) = &r {
                     let mut s = self.stats.lock().unwrap_or_else(|e| e.into_inner());
                     s.batches += 1;
                     s.chunks += *chunks as u64;
                     s.plans += plans.len() as u64;
                     s.wall_ms += started.elapsed().as_secs_f64() * 1e3;
+                    s.wait_ms += waited.as_secs_f64() * 1e3;
                     s.slow_waits += std::mem::take(&mut gpu.slow_waits);
                     if let Some([rollout, evaluate]) = gpu_ns {
                         *s.gpu_ms.get_or_insert(0.0) += (rollout + evaluate) * 1e-6;
@@ -545,10 +616,13 @@ impl Backend for WgpuBackend {
                 ),
             );
             self.note_cpu(plans.len());
-            self.stats
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .cut_short_batches += 1;
+            {
+                let mut s = self.stats.lock().unwrap_or_else(|e| e.into_inner());
+                s.cut_short_batches += 1;
+                // The device call's own host time (the rerun on the CPU is not the device's).
+                s.host_ms +=
+                    (entered.elapsed().saturating_sub(waited + queued)).as_secs_f64() * 1e3;
+            }
             return CpuBackend.run(problem, plans);
         }
         // A result that is not a complete plan extending its request is a device fault.
@@ -575,7 +649,12 @@ impl Backend for WgpuBackend {
                 })
         });
         match result {
-            Some(Ok((outcomes, _, _))) => Ok(outcomes),
+            Some(Ok((outcomes, _, _))) => {
+                let host = entered.elapsed().saturating_sub(waited + queued);
+                self.stats.lock().unwrap_or_else(|e| e.into_inner()).host_ms +=
+                    host.as_secs_f64() * 1e3;
+                Ok(outcomes)
+            }
             Some(Err(message)) => {
                 // Give the device up for good and finish the batch on the CPU.
                 *guard = None;

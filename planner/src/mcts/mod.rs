@@ -34,9 +34,10 @@ pub struct MctsParams {
     pub extra_rollouts: usize,
     /// Seed of the rollout randomness.
     pub seed: u64,
-    /// Leaves expanded per backend batch (see [`search_with_leaf_batch`]); None: the backend's
-    /// preference (1 on the CPU, 16 on a software GPU, 256 on a GPU). The same seed, cap and
-    /// leaf batch give the same plan on every backend.
+    /// Leaves expanded per backend batch (see [`search_with_leaf_batch`]), and with
+    /// [`MctsParams::fill_batches`] the plans per batch; None: the backend's preference (1 on
+    /// the CPU, 64 on a software GPU, 4096 on a GPU). The same seed, cap and leaf batch give
+    /// the same plan on every backend.
     #[serde(default)]
     pub leaf_batch: Option<usize>,
     /// Share one node between partial assignments that schedule alike (the same subtask
@@ -73,6 +74,16 @@ pub struct MctsParams {
     /// [`MctsParams::seed`]). Runs recorded before this option polished without kicks.
     #[serde(default)]
     pub polish_kicks: bool,
+    /// With leaf batching, size each batch in plans: leaves are selected until their fresh
+    /// children make [`MctsParams::leaf_batch`] plans (or that many leaves are selected), and
+    /// when the tree has too few selectable leaves for that (early in a search, or beside a
+    /// batch in flight), each fresh child of the batch gets the same number of rollouts
+    /// (different seeds) so that the batch carries at least `leaf_batch` plans. A device is then
+    /// fed calls of the size it asks for ([`Backend::preferred_leaf_batch`]) from the first
+    /// one on, and a big batch never turns into a call of `leaf_batch` leaves times their
+    /// children. Runs recorded before this option batched leaves only.
+    #[serde(default)]
+    pub fill_batches: bool,
 }
 
 /// The polish's share in runs recorded before [`MctsParams::polish_share`].
@@ -96,6 +107,7 @@ impl Default for MctsParams {
             polish_exchanges: true,
             polish_share: 8,
             polish_kicks: true,
+            fill_batches: true,
         }
     }
 }
@@ -443,6 +455,8 @@ struct Expanded {
     path: Vec<usize>,
     assigned: Vec<Assignment>,
     children: Vec<Child>,
+    /// Rollouts (requests) per fresh child.
+    rollouts: usize,
 }
 
 impl Expanded {
@@ -591,16 +605,16 @@ impl<'a> Search<'a> {
             path,
             assigned,
             children,
+            rollouts: 1 + self.params.extra_rollouts,
         }
     }
 
-    /// Appends the requests simulating each fresh child of `e` (and its extra rollouts).
+    /// Appends the requests simulating each fresh child of `e` ([`Expanded::rollouts`] each).
     fn requests(&mut self, e: &Expanded, out: &mut Vec<PlanRequest>) {
-        let per_child = 1 + self.params.extra_rollouts;
         for a in e.fresh() {
             let mut plan = e.assigned.clone();
             plan.push(a);
-            for _ in 0..per_child {
+            for _ in 0..e.rollouts {
                 self.seed_counter += 1;
                 let seed = gpu_rollouts::sim::pcg_hash(
                     (self.params.seed as u32)
@@ -673,7 +687,7 @@ impl<'a> Search<'a> {
                 })
                 .collect();
             let screened = self
-                .backend
+                .polish_backend()
                 .run_screened(self.problem, &requests, &screen)?;
             self.simulations += screened.len();
             self.polish.simulations += screened.len();
@@ -691,6 +705,18 @@ impl<'a> Search<'a> {
         Ok(())
     }
 
+    /// The backend of the polish's screened calls: the search's own, or the CPU backend beside
+    /// a device that does not take them ([`Backend::takes_screened_batches`]). Either makes
+    /// the same decisions (see [`Backend::run_screened`]), so the choice depends on the
+    /// backend alone and keeps a seed, cap and batch size giving the same plan on it.
+    fn polish_backend(&self) -> &'a dyn Backend {
+        if self.backend.takes_screened_batches() {
+            self.backend
+        } else {
+            &gpu_rollouts::CpuBackend
+        }
+    }
+
     /// Adds the children of expansion `e`, the fresh ones with their `outcomes` (in order);
     /// returns the new nodes with their outcomes' range.
     fn add_children(
@@ -698,7 +724,7 @@ impl<'a> Search<'a> {
         e: &Expanded,
         outcomes: &[PlanOutcome],
     ) -> Vec<(usize, std::ops::Range<usize>)> {
-        let per_child = 1 + self.params.extra_rollouts;
+        let per_child = e.rollouts;
         let leaf = *e.path.last().unwrap_or(&0);
         let depth = e.assigned.len();
         let mut children = Vec::with_capacity(e.children.len());
@@ -793,8 +819,13 @@ impl<'a> Search<'a> {
 
     /// Selects up to `room` distinct leaves (each path marked in flight) and expands them:
     /// the expansions and the requests simulating their fresh children (each expansion with
-    /// its requests' range).
-    fn select_batch(&mut self, room: usize) -> Batch {
+    /// its requests' range). With [`MctsParams::fill_batches`] the batch is sized in plans:
+    /// leaves are taken until their fresh children make `plans`, and fewer are filled up to
+    /// `plans` by giving every fresh child as many rollouts.
+    fn select_batch(&mut self, room: usize, plans: usize) -> Batch {
+        if self.params.fill_batches {
+            return self.select_filled_batch(room, plans);
+        }
         let mut paths = Vec::new();
         while paths.len() < room {
             match self.tree.select(self.params.exploration) {
@@ -810,6 +841,41 @@ impl<'a> Search<'a> {
         let mut batch = Batch::default();
         for path in paths {
             let e = self.expand(path);
+            let first = batch.requests.len();
+            self.requests(&e, &mut batch.requests);
+            batch.expanded.push((e, first..batch.requests.len()));
+        }
+        batch
+    }
+
+    /// [`Search::select_batch`] sized in plans (see [`MctsParams::fill_batches`]): each leaf
+    /// is expanded as it is selected, until `room` leaves or fresh children for `plans` plans.
+    fn select_filled_batch(&mut self, room: usize, plans: usize) -> Batch {
+        let per_child = 1 + self.params.extra_rollouts;
+        let mut expanded = Vec::new();
+        let mut fresh = 0;
+        while expanded.len() < room && fresh * per_child < plans {
+            match self.tree.select(self.params.exploration) {
+                None => break,
+                Some(Selected::Stale(path)) => self.tree.propagate_dead(&path),
+                Some(Selected::Leaf(path)) => {
+                    self.tree.mark_in_flight(&path, 1);
+                    let e = self.expand(path);
+                    fresh += e.fresh().count();
+                    expanded.push(e);
+                }
+            }
+        }
+        self.iterations += expanded.len();
+        // Too few fresh children: every one gets as many rollouts as fill the batch.
+        let rollouts = if fresh > 0 {
+            per_child.max(plans.div_ceil(fresh))
+        } else {
+            per_child
+        };
+        let mut batch = Batch::default();
+        for mut e in expanded {
+            e.rollouts = rollouts;
             let first = batch.requests.len();
             self.requests(&e, &mut batch.requests);
             batch.expanded.push((e, first..batch.requests.len()));
@@ -852,7 +918,7 @@ impl<'a> Search<'a> {
             if self.stop() {
                 break;
             }
-            let batch = self.select_batch(self.room(leaf_batch));
+            let batch = self.select_batch(self.room(leaf_batch), leaf_batch);
             if batch.expanded.is_empty() {
                 break; // exhausted (nothing can be in flight between rounds)
             }
@@ -868,9 +934,11 @@ impl<'a> Search<'a> {
 
     /// [`Search::run_batched`] with the backend call of each batch on its own thread while
     /// the next batch is selected and expanded (its leaves steer clear of the batch in
-    /// flight). Every step happens in a fixed order, whatever the threads' timing: select
-    /// and expand batch k + 1, wait for batch k, integrate it, send batch k + 1. So the same
-    /// seed, cap and batch size give the same plan.
+    /// flight). Every step happens in a fixed order, whatever the threads' timing: select and
+    /// expand batch k + 1 and send it (so the backend holds two calls, k running and k + 1
+    /// queued), wait for batch k, integrate it, polish (the polish's own calls run meanwhile,
+    /// on the CPU beside a device that does not take them). So the same seed, cap and batch
+    /// size give the same plan.
     fn run_overlapped(&mut self, leaf_batch: usize) -> Result<(), SearchError> {
         let (problem, backend) = (self.problem, self.backend);
         std::thread::scope(|scope| {
@@ -881,24 +949,31 @@ impl<'a> Search<'a> {
                 let next = if self.stop() || self.tree.nodes[0].dead {
                     Batch::default()
                 } else {
-                    self.select_batch(self.room(leaf_batch))
+                    self.select_batch(self.room(leaf_batch), leaf_batch)
                 };
-                if let Some((expanded, call)) = in_flight.take() {
-                    let outcomes: Vec<PlanOutcome> = match call.join() {
-                        Ok(result) => result?,
-                        Err(panic) => std::panic::resume_unwind(panic),
-                    };
-                    self.integrate(&expanded, &outcomes);
-                    self.polish()?;
-                } else if next.expanded.is_empty() {
-                    return Ok(()); // exhausted or out of budget, nothing in flight
+                // Sent at once: its requests are fixed, and what happens below until the next
+                // selection does not depend on when it comes back.
+                let sent = (!next.expanded.is_empty()).then(|| {
+                    let requests = next.requests;
+                    let call = scope.spawn(move || simulate(backend, problem, &requests));
+                    (next.expanded, call)
+                });
+                match in_flight.take() {
+                    Some((expanded, call)) => {
+                        let outcomes: Vec<PlanOutcome> = match call.join() {
+                            Ok(result) => result?,
+                            Err(panic) => std::panic::resume_unwind(panic),
+                        };
+                        self.integrate(&expanded, &outcomes);
+                        self.polish()?;
+                    }
+                    // Exhausted or out of budget, nothing in flight.
+                    None if sent.is_none() => return Ok(()),
+                    None => {}
                 }
-                if next.expanded.is_empty() {
-                    continue; // everything selectable was in flight: try again
-                }
-                let requests = next.requests;
-                let call = scope.spawn(move || simulate(backend, problem, &requests));
-                in_flight = Some((next.expanded, call));
+                // (Nothing sent while a batch was in flight: everything selectable was in
+                // flight; the next round selects again.)
+                in_flight = sent;
             }
         })
     }
@@ -1177,6 +1252,7 @@ mod tests {
             transpositions: false,
             overlap: false,
             polish: false,
+            fill_batches: false,
             ..MctsParams::default()
         };
         let seq = Counting(Default::default());
@@ -1199,6 +1275,90 @@ mod tests {
         assert_eq!(r1.iterations, 40);
         assert_eq!(r8.nodes, 1 + r8.simulations);
         assert!(r8.eta.is_finite() && r8.best.len() == 4);
+    }
+
+    #[test]
+    fn filled_batches_carry_the_batch_size_in_plans_and_are_deterministic() {
+        let p = wide();
+        let params = MctsParams {
+            max_iterations: Some(40),
+            transpositions: false,
+            overlap: false,
+            polish: false,
+            ..MctsParams::default()
+        };
+        assert!(params.fill_batches, "the default");
+        let run = |params: &MctsParams| {
+            let b = Counting(Default::default());
+            let r = search_with_leaf_batch(&p, &[1.0, 1.0], &b, params, 32).expect("plan");
+            (r, b.0.into_inner().expect("lock"))
+        };
+        let (r, sizes) = run(&params);
+        let (again, sizes_again) = run(&params);
+        assert_eq!(
+            (&r.best, r.eta, r.nodes, &sizes),
+            (&again.best, again.eta, again.nodes, &sizes_again)
+        );
+        // Every call carries the batch: the root's few children take several rollouts each
+        // (as many each, so a call may hold up to one rollout per child more than the batch),
+        // and a call filled by leaves holds at most one leaf's children beyond it.
+        assert!(sizes.len() >= 2, "{sizes:?}");
+        assert!(sizes.iter().all(|&n| (32..64).contains(&n)), "{sizes:?}");
+        assert!(r.eta.is_finite() && r.best.len() == 4);
+        // Leaf batches without filling: the first call is the root's children alone.
+        let (_, unfilled) = run(&MctsParams {
+            fill_batches: false,
+            ..params.clone()
+        });
+        assert!(unfilled[0] < 32, "{unfilled:?}");
+    }
+
+    /// A device that does not take screened batches (as the wgpu backend), counting its calls.
+    struct NoScreens(Counting);
+
+    impl Backend for NoScreens {
+        fn name(&self) -> String {
+            "no screens".into()
+        }
+        fn takes_screened_batches(&self) -> bool {
+            false
+        }
+        fn run(
+            &self,
+            problem: &Problem,
+            plans: &[PlanRequest],
+        ) -> Result<Vec<PlanOutcome>, BackendError> {
+            self.0.run(problem, plans)
+        }
+    }
+
+    #[test]
+    fn the_polish_runs_on_the_cpu_beside_a_device_that_does_not_take_its_batches() {
+        let p = gpu_rollouts::testgen::random_problem(3, 8);
+        let vstar = vec![0.0; p.targets.len()];
+        let params = MctsParams {
+            max_iterations: Some(60),
+            budget: Duration::from_secs(60),
+            overlap: false,
+            ..MctsParams::default()
+        };
+        let taking = Counting(Default::default());
+        let a = search_with_leaf_batch(&p, &vstar, &taking, &params, 4).expect("plan");
+        let refusing = NoScreens(Counting(Default::default()));
+        let b = search_with_leaf_batch(&p, &vstar, &refusing, &params, 4).expect("plan");
+        assert!(a.polish_simulations > 0, "the polish ran");
+        // The same decisions, wherever the polish's plans ran.
+        assert_eq!(
+            (&a.best, a.eta, a.simulations, a.polish_simulations),
+            (&b.best, b.eta, b.simulations, b.polish_simulations)
+        );
+        let plans = |c: Counting| c.0.into_inner().expect("lock").iter().sum::<usize>();
+        assert_eq!(plans(taking), a.simulations, "every call on the backend");
+        assert_eq!(
+            plans(refusing.0),
+            b.simulations - b.polish_simulations,
+            "only the tree's calls on the device"
+        );
     }
 
     #[test]

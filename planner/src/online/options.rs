@@ -267,6 +267,7 @@ impl RunOptions {
                 polish_exchanges: true,
                 polish_share: MctsParams::default().polish_share,
                 polish_kicks: true,
+                fill_batches: MctsParams::default().fill_batches,
             },
             max_time: 1000.0,
             region_rule: RegionRule::Normalized,
