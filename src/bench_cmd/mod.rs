@@ -116,6 +116,11 @@ pub(crate) struct SearchBenchArgs {
     /// --rollout`).
     #[arg(long, default_value = "earliest", value_delimiter = ',', value_parser = ["earliest", "uniform"])]
     rollout: Vec<String>,
+    /// How robots reach their targets in Eval's sampled worlds (see `run --execution`;
+    /// default: each case's own). On lavapipe, pursuit on scene-1-sized problems passes the
+    /// software adapter's loop limit and its batches run on the CPU; rendezvous stays on it.
+    #[arg(long, value_parser = ["pursuit", "intercept", "rendezvous"])]
+    execution: Option<String>,
     /// Print JSON (one array of rows).
     #[arg(long)]
     json: bool,
@@ -269,6 +274,10 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
             "rollout_ms": rollout_ms,
             "evaluate_ms": evaluate_ms,
             "wall_ms": wall * 1e3,
+            "plan_samples_per_second": (batch as f64 * z as f64) / wall,
+            // The kernels' time per simulated (plan, sample) pair.
+            "kernel_us_per_plan_sample": gpu_ms.map(|ms| ms * 1e3 / (batch as f64 * z as f64)),
+            "host_ms": stats.as_ref().map(|s| s.host_ms / args.repeat as f64),
         }));
     }
     progress.finish_and_clear();
@@ -287,10 +296,12 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
                 match (
                     row["gpu_ms"].as_f64(),
                     row["rollout_ms"].as_f64(),
-                    row["evaluate_ms"].as_f64()
+                    row["evaluate_ms"].as_f64(),
+                    row["kernel_us_per_plan_sample"].as_f64(),
                 ) {
-                    (Some(ms), Some(r), Some(e)) =>
-                        format!("{ms:.3} ms/batch (rollout {r:.3}, evaluate {e:.3})"),
+                    (Some(ms), Some(r), Some(e), Some(us)) => format!(
+                        "{ms:.3} ms/batch (rollout {r:.3}, evaluate {e:.3}; {us:.2} µs per plan-sample)"
+                    ),
                     _ => "n/a".to_string(),
                 },
             );
@@ -338,6 +349,9 @@ impl Backend for BatchSizes<'_> {
     fn frees_the_cpu(&self) -> bool {
         self.inner.frees_the_cpu()
     }
+    fn takes_screened_batches(&self) -> bool {
+        self.inner.takes_screened_batches()
+    }
     fn run(
         &self,
         problem: &gpu_rollouts::Problem,
@@ -365,6 +379,38 @@ impl BatchSizes<'_> {
     }
 }
 
+/// The median of `sizes` (the mean of the middle two for an even count; 0 for none).
+fn median(sizes: &[usize]) -> f64 {
+    let mut s = sizes.to_vec();
+    s.sort_unstable();
+    match s.len() {
+        0 => 0.0,
+        n if n % 2 == 1 => s[n / 2] as f64,
+        n => (s[n / 2 - 1] + s[n / 2]) as f64 / 2.0,
+    }
+}
+
+/// What a GPU backend did during one search of `secs` seconds: its calls, the host's and the
+/// device's time per call (timestamp queries, when the adapter has them), and the share of
+/// the search the device was idle (no kernel running).
+fn device_row(s: &gpu_rollouts::GpuStats, secs: f64) -> serde_json::Value {
+    let calls = s.batches.max(1) as f64;
+    serde_json::json!({
+        "calls": s.batches,
+        "plans": s.plans,
+        "host_ms_per_call": s.host_ms / calls,
+        "wait_ms_per_call": s.wait_ms / calls,
+        "wall_ms_per_call": s.wall_ms / calls,
+        "device_ms_per_call": s.gpu_ms.map(|ms| ms / calls),
+        "host_share_of_device": s.gpu_ms.map(|ms| s.host_ms / ms.max(1e-9)),
+        "idle_share": s.gpu_ms.map(|ms| (1.0 - ms / (secs * 1e3)).max(0.0)),
+        "max_in_flight": s.max_in_flight,
+        "cpu_plans": s.cpu_plans,
+        "cut_short_batches": s.cut_short_batches,
+        "disputed_plans": s.disputed_plans,
+    })
+}
+
 /// The first time η* came within `fraction` of `final_eta`.
 fn time_within(history: &[(Duration, f32)], final_eta: f32, fraction: f32) -> Duration {
     history
@@ -387,12 +433,14 @@ fn search(args: SearchBenchArgs) -> Result<()> {
     {
         bail!("--leaf-batch sizes must be at least 1");
     }
-    let mut backends: Vec<(String, Box<dyn Backend>)> = Vec::new();
+    let mut backends: Vec<(String, BenchBackend)> = Vec::new();
     for name in &args.backends {
         match bench_backend(name) {
             Ok((backend, gpu)) => {
-                let label = gpu.map_or(backend.name(), |g| g.adapter_name().to_string());
-                backends.push((label, backend));
+                let label = gpu
+                    .as_ref()
+                    .map_or(backend.name(), |g| g.adapter_name().to_string());
+                backends.push((label, (backend, gpu)));
             }
             Err(e) => eprintln!("{name}: skipped ({e:#})"),
         }
@@ -406,6 +454,10 @@ fn search(args: SearchBenchArgs) -> Result<()> {
         for name in &args.rollout {
             let mut pp = pp.clone();
             pp.problem.rollout = crate::options::rollout_order(name)?;
+            if let Some(e) = &args.execution {
+                pp.problem.execution = gpu_rollouts::Execution::parse(e)
+                    .ok_or_else(|| anyhow!("--execution {e}: unknown"))?;
+            }
             problems.push((case.clone(), pp));
         }
     }
@@ -416,7 +468,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
     };
     let total: usize = backends
         .iter()
-        .map(|(_, b)| batches_of(b.as_ref()).len())
+        .map(|(_, (b, _))| batches_of(b.as_ref()).len())
         .sum::<usize>()
         * problems.len()
         * args.seeds as usize;
@@ -424,7 +476,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
     let stop = crate::session::interrupt::flag();
     let mut rows = Vec::new();
     'all: for (case, pp) in &problems {
-        for (label, backend) in &backends {
+        for (label, (backend, gpu)) in &backends {
             for leaves in batches_of(backend.as_ref()) {
                 for seed in 0..args.seeds {
                     if stop.load(std::sync::atomic::Ordering::Relaxed) {
@@ -437,6 +489,9 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         inner: backend.as_ref(),
                         sizes: Default::default(),
                     };
+                    if let Some(g) = gpu {
+                        g.take_stats();
+                    }
                     let params = MctsParams {
                         budget: Duration::from_secs_f64(args.budget),
                         max_iterations: None,
@@ -458,6 +513,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         })?;
                     let sizes = counted.sizes.into_inner().unwrap_or_default();
                     let secs = r.elapsed.as_secs_f64().max(1e-9);
+                    let device = gpu.as_ref().map(|g| device_row(&g.take_stats(), secs));
                     rows.push(serde_json::json!({
                         "case": case,
                         "backend": label,
@@ -468,6 +524,7 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         "samples": pp.problem.samples,
                         "leaf_batch": leaves,
                         "rollout": pp.problem.rollout.name(),
+                        "execution": format!("{:?}", pp.problem.execution).to_lowercase(),
                         "overlap": !args.no_overlap,
                         "transpositions": !args.no_transpositions,
                         "polish": !args.no_polish,
@@ -490,9 +547,14 @@ fn search(args: SearchBenchArgs) -> Result<()> {
                         "nodes": r.nodes,
                         "iterations_per_s": r.iterations as f64 / secs,
                         "simulations_per_s": r.simulations as f64 / secs,
+                        // The backend's calls (the tree's, and the polish's where the backend
+                        // takes them; beside a GPU they run on the CPU backend).
                         "batches": sizes.len(),
                         "mean_batch": sizes.iter().sum::<usize>() as f64 / sizes.len().max(1) as f64,
+                        "median_batch": median(&sizes),
+                        "median_plan_samples": median(&sizes) * pp.problem.samples as f64,
                         "max_batch": sizes.iter().max().copied().unwrap_or(0),
+                        "device": device,
                         "history": r.history.iter().map(|(t, eta)| (t.as_secs_f64(), *eta)).collect::<Vec<_>>(),
                     }));
                     progress.inc(1);
@@ -546,6 +608,24 @@ fn search(args: SearchBenchArgs) -> Result<()> {
             r["mean_batch"].as_f64().unwrap_or(f64::NAN),
             r["seed"],
         );
+        if let Some(d) = r["device"].as_object() {
+            let f = |k: &str| d.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+            println!(
+                "    {} calls, plans per call median {:.0} (mean {:.1}), plan-samples per call \
+                 median {:.0}; per call: host {:.3} ms, device {:.3} ms, waited {:.3} ms; device \
+                 idle {:.1} % of the search; at most {} calls in flight; {} plans on the CPU",
+                r["batches"],
+                r["median_batch"].as_f64().unwrap_or(f64::NAN),
+                r["mean_batch"].as_f64().unwrap_or(f64::NAN),
+                r["median_plan_samples"].as_f64().unwrap_or(f64::NAN),
+                f("host_ms_per_call"),
+                f("device_ms_per_call"),
+                f("wait_ms_per_call"),
+                100.0 * f("idle_share"),
+                d.get("max_in_flight").cloned().unwrap_or_default(),
+                d.get("cpu_plans").cloned().unwrap_or_default(),
+            );
+        }
     }
     if stop.load(std::sync::atomic::Ordering::Relaxed) {
         eprintln!("interrupted: {} of {total} searches finished", rows.len());
