@@ -1126,11 +1126,15 @@ mod tests {
         assert!(fields.remove("polish_exchanges").is_some());
         assert!(fields.remove("polish_share").is_some());
         assert!(fields.remove("polish_kicks").is_some());
+        assert!(fields.remove("fill_batches").is_some());
         let old: MctsParams = serde_json::from_value(recorded).expect("deserialize");
         assert!(!old.polish_exchanges);
         assert_eq!(old.polish_share, 1);
         assert!(!old.polish_kicks);
-        assert!(MctsParams::default().polish_exchanges && MctsParams::default().polish_kicks);
+        // Runs recorded before filled batches batched leaves only.
+        assert!(!old.fill_batches);
+        let new = MctsParams::default();
+        assert!(new.polish_exchanges && new.polish_kicks && new.fill_batches);
     }
 
     #[test]
