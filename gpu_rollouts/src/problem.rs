@@ -615,59 +615,32 @@ impl Sample<'_> {
     }
 }
 
-/// The running state of [`Problem::fingerprint`]: two independent 64-bit multiply-xor lanes
-/// over 32-bit words (FNV-1a-like and a golden-ratio mix), folded at the end.
-#[derive(Debug, Clone, Copy)]
-struct Fingerprint {
-    a: u64,
-    b: u64,
-}
-
-impl Default for Fingerprint {
-    fn default() -> Self {
-        Fingerprint {
-            a: 0xcbf2_9ce4_8422_2325,
-            b: 0x6a09_e667_f3bc_c909,
-        }
-    }
-}
+/// The running state of [`Problem::fingerprint`]: XXH3's 128-bit digest of the problem's
+/// numbers, each as its bytes in memory (the fingerprint never leaves the process).
+#[derive(Clone, Default)]
+struct Fingerprint(xxhash_rust::xxh3::Xxh3);
 
 impl Fingerprint {
     fn word(&mut self, w: u32) {
-        self.a = (self.a ^ u64::from(w)).wrapping_mul(0x0000_0100_0000_01b3);
-        self.b = (self.b.rotate_left(23) ^ u64::from(w)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        self.0.update(&w.to_le_bytes());
     }
     fn words(&mut self, ws: &[u32]) {
-        for &w in ws {
-            self.word(w);
-        }
+        self.0.update(bytemuck::cast_slice(ws));
     }
     fn floats(&mut self, xs: &[f32]) {
-        for x in xs {
-            self.word(x.to_bits());
-        }
+        self.0.update(bytemuck::cast_slice(xs));
     }
     fn points(&mut self, ps: &[[f32; 2]]) {
-        for p in ps {
-            self.floats(p);
-        }
+        self.0.update(bytemuck::cast_slice(ps));
     }
     fn u64(&mut self, x: u64) {
-        self.words(&[x as u32, (x >> 32) as u32]);
+        self.0.update(&x.to_le_bytes());
     }
     fn len(&mut self, n: usize) {
         self.u64(n as u64);
     }
     fn finish(self) -> u128 {
-        // A final avalanche of each lane, so that nearby inputs spread over all bits.
-        let mix = |mut x: u64| {
-            x ^= x >> 33;
-            x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
-            x ^= x >> 33;
-            x = x.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
-            x ^ (x >> 33)
-        };
-        (u128::from(mix(self.a)) << 64) | u128::from(mix(self.b))
+        self.0.digest128()
     }
 }
 
