@@ -36,10 +36,18 @@ fn shipped_radii_are_what_calibration_computes() {
         s.horizon_steps(),
     )
     .expect("calibrates");
+    // The shipped radii were calibrated on the grid of their time (every 10 s from step 0);
+    // today's grid adds the steps of the first 10 s, so they are compared on the shipped times.
+    assert_eq!(stored.len(), fresh.len());
     for (a, b) in stored.iter().zip(&fresh) {
-        assert_eq!(a.times, b.times);
-        for (ra, rb) in a.radii.iter().flatten().zip(b.radii.iter().flatten()) {
-            assert!((ra - rb).abs() <= 1e-4 * rb.abs().max(1.0), "{ra} vs {rb}");
+        assert_eq!(a.radii.len(), a.times.len());
+        for (t, ra) in a.times.iter().zip(&a.radii) {
+            let j = b.times.iter().position(|u| u == t);
+            let j = j.unwrap_or_else(|| panic!("shipped time {t} is not on today's grid"));
+            assert_eq!(ra.len(), b.radii[j].len());
+            for (x, y) in ra.iter().zip(&b.radii[j]) {
+                assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "t {t}: {x} vs {y}");
+            }
         }
     }
 }
