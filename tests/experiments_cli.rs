@@ -261,11 +261,12 @@ fn scale_runs_a_scaled_scene() {
 
 #[test]
 fn region_rule_sampling_objective_and_protocol_reach_the_planner() {
-    // `plan`'s η on the lab scene with one flag set. Rendezvous legs end at continuous
-    // times, so every change of the sampled worlds shows in η; a pursuit's arrivals fall on
-    // the lab's steps, which slow targets' small differences may not move.
+    // `plan`'s (η, mean) on the lab scene with one flag set. Rendezvous legs end at
+    // continuous times, so every change of the sampled worlds shows in the mean over them
+    // (η, the CVaR of a few worst samples, may sit on a deterministic end); a pursuit's
+    // arrivals fall on the lab's steps, which slow targets' small differences may not move.
     let eta_with = |flag: &str, value: &str| {
-        json(&[
+        let v = json(&[
             "plan",
             "--scene",
             "lab",
@@ -276,14 +277,16 @@ fn region_rule_sampling_objective_and_protocol_reach_the_planner() {
             flag,
             value,
             "--json",
-        ])["eta"]
-            .as_f64()
-            .expect("eta")
+        ]);
+        (
+            v["eta"].as_f64().expect("eta"),
+            v["mean"].as_f64().expect("mean"),
+        )
     };
-    // The union-bound rule gives other radii than the normalized one, so another η.
+    // The union-bound rule gives other radii than the normalized one, so other values.
     let eta = |rule: &str| eta_with("--region-rule", rule);
     assert_ne!(eta("normalized"), eta("union-bound"));
-    // Residual and disc samples are other sampled worlds, so another η; the per-task
+    // Residual and disc samples are other sampled worlds, so other values; the per-task
     // objective (the lab's tasks have several subtasks) is another number again.
     let residual = eta_with("--sampling", "residual");
     assert_eq!(
