@@ -46,7 +46,10 @@ fn shipped_radii_are_what_calibration_computes() {
             let j = j.unwrap_or_else(|| panic!("shipped time {t} is not on today's grid"));
             assert_eq!(ra.len(), b.radii[j].len());
             for (x, y) in ra.iter().zip(&b.radii[j]) {
-                assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "t {t}: {x} vs {y}");
+                assert!(
+                    (x - y).abs() <= 1e-4 * y.abs().max(1.0),
+                    "t {t}: {x} vs {y}"
+                );
             }
         }
     }
