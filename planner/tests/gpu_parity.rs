@@ -16,7 +16,7 @@ use gpu_rollouts::{
     Arithmetic, Backend, CpuBackend, Execution, RolloutOrder, WgpuBackend, WgpuOptions,
 };
 use planner::batch::PlanningProblem;
-use planner::mcts::{MctsParams, search_with_leaf_batch};
+use planner::mcts::{MctsParams, SearchResult, search_with_leaf_batch};
 use planner::online::{OnlinePlanner, RunOptions, SimWorld};
 use planner::scene::{Scenario, builtin_names};
 
@@ -114,6 +114,23 @@ fn assert_on_device(gpu: &WgpuBackend, cut_short_allowed: bool) {
     }
 }
 
+/// A 16-leaf batched search on scene-1 (seed 3, capped at `iterations`), on the CPU and on
+/// `gpu`: (CPU result, GPU result).
+fn searches_on_both(gpu: &WgpuBackend, iterations: usize) -> (SearchResult, SearchResult) {
+    let pp = initial_problem("scene-1", 1);
+    let params = MctsParams {
+        budget: Duration::from_secs(600),
+        max_iterations: Some(iterations),
+        seed: 3,
+        ..MctsParams::default()
+    };
+    let on_cpu = search_with_leaf_batch(&pp.problem, &pp.vstar, &CpuBackend, &params, 16)
+        .expect("cpu search");
+    let on_gpu =
+        search_with_leaf_batch(&pp.problem, &pp.vstar, gpu, &params, 16).expect("gpu search");
+    (on_cpu, on_gpu)
+}
+
 fn close(a: f32, b: f32) -> bool {
     (a - b).abs() <= TOLERANCE * a.abs().max(b.abs()).max(1.0)
 }
@@ -172,17 +189,7 @@ fn every_scene_gives_identical_assignments_on_gpu_and_cpu() {
 #[test]
 fn a_leaf_batched_search_finds_the_same_plan_on_both_backends() {
     let Some(gpu) = gpu() else { return };
-    let pp = initial_problem("scene-1", 1);
-    let params = MctsParams {
-        budget: Duration::from_secs(600),
-        max_iterations: Some(48),
-        seed: 3,
-        ..MctsParams::default()
-    };
-    let on_cpu = search_with_leaf_batch(&pp.problem, &pp.vstar, &CpuBackend, &params, 16)
-        .expect("cpu search");
-    let on_gpu =
-        search_with_leaf_batch(&pp.problem, &pp.vstar, &gpu, &params, 16).expect("gpu search");
+    let (on_cpu, on_gpu) = searches_on_both(&gpu, 48);
     assert_eq!(on_cpu.best, on_gpu.best);
     assert_eq!(on_cpu.nodes, on_gpu.nodes);
     assert_eq!(on_cpu.simulations, on_gpu.simulations);
@@ -353,17 +360,7 @@ fn the_lossy_build_decides_every_scene_as_the_cpu() {
          {worst:e} (tolerance {TOLERANCE:e})"
     );
     assert!(exact < total, "the lossy build changed no result");
-    let pp = initial_problem("scene-1", 1);
-    let params = MctsParams {
-        budget: Duration::from_secs(600),
-        max_iterations: Some(32),
-        seed: 3,
-        ..MctsParams::default()
-    };
-    let on_cpu = search_with_leaf_batch(&pp.problem, &pp.vstar, &CpuBackend, &params, 16)
-        .expect("cpu search");
-    let on_gpu =
-        search_with_leaf_batch(&pp.problem, &pp.vstar, &gpu, &params, 16).expect("gpu search");
+    let (on_cpu, on_gpu) = searches_on_both(&gpu, 32);
     assert!(
         close(on_cpu.eta, on_gpu.eta),
         "η {} vs {}",

@@ -69,20 +69,20 @@ impl ResidualBank {
         let Some(cell) = self.by_time.get(k) else {
             return Ok(&[]);
         };
+        let time = self.times[k];
         cell.get_or_init(|| {
             let rows = forecasts_and_errors(
                 predictor,
                 self.target,
                 &self.trajectories,
-                self.times[k],
+                time,
                 self.horizon,
             )?;
-            let t = self.times[k];
             Ok(rows
                 .into_iter()
                 .zip(&self.trajectories)
                 .map(|((forecast, errors), y)| {
-                    let u = heading(y[t.min(y.len() - 1)], &forecast);
+                    let u = heading(y[time.min(y.len() - 1)], &forecast);
                     errors.iter().map(|e| to_track(*e, u)).collect()
                 })
                 .collect())
@@ -127,13 +127,19 @@ mod tests {
     use super::*;
     use crate::predict::ConstantVelocity;
 
-    #[test]
-    fn error_paths_are_the_truth_minus_the_forecast_and_are_kept_per_time() {
-        let scenario = crate::scene::Scenario::load("scene-1").expect("scene-1");
+    /// Scene-1, its first moving target and that target's bank of 8 error paths.
+    fn scene_1_bank() -> (Scenario, usize, ResidualBank) {
+        let scenario = Scenario::load("scene-1").expect("scene-1");
         let m = (0..scenario.targets.len())
             .find(|&m| scenario.targets[m].moves_by_model())
             .expect("a moving target");
         let bank = ResidualBank::new(&scenario, m, 8, 7);
+        (scenario, m, bank)
+    }
+
+    #[test]
+    fn error_paths_are_the_truth_minus_the_forecast_and_are_kept_per_time() {
+        let (scenario, _, bank) = scene_1_bank();
         let cv = ConstantVelocity::default();
         let paths = bank.at(&cv, 0).expect("cv predicts");
         assert_eq!(paths.len(), 8);
@@ -173,11 +179,7 @@ mod tests {
         assert!((h - Vector2::y()).norm() < 1e-12);
 
         // The bank's paths have the norms of the errors, so the radii keep the same paths.
-        let scenario = crate::scene::Scenario::load("scene-1").expect("scene-1");
-        let m = (0..scenario.targets.len())
-            .find(|&m| scenario.targets[m].moves_by_model())
-            .expect("a moving target");
-        let bank = ResidualBank::new(&scenario, m, 8, 7);
+        let (scenario, m, bank) = scene_1_bank();
         let cv = ConstantVelocity::default();
         let t = Layout::for_scenario(&scenario).times[12];
         let paths = bank.at(&cv, t).expect("cv predicts");
