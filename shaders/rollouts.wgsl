@@ -159,6 +159,8 @@ fn cut_short() -> bool {
 }
 
 const NAN_BITS: u32 = 0x7fc00000u;
+/// A plan with a sample the loop limit left unfinished (`UNFINISHED_BITS` in `device.rs`).
+const UNFINISHED_BITS: u32 = 0x7fc00001u;
 
 // ---- masks -------------------------------------------------------------------------------
 
@@ -310,12 +312,22 @@ fn segments_cross(a: vec2<f32>, b: vec2<f32>, c: vec2<f32>, d: vec2<f32>) -> boo
     return d1 * d2 < 0.0 && d3 * d4 < 0.0;
 }
 
-/// `ObstacleMap::visible`.
+/// `ObstacleMap::visible`: a polygon whose box the segment's box misses is skipped whole (each
+/// of its edges would be rejected on its own box anyway, so the answer is the same).
 fn visible(a: vec2<f32>, b: vec2<f32>) -> bool {
+    let lo = min(a, b);
+    let hi = max(a, b);
     var clear = true;
-    for (var e = 0u; clear && e < P.n_edges; e++) {
-        let o = P.off_edges + e * EDGE_WORDS;
-        clear = !segments_cross(a, b, vec2<f32>(pf(o), pf(o + 1u)), vec2<f32>(pf(o + 2u), pf(o + 3u)));
+    for (var k = 0u; clear && k < P.n_boxes; k++) {
+        let o = P.off_boxes + k * BOX_WORDS;
+        if any(hi < vec2<f32>(pf(o), pf(o + 1u))) || any(vec2<f32>(pf(o + 2u), pf(o + 3u)) < lo) {
+            continue;
+        }
+        let end = prob[o + 4u] + prob[o + 5u];
+        for (var e = prob[o + 4u]; clear && e < end; e++) {
+            let q = P.off_edges + e * EDGE_WORDS;
+            clear = !segments_cross(a, b, vec2<f32>(pf(q), pf(q + 1u)), vec2<f32>(pf(q + 2u), pf(q + 3u)));
+        }
     }
     return clear;
 }
@@ -335,7 +347,8 @@ fn from_source(p: vec2<f32>) {
 fn build_source() {
     let v = P.n_nodes;
     let p = src_point;
-    for (var w = 0u; w < MAX_NODES; w++) {
+    // Only the map's nodes are read (`from_source` fills all `MAX_NODES` on the CPU).
+    for (var w = 0u; w < v; w++) {
         src_to_node[w] = FAR;
     }
     for (var u = 0u; u < v; u++) {
@@ -599,13 +612,24 @@ fn executed_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> 
     return arrival(n, q, reached, m, sample);
 }
 
-// `sim::pursuit_step`'s node distances from the goal of the step (`ObstacleMap::from_source`).
+// `sim::pursuit_step`'s node distances from the goal of the step (`ObstacleMap::from_source`),
+// kept while the goal stays the same bit for bit (`sim::GoalPaths`; a pure cache, the map does
+// not change within an invocation).
 var<private> goal_to_node: array<f32, MAX_NODES>;
+var<private> goal_key: vec2<u32>;
+var<private> goal_known: bool;
 
-/// `ObstacleMap::from_source(goal)` into `goal_to_node`.
+/// `GoalPaths::distances`: `ObstacleMap::from_source(goal)` into `goal_to_node`, unless the
+/// last goal was this one.
 fn build_goal(goal: vec2<f32>) {
+    let key = bitcast<vec2<u32>>(goal);
+    if goal_known && all(key == goal_key) {
+        return;
+    }
+    goal_key = key;
+    goal_known = true;
     let v = P.n_nodes;
-    for (var w = 0u; w < MAX_NODES; w++) {
+    for (var w = 0u; w < v; w++) {
         goal_to_node[w] = FAR;
     }
     for (var u = 0u; u < v; u++) {
@@ -654,14 +678,10 @@ fn pursuit_step(ground: bool, speed: f32, span: f32, x_in: vec2<f32>, goal: vec2
     var left = xmul(speed, span);
     var x = x_in;
     let around = ground && P.n_edges != 0u;
-    var goal_ready = false;
     for (var i = 0u; i < MAX_CORNERS_PER_STEP; i++) {
         var waypoint = goal;
         if around && !visible(x, goal) {
-            if !goal_ready {
-                build_goal(goal);
-                goal_ready = true;
-            }
+            build_goal(goal);
             let c = next_corner(x);
             if c.z != 0.0 {
                 waypoint = c.xy;
@@ -681,32 +701,49 @@ fn pursuit_step(ground: bool, speed: f32, span: f32, x_in: vec2<f32>, goal: vec2
     return x;
 }
 
+/// Where a pursuit stands (`sim::pursued_arrival`'s loop variables): the robot at `x` at
+/// step `h`; `met` once it is within proximity of the target at `h`.
+struct Chase {
+    x: vec2<f32>,
+    h: u32,
+    met: bool,
+}
+
+/// The step after which `sim::pursued_arrival` gives up (the target rests past its track).
+fn pursuit_end() -> u32 {
+    return P.steps + PURSUIT_STEPS_PAST_TRACK;
+}
+
+/// One pass of `sim::pursued_arrival`'s loop: robot `r` at `c` chases target `m`.
+fn chase_step(r: Robot, m: u32, sample: Sample, c: Chase) -> Chase {
+    let h = c.h;
+    let y = target_at(m, h, sample);
+    let d = distance2(c.x, y);
+    let prox = widened(P.proximity, y);
+    if d <= prox {
+        return Chase(c.x, h, true);
+    }
+    // Steps of a target at rest taken as one (see `sim::pursued_arrival`).
+    let step = xmul(r.speed, P.dt);
+    var jump = 1u;
+    let safe = q_div(d - prox, step);
+    while jump < PURSUIT_MAX_JUMP && f32(jump + 1u) < safe
+        && all(target_at(m, h + jump, sample) == y) {
+        jump += 1u;
+    }
+    let span = xmul(P.dt, f32(jump));
+    return Chase(pursuit_step(r.ground, r.speed, span, c.x, y), h + jump, false);
+}
+
 /// `sim::pursued_arrival`.
 fn pursued_arrival(n: u32, p: vec2<f32>, free: f32, m: u32, sample: Sample) -> f32 {
     let r = robot(n);
-    let end = P.steps + PURSUIT_STEPS_PAST_TRACK;
-    var h = first_step(free);
-    var x = p;
-    let step = xmul(r.speed, P.dt);
-    while h < end {
-        let y = target_at(m, h, sample);
-        let d = distance2(x, y);
-        let prox = widened(P.proximity, y);
-        if d <= prox {
-            break;
-        }
-        // Steps of a target at rest taken as one (see `sim::pursued_arrival`).
-        var jump = 1u;
-        let safe = q_div(d - prox, step);
-        while jump < PURSUIT_MAX_JUMP && f32(jump + 1u) < safe
-            && all(target_at(m, h + jump, sample) == y) {
-            jump += 1u;
-        }
-        let span = xmul(P.dt, f32(jump));
-        x = pursuit_step(r.ground, r.speed, span, x, y);
-        h += jump;
+    let end = pursuit_end();
+    var c = Chase(p, first_step(free), false);
+    while !c.met && c.h < end {
+        c = chase_step(r, m, sample, c);
     }
-    return P.t0 + xmul(f32(h), P.dt);
+    return P.t0 + xmul(f32(c.h), P.dt);
 }
 
 /// `start_time`.
@@ -756,6 +793,15 @@ fn apply(j: u32, g: u32, use_sample: bool, world: u32) {
             latest = max(latest, arrival(n, st_position[n], st_free_at[n], m, sample));
         }
     }
+    schedule(j, g, latest, sample);
+}
+
+/// The rest of `apply` once the group's last arrival is known: subtask `j` starts, runs and
+/// leaves group `g` at the target.
+fn schedule(j: u32, g: u32, latest: f32, sample: Sample) {
+    let s = subtask(j);
+    let m = s.target_index;
+    let members = group(g);
     let start = start_time(j, latest);
     let end = start + s.duration;
     let at_end = target_at(m, step_of(end), sample);
@@ -1095,39 +1141,242 @@ fn sample_loss(ob: u32, s: u32) -> f32 {
     return average_makespan();
 }
 
-// The single-lane evaluation (software adapters) in three kernels, each invocation well inside
-// llvmpipe's loop limit even at z = 4096: per plan, `scratch` holds from `loss_base(plan)` its
-// z losses, then its sorted tail (z words), then a flag word set when an invocation was cut
-// short.
+// The single-lane evaluation (software adapters). llvmpipe's loop limit is per invocation, and
+// one sample of a plan under pursuit can take more loop iterations than it allows, so a sample
+// is simulated in resumable pieces: each invocation goes on from the state its sample's last
+// invocation saved, and saves the state after each subtask it applied in full (the limit was
+// not reached: `within_limit`). The host dispatches `evaluate_single` once and
+// `evaluate_resume` up to `n_subtasks` times; a sample still unfinished then leaves a NaN
+// loss, and the host runs the batch on the CPU. Per plan, `scratch` holds from
+// `loss_base(plan)` its z losses, then its sorted tail (z words), then a flag word set when a
+// ranking was cut short, then per sample its saved state (`STATE_WORDS`).
 
 fn loss_base(plan: u32) -> u32 {
-    return plan * (2u * P.samples + 1u);
+    return plan * (2u * P.samples + 1u + P.samples * state_words());
 }
 
-/// `evaluate` for software adapters, first part: one invocation per workgroup, one workgroup
-/// per (sample, plan); each writes its loss.
-@compute @workgroup_size(1)
-fn evaluate_single(@builtin(workgroup_id) wid: vec3<u32>) {
-    let s = wid.x;
-    let plan = wid.y;
+/// Words of a sample's saved state: the next subtask of the plan (`n_subtasks + 1`: the loss
+/// is written), then two copies of `SimState` (`state_copy`), the one for next subtask `c` in
+/// copy `c % 2`, so that a save cut short by the loop limit never spoils the state in use,
+/// then the progress within the next subtask (`PROGRESS_WORDS`, see `apply_resumable`).
+fn state_words() -> u32 {
+    return 1u + 2u * copy_words() + PROGRESS_WORDS;
+}
+
+/// Progress within a subtask: the member of its group whose arrival is next, the latest
+/// arrival of the members before it, and whether that member's pursuit has begun with the
+/// step and position it reached (`Chase`). Written only by straight-line code, so the loop
+/// limit never leaves it half written.
+const PROGRESS_WORDS: u32 = 6u;
+
+fn progress_base(plan: u32, s: u32) -> u32 {
+    return state_base(plan, s) + 1u + 2u * copy_words();
+}
+
+/// Saves the progress of sample `s` of `plan` within its next subtask.
+fn save_progress(plan: u32, s: u32, k: u32, latest: f32, chasing: bool, c: Chase) {
+    let b = progress_base(plan, s);
+    scratch[b] = bitcast<f32>(k);
+    scratch[b + 1u] = latest;
+    scratch[b + 2u] = bitcast<f32>(u32(chasing));
+    scratch[b + 3u] = bitcast<f32>(c.h);
+    scratch[b + 4u] = c.x.x;
+    scratch[b + 5u] = c.x.y;
+}
+
+/// `apply(j, g, true, s)` from the saved progress on: each member's arrival in turn and, under
+/// pursuit, each step of it, saving the progress after each; false where the loop limit was
+/// reached (what was computed since the last save is then not trusted). The schedule is the
+/// same as `apply`'s: the pursuit goes on from the step and position it had reached.
+fn apply_resumable(plan: u32, s: u32, j: u32, g: u32) -> bool {
+    let m = subtask(j).target_index;
+    let sample = sample_of(s, m);
+    let members = group(g);
+    let pb = progress_base(plan, s);
+    var k = bitcast<u32>(scratch[pb]);
+    var latest = scratch[pb + 1u];
+    var chasing = bitcast<u32>(scratch[pb + 2u]) != 0u;
+    var c = Chase(vec2<f32>(scratch[pb + 4u], scratch[pb + 5u]), bitcast<u32>(scratch[pb + 3u]), false);
+    for (; k < members.y; k++) {
+        let n = prob[members.x + k];
+        var arrival = 0.0;
+        if P.execution == 2u {
+            let r = robot(n);
+            if !chasing {
+                c = Chase(st_position[n], first_step(st_free_at[n]), false);
+                chasing = true;
+            }
+            let end = pursuit_end();
+            while !c.met && c.h < end {
+                c = chase_step(r, m, sample, c);
+                if !within_limit() {
+                    return false;
+                }
+                save_progress(plan, s, k, latest, true, c);
+            }
+            arrival = P.t0 + xmul(f32(c.h), P.dt);
+            chasing = false;
+        } else {
+            arrival = executed_arrival(n, st_position[n], st_free_at[n], m, sample);
+        }
+        latest = max(latest, arrival);
+        if !within_limit() {
+            return false;
+        }
+        save_progress(plan, s, k + 1u, latest, false, c);
+    }
+    schedule(j, g, latest, sample);
+    return true;
+}
+
+/// Words of a `SimState` copy: the scheduled mask (2), then per robot `x, y, free_at`, per
+/// subtask `start, end`.
+fn copy_words() -> u32 {
+    return 2u + 3u * P.n_robots + 2u * P.n_subtasks;
+}
+
+/// Limit checks this invocation has passed (see `Params::check_budget`).
+var<private> checks_passed: u32;
+
+fn state_base(plan: u32, s: u32) -> u32 {
+    return loss_base(plan) + 2u * P.samples + 1u + s * state_words();
+}
+
+/// Where the copy for next subtask `next` of sample `s` of `plan` starts.
+fn state_copy(plan: u32, s: u32, next: u32) -> u32 {
+    return state_base(plan, s) + 1u + (next % 2u) * copy_words();
+}
+
+/// Whether this invocation has not reached the adapter's loop limit (so every loop it ran so
+/// far ran in full): a loop of `limit_probe + 2` iterations runs in full only then (the limit
+/// never recovers, and a loop past it still runs its first iteration).
+fn within_limit() -> bool {
+    // A test's stand-in for the limit (see `Params::check_budget`): it never recovers either.
+    if P.check_budget != 0u {
+        if checks_passed >= P.check_budget {
+            return false;
+        }
+        checks_passed += 1u;
+    }
+    var ran = 0u;
+    for (var i = 0u; i < P.limit_probe + 2u; i++) {
+        ran = ran + 1u;
+    }
+    return ran == P.limit_probe + 2u;
+}
+
+/// `SimState` from the copy that starts at `c`.
+fn load_state(c: u32) {
+    st_scheduled = vec2<u32>(bitcast<u32>(scratch[c]), bitcast<u32>(scratch[c + 1u]));
+    let r = c + 2u;
+    for (var n = 0u; n < P.n_robots; n++) {
+        st_position[n] = vec2<f32>(scratch[r + 3u * n], scratch[r + 3u * n + 1u]);
+        st_free_at[n] = scratch[r + 3u * n + 2u];
+    }
+    let t = r + 3u * P.n_robots;
+    for (var j = 0u; j < P.n_subtasks; j++) {
+        st_start[j] = scratch[t + 2u * j];
+        st_end[j] = scratch[t + 2u * j + 1u];
+    }
+}
+
+/// `SimState` into the copy that starts at `c`.
+fn save_state(c: u32) {
+    scratch[c] = bitcast<f32>(st_scheduled.x);
+    scratch[c + 1u] = bitcast<f32>(st_scheduled.y);
+    let r = c + 2u;
+    for (var n = 0u; n < P.n_robots; n++) {
+        scratch[r + 3u * n] = st_position[n].x;
+        scratch[r + 3u * n + 1u] = st_position[n].y;
+        scratch[r + 3u * n + 2u] = st_free_at[n];
+    }
+    let t = r + 3u * P.n_robots;
+    for (var j = 0u; j < P.n_subtasks; j++) {
+        scratch[t + 2u * j] = st_start[j];
+        scratch[t + 2u * j + 1u] = st_end[j];
+    }
+}
+
+/// `sample_loss` from the saved state on: applies the plan's subtasks from the next one,
+/// saving after each, and writes the loss once all are applied; stops where the loop limit
+/// was reached (what it computed since the last save is then not trusted, and not saved).
+fn resume_sample(plan: u32, s: u32, fresh: bool) {
     if plan >= P.n_plans || s >= P.samples {
         return;
     }
-    var loss = sample_loss(plan * P.out_stride, s);
-    if cut_short() {
-        loss = bitcast<f32>(NAN_BITS);
+    let ob = plan * P.out_stride;
+    let b = state_base(plan, s);
+    var next = 0u;
+    if fresh {
+        scratch[loss_base(plan) + s] = bitcast<f32>(NAN_BITS);
+        if s == 0u {
+            scratch[loss_base(plan) + 2u * P.samples] = 0.0;
+        }
+        scratch[b] = bitcast<f32>(0u);
+        save_progress(plan, s, 0u, P.t0, false, Chase(vec2<f32>(0.0, 0.0), 0u, false));
+    } else {
+        next = bitcast<u32>(scratch[b]);
     }
-    scratch[loss_base(plan) + s] = loss;
-    if s == 0u {
-        scratch[loss_base(plan) + 2u * P.samples] = 0.0;
+    if next > P.n_subtasks {
+        return;
     }
+    // The state before the first subtask is the problem's own (nothing saved).
+    if next == 0u {
+        initial_state();
+    } else {
+        load_state(state_copy(plan, s, next));
+    }
+    if !within_limit() {
+        return;
+    }
+    for (; next < P.n_subtasks; next++) {
+        let a = outs[ob + 3u + next];
+        if !apply_resumable(plan, s, a & 63u, a >> 6u) || !within_limit() {
+            return;
+        }
+        save_state(state_copy(plan, s, next + 1u));
+        if !within_limit() {
+            return;
+        }
+        // Straight-line: the next subtask and its progress from the start, together.
+        scratch[b] = bitcast<f32>(next + 1u);
+        save_progress(plan, s, 0u, P.t0, false, Chase(vec2<f32>(0.0, 0.0), 0u, false));
+    }
+    let loss = average_makespan();
+    if within_limit() {
+        scratch[loss_base(plan) + s] = loss;
+        scratch[b] = bitcast<f32>(P.n_subtasks + 1u);
+    }
+}
+
+/// `evaluate` for software adapters, first part: one invocation per workgroup, one workgroup
+/// per (sample, plan); each simulates its sample from the plan's start as far as the loop
+/// limit lets it.
+@compute @workgroup_size(64)
+fn evaluate_single(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) lane: u32,
+) {
+    resume_sample(wid.y, wid.x * 64u + lane, true);
+}
+
+/// `evaluate_single` continued: each (sample, plan) goes on from its saved state.
+@compute @workgroup_size(64)
+fn evaluate_resume(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) lane: u32,
+) {
+    resume_sample(wid.y, wid.x * 64u + lane, false);
 }
 
 /// `evaluate` for software adapters, second part: one invocation per (sample, plan) ranks its
 /// loss (stopping once it is outside the tail) and writes it into the sorted tail.
-@compute @workgroup_size(1)
-fn rank_single(@builtin(workgroup_id) wid: vec3<u32>) {
-    let s = wid.x;
+@compute @workgroup_size(64)
+fn rank_single(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) lane: u32,
+) {
+    let s = wid.x * 64u + lane;
     let plan = wid.y;
     let z = P.samples;
     if plan >= P.n_plans || s >= z {
@@ -1162,8 +1411,20 @@ fn reduce_single(@builtin(workgroup_id) wid: vec3<u32>) {
     let z = P.samples;
     let base = loss_base(plan);
     var total = 0.0;
+    var unfinished = false;
+    // Where the unfinished samples stand (a hash of their next subtask, member and pursuit
+    // step): a round that changes no plan's signature made no progress.
+    var signature = 0u;
     for (var i = 0u; i < z; i++) {
         total = total + scratch[base + i];
+        let next = bitcast<u32>(scratch[state_base(plan, i)]);
+        if next != P.n_subtasks + 1u {
+            unfinished = true;
+            let pb = progress_base(plan, i);
+            signature = pcg_hash(signature ^ next);
+            signature = pcg_hash(signature ^ bitcast<u32>(scratch[pb]));
+            signature = pcg_hash(signature ^ bitcast<u32>(scratch[pb + 3u]));
+        }
     }
     let mean = q_div(total, f32(max(z, 1u)));
     let k = tail_k(z);
@@ -1178,9 +1439,13 @@ fn reduce_single(@builtin(workgroup_id) wid: vec3<u32>) {
     let ob = plan * P.out_stride;
     outs[ob] = bitcast<u32>(q_div(sum, k));
     outs[ob + 1u] = bitcast<u32>(mean);
-    if cut_short() || mean != mean || scratch[base + 2u * z] != 0.0 {
+    if cut_short() || scratch[base + 2u * z] != 0.0 {
         outs[ob] = NAN_BITS;
         outs[ob + 1u] = NAN_BITS;
+    } else if unfinished {
+        // The host evaluates again from the samples' saved states.
+        outs[ob] = UNFINISHED_BITS;
+        outs[ob + 1u] = signature;
     }
 }
 

@@ -92,12 +92,15 @@ uniform! {
         /// Offset of the first legs ([`LEG_WORDS`] each, per robot and target; none under
         /// intercept execution).
         off_legs: u32,
-        /// Padding to 16 bytes.
-        pad_a: u32,
-        /// Padding to 16 bytes.
-        pad_b: u32,
-        /// Padding to 16 bytes.
-        pad_c: u32,
+        /// Obstacle polygons (their boxes; one box around every edge for a map built
+        /// without polygons).
+        n_boxes: u32,
+        /// Offset of the polygon boxes ([`BOX_WORDS`] each).
+        off_boxes: u32,
+        /// Limit checks one invocation of the resumable evaluation passes before it stops as
+        /// if the loop limit were reached (0: no such limit; a test of the resumption, see
+        /// `WgpuOptions::checks_per_invocation`). Also pads the uniform to 16 bytes.
+        check_budget: u32,
     }
 }
 
@@ -114,6 +117,9 @@ pub const GROUP_WORDS: usize = 3;
 pub const TRACK_WORDS: usize = 3;
 /// Words of an obstacle edge: `x0, y0, x1, y1`.
 pub const EDGE_WORDS: usize = 4;
+/// Words of a polygon box: `min x, min y, max x, max y` of the polygon's edges, its first edge
+/// and its edge count (`ObstacleMap::polygon_boxes`).
+pub const BOX_WORDS: usize = 6;
 /// Words of a graph node: `x, y`.
 pub const NODE_WORDS: usize = 2;
 /// Words of a sample: offset `x, y`, and the word where its residual path starts in the
@@ -134,6 +140,7 @@ const RECORD_WORDS: &[(&str, usize)] = &[
     ("GROUP_WORDS", GROUP_WORDS),
     ("TRACK_WORDS", TRACK_WORDS),
     ("EDGE_WORDS", EDGE_WORDS),
+    ("BOX_WORDS", BOX_WORDS),
     ("NODE_WORDS", NODE_WORDS),
     ("OFFSET_WORDS", OFFSET_WORDS),
     ("TASK_WORDS", TASK_WORDS),
@@ -354,7 +361,7 @@ mod tests {
         assert!(wgsl.contains("struct Params {\n    t0: f32,\n    dt: f32,"));
         assert!(wgsl.contains("    limit_probe: u32,\n"));
         assert!(wgsl.contains("    rollout: u32,\n    off_legs: u32,\n"));
-        assert!(wgsl.contains("    pad_c: u32,\n}\n"));
+        assert!(wgsl.contains("    check_budget: u32,\n}\n"));
         assert!(wgsl.contains("const LEG_WORDS: u32 = 5u;"));
         assert!(wgsl.contains("const SUBTASK_WORDS: u32 = 10u;"));
         assert!(wgsl.contains("const MAX_ROBOTS: u32 = 128u;"));

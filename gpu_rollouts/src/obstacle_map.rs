@@ -156,6 +156,22 @@ impl ObstacleMap {
         })
     }
 
+    /// The polygons' bounding boxes `[min x, min y, max x, max y]` with the range of their
+    /// edges in [`ObstacleMap::edges`], as [`ObstacleMap::visible`] skips them. A map built
+    /// without polygons (edges set by hand) has one box around every edge, which skips nothing.
+    pub fn polygon_boxes(&self) -> Vec<([f32; 4], std::ops::Range<usize>)> {
+        if self.boxes.is_empty() && !self.edges.is_empty() {
+            let all = [
+                f32::NEG_INFINITY,
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                f32::INFINITY,
+            ];
+            return vec![(all, 0..self.edges.len())];
+        }
+        self.boxes.clone()
+    }
+
     fn all_pairs(&self) -> Vec<f32> {
         let v = self.nodes.len();
         let mut d = vec![FAR; v * v];

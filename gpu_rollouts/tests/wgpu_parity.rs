@@ -23,36 +23,24 @@ use gpu_rollouts::{
 /// Relative tolerance on CVaR and makespans.
 const TOLERANCE: f32 = gpu_rollouts::sim::ETA_TOLERANCE;
 
-/// Batches of the tests that share [`gpu`] and may pass a software adapter's loop limit: the
-/// random problems' 40 and the wide problems' 6.
-const SHARED_BATCHES: u64 = 46;
-
 /// Whether `gpu` must give the CPU's results bit for bit: the exact build on a software
 /// adapter, which rounds every operation as the CPU does.
 fn bit_exact(gpu: &WgpuBackend) -> bool {
     gpu.is_software() && gpu.arithmetic() == Arithmetic::Exact
 }
 
-/// Asserts that no batch of `gpu` left the device: no plan ran on the CPU (on a software
-/// adapter, `allowed_cut_short` batches past its loop limit may, counted as such), no spot
-/// check disputed a plan, and the device was not given up.
-fn assert_on_device(gpu: &WgpuBackend, allowed_cut_short: u64) {
+/// Asserts that no batch of `gpu` left the device: no plan ran on the CPU (a software
+/// adapter's loop limit included: the evaluation goes on from saved states), no spot check
+/// disputed a plan, and the device was not given up.
+fn assert_on_device(gpu: &WgpuBackend) {
     let stats = gpu.stats();
     assert_eq!(gpu.failure(), None, "the device was given up: {stats:?}");
     assert_eq!(stats.disputed_plans, 0, "{stats:?}");
-    if gpu.is_software() && allowed_cut_short > 0 {
-        assert!(stats.cut_short_batches <= allowed_cut_short, "{stats:?}");
-        assert_eq!(
-            stats.cut_short_batches == 0,
-            stats.cpu_plans == 0,
-            "{stats:?}"
-        );
-    } else {
-        assert_eq!(
-            stats.cpu_plans, 0,
-            "a batch fell back to the CPU: {stats:?}"
-        );
-    }
+    assert_eq!(stats.cut_short_batches, 0, "{stats:?}");
+    assert_eq!(
+        stats.cpu_plans, 0,
+        "a batch fell back to the CPU: {stats:?}"
+    );
 }
 
 fn gpu() -> Option<&'static WgpuBackend> {
@@ -155,9 +143,7 @@ fn randomized_problems_match_the_cpu_reference() {
             "the exact build on a software adapter is bit-exact"
         );
     }
-    // Pursuit through a cluttered map may pass llvmpipe's loop limit (counted, on the CPU);
-    // the shared backend's counts hold this test's and the other random batches'.
-    assert_on_device(gpu, SHARED_BATCHES);
+    assert_on_device(gpu);
 }
 
 #[test]
@@ -196,17 +182,14 @@ fn problems_beyond_64_robots_with_many_groups_match_the_cpu_reference() {
             "the exact build on a software adapter is bit-exact"
         );
     }
-    // Pursuit through a cluttered map may pass llvmpipe's loop limit (counted, on the CPU);
-    // the shared backend's counts hold this test's and the other random batches'.
-    assert_on_device(gpu, SHARED_BATCHES);
+    assert_on_device(gpu);
 }
 
 #[test]
 fn under_a_perfect_forecast_the_device_eval_is_the_realised_makespan() {
     // No regions: every sample is the forecast, and the forecast is the world. The device's
     // Eval must then equal the CPU's execution of the completed plan in that world, under
-    // every execution model. Its own backend: a pursuit batch past llvmpipe's loop limit
-    // (run on the CPU, counted) stays out of the other tests' statistics.
+    // every execution model.
     let Some(gpu) = gpu_with(WgpuOptions::default()) else {
         return;
     };
@@ -240,8 +223,7 @@ fn under_a_perfect_forecast_the_device_eval_is_the_realised_makespan() {
             }
         }
     }
-    // Only pursuit batches (one per problem) may pass a software adapter's loop limit.
-    assert_on_device(&gpu, 8);
+    assert_on_device(&gpu);
 }
 
 #[test]
@@ -277,7 +259,7 @@ fn oversize_batches_are_split_and_stay_in_order() {
         &cpu,
         &gpu.run(&problem, &plans).expect("gpu"),
     );
-    assert_on_device(&gpu, 0);
+    assert_on_device(&gpu);
 }
 
 #[test]
@@ -288,7 +270,7 @@ fn timestamps_measure_kernel_time_when_supported() {
     let problem = random_problem(77, 50);
     let plans = random_plans(&problem, 1, 64);
     gpu.run(&problem, &plans).expect("gpu");
-    assert_on_device(&gpu, 0);
+    assert_on_device(&gpu);
     let stats = gpu.take_stats();
     assert_eq!(stats.batches, 1);
     assert!(stats.wall_ms > 0.0);
@@ -395,7 +377,7 @@ fn thousands_of_samples_run_on_the_device_with_a_top_k_cvar() {
         total += t;
         exact += e;
     }
-    assert_on_device(&gpu, 0);
+    assert_on_device(&gpu);
     eprintln!(
         "{exact}/{total} plans bit-identical at z up to 4096 on {}",
         gpu.adapter_name()
@@ -448,7 +430,7 @@ fn the_wide_evaluation_shares_workgroups_among_plans_when_z_is_small() {
         let g = wide.run(&problem, &plans).expect("gpu");
         assert_parity(&format!("wide, z = {samples}, {count} plans"), &cpu, &g);
     }
-    assert_on_device(&wide, 0);
+    assert_on_device(&wide);
 }
 
 #[test]
@@ -541,7 +523,7 @@ fn the_start_up_self_check_guards_the_kernel_choice() {
         assert_parity(&format!("forced wide, problem {seed}"), &cpu, &g);
     }
     if wide.kernels() != "none" {
-        assert_on_device(&wide, 0);
+        assert_on_device(&wide);
     }
     // Without the check, the requested kernels are kept as they are.
     let Some(unchecked) = gpu_with(WgpuOptions {
@@ -561,7 +543,6 @@ fn calls_from_two_threads_at_once_are_both_in_flight_and_match_the_cpu() {
         return;
     };
     let mut problem = random_problem(91, 16);
-    // (Pursuit may pass a software adapter's loop limit on random problems.)
     problem.execution = gpu_rollouts::Execution::Intercept;
     let batches = [random_plans(&problem, 1, 24), random_plans(&problem, 2, 24)];
     let start = std::sync::Barrier::new(2);
@@ -582,7 +563,7 @@ fn calls_from_two_threads_at_once_are_both_in_flight_and_match_the_cpu() {
         let cpu = CpuBackend.run(&problem, plans).expect("cpu");
         assert_parity(&format!("thread {i}"), &cpu, got);
     }
-    assert_on_device(&gpu, 0);
+    assert_on_device(&gpu);
     let stats = gpu.take_stats();
     assert_eq!(stats.batches, 2, "{stats:?}");
     // Each call takes a few hundred ms on lavapipe, so the second enters while the first runs.
@@ -627,7 +608,7 @@ fn first_legs_follow_every_change_of_the_problem_between_batches() {
             assert_parity(&format!("seed {seed}, variant {i}"), &cpu, &g);
         }
     }
-    assert_on_device(&gpu, 0);
+    assert_on_device(&gpu);
 }
 
 #[test]
@@ -652,7 +633,7 @@ fn a_device_slower_than_one_wait_is_waited_for_not_dropped() {
     let plans = random_plans(&problem, 5, 48);
     let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
     assert_parity("slow waits", &cpu, &gpu.run(&problem, &plans).expect("gpu"));
-    assert_on_device(&gpu, 0);
+    assert_on_device(&gpu);
     let stats = gpu.take_stats();
     assert_eq!(stats.plans, 48, "{stats:?}");
     if gpu.is_software() {
@@ -665,8 +646,8 @@ fn a_device_slower_than_one_wait_is_waited_for_not_dropped() {
 fn pursuit_runs_on_the_device_as_on_the_cpu() {
     // Every robot pursues what it sees, step by step (`sim::pursuit_step`), on random problems
     // with and without obstacles: the device's outcomes are the CPU's, and every batch ran
-    // on the device. Its own backend: its statistics are its batches' alone, and a batch it
-    // passes llvmpipe's loop limit with is no other test's.
+    // on the device (on a software adapter, samples its loop limit cuts short go on from
+    // their saved states). Its own backend: its statistics are its batches' alone.
     let Some(gpu) = gpu_with(WgpuOptions::default()) else {
         return;
     };
@@ -678,10 +659,52 @@ fn pursuit_runs_on_the_device_as_on_the_cpu() {
         let g = gpu.run(&problem, &plans).expect("gpu");
         assert_parity(&format!("pursuit, problem {seed}"), &cpu, &g);
     }
-    // A large problem may pass llvmpipe's loop limit: only such batches leave the device.
-    assert_on_device(&gpu, 2);
+    assert_on_device(&gpu);
+}
+
+#[test]
+fn an_evaluation_stopped_anywhere_goes_on_to_the_cpus_outcomes() {
+    // Each invocation of the resumable evaluation stops after a few of its limit checks, as
+    // if llvmpipe's loop limit were reached there: mid-pursuit, between the members of a
+    // group, between subtasks, before the loss. The samples go on from their saved states
+    // over many dispatches and rounds, and every plan still comes out as on the CPU.
+    let Some(gpu) = gpu_with(WgpuOptions {
+        checks_per_invocation: Some(6),
+        ..WgpuOptions::default()
+    }) else {
+        return;
+    };
+    if !gpu.is_software() {
+        eprintln!(
+            "{}: the resumable evaluation is for software adapters",
+            gpu.adapter_name()
+        );
+        return;
+    }
+    for seed in 0..4u32 {
+        let mut problem = random_problem(940 + seed, 6);
+        problem.execution = [
+            gpu_rollouts::Execution::Pursuit,
+            gpu_rollouts::Execution::Rendezvous,
+        ][seed as usize % 2];
+        if seed < 2 {
+            problem.obstacles = cluttered_map(seed);
+        }
+        let plans = random_plans(&problem, seed, 5);
+        let cpu = CpuBackend.run(&problem, &plans).expect("cpu");
+        let g = gpu.run(&problem, &plans).expect("gpu");
+        let (total, exact) =
+            assert_parity(&format!("stopped evaluation, problem {seed}"), &cpu, &g);
+        if bit_exact(&gpu) {
+            assert_eq!(
+                exact, total,
+                "problem {seed}: the resumed evaluation is bit-exact"
+            );
+        }
+    }
+    assert_on_device(&gpu);
     let stats = gpu.take_stats();
-    assert!(stats.cpu_plans <= 8 * stats.cut_short_batches, "{stats:?}");
+    assert!(stats.extra_rounds > 0, "no round was needed: {stats:?}");
 }
 
 /// The plans of `problems` on `gpu` against the CPU: assignments identical, values within the
@@ -749,7 +772,7 @@ fn ties_on_round_numbers_are_decided_alike_in_the_exact_build() {
         "exact build: {exact}/{total} grid plans bit-identical on {}",
         gpu.adapter_name()
     );
-    assert_on_device(&gpu, 0);
+    assert_on_device(&gpu);
 }
 
 #[test]
@@ -781,7 +804,7 @@ fn the_lossy_build_keeps_the_device_and_the_cpus_decisions() {
         gpu.adapter_name()
     );
     assert!(exact < total, "the lossy build changed no result");
-    assert_on_device(&gpu, 0);
+    assert_on_device(&gpu);
     // Single arrivals from grid points at step times: the same step, every time.
     let (problem, _) = &grid_cases()[1];
     let mut r = Rng::new(7);

@@ -69,8 +69,7 @@ fn problem_of(scenario: &Scenario, seed: u64) -> PlanningProblem {
 }
 
 /// The scene's problem at t = 0 with `rollout` and rendezvous execution: its legs end at
-/// continuous times, and a plan of an embedded scene stays within llvmpipe's loop limit under
-/// it (pursuit, the default, steps every robot through every step of its way: see
+/// continuous times (pursuit, the default, is tested on its own:
 /// [`pursuit_on_the_embedded_scenes_answers_as_the_cpu`]).
 fn problem_with(scenario: &Scenario, seed: u64, rollout: RolloutOrder) -> PlanningProblem {
     problem_under(scenario, seed, rollout, Execution::Rendezvous)
@@ -285,14 +284,16 @@ fn both_rollout_orders_run_on_the_device_and_answer_as_the_cpu() {
 }
 
 /// Under pursuit every robot steps through every step of its way (`sim::pursuit_step`), with
-/// a visibility test per step on the ground: on the embedded scenes that takes most plans past
-/// llvmpipe's loop limit, so on a software adapter those batches run on the CPU (counted as
-/// cut short); on any other adapter every batch runs on the device. Either way the answers are
-/// the CPU's.
+/// a visibility test per step on the ground: on the embedded scenes one sample takes more
+/// than llvmpipe's loop limit, and on a software adapter the evaluation goes on from saved
+/// states (see `shaders/README.md`). On every adapter every batch runs on the device and the
+/// answers are the CPU's.
 #[test]
 fn pursuit_on_the_embedded_scenes_answers_as_the_cpu() {
-    let Some(gpu) = gpu() else { return };
-    let _ = gpu.take_stats();
+    // Its own backend: the statistics are its batches' alone.
+    let Some(gpu) = gpu_with(WgpuOptions::default()) else {
+        return;
+    };
     for name in ["scene-1", "scene-2", "lab"] {
         let scenario = Scenario::load(name).expect("embedded scene");
         let pp = problem_under(&scenario, 3, RolloutOrder::Earliest, Execution::Pursuit);
@@ -305,18 +306,7 @@ fn pursuit_on_the_embedded_scenes_answers_as_the_cpu() {
             assert!(close(c.cvar, d.cvar) && close(c.mean, d.mean), "{name}");
         }
     }
-    let stats = gpu.take_stats();
-    assert_eq!(gpu.failure(), None, "the device is kept");
-    if gpu.is_software() {
-        assert_eq!(
-            stats.cpu_plans > 0,
-            stats.cut_short_batches > 0,
-            "{stats:?}"
-        );
-        eprintln!("pursuit on lavapipe: {stats:?}");
-    } else {
-        assert_eq!(stats.cpu_plans, 0, "{stats:?}");
-    }
+    assert_on_device(&gpu, false);
 }
 
 /// The lossy build (division and sqrt off by up to 2 ulp, a stand-in for hardware) on every

@@ -59,7 +59,20 @@ pub(super) enum Kernel {
     Plans,
     /// `probe` (tests of single functions).
     Probe,
+    /// The evaluation again on the slot's plans and state: samples the loop limit cut short
+    /// go on (software adapters; see `resume_sample` in the WGSL).
+    Resume,
 }
+
+/// What `reduce_single` writes as the CVaR of a plan with a sample still unfinished (a NaN,
+/// so no caller can take it for a value; the mean's word then holds a signature of where its
+/// samples stand): the host evaluates that chunk again from the samples' saved states.
+const UNFINISHED_BITS: u32 = 0x7fc0_0001;
+
+/// Evaluation rounds of one chunk at most (each dispatches `evaluate_resume` once per
+/// subtask). A chunk still unfinished then, or after a round that moved no sample on (a
+/// single pursuit step past the loop limit), runs on the CPU.
+const MAX_EVALUATION_ROUNDS: u32 = 1024;
 
 /// Words per probe query and per probe result.
 pub(super) const PROBE_IN: usize = 6;
@@ -101,7 +114,15 @@ struct Pending {
     slot: usize,
     first_plan: usize,
     plans: usize,
+    in_stride: usize,
     out_stride: usize,
+    cap: usize,
+    params: Params,
+    kernel: Kernel,
+    /// Evaluation rounds submitted for this chunk so far.
+    rounds: u32,
+    /// The signatures of its unfinished plans after the last round (see [`UNFINISHED_BITS`]).
+    standing: Vec<u32>,
     submission: wgpu::SubmissionIndex,
     mapped: Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>>,
 }
@@ -113,6 +134,7 @@ enum Entry {
     RolloutSingle,
     Evaluate,
     EvaluateSingle,
+    EvaluateResume,
     RankSingle,
     ReduceSingle,
     Probe,
@@ -125,6 +147,7 @@ impl Entry {
             Entry::RolloutSingle => "rollout_single",
             Entry::Evaluate => "evaluate",
             Entry::EvaluateSingle => "evaluate_single",
+            Entry::EvaluateResume => "evaluate_resume",
             Entry::RankSingle => "rank_single",
             Entry::ReduceSingle => "reduce_single",
             Entry::Probe => "probe",
@@ -178,6 +201,9 @@ pub(super) struct Gpu {
     pub(super) slow_waits: u64,
     /// Time spent waiting for chunks to finish, since the last batch's stats.
     pub(super) waited: std::time::Duration,
+    /// Evaluation rounds submitted again for samples the loop limit cut short, since the
+    /// last batch's stats.
+    pub(super) extra_rounds: u64,
 }
 
 /// Timestamps per chunk: the beginning and end of its two passes (rollout, evaluation).
@@ -263,6 +289,7 @@ impl Gpu {
             said_slow: false,
             slow_waits: 0,
             waited: std::time::Duration::ZERO,
+            extra_rounds: 0,
         }
     }
 
@@ -321,11 +348,23 @@ impl Gpu {
     }
 
     /// Scratch words per plan: the rollout's arrival cache (one word per robot and target),
-    /// which the single-lane kernels' losses, sorted tail and flag (2·z + 1) reuse once the
-    /// rollout is done.
-    pub(super) fn scratch_per_plan(&self, robots: usize, targets: usize, samples: usize) -> usize {
-        let losses = if self.single_lane { 2 * samples + 1 } else { 0 };
-        (robots * targets).max(losses)
+    /// which the single-lane kernels' losses, sorted tail and flag (2·z + 1) and the samples'
+    /// saved states (`state_words` in the WGSL) reuse once the rollout is done.
+    pub(super) fn scratch_per_plan(
+        &self,
+        robots: usize,
+        targets: usize,
+        subtasks: usize,
+        samples: usize,
+    ) -> usize {
+        let single = if self.single_lane {
+            // The next subtask, two copies of the simulation state, the progress within it.
+            let state = 1 + 2 * (2 + 3 * robots + 2 * subtasks) + 6;
+            2 * samples + 1 + samples * state
+        } else {
+            0
+        };
+        (robots * targets).max(single)
     }
 
     /// [`Gpu::scratch_per_plan`] of a flattened problem.
@@ -334,6 +373,7 @@ impl Gpu {
         self.scratch_per_plan(
             words(params.n_robots),
             words(params.n_targets),
+            words(params.n_subtasks),
             words(params.samples),
         )
     }
@@ -530,35 +570,57 @@ impl Gpu {
             in_stride: in_stride as u32,
             out_stride: out_stride as u32,
             limit_probe: self.limit_probe,
+            check_budget: self.options.checks_per_invocation.unwrap_or(0),
             ..*problem
         };
-        self.queue
-            .write_buffer(&slot.params, 0, bytemuck::bytes_of(&params));
-        self.queue
-            .write_buffer(&slot.plans, 0, bytemuck::cast_slice(words));
+        let resume = matches!(kernel, Kernel::Resume);
+        // A new round of evaluation goes on with the slot's uniform, plans, results and state.
+        if !resume {
+            self.queue
+                .write_buffer(&slot.params, 0, bytemuck::bytes_of(&params));
+            self.queue
+                .write_buffer(&slot.plans, 0, bytemuck::cast_slice(words));
+        }
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("chunk"),
             });
         // Stale results must never pass for fresh ones.
-        encoder.clear_buffer(&slot.outs, 0, Some((count * out_stride * 4) as u64));
+        if !resume {
+            encoder.clear_buffer(&slot.outs, 0, Some((count * out_stride * 4) as u64));
+        }
         let shape = self.shape_of(&params);
         let n = count as u32;
         let z = problem.samples;
         // Each pass: its kernels with their workgroup counts.
+        // Single-lane evaluation: a sample the loop limit cuts short goes on in the next
+        // dispatch from what it saved (see `resume_sample` in the WGSL); a round dispatches
+        // the resumption once per subtask, and the host submits another round while a plan
+        // is unfinished (see `Gpu::finish`).
+        let lanes = [z.div_ceil(WORKGROUP), n];
+        let resumes = std::iter::repeat_n(
+            (Entry::EvaluateResume, lanes),
+            problem.n_subtasks.max(1) as usize,
+        );
         let passes: Vec<Pass> = match kernel {
-            Kernel::Plans if self.single_lane => vec![
-                ("rollout", vec![(Entry::RolloutSingle, [n, 1])]),
-                (
-                    "evaluate",
-                    vec![
-                        (Entry::EvaluateSingle, [z, n]),
-                        (Entry::RankSingle, [z, n]),
-                        (Entry::ReduceSingle, [n, 1]),
-                    ],
-                ),
-            ],
+            Kernel::Plans if self.single_lane => {
+                let mut evaluate = vec![(Entry::EvaluateSingle, lanes)];
+                evaluate.extend(resumes);
+                evaluate.push((Entry::RankSingle, lanes));
+                evaluate.push((Entry::ReduceSingle, [n, 1]));
+                vec![
+                    ("rollout", vec![(Entry::RolloutSingle, [n, 1])]),
+                    ("evaluate", evaluate),
+                ]
+            }
+            Kernel::Resume => {
+                let mut evaluate: Vec<_> = resumes.collect();
+                evaluate.push((Entry::RankSingle, lanes));
+                evaluate.push((Entry::ReduceSingle, [n, 1]));
+                // An empty first pass keeps the evaluation's timestamps where they belong.
+                vec![("rollout", Vec::new()), ("evaluate", evaluate)]
+            }
             Kernel::Plans => vec![
                 (
                     "rollout",
@@ -622,20 +684,69 @@ impl Gpu {
             slot: k,
             first_plan,
             plans: count,
+            in_stride,
             out_stride,
+            cap,
+            params: *problem,
+            kernel,
+            rounds: 1,
+            standing: Vec::new(),
             submission,
             mapped,
         }
     }
 
     /// Waits for a chunk and hands each of its result records, with its index in the batch,
-    /// to `read`; returns the time of its two passes (rollout, evaluation) in ns.
+    /// to `read`; returns the time of its two passes (rollout, evaluation) in ns. A chunk
+    /// with a plan the loop limit left unfinished is evaluated again, from the samples' saved
+    /// states, up to [`MAX_EVALUATION_ROUNDS`] rounds in all.
     fn finish(
         &mut self,
-        p: Pending,
+        mut p: Pending,
         read: &mut dyn FnMut(usize, &[u32]),
         failure: &Mutex<Option<String>>,
     ) -> Result<Option<PassTimes>, DeviceError> {
+        let mut total: Option<PassTimes> = None;
+        loop {
+            let (times, standing) = self.wait_and_read(&p, read, failure)?;
+            if let Some([rollout, evaluate]) = times {
+                let sum = total.get_or_insert([0.0; 2]);
+                sum[0] += rollout;
+                sum[1] += evaluate;
+            }
+            let Some(standing) = standing else {
+                return Ok(total);
+            };
+            self.extra_rounds += 1;
+            let strides = (p.in_stride, p.out_stride);
+            let again = self.submit(
+                p.slot,
+                &p.params,
+                &[],
+                p.plans,
+                p.first_plan,
+                strides,
+                p.cap,
+                Kernel::Resume,
+            );
+            p = Pending {
+                rounds: p.rounds + 1,
+                standing,
+                ..again
+            };
+        }
+    }
+
+    /// Waits for a chunk's submission; hands its records to `read` unless a plan is
+    /// unfinished (see [`UNFINISHED_BITS`]) and another round may finish it: the last round
+    /// moved some sample on, and the rounds are not spent. Returns the time of its passes and,
+    /// when another round is due, the unfinished plans' signatures.
+    fn wait_and_read(
+        &mut self,
+        p: &Pending,
+        read: &mut dyn FnMut(usize, &[u32]),
+        failure: &Mutex<Option<String>>,
+    ) -> Result<(Option<PassTimes>, Option<Vec<u32>>), DeviceError> {
         let started = Instant::now();
         loop {
             let waited = self.device.poll(wgpu::PollType::Wait {
@@ -685,14 +796,27 @@ impl Gpu {
         }
         let slot = self.slots[p.slot].as_ref().ok_or(DeviceError::NotMapped)?;
         let mut gpu_ns = None;
+        let again;
         {
             let view = slot
                 .staging
                 .get_mapped_range(..)
                 .map_err(|e| DeviceError::Readback(e.to_string()))?;
             let words: &[u32] = bytemuck::cast_slice(&view);
-            for (i, rec) in words.chunks(p.out_stride).take(p.plans).enumerate() {
-                read(p.first_plan + i, rec);
+            let records = || words.chunks(p.out_stride).take(p.plans);
+            let standing: Vec<u32> = records()
+                .filter(|rec| rec[0] == UNFINISHED_BITS)
+                .map(|rec| rec[1])
+                .collect();
+            let resumable = matches!(p.kernel, Kernel::Plans | Kernel::Resume)
+                && p.rounds < MAX_EVALUATION_ROUNDS
+                && !standing.is_empty()
+                && standing != p.standing;
+            again = resumable.then_some(standing);
+            if again.is_none() {
+                for (i, rec) in records().enumerate() {
+                    read(p.first_plan + i, rec);
+                }
             }
             if slot.queries.is_some() {
                 let stamps = &words[words.len() - 2 * TIMESTAMPS as usize..];
@@ -702,7 +826,7 @@ impl Gpu {
             }
         }
         slot.staging.unmap();
-        Ok(gpu_ns)
+        Ok((gpu_ns, again))
     }
 
     /// Runs the `probe` kernel on `queries` (6 words each); returns 2 words per query.

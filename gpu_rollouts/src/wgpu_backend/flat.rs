@@ -2,7 +2,7 @@
 //! the `Params` uniform ([`FlatProblem`]), and the packing of assignments into words.
 
 use crate::layout::{
-    EDGE_WORDS, GROUP_WORDS, LEG_WORDS, NODE_WORDS, OFFSET_WORDS, Params, ROBOT_WORDS,
+    BOX_WORDS, EDGE_WORDS, GROUP_WORDS, LEG_WORDS, NODE_WORDS, OFFSET_WORDS, Params, ROBOT_WORDS,
     SUBTASK_WORDS, TASK_WORDS, TRACK_WORDS,
 };
 use crate::problem::{Assignment, Problem};
@@ -12,7 +12,7 @@ use crate::problem::{Assignment, Problem};
 /// Segments (offsets in words are in the header): robots `x, y, speed, free_at, ground` ·
 /// subtasks `target, duration, weight, earliest_start, pred.lo, pred.hi, excl.lo, excl.hi,
 /// group_start, group_count` · groups `first, count, run_end` · group members (robot indices) · tracks `x, y, radius` per target and step ·
-/// `max_speed` per target · edges `x0, y0, x1, y1` · nodes `x, y` · node distances (row-major)
+/// `max_speed` per target · edges `x0, y0, x1, y1` · polygon boxes (`BOX_WORDS`) · nodes `x, y` · node distances (row-major)
 /// · sample offsets `x, y` per sample and target (then their residual paths) · tasks · under
 /// rendezvous execution, the first legs per robot and target ([`LEG_WORDS`] each).
 #[derive(Debug, Clone, PartialEq)]
@@ -108,6 +108,19 @@ impl FlatProblem {
             let record: [u32; EDGE_WORDS] = e.map(f);
             w.extend(record);
         }
+        let off_boxes = w.len();
+        let boxes = problem.obstacles.polygon_boxes();
+        for (bbox, edges) in &boxes {
+            let record: [u32; BOX_WORDS] = [
+                f(bbox[0]),
+                f(bbox[1]),
+                f(bbox[2]),
+                f(bbox[3]),
+                edges.start as u32,
+                edges.len() as u32,
+            ];
+            w.extend(record);
+        }
         let off_nodes = w.len();
         for n in &problem.obstacles.nodes {
             let record: [u32; NODE_WORDS] = [f(n[0]), f(n[1])];
@@ -166,6 +179,8 @@ impl FlatProblem {
             off_tracks: u(off_tracks),
             off_max_speed: u(off_max_speed),
             off_edges: u(off_edges),
+            n_boxes: u(boxes.len()),
+            off_boxes: u(off_boxes),
             off_nodes: u(off_nodes),
             off_dist: u(off_dist),
             off_offsets: u(off_offsets),
@@ -319,5 +334,42 @@ mod tests {
             ..p.clone()
         });
         assert_eq!(intercept.words.len(), at(intercept.params.off_legs));
+    }
+
+    #[test]
+    fn polygon_boxes_follow_the_edges_with_their_edge_ranges() {
+        use crate::ObstacleMap;
+        let square = |x: f32, y: f32| vec![[x, y], [x + 2.0, y], [x + 2.0, y + 2.0], [x, y + 2.0]];
+        let map = ObstacleMap::new(&[square(0.0, 0.0), square(10.0, 5.0)], 0.5);
+        let flat = FlatProblem::new(&Problem {
+            obstacles: map.clone(),
+            ..crate::testgen::random_problem(1, 2)
+        });
+        let q = flat.params;
+        assert_eq!(q.n_boxes, 2);
+        assert_eq!(
+            q.off_boxes as usize,
+            q.off_edges as usize + EDGE_WORDS * map.edges.len()
+        );
+        let record = |k: usize| {
+            let o = q.off_boxes as usize + k * BOX_WORDS;
+            let w = &flat.words[o..o + BOX_WORDS];
+            let corners: Vec<f32> = w[..4].iter().map(|&x| f32::from_bits(x)).collect();
+            (corners, w[4], w[5])
+        };
+        assert_eq!(record(0), (vec![0.0, 0.0, 2.0, 2.0], 0, 4));
+        assert_eq!(record(1), (vec![10.0, 5.0, 12.0, 7.0], 4, 4));
+        // Edges set by hand (no polygons): one box around all of them, which skips nothing.
+        let mut by_hand = ObstacleMap::default();
+        by_hand.edges = vec![[0.0, 0.0, 1.0, 1.0], [3.0, 0.0, 3.0, 4.0]];
+        let flat = FlatProblem::new(&Problem {
+            obstacles: by_hand,
+            ..crate::testgen::random_problem(1, 2)
+        });
+        let o = flat.params.off_boxes as usize;
+        assert_eq!(flat.params.n_boxes, 1);
+        assert_eq!(f32::from_bits(flat.words[o]), f32::NEG_INFINITY);
+        assert_eq!(f32::from_bits(flat.words[o + 3]), f32::INFINITY);
+        assert_eq!(flat.words[o + 4..o + 6], [0, 2]);
     }
 }

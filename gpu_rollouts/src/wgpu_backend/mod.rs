@@ -108,6 +108,10 @@ pub struct WgpuOptions {
     /// How the kernels round division and sqrt: [`Arithmetic::Lossy`] is the stand-in for a
     /// hardware GPU on lavapipe. Default: [`Arithmetic::from_env`] (`UMBRELLA_GPU_ARITHMETIC`).
     pub arithmetic: Arithmetic,
+    /// On software adapters, stop each invocation of the resumable evaluation after this many
+    /// of its limit checks, as if the loop limit had been reached there (a test of the
+    /// resumption: every plan must still come out as on the CPU). `None`: only the real limit.
+    pub checks_per_invocation: Option<u32>,
 }
 
 /// The kernel sets of `shaders/rollouts.wgsl`.
@@ -134,6 +138,7 @@ impl Default for WgpuOptions {
             kernels: Kernels::Auto,
             self_check: true,
             arithmetic: Arithmetic::from_env(),
+            checks_per_invocation: None,
         }
     }
 }
@@ -176,6 +181,9 @@ pub struct GpuStats {
     /// Waits of [`WgpuOptions::timeout`] that ended with the chunk still running and were
     /// waited again (the device was slow, not wrong).
     pub slow_waits: u64,
+    /// Evaluation rounds submitted again for plans whose samples a software adapter's loop
+    /// limit cut short (they go on from their saved states; see `shaders/README.md`).
+    pub extra_rounds: u64,
     /// Plans whose device result a spot check found beyond [`crate::sim::ETA_TOLERANCE`] of the
     /// CPU reference's (or with another assignment): their CPU results were returned instead.
     pub disputed_plans: u64,
@@ -345,7 +353,7 @@ impl WgpuBackend {
         let n = problem.subtasks.len();
         let (robots, targets) = (problem.robots.len(), problem.targets.len());
         self.lock_gpu().as_ref().map(|g| {
-            let scratch = g.scratch_per_plan(robots, targets, problem.samples as usize);
+            let scratch = g.scratch_per_plan(robots, targets, n, problem.samples as usize);
             g.chunk_capacity(IN_HEADER + n, OUT_HEADER + n, scratch)
         })
     }
@@ -589,6 +597,7 @@ impl Backend for WgpuBackend {
                     s.wall_ms += started.elapsed().as_secs_f64() * 1e3;
                     s.wait_ms += waited.as_secs_f64() * 1e3;
                     s.slow_waits += std::mem::take(&mut gpu.slow_waits);
+                    s.extra_rounds += std::mem::take(&mut gpu.extra_rounds);
                     if let Some([rollout, evaluate]) = gpu_ns {
                         *s.gpu_ms.get_or_insert(0.0) += (rollout + evaluate) * 1e-6;
                         *s.rollout_ms.get_or_insert(0.0) += rollout * 1e-6;
@@ -607,6 +616,14 @@ impl Backend for WgpuBackend {
                 .any(|o| !(o.cvar.is_finite() && o.mean.is_finite() && o.nominal.is_finite()))
         {
             drop(guard);
+            if let Some(Ok((outcomes, _, _))) = &result {
+                let nominal = outcomes.iter().filter(|o| !o.nominal.is_finite()).count();
+                let eval = outcomes.iter().filter(|o| !o.mean.is_finite()).count();
+                eprintln!(
+                    "DEBUG cut: {} plans, nominal NaN {nominal}, eval NaN {eval}",
+                    outcomes.len()
+                );
+            }
             self.warn_once(
                 "loop limit",
                 &format!(
@@ -741,8 +758,9 @@ mod tests {
                 ("rollout", [WORKGROUP, 1, 1]),
                 ("rollout_single", [1, 1, 1]),
                 ("evaluate", [WORKGROUP, 1, 1]),
-                ("evaluate_single", [1, 1, 1]),
-                ("rank_single", [1, 1, 1]),
+                ("evaluate_single", [WORKGROUP, 1, 1]),
+                ("evaluate_resume", [WORKGROUP, 1, 1]),
+                ("rank_single", [WORKGROUP, 1, 1]),
                 ("reduce_single", [1, 1, 1]),
                 ("probe", [WORKGROUP, 1, 1]),
             ]
