@@ -616,14 +616,6 @@ impl Backend for WgpuBackend {
                 .any(|o| !(o.cvar.is_finite() && o.mean.is_finite() && o.nominal.is_finite()))
         {
             drop(guard);
-            if let Some(Ok((outcomes, _, _))) = &result {
-                let nominal = outcomes.iter().filter(|o| !o.nominal.is_finite()).count();
-                let eval = outcomes.iter().filter(|o| !o.mean.is_finite()).count();
-                eprintln!(
-                    "DEBUG cut: {} plans, nominal NaN {nominal}, eval NaN {eval}",
-                    outcomes.len()
-                );
-            }
             self.warn_once(
                 "loop limit",
                 &format!(
