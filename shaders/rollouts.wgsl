@@ -966,10 +966,9 @@ fn rollout(@builtin(global_invocation_id) gid: vec3<u32>) {
     rollout_plan(gid.x);
 }
 
-/// `rollout` with one invocation per workgroup, for software adapters: Mesa's llvmpipe
-/// (22.3, LLVM 15) was seen to corrupt the results of the wide kernels on maps with many
-/// obstacles when several invocations share its 8-wide SIMD rows (single invocations, and
-/// the same code one per workgroup, are bit-identical to the CPU).
+/// `rollout` with one invocation per workgroup, for software adapters: llvmpipe's loop limit
+/// is shared by the invocations of one SIMD row (see `cut_short`), and eight rollouts of
+/// scene-1 in one row pass it.
 @compute @workgroup_size(1)
 fn rollout_single(@builtin(workgroup_id) wid: vec3<u32>) {
     rollout_plan(wid.x);

@@ -278,6 +278,9 @@ fn rollouts(args: RolloutArgs) -> Result<()> {
             // The kernels' time per simulated (plan, sample) pair.
             "kernel_us_per_plan_sample": gpu_ms.map(|ms| ms * 1e3 / (batch as f64 * z as f64)),
             "host_ms": stats.as_ref().map(|s| s.host_ms / args.repeat as f64),
+            // Evaluation rounds submitted again per batch for samples a software adapter's
+            // loop limit cut short (they go on from saved states).
+            "extra_rounds": stats.as_ref().map(|s| s.extra_rounds as f64 / args.repeat as f64),
         }));
     }
     progress.finish_and_clear();
