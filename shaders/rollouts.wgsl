@@ -1140,15 +1140,16 @@ fn sample_loss(ob: u32, s: u32) -> f32 {
     return average_makespan();
 }
 
-// The single-lane evaluation (software adapters). llvmpipe's loop limit is per invocation, and
-// one sample of a plan under pursuit can take more loop iterations than it allows, so a sample
-// is simulated in resumable pieces: each invocation goes on from the state its sample's last
-// invocation saved, and saves the state after each subtask it applied in full (the limit was
-// not reached: `within_limit`). The host dispatches `evaluate_single` once and
-// `evaluate_resume` up to `n_subtasks` times; a sample still unfinished then leaves a NaN
-// loss, and the host runs the batch on the CPU. Per plan, `scratch` holds from
+// The evaluation for software adapters. llvmpipe's loop limit is per invocation (per SIMD row),
+// and one sample of a plan under pursuit can take more loop iterations than it allows, so a
+// sample is simulated in resumable pieces: each invocation goes on from the state its
+// sample's last invocation saved, and saves after each subtask, member arrival and pursuit
+// step it completed with the limit not reached (`within_limit`). The host dispatches
+// `evaluate_single` once and `evaluate_resume` once per subtask, then ranks and reduces; a
+// plan with a sample still unfinished is marked (`UNFINISHED_BITS`) and the host submits
+// another round of resumptions (see `Gpu::finish`). Per plan, `scratch` holds from
 // `loss_base(plan)` its z losses, then its sorted tail (z words), then a flag word set when a
-// ranking was cut short, then per sample its saved state (`STATE_WORDS`).
+// ranking was cut short, then per sample its saved state (`state_words`).
 
 fn loss_base(plan: u32) -> u32 {
     return plan * (2u * P.samples + 1u + P.samples * state_words());
@@ -1162,11 +1163,10 @@ fn state_words() -> u32 {
     return 1u + 2u * copy_words() + PROGRESS_WORDS;
 }
 
-/// Progress within a subtask: the member of its group whose arrival is next, the latest
-/// arrival of the members before it, and whether that member's pursuit has begun with the
-/// step and position it reached (`Chase`). Written only by straight-line code, so the loop
-/// limit never leaves it half written.
-const PROGRESS_WORDS: u32 = 6u;
+// Progress within a subtask (`PROGRESS_WORDS`): the member of its group whose arrival is
+// next, the latest arrival of the members before it, and whether that member's pursuit has
+// begun with the step and position it reached (`Chase`). Written only by straight-line code,
+// so the loop limit never leaves it half written.
 
 fn progress_base(plan: u32, s: u32) -> u32 {
     return state_base(plan, s) + 1u + 2u * copy_words();
@@ -1181,6 +1181,11 @@ fn save_progress(plan: u32, s: u32, k: u32, latest: f32, chasing: bool, c: Chase
     scratch[b + 3u] = bitcast<f32>(c.h);
     scratch[b + 4u] = c.x.x;
     scratch[b + 5u] = c.x.y;
+}
+
+/// The progress of sample `s` of `plan` at the start of its next subtask.
+fn restart_progress(plan: u32, s: u32) {
+    save_progress(plan, s, 0u, P.t0, false, Chase(vec2<f32>(0.0, 0.0), 0u, false));
 }
 
 /// `apply(j, g, true, s)` from the saved progress on: each member's arrival in turn and, under
@@ -1234,9 +1239,6 @@ fn copy_words() -> u32 {
     return 2u + 3u * P.n_robots + 2u * P.n_subtasks;
 }
 
-/// Limit checks this invocation has passed (see `Params::check_budget`).
-var<private> checks_passed: u32;
-
 fn state_base(plan: u32, s: u32) -> u32 {
     return loss_base(plan) + 2u * P.samples + 1u + s * state_words();
 }
@@ -1245,6 +1247,9 @@ fn state_base(plan: u32, s: u32) -> u32 {
 fn state_copy(plan: u32, s: u32, next: u32) -> u32 {
     return state_base(plan, s) + 1u + (next % 2u) * copy_words();
 }
+
+/// Limit checks this invocation has passed (see `Params::check_budget`).
+var<private> checks_passed: u32;
 
 /// Whether this invocation has not reached the adapter's loop limit (so every loop it ran so
 /// far ran in full): a loop of `limit_probe + 2` iterations runs in full only then (the limit
@@ -1312,7 +1317,7 @@ fn resume_sample(plan: u32, s: u32, fresh: bool) {
             scratch[loss_base(plan) + 2u * P.samples] = 0.0;
         }
         scratch[b] = bitcast<f32>(0u);
-        save_progress(plan, s, 0u, P.t0, false, Chase(vec2<f32>(0.0, 0.0), 0u, false));
+        restart_progress(plan, s);
     } else {
         next = bitcast<u32>(scratch[b]);
     }
@@ -1339,7 +1344,7 @@ fn resume_sample(plan: u32, s: u32, fresh: bool) {
         }
         // Straight-line: the next subtask and its progress from the start, together.
         scratch[b] = bitcast<f32>(next + 1u);
-        save_progress(plan, s, 0u, P.t0, false, Chase(vec2<f32>(0.0, 0.0), 0u, false));
+        restart_progress(plan, s);
     }
     let loss = average_makespan();
     if within_limit() {
@@ -1348,9 +1353,9 @@ fn resume_sample(plan: u32, s: u32, fresh: bool) {
     }
 }
 
-/// `evaluate` for software adapters, first part: one invocation per workgroup, one workgroup
-/// per (sample, plan); each simulates its sample from the plan's start as far as the loop
-/// limit lets it.
+/// `evaluate` for software adapters, first part: one invocation per (sample, plan), 64 samples
+/// of a plan per workgroup; each simulates its sample from the plan's start as far as the
+/// loop limit lets it.
 @compute @workgroup_size(64)
 fn evaluate_single(
     @builtin(workgroup_id) wid: vec3<u32>,

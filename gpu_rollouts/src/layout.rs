@@ -133,6 +133,18 @@ pub const TASK_WORDS: usize = 4;
 /// whether the robot senses on the way (0 or 1), and the free time it was computed for.
 pub const LEG_WORDS: usize = 5;
 
+/// Words of a sample's progress within a subtask in the resumable evaluation (software
+/// adapters): the next member of the group, the latest arrival so far, whether that member's
+/// pursuit has begun, its step and its position `x, y` (`save_progress` in the WGSL).
+pub const PROGRESS_WORDS: usize = 6;
+
+/// Words of one sample's saved state in the resumable evaluation (`state_words` in the WGSL):
+/// the next subtask, two copies of the simulation state (the scheduled mask, `x, y, free_at`
+/// per robot, `start, end` per subtask), then the progress within the next subtask.
+pub fn sample_state_words(robots: usize, subtasks: usize) -> usize {
+    1 + 2 * (2 + 3 * robots + 2 * subtasks) + PROGRESS_WORDS
+}
+
 /// The record sizes as the WGSL names them.
 const RECORD_WORDS: &[(&str, usize)] = &[
     ("ROBOT_WORDS", ROBOT_WORDS),
@@ -145,6 +157,7 @@ const RECORD_WORDS: &[(&str, usize)] = &[
     ("OFFSET_WORDS", OFFSET_WORDS),
     ("TASK_WORDS", TASK_WORDS),
     ("LEG_WORDS", LEG_WORDS),
+    ("PROGRESS_WORDS", PROGRESS_WORDS),
 ];
 
 /// What one compiled set of kernels is sized for: the kernels' per-thread arrays (robot and

@@ -349,7 +349,7 @@ impl Gpu {
 
     /// Scratch words per plan: the rollout's arrival cache (one word per robot and target),
     /// which the single-lane kernels' losses, sorted tail and flag (2·z + 1) and the samples'
-    /// saved states (`state_words` in the WGSL) reuse once the rollout is done.
+    /// saved states ([`crate::layout::sample_state_words`]) reuse once the rollout is done.
     pub(super) fn scratch_per_plan(
         &self,
         robots: usize,
@@ -358,9 +358,7 @@ impl Gpu {
         samples: usize,
     ) -> usize {
         let single = if self.single_lane {
-            // The next subtask, two copies of the simulation state, the progress within it.
-            let state = 1 + 2 * (2 + 3 * robots + 2 * subtasks) + 6;
-            2 * samples + 1 + samples * state
+            2 * samples + 1 + samples * crate::layout::sample_state_words(robots, subtasks)
         } else {
             0
         };
